@@ -132,6 +132,61 @@ def _best_move(vals, orig_rank, keep, mode, frozen):
 
 
 @njit(cache=True, nogil=True)
+def _rank0_mask27(ranks, i, j, k):
+    """27-bit mask of the block voxels of rank 0 (outside the grid: not set)."""
+    n0, n1, n2 = ranks.shape
+    m = 0
+    if 0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1:  # interior: no bounds checks
+        for x in range(3):
+            for y in range(3):
+                for z in range(3):
+                    if ranks[i - 1 + x, j - 1 + y, k - 1 + z] == 0:
+                        m |= 1 << (x * 9 + y * 3 + z)
+        return m
+    for x in range(3):
+        ii = i - 1 + x
+        for y in range(3):
+            jj = j - 1 + y
+            for z in range(3):
+                kk = k - 1 + z
+                if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2 and ranks[ii, jj, kk] == 0:
+                    m |= 1 << (x * 9 + y * 3 + z)
+    return m
+
+
+@njit(cache=True, nogil=True)
+def _best_move_binary(ranks, i, j, k, orig_rank, mode, frozen):
+    """_best_move for two ranks (keep == 1), reading ``ranks`` directly: the only target is the
+    other rank, and only rank 0's configurations are counted (rank 1 has the same ones)."""
+    a = np.int64(ranks[i, j, k])
+    t = 1 - a
+    if frozen[a] or frozen[t] or (mode == GREEDY and t > a):
+        return 0, 0, -1, 0, 0
+    m = _rank0_mask27(ranks, i, j, k)
+    destroyed = _through_centre(m, a == 0)
+    if destroyed == 0:  # nothing through v: no move can score (saves the second count)
+        return 0, 0, -1, 0, 0
+    created = _through_centre(m, a != 0)
+    if mode == GREEDY:
+        if created:
+            return 0, 0, -1, 0, 0
+        score = destroyed
+    else:
+        score = destroyed - created
+    if score <= 0:
+        return 0, 0, -1, 0, 0
+    return score, 1 if t == orig_rank else 0, t, destroyed, created
+
+
+@njit(cache=True, nogil=True)
+def _score(ranks, i, j, k, vals, orig_rank, keep, mode, frozen):
+    if keep == 1:
+        return _best_move_binary(ranks, i, j, k, orig_rank, mode, frozen)
+    _block(ranks, i, j, k, vals)
+    return _best_move(vals, orig_rank, keep, mode, frozen)
+
+
+@njit(cache=True, nogil=True)
 def _mix(x):
     # splitmix64 finalizer: a seeded, platform-independent tie-break per voxel
     z = x * np.uint64(0xBF58476D1CE4E5B9)
@@ -213,8 +268,7 @@ def descent(ranks, orig, keep, mode, frozen, candidates, seed, log, stats):
         i = v // plane
         j = (v // n2) % n1
         k = v % n2
-        _block(ranks, i, j, k, vals)
-        score, revert, t, _, _ = _best_move(vals, orig[i, j, k], keep, mode, frozen)
+        score, revert, t, _, _ = _score(ranks, i, j, k, vals, orig[i, j, k], keep, mode, frozen)
         if t >= 0:
             pri, vox, size = _heap_push(pri, vox, size, _priority(score, revert, v, useed), v)
     n_log = 0
@@ -223,8 +277,8 @@ def descent(ranks, orig, keep, mode, frozen, candidates, seed, log, stats):
         i = v // plane
         j = (v // n2) % n1
         k = v % n2
-        _block(ranks, i, j, k, vals)
-        score, revert, t, destroyed, created = _best_move(vals, orig[i, j, k], keep, mode, frozen)
+        score, revert, t, destroyed, created = _score(ranks, i, j, k, vals, orig[i, j, k], keep,
+                                                      mode, frozen)
         if t < 0:
             continue
         q = _priority(score, revert, v, useed)
@@ -251,8 +305,8 @@ def descent(ranks, orig, keep, mode, frozen, candidates, seed, log, stats):
                     if (x == 1 and y == 1 and z == 1) or not (
                             0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2):
                         continue
-                    _block(ranks, ii, jj, kk, vals)
-                    s2, r2, t2, _, _ = _best_move(vals, orig[ii, jj, kk], keep, mode, frozen)
+                    s2, r2, t2, _, _ = _score(ranks, ii, jj, kk, vals, orig[ii, jj, kk], keep,
+                                              mode, frozen)
                     if t2 >= 0:
                         u = (ii * n1 + jj) * n2 + kk
                         pri, vox, size = _heap_push(pri, vox, size,
@@ -261,11 +315,15 @@ def descent(ranks, orig, keep, mode, frozen, candidates, seed, log, stats):
 
 
 @njit(cache=True, nogil=True)
-def around(points, shape, reach, out):
+def around(points, shape, reach, extra, out):
     """Distinct linear indices of the in-grid voxels p + (a, b, c), a, b, c in ``reach``, for
-    the points (linear indices), in increasing order. Returns the count written to ``out``."""
+    the points (linear indices), together with the ``extra`` indices, in increasing order.
+    Returns the count written to ``out``. (A mark array: np.union1d's hashing took seconds on
+    millions of indices.)"""
     n0, n1, n2 = shape
     mark = np.zeros(n0 * n1 * n2, np.uint8)
+    for p in extra:
+        mark[p] = 1
     for p in points:
         i = p // (n1 * n2)
         j = (p // n2) % n1

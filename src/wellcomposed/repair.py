@@ -181,7 +181,8 @@ def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats):
     origins = np.concatenate(queues)
     # candidates: the voxels of the cubes whose J is critical
     cand = np.empty(8 * len(origins), np.int64)
-    cand = cand[:_descent_nb.around(origins, ranks.shape, np.arange(2), cand)]
+    none = np.empty(0, np.int64)
+    cand = cand[:_descent_nb.around(origins, ranks.shape, np.arange(2), none, cand)]
     mode = _descent_nb.GREEDY if method == "greedy" else _descent_nb.MINIMAL
     dstats = np.zeros(3, np.int64)
     moved, n_moved = _descent_nb.descent(ranks, orig, keep, mode, frozen, cand, np.uint64(seed),
@@ -191,9 +192,9 @@ def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats):
     stats[_repair_nb.MOVES] = dstats[_descent_nb.MOVES]
     # what is left can only sit at an old origin or in a cube through a moved voxel: checking
     # those gives the queues of a full rescan without scanning the whole volume again
-    near = np.empty(8 * n_moved, np.int64)
-    near = near[:_descent_nb.around(moved[:n_moved], ranks.shape, np.arange(-1, 1), near)]
-    todo = np.union1d(origins, near)
+    todo = np.empty(8 * n_moved + len(origins), np.int64)
+    todo = todo[:_descent_nb.around(moved[:n_moved], ranks.shape, np.arange(-1, 1), origins,
+                                    todo)]
     out = np.empty(len(todo) * keep, np.int64)
     return _split_by_rank(out[:_repair_nb.rescan_origins(ranks, keep, todo, out)], keep)
 
