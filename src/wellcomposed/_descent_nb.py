@@ -155,14 +155,46 @@ def _rank0_mask27(ranks, i, j, k):
 
 
 @njit(cache=True, nogil=True)
-def _best_move_binary(ranks, i, j, k, orig_rank, mode, frozen):
-    """_best_move for two ranks (keep == 1), reading ``ranks`` directly: the only target is the
-    other rank, and only rank 0's configurations are counted (rank 1 has the same ones)."""
-    a = np.int64(ranks[i, j, k])
+def _rank0_rows5(ranks, i, j, k, rows):
+    """rows[x * 5 + y], bit z: voxel (i - 2 + x, j - 2 + y, k - 2 + z) is in the grid and has
+    rank 0. The 5x5x5 block holds the 3x3x3 blocks of v's 26 neighbours (see _neighbour_mask)."""
+    n0, n1, n2 = ranks.shape
+    inside = 2 <= i < n0 - 2 and 2 <= j < n1 - 2 and 2 <= k < n2 - 2
+    for x in range(5):
+        ii = i - 2 + x
+        for y in range(5):
+            jj = j - 2 + y
+            r = 0
+            if inside:
+                for z in range(5):
+                    if ranks[ii, jj, k - 2 + z] == 0:
+                        r |= 1 << z
+            elif 0 <= ii < n0 and 0 <= jj < n1:
+                for z in range(5):
+                    kk = k - 2 + z
+                    if 0 <= kk < n2 and ranks[ii, jj, kk] == 0:
+                        r |= 1 << z
+            rows[x * 5 + y] = r
+
+
+@njit(cache=True, nogil=True)
+def _neighbour_mask(rows, x, y, z):
+    """_rank0_mask27 of the neighbour v + (x - 1, y - 1, z - 1), from _rank0_rows5's rows."""
+    m = 0
+    for xx in range(3):
+        for yy in range(3):
+            m |= ((rows[(x + xx) * 5 + y + yy] >> z) & 7) << (xx * 9 + yy * 3)
+    return m
+
+
+@njit(cache=True, nogil=True)
+def _binary_move(a, m, orig_rank, mode, frozen):
+    """_best_move for two ranks (keep == 1) from the centre's rank ``a`` and the 27-bit rank-0
+    mask ``m`` of its block: the only target is the other rank, and only rank 0's
+    configurations are counted (rank 1 has the same ones)."""
     t = 1 - a
     if frozen[a] or frozen[t] or (mode == GREEDY and t > a):
         return 0, 0, -1, 0, 0
-    m = _rank0_mask27(ranks, i, j, k)
     destroyed = _through_centre(m, a == 0)
     if destroyed == 0:  # nothing through v: no move can score (saves the second count)
         return 0, 0, -1, 0, 0
@@ -181,7 +213,8 @@ def _best_move_binary(ranks, i, j, k, orig_rank, mode, frozen):
 @njit(cache=True, nogil=True)
 def _score(ranks, i, j, k, vals, orig_rank, keep, mode, frozen):
     if keep == 1:
-        return _best_move_binary(ranks, i, j, k, orig_rank, mode, frozen)
+        return _binary_move(np.int64(ranks[i, j, k]), _rank0_mask27(ranks, i, j, k), orig_rank,
+                            mode, frozen)
     _block(ranks, i, j, k, vals)
     return _best_move(vals, orig_rank, keep, mode, frozen)
 
@@ -260,6 +293,7 @@ def descent(ranks, orig, keep, mode, frozen, candidates, seed, log, stats):
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
     vals = np.empty(27, np.int64)
+    rows = np.empty(25, np.int64)
     pri = np.empty(max(16, 2 * candidates.shape[0]), np.int64)
     vox = np.empty(pri.shape[0], np.int64)
     size = 0
@@ -296,6 +330,8 @@ def descent(ranks, orig, keep, mode, frozen, candidates, seed, log, stats):
         log[n_log] = v
         n_log += 1
         # the moves of the 26 neighbours may have changed
+        if keep == 1:
+            _rank0_rows5(ranks, i, j, k, rows)
         for x in range(3):
             ii = i - 1 + x
             for y in range(3):
@@ -305,8 +341,13 @@ def descent(ranks, orig, keep, mode, frozen, candidates, seed, log, stats):
                     if (x == 1 and y == 1 and z == 1) or not (
                             0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2):
                         continue
-                    s2, r2, t2, _, _ = _score(ranks, ii, jj, kk, vals, orig[ii, jj, kk], keep,
-                                              mode, frozen)
+                    if keep == 1:
+                        a2 = 0 if (rows[(x + 1) * 5 + y + 1] >> (z + 1)) & 1 else 1
+                        s2, r2, t2, _, _ = _binary_move(a2, _neighbour_mask(rows, x, y, z),
+                                                        orig[ii, jj, kk], mode, frozen)
+                    else:
+                        s2, r2, t2, _, _ = _score(ranks, ii, jj, kk, vals, orig[ii, jj, kk],
+                                                  keep, mode, frozen)
                     if t2 >= 0:
                         u = (ii * n1 + jj) * n2 + kk
                         pri, vox, size = _heap_push(pri, vox, size,
