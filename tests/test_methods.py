@@ -222,3 +222,142 @@ def test_topology_before_and_after_when_asked():
     assert not all(t["well_composed"] for t in before.values())
     binary = wc.repair(labels == 2, seed=0, topology=True).stats.topology
     assert set(binary["after"]) == {1} and binary["after"][1]["closed_manifold"]
+
+
+# --- preserve_topology ------------------------------------------------------------------------
+
+
+def _is_simple_by_definition(block):
+    """Bertrand's characterisation from the definitions: the 26 neighbours of the centre that
+    are in the set form one 26-component, and the 18 neighbours that are not form exactly one
+    6-component holding a face neighbour of the centre."""
+    from scipy import ndimage
+
+    x = block.copy()
+    x[1, 1, 1] = False
+    if ndimage.label(x, np.ones((3, 3, 3)))[1] != 1:
+        return False
+    offsets = np.abs(np.indices((3, 3, 3)) - 1).sum(0)
+    y = ~block & (offsets >= 1) & (offsets <= 2)
+    comps, _ = ndimage.label(y, ndimage.generate_binary_structure(3, 1))
+    return len(set(comps[offsets == 1]) - {0}) == 1
+
+
+def test_simple_point_test_matches_the_definition():
+    from wellcomposed._descent_nb import _is_simple
+
+    rng = np.random.default_rng(5)
+    blocks = [rng.random((3, 3, 3)) < rng.random() for _ in range(4000)]
+    blocks += [np.zeros((3, 3, 3), bool), np.ones((3, 3, 3), bool)]
+    for b in range(27):  # one voxel, and everything but one voxel
+        one = np.zeros(27, bool)
+        one[b] = True
+        blocks += [one.reshape(3, 3, 3), ~one.reshape(3, 3, 3)]
+    seen = set()
+    for block in blocks:
+        mask = int(sum(1 << b for b in range(27) if block.reshape(-1)[b]))
+        for centre in (False, True):  # the centre's own bit is ignored
+            mask = mask | (1 << 13) if centre else mask & ~(1 << 13)
+            expected = _is_simple_by_definition(block)
+            assert _is_simple(mask) == expected, block.astype(int)
+            seen.add(expected)
+    assert seen == {False, True}
+
+
+def _betti(mask):
+    t = next(iter(wc.topology(mask, mesh=False).values()))
+    return t.b0, t.b1, t.b2
+
+
+@pytest.mark.parametrize("method", ["greedy", "minimal"])
+@pytest.mark.parametrize("density", [0.2, 0.5, 0.8])
+def test_topology_preserving_descent_keeps_every_betti_number(method, density):
+    """Every descent move (and every undo of the prune pass) is a simple voxel, so the
+    foreground's b0, b1, b2 (closed-cube topology) are those of the input after both."""
+    from wellcomposed import _descent_nb
+
+    mask = np.random.default_rng(int(density * 10)).random((12, 11, 10)) < density
+    ranks = (~mask).view(np.uint8).copy()  # foreground = rank 0
+    orig = ranks.copy()
+    frozen = np.zeros(2, np.uint8)
+    cand = np.arange(ranks.size, dtype=np.int64)
+    mode = _descent_nb.GREEDY if method == "greedy" else _descent_nb.MINIMAL
+    stats = np.zeros(3, np.int64)
+    _descent_nb.descent(ranks, orig, 1, mode, frozen, 1, cand, np.uint64(1),
+                        np.empty(16, np.int64), stats)
+    assert stats[_descent_nb.MOVES] > 0
+    after = ranks == 0
+    assert wc.count_critical(after).total < wc.count_critical(mask).total
+    assert _betti(after) == _betti(mask)
+    # the unrestricted descent does change the topology of such noise
+    free = orig.copy()
+    _descent_nb.descent(free, orig, 1, mode, frozen, 0, cand, np.uint64(1),
+                        np.empty(16, np.int64), np.zeros(3, np.int64))
+    assert method == "greedy" or _betti(free == 0) != _betti(mask)
+    # the prune pass under the same rule: undo the descent on a copy, keep the Betti numbers
+    pruned = ranks.copy()
+    _descent_nb.prune(pruned, orig, 1, frozen, 1, np.flatnonzero(pruned != orig))
+    assert _betti(pruned == 0) == _betti(mask)
+
+
+def test_topology_preserving_label_descent_keeps_every_label():
+    from wellcomposed import _descent_nb
+
+    labels = np.random.default_rng(2).integers(0, 3, (10, 11, 9)).astype(np.uint8)
+    ranks = labels.copy()  # rank = label here; 3 ranks, all counted
+    orig = ranks.copy()
+    stats = np.zeros(3, np.int64)
+    _descent_nb.descent(ranks, orig, 3, _descent_nb.MINIMAL, np.zeros(3, np.uint8), 1,
+                        np.arange(ranks.size, dtype=np.int64), np.uint64(0),
+                        np.empty(16, np.int64), stats)
+    assert stats[_descent_nb.MOVES] > 0
+    for r in range(3):
+        assert _betti(ranks == r) == _betti(labels == r)
+
+
+@pytest.mark.slow
+def test_preserve_topology_on_real_tissue():
+    """Thin CSF: "minimal" alone splits it into new components; with preserve_topology the
+    repair keeps its components and cavities, changes fewer voxels than "paper", and the
+    option keeps every other guarantee."""
+    mask = data.load_tissue()[30:170, 30:200, 30:160] == 1
+    before = _betti(mask)
+    free = wc.repair(mask, seed=0, method="minimal")
+    kept = wc.repair(mask, seed=0, method="minimal", preserve_topology=True)
+    paper = wc.repair(mask, seed=0)
+    assert _betti(free.image)[0] > before[0]
+    assert _betti(kept.image)[0] == before[0] and _betti(kept.image)[2] == before[2]
+    assert wc.count_critical(kept.image) == (0, 0)
+    assert kept.stats.changed < paper.stats.changed
+    assert kept.stats.found + kept.stats.created == kept.stats.eliminated
+    again = wc.repair(mask, seed=0, method="minimal", preserve_topology=True)
+    np.testing.assert_array_equal(again.image, kept.image)
+    grow = wc.repair(mask, seed=0, method="greedy", preserve_topology=True)
+    assert (grow.image >= mask).all() and wc.is_well_composed(grow.image)
+    shrink = wc.repair(mask, seed=0, method="greedy", direction="shrink",
+                       preserve_topology=True)
+    assert (shrink.image <= mask).all() and wc.is_well_composed(shrink.image)
+    labels = data.load_tissue()[30:170, 30:200, 30:160]
+    # labels: §6's fall-back removals (the paper phase) may split a label; the descent adds
+    # no split of its own, so no label gains more components than with "paper"
+    lab = wc.repair_labels(labels, seed=0, method="minimal", preserve_topology=True)
+    ref = wc.repair_labels(labels, seed=0)
+    assert wc.is_well_composed(lab.image)
+    assert lab.stats.changed < ref.stats.changed
+    for value in (1, 2, 3):
+        b0 = _betti(labels == value)[0]
+        assert _betti(lab.image == value)[0] - b0 <= _betti(ref.image == value)[0] - b0
+    assert _betti(lab.image == 1)[0] == _betti(labels == 1)[0]
+
+
+def test_preserve_topology_errors():
+    mask = np.eye(4, dtype=bool)
+    with pytest.raises(ValueError, match="preserve_topology applies to method='greedy' or "
+                       "'minimal'.*received method='paper'"):
+        wc.repair(mask, preserve_topology=True)
+    with pytest.raises(ValueError, match="received method='exact'"):
+        wc.repair_labels(mask.astype(np.uint8), method="exact", preserve_topology=True)
+    with pytest.raises(TypeError, match="must be True or False; received 'yes'"):
+        wc.repair(mask, method="minimal", preserve_topology="yes")
+    out = wc.repair(mask, method="minimal", preserve_topology=True, seed=0)
+    assert wc.is_well_composed(out.image)

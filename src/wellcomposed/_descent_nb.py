@@ -20,11 +20,17 @@ validation here.
 import numpy as np
 from numba import njit
 
-from ._tables import SUB9, THROUGH_CENTRE
+from ._tables import (ADJ6_IN18, ADJ26, FACES6_MASK, NEIGHBOURS18_MASK, NEIGHBOURS26_MASK, SUB9,
+                      THROUGH_CENTRE)
 
 _SUB9 = SUB9
 _THROUGH = THROUGH_CENTRE
 _CENTRE_BIT = 1 << 13
+_ADJ26 = ADJ26
+_ADJ6_IN18 = ADJ6_IN18
+_N26 = NEIGHBOURS26_MASK
+_N18 = NEIGHBOURS18_MASK
+_FACES6 = FACES6_MASK
 
 GREEDY, MINIMAL = 0, 1
 # stats written by descent(): moves, configurations destroyed, created
@@ -77,9 +83,42 @@ def _through_centre(mask, centre_in):
 
 
 @njit(cache=True, nogil=True)
-def _best_move(vals, orig_rank, keep, mode, frozen):
+def _flood(seed, within, adj):
+    """The component of ``seed`` (a bit mask) in the block set ``within``, adjacency ``adj``."""
+    comp = seed
+    while True:
+        grown = comp
+        for b in range(27):
+            if (comp >> b) & 1:
+                grown |= adj[b]
+        grown &= within
+        if grown == comp:
+            return comp
+        comp = grown
+
+
+@njit(cache=True, nogil=True)
+def _is_simple(mask):
+    """Whether giving the centre voxel of the 27-bit block set ``mask`` to the set, or taking it
+    away, keeps the set's topology with 26-adjacency (its complement: 6-adjacency); the
+    centre's own bit is ignored. See _tables, "simple points"."""
+    x = mask & _N26
+    if x == 0:  # an isolated voxel: its removal deletes a component
+        return False
+    if _flood(x & -x, x, _ADJ26) != x:
+        return False
+    y = ~mask & _N18
+    faces = y & _FACES6
+    if faces == 0:  # an interior voxel: its removal opens a cavity
+        return False
+    return (faces & ~_flood(faces & -faces, y, _ADJ6_IN18)) == 0
+
+
+@njit(cache=True, nogil=True)
+def _best_move(vals, orig_rank, keep, mode, frozen, simple):
     """(score, revert, target, destroyed, created) of the best move of the centre voxel;
-    target -1 if it has none. Locked (frozen) ranks neither lose nor gain voxels."""
+    target -1 if it has none. Locked (frozen) ranks neither lose nor gain voxels; with
+    ``simple``, only moves keeping the topology of both ranks involved count."""
     a = vals[13]
     if frozen[a]:
         return 0, 0, -1, 0, 0
@@ -118,6 +157,8 @@ def _best_move(vals, orig_rank, keep, mode, frozen):
         else:
             score = destroyed - created
         if score <= 0:
+            continue
+        if simple and not (_is_simple(_mask27(vals, a)) and _is_simple(_mask27(vals, t))):
             continue
         revert = 1 if t == orig_rank else 0
         # best score; then undoing a change; then the more important rank
@@ -178,6 +219,21 @@ def _rank0_rows5(ranks, i, j, k, rows):
 
 
 @njit(cache=True, nogil=True)
+def _inside27(shape, i, j, k):
+    """27-bit mask of the in-grid voxels of the block around (i, j, k)."""
+    n0, n1, n2 = shape
+    if 0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1:
+        return (1 << 27) - 1
+    m = 0
+    for x in range(3):
+        for y in range(3):
+            for z in range(3):
+                if 0 <= i - 1 + x < n0 and 0 <= j - 1 + y < n1 and 0 <= k - 1 + z < n2:
+                    m |= 1 << (x * 9 + y * 3 + z)
+    return m
+
+
+@njit(cache=True, nogil=True)
 def _neighbour_mask(rows, x, y, z):
     """_rank0_mask27 of the neighbour v + (x - 1, y - 1, z - 1), from _rank0_rows5's rows."""
     m = 0
@@ -188,10 +244,12 @@ def _neighbour_mask(rows, x, y, z):
 
 
 @njit(cache=True, nogil=True)
-def _binary_move(a, m, orig_rank, mode, frozen):
+def _binary_move(a, m, orig_rank, mode, frozen, simple, inside):
     """_best_move for two ranks (keep == 1) from the centre's rank ``a`` and the 27-bit rank-0
     mask ``m`` of its block: the only target is the other rank, and only rank 0's
-    configurations are counted (rank 1 has the same ones)."""
+    configurations are counted (rank 1 has the same ones). ``simple``: 1 keeps the topology of
+    rank 0, 2 that of rank 1 (``inside``: the block's in-grid voxels, since outside the grid
+    belongs to neither rank)."""
     t = 1 - a
     if frozen[a] or frozen[t] or (mode == GREEDY and t > a):
         return 0, 0, -1, 0, 0
@@ -205,18 +263,19 @@ def _binary_move(a, m, orig_rank, mode, frozen):
         score = destroyed
     else:
         score = destroyed - created
-    if score <= 0:
+    if score <= 0 or (simple and not _is_simple(m if simple == 1 else ~m & inside)):
         return 0, 0, -1, 0, 0
     return score, 1 if t == orig_rank else 0, t, destroyed, created
 
 
 @njit(cache=True, nogil=True)
-def _score(ranks, i, j, k, vals, orig_rank, keep, mode, frozen):
+def _score(ranks, i, j, k, vals, orig_rank, keep, mode, frozen, simple):
     if keep == 1:
+        inside = _inside27(ranks.shape, i, j, k) if simple == 2 else 0
         return _binary_move(np.int64(ranks[i, j, k]), _rank0_mask27(ranks, i, j, k), orig_rank,
-                            mode, frozen)
+                            mode, frozen, simple, inside)
     _block(ranks, i, j, k, vals)
-    return _best_move(vals, orig_rank, keep, mode, frozen)
+    return _best_move(vals, orig_rank, keep, mode, frozen, simple)
 
 
 @njit(cache=True, nogil=True)
@@ -284,11 +343,13 @@ def _heap_pop(pri, vox, size):
 
 
 @njit(cache=True, nogil=True)
-def descent(ranks, orig, keep, mode, frozen, candidates, seed, log, stats):
+def descent(ranks, orig, keep, mode, frozen, simple, candidates, seed, log, stats):
     """Run the descent on ``ranks`` in place from the candidate voxels (linear indices).
 
     ``orig`` holds the input ranks (to prefer undoing changes); ``log`` receives the linear
     index of every voxel moved and is returned (it may grow) with the number of entries.
+    ``simple`` non-zero: every move keeps the topology (_is_simple) — of rank ``simple - 1``
+    for two ranks (keep == 1), of both ranks involved otherwise.
     """
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
@@ -302,7 +363,8 @@ def descent(ranks, orig, keep, mode, frozen, candidates, seed, log, stats):
         i = v // plane
         j = (v // n2) % n1
         k = v % n2
-        score, revert, t, _, _ = _score(ranks, i, j, k, vals, orig[i, j, k], keep, mode, frozen)
+        score, revert, t, _, _ = _score(ranks, i, j, k, vals, orig[i, j, k], keep, mode, frozen,
+                                        simple)
         if t >= 0:
             pri, vox, size = _heap_push(pri, vox, size, _priority(score, revert, v, useed), v)
     n_log = 0
@@ -312,7 +374,7 @@ def descent(ranks, orig, keep, mode, frozen, candidates, seed, log, stats):
         j = (v // n2) % n1
         k = v % n2
         score, revert, t, destroyed, created = _score(ranks, i, j, k, vals, orig[i, j, k], keep,
-                                                      mode, frozen)
+                                                      mode, frozen, simple)
         if t < 0:
             continue
         q = _priority(score, revert, v, useed)
@@ -342,12 +404,14 @@ def descent(ranks, orig, keep, mode, frozen, candidates, seed, log, stats):
                             0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2):
                         continue
                     if keep == 1:
+                        inside = _inside27(ranks.shape, ii, jj, kk) if simple == 2 else 0
                         a2 = 0 if (rows[(x + 1) * 5 + y + 1] >> (z + 1)) & 1 else 1
                         s2, r2, t2, _, _ = _binary_move(a2, _neighbour_mask(rows, x, y, z),
-                                                        orig[ii, jj, kk], mode, frozen)
+                                                        orig[ii, jj, kk], mode, frozen,
+                                                        simple, inside)
                     else:
                         s2, r2, t2, _, _ = _score(ranks, ii, jj, kk, vals, orig[ii, jj, kk],
-                                                  keep, mode, frozen)
+                                                  keep, mode, frozen, simple)
                     if t2 >= 0:
                         u = (ii * n1 + jj) * n2 + kk
                         pri, vox, size = _heap_push(pri, vox, size,
@@ -384,14 +448,15 @@ def around(points, shape, reach, extra, out):
 
 
 @njit(cache=True, nogil=True)
-def prune(ranks, orig, keep, frozen, candidates):
+def prune(ranks, orig, keep, frozen, simple, candidates):
     """Give changed voxels back their input rank while that creates no configuration.
 
     Run on a well-composed image: each revert keeps it well-composed (nothing is created, and a
     well-composed image has nothing to destroy) and lowers the number of changed voxels, so the
     passes end. Reverting moves a voxel back to the input, so "the input's foreground is kept"
     and "the most important label only grows" hold before and after. ``candidates``: linear
-    indices (increasing) of the voxels that may differ from the input. Returns the reverts.
+    indices (increasing) of the voxels that may differ from the input. With ``simple`` only
+    topology-preserving reverts are made. Returns the reverts.
     """
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
@@ -414,6 +479,11 @@ def prune(ranks, orig, keep, frozen, candidates):
                 created += _through_centre(_mask27(vals, a), False)
             if t < keep and created == 0:
                 created += _through_centre(_mask27(vals, t), True)
+            if created == 0 and simple:
+                if keep == 1:
+                    created = 0 if _is_simple(_mask27(vals, simple - 1)) else 1
+                elif not (_is_simple(_mask27(vals, a)) and _is_simple(_mask27(vals, t))):
+                    created = 1
             if created == 0:
                 ranks[i, j, k] = t
                 reverts += 1

@@ -206,3 +206,38 @@ THROUGH_CENTRE = np.array(
     ],
     dtype=np.int64,
 )
+
+# --- simple points on the 3x3x3 block (topology-preserving moves of the descent) ------------
+# Block index x*9 + y*3 + z as above; CENTRE27 is v itself. A voxel is *simple* for a set X with
+# 26-adjacency for X and 6-adjacency for its complement when X minus v, within the 26
+# neighbours, is one 26-component, and the complement within the 18 neighbours has exactly one
+# 6-component 6-adjacent to v (Bertrand's topological numbers T26 = T6bar = 1). Adding or
+# removing a simple voxel changes no component, tunnel or cavity.
+CENTRE27 = 13
+
+
+def _block_xyz(b):
+    return b // 9 - 1, (b // 3) % 3 - 1, b % 3 - 1
+
+
+def _l1(b):
+    return sum(abs(c) for c in _block_xyz(b))
+
+
+#: the 26 neighbours of v in the block, and the 18 (face or edge adjacent) ones, as bit masks
+NEIGHBOURS26_MASK = sum(1 << b for b in range(27) if b != CENTRE27)
+NEIGHBOURS18_MASK = sum(1 << b for b in range(27) if 1 <= _l1(b) <= 2)
+FACES6_MASK = sum(1 << b for b in range(27) if _l1(b) == 1)
+#: ADJ26[b]: the block voxels 26-adjacent to b, without v; ADJ6_IN18[b]: 6-adjacent to b, in N18
+ADJ26 = np.array(
+    [sum(1 << u for u in range(27) if u != b and u != CENTRE27
+         and max(abs(p - q) for p, q in zip(_block_xyz(b), _block_xyz(u))) == 1)
+     for b in range(27)],
+    dtype=np.int64,
+)
+ADJ6_IN18 = np.array(
+    [sum(1 << u for u in range(27) if (NEIGHBOURS18_MASK >> u) & 1
+         and sum(abs(p - q) for p, q in zip(_block_xyz(b), _block_xyz(u))) == 1)
+     for b in range(27)],
+    dtype=np.int64,
+)

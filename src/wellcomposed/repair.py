@@ -138,11 +138,12 @@ def _new_stats():
     return stats
 
 
-def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper"):
+def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simple=0):
     """Repair ``ranks`` in place with ``method``; return the stats array and the changed mask.
 
     ``frozen`` (uint8 per rank) marks locked ranks. "greedy" and "minimal" first run the descent
-    phase of _descent_nb, then the paper's algorithm on what is left, then a prune pass.
+    phase of _descent_nb, then the paper's algorithm on what is left, then a prune pass;
+    ``simple`` (see _descent_nb.descent) keeps the topology in the descent and the prune.
     """
     if frozen is None:
         frozen = np.zeros(max(n_ranks, 1), np.uint8)
@@ -153,7 +154,8 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper"):
     orig = None
     if method != "paper":
         orig = ranks.copy()
-        queues = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats)
+        queues = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
+                                 simple)
     buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)])  # + log
     current = np.full(1, -1, np.int64)
     rng = np.array([seed], np.uint64)
@@ -169,14 +171,14 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper"):
     if orig is not None:
         # undo every change that is not needed any more (see _descent_nb.prune)
         changed = np.not_equal(ranks, orig)
-        stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen,
+        stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple,
                                                      np.flatnonzero(changed))
         return stats, np.not_equal(ranks, orig, out=changed)
     log = starts[keep]
     return stats, _changed_mask(ranks.shape, buf[log + heads[keep]:log + tails[keep]])
 
 
-def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats):
+def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simple):
     """The descent of "greedy"/"minimal" on ``ranks``; returns the queues for the paper phase."""
     origins = np.concatenate(queues)
     # candidates: the voxels of the cubes whose J is critical
@@ -185,7 +187,8 @@ def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats):
     cand = cand[:_descent_nb.around(origins, ranks.shape, np.arange(2), none, cand)]
     mode = _descent_nb.GREEDY if method == "greedy" else _descent_nb.MINIMAL
     dstats = np.zeros(3, np.int64)
-    moved, n_moved = _descent_nb.descent(ranks, orig, keep, mode, frozen, cand, np.uint64(seed),
+    moved, n_moved = _descent_nb.descent(ranks, orig, keep, mode, frozen, simple, cand,
+                                         np.uint64(seed),
                                          np.empty(1024, np.int64), dstats)
     stats[_repair_nb.CREATED] += dstats[_descent_nb.CREATED]
     stats[_repair_nb.ELIMINATED] += dstats[_descent_nb.DESTROYED]
@@ -291,6 +294,18 @@ def _check_direction(direction, method):
     return direction
 
 
+def _check_preserve_topology(preserve_topology, method):
+    if not isinstance(preserve_topology, (bool, np.bool_)):
+        raise TypeError(f"preserve_topology must be True or False; received "
+                        f"{preserve_topology!r}.")
+    if preserve_topology and method not in ("greedy", "minimal"):
+        raise ValueError(
+            f"preserve_topology applies to method='greedy' or 'minimal' (their voxel-by-voxel "
+            f"phase); received method={method!r}. Use method='minimal', preserve_topology=True "
+            f"for few changes that keep the topology.")
+    return bool(preserve_topology)
+
+
 def _check_time_limit(time_limit, method):
     if time_limit is None:
         return
@@ -355,7 +370,8 @@ def _make_stats(stats, method, seed, order, changed, t0, post=(0, 0)):
 
 
 def repair(mask, *, seed=None, method="paper", direction=None, min_component=None,
-           time_limit=None, topology=False, progress: Optional[Callable] = None):
+           time_limit=None, topology=False, preserve_topology=False,
+           progress: Optional[Callable] = None):
     """Make a binary image well-composed by turning background voxels into foreground (§5).
 
     Parameters
@@ -381,6 +397,13 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
     time_limit : float, optional, keyword-only
         Seconds for ``method="exact"``; on expiry the best solution found is returned and
         ``stats.solver`` gives its bound and gap.
+    preserve_topology : bool, keyword-only
+        ``"greedy"`` and ``"minimal"`` only: every flip of their descent (and of the final undo
+        pass) must be a *simple* voxel, one whose flip changes no component, tunnel or cavity
+        of the foreground as :func:`wellcomposed.topology` counts it (26-connected foreground,
+        6-connected background; with ``direction="shrink"`` too). Configurations left without
+        such a flip go to the paper's algorithm, as without the option. Costs some extra
+        changes; keeps thin structures from being cut.
     topology : bool, keyword-only
         Also compute :func:`wellcomposed.topology` of the input and the output into
         ``stats.topology`` (``{"before": ..., "after": ...}``; seconds per label on big volumes).
@@ -414,6 +437,7 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
     seed = _resolve_seed(seed)
     direction = _check_direction(direction, method)
     _check_time_limit(time_limit, method)
+    preserve_topology = _check_preserve_topology(preserve_topology, method)
     min_component = _check_min_component(min_component)
     vol, ndim, in_dtype = as_volume(mask)
     # ranks: the set that grows is rank 0 (foreground, or background when shrinking)
@@ -424,7 +448,9 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
     if method == "exact":
         stats, changed, solver = _run_exact_binary(ranks, direction != "both", time_limit)
     else:
-        stats, changed = _run(ranks, 2, 1, seed, progress, method=method)
+        # the foreground is rank 0, or rank 1 when shrinking
+        simple = (2 if direction == "shrink" else 1) if preserve_topology else 0
+        stats, changed = _run(ranks, 2, 1, seed, progress, method=method, simple=simple)
     if direction == "shrink":
         np.bitwise_xor(ranks, 1, out=ranks)  # back to foreground = rank 0
     flat = native_c_contiguous(vol).reshape(-1)
@@ -452,7 +478,7 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
 
 def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
                   min_component=None, time_limit=None, topology=False,
-                  progress: Optional[Callable] = None):
+                  preserve_topology=False, progress: Optional[Callable] = None):
     """Make every label of a label image well-composed (§6).
 
     Parameters
@@ -472,6 +498,9 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         Post-pass (§7): undo every component of a label made only of voxels changed to that
         label, smaller than this and touching none of the label's input voxels, when that keeps
         the image well-composed.
+    preserve_topology : bool, keyword-only
+        As in :func:`repair`, for every label: a descent move from label ``a`` to ``b`` must
+        keep the topology of both (each label 26-connected, its complement 6-connected).
     seed, method, time_limit, topology, progress
         As in :func:`repair` (``topology`` reports every non-zero label). ``"exact"`` minimizes
         the number of voxels whose label changes (a one-hot integer program; the order plays no
@@ -496,6 +525,7 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     t0 = time.perf_counter()
     _check_method(method)
     _check_time_limit(time_limit, method)
+    preserve_topology = _check_preserve_topology(preserve_topology, method)
     min_component = _check_min_component(min_component)
     seed = _resolve_seed(seed)
     vol, ndim, in_dtype = as_volume(labels, name="labels")
@@ -520,7 +550,9 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         ranks, _ = to_ranks(solution.reshape(vol.shape), list(values))
         changed = np.not_equal(solution.reshape(vol.shape), vol)
     else:
-        stats, changed = _run(ranks, n, 1 if n <= 2 else n, seed, progress, frozen, method)
+        # two labels: rank 0's topology is rank 1's too (keep == 1 counts rank 0 only)
+        stats, changed = _run(ranks, n, 1 if n <= 2 else n, seed, progress, frozen, method,
+                              1 if preserve_topology else 0)
     if stats[_repair_nb.STUCK_ORIGIN] >= 0:
         where = np.unravel_index(int(stats[_repair_nb.STUCK_ORIGIN]), vol.shape)
         where = tuple(int(x) for x in (where if ndim == 3 else where[1:]))
