@@ -1,0 +1,461 @@
+"""Slow, obviously-correct reference of the "greedy" and "minimal" repair methods.
+
+Written from docs/algorithm.md ("Multi-label repair (§6)" and "Beyond the paper: the greedy and
+minimal methods"), for clarity and not for speed (volumes up to about 7x7x7). Like
+``tests/reference.py``, whose definitions it reuses, it does not import ``wellcomposed``: the
+test-suite compares the fast numba kernels against it, so the two must stay independent.
+
+A run of ``method`` "greedy" or "minimal" on a rank image of k ranks (rank 0 most important;
+the *kept* ranks are all of them, or only rank 0 when k == 2, as in §6):
+
+1. **Initial scan** (§6): the origins ``p`` whose ``J(p)`` holds a critical configuration of a
+   kept rank (``found`` counts those configurations).
+2. **Candidates**: every in-grid voxel of the 2x2x2 cubes ``N(p)`` of those origins.
+3. **Descent**: a lazy max-heap of moves. A *move* gives a voxel ``v`` a rank ``t`` present
+   among its in-grid 26 neighbours (neither ``t`` nor ``v``'s rank locked); ``destroyed`` /
+   ``created`` are the critical configurations holding ``v`` before / after, summed over the two
+   ranks involved (kept ranks only). "greedy": ``t`` more important, ``created == 0``, score =
+   destroyed; "minimal": score = destroyed - created. Only moves of positive score count.
+   The best move of a voxel has the largest score, then undoes a change (``t`` = its input
+   rank), then has the smaller ``t``. Its priority is
+   ``(score << 32) | (revert << 31) | hash31(v, seed)``. The heap is filled with the candidates
+   that have a move, in increasing linear index; a popped entry is re-scored: no move -> dropped;
+   priority changed -> pushed again; else the move is made and each in-grid neighbour of ``v``
+   (increasing linear index) that has a move is pushed with its priority.
+4. **Paper phase**: §6's algorithm (``reference.ref_repair_ranks``) on what is left, with a fresh
+   splitmix64 generator from the same seed; its queues come from a full initial scan of the image
+   the descent left (its ``found`` is not reported: ``found`` is that of the input).
+5. **Prune**: over the voxels that differ from the input, in increasing linear index, in
+   repeated passes until a pass changes nothing: give a voxel back its input rank if that creates
+   no critical configuration (of the kept ranks among the two involved).
+
+With locked ranks the paper phase is ``ref_paper_phase_locked`` below (the kernel's rules for
+locks: a locked rank never gains or loses a voxel; the fall-back rank ``l(v)`` skips locked
+ranks; a configuration no allowed change can repair stops the run).
+"""
+
+from __future__ import annotations
+
+import functools
+import heapq
+from collections import deque
+
+import numpy as np
+
+from reference import (
+    CASES,
+    MASK64,
+    SplitMix64,
+    add,
+    all_configs,
+    as_volume,
+    choices_B,
+    classify,
+    config_voxels as _config_voxels,
+    configs_containing as _configs_containing,
+    count_new,
+    critical_in_J,
+    default_order,
+    grid_voxels,
+    in_grid,
+    is_critical,
+    linear_index,
+    ref_count_critical,
+    ref_repair_ranks,
+    rule_of_choice,
+)
+
+METHODS = ("greedy", "minimal")
+NEIGHBOUR_OFFSETS = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
+                     if (a, b, c) != (0, 0, 0)]  # increasing linear index of v + offset
+
+
+# memoized (the same voxels and configurations are looked up again and again)
+configs_containing = functools.lru_cache(maxsize=None)(
+    lambda v, shape: tuple(_configs_containing(v, shape)))
+config_voxels = functools.lru_cache(maxsize=None)(lambda config: tuple(_config_voxels(config)))
+
+
+@functools.lru_cache(maxsize=None)
+def _critical_pattern(kind, inside):
+    """is_critical of the configuration (kind, origin 0) whose voxels (in config_voxels order)
+    are in the set as told by the tuple of bools ``inside``."""
+    at_origin = config_voxels((kind, (0, 0, 0)))
+    member = dict(zip(at_origin, inside))
+    return is_critical((kind, (0, 0, 0)), member.__getitem__)
+
+
+def critical(config, member):
+    """is_critical(config, member), memoized on the membership pattern (it depends on nothing
+    else: Definitions 4.2 and 4.3 are invariant under translation)."""
+    return _critical_pattern(config[0], tuple(bool(member(v)) for v in config_voxels(config)))
+
+
+class TieError(RuntimeError):
+    """Two voxels of the grid have the same 31-bit hash for this seed: moves of equal score could
+    then have equal priorities, and the order of the fast heap between them is not specified,
+    so the reference refuses to predict it (with distinct hashes every priority is unique to its
+    voxel, so the pop order is fully determined)."""
+
+
+# --------------------------------------------------------------------------------------------
+# tie-break hash and priority
+# --------------------------------------------------------------------------------------------
+
+
+def hash31(v_index, seed):
+    """The kernel's tie-break: the top 31 bits of the multiply-xorshift finalizer
+    ``z *= 0xBF58476D1CE4E5B9; z ^= z >> 27; z *= 0x94D049BB133111EB; z ^= z >> 31`` applied to
+    ``linear index XOR seed`` (mod 2**64)."""
+    z = ((v_index ^ seed) * 0xBF58476D1CE4E5B9) & MASK64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & MASK64
+    z ^= z >> 31
+    return z >> 33
+
+
+def priority(score, revert, v_index, seed):
+    return (score << 32) | (revert << 31) | hash31(v_index, seed)
+
+
+# --------------------------------------------------------------------------------------------
+# moves
+# --------------------------------------------------------------------------------------------
+
+
+def count_through(v, member, shape):
+    """Critical configurations of the set given by ``member`` that contain voxel v."""
+    return sum(1 for c in configs_containing(v, shape) if critical(c, member))
+
+
+def move_counts(rank, v, t, kept, shape):
+    """(destroyed, created) of giving voxel v rank t: critical configurations holding v before
+    and after the move, summed over the kept ranks among {rank[v], t}."""
+    a = rank[v]
+    destroyed = created = 0
+    for s in (a, t):
+        if s not in kept:
+            continue
+        before = lambda u, s=s: rank[u] == s  # noqa: E731
+        after = lambda u, s=s: (t == s) if u == v else (rank[u] == s)  # noqa: E731
+        destroyed += count_through(v, before, shape)
+        created += count_through(v, after, shape)
+    return destroyed, created
+
+
+def neighbours(v, shape):
+    """The in-grid 26 neighbours of v, in increasing linear index."""
+    return [u for u in (add(v, off) for off in NEIGHBOUR_OFFSETS) if in_grid(u, shape)]
+
+
+def best_move(rank, orig, v, kept, mode, frozen, shape):
+    """(score, revert, t, destroyed, created) of v's best move, or None if it has none."""
+    a = rank[v]
+    if a in frozen:
+        return None
+    moves = []
+    for t in sorted({rank[u] for u in neighbours(v, shape)}):
+        if t == a or t in frozen:
+            continue
+        if mode == "greedy" and t > a:
+            continue
+        destroyed, created = move_counts(rank, v, t, kept, shape)
+        if mode == "greedy":
+            if created:
+                continue
+            score = destroyed
+        else:
+            score = destroyed - created
+        if score <= 0:
+            continue
+        revert = 1 if t == orig[v] else 0
+        moves.append((score, revert, t, destroyed, created))
+    if not moves:
+        return None
+    # largest score, then undoing a change, then the more important (smaller) rank
+    return max(moves, key=lambda m: (m[0], m[1], -m[2]))
+
+
+def ref_descent(rank, orig, candidates, kept, mode, frozen, seed, shape, trace=None):
+    """Run the descent on the dict ``rank`` in place; return (moved voxels, stats)."""
+    hashes = {}
+    for v in grid_voxels(shape):
+        h = hash31(linear_index(v, shape), seed)
+        if h in hashes:
+            raise TieError(f"voxels {hashes[h]} and {v} have the same hash for seed {seed}")
+        hashes[h] = v
+    stats = {"moves": 0, "destroyed": 0, "created": 0}
+    heap = []  # entries (-priority, linear index, voxel)
+
+    def push(v):
+        m = best_move(rank, orig, v, kept, mode, frozen, shape)
+        if m is not None:
+            p = priority(m[0], m[1], linear_index(v, shape), seed)
+            heapq.heappush(heap, (-p, linear_index(v, shape), v))
+
+    for v in sorted(candidates, key=lambda u: linear_index(u, shape)):
+        push(v)
+    moved = []
+    while heap:
+        neg_p, idx, v = heapq.heappop(heap)
+        m = best_move(rank, orig, v, kept, mode, frozen, shape)
+        if m is None:
+            continue
+        score, revert, t, destroyed, created = m
+        p = priority(score, revert, idx, seed)
+        if p != -neg_p:
+            heapq.heappush(heap, (-p, idx, v))
+            continue
+        if trace is not None:
+            trace.append({"v": idx, "from": rank[v], "to": t, "score": score,
+                          "destroyed": destroyed, "created": created})
+        rank[v] = t
+        stats["moves"] += 1
+        stats["destroyed"] += destroyed
+        stats["created"] += created
+        moved.append(v)
+        for u in neighbours(v, shape):
+            push(u)
+    return moved, stats
+
+
+# --------------------------------------------------------------------------------------------
+# initial scan, candidates, prune
+# --------------------------------------------------------------------------------------------
+
+
+def initial_origins(rank, k, kept, shape):
+    """(origins with a critical J for some kept rank, increasing; found)."""
+    origins = []
+    for p in grid_voxels(shape):
+        if any(critical_in_J(p, lambda u, r=r: rank[u] == r, shape) for r in kept):
+            origins.append(p)
+    found = 0
+    for r in kept:
+        member = lambda u, r=r: rank[u] == r  # noqa: E731
+        found += sum(1 for c in all_configs(shape) if is_critical(c, member))
+    return origins, found
+
+
+def cube_voxels(origins, shape):
+    """Distinct in-grid voxels p + (a, b, c), a, b, c in {0, 1}, of the origins."""
+    out = set()
+    for p in origins:
+        out.update(v for v in config_voxels((3, p)) if in_grid(v, shape))
+    return out
+
+
+def ref_prune(rank, orig, kept, frozen, shape):
+    """Give changed voxels back their input rank while that creates nothing; return how many."""
+    candidates = sorted((v for v in rank if rank[v] != orig[v]),
+                        key=lambda u: linear_index(u, shape))
+    reverts = 0
+    again = True
+    while again:
+        again = False
+        for v in candidates:
+            a, t = rank[v], orig[v]
+            if a == t or a in frozen or t in frozen:
+                continue
+            _, created = move_counts(rank, v, t, kept, shape)
+            if created == 0:
+                rank[v] = t
+                reverts += 1
+                again = True
+    return reverts
+
+
+# --------------------------------------------------------------------------------------------
+# paper phase with locked ranks
+# --------------------------------------------------------------------------------------------
+
+
+class Stuck(Exception):
+    """A critical configuration that no allowed change can repair (locked ranks)."""
+
+    def __init__(self, origin, rank):
+        super().__init__(f"stuck at origin {origin}, rank {rank}")
+        self.origin = origin
+        self.rank = rank
+        self.label = None  # set by ref_repair_labels_method
+
+
+def ref_paper_phase_locked(ranks, seed, k, frozen):
+    """``reference.ref_repair_ranks`` with locked ranks ``frozen`` (a set of ranks).
+
+    The only differences: a growth choice may not take a voxel of a locked rank; in the
+    fall-back removal, ``l(v)`` is taken over the ranks below r that are not locked, and only the
+    choices whose every voxel has such an ``l(v)`` are allowed; with none allowed the run stops
+    (raises :class:`Stuck`). With ``frozen`` empty this is exactly ``ref_repair_ranks``.
+    """
+    vol = as_volume(ranks)
+    shape = vol.shape
+    rank = {v: int(vol[v]) for v in grid_voxels(shape)}
+    kept = [0] if k == 2 else list(range(k))
+    rng = SplitMix64(seed)
+    queues = {r: deque() for r in kept}
+    stats = {"cases": {c: 0 for c in CASES}, "found": 0, "created": 0, "eliminated": 0,
+             "pops": 0, "removals": 0}
+
+    def member_of_rank(t):
+        return lambda v: rank[v] == t
+
+    for p in grid_voxels(shape):
+        for r in kept:
+            if critical_in_J(p, member_of_rank(r), shape):
+                queues[r].append(p)
+    for r in kept:
+        member = member_of_rank(r)
+        stats["found"] += sum(1 for c in all_configs(shape) if is_critical(c, member))
+
+    def apply_change(new_rank_of):
+        old_rank_of = {v: rank[v] for v in new_rank_of}
+        touched = sorted(set(old_rank_of.values()) | set(new_rank_of.values()))
+        before = {}
+        for t in touched:
+            if t not in kept:
+                continue
+            changed_t = [v for v in new_rank_of if (old_rank_of[v] == t) != (new_rank_of[v] == t)]
+            configs = set()
+            for v in changed_t:
+                configs.update(configs_containing(v, shape))
+            stats["eliminated"] += sum(1 for c in configs if is_critical(c, member_of_rank(t)))
+            before[t] = configs
+        for v, t in new_rank_of.items():
+            rank[v] = t
+        for t in touched:
+            if t not in kept:
+                continue
+            new_critical = [c for c in before[t] if is_critical(c, member_of_rank(t))]
+            stats["created"] += len(new_critical)
+            queues[t].extend(sorted({c[1] for c in new_critical},
+                                    key=lambda p: linear_index(p, shape)))
+
+    def fallback_rank(v, r, crit):
+        levels = [rank[u] for c in crit if v in config_voxels(c)
+                  for u in config_voxels(c) if rank[u] < r and rank[u] not in frozen]
+        return max(levels) if levels else None
+
+    while any(queues[r] for r in kept):
+        r = min(t for t in kept if queues[t])
+        while queues[r]:
+            q = queues[r].popleft()
+            stats["pops"] += 1
+            member = member_of_rank(r)
+            crit = critical_in_J(q, member, shape)
+            if not crit:
+                continue
+            B = choices_B(crit, member, shape)
+            B_valid = [s for s in B if all(rank[v] > r and rank[v] not in frozen for v in s)]
+            if B_valid:
+                stats["cases"][classify(q, crit, member)] += 1
+                news = [count_new(s, (lambda v, s=s: v in s or rank[v] == r), shape)
+                        for s in B_valid]
+                chosen, _ = rule_of_choice(B_valid, news, rng)
+                new_rank_of = {v: r for v in chosen}
+            else:
+                def complement(v):
+                    return rank[v] != r
+
+                choices = [s for s in choices_B(crit, complement, shape)
+                           if all(fallback_rank(v, r, crit) is not None for v in s)]
+                if not choices:
+                    raise Stuck(q, r)
+                stats["cases"][classify(q, crit, complement)] += 1
+                stats["removals"] += 1
+                news = [count_new(s, (lambda v, s=s: v not in s and rank[v] == r), shape)
+                        for s in choices]
+                chosen, _ = rule_of_choice(choices, news, rng)
+                new_rank_of = {v: fallback_rank(v, r, crit) for v in chosen}
+            apply_change(new_rank_of)
+
+    out = np.empty(shape, dtype=np.int64)
+    for v, t in rank.items():
+        out[v] = t
+    return out.reshape(np.asarray(ranks).shape), stats
+
+
+# --------------------------------------------------------------------------------------------
+# the whole run
+# --------------------------------------------------------------------------------------------
+
+
+def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None):
+    """Repair a rank image with "greedy" or "minimal"; return (ranks_out, stats).
+
+    ``stats`` has the keys of ``ref_repair_ranks`` plus ``moves`` and ``pruned``; ``found`` is
+    counted on the input, ``created``/``eliminated`` sum the descent's and the paper phase's.
+    Raises :class:`Stuck` when locks make a configuration irreparable.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}")
+    seed = int(seed) & MASK64
+    frozen = set(frozen)
+    vol = as_volume(ranks)
+    shape = vol.shape
+    rank = {v: int(vol[v]) for v in grid_voxels(shape)}
+    if k is None:
+        k = (max(rank.values()) + 1) if rank else 1
+    kept = [0] if k == 2 else list(range(k))
+    orig = dict(rank)
+
+    origins, found = initial_origins(rank, k, kept, shape)
+    candidates = cube_voxels(origins, shape)
+    _, dstats = ref_descent(rank, orig, candidates, kept, method, frozen, seed, shape, trace)
+
+    middle = np.empty(shape, dtype=np.int64)
+    for v, t in rank.items():
+        middle[v] = t
+    if frozen:
+        after, pstats = ref_paper_phase_locked(middle, seed, k, frozen)
+    else:
+        after, pstats = ref_repair_ranks(middle, seed, k=k)
+    rank = {v: int(after[v]) for v in grid_voxels(shape)}
+    pruned = ref_prune(rank, orig, kept, frozen, shape)
+
+    stats = dict(pstats)
+    stats["found"] = found
+    stats["created"] = dstats["created"] + pstats["created"]
+    stats["eliminated"] = dstats["destroyed"] + pstats["eliminated"]
+    stats["moves"] = dstats["moves"]
+    stats["pruned"] = pruned
+    out = np.empty(shape, dtype=np.int64)
+    for v, t in rank.items():
+        out[v] = t
+    return out.reshape(np.asarray(ranks).shape), stats
+
+
+def ref_repair_method(mask, seed, method, trace=None):
+    """Binary repair (foreground = rank 0): (bool image, stats)."""
+    m = np.asarray(mask).astype(bool)
+    out, stats = ref_repair_method_ranks(np.where(m, 0, 1), seed, method, k=2, trace=trace)
+    return out == 0, stats
+
+
+def ref_repair_labels_method(labels, seed, method, order=None, locked=(), trace=None):
+    """Multi-label repair with "greedy"/"minimal"; (image, stats). ``order``: most important
+    first, absent labels dropped (as ``reference.ref_repair_labels``); ``locked``: label values
+    that may not change (absent ones ignored)."""
+    lab = np.asarray(labels)
+    present = default_order(lab)
+    if order is None:
+        order = present
+    order = [v.item() if hasattr(v, "item") else v for v in order]
+    order = [v for v in order if v in set(present)]
+    rank_of = {value: i for i, value in enumerate(order)}
+    ranks = np.empty(lab.shape, dtype=np.int64)
+    for idx in np.ndindex(lab.shape):
+        ranks[idx] = rank_of[lab[idx].item()]
+    for v in locked:
+        if v in rank_of and sum(ref_count_critical(lab == v)):
+            raise ValueError(f"locked label {v} has critical configurations of its own")
+    frozen = {rank_of[v] for v in locked if v in rank_of}
+    try:
+        out_ranks, stats = ref_repair_method_ranks(ranks, seed, method, k=len(order),
+                                                   frozen=frozen, trace=trace)
+    except Stuck as stuck:
+        stuck.label = order[stuck.rank]
+        raise
+    out = np.empty(lab.shape, dtype=lab.dtype)
+    for idx in np.ndindex(lab.shape):
+        out[idx] = order[out_ranks[idx]]
+    return out, stats
