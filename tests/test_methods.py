@@ -329,6 +329,7 @@ def test_preserve_topology_on_real_tissue():
     assert _betti(kept.image)[0] == before[0] and _betti(kept.image)[2] == before[2]
     assert wc.count_critical(kept.image) == (0, 0)
     assert kept.stats.changed < paper.stats.changed
+    assert wc.hausdorff(mask, kept.image) <= 3 ** 0.5 + 1e-9
     assert kept.stats.found + kept.stats.created == kept.stats.eliminated
     again = wc.repair(mask, seed=0, method="minimal", preserve_topology=True)
     np.testing.assert_array_equal(again.image, kept.image)
@@ -348,6 +349,23 @@ def test_preserve_topology_on_real_tissue():
         b0 = _betti(labels == value)[0]
         assert _betti(lab.image == value)[0] - b0 <= _betti(ref.image == value)[0] - b0
     assert _betti(lab.image == 1)[0] == _betti(labels == 1)[0]
+
+
+@pytest.mark.parametrize("method", ["greedy", "minimal"])
+def test_preserve_topology_does_not_peel_thin_strands(method):
+    """Simple voxels alone would let the descent peel a diagonal strand from its ends down to
+    one voxel; the locality rule keeps every change within one voxel of both images."""
+    strand = np.zeros((14, 14, 14), bool)
+    for s in range(1, 13):
+        strand[s, s, s] = True  # a chain of C2 configurations
+    strand[3:6, 9:12, 2] = True
+    for preserve in (False, True):
+        out = wc.repair(strand, seed=0, method=method, preserve_topology=preserve).image
+        assert wc.is_well_composed(out)
+        if preserve:
+            assert _betti(out) == _betti(strand) == (2, 0, 0)
+            assert wc.hausdorff(strand, out) <= 3 ** 0.5 + 1e-9
+            assert out[np.nonzero(strand)].sum() >= 6  # the strand is still there
 
 
 def test_preserve_topology_errors():

@@ -115,10 +115,36 @@ def _is_simple(mask):
 
 
 @njit(cache=True, nogil=True)
-def _best_move(vals, orig_rank, keep, mode, frozen, simple):
+def _local_ok(vals, ovals, a, t):
+    """Whether moving the centre voxel from rank ``a`` to ``t`` keeps it within one voxel
+    (26-adjacency, distance <= sqrt(3)) of both inputs: a voxel of input rank ``a`` leaves it
+    only next to a voxel of input rank ``a`` that still has it, and never next to one that
+    already left it (which therefore stays); a voxel joins ``t`` only next to an input voxel of
+    ``t``. Simple moves alone could peel a thin strand voxel by voxel down to one point.
+    ``vals``/``ovals``: the current and the input 3x3x3 blocks (outside the grid: -1)."""
+    leaving = ovals[13] == a
+    joining = ovals[13] != t
+    kept = False
+    source = False
+    for b in range(27):
+        o = ovals[b]
+        if b == 13 or o < 0:
+            continue
+        if leaving and o == a:
+            if vals[b] != a:
+                return False
+            kept = True
+        if o == t:
+            source = True
+    return (kept or not leaving) and (source or not joining)
+
+
+@njit(cache=True, nogil=True)
+def _best_move(vals, ovals, orig_rank, keep, mode, frozen, simple):
     """(score, revert, target, destroyed, created) of the best move of the centre voxel;
     target -1 if it has none. Locked (frozen) ranks neither lose nor gain voxels; with
-    ``simple``, only moves keeping the topology of both ranks involved count."""
+    ``simple``, only moves keeping the topology of both ranks involved and passing
+    _local_ok (``ovals``: the input block) count."""
     a = vals[13]
     if frozen[a]:
         return 0, 0, -1, 0, 0
@@ -158,7 +184,8 @@ def _best_move(vals, orig_rank, keep, mode, frozen, simple):
             score = destroyed - created
         if score <= 0:
             continue
-        if simple and not (_is_simple(_mask27(vals, a)) and _is_simple(_mask27(vals, t))):
+        if simple and not (_is_simple(_mask27(vals, a)) and _is_simple(_mask27(vals, t))
+                           and _local_ok(vals, ovals, a, t)):
             continue
         revert = 1 if t == orig_rank else 0
         # best score; then undoing a change; then the more important rank
@@ -269,13 +296,29 @@ def _binary_move(a, m, orig_rank, mode, frozen, simple, inside):
 
 
 @njit(cache=True, nogil=True)
-def _score(ranks, i, j, k, vals, orig_rank, keep, mode, frozen, simple):
+def _binary_checked(ranks, orig, i, j, k, vals, ovals, a, m, mode, frozen, simple):
+    """_binary_move of voxel (i, j, k) (rank ``a``, rank-0 block mask ``m``), with
+    _local_ok when ``simple``."""
+    inside = _inside27(ranks.shape, i, j, k) if simple == 2 else 0
+    move = _binary_move(a, m, np.int64(orig[i, j, k]), mode, frozen, simple, inside)
+    if simple and move[2] >= 0:
+        _block(ranks, i, j, k, vals)
+        _block(orig, i, j, k, ovals)
+        if not _local_ok(vals, ovals, a, move[2]):
+            return 0, 0, -1, 0, 0
+    return move
+
+
+@njit(cache=True, nogil=True)
+def _score(ranks, orig, i, j, k, vals, ovals, keep, mode, frozen, simple):
+    """The best move of voxel (i, j, k): see _best_move."""
     if keep == 1:
-        inside = _inside27(ranks.shape, i, j, k) if simple == 2 else 0
-        return _binary_move(np.int64(ranks[i, j, k]), _rank0_mask27(ranks, i, j, k), orig_rank,
-                            mode, frozen, simple, inside)
+        return _binary_checked(ranks, orig, i, j, k, vals, ovals, np.int64(ranks[i, j, k]),
+                               _rank0_mask27(ranks, i, j, k), mode, frozen, simple)
     _block(ranks, i, j, k, vals)
-    return _best_move(vals, orig_rank, keep, mode, frozen, simple)
+    if simple:
+        _block(orig, i, j, k, ovals)
+    return _best_move(vals, ovals, orig[i, j, k], keep, mode, frozen, simple)
 
 
 @njit(cache=True, nogil=True)
@@ -349,11 +392,12 @@ def descent(ranks, orig, keep, mode, frozen, simple, candidates, seed, log, stat
     ``orig`` holds the input ranks (to prefer undoing changes); ``log`` receives the linear
     index of every voxel moved and is returned (it may grow) with the number of entries.
     ``simple`` non-zero: every move keeps the topology (_is_simple) — of rank ``simple - 1``
-    for two ranks (keep == 1), of both ranks involved otherwise.
+    for two ranks (keep == 1), of both ranks involved otherwise — and passes _local_ok.
     """
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
     vals = np.empty(27, np.int64)
+    ovals = np.empty(27, np.int64)
     rows = np.empty(25, np.int64)
     pri = np.empty(max(16, 2 * candidates.shape[0]), np.int64)
     vox = np.empty(pri.shape[0], np.int64)
@@ -363,7 +407,7 @@ def descent(ranks, orig, keep, mode, frozen, simple, candidates, seed, log, stat
         i = v // plane
         j = (v // n2) % n1
         k = v % n2
-        score, revert, t, _, _ = _score(ranks, i, j, k, vals, orig[i, j, k], keep, mode, frozen,
+        score, revert, t, _, _ = _score(ranks, orig, i, j, k, vals, ovals, keep, mode, frozen,
                                         simple)
         if t >= 0:
             pri, vox, size = _heap_push(pri, vox, size, _priority(score, revert, v, useed), v)
@@ -373,7 +417,7 @@ def descent(ranks, orig, keep, mode, frozen, simple, candidates, seed, log, stat
         i = v // plane
         j = (v // n2) % n1
         k = v % n2
-        score, revert, t, destroyed, created = _score(ranks, i, j, k, vals, orig[i, j, k], keep,
+        score, revert, t, destroyed, created = _score(ranks, orig, i, j, k, vals, ovals, keep,
                                                       mode, frozen, simple)
         if t < 0:
             continue
@@ -404,14 +448,13 @@ def descent(ranks, orig, keep, mode, frozen, simple, candidates, seed, log, stat
                             0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2):
                         continue
                     if keep == 1:
-                        inside = _inside27(ranks.shape, ii, jj, kk) if simple == 2 else 0
                         a2 = 0 if (rows[(x + 1) * 5 + y + 1] >> (z + 1)) & 1 else 1
-                        s2, r2, t2, _, _ = _binary_move(a2, _neighbour_mask(rows, x, y, z),
-                                                        orig[ii, jj, kk], mode, frozen,
-                                                        simple, inside)
+                        s2, r2, t2, _, _ = _binary_checked(
+                            ranks, orig, ii, jj, kk, vals, ovals, a2,
+                            _neighbour_mask(rows, x, y, z), mode, frozen, simple)
                     else:
-                        s2, r2, t2, _, _ = _score(ranks, ii, jj, kk, vals, orig[ii, jj, kk],
-                                                  keep, mode, frozen, simple)
+                        s2, r2, t2, _, _ = _score(ranks, orig, ii, jj, kk, vals, ovals, keep,
+                                                  mode, frozen, simple)
                     if t2 >= 0:
                         u = (ii * n1 + jj) * n2 + kk
                         pri, vox, size = _heap_push(pri, vox, size,

@@ -401,9 +401,11 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         ``"greedy"`` and ``"minimal"`` only: every flip of their descent (and of the final undo
         pass) must be a *simple* voxel, one whose flip changes no component, tunnel or cavity
         of the foreground as :func:`wellcomposed.topology` counts it (26-connected foreground,
-        6-connected background; with ``direction="shrink"`` too). Configurations left without
-        such a flip go to the paper's algorithm, as without the option. Costs some extra
-        changes; keeps thin structures from being cut.
+        6-connected background; with ``direction="shrink"`` too), and stays next to the input:
+        a voxel leaves the foreground only beside an input foreground voxel that stays, and
+        joins it only beside an input foreground voxel, so thin strands are neither cut nor
+        peeled away. Configurations left without such a flip go to the paper's algorithm, as
+        without the option. Costs some of "minimal"'s savings (docs/results.md).
     topology : bool, keyword-only
         Also compute :func:`wellcomposed.topology` of the input and the output into
         ``stats.topology`` (``{"before": ..., "after": ...}``; seconds per label on big volumes).
