@@ -293,6 +293,8 @@ def test_usage_errors_exit_2(capsys):
     assert "invalid choice" in capsys.readouterr().err
     assert main(["repair", "a.npy", "b.npy", "--order", "x,y"]) == 2
     assert "invalid order" in capsys.readouterr().err
+    assert main(["repair", "a.npy", "b.npy", "--min-component", "0"]) == 2
+    assert "expected a positive integer, got '0'" in capsys.readouterr().err
     assert main([]) == 2
 
 
@@ -437,6 +439,49 @@ def test_topology_in_report(tmp_path):
     assert after["1"]["b0"] == expected[1].b0 and after["2"]["b1"] == expected[2].b1
 
 
+def test_direction_preserve_topology_and_min_component(tmp_path):
+    tissue = wc.data.load_tissue()[60:110, 70:120, 60:100]
+    mask = (tissue == 1).astype(np.uint8)
+    src = save_nifti(tmp_path / "csf.nii.gz", mask)
+    report = str(tmp_path / "r.json")
+    runs = {
+        "shrink": ["--direction", "shrink"],
+        "topo": ["--method", "minimal", "--preserve-topology"],
+        "small": ["--method", "minimal", "--min-component", "5"],
+    }
+    for name, extra in runs.items():
+        dst = str(tmp_path / f"{name}.nii.gz")
+        assert main(["repair", "-q", src, dst, "--seed", "4", "--report", report, "--force",
+                     *extra]) == 0
+        out = read_volume(dst).data
+        (entry,) = json.loads(open(report).read())["files"]
+        expected = wc.repair(mask, seed=4, **{
+            "shrink": dict(direction="shrink"),
+            "topo": dict(method="minimal", preserve_topology=True),
+            "small": dict(method="minimal", min_component=5)}[name])
+        np.testing.assert_array_equal(out, expected.image)
+        assert entry["changed"] == expected.stats.changed
+        assert entry["moves"] == expected.stats.moves
+        assert entry["undone_components"] == expected.stats.undone_components
+    assert entry["min_component"] == 5 and entry["preserve_topology"] is False
+    assert (read_volume(str(tmp_path / "shrink.nii.gz")).data <= mask).all()
+    assert json.loads(open(report).read())["min_component"] == 5
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["--preserve-topology"], "--preserve-topology applies to --method greedy or minimal; "
+                              "received --method paper"),
+    (["--direction", "both"], "use --method minimal or exact"),
+    (["--method", "minimal", "--direction", "grow"], "drop --direction"),
+    (["--labels", "--direction", "grow"], "--direction applies to the binary repair"),
+])
+def test_method_option_errors(tmp_path, capsys, argv, expected):
+    src = save_nifti(tmp_path / "in.nii.gz", labels(n=3))
+    assert main(["repair", src, str(tmp_path / "o.nii.gz"), *argv]) == 2
+    assert expected in one_error_line(capsys.readouterr().err)
+    assert files(tmp_path) == ["in.nii.gz"]
+
+
 # --- chunked (dask) path: zarr in, zarr out ---------------------------------------------------
 
 
@@ -500,6 +545,10 @@ def test_chunked_binary_and_labels(tmp_path, capsys):
     (["in.npy", "o.zarr", "--chunks", "5"], "needs zarr input and output"),
     (["in.zarr", "o.zarr", "--chunks", "5", "--method", "minimal"], "not supported by the chunked"),
     (["in.zarr", "o.zarr", "--chunks", "5", "--topology"], "--topology"),
+    (["in.zarr", "o.zarr", "--chunks", "5", "--method", "greedy", "--preserve-topology"],
+     "--preserve-topology needs the whole volume"),
+    (["in.zarr", "o.zarr", "--chunks", "5", "--min-component", "3"], "--min-component needs"),
+    (["in.zarr", "o.zarr", "--chunks", "5", "--direction", "shrink"], "--direction needs"),
 ])
 def test_chunked_refusals(tmp_path, capsys, monkeypatch, argv, expected):
     pytest.importorskip("dask")

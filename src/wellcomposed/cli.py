@@ -73,6 +73,13 @@ def _non_negative(text):
     return value
 
 
+def _positive(text):
+    value = _non_negative(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
 def _dtype(text):
     try:
         dtype = np.dtype(text)
@@ -183,6 +190,17 @@ def _get_parser():
                         "says where a configuration cannot be repaired without touching them")
     repair.add_argument("--method", choices=wc.METHODS, default=wc.METHODS[0],
                         help="repair method (default: %(default)s)")
+    repair.add_argument("--direction", choices=("grow", "shrink", "both"),
+                        help="binary repair: grow (only add foreground; default of paper and "
+                        "greedy), shrink (only remove it), both (minimal and exact)")
+    repair.add_argument("--preserve-topology", action="store_true",
+                        help="greedy/minimal: flip only voxels whose change keeps every "
+                        "component, tunnel and cavity, next to the input (fewer savings, no "
+                        "cut or peeled thin structures)")
+    repair.add_argument("--min-component", type=_positive, metavar="N",
+                        help="afterwards undo new components (made only of changed voxels, "
+                        "touching none of the input's) smaller than N voxels when that keeps "
+                        "the image well-composed")
     repair.add_argument("--seed", type=_non_negative, metavar="N",
                         help="seed of the random tie-breaks (default: a fresh one, recorded in "
                         "the report); the same seed gives the same output")
@@ -528,10 +546,19 @@ def _repair_file(task):
             if task["lock"]:
                 raise ValueError("--lock applies to the multi-label repair; drop --binary")
             result = wc.repair(data, seed=task["seed"], method=task["method"],
+                               direction=task["direction"],
+                               preserve_topology=task["preserve_topology"],
+                               min_component=task["min_component"],
                                topology=task["topology"], progress=progress)
         else:
+            if task["direction"] is not None:
+                raise CliError("--direction applies to the binary repair (a multi-label repair "
+                               "grows the first label of --order and shrinks the last); drop "
+                               "--direction or pass --binary")
             result = wc.repair_labels(data, order=task["order"], seed=task["seed"],
                                       method=task["method"], locked=task["lock"] or (),
+                                      preserve_topology=task["preserve_topology"],
+                                      min_component=task["min_component"],
                                       topology=task["topology"], progress=progress)
         if bar is not None:
             bar.close()
@@ -568,6 +595,9 @@ def _repair_file(task):
             "dtype": str(vol.data.dtype),
             "output_dtype": str(image.dtype),
             "method": stats.method,
+            "direction": task["direction"],
+            "preserve_topology": task["preserve_topology"],
+            "min_component": task["min_component"],
             "seed": stats.seed,
             "order": list(stats.order) if stats.order is not None else None,
             "locked": list(task["lock"]) if task["lock"] else [],
@@ -583,6 +613,10 @@ def _repair_file(task):
             "eliminated": stats.eliminated,
             "pops": stats.pops,
             "removals": stats.removals,
+            "moves": stats.moves,
+            "pruned": stats.pruned,
+            "undone_components": stats.undone_components,
+            "restored_voxels": stats.restored_voxels,
         })
         if stats.topology is not None:
             entry["topology"] = {when: {str(k): v for k, v in table.items()}
@@ -773,9 +807,13 @@ def _repair_file_chunked(task, entry, t0):
             f"--method {task['method']} is not supported by the chunked repair (--chunks, or a "
             f"zarr input larger than --max-memory): use {' or '.join(_CHUNKED_METHODS)}, or "
             f"repair in memory with a larger --max-memory.")
-    if task["topology"]:
-        raise CliError("--topology needs the whole volume in memory; it is not available with "
-                       "the chunked repair (--chunks, or a zarr input larger than --max-memory).")
+    for flag, key in (("--topology", "topology"), ("--direction", "direction"),
+                      ("--preserve-topology", "preserve_topology"),
+                      ("--min-component", "min_component")):
+        if task[key] not in (None, False):
+            raise CliError(f"{flag} needs the whole volume in memory; it is not available with "
+                           f"the chunked repair (--chunks, or a zarr input larger than "
+                           f"--max-memory).")
     for what, path in (("input", src), ("output", dst), ("--changed", changed_path)):
         if path is not None and not _is_zarr_path(path):
             raise CliError(f"--chunks needs zarr input and output (IN.zarr OUT.zarr); the {what} "
@@ -960,7 +998,22 @@ def _warm_up():
     wc.count_critical_labels(tiny)
 
 
+def _check_method_options(args):
+    """One clear error for method options that do not go together."""
+    one_sided = args.method in ("paper", "greedy")
+    if args.preserve_topology and args.method not in ("greedy", "minimal"):
+        raise CliError(f"--preserve-topology applies to --method greedy or minimal; received "
+                       f"--method {args.method}.")
+    if args.direction == "both" and one_sided:
+        raise CliError(f"--method {args.method} changes voxels one way only (--direction grow "
+                       f"or shrink); use --method minimal or exact to change them both ways.")
+    if args.direction in ("grow", "shrink") and args.method == "minimal":
+        raise CliError("--method minimal changes voxels both ways; drop --direction, or use "
+                       "--method greedy for a one-way repair.")
+
+
 def _cmd_repair(args, out, err):
+    _check_method_options(args)
     tasks = _plan(args)
     n = len(tasks)
     if args.chunks is not None:
@@ -976,7 +1029,8 @@ def _cmd_repair(args, out, err):
     payloads = [
         {"input": i, "output": o, "changed": c, "volume": args.volume,
          "threshold": args.threshold, "mode": args.mode, "order": args.order,
-         "lock": args.lock, "topology": args.topology,
+         "lock": args.lock, "topology": args.topology, "direction": args.direction,
+         "preserve_topology": args.preserve_topology, "min_component": args.min_component,
          "seed": args.seed, "method": args.method, "dtype": args.dtype, "force": args.force,
          "verbose": args.verbose, "chunks": args.chunks, "max_memory": max_memory,
          # one big file in a terminal: a bar fed by the core's progress callback
@@ -1048,6 +1102,9 @@ def _cmd_repair(args, out, err):
             "command": "repair",
             "versions": _versions(),
             "method": args.method,
+            "direction": args.direction,
+            "preserve_topology": args.preserve_topology,
+            "min_component": args.min_component,
             "seed": args.seed,
             "order": list(args.order) if args.order is not None else None,
             "locked": list(args.lock) if args.lock else [],
