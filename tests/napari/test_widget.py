@@ -408,3 +408,24 @@ def wc_value_role():
     from wellcomposed.napari._widget import VALUE_ROLE
 
     return VALUE_ROLE
+
+
+def test_preserve_topology_checkbox(viewer, widget, qtbot, wait_idle, small_labels):
+    """Enabled only for greedy/minimal; the preview equals the core's repair with the option."""
+    layer = viewer.add_labels(small_labels.copy())
+    widget.layer_combo.value = layer
+    widget.method_combo.value = "paper"
+    assert not widget.preserve_topology.enabled
+    widget.method_combo.value = "minimal"
+    assert widget.preserve_topology.enabled
+    widget.preserve_topology.value = True
+    widget.preview()
+    wait_idle(qtbot, widget)
+    expected = wc.repair_labels(small_labels, order=[1, 2, 3, 0], seed=0, method="minimal",
+                                preserve_topology=True)
+    free = wc.repair_labels(small_labels, order=[1, 2, 3, 0], seed=0, method="minimal")
+    assert widget._preview.result.stats.changed == expected.stats.changed
+    assert not np.array_equal(expected.image, free.image)
+    assert "method minimal, topology preserved" in widget.summary.text()
+    assert widget.accept()
+    np.testing.assert_array_equal(layer.data, expected.image)

@@ -62,6 +62,7 @@ KIND_COLORS = {"C1": (1.0, 0.0, 1.0, 1.0), "C2": (0.0, 1.0, 1.0, 1.0)}  # magent
 VALUE_ROLE = Qt.ItemDataRole.UserRole
 POINTS_CAP = 200_000  # points shown at most by a whole-volume Find of a big layer
 LAZY_METHODS = ("paper", "greedy")  # what the chunked repair accepts (monotone changes)
+TOPOLOGY_METHODS = ("greedy", "minimal")  # the methods with a preserve_topology option
 
 
 def _supports_locked():
@@ -195,6 +196,7 @@ class _Job:
     binary: bool
     method: str
     seed: Optional[int]
+    preserve_topology: bool = False
     cancel: threading.Event = field(default_factory=threading.Event)
     result: Any = None
     stale: Optional[str] = None
@@ -230,8 +232,12 @@ class RepairWidget(QWidget):
         self.method_combo = ComboBox(label="Method", choices=list(wc.METHODS))
         self.seed_spin = SpinBox(label="Seed", min=0, max=2**31 - 1, value=0)
         self.random_seed = CheckBox(text="new random seed each run", value=False)
+        self.preserve_topology = CheckBox(text="preserve topology", value=False)
+        self.preserve_topology.tooltip = (
+            "greedy / minimal: flip only voxels whose change keeps every component, tunnel and "
+            "cavity, next to the input, so thin structures are not cut (costs some savings)")
         self.form = Container(widgets=[self.layer_combo, self.method_combo, self.seed_spin,
-                                       self.random_seed])
+                                       self.random_seed, self.preserve_topology])
         # big (dask / zarr) layers only: what Find searches
         self.whole_volume = CheckBox(text="whole volume (block by block)", value=False)
         self.whole_volume.tooltip = (
@@ -311,6 +317,7 @@ class RepairWidget(QWidget):
         self.undo_button.changed.connect(self.undo)
         self.surface_button.changed.connect(self.show_topology)
         self.layer_combo.changed.connect(self._on_layer_changed)
+        self.method_combo.changed.connect(self._update_buttons)
 
         layers = self.viewer.layers
         layers.events.inserted.connect(self._on_layers_inserted)
@@ -697,12 +704,17 @@ class RepairWidget(QWidget):
         job = _Job(layer=layer, data_ref=layer.data, volume=vol, lead=lead, values=values,
                    order=order, locked=locked, binary=binary,
                    method=self.method_combo.value,
-                   seed=None if self.random_seed.value else int(self.seed_spin.value))
+                   seed=None if self.random_seed.value else int(self.seed_spin.value),
+                   preserve_topology=self._preserve_topology())
         self._job = job
         self._store_order()
         self.progress.value = 0
         self.summary.setText("Repairing…")
         return self._start_worker(job, self._compute, self._on_result, self._on_error)
+
+    def _preserve_topology(self):
+        """The option as it applies to the chosen method (ignored by paper and exact)."""
+        return bool(self.preserve_topology.value) and self.method_combo.value in TOPOLOGY_METHODS
 
     def _compute(self, job):
         relay = self._relay
@@ -711,9 +723,10 @@ class RepairWidget(QWidget):
             relay.progressed.emit(int(done), int(max(total, 1)))
             return not job.cancel.is_set()
 
+        kwargs = {"preserve_topology": True} if job.preserve_topology else {}
         if job.binary:
-            return wc.repair(job.volume, seed=job.seed, method=job.method, progress=progress)
-        kwargs = {}
+            return wc.repair(job.volume, seed=job.seed, method=job.method, progress=progress,
+                             **kwargs)
         if job.locked:
             kwargs["locked"] = job.locked
         return wc.repair_labels(job.volume, order=job.order, seed=job.seed, method=job.method,
@@ -822,14 +835,16 @@ class RepairWidget(QWidget):
             f"{v}: +{gained.get(v, 0)}/−{lost.get(v, 0)}" for v in job.order
             if gained.get(v, 0) or lost.get(v, 0))
         s = result.stats
-        mode = "binary (foreground grows)" if job.binary else "multi-label"
+        mode = (("binary (foreground grows)" if s.method in LAZY_METHODS else "binary")
+                if job.binary else "multi-label")
+        kept = ", topology preserved" if job.preserve_topology else ""
         order = "" if job.binary else f", order {list(s.order or job.order)}"
         lock = f", locked {job.locked}" if job.locked else ""
         when = f" Time point {job.lead} only (4D layer)." if job.lead else ""
         self.summary.setText(
             f"Preview ({mode}): {s.changed} voxels changed ({per or 'none'}); "
             f"{s.found} configurations found, {s.created} created and eliminated; "
-            f"method {s.method}, seed {s.seed}{order}{lock}; {s.seconds:.2f} s.{when} "
+            f"method {s.method}{kept}, seed {s.seed}{order}{lock}; {s.seconds:.2f} s.{when} "
             f"Accept to write into {layer.name!r}, Discard to drop.")
 
     # --- big (dask / zarr) layers: Find and repair to zarr, in the worker -----------------------
@@ -1249,6 +1264,8 @@ class RepairWidget(QWidget):
             else "")
         self.layer_combo.enabled = not busy
         self.method_combo.enabled = not busy
+        self.preserve_topology.enabled = (not busy and not lazy
+                                          and self.method_combo.value in TOPOLOGY_METHODS)
         self.order_list.setEnabled(not busy)
         self.cancel_button.enabled = busy
         self.prev_button.enabled = has_pts
