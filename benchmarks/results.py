@@ -36,7 +36,10 @@ from wellcomposed import data
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.normpath(os.path.join(HERE, ".."))
 
-HEURISTICS = ("paper", "greedy", "minimal")
+HEURISTICS = ("paper", "greedy", "minimal", "minimal+topo")
+#: the keyword arguments of each heuristic: "minimal+topo" is "minimal" with preserve_topology
+KWARGS = {m: dict(method=m) for m in HEURISTICS[:3]}
+KWARGS["minimal+topo"] = dict(method="minimal", preserve_topology=True)
 TISSUES = ((1, "CSF"), (2, "GM"), (3, "WM"))
 SIGMAS = (0.2, 0.3, 0.4, 0.5)
 NOISE_SEED = 0  # the same noise field for every mask and sigma
@@ -210,11 +213,14 @@ def run_binary(imgs, quick, log):
     last = max(k for k, (_, _, s, _) in enumerate(imgs) if s == max_sigma)
     for k, (name, tname, sigma, mask) in enumerate(imgs):
         nseeds = seeds_for(sigma, quick)
-        for method in HEURISTICS:
-            rows = []
-            for seed in range(nseeds):
+        rows_of = {method: [] for method in HEURISTICS}
+        # methods interleaved seed by seed: a burst of load from other jobs then hits every
+        # method, not just one, so the time ratios stay fair on a shared machine
+        for seed in range(nseeds):
+            for method in HEURISTICS:
+                rows = rows_of[method]
                 t = time.perf_counter()
-                r = wc.repair(mask, seed=seed, method=method)
+                r = wc.repair(mask, seed=seed, **KWARGS[method])
                 dt = time.perf_counter() - t
                 out = r.image != 0
                 if wc.count_critical(out).total:
@@ -227,6 +233,7 @@ def run_binary(imgs, quick, log):
                                  grown=int(np.count_nonzero(out & ~mask)),
                                  shrunk=int(np.count_nonzero(mask & ~out)),
                                  image=out if seed == 0 and sigma is None else None))
+        for method, rows in rows_of.items():
             runs[k, method] = rows
             log(f"  {name} σ={sigma} {method}: {nseeds} seeds, "
                 f"{np.mean([x['pwcd'] for x in rows]):.0f} changed, "
@@ -335,7 +342,7 @@ def run_labels(labels, quick, log):
             rows = []
             for seed in range(nseeds):
                 t = time.perf_counter()
-                r = wc.repair_labels(labels, order=list(order), seed=seed, method=method)
+                r = wc.repair_labels(labels, order=list(order), seed=seed, **KWARGS[method])
                 dt = time.perf_counter() - t
                 out = r.image
                 if sum(c.total for c in wc.count_critical_labels(out).values()):
@@ -443,7 +450,7 @@ def run_exact(labels, quick, time_limit, budget, log):
                     row[key + "_lb"] = (row[key] if sol.get("optimal") or bound is None
                                         else int(np.ceil(bound - 1e-6)))
                 for method in HEURISTICS:
-                    r = wc.repair(crop, seed=0, method=method)
+                    r = wc.repair(crop, seed=0, **KWARGS[method])
                     row[method] = int(np.count_nonzero((r.image != 0) != crop))
                 rows.append(row)
                 log(f"  crop {tname} {n}³ at {row['origin']}: {row['configs']} configs, exact "
@@ -568,7 +575,8 @@ def plot(imgs, configs, runs, exact_rows, path):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 5.2), dpi=100)
-    style = {"paper": ("o", "C0", 70), "greedy": ("s", "C1", 36), "minimal": ("^", "C2", 44)}
+    style = {"paper": ("o", "C0", 70), "greedy": ("s", "C1", 36), "minimal": ("^", "C2", 44),
+             "minimal+topo": ("D", "C3", 30)}
     xs = np.array([sum(configs[k]) for k in range(len(imgs))], float)
     ex = np.array([r["configs"] for r in exact_rows], float)
     for ax, per in zip(axes, (False, True)):
@@ -649,8 +657,8 @@ def main(argv=None):
     warm = np.zeros((6, 6, 6), np.uint8)
     warm[1, 1, 1] = warm[2, 2, 2] = 1
     for method in HEURISTICS:
-        wc.repair(warm, seed=0, method=method)
-        wc.repair_labels(warm * 2 + (warm[::-1] != 0), seed=0, method=method)
+        wc.repair(warm, seed=0, **KWARGS[method])
+        wc.repair_labels(warm * 2 + (warm[::-1] != 0), seed=0, **KWARGS[method])
 
     labels = data.load_tissue()
     imgs = images(labels, args.quick)
@@ -752,7 +760,23 @@ def main(argv=None):
     gm, mm = misses("greedy", 0.93), misses("minimal", 0.80)
     w(f"- Voxels changed relative to `paper`, summed over the images: `greedy` "
       f"**{ratio('greedy', g2):.3f}×** on G2 and {ratio('greedy', g3):.3f}× on G3; `minimal` "
-      f"**{ratio('minimal', g2):.3f}×** on G2 and {ratio('minimal', g3):.3f}× on G3.")
+      f"**{ratio('minimal', g2):.3f}×** on G2 and {ratio('minimal', g3):.3f}× on G3; "
+      f"`minimal+topo` (`method=\"minimal\", preserve_topology=True`) "
+      f"**{ratio('minimal+topo', g2):.3f}×** on G2 ("
+      + ", ".join(f"{imgs[k][1]} {mean_pwcd(k, 'minimal+topo') / mean_pwcd(k, 'paper'):.3f}×"
+                  for k in g2)
+      + f") and {ratio('minimal+topo', g3):.3f}× on G3.")
+    topo_of = {(img_, state): t for img_, state, t in TOPO}
+    b0s = []
+    for k in g2:
+        key = f"{imgs[k][0]} ({imgs[k][1]})"
+        if (key, "input") in topo_of:
+            b0s.append(f"{imgs[k][1]} {topo_of[key, 'input'].b0} → " + " / ".join(
+                str(topo_of[key, m].b0) for m in HEURISTICS))
+    if b0s:
+        w("- Components (b0) of the G2 masks, input → " + " / ".join(f"`{m}`" for m in HEURISTICS)
+          + ": " + "; ".join(b0s) + ". `minimal` splits thin tissue (Table 6); "
+          "`preserve_topology` only makes simple, local flips in the descent.")
     w(f"- Issue 6 targets per image (≤ 0.93× / ≤ 0.80× the voxels, ≤ 3× the time): `greedy` "
       + ("met on every image" if not gm else
          f"**missed on {len(gm)} of {len(imgs)}**: " + "; ".join(gm))
@@ -781,7 +805,8 @@ def main(argv=None):
     w(f"- Multi-label (order {order_s}): voxels changed `paper` {fi(lchanged['paper'])}, "
       f"`greedy` {fi(lchanged['greedy'])} ({lchanged['greedy'] / lchanged['paper']:.3f}×), "
       f"`minimal` {fi(lchanged['minimal'])} "
-      f"({lchanged['minimal'] / lchanged['paper']:.3f}×).")
+      f"({lchanged['minimal'] / lchanged['paper']:.3f}×), `minimal+topo` "
+      f"{fi(lchanged['minimal+topo'])} ({lchanged['minimal+topo'] / lchanged['paper']:.3f}×).")
     nwc = sum(d["left"] == 0 for d in MORPH)
     w(f"- Morphological closing/opening made {nwc} of {len(MORPH)} mask/element combinations "
       "well-composed (§5.3).\n")

@@ -13,7 +13,10 @@ afterwards is new, so both counts only look at the 8 cubes and 12 squares throug
 Moves are taken best score first from a max-heap with lazy updates (a popped entry is
 re-scored; if its priority changed it is pushed again). Every accepted move lowers the number of
 critical configurations, so the phase ends after at most that many moves; the paper's algorithm
-then repairs what is left, and ``prune`` finally undoes the changes no longer needed. No
+then repairs what is left, and ``prune`` finally undoes the changes no longer needed. With
+``preserve_topology`` (``simple``) a move must also flip a simple voxel (_is_simple) and stay
+next to the input (_local_ok). Binary images take a fast path: rank-0 bit masks read straight
+from the array, and after a move one 5x5x5 read serves the re-scoring of all 26 neighbours. No
 validation here.
 """
 
