@@ -160,6 +160,22 @@ def main():
             row(f'"{method}" vs "paper", {name} mask: time', f"×{slow:.2f}", "≤ ×3", slow <= 3,
                 f"{t * 1e3:.0f} ms vs {t_paper * 1e3:.0f} ms")
 
+    # --- the same on a noisy G3 image (results.md), where the descent does most of the work ----
+    noisy = data.add_noise_g3(labels == 3, 0.4, seed=0)
+    times = {m: [] for m in ("paper", "greedy", "minimal")}
+    for _ in range(3):  # interleaved, so load from other jobs hits every method alike
+        for method in times:
+            t0 = time.perf_counter()
+            wc.repair(noisy, seed=1, method=method)
+            times[method].append(time.perf_counter() - t0)
+    t_paper = np.median(times["paper"])
+    found = wc.count_critical(noisy).total
+    for method in ("greedy", "minimal"):
+        slow = np.median(times[method]) / t_paper
+        row(f'"{method}" vs "paper", WM + G3 noise σ=0.4 ({found} configs): time',
+            f"×{slow:.2f}", "≤ ×3", slow <= 3,
+            f"{np.median(times[method]):.2f} s vs {t_paper:.2f} s (median of 3, interleaved)")
+
     # --- multi-label repair ---------------------------------------------------------------------
     t = median_time(lambda: wc.repair_labels(labels, seed=1))
     res = wc.repair_labels(labels, seed=1)
