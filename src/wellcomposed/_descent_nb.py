@@ -274,12 +274,10 @@ def _neighbour_mask(rows, x, y, z):
 
 
 @njit(cache=True, nogil=True)
-def _binary_move(a, m, orig_rank, mode, frozen, simple, inside):
+def _binary_move(a, m, orig_rank, mode, frozen):
     """_best_move for two ranks (keep == 1) from the centre's rank ``a`` and the 27-bit rank-0
     mask ``m`` of its block: the only target is the other rank, and only rank 0's
-    configurations are counted (rank 1 has the same ones). ``simple``: 1 keeps the topology of
-    rank 0, 2 that of rank 1 (``inside``: the block's in-grid voxels, since outside the grid
-    belongs to neither rank)."""
+    configurations are counted (rank 1 has the same ones). The hot path: keep it small."""
     t = 1 - a
     if frozen[a] or frozen[t] or (mode == GREEDY and t > a):
         return 0, 0, -1, 0, 0
@@ -293,31 +291,30 @@ def _binary_move(a, m, orig_rank, mode, frozen, simple, inside):
         score = destroyed
     else:
         score = destroyed - created
-    if score <= 0 or (simple and not _is_simple(m if simple == 1 else ~m & inside)):
+    if score <= 0:
         return 0, 0, -1, 0, 0
     return score, 1 if t == orig_rank else 0, t, destroyed, created
 
 
 @njit(cache=True, nogil=True)
-def _binary_checked(ranks, orig, i, j, k, vals, ovals, a, m, mode, frozen, simple):
-    """_binary_move of voxel (i, j, k) (rank ``a``, rank-0 block mask ``m``), with
-    _local_ok when ``simple``."""
-    inside = _inside27(ranks.shape, i, j, k) if simple == 2 else 0
-    move = _binary_move(a, m, np.int64(orig[i, j, k]), mode, frozen, simple, inside)
-    if simple and move[2] >= 0:
-        _block(ranks, i, j, k, vals)
-        _block(orig, i, j, k, ovals)
-        if not _local_ok(vals, ovals, a, move[2]):
-            return 0, 0, -1, 0, 0
-    return move
+def _binary_topology_ok(ranks, orig, i, j, k, vals, ovals, a, m, simple):
+    """preserve_topology's test of a binary move of voxel (i, j, k) (rank ``a``, rank-0 block
+    mask ``m``): simple for rank ``simple - 1`` (outside the grid belongs to neither rank), and
+    _local_ok. Called only for moves that score, apart from the hot path."""
+    kept = m if simple == 1 else ~m & _inside27(ranks.shape, i, j, k)
+    if not _is_simple(kept):
+        return False
+    _block(ranks, i, j, k, vals)
+    _block(orig, i, j, k, ovals)
+    return _local_ok(vals, ovals, a, 1 - a)
 
 
 @njit(cache=True, nogil=True)
 def _score(ranks, orig, i, j, k, vals, ovals, keep, mode, frozen, simple):
     """The best move of voxel (i, j, k): see _best_move."""
-    if keep == 1:
-        return _binary_checked(ranks, orig, i, j, k, vals, ovals, np.int64(ranks[i, j, k]),
-                               _rank0_mask27(ranks, i, j, k), mode, frozen, simple)
+    if keep == 1:  # preserve_topology's test comes at the pop (see descent)
+        return _binary_move(np.int64(ranks[i, j, k]), _rank0_mask27(ranks, i, j, k),
+                            orig[i, j, k], mode, frozen)
     _block(ranks, i, j, k, vals)
     if simple:
         _block(orig, i, j, k, ovals)
@@ -428,6 +425,13 @@ def descent(ranks, orig, keep, mode, frozen, simple, candidates, seed, log, stat
         if q != p:
             pri, vox, size = _heap_push(pri, vox, size, q, v)
             continue
+        # binary preserve_topology: tested here rather than at every scoring, which keeps the
+        # hot scoring small. The same moves result: the test reads only v's 26 neighbours, and
+        # any change there re-scores v and pushes it again.
+        if simple and keep == 1 and not _binary_topology_ok(
+                ranks, orig, i, j, k, vals, ovals, np.int64(ranks[i, j, k]),
+                _rank0_mask27(ranks, i, j, k), simple):
+            continue
         ranks[i, j, k] = t
         stats[MOVES] += 1
         stats[DESTROYED] += destroyed
@@ -452,9 +456,8 @@ def descent(ranks, orig, keep, mode, frozen, simple, candidates, seed, log, stat
                         continue
                     if keep == 1:
                         a2 = 0 if (rows[(x + 1) * 5 + y + 1] >> (z + 1)) & 1 else 1
-                        s2, r2, t2, _, _ = _binary_checked(
-                            ranks, orig, ii, jj, kk, vals, ovals, a2,
-                            _neighbour_mask(rows, x, y, z), mode, frozen, simple)
+                        s2, r2, t2, _, _ = _binary_move(a2, _neighbour_mask(rows, x, y, z),
+                                                        orig[ii, jj, kk], mode, frozen)
                     else:
                         s2, r2, t2, _, _ = _score(ranks, orig, ii, jj, kk, vals, ovals, keep,
                                                   mode, frozen, simple)
