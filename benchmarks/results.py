@@ -799,6 +799,8 @@ def main(argv=None):
           f"{etot['paper'] / max(etot['exact_grow'], 1):.3f}×, `greedy` "
           f"{etot['greedy'] / max(etot['exact_grow'], 1):.3f}× the optimum; two-sided changes "
           f"need {etot['exact'] / max(etot['exact_grow'], 1):.3f}× the grow-only optimum.")
+    w("- The exact minimum of the *full* masks (grow-only proven; two-sided proven or bounded) "
+      "is in [exact_full.md](exact_full.md) (`benchmarks/exact_full.py`).")
     w(f"- Hausdorff on the clean G2 masks: max {maxhd_clean:.2f} (" +
       ", ".join(f"`{m}` {v:.2f}" for m, v in maxhd_clean_m.items()) +
       f"); target ≤ √3 ≈ 1.73: {yes(maxhd_clean <= SQRT3 + 1e-9)}.")
