@@ -29,6 +29,11 @@ the *kept* ranks are all of them, or only rank 0 when k == 2, as in §6):
    repeated passes until a pass changes nothing: give a voxel back its input rank if that creates
    no critical configuration (of the kept ranks among the two involved).
 
+With ``preserve`` (``preserve_topology=True``, docs/algorithm.md "Keeping the topology") a
+move of ``v`` from ``a`` to ``t`` also needs: ``v`` simple for the set of every kept rank among
+``a``, ``t`` (binary: the foreground, rank 0), by the definition (``is_simple``), and the
+locality rule (``local_ok``); a prune undo needs the simplicity only.
+
 With locked ranks the paper phase is ``ref_paper_phase_locked`` below (the kernel's rules for
 locks: a locked rank never gains or loses a voxel; the fall-back rank ``l(v)`` skips locked
 ranks; a configuration no allowed change can repair stops the run).
@@ -147,7 +152,55 @@ def neighbours(v, shape):
     return [u for u in (add(v, off) for off in NEIGHBOUR_OFFSETS) if in_grid(u, shape)]
 
 
-def best_move(rank, orig, v, kept, mode, frozen, shape):
+def _components(voxels, adjacent):
+    """Connected components (lists) of the voxel set under ``adjacent``."""
+    left, comps = set(voxels), []
+    while left:
+        todo = [left.pop()]
+        comp = list(todo)
+        while todo:
+            u = todo.pop()
+            for w in [w for w in left if adjacent(u, w)]:
+                left.discard(w)
+                todo.append(w)
+                comp.append(w)
+        comps.append(comp)
+    return comps
+
+
+def is_simple(v, member, shape):
+    """Bertrand: the set's voxels among v's 26 neighbours form one 26-component, and the
+    others among its 18 neighbours (outside the grid: not in the set) have exactly one
+    6-component holding a face neighbour of v."""
+    offs = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)]
+    n26 = [add(v, o) for o in offs if o != (0, 0, 0)]
+    n18 = [add(v, o) for o in offs if 1 <= sum(map(abs, o)) <= 2]
+    inside = [u for u in n26 if in_grid(u, shape) and member(u)]
+    if len(_components(inside, lambda p, q: max(abs(x - y) for x, y in zip(p, q)) == 1)) != 1:
+        return False
+    outside = [u for u in n18 if not (in_grid(u, shape) and member(u))]
+    comps = _components(outside, lambda p, q: sum(abs(x - y) for x, y in zip(p, q)) == 1)
+    faces = {add(v, o) for o in offs if sum(map(abs, o)) == 1}
+    return sum(1 for c in comps if faces & set(c)) == 1
+
+
+def local_ok(rank, orig, v, a, t, shape):
+    """A voxel of input rank a leaves a only next to a voxel of input rank a that still has
+    it, and not next to one that has left it; it joins t only next to an input voxel of t."""
+    nb = neighbours(v, shape)
+    if orig[v] == a:
+        same = [u for u in nb if orig[u] == a]
+        if not any(rank[u] == a for u in same) or any(rank[u] != a for u in same):
+            return False
+    return orig[v] == t or any(orig[u] == t for u in nb)
+
+
+def topology_ok(rank, v, a, t, kept, shape):
+    """v is simple for every kept rank among a, t."""
+    return all(is_simple(v, lambda u, r=r: rank[u] == r, shape) for r in (a, t) if r in kept)
+
+
+def best_move(rank, orig, v, kept, mode, frozen, shape, preserve=False):
     """(score, revert, t, destroyed, created) of v's best move, or None if it has none."""
     a = rank[v]
     if a in frozen:
@@ -167,6 +220,9 @@ def best_move(rank, orig, v, kept, mode, frozen, shape):
             score = destroyed - created
         if score <= 0:
             continue
+        if preserve and not (topology_ok(rank, v, a, t, kept, shape)
+                             and local_ok(rank, orig, v, a, t, shape)):
+            continue
         revert = 1 if t == orig[v] else 0
         moves.append((score, revert, t, destroyed, created))
     if not moves:
@@ -175,7 +231,8 @@ def best_move(rank, orig, v, kept, mode, frozen, shape):
     return max(moves, key=lambda m: (m[0], m[1], -m[2]))
 
 
-def ref_descent(rank, orig, candidates, kept, mode, frozen, seed, shape, trace=None):
+def ref_descent(rank, orig, candidates, kept, mode, frozen, seed, shape, trace=None,
+                preserve=False):
     """Run the descent on the dict ``rank`` in place; return (moved voxels, stats)."""
     hashes = {}
     for v in grid_voxels(shape):
@@ -187,7 +244,7 @@ def ref_descent(rank, orig, candidates, kept, mode, frozen, seed, shape, trace=N
     heap = []  # entries (-priority, linear index, voxel)
 
     def push(v):
-        m = best_move(rank, orig, v, kept, mode, frozen, shape)
+        m = best_move(rank, orig, v, kept, mode, frozen, shape, preserve)
         if m is not None:
             p = priority(m[0], m[1], linear_index(v, shape), seed)
             heapq.heappush(heap, (-p, linear_index(v, shape), v))
@@ -197,7 +254,7 @@ def ref_descent(rank, orig, candidates, kept, mode, frozen, seed, shape, trace=N
     moved = []
     while heap:
         neg_p, idx, v = heapq.heappop(heap)
-        m = best_move(rank, orig, v, kept, mode, frozen, shape)
+        m = best_move(rank, orig, v, kept, mode, frozen, shape, preserve)
         if m is None:
             continue
         score, revert, t, destroyed, created = m
@@ -244,7 +301,7 @@ def cube_voxels(origins, shape):
     return out
 
 
-def ref_prune(rank, orig, kept, frozen, shape):
+def ref_prune(rank, orig, kept, frozen, shape, preserve=False):
     """Give changed voxels back their input rank while that creates nothing; return how many."""
     candidates = sorted((v for v in rank if rank[v] != orig[v]),
                         key=lambda u: linear_index(u, shape))
@@ -257,6 +314,8 @@ def ref_prune(rank, orig, kept, frozen, shape):
             if a == t or a in frozen or t in frozen:
                 continue
             _, created = move_counts(rank, v, t, kept, shape)
+            if created == 0 and preserve and not topology_ok(rank, v, a, t, kept, shape):
+                continue
             if created == 0:
                 rank[v] = t
                 reverts += 1
@@ -379,7 +438,8 @@ def ref_paper_phase_locked(ranks, seed, k, frozen):
 # --------------------------------------------------------------------------------------------
 
 
-def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None):
+def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None,
+                            preserve=False):
     """Repair a rank image with "greedy" or "minimal"; return (ranks_out, stats).
 
     ``stats`` has the keys of ``ref_repair_ranks`` plus ``moves`` and ``pruned``; ``found`` is
@@ -400,7 +460,8 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None):
 
     origins, found = initial_origins(rank, k, kept, shape)
     candidates = cube_voxels(origins, shape)
-    _, dstats = ref_descent(rank, orig, candidates, kept, method, frozen, seed, shape, trace)
+    _, dstats = ref_descent(rank, orig, candidates, kept, method, frozen, seed, shape, trace,
+                            preserve)
 
     middle = np.empty(shape, dtype=np.int64)
     for v, t in rank.items():
@@ -410,7 +471,7 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None):
     else:
         after, pstats = ref_repair_ranks(middle, seed, k=k)
     rank = {v: int(after[v]) for v in grid_voxels(shape)}
-    pruned = ref_prune(rank, orig, kept, frozen, shape)
+    pruned = ref_prune(rank, orig, kept, frozen, shape, preserve)
 
     stats = dict(pstats)
     stats["found"] = found
@@ -424,14 +485,16 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None):
     return out.reshape(np.asarray(ranks).shape), stats
 
 
-def ref_repair_method(mask, seed, method, trace=None):
+def ref_repair_method(mask, seed, method, trace=None, preserve=False):
     """Binary repair (foreground = rank 0): (bool image, stats)."""
     m = np.asarray(mask).astype(bool)
-    out, stats = ref_repair_method_ranks(np.where(m, 0, 1), seed, method, k=2, trace=trace)
+    out, stats = ref_repair_method_ranks(np.where(m, 0, 1), seed, method, k=2, trace=trace,
+                                         preserve=preserve)
     return out == 0, stats
 
 
-def ref_repair_labels_method(labels, seed, method, order=None, locked=(), trace=None):
+def ref_repair_labels_method(labels, seed, method, order=None, locked=(), trace=None,
+                             preserve=False):
     """Multi-label repair with "greedy"/"minimal"; (image, stats). ``order``: most important
     first, absent labels dropped (as ``reference.ref_repair_labels``); ``locked``: label values
     that may not change (absent ones ignored)."""
@@ -451,7 +514,8 @@ def ref_repair_labels_method(labels, seed, method, order=None, locked=(), trace=
     frozen = {rank_of[v] for v in locked if v in rank_of}
     try:
         out_ranks, stats = ref_repair_method_ranks(ranks, seed, method, k=len(order),
-                                                   frozen=frozen, trace=trace)
+                                                   frozen=frozen, trace=trace,
+                                                   preserve=preserve)
     except Stuck as stuck:
         stuck.label = order[stuck.rank]
         raise

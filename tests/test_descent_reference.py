@@ -96,10 +96,11 @@ def check_stats(stats, ref_stats, method, seed, context):
     assert stats.found + stats.created == stats.eliminated, context
 
 
-def check_repair(vol, method, seed):
-    context = f"wc.repair({literal(vol)}, method={method!r}, seed={seed})"
-    expected, ref_stats = ref_repair_method(vol, seed, method)
-    result = wc.repair(vol, seed=seed, method=method)
+def check_repair(vol, method, seed, preserve=False):
+    context = (f"wc.repair({literal(vol)}, method={method!r}, seed={seed}, "
+               f"preserve_topology={preserve})")
+    expected, ref_stats = ref_repair_method(vol, seed, method, preserve=preserve)
+    result = wc.repair(vol, seed=seed, method=method, preserve_topology=preserve)
     assert result.image.shape == vol.shape and result.image.dtype == vol.dtype, context
     assert np.array_equal(result.image != 0, expected), context
     assert np.array_equal(result.changed, expected != (vol != 0)), context
@@ -110,18 +111,20 @@ def check_repair(vol, method, seed):
     assert ref_count_critical(expected) == (0, 0), context
 
 
-def check_repair_labels(lab, method, seed, order=None, locked=()):
+def check_repair_labels(lab, method, seed, order=None, locked=(), preserve=False):
     context = (f"wc.repair_labels({literal(lab)}, order={order}, method={method!r}, "
-               f"seed={seed}, locked={list(locked)})")
+               f"seed={seed}, locked={list(locked)}, preserve_topology={preserve})")
     try:
-        expected, ref_stats = ref_repair_labels_method(lab, seed, method, order, locked)
+        expected, ref_stats = ref_repair_labels_method(lab, seed, method, order, locked,
+                                                       preserve=preserve)
     except Stuck as stuck:
         with pytest.raises(wc.RepairImpossible, match="cannot repair") as info:
             wc.repair_labels(lab, order=order, seed=seed, method=method, locked=locked)
         where = f"label {stuck.label} at voxel {tuple(stuck.origin)}"
         assert where in str(info.value), (str(info.value), where, context)
         return "stuck"
-    result = wc.repair_labels(lab, order=order, seed=seed, method=method, locked=locked)
+    result = wc.repair_labels(lab, order=order, seed=seed, method=method, locked=locked,
+                              preserve_topology=preserve)
     assert result.image.shape == lab.shape and result.image.dtype == lab.dtype, context
     assert np.array_equal(result.image, expected), context
     assert np.array_equal(result.changed, expected != lab), context
@@ -287,3 +290,30 @@ def test_minimal_descent_that_undoes_a_move():
         moved.add(move["v"])
     assert reverts >= 1
     check_repair_labels(REVERT_CASE, "minimal", 900)
+
+
+# --------------------------------------------------------------------------------------------
+# preserve_topology: simple voxels and the locality rule, tested eagerly by the reference (the
+# binary kernel defers the test to the pop; the outcome must be the same)
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("vol", MASKS[:12], ids=lambda v: "x".join(map(str, v.shape)))
+def test_repair_preserve_topology(vol, method):
+    check_repair(vol, method, SEEDS[vol.size % 2], preserve=True)
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("lab", LABELS[:6], ids=lambda v: "x".join(map(str, v.shape)))
+def test_repair_labels_preserve_topology(lab, method):
+    check_repair_labels(lab, method, SEEDS[lab.size % 2], preserve=True)
+
+
+def test_preserve_topology_changes_the_outcome():
+    """The option is not a no-op on these volumes (else the two tests above prove nothing)."""
+    differ = sum(not np.array_equal(ref_repair_method(v, 0, "minimal")[0],
+                                    ref_repair_method(v, 0, "minimal", preserve=True)[0])
+                 for v in MASKS[:12])
+    assert differ >= 3
+
