@@ -300,6 +300,26 @@ def test_topology_preserving_descent_keeps_every_betti_number(method, density):
     assert _betti(pruned == 0) == _betti(mask)
 
 
+@pytest.mark.parametrize("density", [0.3, 0.6])
+def test_topology_preserving_shrink_keeps_the_foreground(density):
+    """direction="shrink": the growing rank 0 is the background; simple=2 keeps the topology
+    of the foreground (rank 1), with the grid's outside in neither set."""
+    from wellcomposed import _descent_nb
+
+    mask = np.random.default_rng(7).random((9, 10, 8)) < density
+    ranks = mask.view(np.uint8).copy()  # background = rank 0, foreground = rank 1
+    orig = ranks.copy()
+    stats = np.zeros(3, np.int64)
+    _descent_nb.descent(ranks, orig, 1, _descent_nb.GREEDY, np.zeros(2, np.uint8), 2,
+                        np.arange(ranks.size, dtype=np.int64), np.uint64(3),
+                        np.empty(16, np.int64), stats)
+    assert stats[_descent_nb.MOVES] > 0
+    after = ranks == 1
+    assert (after <= mask).all() and _betti(after) == _betti(mask)
+    out = wc.repair(mask, seed=3, method="greedy", direction="shrink", preserve_topology=True)
+    assert wc.is_well_composed(out.image) and (out.image <= mask).all()
+
+
 def test_topology_preserving_label_descent_keeps_every_label():
     from wellcomposed import _descent_nb
 
