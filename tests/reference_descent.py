@@ -16,9 +16,11 @@ the *kept* ranks are all of them, or only rank 0 when k == 2, as in §6):
    ``created`` are the critical configurations holding ``v`` before / after, summed over the two
    ranks involved (kept ranks only). "greedy": ``t`` more important, ``created == 0``, score =
    destroyed; "minimal": score = destroyed - created. Only moves of positive score count.
-   The best move of a voxel has the largest score, then undoes a change (``t`` = its input
-   rank), then has the smaller ``t``. Its priority is
-   ``(score << 32) | (revert << 31) | hash31(v, seed)``. The heap is filled with the candidates
+   The best move of a voxel has the largest score, then the largest *tie* — "minimal": 1 if it
+   undoes a change (``t`` = its input rank); "greedy": the number of v's 26 neighbours of rank
+   ``t`` — then the smaller ``t``. Its priority is ``(score << 32) | (tie << 31) |
+   hash31(v, seed)`` ("minimal") or ``(score << 32) | (tie << 26) | (hash31(v, seed) >> 5)``
+   ("greedy"). The heap is filled with the candidates
    that have a move, in increasing linear index; a popped entry is re-scored: no move -> dropped;
    priority changed -> pushed again; else the move is made and each in-grid neighbour of ``v``
    (increasing linear index) that has a move is pushed with its priority.
@@ -97,7 +99,7 @@ def critical(config, member):
 
 
 class TieError(RuntimeError):
-    """Two voxels of the grid have the same 31-bit hash for this seed: moves of equal score could
+    """Two voxels of the grid have the same hash (31 bits; 26 for "greedy") for this seed: moves of equal score could
     then have equal priorities, and the order of the fast heap between them is not specified,
     so the reference refuses to predict it (with distinct hashes every priority is unique to its
     voxel, so the pop order is fully determined)."""
@@ -118,8 +120,14 @@ def hash31(v_index, seed):
     return z >> 33
 
 
-def priority(score, revert, v_index, seed):
-    return (score << 32) | (revert << 31) | hash31(v_index, seed)
+def tie_hash(v_index, seed, mode):
+    """The hash part of the priority: 31 bits ("minimal"), 26 ("greedy")."""
+    return hash31(v_index, seed) >> (5 if mode == "greedy" else 0)
+
+
+def priority(score, tie, v_index, seed, mode):
+    return (score << 32) | (tie << (26 if mode == "greedy" else 31)) | tie_hash(v_index, seed,
+                                                                                mode)
 
 
 # --------------------------------------------------------------------------------------------
@@ -201,7 +209,7 @@ def topology_ok(rank, v, a, t, kept, shape):
 
 
 def best_move(rank, orig, v, kept, mode, frozen, shape, preserve=False):
-    """(score, revert, t, destroyed, created) of v's best move, or None if it has none."""
+    """(score, tie, t, destroyed, created) of v's best move, or None if it has none."""
     a = rank[v]
     if a in frozen:
         return None
@@ -223,11 +231,14 @@ def best_move(rank, orig, v, kept, mode, frozen, shape, preserve=False):
         if preserve and not (topology_ok(rank, v, a, t, kept, shape)
                              and local_ok(rank, orig, v, a, t, shape)):
             continue
-        revert = 1 if t == orig[v] else 0
-        moves.append((score, revert, t, destroyed, created))
+        if mode == "greedy":
+            tie = sum(1 for u in neighbours(v, shape) if rank[u] == t)
+        else:
+            tie = 1 if t == orig[v] else 0
+        moves.append((score, tie, t, destroyed, created))
     if not moves:
         return None
-    # largest score, then undoing a change, then the more important (smaller) rank
+    # largest score, then the tie-break, then the more important (smaller) rank
     return max(moves, key=lambda m: (m[0], m[1], -m[2]))
 
 
@@ -236,7 +247,7 @@ def ref_descent(rank, orig, candidates, kept, mode, frozen, seed, shape, trace=N
     """Run the descent on the dict ``rank`` in place; return (moved voxels, stats)."""
     hashes = {}
     for v in grid_voxels(shape):
-        h = hash31(linear_index(v, shape), seed)
+        h = tie_hash(linear_index(v, shape), seed, mode)
         if h in hashes:
             raise TieError(f"voxels {hashes[h]} and {v} have the same hash for seed {seed}")
         hashes[h] = v
@@ -246,7 +257,7 @@ def ref_descent(rank, orig, candidates, kept, mode, frozen, seed, shape, trace=N
     def push(v):
         m = best_move(rank, orig, v, kept, mode, frozen, shape, preserve)
         if m is not None:
-            p = priority(m[0], m[1], linear_index(v, shape), seed)
+            p = priority(m[0], m[1], linear_index(v, shape), seed, mode)
             heapq.heappush(heap, (-p, linear_index(v, shape), v))
 
     for v in sorted(candidates, key=lambda u: linear_index(u, shape)):
@@ -257,8 +268,8 @@ def ref_descent(rank, orig, candidates, kept, mode, frozen, seed, shape, trace=N
         m = best_move(rank, orig, v, kept, mode, frozen, shape, preserve)
         if m is None:
             continue
-        score, revert, t, destroyed, created = m
-        p = priority(score, revert, idx, seed)
+        score, tie, t, destroyed, created = m
+        p = priority(score, tie, idx, seed, mode)
         if p != -neg_p:
             heapq.heappush(heap, (-p, idx, v))
             continue
