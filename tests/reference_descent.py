@@ -99,8 +99,8 @@ def critical(config, member):
 
 
 class TieError(RuntimeError):
-    """Two voxels of the grid have the same hash (31 bits; 26 for "greedy") for this seed: moves of equal score could
-    then have equal priorities, and the order of the fast heap between them is not specified,
+    """Two voxels of the grid have the same hash (31 bits; 26 for "greedy") for this seed:
+    moves of equal score could then have equal priorities, and the order of the fast heap between them is not specified,
     so the reference refuses to predict it (with distinct hashes every priority is unique to its
     voxel, so the pop order is fully determined)."""
 
