@@ -148,11 +148,17 @@ def main():
     for name, value in (("CSF", 1), ("GM", 2), ("WM", 3)):
         mask = labels == value
         paper_changed = np.mean([wc.repair(mask, seed=s).stats.changed for s in range(5)])
-        t_paper = median_time(lambda: wc.repair(mask, seed=1))
+        times = {m: [] for m in ("paper", "greedy", "minimal")}
+        for _ in range(7):  # interleaved, so load from other jobs hits every method alike
+            for method in times:
+                t0 = time.perf_counter()
+                wc.repair(mask, seed=1, method=method)
+                times[method].append(time.perf_counter() - t0)
+        t_paper = np.median(times["paper"])
         for method, target in (("greedy", 0.93), ("minimal", 0.80)):
             changed = np.mean([wc.repair(mask, seed=s, method=method).stats.changed
                                for s in range(5)])
-            t = median_time(lambda: wc.repair(mask, seed=1, method=method))
+            t = np.median(times[method])
             ratio, slow = changed / paper_changed, t / t_paper
             row(f'"{method}" vs "paper", {name} mask: voxels changed', f"×{ratio:.3f}",
                 f"≤ ×{target}", ratio <= target,
