@@ -31,6 +31,18 @@ def median_time(func, repeat=7):
     return float(np.median(times))
 
 
+def interleaved_times(mask, repeat, methods=("paper", "greedy", "minimal")):
+    """Median seconds of ``wc.repair(mask, seed=1, method=m)`` per method, the methods taking
+    turns so that load from other jobs hits every method alike."""
+    times = {m: [] for m in methods}
+    for _ in range(repeat):
+        for method in methods:
+            t0 = time.perf_counter()
+            wc.repair(mask, seed=1, method=method)
+            times[method].append(time.perf_counter() - t0)
+    return {m: float(np.median(v)) for m, v in times.items()}
+
+
 def numpy_count_critical(mask):
     """Vectorized numpy reference of Definitions 4.2/4.3 (padded: outside is background)."""
     m = np.pad(mask != 0, ((0, 1), (0, 1), (0, 1))).astype(np.int8)
@@ -148,17 +160,12 @@ def main():
     for name, value in (("CSF", 1), ("GM", 2), ("WM", 3)):
         mask = labels == value
         paper_changed = np.mean([wc.repair(mask, seed=s).stats.changed for s in range(5)])
-        times = {m: [] for m in ("paper", "greedy", "minimal")}
-        for _ in range(7):  # interleaved, so load from other jobs hits every method alike
-            for method in times:
-                t0 = time.perf_counter()
-                wc.repair(mask, seed=1, method=method)
-                times[method].append(time.perf_counter() - t0)
-        t_paper = np.median(times["paper"])
+        times = interleaved_times(mask, 7)
+        t_paper = times["paper"]
         for method, target in (("greedy", 0.93), ("minimal", 0.80)):
             changed = np.mean([wc.repair(mask, seed=s, method=method).stats.changed
                                for s in range(5)])
-            t = np.median(times[method])
+            t = times[method]
             ratio, slow = changed / paper_changed, t / t_paper
             row(f'"{method}" vs "paper", {name} mask: voxels changed', f"×{ratio:.3f}",
                 f"≤ ×{target}", ratio <= target,
@@ -168,19 +175,14 @@ def main():
 
     # --- the same on a noisy G3 image (results.md), where the descent does most of the work ----
     noisy = data.add_noise_g3(labels == 3, 0.4, seed=0)
-    times = {m: [] for m in ("paper", "greedy", "minimal")}
-    for _ in range(3):  # interleaved, so load from other jobs hits every method alike
-        for method in times:
-            t0 = time.perf_counter()
-            wc.repair(noisy, seed=1, method=method)
-            times[method].append(time.perf_counter() - t0)
-    t_paper = np.median(times["paper"])
+    times = interleaved_times(noisy, 3)
+    t_paper = times["paper"]
     found = wc.count_critical(noisy).total
     for method in ("greedy", "minimal"):
-        slow = np.median(times[method]) / t_paper
+        slow = times[method] / t_paper
         row(f'"{method}" vs "paper", WM + G3 noise σ=0.4 ({found} configs): time',
             f"×{slow:.2f}", "≤ ×3", slow <= 3,
-            f"{np.median(times[method]):.2f} s vs {t_paper:.2f} s (median of 3, interleaved)")
+            f"{times[method]:.2f} s vs {t_paper:.2f} s (median of 3, interleaved)")
 
     # --- multi-label repair ---------------------------------------------------------------------
     t = median_time(lambda: wc.repair_labels(labels, seed=1))

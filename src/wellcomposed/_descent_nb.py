@@ -173,6 +173,7 @@ def _best_move(vals, ovals, orig_rank, keep, mode, frozen, simple):
     best_t = -1
     best_destroyed = 0
     best_created = 0
+    ma = _mask27(vals, a)
     for nb in range(27):
         t = vals[nb]
         if nb == 13 or t < 0 or t == a or frozen[t]:
@@ -189,11 +190,10 @@ def _best_move(vals, ovals, orig_rank, keep, mode, frozen, simple):
         destroyed = 0
         created = 0
         if a < keep:
-            ma = _mask27(vals, a)
             destroyed += _through_centre(ma, True)
             created += _through_centre(ma, False)
+        mt = _mask27(vals, t)
         if t < keep:
-            mt = _mask27(vals, t)
             destroyed += _through_centre(mt, False)
             created += _through_centre(mt, True)
         if mode == GREEDY:
@@ -204,10 +204,9 @@ def _best_move(vals, ovals, orig_rank, keep, mode, frozen, simple):
             score = destroyed - created
         if score <= 0:
             continue
-        if simple and not (_is_simple(_mask27(vals, a)) and _is_simple(_mask27(vals, t))
-                           and _local_ok(vals, ovals, a, t)):
+        if simple and not (_is_simple(ma) and _is_simple(mt) and _local_ok(vals, ovals, a, t)):
             continue
-        tie = _tie(mode, t == orig_rank, _mask27(vals, t) if mode == GREEDY else 0)
+        tie = _tie(mode, t == orig_rank, mt)
         # best score; then the tie-break; then the more important rank
         if (score > best_score or (score == best_score and tie > best_tie)
                 or (score == best_score and tie == best_tie and t < best_t)):

@@ -679,13 +679,18 @@ class RepairWidget(QWidget):
     def busy(self):
         return self._job is not None
 
-    def preview(self):
-        """Start the repair of the current layer in a worker thread; returns the worker."""
-        layer = self.layer
-        if layer is None:
+    def _layer_to_start(self):
+        """The current layer if a run may start on it: None (with a warning) without a layer,
+        None while a run is going."""
+        if self.layer is None:
             show_warning("wellcomposed: pick a Labels layer first.")
             return None
-        if self._job is not None:
+        return None if self._job is not None else self.layer
+
+    def preview(self):
+        """Start the repair of the current layer in a worker thread; returns the worker."""
+        layer = self._layer_to_start()
+        if layer is None:
             return None
         if _is_lazy_layer(layer):
             path = self._ask_store_path(layer)
@@ -923,11 +928,8 @@ class RepairWidget(QWidget):
     def repair_to_zarr(self, path):
         """Repair the big layer block by block into a new zarr store at ``path`` (in the
         worker), then add it as a new Labels layer. The layer itself is never written."""
-        layer = self.layer
+        layer = self._layer_to_start()
         if layer is None:
-            show_warning("wellcomposed: pick a Labels layer first.")
-            return None
-        if self._job is not None:
             return None
         method = self.method_combo.value
         if method not in LAZY_METHODS:
