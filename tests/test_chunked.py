@@ -231,3 +231,25 @@ def test_incremental_census_is_exact(monkeypatch, chunks):
     slow, info_slow = chunked.repair_chunked(x, seed=4, return_info=True)
     assert info_fast.changed_seams > 0 and info_fast.windows == info_slow.windows
     assert np.array_equal(fast, slow.compute())
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("kind", ["binary", "labels"])
+def test_non_finite_rejected_like_in_memory(bad, kind):
+    # issue 12.6: one validation for wc.repair and the chunked repair
+    a = np.zeros((6, 6, 6))
+    a[1, 1, 1] = bad
+    a[3, 3, 3] = 2
+    in_memory = wc.repair if kind == "binary" else wc.repair_labels
+    with pytest.raises(ValueError) as expected:
+        in_memory(a, seed=0)
+    assert "non-finite" in str(expected.value)
+    run = chunked.repair_chunked if kind == "binary" else chunked.repair_labels_chunked
+    with pytest.raises(ValueError) as got:
+        np.asarray(run(a, chunks=3, seed=0))
+    assert str(got.value) == str(expected.value)
+
+
+def test_labels_chunked_rejects_string_locks():
+    with pytest.raises(TypeError, match="locked must"):
+        chunked.repair_labels_chunked(np.zeros((4, 4, 4), np.uint8), chunks=2, locked="3")

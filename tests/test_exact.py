@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import wellcomposed as wc
-from wellcomposed._exact import MAX_VOXELS, ExactTimeLimit, exact_binary, exact_labels
+from wellcomposed._exact import MAX_VOXELS, exact_binary, exact_labels
 from wellcomposed.data import noisy_phantom
 
 
@@ -112,10 +112,32 @@ def test_volume_limit():
     assert MAX_VOXELS == 48**3
 
 
-def test_time_limit_without_incumbent_raises():
+@pytest.mark.parametrize("direction", ["grow", "both"])
+def test_time_limit_without_incumbent_returns_the_paper_start(direction):
+    # issue 12.9: a limit too short for any incumbent returns a feasible image (the paper's
+    # repair), not an exception, with the bound and gap docs/api.md promises
     mask = noisy_phantom((24, 24, 24), sigma=0.5, seed=3)
-    with pytest.raises(ExactTimeLimit, match="time limit"):
-        exact_binary(mask, grow_only=True, time_limit=1e-3)
+    res = wc.repair(mask, method="exact", direction=direction, time_limit=1e-3)
+    info = res.stats.solver
+    assert wc.is_well_composed(res.image)
+    assert (res.image >= mask).all()  # the start is grow-only in both cases
+    assert info["optimal"] is False and info["status"] != "optimal" and info["polished"]
+    assert info["objective"] == int(res.changed.sum()) == int((res.image != mask).sum())
+    assert info["bound"] is not None and 0 <= info["bound"] <= info["objective"]
+    assert 0.0 <= info["gap"] <= 1.0
+
+
+def test_labels_time_limit_without_incumbent_returns_the_paper_start():
+    rng = np.random.default_rng(5)
+    labels = rng.integers(0, 3, (14, 14, 14)).astype(np.int16) * 7 - 3
+    res = wc.repair_labels(labels, method="exact", time_limit=1e-3)
+    info = res.stats.solver
+    assert wc.is_well_composed(res.image)
+    assert set(np.unique(res.image)) <= set(np.unique(labels))
+    assert info["optimal"] is False and info["polished"]
+    assert info["objective"] == int(res.changed.sum()) == int((res.image != labels).sum())
+    assert info["bound"] is not None and 0 <= info["bound"] <= info["objective"]
+    assert 0.0 <= info["gap"] <= 1.0
 
 
 def test_time_limit_path():

@@ -399,3 +399,21 @@ def test_preserve_topology_errors():
         wc.repair(mask, method="minimal", preserve_topology="yes")
     out = wc.repair(mask, method="minimal", preserve_topology=True, seed=0)
     assert wc.is_well_composed(out.image)
+
+
+@pytest.mark.parametrize("bad", ["3", b"3", 3, 2.5, [[1, 2]], ["1"], [None], [float("nan")]])
+def test_locked_rejects_non_label_values(bad):
+    # issue 12 (minor): locked="3" used to lock nothing, silently
+    labels = np.array([[[0, 1], [1, 0]], [[3, 3], [3, 3]]], np.uint8)
+    with pytest.raises(TypeError, match="locked must"):
+        wc.repair_labels(labels, locked=bad, seed=0)
+
+
+def test_locked_accepts_label_sequences():
+    labels = np.array([[[0, 1], [1, 0]], [[3, 3], [3, 3]]], np.uint8)
+    a = wc.repair_labels(labels, locked=[3], seed=0)
+    b = wc.repair_labels(labels, locked=np.array([3.0]), seed=0)
+    c = wc.repair_labels(labels, locked=(np.uint8(3), 99), seed=0)  # 99: absent, ignored
+    for r in (a, b, c):
+        assert (r.image[labels == 3] == 3).all() and ((r.image == 3) == (labels == 3)).all()
+    assert wc.repair_labels(labels, locked=None, seed=0).stats.changed >= 1

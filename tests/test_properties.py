@@ -221,3 +221,76 @@ def test_layout_does_not_matter(labels):
     assert wc.count_critical_labels(labels) == wc.count_critical_labels(c)
     m = labels != labels.flat[0] if labels.size else labels.astype(bool)
     assert tuple(wc.count_critical(np.asfortranarray(m))) == ref_count_critical(m)
+
+
+# --- issue 12: every integer value survives bit for bit, on every dtype -----------------------
+
+INT_DTYPES = [np.bool_, np.int8, np.uint8, np.int16, np.uint16, np.int32, np.uint32, np.int64,
+              np.uint64]
+
+
+def _extreme_values(dtype):
+    """Values near the dtype's limits (and 2**53 +- 1, where float64 stops being exact)."""
+    if dtype == np.bool_:
+        return [False, True]
+    info = np.iinfo(dtype)
+    lo, hi = int(info.min), int(info.max)
+    out = {lo, lo + 1, lo + 2, hi, hi - 1, hi - 2, 0, 1}
+    for x in (2**53 - 1, 2**53, 2**53 + 1, 2**63 - 1, 2**63, -(2**53) - 1):
+        if lo <= x <= hi:
+            out.add(x)
+    return sorted(out)
+
+
+@st.composite
+def extreme_images(draw):
+    dtype = draw(st.sampled_from(INT_DTYPES))
+    values = _extreme_values(dtype)
+    # two to four distinct values, some of them huge: a mask (0 and one or more values) or labels
+    chosen = draw(st.lists(st.sampled_from(values), min_size=1, max_size=4, unique=True))
+    if draw(st.booleans()) and dtype != np.bool_:
+        chosen = sorted(set(chosen) | {0})
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    shape = _numpy_shape(rng)
+    a = np.array(chosen, dtype=dtype)[rng.integers(0, len(chosen), size=shape)]
+    return a, draw(st.sampled_from(["C", "F", "readonly"]))
+
+
+def _check_exact(a, before, res, allowed):
+    out = res.image
+    assert out.dtype == a.dtype and out.shape == a.shape
+    np.testing.assert_array_equal(a, before)  # input untouched
+    # every output value is an input value (or the documented fill), compared bit for bit
+    as_int = {int(v) for v in np.unique(out)}
+    assert as_int <= allowed, (as_int - allowed)
+    diff = out != a
+    np.testing.assert_array_equal(res.changed, diff)
+    assert res.stats.changed == int(diff.sum())
+
+
+@SETTINGS
+@given(extreme_images(), st.integers(0, 2**32 - 1))
+def test_repair_keeps_every_value_exact(image, seed):
+    a, layout = image
+    a = apply_layout(a, layout)
+    before = a.copy()
+    res = wc.repair(a, seed=seed)
+    nonzero = {int(v) for v in np.unique(a) if v != 0}
+    fill = next(iter(nonzero)) if len(nonzero) == 1 else 1
+    _check_exact(a, before, res, nonzero | {0, fill})
+    # the input's foreground voxels keep their exact value
+    keep = a != 0
+    np.testing.assert_array_equal(res.image[keep], a[keep])
+    assert ref_count_critical(res.image != 0) == (0, 0)
+
+
+@SETTINGS
+@given(extreme_images(), st.integers(0, 2**32 - 1), st.sampled_from(["paper", "greedy",
+                                                                       "minimal"]))
+def test_repair_labels_keeps_every_value_exact(image, seed, method):
+    a, layout = image
+    a = apply_layout(a, layout)
+    before = a.copy()
+    res = wc.repair_labels(a, seed=seed, method=method)
+    _check_exact(a, before, res, {int(v) for v in np.unique(a)})
+    assert labels_well_composed(res.image)

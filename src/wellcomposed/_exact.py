@@ -36,7 +36,11 @@ has one) and its dual bound. If the incumbent is feasible for the full program i
 is; if it still has critical configurations outside the active elements (the limit hit before
 the lazy loop converged), they are repaired with the paper's grow-only
 algorithm (seed 0), which keeps ``grow_only`` and gives a feasible image whose flip count is
-reported as the objective. Without any incumbent, :class:`ExactTimeLimit` is raised.
+reported as the objective. Without any incumbent, the paper's repair of the input is the
+solution (it is always feasible: §5 for a mask, §6 for labels); of the polished incumbent and
+the repaired input the one changing fewer voxels is returned. So a time limit never raises:
+``info["optimal"]`` is False, ``polished`` True, and ``bound`` (at least 0, every round's
+optimum and HiGHS's dual bound) and ``gap`` say how far from the minimum it may be.
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ from scipy.optimize import Bounds, LinearConstraint, milp
 
 from ._validation import as_volume
 
-__all__ = ["MAX_VOXELS", "ExactTimeLimit", "exact_binary", "exact_labels"]
+__all__ = ["MAX_VOXELS", "exact_binary", "exact_labels"]
 
 #: the largest volume (in voxels) the exact methods accept: 48^3
 MAX_VOXELS = 48**3
@@ -78,16 +82,8 @@ _CUBE_CRITICAL[_codes(_CUBE_PATTERNS)] = True
 _STATUS = {0: "optimal", 1: "time limit", 2: "infeasible", 3: "unbounded", 4: "error"}
 
 
-class ExactTimeLimit(RuntimeError):
-    """The time limit expired before HiGHS found any feasible solution."""
-
-
-def _no_solution(time_limit, n_vars, n_cons):
-    return ExactTimeLimit(
-        f"time limit of {time_limit} s expired before HiGHS found any feasible solution "
-        f"(model: {n_vars} variables, {n_cons} constraints); raise time_limit, crop a "
-        f"smaller region, or use a heuristic method."
-    )
+def _has_critical(crit):
+    return bool(crit[0].any() or crit[1].any())
 
 
 def _check_size(shape, name):
@@ -233,7 +229,7 @@ def _finish_info(res, const, objective, n_vars, n_cons, rounds, t0, feasible_fro
     bound = float(objective) if res is None else _bound_of(res, const)
     if optimal:
         bound = float(objective)
-    elif rounds > 1:  # an earlier round's optimum may beat this round's dual bound
+    else:  # an earlier round's optimum (or 0) may beat this round's dual bound
         bound = best_bound if bound is None else max(bound, best_bound)
     if bound is not None:
         bound = float(np.ceil(bound - 1e-6))  # the objective is an integer
@@ -283,8 +279,6 @@ def exact_binary(mask3d_bool, *, grow_only=False, time_limit=None):
     ------
     ValueError
         If the volume has more than 48^3 voxels.
-    ExactTimeLimit
-        If the time limit expires before any feasible solution is known.
     """
     t0 = time.perf_counter()
     vol, ndim, _ = as_volume(mask3d_bool)
@@ -331,14 +325,16 @@ def exact_binary(mask3d_bool, *, grow_only=False, time_limit=None):
         res, const, n_vars, n_cons = None, 0.0, 0, 0
     else:
         res, const, n_vars, n_cons = last
-        if solution is None:
-            raise _no_solution(time_limit, n_vars, n_cons)
-        crit_sq, crit_cu = is_critical_all(solution)
-        if crit_sq.any() or crit_cu.any():
+        if solution is None or _has_critical(is_critical_all(solution)):
             from .repair import repair  # lazy: repair may import this module
 
-            solution = repair(solution.reshape(vol.shape).astype(bool), seed=0,
-                              method="paper").image.reshape(-1).astype(np.int8)
+            # the paper's grow-only repair is always feasible (and keeps grow_only); of the
+            # input, and of an incumbent not yet well-composed, keep the one changing less
+            starts = [inp] if solution is None else [solution, inp]
+            candidates = [repair(x.reshape(vol.shape).astype(bool), seed=0,
+                                 method="paper").image.reshape(-1).astype(np.int8)
+                          for x in starts]
+            solution = min(candidates, key=lambda x: int(np.count_nonzero(x != inp)))
             feasible_from_milp = False
     objective = int(np.count_nonzero(solution != inp))
     info = _finish_info(res, const, objective, n_vars, n_cons, rounds, t0, feasible_from_milp,
@@ -375,10 +371,6 @@ def exact_labels(labels3d_int, *, time_limit=None):
     ------
     ValueError
         If the volume has more than 48^3 voxels.
-    ExactTimeLimit
-        If the time limit expires before a feasible solution is known (including an incumbent
-        of a lazy-constraint round that is not yet well-composed: unlike the binary case there
-        is no grow-only polish that keeps every label valid).
     """
     t0 = time.perf_counter()
     vol, ndim, in_dtype = as_volume(labels3d_int, name="labels")
@@ -439,21 +431,26 @@ def exact_labels(labels3d_int, *, time_limit=None):
     solution, last, rounds, best_bound = _lazy_solve(
         n_vox, (squares, cubes), is_critical_all, build_and_solve, time_limit, t0
     )
+    feasible_from_milp = True
     if last is None:
         solution = inp.copy()
         res, const, n_vars, n_cons = None, 0.0, 0, 0
     else:
         res, const, n_vars, n_cons = last
-        if solution is None:
-            raise _no_solution(time_limit, n_vars, n_cons)
-        crit_sq, crit_cu = is_critical_all(solution)
-        if crit_sq.any() or crit_cu.any():
-            raise ExactTimeLimit(
-                f"time limit of {time_limit} s expired with an incumbent that is not yet "
-                f"well-composed outside the constraints generated so far; raise time_limit."
-            )
+        if solution is None or _has_critical(is_critical_all(solution)):
+            from .repair import repair_labels  # lazy: repair may import this module
+
+            # the paper's §6 repair (ranks in label order) is always feasible; of the input and
+            # of an incumbent not yet well-composed, keep the one changing less
+            starts = [inp] if solution is None else [solution, inp]
+            candidates = [repair_labels(x.reshape(vol.shape), order=list(range(k)), seed=0,
+                                        method="paper").image.reshape(-1).astype(np.int64)
+                          for x in starts]
+            solution = min(candidates, key=lambda x: int(np.count_nonzero(x != inp)))
+            feasible_from_milp = False
     objective = int(np.count_nonzero(solution != inp))
-    info = _finish_info(res, const, objective, n_vars, n_cons, rounds, t0, True, best_bound)
+    info = _finish_info(res, const, objective, n_vars, n_cons, rounds, t0, feasible_from_milp,
+                        best_bound)
     info["labels"] = tuple(v.item() for v in values)
     image = values[solution].reshape(vol.shape).astype(in_dtype, copy=False)
     if ndim == 2:

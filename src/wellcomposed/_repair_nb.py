@@ -524,10 +524,17 @@ def foreground_fill(flat):
 @njit(cache=True, nogil=True)
 def finish_binary(ranks_flat, mask_flat, fill, out_flat):
     """Output of a binary repair: the input where it is foreground, ``fill`` where the repair
-    added foreground, 0 elsewhere. ``out_flat`` may share memory with ``ranks_flat``."""
+    added foreground, 0 elsewhere. ``out_flat`` may share memory with ``ranks_flat``.
+
+    ``fill`` must have the mask's dtype: no ternary and no int literal meets a value here, since
+    numba unifies uint64 with int64 through float64 (values above 2**53 would be rounded)."""
+    zero = fill - fill
     for n in range(ranks_flat.shape[0]):
         if ranks_flat[n] == 0:
             x = mask_flat[n]
-            out_flat[n] = x if x != 0 else fill
+            if x == zero:
+                out_flat[n] = fill
+            else:
+                out_flat[n] = x
         else:
-            out_flat[n] = 0
+            out_flat[n] = zero

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-__all__ = ["as_volume", "native_c_contiguous"]
+__all__ = ["as_volume", "check_float_values", "native_c_contiguous"]
 
 
 def as_volume(array, *, name="mask"):
@@ -44,24 +44,7 @@ def as_volume(array, *, name="mask"):
             f"{array.ndim} and shape {array.shape}.{hint}"
         )
     if kind == "f":
-        finite = np.isfinite(array)
-        if not finite.all():
-            bad = array[~finite].flat[0]
-            raise ValueError(
-                f"{name} contains non-finite values (found {bad}); expected booleans or integer "
-                f"labels. Replace them first, e.g. `np.nan_to_num({name})`."
-            )
-        frac = array != np.round(array)
-        if frac.any():
-            bad = array[frac].flat[0]
-            raise ValueError(
-                f"{name} has non-integral float values (found {bad}); expected a mask or integer "
-                f"labels. Threshold probabilities first, e.g. `{name} > 0.5`."
-            )
-        if array.size and (array.min() < -(2.0**63) or array.max() >= 2.0**63):
-            raise ValueError(
-                f"{name} has float values outside the int64 range; expected integer labels."
-            )
+        check_float_values(array, name=name)
         original_dtype = array.dtype
         array = array.astype(np.int64)
     else:
@@ -77,3 +60,29 @@ def native_c_contiguous(array):
     if not array.dtype.isnative:
         array = array.astype(array.dtype.newbyteorder("="))
     return np.ascontiguousarray(array)
+
+
+def check_float_values(array, *, name="mask"):
+    """Refuse float values that are not finite integers inside the int64 range.
+
+    The one check of float input for every path (:func:`as_volume`, and each block of the
+    chunked repair): NaN and inf get the same "non-finite" error everywhere.
+    """
+    finite = np.isfinite(array)
+    if not finite.all():
+        bad = array[~finite].flat[0]
+        raise ValueError(
+            f"{name} contains non-finite values (found {bad}); expected booleans or integer "
+            f"labels. Replace them first, e.g. `np.nan_to_num({name})`."
+        )
+    frac = array != np.round(array)
+    if frac.any():
+        bad = array[frac].flat[0]
+        raise ValueError(
+            f"{name} has non-integral float values (found {bad}); expected a mask or integer "
+            f"labels. Threshold probabilities first, e.g. `{name} > 0.5`."
+        )
+    if array.size and (array.min() < -(2.0**63) or array.max() >= 2.0**63):
+        raise ValueError(
+            f"{name} has float values outside the int64 range; expected integer labels."
+        )

@@ -26,7 +26,8 @@ import numpy as np
 
 from . import _chunked_nb
 from .detection import CriticalCounts
-from .repair import _resolve_seed, repair, repair_labels
+from ._validation import check_float_values
+from .repair import _resolve_seed, check_locked, repair, repair_labels
 
 __all__ = [
     "ChunkedRepairInfo",
@@ -372,6 +373,8 @@ def _phase1_task(block, out, lo, hi, shape, seed, kind, value, options):
     afterwards that every block agrees with the whole input's value (:func:`_refill_task`).
     """
     block = np.asarray(block)
+    if block.dtype.kind == "f":  # the same check, and message, as wc.repair's
+        check_float_values(block, name="mask" if kind == "binary" else "labels")
     rng = None
     if kind == "binary" and value is None:
         rng = _nonzero_range(block)
@@ -877,10 +880,11 @@ def repair_labels_chunked(array, *, order=None, chunks=None, seed=0, method="pap
     important label, and ``locked`` labels never change.
     """
     dask, _ = _dask()
+    locked = tuple(check_locked(locked))
     if order is None:
         x, _ = _as_dask(array)
         order = _default_order(x, dask)
-    options = {"method": method, "order": tuple(order), "locked": tuple(locked or ())}
+    options = {"method": method, "order": tuple(order), "locked": locked}
     return _run_chunked(array, chunks=chunks, seed=seed, store=store, halo=halo, kind="labels",
                         options=options, value=None, compute_kwargs=compute_kwargs,
                         return_info=return_info)

@@ -245,17 +245,41 @@ def _py_list(values):
     return [v.item() if hasattr(v, "item") else v for v in values]
 
 
+def _is_label_value(v):
+    if isinstance(v, (bool, np.bool_, int, np.integer)):
+        return True
+    return isinstance(v, (float, np.floating)) and np.isfinite(v) and float(v).is_integer()
+
+
+def check_locked(locked):
+    """``locked`` as a list of Python label values; one clear error for anything else."""
+    if locked is None:
+        return []
+    if isinstance(locked, (str, bytes)) or not hasattr(locked, "__iter__"):
+        raise TypeError(
+            f"locked must be a sequence of label values, e.g. locked=[3]; received "
+            f"{type(locked).__name__} {locked!r}."
+            + (" Give the label as a number, not a string." if isinstance(locked, (str, bytes))
+               else "")
+        )
+    out = []
+    items = locked.reshape(-1).tolist() if isinstance(locked, np.ndarray) else list(locked)
+    for v in _py_list(items):
+        if not _is_label_value(v):
+            raise TypeError(
+                f"locked must hold label values (integers); received {v!r} "
+                f"({type(v).__name__}) in locked={locked!r}. Give labels as numbers, e.g. "
+                f"locked=[3].")
+        out.append(int(v) if isinstance(v, float) else v)
+    return out
+
+
 def _frozen_ranks(vol, values, locked):
     """uint8 flag per rank for the locked labels; refuse locks that cannot hold."""
     frozen = np.zeros(max(len(values), 1), np.uint8)
-    if locked is None:
+    locked = check_locked(locked)
+    if not locked:
         return frozen
-    try:
-        locked = _py_list(locked)
-    except TypeError:
-        raise TypeError(
-            f"locked must be a sequence of label values; received {type(locked).__name__}."
-        ) from None
     index = {v: r for r, v in enumerate(_py_list(values))}
     from .detection import count_critical
 
@@ -465,6 +489,7 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         out = np.empty(vol.shape, flat.dtype)
     if flat.size:
         fill = np.uint8(1) if vol.dtype == np.bool_ else _repair_nb.foreground_fill(flat)
+        fill = flat.dtype.type(fill)  # numba hands back a Python int: keep the dtype exact
         _repair_nb.finish_binary(ranks.reshape(-1), flat, fill, out.reshape(-1))
     image = out.view(vol.dtype) if vol.dtype.itemsize == 1 else out
     image = image.astype(in_dtype, copy=False)
@@ -529,6 +554,7 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     _check_time_limit(time_limit, method)
     preserve_topology = _check_preserve_topology(preserve_topology, method)
     min_component = _check_min_component(min_component)
+    locked = check_locked(locked)
     seed = _resolve_seed(seed)
     vol, ndim, in_dtype = as_volume(labels, name="labels")
     if order is None:
