@@ -218,6 +218,34 @@ def ref_count_critical_labels(labels):
     return {v.item(): ref_count_critical(vol == v) for v in np.unique(vol)}
 
 
+def ref_find_critical_labels(labels):
+    """The distinct critical configurations of a label image, from the per-label definitions.
+
+    Returns ``(rows, values)``: ``values`` the sorted label values present; ``rows`` one tuple
+    ``(kind, position, axis, labels)`` per configuration critical for at least one label --
+    ``kind`` 1 (C1) or 2 (C2), ``position`` as in :func:`ref_find_critical` (2 coordinates for
+    2D input), ``axis`` the square's normal (-1 for a cube), ``labels`` the sorted tuple of label
+    values it is critical for -- C1 rows first, then C2, each sorted by position.
+    """
+    a = np.asarray(labels)
+    vol = as_volume(a)
+    values = sorted(np.unique(vol).tolist())
+    merged = {}
+    for value in values:
+        c1, axis, c2 = ref_find_critical(vol == value)
+        for point, d in zip(c1.tolist(), axis.tolist()):
+            merged.setdefault((1, tuple(point), d), []).append(value)
+        for point in c2.tolist():
+            merged.setdefault((2, tuple(point), -1), []).append(value)
+    rows = []
+    for (kind, point, d), labs in merged.items():
+        if a.ndim == 2:
+            point = point[1:]
+        rows.append((kind, point, d, tuple(sorted(labs))))
+    rows.sort(key=lambda r: (r[0], r[1]))
+    return rows, values
+
+
 # --------------------------------------------------------------------------------------------
 # choices B(q), case, rule of choice
 # --------------------------------------------------------------------------------------------

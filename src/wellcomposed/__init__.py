@@ -14,10 +14,13 @@ True
 
 from .detection import (
     CriticalCounts,
+    CriticalLabelSites,
     CriticalSites,
+    LabelCounts,
     count_critical,
     count_critical_labels,
     find_critical,
+    find_critical_labels,
     is_well_composed,
 )
 from .metrics import hausdorff, pwcd
@@ -36,7 +39,9 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CriticalCounts",
+    "CriticalLabelSites",
     "CriticalSites",
+    "LabelCounts",
     "LabelTopology",
     "METHODS",
     "RepairCancelled",
@@ -46,6 +51,7 @@ __all__ = [
     "count_critical",
     "count_critical_labels",
     "find_critical",
+    "find_critical_labels",
     "hausdorff",
     "is_well_composed",
     "pwcd",

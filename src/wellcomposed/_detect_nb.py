@@ -151,3 +151,101 @@ def count_ranks_slab(ranks, n_ranks, i0, i1, c1, c2):
                     packed = _PACKED[code]
                     c1[r] += packed & _LOW32
                     c2[r] += packed >> 32
+
+
+@njit(cache=True, nogil=True)
+def scan_labels_slab(ranks, n_ranks, i0, i1, c1, c2, dist, stop, origin, kind, labs):
+    """One pass over the cube origins of slab [i0, i1) for every rank at once.
+
+    Adds each rank's critical squares / cubes to ``c1[r]`` / ``c2[r]`` and the *distinct*
+    configurations (critical for at least one rank, each once) to ``dist[0]`` / ``dist[1]``.
+    Sites are written while they fit: ``origin`` (linear index of the origin), ``kind`` (0, 1, 2:
+    square of that normal axis; 3: cube) and ``labs`` (the ranks it is critical for, ascending,
+    padded with -1); the number of distinct sites of the slab is returned, even when it exceeds
+    ``len(origin)`` (then the caller scans the slab again with room for them all). With ``stop``
+    the scan returns at the first configuration found.
+    """
+    n0, n1, n2 = ranks.shape
+    outside = n_ranks  # a value that is no rank
+    zrow = np.full(n2, outside, ranks.dtype)
+    vals = np.empty(8, np.int64)
+    face_labs = np.empty((3, 2), np.int64)
+    face_n = np.zeros(3, np.int64)
+    cube_labs = np.empty(4, np.int64)
+    cap = origin.shape[0]
+    m = 0
+    for i in range(i0, i1):
+        for j in range(n1):
+            r00 = ranks[i, j]
+            r01 = ranks[i, j + 1] if j + 1 < n1 else zrow
+            r10 = ranks[i + 1, j] if i + 1 < n0 else zrow
+            r11 = ranks[i + 1, j + 1] if (i + 1 < n0 and j + 1 < n1) else zrow
+            base = (i * n1 + j) * n2
+            for k in range(n2):
+                if gather_cube(r00, r01, r10, r11, k, n2, outside, vals):
+                    continue
+                face_n[0] = 0
+                face_n[1] = 0
+                face_n[2] = 0
+                n_cube = 0
+                for t in range(8):
+                    r = vals[t]
+                    if r == outside:
+                        continue
+                    seen = False
+                    for u in range(t):
+                        if vals[u] == r:
+                            seen = True
+                            break
+                    if seen:
+                        continue
+                    code = 0
+                    for u in range(t, 8):
+                        if vals[u] == r:
+                            code |= 1 << u
+                    faces = _C1_FACES[code]
+                    if faces:
+                        for d in range(3):
+                            if faces >> d & 1:
+                                c1[r] += 1
+                                face_labs[d, face_n[d]] = r
+                                face_n[d] += 1
+                    elif _C2[code]:
+                        c2[r] += 1
+                        cube_labs[n_cube] = r
+                        n_cube += 1
+                for d in range(3):
+                    nl = face_n[d]
+                    if nl == 0:
+                        continue
+                    dist[0] += 1
+                    if m < cap:
+                        origin[m] = base + k
+                        kind[m] = d
+                        a = face_labs[d, 0]
+                        b = face_labs[d, 1] if nl == 2 else -1
+                        if nl == 2 and b < a:
+                            a, b = b, a
+                        labs[m, 0] = a
+                        labs[m, 1] = b
+                        labs[m, 2] = -1
+                        labs[m, 3] = -1
+                    m += 1
+                if n_cube:
+                    dist[1] += 1
+                    if m < cap:
+                        origin[m] = base + k
+                        kind[m] = 3
+                        for t in range(n_cube):  # insertion sort of at most 4 ranks
+                            x = cube_labs[t]
+                            u = t
+                            while u > 0 and labs[m, u - 1] > x:
+                                labs[m, u] = labs[m, u - 1]
+                                u -= 1
+                            labs[m, u] = x
+                        for t in range(n_cube, 4):
+                            labs[m, t] = -1
+                    m += 1
+                if stop and m:
+                    return m
+    return m

@@ -28,8 +28,12 @@ def label_values(vol):
     lo, hi = _labels_nb.min_max(flat)
     span = int(hi) - int(lo) + 1
     if span <= _LUT_RANGE:
-        counts = _labels_nb.histogram(flat, lo, span)
-        values = (np.flatnonzero(counts) + int(lo)).astype(flat.dtype)
+        # lo travels as a 1-element array of flat's own dtype: numba never converts an array
+        # argument, so a uint64 lo >= 2**63 cannot meet an int64 specialization of an earlier
+        # call, and the offsets stay in flat's dtype (wrap-around arithmetic, exact)
+        lo_arr = np.full(1, lo, flat.dtype)
+        counts = _labels_nb.histogram(flat, lo_arr, span)
+        values = np.flatnonzero(counts).astype(flat.dtype) + lo_arr
     else:
         values = np.unique(flat)
     if vol.dtype == np.bool_:
@@ -58,13 +62,17 @@ def to_ranks(vol, order=None):
     if flat.size == 0:
         return ranks, values
     keys = values.view(np.uint8) if values.dtype == np.bool_ else values
-    lo = int(keys.min())
-    span = int(keys.max()) - lo + 1
+    keys = keys.astype(flat.dtype)
+    lo_arr = keys.min(keepdims=True)
+    span = int(keys.max()) - int(lo_arr[0]) + 1
     out = ranks.reshape(-1)
     if span <= _LUT_RANGE:
         lut = np.zeros(span, dtype)
-        lut[keys.astype(np.int64) - lo] = np.arange(len(keys), dtype=dtype)
-        _labels_nb.apply_lut(flat, flat.dtype.type(lo), lut, out)
+        # offsets in the keys' own dtype (exact: they are below span), then as indices
+        offsets = keys - lo_arr  # modulo 2**bits; read unsigned, they are exact (< span)
+        offsets = offsets.view(offsets.dtype.str.replace("i", "u")).astype(np.int64)
+        lut[offsets] = np.arange(len(keys), dtype=dtype)
+        _labels_nb.apply_lut(flat, lo_arr, lut, out)
     else:
         position = np.argsort(keys, kind="stable")
         sorted_keys = keys[position]

@@ -18,16 +18,19 @@ def min_max(flat):
 
 @njit(cache=True, nogil=True)
 def histogram(flat, lo, size):
+    """Counts of flat - lo[0]; ``lo`` is a 1-element array of flat's dtype (no mixed types)."""
+    base = lo[0]
     counts = np.zeros(size, np.int64)
     for x in flat:
-        counts[np.int64(x - lo)] += 1
+        counts[np.int64(x - base)] += 1
     return counts
 
 
 @njit(cache=True, nogil=True)
 def apply_lut(flat, lo, lut, out):
+    base = lo[0]
     for n in range(flat.shape[0]):
-        out[n] = lut[np.int64(flat[n] - lo)]
+        out[n] = lut[np.int64(flat[n] - base)]
 
 
 @njit(cache=True, nogil=True)
