@@ -119,6 +119,33 @@ def _is_simple(mask):
 
 
 @njit(cache=True, nogil=True)
+def _loss_keeps(mask):
+    """Whether taking the centre voxel away from the 27-bit block set ``mask`` splits none of
+    its components and opens no cavity (the two halves of _is_simple that matter for that):
+    the set's 26 neighbours are one 26-component, and a face neighbour lies outside the set.
+    Tunnels may open or close (a merge of complement components is never a split)."""
+    x = mask & _N26
+    if x == 0 or _flood(x & -x, x, _ADJ26) != x:
+        return False
+    return (~mask & _FACES6) != 0
+
+
+@njit(cache=True, nogil=True)
+def _gain_keeps(mask):
+    """Whether giving the centre voxel to the 27-bit block set ``mask`` adds no component and
+    no cavity: the set has a 26-neighbour, and the complement's face neighbours stay one
+    6-component within the 18-neighbourhood (none at all: a cavity is filled, which is fine).
+    Components may merge."""
+    if mask & _N26 == 0:
+        return False
+    y = ~mask & _N18
+    faces = y & _FACES6
+    if faces == 0:
+        return True
+    return (faces & ~_flood(faces & -faces, y, _ADJ6_IN18)) == 0
+
+
+@njit(cache=True, nogil=True)
 def _local_ok(vals, ovals, a, t):
     """Whether moving the centre voxel from rank ``a`` to ``t`` keeps it within one voxel
     (26-adjacency, distance <= sqrt(3)) of both inputs: a voxel of input rank ``a`` leaves it

@@ -19,6 +19,7 @@ Nothing here validates its input.
 import numpy as np
 from numba import njit
 
+from ._descent_nb import _FACES6, _N26, _gain_keeps, _is_simple, _loss_keeps
 from ._detect_nb import gather_cube
 from ._tables import (
     C1_FACES,
@@ -42,7 +43,10 @@ FOUND, CREATED, ELIMINATED, POPS, REMOVALS = 6, 7, 8, 9, 10
 STUCK_ORIGIN, STUCK_RANK = 11, 12  # a configuration no allowed change can repair (locks)
 MOVES = 13  # descent moves of the "greedy" / "minimal" methods
 PRUNED = 14  # changes they undo at the end
-N_STATS = 15
+UNSAFE = 15  # keep_topology: changes made although no allowed choice kept every label simple
+DEMOTIONS = 16  # keep_topology: removals to a less important rank (see _removal_targets)
+N_STATS = 17
+STRICT = False
 
 _C1_FACES = C1_FACES.astype(np.int64)
 _C2 = C2
@@ -376,17 +380,391 @@ def _set_voxel(ranks, vals, b, rank, i, j, k, buf, starts, caps, heads, tails, l
     return _push(buf, starts, caps, heads, tails, log, (ii * n1 + jj) * n2 + kk)
 
 
+# --- keep_topology: simple-point tests inside the 4x4x4 block ---------------------------------
+#
+# A voxel of the cube N(q) sits at block coordinates in {1, 2}^3, so its 26 neighbours are all
+# in the block: the simple-point test of _descent_nb (_is_simple, 26-adjacency for the label,
+# 6 for its complement; outside the grid belongs to no label) needs no extra read. A change of
+# several voxels keeps every label's topology when each of its single-voxel steps, in turn, is
+# simple for both labels involved (a sequence of simple deformations).
+
+
+@njit(cache=True, nogil=True)
+def _mask27_at(vals, b, rank):
+    """27-bit set (bit dx*9 + dy*3 + dz) of the voxels of ``rank`` around block voxel b."""
+    x, y, z = b // 16, (b // 4) % 4, b % 4
+    m = 0
+    for dx in range(3):
+        for dy in range(3):
+            for dz in range(3):
+                if vals[(x - 1 + dx) * 16 + (y - 1 + dy) * 4 + (z - 1 + dz)] == rank:
+                    m |= 1 << (dx * 9 + dy * 3 + dz)
+    return m
+
+
+_WR = 3  # radius of the window in which a locally failed test is looked at again
+_WW = 2 * _WR + 1
+
+
+@njit(cache=True, nogil=True)
+def _wide_value(ranks, tmp, i, j, k, g0, g1, g2):
+    """Rank of grid voxel g: from the block ``tmp`` (origin (i-1, j-1, k-1)) inside it, from
+    ``ranks`` elsewhere, -1 outside the grid."""
+    n0, n1, n2 = ranks.shape
+    x, y, z = g0 - i + 1, g1 - j + 1, g2 - k + 1
+    if 0 <= x < 4 and 0 <= y < 4 and 0 <= z < 4:
+        return tmp[x * 16 + y * 4 + z]
+    if 0 <= g0 < n0 and 0 <= g1 < n1 and 0 <= g2 < n2:
+        return np.int64(ranks[g0, g1, g2])
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _wide_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack):
+    """Whether the neighbours of block voxel b (its 26 neighbours, or with ``six`` its 6 face
+    neighbours) in the set S = {voxels whose rank is ``rank``} (``inside``) or its complement,
+    v itself left out, are connected to each other within the 7x7x7 window around v (26- or
+    6-adjacency). True means: the step cannot split S there, it only changes a tunnel."""
+    v0, v1, v2 = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
+    for u in range(_WW * _WW * _WW):
+        g0 = v0 + u // (_WW * _WW) - _WR
+        g1 = v1 + (u // _WW) % _WW - _WR
+        g2 = v2 + u % _WW - _WR
+        in_s = (_wide_value(ranks, tmp, i, j, k, g0, g1, g2) == rank) == inside
+        mark[u] = 1 if in_s else 0
+    centre = _WR * _WW * _WW + _WR * _WW + _WR
+    mark[centre] = 0
+    # seeds: the neighbours of v in S
+    n_seeds = 0
+    first = -1
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                if dx == 0 and dy == 0 and dz == 0:
+                    continue
+                if six and abs(dx) + abs(dy) + abs(dz) != 1:
+                    continue
+                u = centre + dx * _WW * _WW + dy * _WW + dz
+                if mark[u] == 1:
+                    mark[u] = 2  # a seed not reached yet
+                    n_seeds += 1
+                    if first < 0:
+                        first = u
+    if n_seeds <= 1:
+        return True
+    # flood from the first seed; 3 = reached
+    top = 0
+    stack[top] = first
+    top += 1
+    reached = 1
+    mark[first] = 3
+    while top > 0:
+        top -= 1
+        u = stack[top]
+        x, y, z = u // (_WW * _WW), (u // _WW) % _WW, u % _WW
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                for dz in range(-1, 2):
+                    if dx == 0 and dy == 0 and dz == 0:
+                        continue
+                    if six and abs(dx) + abs(dy) + abs(dz) != 1:
+                        continue
+                    xx, yy, zz = x + dx, y + dy, z + dz
+                    if not (0 <= xx < _WW and 0 <= yy < _WW and 0 <= zz < _WW):
+                        continue
+                    w = xx * _WW * _WW + yy * _WW + zz
+                    if mark[w] == 1 or mark[w] == 2:
+                        if mark[w] == 2:
+                            reached += 1
+                            if reached == n_seeds:
+                                return True
+                        mark[w] = 3
+                        stack[top] = w
+                        top += 1
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _step_breaks(vals, b, new, topo, ranks, i, j, k, mark, stack):
+    """Bits of the labels whose components or cavities giving block voxel b the rank ``new``
+    may change: 1 its current rank, 2 ``new`` (only ranks with topo[rank] set are checked).
+
+    The local tests of _descent_nb (_loss_keeps, _gain_keeps: no split, no new component, no
+    new cavity; tunnels may change); when one fails only because the neighbours are not
+    connected within the 3x3x3 block, they are looked for in the 7x7x7 window
+    (_wide_connected): connected there, the step only changes a tunnel. ``vals``: the 4x4x4
+    block around origin (i, j, k) as it would be, ``ranks`` the grid."""
+    old = vals[b]
+    bad = 0
+    if STRICT:
+        if topo[old] and not _is_simple(_mask27_at(vals, b, old)):
+            bad |= 1
+        if topo[new] and not _is_simple(_mask27_at(vals, b, new)):
+            bad |= 2
+        return bad
+    if topo[old]:
+        m = _mask27_at(vals, b, old)
+        if not _loss_keeps(m):
+            if (m & _N26) == 0 or (~m & _FACES6) == 0 or not _wide_connected(
+                    ranks, vals, i, j, k, b, old, True, False, mark, stack):
+                bad |= 1
+    if topo[new]:
+        m = _mask27_at(vals, b, new)
+        if not _gain_keeps(m):
+            if (m & _N26) == 0 or not _wide_connected(ranks, vals, i, j, k, b, new, False, True,
+                                                      mark, stack):
+                bad |= 2
+    return bad
+
+
+@njit(cache=True, nogil=True)
+def _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack):
+    """Whether giving the block voxels of ``s`` the ranks ``targets[b]``, one at a time in
+    increasing b, keeps every checked label's topology (each step simple for both labels)."""
+    for b in range(64):
+        tmp[b] = vals[b]
+    for b in range(64):
+        if (s >> np.uint64(b)) & _U1:
+            if _step_breaks(tmp, b, targets[b], topo, ranks, i, j, k, mark, stack):
+                return False
+            tmp[b] = targets[b]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _log_breaks(vals, tmp, s, targets, topo, n_ranks, i, j, k, dims, buf, starts, caps, heads,
+                tails, seg, ranks, mark, stack):
+    """Log ``linear index * n_ranks + rank`` for every step of the change that is not simple for
+    a label (see _change_ok); return (steps logged, buf)."""
+    n0, n1, n2 = dims
+    for b in range(64):
+        tmp[b] = vals[b]
+    n = 0
+    for b in range(64):
+        if (s >> np.uint64(b)) & _U1:
+            bad = _step_breaks(tmp, b, targets[b], topo, ranks, i, j, k, mark, stack)
+            if bad:
+                lin = ((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2 + (k - 1 + b % 4)
+                if bad & 1:
+                    buf = _push(buf, starts, caps, heads, tails, seg, lin * n_ranks + tmp[b])
+                if bad & 2:
+                    buf = _push(buf, starts, caps, heads, tails, seg,
+                                lin * n_ranks + targets[b])
+                n += 1
+            tmp[b] = targets[b]
+    return n, buf
+
+
+@njit(cache=True, nogil=True)
+def _popcount(x):
+    n = 0
+    while x:
+        x &= x - _U1
+        n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _in_configs(code, t, before, cand):
+    """Whether rank ``cand`` holds a voxel of a critical configuration of J(q) (pattern
+    ``code``) that contains cube bit t."""
+    faces = _C1_FACES[code]
+    for a_idx in range(4):
+        if a_idx < 3:
+            if not (faces >> a_idx) & 1:
+                continue
+            a_mask = _FACE_MASKS[a_idx]
+        else:
+            if not _C2[code]:
+                continue
+            a_mask = 0xFF
+        if not (a_mask >> t) & 1:
+            continue
+        for u in range(8):
+            if (a_mask >> u) & 1:
+                if before[(_OFF[u, 0] + 1) * 16 + (_OFF[u, 1] + 1) * 4 + (_OFF[u, 2] + 1)] == cand:
+                    return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j, k, dims,
+                     tmp, targets, ranks, mark, stack):
+    """keep_topology's removal of the voxels of ``cm`` (cube bits) from rank r: the rank each
+    goes to. Candidates are the other ranks of the critical configurations holding it
+    (unlocked). First the ranks below r, largest first (§6's l(v) is the first of them):
+    the first whose step keeps both labels' topology. Failing that, a *demotion* to a less
+    important rank (nearest first) when r is not rank 0, the target is not the last rank and
+    the voxel was never demoted (``demoted``, one flag per voxel: so each voxel moves up at
+    most once and the run still ends). Failing all, §6's l(v) (an unsafe step) if it exists.
+    Writes targets[b]; targets[64] = 1 if every step keeps the topology, targets[65] = 1 if a
+    demotion is used. Returns False if some voxel has no rank below r and no safe demotion."""
+    n0, n1, n2 = dims
+    for b in range(64):
+        tmp[b] = vals[b]
+    all_ok = True
+    up = False
+    for t in range(8):
+        if not (cm >> t) & 1:
+            continue
+        b = (_OFF[t, 0] + 1) * 16 + (_OFF[t, 1] + 1) * 4 + (_OFF[t, 2] + 1)
+        best = -1
+        chosen = -1
+        for cand in range(r - 1, -1, -1):
+            if frozen[cand] or not _in_configs(code, t, before, cand):
+                continue
+            if best < 0:
+                best = cand
+            if not _step_breaks(tmp, b, cand, topo, ranks, i, j, k, mark, stack):
+                chosen = cand
+                break
+        if chosen < 0 and r > 0:
+            lin = ((i + _OFF[t, 0]) * n1 + (j + _OFF[t, 1])) * n2 + (k + _OFF[t, 2])
+            if not demoted[lin]:
+                for cand in range(r + 1, n_ranks - 1):
+                    if frozen[cand] or not _in_configs(code, t, before, cand):
+                        continue
+                    if not _step_breaks(tmp, b, cand, topo, ranks, i, j, k, mark, stack):
+                        chosen = cand
+                        up = True
+                        break
+        if chosen < 0:
+            if best < 0:
+                return False
+            chosen = best
+            all_ok = False
+        targets[b] = chosen
+        tmp[b] = chosen
+    targets[64] = 1 if all_ok else 0
+    targets[65] = 1 if up else 0
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, dims, vals,
+                 before, buf, starts, caps, heads, tails, rng, stats, scratch, cand_s, cand_t,
+                 out, mark, stack):
+    """keep_topology's version of one pop of the paper's loop at a critical J(q) of rank r.
+
+    Candidates: the growth choices B'(q) (§5's table, voxels of less important unlocked
+    ranks) and, when each voxel has a rank to go to, the fall-back removal choices of §6
+    (every change still moves a voxel to a more important rank, so the run terminates as the
+    paper's does). Rule: first the candidates after which every label stays simple-point
+    consistent (_change_ok), then §5's rule (no new configuration of rank r, then the smallest),
+    growth before removal, then at random. Nothing is changed here: returns (status, buf, s)
+    and the new rank of each block voxel of ``s`` in ``out``; status 0 no candidate at all
+    (stuck on locks), 1 keeps the topology, 2 a change logged as unsafe (segment keep + 1).
+    ``scratch`` (5, 66), ``cand_s`` (12,), ``cand_t`` (12, 64): work space.
+    """
+    tmp = scratch[0]
+    targets = scratch[1]
+    cand_key = scratch[2]
+    ties = scratch[3]
+    cand_up = scratch[4]
+    n = 0
+    m = _block_mask(vals, r)
+    for c in range(_N_CHOICES[code]):
+        s = _CENTRE_TO_BLOCK[_CHOICES[code, c]]
+        ok = True
+        for b in range(64):
+            if (s >> np.uint64(b)) & _U1 and (vals[b] <= r or frozen[vals[b]]):
+                ok = False
+                break
+        if not ok:
+            continue
+        for b in range(64):
+            targets[b] = r
+        good = _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack)
+        new = _count_touching(m | s, s) > 0
+        cand_s[n] = s
+        cand_key[n] = ((0 if good else 1) << 12) | ((1 if new else 0) << 11) | _popcount(s)
+        cand_up[n] = 0
+        for b in range(64):
+            cand_t[n, b] = r
+        n += 1
+    n_grow = n
+    comp = (~code) & 0xFF
+    for c in range(_N_CHOICES[comp]):
+        cm = _CHOICES[comp, c]
+        if not _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j,
+                                k, dims, tmp, targets, ranks, mark, stack):
+            continue
+        good = targets[64] == 1
+        if n_grow > 0 and not good:
+            continue  # §6 removes only when no growth is allowed, or when it keeps topology
+        s = _CENTRE_TO_BLOCK[cm]
+        new = _count_touching(m & ~s, s) > 0
+        cand_s[n] = s
+        cand_key[n] = (((0 if good else 1) << 12) | ((1 if new else 0) << 11)
+                       | ((2 if targets[65] else 1) << 9) | _popcount(s))
+        cand_up[n] = targets[65]
+        for b in range(64):
+            cand_t[n, b] = targets[b]
+        n += 1
+    if n == 0:
+        return 0, buf, _U0
+    best = cand_key[0]
+    for c in range(1, n):
+        if cand_key[c] < best:
+            best = cand_key[c]
+    n_t = 0
+    for c in range(n):
+        if cand_key[c] == best:
+            ties[n_t] = c
+            n_t += 1
+    c = ties[0] if n_t == 1 else ties[below(rng, n_t)]
+    s = cand_s[c]
+    removing = (best >> 9) & 3
+    status = 1
+    if cand_up[c]:  # a demotion: flag its voxels (each voxel is demoted at most once)
+        n0, n1, n2 = dims
+        for b in range(64):
+            if (s >> np.uint64(b)) & _U1 and cand_t[c, b] > r:
+                demoted[((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2
+                        + (k - 1 + b % 4)] = 1
+        stats[DEMOTIONS] += 1
+    if (best >> 12) & 1:
+        _, buf = _log_breaks(vals, tmp, s, cand_t[c], topo, n_ranks, i, j, k, dims, buf, starts,
+                             caps, heads, tails, keep + 1, ranks, mark, stack)
+        stats[UNSAFE] += 1
+        status = 2
+    if removing:
+        stats[_CASE[comp]] += 1
+        stats[REMOVALS] += 1
+    else:
+        stats[_CASE[code]] += 1
+    for b in range(64):
+        out[b] = cand_t[c, b]
+    return status, buf, s
+
+
+@njit(cache=True, nogil=True)
+def _sort_small(a, n):
+    """Insertion sort of a[:n] in place."""
+    for u in range(1, n):
+        x = a[u]
+        w = u - 1
+        while w >= 0 and a[w] > x:
+            a[w + 1] = a[w]
+            w -= 1
+        a[w + 1] = x
+
+
 # --- the main loop ----------------------------------------------------------------------------
 
 
 @njit(cache=True, nogil=True)
 def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, rng, stats,
-        max_pops):
+        max_pops, topo, demoted):
     """Process up to ``max_pops`` pops; return (True when every queue is empty, buf).
 
     ``frozen[r]`` marks locked ranks: their voxels never change and they never gain one. If a
     configuration cannot be repaired under that constraint, its origin and rank are written to
     stats[STUCK_ORIGIN], stats[STUCK_RANK] and the run stops (returns True).
+    ``topo[r]`` (uint8 per rank) non-zero anywhere: keep_topology, see _repair_topo; the
+    unsafe steps are logged in segment ``keep + 1``; ``demoted`` (uint8, one per voxel when
+    keep_topology is on, else any) flags the voxels already demoted. All zero: the paper's
+    rule, exactly.
     """
     n0, n1, n2 = ranks.shape
     dims = (n0, n1, n2)
@@ -394,7 +772,17 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
     vals = np.empty(64, np.int64)
     before = np.empty(64, np.int64)
     choice_masks = np.empty(6, np.uint64)
-    changed_ranks = np.empty(4, np.int64)
+    changed_ranks = np.empty(8, np.int64)
+    use_topo = False
+    for t in range(topo.shape[0]):
+        if topo[t]:
+            use_topo = True
+    scratch = np.empty((5, 66), np.int64)
+    cand_s = np.empty(12, np.uint64)
+    cand_t = np.empty((12, 64), np.int64)
+    new_rank = np.empty(64, np.int64)
+    wmark = np.empty(_WW * _WW * _WW, np.uint8)
+    wstack = np.empty(_WW * _WW * _WW, np.int64)
     budget = max_pops
     while budget > 0:
         r = current[0]
@@ -436,6 +824,32 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                         vals[b] = ranks[ii, jj, kk]
                     else:
                         vals[b] = -1
+        if use_topo:
+            for b in range(64):
+                before[b] = vals[b]
+            status, buf, s = _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code,
+                                          i, j, k, dims, vals, before, buf, starts, caps, heads,
+                                          tails, rng, stats, scratch, cand_s, cand_t, new_rank,
+                                          wmark, wstack)
+            if status == 0:
+                stats[STUCK_ORIGIN] = q
+                stats[STUCK_RANK] = r
+                return True, buf
+            n_changed = 1
+            changed_ranks[0] = r
+            for b in range(64):
+                if (s >> np.uint64(b)) & _U1:
+                    n_changed = _note(changed_ranks, n_changed, vals[b])
+                    n_changed = _note(changed_ranks, n_changed, new_rank[b])
+                    buf = _set_voxel(ranks, vals, b, new_rank[b], i, j, k, buf, starts, caps,
+                                     heads, tails, keep)
+            _sort_small(changed_ranks, n_changed)
+            for u in range(n_changed):
+                t = changed_ranks[u]
+                if t < keep:
+                    buf = _update(before, vals, t, s, i, j, k, dims, buf, starts, caps, heads,
+                                  tails, stats)
+            continue
         m = _block_mask(vals, r)
         # growth: B'(q) = choices whose voxels all have a less important rank than r
         n_allowed = 0
@@ -493,13 +907,7 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                 buf = _set_voxel(ranks, vals, b, best, i, j, k, buf, starts, caps, heads, tails,
                                  keep)
         # ranks whose sets changed, in increasing order
-        for u in range(1, n_changed):
-            x = changed_ranks[u]
-            w = u - 1
-            while w >= 0 and changed_ranks[w] > x:
-                changed_ranks[w + 1] = changed_ranks[w]
-                w -= 1
-            changed_ranks[w + 1] = x
+        _sort_small(changed_ranks, n_changed)
         for u in range(n_changed):
             t = changed_ranks[u]
             if t < keep:

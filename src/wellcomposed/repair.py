@@ -57,6 +57,13 @@ class RepairStats:
     pruned : changes undone at the end because they were not needed ("greedy", "minimal").
     solver : for "exact", the solver's report: status, optimal, objective, bound, gap, seconds.
     topology : with ``topology=True``, :func:`wellcomposed.topology` before and after.
+    topology_breaks : with ``keep_topology=True``, ``{label: [voxel, ...]}``: where a change was
+        made although no allowed choice kept every label simple-point consistent, so that
+        label's components, tunnels or cavities may differ from the input's there (each voxel
+        an index tuple). Empty: every label's topology is exactly the input's.
+    unsafe : the number of such changes (pops), 0 without ``keep_topology``.
+    demotions : ``keep_topology`` only: removals that gave voxels to a less important label
+        because that kept both labels' topology (see :func:`repair_labels`).
     undone_components, restored_voxels : what the ``min_component`` post-pass gave back.
     changed : voxels changed.
     seconds : wall time.
@@ -75,6 +82,9 @@ class RepairStats:
     pruned: int = 0
     solver: Optional[dict] = None
     topology: Optional[dict] = None
+    topology_breaks: dict = field(default_factory=dict)
+    unsafe: int = 0
+    demotions: int = 0
     undone_components: int = 0
     restored_voxels: int = 0
     changed: int = 0
@@ -138,15 +148,21 @@ def _new_stats():
     return stats
 
 
-def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simple=0):
+def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simple=0,
+         topo=None, unsafe=None):
     """Repair ``ranks`` in place with ``method``; return the stats array and the changed mask.
 
     ``frozen`` (uint8 per rank) marks locked ranks. "greedy" and "minimal" first run the descent
     phase of _descent_nb, then the paper's algorithm on what is left, then a prune pass;
     ``simple`` (see _descent_nb.descent) keeps the topology in the descent and the prune.
+    ``topo`` (uint8 per rank): keep_topology in the paper's phase (_repair_nb._repair_topo) for
+    the ranks set; its unsafe steps (``linear index * n_ranks + rank``) are appended to the
+    list ``unsafe``.
     """
     if frozen is None:
         frozen = np.zeros(max(n_ranks, 1), np.uint8)
+    if topo is None:
+        topo = np.zeros(max(n_ranks, 1), np.uint8)
     stats = _new_stats()
     if ranks.size == 0:
         return stats, np.zeros(ranks.shape, np.bool_)
@@ -156,18 +172,23 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         orig = ranks.copy()
         queues = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
                                  simple)
-    buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)])  # + log
+    # + the log of changed voxels + the log of keep_topology's unsafe steps
+    buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)] * 2)
     current = np.full(1, -1, np.int64)
     rng = np.array([seed], np.uint64)
+    demoted = np.zeros(ranks.size if topo.any() else 1, np.uint8)
     done = False
     while not done:
         done, buf = _repair_nb.run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads,
-                                   tails, current, rng, stats, _BATCH_POPS)
+                                   tails, current, rng, stats, _BATCH_POPS, topo, demoted)
         if progress is not None:
             pops = int(stats[_repair_nb.POPS])
             remaining = int((tails[:keep] - heads[:keep]).sum())
             if progress(pops, pops + remaining) is False:
                 raise RepairCancelled("repair cancelled by the progress callback")
+    if unsafe is not None:
+        seg = starts[keep + 1]
+        unsafe.extend(buf[seg + heads[keep + 1]:seg + tails[keep + 1]].tolist())
     if orig is not None:
         # undo every change that is not needed any more (see _descent_nb.prune)
         changed = np.not_equal(ranks, orig)
@@ -330,6 +351,32 @@ def _check_preserve_topology(preserve_topology, method):
     return bool(preserve_topology)
 
 
+def _check_keep_topology(keep_topology, method):
+    if not isinstance(keep_topology, (bool, np.bool_)):
+        raise TypeError(f"keep_topology must be True or False; received {keep_topology!r}.")
+    if keep_topology and method == "exact":
+        raise ValueError(
+            "keep_topology applies to method='paper', 'greedy' or 'minimal'; the integer "
+            "program of method='exact' has no topology constraints. Use method='paper', "
+            "keep_topology=True.")
+    return bool(keep_topology)
+
+
+def _topology_breaks(unsafe, n_ranks, shape, ndim, label_of):
+    """{label: [voxel index tuple, ...]} from the kernel's ``linear * n_ranks + rank`` log."""
+    out = {}
+    if not unsafe:
+        return out
+    codes = np.asarray(unsafe, np.int64)
+    lin, rank = np.divmod(codes, n_ranks)
+    where = np.stack(np.unravel_index(lin, shape), axis=1)
+    if ndim == 2:
+        where = where[:, 1:]
+    for r, w in zip(rank.tolist(), where.tolist()):
+        out.setdefault(label_of(r), []).append(tuple(w))
+    return out
+
+
 def _check_time_limit(time_limit, method):
     if time_limit is None:
         return
@@ -386,6 +433,8 @@ def _make_stats(stats, method, seed, order, changed, t0, post=(0, 0)):
         removals=int(stats[_repair_nb.REMOVALS]),
         moves=int(stats[_repair_nb.MOVES]),
         pruned=int(stats[_repair_nb.PRUNED]),
+        unsafe=int(stats[_repair_nb.UNSAFE]),
+        demotions=int(stats[_repair_nb.DEMOTIONS]),
         undone_components=int(post[0]),
         restored_voxels=int(post[1]),
         changed=int(changed.sum()),
@@ -394,7 +443,7 @@ def _make_stats(stats, method, seed, order, changed, t0, post=(0, 0)):
 
 
 def repair(mask, *, seed=None, method="paper", direction=None, min_component=None,
-           time_limit=None, topology=False, preserve_topology=False,
+           time_limit=None, topology=False, preserve_topology=False, keep_topology=False,
            progress: Optional[Callable] = None):
     """Make a binary image well-composed by turning background voxels into foreground (§5).
 
@@ -430,6 +479,14 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         joins it only beside an input foreground voxel, so thin strands are neither cut nor
         peeled away. Configurations left without such a flip go to the paper's algorithm, as
         without the option. Costs some of "minimal"'s savings (docs/results.md).
+    keep_topology : bool, keyword-only
+        Keep the foreground's components, tunnels and cavities (26-connected foreground,
+        6-connected background) wherever a local choice can: at each configuration the paper's
+        phase prefers, among the changes §5/§6 allow, one whose every voxel step is a simple
+        point, and only then applies §5's rule; "greedy" and "minimal" also get
+        ``preserve_topology``. Where no allowed change is simple the paper's choice is made and
+        recorded in ``stats.topology_breaks`` (voxel positions) and ``stats.unsafe``; when both
+        are empty the topology is exactly the input's. Not for "exact".
     topology : bool, keyword-only
         Also compute :func:`wellcomposed.topology` of the input and the output into
         ``stats.topology`` (``{"before": ..., "after": ...}``; seconds per label on big volumes).
@@ -464,6 +521,7 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
     direction = _check_direction(direction, method)
     _check_time_limit(time_limit, method)
     preserve_topology = _check_preserve_topology(preserve_topology, method)
+    keep_topology = _check_keep_topology(keep_topology, method)
     min_component = _check_min_component(min_component)
     vol, ndim, in_dtype = as_volume(mask)
     # ranks: the set that grows is rank 0 (foreground, or background when shrinking)
@@ -475,8 +533,13 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         stats, changed, solver = _run_exact_binary(ranks, direction != "both", time_limit)
     else:
         # the foreground is rank 0, or rank 1 when shrinking
-        simple = (2 if direction == "shrink" else 1) if preserve_topology else 0
-        stats, changed = _run(ranks, 2, 1, seed, progress, method=method, simple=simple)
+        fg = 1 if direction == "shrink" else 0
+        simple = fg + 1 if (preserve_topology or keep_topology) else 0
+        topo = np.zeros(2, np.uint8)
+        topo[fg] = keep_topology
+        unsafe = []
+        stats, changed = _run(ranks, 2, 1, seed, progress, method=method, simple=simple,
+                              topo=topo, unsafe=unsafe)
     if direction == "shrink":
         np.bitwise_xor(ranks, 1, out=ranks)  # back to foreground = rank 0
     flat = native_c_contiguous(vol).reshape(-1)
@@ -498,6 +561,9 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         image, changed = image[0], changed[0]
     result_stats = _make_stats(stats, method, seed, None, changed, t0, post)
     result_stats.solver = solver
+    if method != "exact":
+        result_stats.topology_breaks = _topology_breaks(unsafe, 2, vol.shape, ndim,
+                                                        lambda r: 1)
     if topology:
         result_stats.topology = _topology_pair(np.asarray(mask) != 0, image != 0)
     return RepairResult(image, changed, result_stats)
@@ -505,7 +571,8 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
 
 def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
                   min_component=None, time_limit=None, topology=False,
-                  preserve_topology=False, progress: Optional[Callable] = None):
+                  preserve_topology=False, keep_topology=False,
+                  progress: Optional[Callable] = None):
     """Make every label of a label image well-composed (§6).
 
     Parameters
@@ -528,6 +595,20 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     preserve_topology : bool, keyword-only
         As in :func:`repair`, for every label: a descent move from label ``a`` to ``b`` must
         keep the topology of both (each label 26-connected, its complement 6-connected).
+    keep_topology : bool, keyword-only
+        Split no label's 26-connected components and open no new tunnel or cavity in any label
+        (0 included) wherever a local choice can. At each configuration, among the changes §6
+        allows (the growth choices B'(q), and the fall-back removals whose voxels have a more
+        important label to go to, each voxel sent to the least important such label that keeps
+        both labels' topology), it prefers one whose every voxel step is a simple point for
+        both labels involved, then applies §5's rule (nothing new, then the smallest, growth
+        before removal, then at random). Every change still moves a voxel to a more important
+        label, so the run ends as the paper's does, and the order's guarantees (the first label
+        only grows, the last only shrinks, locks) hold. "greedy" and "minimal" also get
+        ``preserve_topology``. Where no allowed change keeps the topology, the paper's choice
+        is made and recorded: ``stats.topology_breaks`` maps each label whose topology may
+        change to the voxel positions, ``stats.unsafe`` counts them; both empty means every
+        label's topology is exactly the input's. Not for "exact".
     seed, method, time_limit, topology, progress
         As in :func:`repair` (``topology`` reports every non-zero label). ``"exact"`` minimizes
         the number of voxels whose label changes (a one-hot integer program; the order plays no
@@ -553,6 +634,7 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     _check_method(method)
     _check_time_limit(time_limit, method)
     preserve_topology = _check_preserve_topology(preserve_topology, method)
+    keep_topology = _check_keep_topology(keep_topology, method)
     min_component = _check_min_component(min_component)
     locked = check_locked(locked)
     seed = _resolve_seed(seed)
@@ -579,8 +661,10 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         changed = np.not_equal(solution.reshape(vol.shape), vol)
     else:
         # two labels: rank 0's topology is rank 1's too (keep == 1 counts rank 0 only)
+        topo = np.full(max(n, 1), 1 if keep_topology else 0, np.uint8)
+        unsafe = []
         stats, changed = _run(ranks, n, 1 if n <= 2 else n, seed, progress, frozen, method,
-                              1 if preserve_topology else 0)
+                              1 if (preserve_topology or keep_topology) else 0, topo, unsafe)
     if stats[_repair_nb.STUCK_ORIGIN] >= 0:
         where = np.unravel_index(int(stats[_repair_nb.STUCK_ORIGIN]), vol.shape)
         where = tuple(int(x) for x in (where if ndim == 3 else where[1:]))
@@ -597,6 +681,9 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     used = tuple(_py_list(values))
     result_stats = _make_stats(stats, method, seed, used, changed, t0, post)
     result_stats.solver = solver
+    if method != "exact":
+        result_stats.topology_breaks = _topology_breaks(unsafe, n, vol.shape, ndim,
+                                                        lambda r: used[r])
     if topology:
         result_stats.topology = _topology_pair(np.asarray(labels), image)
     return RepairResult(image, changed, result_stats)
