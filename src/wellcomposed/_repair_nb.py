@@ -402,8 +402,11 @@ def _mask27_at(vals, b, rank):
     return m
 
 
-_WR = 3  # radius of the window in which a locally failed test is looked at again
-_WW = 2 * _WR + 1
+# radii of the windows in which a locally failed test is looked at again: first the small one,
+# then, only if that fails, the large one
+_WR1 = 3
+_WR2 = 8
+_WMAX = (2 * _WR2 + 1) ** 3
 
 
 @njit(cache=True, nogil=True)
@@ -421,10 +424,19 @@ def _wide_value(ranks, tmp, i, j, k, g0, g1, g2):
 
 @njit(cache=True, nogil=True)
 def _wide_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack):
+    """_window_connected in the small window, then in the large one."""
+    if _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _WR1):
+        return True
+    return _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _WR2)
+
+
+@njit(cache=True, nogil=True)
+def _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _WR):
     """Whether the neighbours of block voxel b (its 26 neighbours, or with ``six`` its 6 face
     neighbours) in the set S = {voxels whose rank is ``rank``} (``inside``) or its complement,
     v itself left out, are connected to each other within the 7x7x7 window around v (26- or
     6-adjacency). True means: the step cannot split S there, it only changes a tunnel."""
+    _WW = 2 * _WR + 1
     v0, v1, v2 = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
     for u in range(_WW * _WW * _WW):
         g0 = v0 + u // (_WW * _WW) - _WR
@@ -491,7 +503,7 @@ def _step_breaks(vals, b, new, topo, ranks, i, j, k, mark, stack):
 
     The local tests of _descent_nb (_loss_keeps, _gain_keeps: no split, no new component, no
     new cavity; tunnels may change); when one fails only because the neighbours are not
-    connected within the 3x3x3 block, they are looked for in the 7x7x7 window
+    connected within the 3x3x3 block, they are looked for in a 7^3, then a 17^3 window
     (_wide_connected): connected there, the step only changes a tunnel. ``vals``: the 4x4x4
     block around origin (i, j, k) as it would be, ``ranks`` the grid."""
     old = vals[b]
@@ -654,7 +666,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
     growth before removal, then at random. Nothing is changed here: returns (status, buf, s)
     and the new rank of each block voxel of ``s`` in ``out``; status 0 no candidate at all
     (stuck on locks), 1 keeps the topology, 2 a change logged as unsafe (segment keep + 1).
-    ``scratch`` (5, 66), ``cand_s`` (12,), ``cand_t`` (12, 64): work space.
+    ``scratch`` (5, 66), ``cand_s`` (18,), ``cand_t`` (18, 64): work space.
     """
     tmp = scratch[0]
     targets = scratch[1]
@@ -683,6 +695,42 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             cand_t[n, b] = r
         n += 1
     n_grow = n
+    if 0 < r < n_ranks - 1:
+        # growth into more important ranks (a demotion of their voxels), only when it keeps
+        # every label's topology: a thin strand of r squeezed between more important labels
+        # can only stay in one piece this way. Never from rank 0, never for the last rank,
+        # each voxel at most once (``demoted``), so the run still ends.
+        n0, n1, n2 = dims
+        for c in range(_N_CHOICES[code]):
+            s = _CENTRE_TO_BLOCK[_CHOICES[code, c]]
+            ok = True
+            up = False
+            for b in range(64):
+                if (s >> np.uint64(b)) & _U1:
+                    v = vals[b]
+                    if v == r or frozen[v]:
+                        ok = False
+                        break
+                    if v < r:
+                        lin = ((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2 + (
+                            k - 1 + b % 4)
+                        if v == 0 or demoted[lin]:
+                            ok = False
+                            break
+                        up = True
+            if not ok or not up:
+                continue
+            for b in range(64):
+                targets[b] = r
+            if not _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack):
+                continue
+            new = _count_touching(m | s, s) > 0
+            cand_s[n] = s
+            cand_key[n] = ((1 if new else 0) << 11) | (2 << 9) | _popcount(s)
+            cand_up[n] = 1  # growth with a demotion
+            for b in range(64):
+                cand_t[n, b] = r
+            n += 1
     comp = (~code) & 0xFF
     for c in range(_N_CHOICES[comp]):
         cm = _CHOICES[comp, c]
@@ -697,7 +745,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
         cand_s[n] = s
         cand_key[n] = (((0 if good else 1) << 12) | ((1 if new else 0) << 11)
                        | ((2 if targets[65] else 1) << 9) | _popcount(s))
-        cand_up[n] = targets[65]
+        cand_up[n] = 2 + targets[65]  # 2 removal, 3 removal with a demotion
         for b in range(64):
             cand_t[n, b] = targets[b]
         n += 1
@@ -714,12 +762,12 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             n_t += 1
     c = ties[0] if n_t == 1 else ties[below(rng, n_t)]
     s = cand_s[c]
-    removing = (best >> 9) & 3
+    removing = cand_up[c] >= 2
     status = 1
-    if cand_up[c]:  # a demotion: flag its voxels (each voxel is demoted at most once)
+    if cand_up[c] == 1 or cand_up[c] == 3:  # a demotion: flag its voxels (at most once each)
         n0, n1, n2 = dims
         for b in range(64):
-            if (s >> np.uint64(b)) & _U1 and cand_t[c, b] > r:
+            if (s >> np.uint64(b)) & _U1 and cand_t[c, b] > vals[b]:
                 demoted[((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2
                         + (k - 1 + b % 4)] = 1
         stats[DEMOTIONS] += 1
@@ -778,11 +826,11 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
         if topo[t]:
             use_topo = True
     scratch = np.empty((5, 66), np.int64)
-    cand_s = np.empty(12, np.uint64)
-    cand_t = np.empty((12, 64), np.int64)
+    cand_s = np.empty(18, np.uint64)
+    cand_t = np.empty((18, 64), np.int64)
     new_rank = np.empty(64, np.int64)
-    wmark = np.empty(_WW * _WW * _WW, np.uint8)
-    wstack = np.empty(_WW * _WW * _WW, np.int64)
+    wmark = np.empty(_WMAX, np.uint8)
+    wstack = np.empty(_WMAX, np.int64)
     budget = max_pops
     while budget > 0:
         r = current[0]
