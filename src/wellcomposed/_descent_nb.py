@@ -136,7 +136,7 @@ def _gain_keeps(mask):
     no cavity: the set has a 26-neighbour, and the complement's face neighbours stay one
     6-component within the 18-neighbourhood (none at all: a cavity is filled, which is fine).
     Components may merge."""
-    if mask & _N26 == 0:
+    if (mask & _N26) == 0:
         return False
     y = ~mask & _N18
     faces = y & _FACES6

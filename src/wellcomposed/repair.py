@@ -168,6 +168,8 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         return stats, np.zeros(ranks.shape, np.bool_)
     queues = _initial_queues(ranks, n_ranks, keep, stats)
     orig = None
+    # keep_topology, "paper": the input ranks of the voxels that change (see the end)
+    first = ranks.reshape(-1).copy() if (topo.any() and method == "paper") else None
     if method != "paper":
         orig = ranks.copy()
         queues = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
@@ -196,7 +198,12 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
                                                      np.flatnonzero(changed))
         return stats, np.not_equal(ranks, orig, out=changed)
     log = starts[keep]
-    return stats, _changed_mask(ranks.shape, buf[log + heads[keep]:log + tails[keep]])
+    changed = _changed_mask(ranks.shape, buf[log + heads[keep]:log + tails[keep]])
+    if first is not None:
+        # keep_topology's demotions can take a voxel back to its input rank: drop those
+        where = np.flatnonzero(changed)
+        changed.reshape(-1)[where] = ranks.reshape(-1)[where] != first[where]
+    return stats, changed
 
 
 def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simple):

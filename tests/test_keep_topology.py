@@ -1,0 +1,166 @@
+"""keep_topology=True (issue 14): no label split, no new component or cavity, wherever a local
+choice can; every other place reported in ``stats.topology_breaks``.
+
+The checks use scipy's connected-component labelling (26-connected labels, 6-connected
+complements, outside the grid belonging to every complement), independently of the package's
+simple-point tests.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+import wellcomposed as wc
+from reference import ref_count_critical_labels
+
+FULL = np.ones((3, 3, 3), bool)
+FACE = ndimage.generate_binary_structure(3, 1)
+
+
+def as3d(a):
+    return a[None] if a.ndim == 2 else a
+
+
+def split_or_new(before, after, label):
+    """Why the topology of ``label`` got worse from ``before`` to ``after`` (None if it did not):
+    an input component whose remaining voxels lie in two output components, more components
+    than in the input, or a new cavity (more complement components)."""
+    a, b = as3d(before) == label, as3d(after) == label
+    ca, na = ndimage.label(a, FULL)
+    cb, nb = ndimage.label(b, FULL)
+    for c in range(1, na + 1):
+        kept = np.unique(cb[(ca == c) & b])
+        if len(kept) > 1:
+            return f"input component {c} split into {len(kept)}"
+    if nb > na:  # (a component may move by a voxel: counts, as wc.topology's b0)
+        return f"components {na} -> {nb}"
+    pa = ndimage.label(np.pad(~a, 1, constant_values=True), FACE)[1]
+    pb = ndimage.label(np.pad(~b, 1, constant_values=True), FACE)[1]
+    if pb > pa:
+        return f"complement components {pa} -> {pb}"
+    return None
+
+
+def chain():
+    """Label 2 (a thick block) holding a one-voxel diagonal strand of label 3: the paper's
+    repair of label 2 cuts the strand; giving voxels of 2 to 3 keeps both in one piece."""
+    a = np.full((12, 12, 12), 2, np.uint8)
+    a[0] = a[-1] = 0
+    a[:, 0] = a[:, -1] = 0
+    a[:, :, 0] = a[:, :, -1] = 0
+    a[1:4, 1:4, 1:4] = 1
+    for t in range(6):
+        a[6, 3 + t, 3 + t] = 3
+    return a
+
+
+ORDER = [1, 2, 3, 0]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_paper_splits_the_strand_keep_topology_does_not(seed):
+    a = chain()
+    paper = wc.repair_labels(a, order=ORDER, seed=seed)
+    assert split_or_new(a, paper.image, 3) is not None  # the case fails without the option
+    kept = wc.repair_labels(a, order=ORDER, seed=seed, keep_topology=True)
+    assert kept.stats.topology_breaks == {} and kept.stats.unsafe == 0
+    for label in (0, 1, 2, 3):
+        assert split_or_new(a, kept.image, label) is None
+    assert all(c == (0, 0) for c in ref_count_critical_labels(kept.image).values())
+
+
+def _blocky(rng, shape, k):
+    coarse = rng.integers(0, k, size=tuple((x + 2) // 3 for x in shape))
+    idx = coarse[np.ix_(*[np.arange(x) // 3 for x in shape])]
+    return np.where(rng.random(shape) < 0.15, rng.integers(0, k, size=shape), idx)
+
+
+def _check_guarantees(a, res, order, locked=(), one_sided=True):
+    out = res.image
+    assert out.shape == a.shape and out.dtype == a.dtype
+    assert all(c == (0, 0) for c in ref_count_critical_labels(out).values())
+    np.testing.assert_array_equal(res.changed, out != a)
+    assert set(np.unique(out).tolist()) <= set(np.unique(a).tolist())
+    # the order's guarantees ("paper", "greedy"): the first label only grows, the last only
+    # shrinks; locks hold
+    if one_sided:
+        first, last = order[0], order[-1]
+        assert (out[a == first] == first).all()
+        assert not ((out == last) & (a != last)).any()
+    for lab in locked:
+        np.testing.assert_array_equal(out == lab, a == lab)
+    # every label outside topology_breaks keeps its components and cavities
+    breaks = res.stats.topology_breaks
+    assert res.stats.unsafe == 0 or breaks
+    for label in np.unique(a).tolist():
+        if label not in breaks:
+            assert split_or_new(a, out, label) is None, (label, breaks)
+    for label, where in breaks.items():
+        assert where and all(len(v) == a.ndim for v in where)
+        for v in where:
+            assert all(0 <= x < n for x, n in zip(v, a.shape))
+
+
+@pytest.mark.parametrize("method", ["paper", "greedy", "minimal"])
+@pytest.mark.parametrize("case", range(12))
+def test_labels_outside_the_report_keep_their_topology(method, case):
+    rng = np.random.default_rng(100 + case)
+    shape = (14, 13, 12) if case % 4 else (17, 19)
+    k = int(rng.integers(3, 7))
+    a = _blocky(rng, shape, k).astype(np.int16) * 3 - 2
+    order = [int(v) for v in rng.permutation(np.unique(a))]
+    res = wc.repair_labels(a, order=order, seed=case, method=method, keep_topology=True)
+    _check_guarantees(a, res, order, one_sided=method != "minimal")
+
+
+def test_locks_and_seed_determinism():
+    rng = np.random.default_rng(7)
+    a = _blocky(rng, (16, 16, 16), 5).astype(np.uint8)
+    # lock a label free of critical configurations of its own: a solid block
+    a[1:5, 1:5, 1:5] = 9
+    order = [1, 2, 9, 3, 4, 0]
+    r1 = wc.repair_labels(a, order=order, seed=11, locked=[9], keep_topology=True)
+    r2 = wc.repair_labels(a, order=order, seed=11, locked=[9], keep_topology=True)
+    _check_guarantees(a, r1, order, locked=[9])
+    np.testing.assert_array_equal(r1.image, r2.image)
+    assert r1.stats.topology_breaks == r2.stats.topology_breaks
+
+
+def test_on_a_crop_of_the_bundled_brain():
+    from wellcomposed import data
+
+    a = np.ascontiguousarray(data.load_tissue()[80:112, 90:122, 60:92])
+    order = [1, 2, 3, 0]
+    res = wc.repair_labels(a, order=order, seed=0, keep_topology=True)
+    _check_guarantees(a, res, order)
+    paper = wc.repair_labels(a, order=order, seed=0)
+    worse = [lab for lab in (1, 2, 3) if split_or_new(a, paper.image, lab)]
+    kept = [lab for lab in (1, 2, 3) if split_or_new(a, res.image, lab)]
+    assert len(kept) <= len(worse)
+
+
+@pytest.mark.parametrize("direction", ["grow", "shrink"])
+@pytest.mark.parametrize("method", ["paper", "greedy"])
+def test_binary_keep_topology(direction, method):
+    from wellcomposed.data import noisy_phantom
+
+    mask = noisy_phantom((20, 20, 20), sigma=0.4, seed=3)
+    res = wc.repair(mask, seed=0, method=method, direction=direction, keep_topology=True)
+    assert wc.count_critical(res.image) == (0, 0)
+    assert (res.image >= mask).all() if direction == "grow" else (res.image <= mask).all()
+    if not res.stats.topology_breaks:
+        assert split_or_new(mask, res.image, True) is None
+    else:
+        assert set(res.stats.topology_breaks) == {1}
+
+
+def test_keep_topology_errors():
+    a = np.array([[1, 2], [2, 1]], np.uint8)
+    with pytest.raises(TypeError, match="keep_topology must be True or False"):
+        wc.repair_labels(a, keep_topology="yes")
+    with pytest.raises(ValueError, match="keep_topology applies to method='paper'"):
+        wc.repair_labels(a, method="exact", keep_topology=True)
+    with pytest.raises(ValueError, match="keep_topology applies"):
+        wc.repair(a != 1, method="exact", keep_topology=True)
