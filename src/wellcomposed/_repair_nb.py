@@ -524,10 +524,12 @@ def foreground_fill(flat):
 @njit(cache=True, nogil=True)
 def finish_binary(ranks_flat, mask_flat, fill, out_flat):
     """Output of a binary repair: the input where it is foreground, ``fill`` where the repair
-    added foreground, 0 elsewhere. ``out_flat`` may share memory with ``ranks_flat``."""
+    added foreground, 0 elsewhere. ``out_flat`` may share memory with ``ranks_flat``.
+    ``fill`` is a 1-element array of mask_flat's dtype (no mixed-type arithmetic)."""
+    f = fill[0]
     for n in range(ranks_flat.shape[0]):
         if ranks_flat[n] == 0:
             x = mask_flat[n]
-            out_flat[n] = x if x != 0 else fill
+            out_flat[n] = x if x != 0 else f
         else:
             out_flat[n] = 0

@@ -465,6 +465,8 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         out = np.empty(vol.shape, flat.dtype)
     if flat.size:
         fill = np.uint8(1) if vol.dtype == np.bool_ else _repair_nb.foreground_fill(flat)
+        # fill as a 1-element array of flat's dtype: never typed (or converted) by an earlier call
+        fill = np.full(1, fill, flat.dtype)
         _repair_nb.finish_binary(ranks.reshape(-1), flat, fill, out.reshape(-1))
     image = out.view(vol.dtype) if vol.dtype.itemsize == 1 else out
     image = image.astype(in_dtype, copy=False)
