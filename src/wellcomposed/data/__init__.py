@@ -21,6 +21,8 @@ add_noise_g3
     The G3 noise recipe: Gaussian noise added to a mask, then thresholded.
 noisy_phantom
     Two overlapping balls passed through :func:`add_noise_g3`.
+load_parcellation
+    An atlas-like parcellation of the bundled brain into many labels, with its label table.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ __all__ = [
     "load_tissue_mask",
     "add_noise_g3",
     "noisy_phantom",
+    "load_parcellation",
 ]
 
 _SAMPLE_FILE = "tissue_icbm152.npz"
@@ -290,3 +293,109 @@ def noisy_phantom(shape=(64, 64, 64), *, sigma: float = 0.3, seed=0) -> np.ndarr
         dist2 = sum((g - frac * (d - 1)) ** 2 for g, d in zip(grid, dims))
         clean |= dist2 <= radius**2
     return add_noise_g3(clean, sigma, seed=seed)
+
+
+def _palette(n, seed):
+    """``n`` distinct, saturated RGBA colours (golden-ratio hues), deterministic."""
+    import colorsys
+
+    h0 = np.random.default_rng(seed).random()
+    out = []
+    for k in range(n):
+        h = (h0 + 0.618033988749895 * k) % 1.0
+        s, v = (0.75, 0.95) if k % 2 == 0 else (0.55, 0.8)
+        out.append(tuple(float(c) for c in colorsys.hsv_to_rgb(h, s, v)) + (1.0,))
+    return out
+
+
+def _farthest_seeds(points, k, rng):
+    """``k`` rows of ``points`` spread by farthest-point sampling from a random start."""
+    chosen = [int(rng.integers(len(points)))]
+    dist = np.linalg.norm(points - points[chosen[0]], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(dist))
+        chosen.append(i)
+        dist = np.minimum(dist, np.linalg.norm(points - points[i], axis=1))
+    return points[chosen]
+
+
+@functools.lru_cache(maxsize=4)
+def _parcellation(n_labels, seed):
+    from scipy.spatial import cKDTree
+
+    tissue, affine, _ = _sample()
+    n_ctx = n_labels - 3
+    out = np.zeros(tissue.shape, np.uint16)
+    out[tissue == 1] = 24  # FreeSurfer: CSF
+    ijk = np.indices(tissue.shape[:1], dtype=np.float64)[0]
+    x_world = affine[0, 0] * ijk + affine[0, 3]  # the x axis is array axis 0 here
+    left_rows = x_world < 0
+    rng = np.random.default_rng(seed)
+    names = {0: "Unknown", 24: "CSF", 2: "Left-Cerebral-White-Matter",
+             41: "Right-Cerebral-White-Matter"}
+    wm = tissue == 3
+    out[wm & left_rows[:, None, None]] = 2
+    out[wm & ~left_rows[:, None, None]] = 41
+    gm = tissue == 2
+    for side, rows, base, k in (("lh", left_rows, 1000, (n_ctx + 1) // 2),
+                                ("rh", ~left_rows, 2000, n_ctx // 2)):
+        if k == 0:
+            continue
+        coords = np.argwhere(gm & rows[:, None, None])
+        sample = coords[rng.choice(len(coords), min(len(coords), 20000), replace=False)]
+        seeds = _farthest_seeds(sample.astype(np.float64), k, rng)
+        _, nearest = cKDTree(seeds).query(coords, workers=1)
+        out[tuple(coords.T)] = (base + 1 + nearest).astype(np.uint16)
+        for j in range(k):
+            names[base + 1 + j] = f"ctx-{side}-parcel{j + 1:03d}"
+    values = sorted(names)
+    colors = dict(zip(values, _palette(len(values), seed)))
+    colors[0] = (0.0, 0.0, 0.0, 0.0)
+    out.flags.writeable = False
+    return out, names, colors
+
+
+def load_parcellation(n_labels: int = 84, *, seed=0):
+    """An atlas-like parcellation of the bundled brain into ``n_labels`` labels.
+
+    Built for testing on many-label data like a public atlas (Desikan-Killiany has 84 labels,
+    Destrieux about 190): the grey matter of :func:`load_tissue` is cut into ``n_labels - 3``
+    cortical parcels (Voronoi cells of seeds spread over each hemisphere by farthest-point
+    sampling), the white matter into a left and a right label, and the CSF is one label, with
+    FreeSurfer-style values and names (``ctx-lh-parcel001`` = 1001, ``ctx-rh-...`` = 2001,
+    2 / 41 left / right white matter, 24 CSF, 0 background). Parcel boundaries, like those of
+    real atlases, hold many critical configurations between labels.
+
+    Parameters
+    ----------
+    n_labels : int, default 84
+        Number of labels besides the background, at least 4.
+    seed : int, keyword-only, default 0
+        Seed of the parcel seeds and the colours (the result is deterministic for a seed).
+
+    Returns
+    -------
+    labels : numpy.ndarray of uint16, shape (197, 233, 189)
+        Fresh, writable.
+    affine : numpy.ndarray of float64, shape (4, 4)
+        As in :func:`load_tissue_with_geometry`.
+    table : wellcomposed.labeltable.LabelTable
+        Names and RGBA colours of every value (0 included).
+
+    Examples
+    --------
+    >>> from wellcomposed.data import load_parcellation
+    >>> labels, affine, table = load_parcellation(84)
+    >>> labels.dtype, len(np.unique(labels)) - 1
+    (dtype('uint16'), 84)
+    >>> table.names[1001], table.names[41]
+    ('ctx-lh-parcel001', 'Right-Cerebral-White-Matter')
+    """
+    from ..labeltable import LabelTable
+
+    if isinstance(n_labels, bool) or not isinstance(n_labels, numbers.Integral) \
+            or not 4 <= n_labels <= 1000:
+        raise ValueError(f"n_labels must be an integer from 4 to 1000, got {n_labels!r}")
+    labels, names, colors = _parcellation(int(n_labels), seed)
+    return (labels.copy(), _sample()[1].copy(),
+            LabelTable(dict(names), dict(colors), "", "generated"))
