@@ -630,6 +630,189 @@ def plot(imgs, configs, runs, exact_rows, path):
 
 # --------------------------------------------------------------------------------------------
 
+# ---- keeping every label in one piece (issue 14) ------------------------------------------
+
+#: the rows of the keep_topology section: (name, keyword arguments of repair_labels)
+KT_METHODS = (
+    ("paper", dict(method="paper")),
+    ("paper+keep", dict(method="paper", keep_topology=True)),
+    ("greedy", dict(method="greedy")),
+    ("greedy+keep", dict(method="greedy", keep_topology=True)),
+    ("minimal", dict(method="minimal")),
+    ("minimal+topo", dict(method="minimal", preserve_topology=True)),
+    ("minimal+keep", dict(method="minimal", keep_topology=True)),
+)
+KT_BEGIN = "<!-- keep_topology: begin (benchmarks/results.py --only keep-topology) -->"
+KT_END = "<!-- keep_topology: end -->"
+
+
+def voronoi_parcellation(labels, n_gm=64, n_wm=16, seed=0):
+    """A harsher atlas-like image than data.load_parcellation: the GM *and* the WM of the
+    sample cut into Voronoi cells of random seeds (GM 100.., WM 200..), CSF 1, background 0:
+    82 labels, many thin parcel strands between more important ones."""
+    from scipy.spatial import cKDTree
+
+    out = np.zeros(labels.shape, np.uint16)
+    out[labels == 1] = 1
+    rng = np.random.default_rng(seed)
+    for tissue, n, base in ((2, n_gm, 100), (3, n_wm, 200)):
+        pts = np.argwhere(labels == tissue)
+        seeds = pts[rng.choice(len(pts), n, replace=False)]
+        out[tuple(pts.T)] = base + cKDTree(seeds).query(pts)[1]
+    return out
+
+
+def kt_datasets(labels, quick):
+    sets = [("tissue (4 labels)", labels, [1, 2, 3, 0])]
+    parc, _, _ = data.load_parcellation(84)
+    sets.append(("`data.load_parcellation(84)` (85 labels)", parc, None))
+    vor = voronoi_parcellation(labels)
+    sets.append(("Voronoi GM+WM parcels (82 labels)", vor, None))
+    if quick:  # crops: a smoke run of the code, not the numbers
+        sets = [(n + ", crop", np.ascontiguousarray(a[60:124, 70:134, 50:114]), o)
+                for n, a, o in sets]
+    return sets
+
+
+def _b012(volume, values):
+    t = wc.topology(volume, mesh=False)
+    return {v: ((t[v].b0, t[v].b1, t[v].b2) if v in t else (0, 0, 0)) for v in values}
+
+
+def run_keep_topology(labels, quick, log):
+    """Per data set and method: voxels and time over seeds (interleaved, medians), and for
+    seed 0 the per-label b0/b1/b2 before and after, split labels, components and cavities
+    added, and whether every split label is in stats.topology_breaks."""
+    nrep = 1 if quick else 3
+    out = []
+    for name, a, order in kt_datasets(labels, quick):
+        values = [v for v in np.unique(a).tolist() if v != 0]
+        before = _b012(a, values)
+        times = {m: [] for m, _ in KT_METHODS}
+        changed = {m: [] for m, _ in KT_METHODS}
+        first = {}
+        for rep in range(nrep):  # interleaved: every method once per repetition
+            for m, kw in KT_METHODS:
+                t = time.perf_counter()
+                r = wc.repair_labels(a, order=order, seed=rep, **kw)
+                times[m].append(time.perf_counter() - t)
+                changed[m].append(r.stats.changed)
+                if rep == 0:
+                    if not wc.is_well_composed(r.image):
+                        raise AssertionError(f"{name} {m}: not well-composed")
+                    first[m] = r
+        rows = {}
+        for m, _ in KT_METHODS:
+            r = first[m]
+            after = _b012(r.image, values)
+            split = [v for v in values if after[v][0] > before[v][0]]
+            cav = [v for v in values if after[v][2] > before[v][2]]
+            breaks = r.stats.topology_breaks
+            rows[m] = dict(
+                seconds=float(np.median(times[m])), changed=float(np.mean(changed[m])),
+                split=split, added=sum(after[v][0] - before[v][0] for v in split),
+                cav=cav, cav_added=sum(after[v][2] - before[v][2] for v in cav),
+                after=after, unsafe=r.stats.unsafe, demotions=r.stats.demotions,
+                breaks={k: len(v) for k, v in breaks.items()},
+                first_break={k: v[0] for k, v in breaks.items()},
+                reported=all(v in breaks for v in split + cav) if "keep" in m else None)
+            log(f"  {name} {m}: {rows[m]['changed']:.0f} changed, {len(split)} labels split "
+                f"(+{rows[m]['added']}), {len(cav)} with new cavities, "
+                f"{rows[m]['seconds']:.2f} s")
+        out.append(dict(name=name, values=values, before=before, rows=rows, nrep=nrep,
+                        n_labels=len(values)))
+    return out
+
+
+def sec_keep_topology(kt):
+    doc = []
+    w = doc.append
+    w("## Keeping every label in one piece (`keep_topology=True`, issue 14)\n")
+    w("`repair_labels(..., keep_topology=True)`: at each configuration the paper's phase "
+      "prefers, among the changes §6 allows (and growth into a more important label or a "
+      "removal to a less important one, each voxel at most once, never rank 0 shrinking or the "
+      "last label growing), one whose every voxel step splits no label, adds no component and "
+      "opens no cavity (a local test, widened to a 7³ then 17³ window when the 26-neighbourhood "
+      "is not enough), then §5's rule; where none exists it makes the paper's choice and "
+      "reports the label and voxel in `stats.topology_breaks`. b0/b1/b2 are `wc.topology` "
+      "(26-connected labels, 6-connected complements) of every non-zero label; *split* = "
+      "labels whose b0 grew, *+comp* the components added, *cav* labels whose b2 grew. "
+      "Voxels: mean over seeds; time: median of interleaved runs (seeds 0, 1, …), relative to "
+      "`paper` in the same run.\n")
+    summary = []
+    for d in kt:
+        rows = d["rows"]
+        p = rows["paper"]
+        w(f"### {d['name']}\n")
+        body = []
+        for m, _ in KT_METHODS:
+            r = rows[m]
+            rep = "" if r["reported"] is None else yes(r["reported"])
+            body.append([m, fi(r["changed"]), f"{r['changed'] / p['changed']:.3f}",
+                         f"{r['seconds']:.2f}", f"{r['seconds'] / p['seconds']:.2f}",
+                         f"{len(r['split'])} of {d['n_labels']}", fi(r["added"]),
+                         str(len(r["cav"])), fi(r["unsafe"]) if "keep" in m else "",
+                         rep])
+        w(table(["Method", "Voxels", "× paper", "s", "× paper time", "Labels split", "+comp",
+                 "cav", "unsafe steps", "all splits reported"], body,
+                [":---"] + ["---:"] * 9) + "\n")
+        # per label b0/b1/b2 for the labels whose b0 or b2 changed under any method
+        moved = [v for v in d["values"] if any(
+            rows[m]["after"][v][0] != d["before"][v][0] or rows[m]["after"][v][2] !=
+            d["before"][v][2] for m, _ in KT_METHODS)]
+        shown = moved if len(d["values"]) <= 8 else [
+            v for v in moved if any(v in rows[m]["split"] for m, _ in KT_METHODS)]
+        if shown:
+            w("b0/b1/b2 per label, input → each method (seed 0)"
+              + ("" if len(d["values"]) <= 8 else
+                 "; only the labels some method splits") + ":\n")
+            body = []
+            for v in shown:
+                body.append([str(v), "/".join(map(str, d["before"][v]))]
+                            + ["/".join(map(str, rows[m]["after"][v])) for m, _ in KT_METHODS])
+            w(table(["Label", "input"] + [m for m, _ in KT_METHODS], body,
+                    [":---"] + ["---:"] * (1 + len(KT_METHODS))) + "\n")
+        k = rows["paper+keep"]
+        if k["split"] or k["cav"]:
+            where = "; ".join(f"{v} at {k['first_break'].get(v, '?')}"
+                              for v in sorted(set(k["split"] + k["cav"])))
+            w(f"Where `paper+keep` could not keep a label (label at its first reported voxel): "
+              f"{where}.\n")
+        summary.append((d["name"], p, k, rows["greedy+keep"], rows["minimal+keep"],
+                        d["n_labels"]))
+    w("### Targets\n")
+    body = []
+    for name, p, k, g, mk, n in summary:
+        body.append([name, f"{len(p['split'])} (+{p['added']})",
+                     f"{len(k['split'])} (+{k['added']})",
+                     f"{len(g['split'])} (+{g['added']}) / {len(mk['split'])} (+{mk['added']})",
+                     yes(k["reported"]), f"{k['changed'] / p['changed']:.3f}",
+                     yes(k["changed"] <= p["changed"]), f"{k['seconds'] / p['seconds']:.2f}",
+                     yes(k["seconds"] <= 2 * p["seconds"])])
+    w(table(["Data", "paper: split (+comp)", "paper+keep: split (+comp)",
+             "greedy+keep / minimal+keep", "every split reported", "voxels × paper",
+             "≤ 1.0×", "time × paper", "≤ 2×"], body, [":---"] + ["---:"] * 8) + "\n")
+    w("A split is unavoidable under the allowed moves where `paper+keep` reports it: every "
+      "change there moved a voxel to a more important label, or demoted one at most once, and "
+      "no such change at that configuration kept both labels; whether some non-local repair "
+      "could keep them is not decided.\n")
+    return "\n".join(doc)
+
+
+def splice_keep_topology(path, section):
+    """Replace the keep_topology section of an existing results.md (or append it)."""
+    text = open(path).read() if os.path.exists(path) else ""
+    block = KT_BEGIN + "\n" + section + "\n" + KT_END
+    if KT_BEGIN in text and KT_END in text:
+        a = text.index(KT_BEGIN)
+        b = text.index(KT_END) + len(KT_END)
+        text = text[:a] + block + text[b:]
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    with open(path, "w") as f:
+        f.write(text)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fast smoke run of every section")
@@ -640,6 +823,8 @@ def main(argv=None):
                     help="seconds per exact solve (default 30)")
     ap.add_argument("--exact-budget", type=float, default=300.0,
                     help="stop starting exact solves after this many seconds (default 300)")
+    ap.add_argument("--only", choices=["keep-topology"],
+                    help="run only this section and replace it in the output file")
     args = ap.parse_args(argv)
     out = args.out or ("/tmp/wellcomposed-results-quick.md" if args.quick
                        else os.path.join(ROOT, "docs", "results.md"))
@@ -660,7 +845,21 @@ def main(argv=None):
         wc.repair(warm, seed=0, **KWARGS[method])
         wc.repair_labels(warm * 2 + (warm[::-1] != 0), seed=0, **KWARGS[method])
 
+    for _, kw in KT_METHODS:
+        wc.repair_labels(warm * 2 + (warm[::-1] != 0), seed=0, **kw)
+
     labels = data.load_tissue()
+    if args.only == "keep-topology":
+        log("keep_topology (issue 14)")
+        kt = run_keep_topology(labels, args.quick, log)
+        section = (f"Section produced by `NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
+                   f"{_dt.date.today().isoformat()} ({machine()}; shared, times indicative), "
+                   f"in {time.perf_counter() - t0:.0f} s.\n\n" + sec_keep_topology(kt))
+        if args.quick and not args.out:
+            out = "/tmp/wellcomposed-results-quick.md"
+        splice_keep_topology(out, section)
+        print(f"wrote the keep_topology section of {out}")
+        return
     imgs = images(labels, args.quick)
     configs = [tuple(wc.count_critical(m)) for *_, m in imgs]
 
@@ -689,6 +888,11 @@ def main(argv=None):
     log("morphology")
     morph = run_morphology(imgs, runs, log)
     timing["morphology"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    log("keep_topology (issue 14)")
+    kt = run_keep_topology(labels, args.quick, log)
+    timing["keep_topology"] = time.perf_counter() - t
 
     plot(imgs, configs, runs, exact_rows, img)
     total = time.perf_counter() - t0
@@ -908,6 +1112,8 @@ def main(argv=None):
       f"{nwc} of {len(MORPH)} results are well-composed: a morphological operator cannot "
       "guarantee a repair (§5.3), and on real data it does not give one.\n")
     w(morph + "\n")
+
+    w(KT_BEGIN + "\n" + sec_keep_topology(kt) + "\n" + KT_END + "\n")
 
     w("## Changed voxels vs configurations\n")
     w(f"![changed voxels vs configurations]({relpath})\n")

@@ -423,10 +423,12 @@ def _wide_value(ranks, tmp, i, j, k, g0, g1, g2):
 
 
 @njit(cache=True, nogil=True)
-def _wide_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack):
-    """_window_connected in the small window, then in the large one."""
+def _wide_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, big):
+    """_window_connected in the small window, then (``big``) in the large one."""
     if _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _WR1):
         return True
+    if not big:
+        return False
     return _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _WR2)
 
 
@@ -497,7 +499,7 @@ def _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _W
 
 
 @njit(cache=True, nogil=True)
-def _step_breaks(vals, b, new, topo, ranks, i, j, k, mark, stack):
+def _step_breaks(vals, b, new, topo, ranks, i, j, k, mark, stack, big):
     """Bits of the labels whose components or cavities giving block voxel b the rank ``new``
     may change: 1 its current rank, 2 ``new`` (only ranks with topo[rank] set are checked).
 
@@ -518,26 +520,26 @@ def _step_breaks(vals, b, new, topo, ranks, i, j, k, mark, stack):
         m = _mask27_at(vals, b, old)
         if not _loss_keeps(m):
             if (m & _N26) == 0 or (~m & _FACES6) == 0 or not _wide_connected(
-                    ranks, vals, i, j, k, b, old, True, False, mark, stack):
+                    ranks, vals, i, j, k, b, old, True, False, mark, stack, big):
                 bad |= 1
     if topo[new]:
         m = _mask27_at(vals, b, new)
         if not _gain_keeps(m):
             if (m & _N26) == 0 or not _wide_connected(ranks, vals, i, j, k, b, new, False, True,
-                                                      mark, stack):
+                                                      mark, stack, big):
                 bad |= 2
     return bad
 
 
 @njit(cache=True, nogil=True)
-def _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack):
+def _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big):
     """Whether giving the block voxels of ``s`` the ranks ``targets[b]``, one at a time in
     increasing b, keeps every checked label's topology (each step simple for both labels)."""
     for b in range(64):
         tmp[b] = vals[b]
     for b in range(64):
         if (s >> np.uint64(b)) & _U1:
-            if _step_breaks(tmp, b, targets[b], topo, ranks, i, j, k, mark, stack):
+            if _step_breaks(tmp, b, targets[b], topo, ranks, i, j, k, mark, stack, big):
                 return False
             tmp[b] = targets[b]
     return True
@@ -554,7 +556,7 @@ def _log_breaks(vals, tmp, s, targets, topo, n_ranks, i, j, k, dims, buf, starts
     n = 0
     for b in range(64):
         if (s >> np.uint64(b)) & _U1:
-            bad = _step_breaks(tmp, b, targets[b], topo, ranks, i, j, k, mark, stack)
+            bad = _step_breaks(tmp, b, targets[b], topo, ranks, i, j, k, mark, stack, True)
             if bad:
                 lin = ((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2 + (k - 1 + b % 4)
                 if bad & 1:
@@ -601,7 +603,7 @@ def _in_configs(code, t, before, cand):
 
 @njit(cache=True, nogil=True)
 def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j, k, dims,
-                     tmp, targets, ranks, mark, stack):
+                     tmp, targets, ranks, mark, stack, big):
     """keep_topology's removal of the voxels of ``cm`` (cube bits) from rank r: the rank each
     goes to. Candidates are the other ranks of the critical configurations holding it
     (unlocked). First the ranks below r, largest first (§6's l(v) is the first of them):
@@ -627,7 +629,7 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
                 continue
             if best < 0:
                 best = cand
-            if not _step_breaks(tmp, b, cand, topo, ranks, i, j, k, mark, stack):
+            if not _step_breaks(tmp, b, cand, topo, ranks, i, j, k, mark, stack, big):
                 chosen = cand
                 break
         if chosen < 0 and r > 0:
@@ -636,7 +638,7 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
                 for cand in range(r + 1, n_ranks - 1):
                     if frozen[cand] or not _in_configs(code, t, before, cand):
                         continue
-                    if not _step_breaks(tmp, b, cand, topo, ranks, i, j, k, mark, stack):
+                    if not _step_breaks(tmp, b, cand, topo, ranks, i, j, k, mark, stack, big):
                         chosen = cand
                         up = True
                         break
@@ -673,82 +675,96 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
     cand_key = scratch[2]
     ties = scratch[3]
     cand_up = scratch[4]
-    n = 0
-    m = _block_mask(vals, r)
-    for c in range(_N_CHOICES[code]):
-        s = _CENTRE_TO_BLOCK[_CHOICES[code, c]]
-        ok = True
-        for b in range(64):
-            if (s >> np.uint64(b)) & _U1 and (vals[b] <= r or frozen[vals[b]]):
-                ok = False
-                break
-        if not ok:
-            continue
-        for b in range(64):
-            targets[b] = r
-        good = _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack)
-        new = _count_touching(m | s, s) > 0
-        cand_s[n] = s
-        cand_key[n] = ((0 if good else 1) << 12) | ((1 if new else 0) << 11) | _popcount(s)
-        cand_up[n] = 0
-        for b in range(64):
-            cand_t[n, b] = r
-        n += 1
-    n_grow = n
-    if 0 < r < n_ranks - 1:
-        # growth into more important ranks (a demotion of their voxels), only when it keeps
-        # every label's topology: a thin strand of r squeezed between more important labels
-        # can only stay in one piece this way. Never from rank 0, never for the last rank,
-        # each voxel at most once (``demoted``), so the run still ends.
-        n0, n1, n2 = dims
+    # first with the small windows only; the large one (slower) only if nothing is good then
+    for big in (False, True):
+        n = 0
+        m = _block_mask(vals, r)
         for c in range(_N_CHOICES[code]):
             s = _CENTRE_TO_BLOCK[_CHOICES[code, c]]
             ok = True
-            up = False
             for b in range(64):
-                if (s >> np.uint64(b)) & _U1:
-                    v = vals[b]
-                    if v == r or frozen[v]:
-                        ok = False
-                        break
-                    if v < r:
-                        lin = ((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2 + (
-                            k - 1 + b % 4)
-                        if v == 0 or demoted[lin]:
-                            ok = False
-                            break
-                        up = True
-            if not ok or not up:
+                if (s >> np.uint64(b)) & _U1 and (vals[b] <= r or frozen[vals[b]]):
+                    ok = False
+                    break
+            if not ok:
                 continue
             for b in range(64):
                 targets[b] = r
-            if not _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack):
-                continue
+            good = _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big)
             new = _count_touching(m | s, s) > 0
             cand_s[n] = s
-            cand_key[n] = ((1 if new else 0) << 11) | (2 << 9) | _popcount(s)
-            cand_up[n] = 1  # growth with a demotion
+            cand_key[n] = ((0 if good else 1) << 12) | ((1 if new else 0) << 11) | _popcount(s)
+            cand_up[n] = 0
             for b in range(64):
                 cand_t[n, b] = r
             n += 1
-    comp = (~code) & 0xFF
-    for c in range(_N_CHOICES[comp]):
-        cm = _CHOICES[comp, c]
-        if not _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j,
-                                k, dims, tmp, targets, ranks, mark, stack):
-            continue
-        good = targets[64] == 1
-        if n_grow > 0 and not good:
-            continue  # §6 removes only when no growth is allowed, or when it keeps topology
-        s = _CENTRE_TO_BLOCK[cm]
-        new = _count_touching(m & ~s, s) > 0
-        cand_s[n] = s
-        cand_key[n] = (((0 if good else 1) << 12) | ((1 if new else 0) << 11)
-                       | ((2 if targets[65] else 1) << 9) | _popcount(s))
-        cand_up[n] = 2 + targets[65]  # 2 removal, 3 removal with a demotion
-        for b in range(64):
-            cand_t[n, b] = targets[b]
-        n += 1
+        n_grow = n
+        # a growth keeping the topology and creating nothing beats every removal and demotion
+        # (the key orders good, new, family, size): skip computing them
+        settled = False
+        for c in range(n_grow):
+            if cand_key[c] < (1 << 11):
+                settled = True
+        if not settled and 0 < r < n_ranks - 1:
+            # growth into more important ranks (a demotion of their voxels), only when it keeps
+            # every label's topology: a thin strand of r squeezed between more important labels
+            # can only stay in one piece this way. Never from rank 0, never for the last rank,
+            # each voxel at most once (``demoted``), so the run still ends.
+            n0, n1, n2 = dims
+            for c in range(_N_CHOICES[code]):
+                s = _CENTRE_TO_BLOCK[_CHOICES[code, c]]
+                ok = True
+                up = False
+                for b in range(64):
+                    if (s >> np.uint64(b)) & _U1:
+                        v = vals[b]
+                        if v == r or frozen[v]:
+                            ok = False
+                            break
+                        if v < r:
+                            lin = ((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2 + (
+                                k - 1 + b % 4)
+                            if v == 0 or demoted[lin]:
+                                ok = False
+                                break
+                            up = True
+                if not ok or not up:
+                    continue
+                for b in range(64):
+                    targets[b] = r
+                if not _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big):
+                    continue
+                new = _count_touching(m | s, s) > 0
+                cand_s[n] = s
+                cand_key[n] = ((1 if new else 0) << 11) | (2 << 9) | _popcount(s)
+                cand_up[n] = 1  # growth with a demotion
+                for b in range(64):
+                    cand_t[n, b] = r
+                n += 1
+        comp = (~code) & 0xFF
+        for c in range(0 if settled else _N_CHOICES[comp]):
+            cm = _CHOICES[comp, c]
+            if not _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j,
+                                    k, dims, tmp, targets, ranks, mark, stack, big):
+                continue
+            good = targets[64] == 1
+            if n_grow > 0 and not good:
+                continue  # §6 removes only when no growth is allowed, or when it keeps topology
+            s = _CENTRE_TO_BLOCK[cm]
+            new = _count_touching(m & ~s, s) > 0
+            cand_s[n] = s
+            cand_key[n] = (((0 if good else 1) << 12) | ((1 if new else 0) << 11)
+                           | ((2 if targets[65] else 1) << 9) | _popcount(s))
+            cand_up[n] = 2 + targets[65]  # 2 removal, 3 removal with a demotion
+            for b in range(64):
+                cand_t[n, b] = targets[b]
+            n += 1
+        any_good = False
+        for c in range(n):
+            if cand_key[c] < (1 << 12):
+                any_good = True
+        if any_good:
+            break
     if n == 0:
         return 0, buf, _U0
     best = cand_key[0]
