@@ -46,7 +46,6 @@ PRUNED = 14  # changes they undo at the end
 UNSAFE = 15  # keep_topology: changes made although no allowed choice kept every label simple
 DEMOTIONS = 16  # keep_topology: removals to a less important rank (see _removal_targets)
 N_STATS = 17
-STRICT = False
 
 _C1_FACES = C1_FACES.astype(np.int64)
 _C2 = C2
@@ -510,12 +509,6 @@ def _step_breaks(vals, b, new, topo, ranks, i, j, k, mark, stack, big):
     block around origin (i, j, k) as it would be, ``ranks`` the grid."""
     old = vals[b]
     bad = 0
-    if STRICT:
-        if topo[old] and not _is_simple(_mask27_at(vals, b, old)):
-            bad |= 1
-        if topo[new] and not _is_simple(_mask27_at(vals, b, new)):
-            bad |= 2
-        return bad
     if topo[old]:
         m = _mask27_at(vals, b, old)
         if not _loss_keeps(m):
@@ -542,6 +535,24 @@ def _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big):
             if _step_breaks(tmp, b, targets[b], topo, ranks, i, j, k, mark, stack, big):
                 return False
             tmp[b] = targets[b]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _change_simple(vals, tmp, s, targets, topo):
+    """Whether every voxel step of the change is a simple point for both labels involved
+    (_is_simple: their tunnels do not change either); local, no window."""
+    for b in range(64):
+        tmp[b] = vals[b]
+    for b in range(64):
+        if (s >> np.uint64(b)) & _U1:
+            t = targets[b]
+            old = tmp[b]
+            if topo[old] and not _is_simple(_mask27_at(tmp, b, old)):
+                return False
+            if topo[t] and not _is_simple(_mask27_at(tmp, b, t)):
+                return False
+            tmp[b] = t
     return True
 
 
@@ -693,7 +704,9 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             good = _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big)
             new = _count_touching(m | s, s) > 0
             cand_s[n] = s
-            cand_key[n] = ((0 if good else 1) << 12) | ((1 if new else 0) << 11) | _popcount(s)
+            strict = good and _change_simple(vals, tmp, s, targets, topo)
+            cand_key[n] = (((0 if good else 1) << 13) | ((1 if new else 0) << 12)
+                           | ((0 if strict else 1) << 11) | _popcount(s))
             cand_up[n] = 0
             for b in range(64):
                 cand_t[n, b] = r
@@ -736,7 +749,9 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                     continue
                 new = _count_touching(m | s, s) > 0
                 cand_s[n] = s
-                cand_key[n] = ((1 if new else 0) << 11) | (2 << 9) | _popcount(s)
+                strict = _change_simple(vals, tmp, s, targets, topo)
+                cand_key[n] = (((1 if new else 0) << 12) | ((0 if strict else 1) << 11)
+                               | (2 << 9) | _popcount(s))
                 cand_up[n] = 1  # growth with a demotion
                 for b in range(64):
                     cand_t[n, b] = r
@@ -753,15 +768,17 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             s = _CENTRE_TO_BLOCK[cm]
             new = _count_touching(m & ~s, s) > 0
             cand_s[n] = s
-            cand_key[n] = (((0 if good else 1) << 12) | ((1 if new else 0) << 11)
-                           | ((2 if targets[65] else 1) << 9) | _popcount(s))
+            strict = good and _change_simple(vals, tmp, s, targets, topo)
+            cand_key[n] = (((0 if good else 1) << 13) | ((1 if new else 0) << 12)
+                           | ((0 if strict else 1) << 11) | ((2 if targets[65] else 1) << 9)
+                           | _popcount(s))
             cand_up[n] = 2 + targets[65]  # 2 removal, 3 removal with a demotion
             for b in range(64):
                 cand_t[n, b] = targets[b]
             n += 1
         any_good = False
         for c in range(n):
-            if cand_key[c] < (1 << 12):
+            if cand_key[c] < (1 << 13):
                 any_good = True
         if any_good:
             break
@@ -787,7 +804,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                 demoted[((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2
                         + (k - 1 + b % 4)] = 1
         stats[DEMOTIONS] += 1
-    if (best >> 12) & 1:
+    if (best >> 13) & 1:
         _, buf = _log_breaks(vals, tmp, s, cand_t[c], topo, n_ranks, i, j, k, dims, buf, starts,
                              caps, heads, tails, keep + 1, ranks, mark, stack)
         stats[UNSAFE] += 1

@@ -487,13 +487,14 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         peeled away. Configurations left without such a flip go to the paper's algorithm, as
         without the option. Costs some of "minimal"'s savings (docs/results.md).
     keep_topology : bool, keyword-only
-        Keep the foreground's components, tunnels and cavities (26-connected foreground,
-        6-connected background) wherever a local choice can: at each configuration the paper's
-        phase prefers, among the changes §5/§6 allow, one whose every voxel step is a simple
-        point, and only then applies §5's rule; "greedy" and "minimal" also get
-        ``preserve_topology``. Where no allowed change is simple the paper's choice is made and
-        recorded in ``stats.topology_breaks`` (voxel positions) and ``stats.unsafe``; when both
-        are empty the topology is exactly the input's. Not for "exact".
+        Split no foreground component, add none and open no cavity (26-connected foreground,
+        6-connected background; tunnels may change) wherever a local choice can: at each
+        configuration the paper's phase prefers, among the choices §5 allows, one whose every
+        voxel step keeps that (a local test, widened to a 7^3 then 17^3 window), then applies
+        §5's rule; "greedy" and "minimal" also get ``preserve_topology``. Where no choice
+        can, the paper's choice is made and recorded in ``stats.topology_breaks`` (``{1:
+        [voxel, ...]}``) and ``stats.unsafe``; both empty: no component split or added, no
+        cavity added. See :func:`repair_labels`. Not for "exact".
     topology : bool, keyword-only
         Also compute :func:`wellcomposed.topology` of the input and the output into
         ``stats.topology`` (``{"before": ..., "after": ...}``; seconds per label on big volumes).
@@ -604,19 +605,24 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         As in :func:`repair`, for every label: a descent move from label ``a`` to ``b`` must
         keep the topology of both (each label 26-connected, its complement 6-connected).
     keep_topology : bool, keyword-only
-        Split no label's 26-connected components and open no new tunnel or cavity in any label
-        (0 included) wherever a local choice can. At each configuration, among the changes §6
-        allows (the growth choices B'(q), and the fall-back removals whose voxels have a more
-        important label to go to, each voxel sent to the least important such label that keeps
-        both labels' topology), it prefers one whose every voxel step is a simple point for
-        both labels involved, then applies §5's rule (nothing new, then the smallest, growth
-        before removal, then at random). Every change still moves a voxel to a more important
-        label, so the run ends as the paper's does, and the order's guarantees (the first label
-        only grows, the last only shrinks, locks) hold. "greedy" and "minimal" also get
-        ``preserve_topology``. Where no allowed change keeps the topology, the paper's choice
-        is made and recorded: ``stats.topology_breaks`` maps each label whose topology may
-        change to the voxel positions, ``stats.unsafe`` counts them; both empty means every
-        label's topology is exactly the input's. Not for "exact".
+        Split no label's 26-connected components, add no component and open no new cavity in
+        any label (0 included; tunnels may change) wherever a local choice can. At each
+        configuration the paper's phase weighs every change that fixes it: §6's growth
+        choices B'(q); removals of the label's voxels to a more important label of the
+        configuration (§6's fall-back; for each voxel the least important such label whose
+        step keeps both labels); and, only when they keep every label, growth into a more
+        important label or a removal to a less important one (a *demotion*: never of the most
+        important label, never into the least important, each voxel at most once, so the run
+        still ends). It takes first a change whose every voxel step keeps both labels involved
+        (a local test on the 26-neighbourhood, widened to a 7^3 and then a 17^3 window when the
+        neighbours connect only farther away), then §5's rule (nothing new, then the smallest,
+        growth before removal before demotion, then at random). The order's guarantees hold
+        (the first label only grows, the last only shrinks, locks). "greedy" and "minimal"
+        also get ``preserve_topology`` for their descent and undo pass. Where no change keeps
+        the topology, the paper's choice is made and recorded: ``stats.topology_breaks`` maps
+        each label that may be split (or gain a component or cavity) to the voxel positions,
+        ``stats.unsafe`` counts those pops; both empty means no label was split, gained a
+        component or a cavity. Not for "exact".
     seed, method, time_limit, topology, progress
         As in :func:`repair` (``topology`` reports every non-zero label). ``"exact"`` minimizes
         the number of voxels whose label changes (a one-hot integer program; the order plays no
