@@ -773,6 +773,11 @@ def sec_keep_topology(kt):
             w(table(["Label", "input"] + [m for m, _ in KT_METHODS], body,
                     [":---"] + ["---:"] * (1 + len(KT_METHODS))) + "\n")
         k = rows["paper+keep"]
+        db1 = {m: max(((rows[m]["after"][v][1] - d["before"][v][1], v) for v in d["values"]),
+                      default=(0, None)) for m in ("paper", "paper+keep")}
+        w(f"Tunnels are not protected (only components and cavities are): the largest b1 "
+          f"increase of a label is {db1['paper'][0]:+d} (label {db1['paper'][1]}) with `paper`, "
+          f"{db1['paper+keep'][0]:+d} (label {db1['paper+keep'][1]}) with `paper+keep`.\n")
         if k["split"] or k["cav"]:
             where = "; ".join(f"{v} at {k['first_break'].get(v, '?')}"
                               for v in sorted(set(k["split"] + k["cav"])))
