@@ -20,6 +20,7 @@ from .detection import (
     find_critical,
     is_well_composed,
 )
+from .mesh import NotWellComposedError, Surface, surface, surfaces, write_surface
 from .metrics import hausdorff, pwcd
 from .topology import LabelTopology, topology
 from .repair import (
@@ -39,10 +40,12 @@ __all__ = [
     "CriticalSites",
     "LabelTopology",
     "METHODS",
+    "NotWellComposedError",
     "RepairCancelled",
     "RepairImpossible",
     "RepairResult",
     "RepairStats",
+    "Surface",
     "count_critical",
     "count_critical_labels",
     "find_critical",
@@ -51,5 +54,8 @@ __all__ = [
     "pwcd",
     "repair",
     "repair_labels",
+    "surface",
+    "surfaces",
     "topology",
+    "write_surface",
 ]
