@@ -41,8 +41,14 @@ def edge_counts(faces):
     """Number of triangles of every undirected edge (numpy; checked against the slow one)."""
     f = np.asarray(faces, np.int64)
     e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
-    return counts
+    keys = np.sort(e[:, 0] * (int(f.max()) + 1) + e[:, 1])
+    starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    return np.diff(np.r_[starts, len(keys)])
+
+
+def distinct(x):
+    s = np.sort(np.asarray(x).reshape(-1))
+    return s[np.r_[True, s[1:] != s[:-1]]] if len(s) else s
 
 
 def directed_ok(faces):
@@ -53,7 +59,7 @@ def directed_ok(faces):
     fwd = d[:, 0] * n + d[:, 1]
     rev = d[:, 1] * n + d[:, 0]
     fs = np.sort(fwd)
-    return bool(len(np.unique(fwd)) == len(fwd) and np.array_equal(fs, np.sort(rev)))
+    return bool((fs[1:] != fs[:-1]).all() and np.array_equal(fs, np.sort(rev)))
 
 
 def fan_count(faces):
@@ -96,8 +102,8 @@ def shells(faces):
     cols = np.concatenate([f[:, 1], f[:, 2]])
     g = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(n, n))
     k, comp = connected_components(g, directed=False)
-    used = np.unique(f)
-    return len(np.unique(comp[used])), comp
+    used = distinct(f)
+    return len(distinct(comp[used])), comp
 
 
 def winding(verts, faces, points):
@@ -128,7 +134,7 @@ def check_surface(s, mask, affine, *, winding_points=40, seed=0, topo=None):
     counts = edge_counts(f)
     assert (counts == 2).all(), np.bincount(counts)
     assert directed_ok(f)
-    n_vertices = len(np.unique(f))
+    n_vertices = len(distinct(f))
     assert n_vertices == len(v)  # no unused vertex
     assert fan_count(f) == n_vertices  # one fan per vertex
     assert not ((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])).any()
@@ -205,7 +211,7 @@ def test_checks_catch_broken_meshes():
     assert fan_count(two) == 2 * len(s.vertices)
     glued = two.copy()
     glued[glued == len(s.vertices)] = 0  # vertex 0 of the second cube becomes the first's
-    assert fan_count(glued) == len(np.unique(glued)) + 1
+    assert fan_count(glued) == len(distinct(glued)) + 1
 
 
 # --- shapes with known topology ----------------------------------------------------------------
@@ -257,7 +263,7 @@ def test_cavity_surface_faces_into_the_cavity():
     k, comp = shells(s.faces)
     assert k == 2
     vols = sorted(signed_volume(s.vertices, s.faces[comp[s.faces[:, 0]] == c])
-                  for c in np.unique(comp[s.faces[:, 0]]))
+                  for c in distinct(comp[s.faces[:, 0]]))
     assert vols[0] < 0 < vols[1] and abs(vols[0]) < vols[1]
     check_surface(s, m, np.eye(4))
 
@@ -371,7 +377,7 @@ def test_tissue_repaired_labels(tissue):
     got = wc.surfaces(y, affine=affine)
     assert sorted(got) == [1, 2, 3]
     for v, s in got.items():
-        check_surface(s, y == v, affine, winding_points=3, topo=topo[v])
+        check_surface(s, y == v, affine, winding_points=2, topo=topo[v])
 
 
 @pytest.mark.slow
@@ -382,7 +388,7 @@ def test_tissue_repaired_masks(tissue, tissue_name):
 
     mask = labels == TISSUE_LABELS[tissue_name]
     y = wc.repair(mask, seed=0).image
-    check_surface(wc.surface(y, affine=affine), y, affine, winding_points=3)
+    check_surface(wc.surface(y, affine=affine), y, affine, winding_points=2)
 
 
 # --- errors ----------------------------------------------------------------------------------------

@@ -95,8 +95,16 @@ class Surface(NamedTuple):
         """``V - E + F`` (2 per sphere-like closed surface, 0 per torus)."""
         f = self.faces.astype(np.int64)
         e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-        n_edges = len(np.unique(e[:, 0] * max(len(self.vertices), 1) + e[:, 1]))
-        return int(len(np.unique(f))) - n_edges + len(f)
+        n_edges = _n_distinct(e[:, 0] * max(len(self.vertices), 1) + e[:, 1])
+        return _n_distinct(f.reshape(-1)) - n_edges + len(f)
+
+
+def _n_distinct(x):
+    """Number of distinct values (sort-based: numpy 2.4's plain np.unique is slow on ints)."""
+    if len(x) == 0:
+        return 0
+    s = np.sort(x)
+    return int(np.count_nonzero(s[1:] != s[:-1])) + 1
 
 
 # --- geometry -------------------------------------------------------------------------------
