@@ -230,6 +230,9 @@ def _get_parser():
                       help="force the multi-label repair")
     kind.add_argument("--binary", action="store_const", const="binary", dest="mode",
                       help="force the binary repair (nonzero = foreground)")
+    from ._cli_mesh import add_parser as _add_mesh_parser  # `mesh` lives in its own module
+
+    _add_mesh_parser(sub, common)
     return parser
 
 
@@ -1138,6 +1141,12 @@ def _write_json(path, obj, force=False):
         raise
 
 
+def _cmd_mesh(args, out, err):
+    from ._cli_mesh import run
+
+    return run(args, out, err)
+
+
 # --- entry point ------------------------------------------------------------------------------
 
 
@@ -1149,7 +1158,7 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, usage errors (status 2)
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
-    commands = {"check": _cmd_check, "info": _cmd_info, "repair": _cmd_repair}
+    commands = {"check": _cmd_check, "info": _cmd_info, "repair": _cmd_repair, "mesh": _cmd_mesh}
     try:
         return commands[args.command](args, out, err)
     except (CliError, ValueError, TypeError, OSError) as exc:

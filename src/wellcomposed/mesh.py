@@ -417,7 +417,8 @@ def _stage_surface(path, surf, *, force=False):
                                dir=directory)
     os.close(fd)
     try:
-        mesh = meshio.Mesh(verts, [("triangle", faces.astype(np.int64))])
+        index = np.int32 if len(verts) < (1 << 31) else np.int64  # PLY has no int64
+        mesh = meshio.Mesh(verts, [("triangle", faces.astype(index))])
         meshio.write(tmp, mesh, file_format=fmt, **options)
     except BaseException as exc:
         _remove(tmp)
