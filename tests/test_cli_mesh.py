@@ -8,8 +8,7 @@ import pytest
 import wellcomposed as wc
 from wellcomposed.cli import main
 from wellcomposed.data import noisy_phantom
-from wellcomposed.labeltable import (LabelTableError, find_label_table, read_label_table,
-                                     safe_name)
+from wellcomposed._cli_mesh import safe_name
 
 nib = pytest.importorskip("nibabel")
 meshio = pytest.importorskip("meshio")
@@ -192,43 +191,7 @@ def test_help_lists_mesh(capsys):
     assert "placeholder" in capsys.readouterr().out
 
 
-# --- label tables -----------------------------------------------------------------------------
-
-
-def test_label_table_formats(tmp_path):
-    lut = tmp_path / "a.txt"
-    lut.write_text(LUT)
-    assert read_label_table(lut) == {0: "Unknown", 1: "Left-Thing", 2: "Right_Thing?", 3: "Third"}
-    itk = tmp_path / "b.txt"
-    itk.write_text('################################################\n'
-                   '# ITK-SnAP Label Description File\n'
-                   '    0     0    0    0        0  0  0    "Clear Label"\n'
-                   '    1   255    0    0        1  1  1    "Left Hippocampus"\n')
-    assert read_label_table(itk) == {0: "Clear Label", 1: "Left Hippocampus"}
-    tsv = tmp_path / "c.tsv"
-    tsv.write_text("index\tname\tabbreviation\n1\tCerebrospinal fluid\tCSF\n2\tGrey matter\tGM\n")
-    assert read_label_table(tsv) == {1: "Cerebrospinal fluid", 2: "Grey matter"}
-    assert safe_name("Cerebrospinal fluid") == "Cerebrospinal_fluid"
-
-
-@pytest.mark.parametrize("text, match", [
-    ("", "no entries"),
-    ("index\tlabel\n1\tx\n", "no 'index' and 'name' columns"),
-    ("one two three\n", "expected 'index name R G B A'"),
-    ('1 0 0 0 1 1 1 "unterminated\n', "quote"),
-])
-def test_label_table_errors(tmp_path, text, match):
-    p = tmp_path / "t.txt"
-    p.write_text(text)
-    with pytest.raises(LabelTableError, match=match):
-        read_label_table(p)
-
-
-def test_find_label_table(tmp_path):
-    img = tmp_path / "sub-01_dseg.nii.gz"
-    img.write_bytes(b"")
-    assert find_label_table(img) is None
-    (tmp_path / "sub-01_dseg.txt").write_text(LUT)
-    assert find_label_table(img) == str(tmp_path / "sub-01_dseg.txt")
-    (tmp_path / "sub-01_dseg.tsv").write_text("index\tname\n1\ta\n")
-    assert find_label_table(img) == str(tmp_path / "sub-01_dseg.tsv")  # .tsv comes first
+def test_safe_name():
+    assert safe_name("Right_Thing?") == "Right_Thing"
+    assert safe_name("a/b c") == "a_b_c"
+    assert safe_name("..") == "unnamed"

@@ -14,10 +14,13 @@ True
 
 from .detection import (
     CriticalCounts,
+    CriticalLabelSites,
     CriticalSites,
+    LabelCounts,
     count_critical,
     count_critical_labels,
     find_critical,
+    find_critical_labels,
     is_well_composed,
 )
 from .mesh import NotWellComposedError, Surface, surface, surfaces, write_surface
@@ -37,7 +40,9 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CriticalCounts",
+    "CriticalLabelSites",
     "CriticalSites",
+    "LabelCounts",
     "LabelTopology",
     "METHODS",
     "NotWellComposedError",
@@ -49,6 +54,7 @@ __all__ = [
     "count_critical",
     "count_critical_labels",
     "find_critical",
+    "find_critical_labels",
     "hausdorff",
     "is_well_composed",
     "pwcd",

@@ -21,8 +21,8 @@ examples:
 formats (by OUT's extension): .stl (binary), .ply (binary), .obj, .off, .vtk, .vtu (meshio).
 Vertices are in the image's world coordinates (NIfTI affine, NRRD space directions and origin,
 else the voxel spacing), triangles oriented outward. Label names come from --label-table or a
-table next to IN (IN's name with .tsv, .txt, .lut, .ctbl or .label: FreeSurfer LUT, ITK-SNAP
-label descriptions or a BIDS-style TSV).
+table next to IN (wellcomposed.labeltable: IN's name with .tsv, .txt, _LUT.txt, .lut, .label or
+_dseg.tsv; FreeSurfer LUT, ITK-SNAP label descriptions or a BIDS-style TSV).
 """
 
 #: options that only make sense with --repair (dest -> flag)
@@ -86,6 +86,19 @@ def add_parser(sub, common):
 
 
 # --- helpers ---------------------------------------------------------------------------------
+
+
+def safe_name(name):
+    """``name`` made safe for a file name: runs of characters other than letters, digits and
+    ``.-_`` become ``_``.
+
+    >>> safe_name("Left Cerebral/White Matter")
+    'Left_Cerebral_White_Matter'
+    """
+    import re
+
+    out = re.sub(r"[^A-Za-z0-9._-]+", "_", str(name)).strip("._")
+    return out or "unnamed"
 
 
 def _affine_of(vol, ndim):
@@ -231,7 +244,7 @@ def run(args, out, err):
     import wellcomposed as wc
 
     from . import cli
-    from .labeltable import find_label_table, read_label_table, safe_name
+    from .labeltable import find_label_table, read_label_table
     from .mesh import _stage_surface
 
     t0 = time.perf_counter()
@@ -246,7 +259,7 @@ def run(args, out, err):
 
     _format_of(args.output)
     table_path = args.label_table or find_label_table(args.input)
-    table = read_label_table(table_path) if table_path else {}
+    table = read_label_table(table_path).names if table_path else {}
     loaded = cli._load(args.input, args.volume, args.threshold)
     vol, data = loaded[0], loaded[1]
     binary = data.dtype == np.bool_

@@ -1,25 +1,18 @@
-"""Label tables: the names of the labels of a segmentation, read from a text file.
+"""Label tables beside an image: names and colours of the labels (no Qt, no napari).
 
-Three common formats are recognised from their content:
+Used by the readers (CLI, napari, mesh export) so that a label's name shows wherever its value
+does.
 
-* **FreeSurfer colour LUT** (``FreeSurferColorLUT.txt`` style): ``index name R G B A`` per line,
-  ``#`` comments;
-* **ITK-SNAP label description** (``label_descriptions.txt``): ``index R G B A VIS MSH "name"``
-  per line, ``#`` comments;
-* **TSV** with a header naming an ``index`` and a ``name`` column (the BIDS ``dseg.tsv``), tab
-  separated.
+Three formats are read, recognised by their content:
 
-:func:`find_label_table` looks for a table next to an image: the image's name with its extension
-(``.nii.gz``, ``.nii``, ``.nrrd``, ``.tif``, ``.tiff``, ``.npy``, ``.zarr``) replaced by
-``.tsv``, ``.txt``, ``.lut``, ``.ctbl`` or ``.label``, in that order (``seg.nii.gz`` ->
-``seg.tsv``, ...).
+- **TSV** with ``index`` and ``name`` columns (BIDS ``dseg.tsv`` style; an optional ``color``
+  column holds ``#RRGGBB``);
+- **ITK-SNAP label description**: ``IDX R G B A VIS MSH "LABEL"`` (A in [0, 1]);
+- **FreeSurfer colour LUT**: ``index name R G B A`` (``FreeSurferColorLUT.txt``; A is ignored,
+  the colour is drawn opaque).
 
->>> import os, tempfile
->>> from wellcomposed.labeltable import read_label_table
->>> path = os.path.join(tempfile.mkdtemp(), "seg.txt")
->>> _ = open(path, "w").write("# FreeSurfer LUT\\n0 Unknown 0 0 0 0\\n2 Left-WM 245 245 245 0\\n")
->>> read_label_table(path)
-{0: 'Unknown', 2: 'Left-WM'}
+:func:`find_label_table` looks beside ``atlas.nii.gz`` for ``atlas.tsv``, ``atlas.txt``,
+``atlas_LUT.txt``, ``atlas.lut``, ``atlas.label`` and ``atlas_dseg.tsv``, in that order.
 """
 
 from __future__ import annotations
@@ -27,120 +20,194 @@ from __future__ import annotations
 import os
 import re
 import shlex
+from dataclasses import dataclass, field
 
-__all__ = ["LabelTableError", "read_label_table", "find_label_table", "safe_name"]
+__all__ = ["LabelTable", "read_label_table", "find_label_table", "write_label_table", "SUFFIXES"]
 
-#: extensions of a label table next to an image, in the order they are looked for
-TABLE_EXTENSIONS = (".tsv", ".txt", ".lut", ".ctbl", ".label")
-
-_IMAGE_EXTENSIONS = (".nii.gz", ".nii", ".nrrd", ".tiff", ".tif", ".npy", ".zarr")
+SUFFIXES = (".tsv", ".txt", "_LUT.txt", "_lut.txt", ".lut", ".label", "_dseg.tsv")
 
 
-class LabelTableError(ValueError):
-    """A label table that cannot be read; the message says which line and why."""
+@dataclass
+class LabelTable:
+    """``names`` {value: name}, ``colors`` {value: (r, g, b, a) floats in [0, 1]}."""
+
+    names: dict = field(default_factory=dict)
+    colors: dict = field(default_factory=dict)
+    path: str = ""
+    format: str = ""
+
+    def features(self):
+        """A ``layer.features`` table: ``index`` and ``name`` columns."""
+        index = sorted(self.names)
+        return {"index": index, "name": [self.names[i] for i in index]}
+
+    def colormap(self):
+        """{value: RGBA} for napari's ``Labels(colormap=...)``; 0 and unknown transparent."""
+        cmap = {None: (0.0, 0.0, 0.0, 0.0)}
+        for v, c in self.colors.items():
+            cmap[v] = (0.0, 0.0, 0.0, 0.0) if v == 0 else tuple(float(x) for x in c)
+        return cmap
 
 
-def _int(token):
-    try:
-        value = float(token)
-    except ValueError:
-        return None
-    return int(value) if value.is_integer() else None
-
-
-def _read_tsv(lines, path):
-    header = [h.strip().lower() for h in lines[0][1].split("\t")]
-    if "index" not in header or "name" not in header:
-        raise LabelTableError(f"{path}: the TSV header {lines[0][1]!r} has no 'index' and 'name' "
-                              f"columns (BIDS dseg.tsv style).")
-    i_col, n_col = header.index("index"), header.index("name")
-    table = {}
-    for number, line in lines[1:]:
-        cells = line.split("\t")
-        if len(cells) <= max(i_col, n_col):
-            raise LabelTableError(f"{path}, line {number}: expected {len(header)} tab-separated "
-                                  f"columns, found {len(cells)}.")
-        index = _int(cells[i_col].strip())
-        if index is None:
-            raise LabelTableError(f"{path}, line {number}: the index {cells[i_col]!r} is not an "
-                                  f"integer.")
-        table[index] = cells[n_col].strip()
-    return table
-
-
-def _read_itksnap(lines, path):
-    table = {}
-    for number, line in lines:
-        try:
-            tokens = shlex.split(line)
-        except ValueError as exc:
-            raise LabelTableError(f"{path}, line {number}: {exc} (ITK-SNAP label "
-                                  f"descriptions quote each name).") from None
-        index = _int(tokens[0]) if tokens else None
-        if index is None or len(tokens) < 2:
-            raise LabelTableError(f"{path}, line {number}: expected 'index R G B A VIS MSH "
-                                  f"\"name\"', found {line!r}.")
-        table[index] = tokens[-1]
-    return table
-
-
-def _read_lut(lines, path):
-    table = {}
-    for number, line in lines:
-        tokens = line.split()
-        index = _int(tokens[0])
-        if index is None or len(tokens) < 2:
-            raise LabelTableError(f"{path}, line {number}: expected 'index name R G B A' "
-                                  f"(FreeSurfer LUT), found {line!r}.")
-        table[index] = tokens[1]
-    return table
-
-
-def read_label_table(path):
-    """``{label value: name}`` from a FreeSurfer LUT, ITK-SNAP description or TSV table.
-
-    Raises LabelTableError (a ValueError) naming the file and line when it cannot be read.
-    """
-    path = os.fspath(path)
-    try:
-        with open(path, encoding="utf-8", errors="replace") as f:
-            raw = f.read().splitlines()
-    except OSError as exc:
-        raise LabelTableError(f"cannot read the label table {path!r}: {exc.strerror}.") from None
-    lines = [(k + 1, line.rstrip("\r")) for k, line in enumerate(raw)
-             if line.strip() and not line.lstrip().startswith("#")]
-    if not lines:
-        raise LabelTableError(f"the label table {path!r} has no entries.")
-    first = lines[0][1]
-    if "\t" in first and _int(first.split("\t")[0].strip()) is None:
-        return _read_tsv(lines, path)
-    if '"' in first:
-        return _read_itksnap(lines, path)
-    return _read_lut(lines, path)
+def _stem(path):
+    base = os.fspath(path)
+    low = base.lower()
+    for ext in (".nii.gz", ".nii", ".zarr", ".nrrd", ".mha", ".mhd"):
+        if low.endswith(ext):
+            return base[: -len(ext)]
+    return os.path.splitext(base)[0]
 
 
 def find_label_table(image_path):
-    """The label table next to ``image_path`` (see the module notes), or None."""
-    image_path = os.fspath(image_path).rstrip("/\\")
-    base = image_path
-    low = image_path.lower()
-    for ext in _IMAGE_EXTENSIONS:
-        if low.endswith(ext):
-            base = image_path[: len(image_path) - len(ext)]
-            break
-    for ext in TABLE_EXTENSIONS:
-        candidate = base + ext
-        if os.path.isfile(candidate):
-            return candidate
+    """The label table file beside ``image_path``, or None."""
+    stem = _stem(image_path)
+    for suffix in SUFFIXES:
+        p = stem + suffix
+        if os.path.isfile(p):
+            return p
     return None
 
 
-def safe_name(name):
-    """``name`` made safe for a file name: characters other than letters, digits, ``.-_``
-    become ``_``.
+def _hex(s):
+    s = s.strip().lstrip("#")
+    if not re.fullmatch(r"[0-9a-fA-F]{6}([0-9a-fA-F]{2})?", s):
+        return None
+    rgba = [int(s[i:i + 2], 16) / 255 for i in range(0, len(s), 2)]
+    return tuple(rgba + [1.0] * (4 - len(rgba)))
 
-    >>> safe_name("Left Cerebral/White Matter")
-    'Left_Cerebral_White_Matter'
+
+def _read_tsv(lines, path):
+    header = [h.strip().lower() for h in lines[0].split("\t")]
+    if "index" not in header or "name" not in header:
+        raise ValueError(
+            f"{path}: a TSV label table needs 'index' and 'name' columns (BIDS dseg.tsv); "
+            f"found columns {header}")
+    i_idx, i_name = header.index("index"), header.index("name")
+    i_col = header.index("color") if "color" in header else None
+    names, colors = {}, {}
+    for n, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        cells = line.rstrip("\n").split("\t")
+        try:
+            v = int(float(cells[i_idx]))
+        except (ValueError, IndexError):
+            raise ValueError(f"{path}, line {n}: expected an integer index, got "
+                             f"{cells[i_idx] if i_idx < len(cells) else ''!r}") from None
+        names[v] = cells[i_name].strip() if i_name < len(cells) else ""
+        if i_col is not None and i_col < len(cells):
+            c = _hex(cells[i_col])
+            if c is not None:
+                colors[v] = c
+    return LabelTable(names, colors, os.fspath(path), "tsv")
+
+
+def _read_columns(lines, path):
+    names, colors = {}, {}
+    fmt = None
+    for n, line in enumerate(lines, start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        if '"' in text:  # ITK-SNAP: IDX R G B A VIS MSH "LABEL"
+            try:
+                parts = shlex.split(text)
+                v = int(parts[0])
+                r, g, b = (int(x) for x in parts[1:4])
+                a = float(parts[4])
+                name = parts[7] if len(parts) > 7 else parts[-1]
+            except (ValueError, IndexError):
+                raise ValueError(
+                    f"{path}, line {n}: expected an ITK-SNAP label line 'IDX R G B A VIS MSH "
+                    f"\"LABEL\"', got {text!r}") from None
+            fmt = fmt or "itk-snap"
+            names[v] = name
+            colors[v] = (r / 255, g / 255, b / 255, 1.0 if a > 0 else 0.0)
+        else:  # FreeSurfer LUT: index name R G B A
+            parts = text.split()
+            try:
+                v = int(parts[0])
+                name = parts[1]
+                r, g, b = (int(x) for x in parts[2:5])
+            except (ValueError, IndexError):
+                raise ValueError(
+                    f"{path}, line {n}: expected a FreeSurfer LUT line 'index name R G B A', "
+                    f"got {text!r}") from None
+            fmt = fmt or "freesurfer"
+            names[v] = name
+            colors[v] = (r / 255, g / 255, b / 255, 1.0)
+    if not names:
+        raise ValueError(f"{path}: no label found (expected a FreeSurfer LUT, an ITK-SNAP "
+                         "label description or a TSV with index and name columns)")
+    return LabelTable(names, colors, os.fspath(path), fmt)
+
+
+def read_label_table(path):
+    """Read a label table (format recognised from the content); ``ValueError`` if unreadable.
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> d = tempfile.mkdtemp(); p = os.path.join(d, "atlas.tsv")
+    >>> _ = open(p, "w").write("index\\tname\\tcolor\\n0\\tbackground\\t#000000\\n17\\thippocampus\\t#dcd814\\n")
+    >>> t = read_label_table(p)
+    >>> t.names
+    {0: 'background', 17: 'hippocampus'}
+    >>> t.format
+    'tsv'
     """
-    out = re.sub(r"[^A-Za-z0-9._-]+", "_", str(name)).strip("._")
-    return out or "unnamed"
+    with open(path, encoding="utf-8", errors="replace") as f:
+        lines = f.read().splitlines()
+    content = [ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#")]
+    if not content:
+        raise ValueError(f"{path}: the label table is empty")
+    first = content[0]
+    if "\t" in first and re.search(r"\bindex\b", first.lower()):
+        return _read_tsv(content, path)
+    return _read_columns(lines, path)
+
+
+def _hex_colour(c):
+    return "#" + "".join(f"{int(round(float(x) * 255)):02x}" for x in tuple(c)[:3])
+
+
+def write_label_table(table, path, *, format="tsv"):
+    """Write ``table`` as a BIDS-style TSV (``index name color``) or a FreeSurfer LUT.
+
+    Parameters
+    ----------
+    table : LabelTable
+    path : str or path-like
+    format : {"tsv", "freesurfer"}, keyword-only
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> t = LabelTable({0: "background", 5: "left hippocampus"}, {5: (1.0, 0.5, 0.0, 1.0)})
+    >>> p = os.path.join(tempfile.mkdtemp(), "atlas.tsv")
+    >>> write_label_table(t, p)
+    >>> read_label_table(p).names
+    {0: 'background', 5: 'left hippocampus'}
+    >>> read_label_table(p).colors[5]
+    (1.0, 0.5019607843137255, 0.0, 1.0)
+    """
+    if format not in ("tsv", "freesurfer"):
+        raise ValueError(f"format must be 'tsv' or 'freesurfer', got {format!r}")
+    rows = []
+    for v in sorted(table.names):
+        name = str(table.names[v])
+        c = table.colors.get(v, (0.0, 0.0, 0.0, 1.0))
+        if format == "tsv":
+            if "\t" in name or "\n" in name:
+                raise ValueError(f"label {v}: a TSV name cannot hold a tab or a newline: "
+                                 f"{name!r}")
+            rows.append(f"{v}\t{name}\t{_hex_colour(c)}")
+        else:
+            if not name or any(ch.isspace() for ch in name):
+                raise ValueError(f"label {v}: a FreeSurfer LUT name cannot be empty or hold "
+                                 f"spaces: {name!r} (use format='tsv')")
+            r, g, b = (int(round(float(x) * 255)) for x in tuple(c)[:3])
+            rows.append(f"{v:<6d} {name:<40s} {r:3d} {g:3d} {b:3d} 0")
+    head = ["index\tname\tcolor"] if format == "tsv" else ["#No. Label Name R G B A"]
+    with open(path, "w", encoding="utf-8", newline="\n") as f:
+        f.write("\n".join(head + rows) + "\n")
