@@ -413,6 +413,8 @@ def test_critical_configuration_gives_clear_error():
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"label": 9}, "label 9 is not in the volume; labels present"),
+    ({"label": 2.5}, "label 2.5 is not in the volume"),
+    ({"label": 0}, "label 0 is not in the volume"),
     ({"spacing": (1, 1)}, "one value per axis"),
     ({"spacing": (1, 0, 1)}, "positive"),
     ({"affine": np.zeros((4, 4))}, "last row"),

@@ -43,6 +43,7 @@ atomic and an existing file is refused unless ``force=True``.
 
 from __future__ import annotations
 
+import functools
 import os
 from typing import Any, NamedTuple
 
@@ -162,7 +163,10 @@ def _label_box(vol, value):
 
 def _boxes(vol, values):
     """{value: bounding-box slices} for the ``values`` present in ``vol`` (one pass if integral)."""
-    if vol.dtype.kind in "iu" and len(values) and min(values) > 0 and max(values) < (1 << 24):
+    integral = all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+                   for v in values)
+    if (vol.dtype.kind in "iu" and integral and len(values) and min(values) > 0
+            and max(values) < (1 << 24)):
         from scipy import ndimage
 
         lo = int(vol.min()) if vol.dtype.kind == "i" else 0
@@ -199,21 +203,38 @@ def _critical_error(label, p, offset):
             f"repair_labels; on the command line `wellcomposed mesh --repair`).")
 
 
+@functools.lru_cache(maxsize=1)
+def _skimage_winds_inward():
+    """Whether scikit-image's marching cubes winds the triangles of a solid inward.
+
+    Its triangle tables orient every cell the same way with respect to the gradient, so the
+    answer for one voxel holds for every surface; asked once per process (a 3x3x3 probe)
+    rather than assumed, and checked on every test surface by winding numbers.
+    """
+    from .topology import _surface_padded
+
+    probe = np.zeros((3, 3, 3), bool)
+    probe[1, 1, 1] = True
+    verts, faces = _surface_padded(probe)
+    v = verts.astype(np.float64)
+    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    return float(np.einsum("ij,ij->", a, np.cross(b - a, c - a))) < 0
+
+
 def _mesh_kernel(p, offset, world):
     """Marching cubes of the padded mask ``p``; vertices through ``world``, outward triangles."""
     from .topology import _surface_padded
 
     verts, faces = _surface_padded(p)
-    faces = faces.astype(np.int64)
-    verts = verts.astype(np.float64) + offset
-    # orientation in index coordinates: the total signed volume of a closed outward surface is
-    # the enclosed volume (> 0); scikit-image's winding depends on its gradient convention
-    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    signed = float(np.einsum("ij,ij->", a, np.cross(b - a, c - a)))
-    flip = (signed < 0) != (np.linalg.det(world[:3, :3]) < 0)
-    if flip:
-        faces = faces[:, ::-1].copy()
-    verts = verts @ world[:3, :3].T + world[:3, 3]
+    # outward in index coordinates, then mirrored once more by an affine with det < 0
+    flip = _skimage_winds_inward() != (np.linalg.det(world[:3, :3]) < 0)
+    faces = np.ascontiguousarray(faces[:, ::-1] if flip else faces, dtype=np.int64)
+    m = world[:3, :3]
+    t = world[:3, 3] + m @ offset
+    verts = verts.astype(np.float64)
+    if not np.array_equal(m, np.eye(3)):
+        verts = verts @ m.T
+    verts += t
     return verts, faces
 
 
@@ -292,15 +313,20 @@ def surface(volume, label=None, *, spacing=None, affine=None):
     """
     vol, ndim = _prepare(volume)
     world = _world_matrix(spacing, affine, ndim)
-    present = _present(vol)
     if label is None and vol.dtype != np.bool_:
+        present = _present(vol)
         if len(present) != 1:
             raise ValueError(f"the volume has {len(present)} non-zero labels "
                              f"({', '.join(map(repr, present[:20]))}); pick one with label=..., "
                              f"or use surfaces() for all of them.")
         label = present[0]
-    value = _match(vol, label, present)
-    box = _boxes(vol, [value])[value]
+    if vol.dtype == np.bool_ or label == 0:
+        value = _match(vol, label, _present(vol))
+    else:
+        value = label
+    box = _boxes(vol, [value]).get(value)
+    if box is None:
+        _match(vol, label, _present(vol))  # raises: the label is absent
     return _surface_of(vol, value, box, world)
 
 
