@@ -195,3 +195,26 @@ def test_safe_name():
     assert safe_name("Right_Thing?") == "Right_Thing"
     assert safe_name("a/b c") == "a_b_c"
     assert safe_name("..") == "unnamed"
+
+
+def test_only_the_labels_asked_must_be_well_composed(tmp_path, capsys):
+    x = np.zeros((8, 8, 12), np.uint8)
+    x[2:6, 2:6, 2:5] = 1  # a box: well-composed
+    x[2, 2, 7] = x[3, 3, 8] = 2  # two voxels sharing one corner: a C2 of label 2
+    src = save_nifti(tmp_path / "x.nii.gz", x, affine=np.eye(4))
+    assert main(["mesh", src, str(tmp_path / "one.obj"), "-l", "1"]) == 0
+    same_surface(tmp_path / "one.obj", wc.surface(x, 1), atol=1e-6)
+    assert main(["mesh", src, str(tmp_path / "two.obj"), "-l", "2"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "(label 2: C1 0, C2 1)" in line and "label 1" not in line
+    assert not (tmp_path / "two.obj").exists()
+
+
+def test_2d_image_uses_spacing(tmp_path):
+    img = np.zeros((6, 7), np.uint8)
+    img[1:5, 2:6] = 4
+    src = str(tmp_path / "a.npy")
+    np.save(src, img)
+    assert main(["mesh", src, str(tmp_path / "a.stl"), "-q"]) == 0
+    s = wc.surface(img, 4)
+    assert (tmp_path / "a.stl").stat().st_size == 84 + 50 * len(s.faces)

@@ -24,7 +24,7 @@ from wellcomposed.data import load_tissue_with_geometry, noisy_phantom
 pytest.importorskip("skimage")
 
 
-# --- independent checks -------------------------------------------------------------------------
+# --- independent checks --------------------------------------------------------------------------
 
 
 def edge_counts_slow(faces):
@@ -183,7 +183,7 @@ def _as_affine(spacing=None, affine=None):
     return a
 
 
-# --- the checks themselves ----------------------------------------------------------------------
+# --- the checks themselves -----------------------------------------------------------------------
 
 
 def test_edge_counts_agree_with_slow_reference():
@@ -214,7 +214,7 @@ def test_checks_catch_broken_meshes():
     assert fan_count(glued) == len(distinct(glued)) + 1
 
 
-# --- shapes with known topology ----------------------------------------------------------------
+# --- shapes with known topology ------------------------------------------------------------------
 
 
 def _ball(n=11, hollow=False):
@@ -268,7 +268,7 @@ def test_cavity_surface_faces_into_the_cavity():
     check_surface(s, m, np.eye(4))
 
 
-# --- geometry -------------------------------------------------------------------------------------
+# --- geometry ------------------------------------------------------------------------------------
 
 _OBLIQUE = np.eye(4)
 _OBLIQUE[:3, :3] = np.array([[0.9, 0.3, 0.0], [-0.2, 1.1, 0.1], [0.05, 0.0, 1.3]])
@@ -319,7 +319,7 @@ def test_2d_image_is_a_one_slice_volume():
     check_surface(s, img[None] == 3, _as_affine(spacing=(1.0, 2.0, 0.5)))
 
 
-# --- every repaired output of the test data ----------------------------------------------------
+# --- every repaired output of the test data ------------------------------------------------------
 
 
 @pytest.mark.parametrize("method", wc.METHODS)
@@ -391,7 +391,7 @@ def test_tissue_repaired_masks(tissue, tissue_name):
     check_surface(wc.surface(y, affine=affine), y, affine, winding_points=2)
 
 
-# --- errors ----------------------------------------------------------------------------------------
+# --- errors --------------------------------------------------------------------------------------
 
 
 def test_critical_configuration_gives_clear_error():
@@ -452,7 +452,7 @@ def test_input_not_modified_and_views_ok():
     check_surface(wc.surface(v, 4), v == 4, np.eye(4))
 
 
-# --- writing ---------------------------------------------------------------------------------------
+# --- writing -------------------------------------------------------------------------------------
 
 
 @pytest.fixture(scope="module")

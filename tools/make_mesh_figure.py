@@ -88,7 +88,8 @@ def main(out="docs/img/mesh-repair.png"):
     draw(ax, v0, f0, f"unrepaired: {c.c1} C1 + {c.c2} C2 in the window,\n{len(bad)} non-manifold "
          f"edges (red, each in 4 triangles)", bad)
     ax = fig.add_subplot(1, 2, 2, projection="3d")
-    draw(ax, s1.vertices, s1.faces, f"after wc.repair (grow only, +{int(after.sum() - before.sum())} voxels): "
+    added = int(after.sum() - before.sum())
+    draw(ax, s1.vertices, s1.faces, f"after wc.repair (grow only, +{added} voxels): "
          f"wc.surface,\na closed 2-manifold, {len(bad_edges(s1.faces))} non-manifold edges")
     where = ", ".join(f"{s.start}:{s.stop}" for s in box)
     fig.suptitle(f"White matter of the bundled ICBM152 sample, voxels [{where}] (the window is "

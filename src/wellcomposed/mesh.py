@@ -379,13 +379,11 @@ def surfaces(volume, labels=None, *, spacing=None, affine=None):
                             f"{labels!r}. For one label use surface(volume, label).")
         values = [_match(vol, v, present) for v in labels]
     boxes = _boxes(vol, values)
-    padded, problems = {}, []
-    for v in values:
-        p, offset = _padded_mask(vol, v, boxes[v])
-        message = _critical_error(v, p, offset)
+    problems = []
+    for v in values:  # check every label before meshing any (crops rebuilt below: less memory)
+        message = _critical_error(v, *_padded_mask(vol, v, boxes[v]))
         if message is not None:
             problems.append(message)
-        padded[v] = (p, offset)
     if problems:
         head = problems[0]
         if len(problems) > 1:
@@ -393,8 +391,7 @@ def surfaces(volume, labels=None, *, spacing=None, affine=None):
         raise NotWellComposedError(head)
     out = {}
     for v in values:
-        p, offset = padded.pop(v)
-        verts, faces = _mesh_kernel(p, offset, world)
+        verts, faces = _mesh_kernel(*_padded_mask(vol, v, boxes[v]), world)
         out[v] = Surface(verts, faces, v)
     return out
 
