@@ -512,3 +512,32 @@ def test_write_errors(tmp_path, small_surface):
 def test_write_pair(tmp_path, small_surface):
     wc.write_surface(tmp_path / "p.obj", (small_surface.vertices, small_surface.faces))
     assert (tmp_path / "p.obj").stat().st_size > 0
+
+
+# --- property: random small images, repaired -----------------------------------------------------
+
+
+def test_random_repaired_images_property():
+    hypothesis = pytest.importorskip("hypothesis")
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(seed=st.integers(0, 2**32 - 1), k=st.integers(1, 4),
+           p=st.sampled_from([0.2, 0.5, 0.8]))
+    def prop(seed, k, p):
+        rng = np.random.default_rng(seed)
+        shape = tuple(int(n) for n in rng.integers(1, 8, size=3))
+        if k == 1:
+            x = rng.random(shape) < p
+            y = wc.repair(x, seed=seed).image
+        else:
+            x = rng.integers(0, k + 1, size=shape).astype(np.uint8)
+            y = wc.repair_labels(x, seed=seed).image
+        topo = wc.topology(y, mesh=False)
+        for v, s in wc.surfaces(y, affine=_MIRROR).items():
+            check_surface(s, y == v if y.dtype != np.bool_ else y, _MIRROR, topo=topo[v],
+                          winding_points=8)
+
+    del hypothesis
+    prop()
