@@ -68,7 +68,9 @@ def test_name_from_features_and_colour(make_napari_viewer, repaired):
     viewer = make_napari_viewer()
     layer = viewer.add_labels(repaired, features=pd.DataFrame({"index": [0, 2],
                                                                "name": ["bg", "ball"]}))
-    s = add_surface_layer(viewer, layer, 2, opacity=0.5)
+    made = label_surface(layer, 2)  # e.g. in a worker thread
+    s = add_surface_layer(viewer, layer, 2, surface=made, opacity=0.5)
+    assert s.data[0] is made.vertices or np.array_equal(s.data[0], made.vertices)
     assert s.name.endswith("surface 2 (ball)")
     assert s.opacity == 0.5
     colour = np.asarray(layer.get_color(2))[:3]

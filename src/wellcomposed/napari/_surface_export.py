@@ -83,15 +83,17 @@ def label_surface(layer, label=None, *, coordinates="layer"):
     return wc.surface(_data(layer), _label(layer, label), affine=affine)
 
 
-def add_surface_layer(viewer, layer, label=None, *, name=None, **kwargs):
+def add_surface_layer(viewer, layer, label=None, *, surface=None, name=None, **kwargs):
     """Add the surface of ``label`` of the Labels ``layer`` to ``viewer`` as a Surface layer.
 
     The vertices are in the layer's world coordinates, so the surface overlays the labels;
-    the surface gets the label's colour. Extra keyword arguments go to ``viewer.add_surface``.
-    Returns the new Surface layer.
+    the surface gets the label's colour. ``surface``: a :class:`wellcomposed.Surface` already
+    made by ``label_surface(layer, label)`` (e.g. in a worker thread: marching cubes of a large
+    label takes about a second); default: made here. Extra keyword arguments go to
+    ``viewer.add_surface``. Returns the new Surface layer.
     """
     label = _label(layer, label)
-    surf = label_surface(layer, label)
+    surf = label_surface(layer, label) if surface is None else surface
     text = _name(layer, label)
     if name is None:
         name = f"{layer.name} surface {label}" + (f" ({text})" if text else "")
