@@ -541,3 +541,16 @@ def test_random_repaired_images_property():
 
     del hypothesis
     prop()
+
+
+def test_import_wellcomposed_stays_light():
+    """The surface functions are exported, but skimage and meshio load only when used."""
+    import subprocess
+    import sys
+
+    code = ("import sys, wellcomposed as wc\nassert callable(wc.surface)\n"
+            "print(' '.join(sorted(m for m in ('skimage', 'meshio', 'trimesh', 'matplotlib') "
+            "if m in sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.split() == []
