@@ -1,7 +1,8 @@
 """Benchmark of wc.surface: meshing time and triangle count (issue 13).
 
 Cases: every label of the bundled tissue sample after ``repair_labels`` (seed 0), with its
-affine, and two 256^3 masks (the two-ball phantom, clean and with G3 noise sigma 0.2, repaired
+affine, the 84-label parcellation of the sample (``data.load_parcellation``, all labels at once),
+and two 256^3 masks (the two-ball phantom, clean and with G3 noise sigma 0.2, repaired
 with ``repair``, seed 0). Per case, timed interleaved (the cases take turns, ``--repeat``
 rounds, medians):
 
@@ -112,6 +113,17 @@ def main():
         ts.append(time.perf_counter() - t0)
     print(f"\nwc.surfaces(tissue, every label): {np.median(ts) * 1e3:.0f} ms (median of "
           f"{len(ts)})")
+    # the 84-label atlas-like parcellation of the sample (data.load_parcellation), repaired
+    parc, paff, _ = data.load_parcellation(84)
+    parc = wc.repair_labels(parc, seed=0).image
+    ts = []
+    for _ in range(max(1, args.repeat // 2)):
+        t0 = time.perf_counter()
+        got = wc.surfaces(parc, affine=paff)
+        ts.append(time.perf_counter() - t0)
+    n_tri = sum(len(s.faces) for s in got.values())
+    print(f"wc.surfaces(parcellation, 84 labels): {np.median(ts) * 1e3:.0f} ms (median of "
+          f"{len(ts)}), {n_tri:,} triangles in all")
     for f in os.listdir(tmp):
         os.remove(os.path.join(tmp, f))
     os.rmdir(tmp)

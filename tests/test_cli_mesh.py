@@ -218,3 +218,28 @@ def test_2d_image_uses_spacing(tmp_path):
     assert main(["mesh", src, str(tmp_path / "a.stl"), "-q"]) == 0
     s = wc.surface(img, 4)
     assert (tmp_path / "a.stl").stat().st_size == 84 + 50 * len(s.faces)
+
+
+def test_parcellation_names_from_the_table_beside_the_image(tmp_path, capsys):
+    from wellcomposed.data import load_parcellation
+    from wellcomposed.labeltable import write_label_table
+
+    labels, affine, table = load_parcellation(84)
+    crop = np.ascontiguousarray(labels[60:90, 100:130, 80:110])
+    src = save_nifti(tmp_path / "atlas.nii.gz", crop, affine=affine)
+    write_label_table(table, tmp_path / "atlas.tsv")
+    present = [int(v) for v in np.unique(crop) if v != 0]
+    assert len(present) >= 3
+    out = tmp_path / "surf" / "{label}-{name}.stl"
+    out.parent.mkdir()
+    assert main(["mesh", src, str(out), "--repair", "--seed", "0", "-q"]) == 0
+    got = sorted(os.listdir(out.parent))
+    assert got == sorted(f"{v}-{table.names[v]}.stl" for v in present)
+    y = wc.repair_labels(crop, seed=0).image
+    v = present[0]
+    s = wc.surface(y, v, affine=affine)
+    assert (out.parent / f"{v}-{table.names[v]}.stl").stat().st_size == 84 + 50 * len(s.faces)
+    # a name selects a label
+    assert main(["mesh", src, str(tmp_path / "one.ply"), "--repair", "--seed", "0", "-q",
+                 "--label", table.names[v].upper()]) == 0
+    same_surface(tmp_path / "one.ply", s)

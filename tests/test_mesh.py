@@ -391,6 +391,22 @@ def test_tissue_repaired_masks(tissue, tissue_name):
     check_surface(wc.surface(y, affine=affine), y, affine, winding_points=2)
 
 
+@pytest.mark.slow
+def test_parcellation_repaired_every_label():
+    """The 84-label atlas-like parcellation of the sample: all 84 surfaces after repair."""
+    from wellcomposed.data import load_parcellation
+
+    labels, affine, _ = load_parcellation(84)
+    with pytest.raises(wc.NotWellComposedError, match="more label"):
+        wc.surfaces(labels, affine=affine)
+    y = wc.repair_labels(labels, seed=0).image
+    topo = wc.topology(y, mesh=False)
+    got = wc.surfaces(y, affine=affine)
+    assert len(got) == 84
+    for v, s in got.items():
+        check_surface(s, y == v, affine, winding_points=1, topo=topo[v])
+
+
 # --- errors --------------------------------------------------------------------------------------
 
 
