@@ -7,6 +7,7 @@ extra: ``pip install 'wellcomposed[io]'``):
 extension                 library      geometry kept on write
 ========================  ===========  ==================================================
 ``.nii``, ``.nii.gz``     nibabel      affine and the whole header (NIfTI-1 or NIfTI-2)
+``.seg.nrrd``             slicerio     segments (names, colours, layers) and geometry
 ``.nrrd``                 pynrrd       the whole header (space directions, origin, ...)
 ``.tif``, ``.tiff``       tifffile     voxel spacing (JSON description + resolution tags)
 ``.npy``                  numpy        nothing (spacing 1)
@@ -50,14 +51,17 @@ __all__ = [
 #: format name -> extensions (lower case)
 FORMATS = {
     "nifti": (".nii.gz", ".nii"),
+    "seg.nrrd": (".seg.nrrd",),  # 3D Slicer segmentation (io_slicer); before plain .nrrd
     "nrrd": (".nrrd",),
     "tiff": (".tiff", ".tif"),
     "npy": (".npy",),
     "zarr": (".zarr",),
 }
 
-_LIBRARY = {"nifti": "nibabel", "nrrd": "pynrrd", "tiff": "tifffile", "zarr": "zarr"}
-_MODULE = {"nifti": "nibabel", "nrrd": "nrrd", "tiff": "tifffile", "zarr": "zarr"}
+_LIBRARY = {"nifti": "nibabel", "nrrd": "pynrrd", "tiff": "tifffile", "zarr": "zarr",
+            "seg.nrrd": "slicerio"}
+_MODULE = {"nifti": "nibabel", "nrrd": "nrrd", "tiff": "tifffile", "zarr": "zarr",
+           "seg.nrrd": "slicerio"}
 
 
 class VolumeError(ValueError):
@@ -78,6 +82,8 @@ class Volume:
     header : format-specific header restored on write (nibabel header, NRRD dict, zarr info).
     attrs : zarr attributes (dict), else empty.
     volume_axis : the axis holding volumes/time/channels when ``data`` is 4D.
+    segments : ``.seg.nrrd``: the segments (:class:`wellcomposed.io_slicer.Segment`: id, name,
+        color, label_value, layer); see :func:`wellcomposed.io_slicer.label_table`. Else empty.
     """
 
     data: np.ndarray
@@ -88,6 +94,7 @@ class Volume:
     header: Any = None
     attrs: dict = field(default_factory=dict)
     volume_axis: int = -1
+    segments: tuple = ()
 
     def select(self, index):
         """The 3D volume ``index`` of a 4D volume (geometry adjusted), as a new Volume."""
@@ -103,6 +110,10 @@ class Volume:
                 f"--volume {index} is out of range: {self.path or 'the input'} holds {n} "
                 f"volumes (0..{n - 1})."
             )
+        if self.format == "seg.nrrd":
+            from .io_slicer import select_layer
+
+            return select_layer(self, index)
         data = np.take(self.data, index, axis=axis)
         spacing = tuple(s for i, s in enumerate(self.spacing) if i != axis)
         header = self.header
@@ -326,7 +337,14 @@ def _read_zarr(path):
     return Volume(data=data, spacing=tuple(spacing), header=header, attrs=attrs, volume_axis=0)
 
 
+def _read_seg(path):
+    from .io_slicer import read_segmentation
+
+    return read_segmentation(path)
+
+
 _READERS = {
+    "seg.nrrd": _read_seg,
     "nifti": _read_nifti,
     "nrrd": _read_nrrd,
     "tiff": _read_tiff,
@@ -341,6 +359,7 @@ _READERS = {
 _CONVERT = {
     "nifti": {np.dtype(bool): np.dtype(np.uint8), np.dtype(np.float16): np.dtype(np.float32)},
     "nrrd": {np.dtype(bool): np.dtype(np.uint8), np.dtype(np.float16): np.dtype(np.float32)},
+    "seg.nrrd": {np.dtype(bool): np.dtype(np.uint8)},
     "tiff": {np.dtype(bool): np.dtype(np.uint8)},
     "npy": {},
     "zarr": {},
@@ -486,7 +505,7 @@ def stage_volume(path, data, like: Optional[Volume] = None, *, force=False, dtyp
         raise VolumeError(f"{fmt} cannot store dtype {data.dtype} ({path!r}).")
     if like is not None and like.format != fmt:
         like = Volume(data=like.data, spacing=like.spacing, format=None,
-                      affine=like.affine if fmt == "nifti" else None)
+                      affine=like.affine if fmt in ("nifti", "seg.nrrd") else None)
     tmp = _tmp_target(path, fmt)
     try:
         _WRITERS[fmt](tmp, data, like)
@@ -592,7 +611,14 @@ def _write_zarr(tmp, data, like):
     arr[...] = data
 
 
+def _write_seg(tmp, data, like):
+    from .io_slicer import write_segmentation
+
+    write_segmentation(tmp, data, like=like)
+
+
 _WRITERS = {
+    "seg.nrrd": _write_seg,
     "nifti": _write_nifti,
     "nrrd": _write_nrrd,
     "tiff": _write_tiff,
