@@ -525,3 +525,263 @@ def parse_order_items(items: Sequence):
         else:
             out.append(int(item))
     return out
+
+
+# --- command line (wellcomposed check / info / repair on .seg.nrrd) ----------------------------
+#
+# cli.py dispatches here: `repair IN.seg.nrrd OUT.seg.nrrd` repairs every layer as a multi-label
+# image and writes every layer back; `check` counts every layer; `info` lists the segments.
+
+
+def _counts(layer, names):
+    """({label: {"c1", "c2", "voxels"[, "name"]}}, distinct configurations) of one layer."""
+    import wellcomposed as wc
+
+    crit = wc.count_critical_labels(layer)
+    values, voxels = np.unique(layer, return_counts=True)
+    voxels = {int(v): int(c) for v, c in zip(values, voxels)}
+    table = {}
+    for k, c in crit.items():
+        k = int(k)
+        row = {"c1": int(c.c1), "c2": int(c.c2), "voxels": voxels.get(k, 0)}
+        if k in names:
+            row["name"] = names[k]
+        table[k] = row
+    total = getattr(crit, "total", None)  # distinct configurations (LabelCounts), when known
+    if total is None:
+        total = sum(r["c1"] + r["c2"] for r in table.values())
+    return table, int(total)
+
+
+def _names(segments, layer):
+    return {int(s.label_value): s.name for s in segments if s.layer == layer}
+
+
+def _layers(data):
+    return data if data.ndim == 4 else data[None]
+
+
+def _label_text(value, names):
+    return f"{value} ({names[value]})" if value in names else str(value)
+
+
+def cli_order_check(args):
+    """Segment names in --order / --lock need .seg.nrrd inputs: one clear error otherwise."""
+    from .cli import CliError
+
+    for flag, items in (("--order", args.order), ("--lock", getattr(args, "lock", None))):
+        names = [v for v in items or () if isinstance(v, str)]
+        if not names:
+            continue
+        plain = [p for p in args.paths[:-1] if not is_seg_nrrd(p)]
+        if plain:
+            raise CliError(
+                f"invalid {flag[2:]} {','.join(map(str, items))!r}: expected comma-separated "
+                f"integer labels, e.g. 3,2,1,0 (segment names such as {names[0]!r} are accepted "
+                f"for .seg.nrrd inputs only; {plain[0]} is not one)."
+            )
+
+
+def cli_check(path, args):
+    """``check`` of one .seg.nrrd: (JSON result, lines to print, status 0/1)."""
+    from .cli import CliError
+    from .io import read_volume
+
+    if args.threshold is not None:
+        raise CliError(f"--threshold does not apply to {path}: a .seg.nrrd holds label values.")
+    vol = read_volume(path)
+    if args.volume is not None:
+        if vol.data.ndim != 4:
+            raise CliError(f"--volume applies to 4D data; {path} has one layer, shape "
+                           f"{vol.data.shape}.")
+        vol = vol.select(args.volume)
+    layers, total, lines, json_layers = _layers(vol.data), 0, [], []
+    for k, layer in enumerate(layers):
+        names = _names(vol.segments, k)
+        table, n = _counts(layer, names)
+        total += n
+        json_layers.append({"layer": k, "critical": n, "labels": {str(v): r
+                                                                   for v, r in table.items()}})
+        indent = "  "
+        if len(layers) > 1:
+            lines.append(f"  layer {k}: " + ("well-composed" if n == 0 else f"{n} critical"))
+            indent = "    "
+        for v, r in table.items():
+            lines.append(f"{indent}label {_label_text(v, names)}: C1 {r['c1']}, C2 {r['c2']}, "
+                         f"voxels {r['voxels']}")
+    ok = total == 0
+    head = f"{path}: " + ("well-composed" if ok else
+                          f"NOT well-composed ({total} critical configurations"
+                          + (f" in {len(layers)} layers)" if len(layers) > 1 else ")"))
+    result = {"path": path, "well_composed": ok, "shape": list(vol.data.shape),
+              "dtype": str(vol.data.dtype), "segments": segments_json(vol),
+              "layers": json_layers}
+    if len(layers) == 1:
+        result["labels"] = json_layers[0]["labels"]
+    return result, [head] + lines, 0 if ok else 1
+
+
+def cli_info(entry, vol):
+    """Add the segments and per-layer voxel counts to an ``info`` entry of a .seg.nrrd."""
+    if vol.format != FORMAT:
+        return entry
+    entry["space"] = vol.header.get("space") if isinstance(vol.header, dict) else None
+    entry["segments"] = segments_json(vol)
+    if vol.data.ndim == 4:
+        entry["layers"] = []
+        for k, layer in enumerate(vol.data):
+            values, counts = np.unique(layer, return_counts=True)
+            entry["layers"].append({"layer": k, "labels": {str(int(v)): int(c)
+                                                           for v, c in zip(values, counts)}})
+    return entry
+
+
+def cli_print_info(entry, out):
+    """The segment lines of ``info`` (nothing for other formats)."""
+    if "segments" not in entry:
+        return
+    segments = entry["segments"]
+    nlayers = len(entry.get("layers", [])) or 1
+    print(f"  space    {entry.get('space')}", file=out)
+    print(f"  segments {len(segments)}" + (f" in {nlayers} layers" if nlayers > 1 else ""),
+          file=out)
+    for s in segments:
+        rgb = " ".join(f"{c:.3f}" for c in s["color"])
+        where = f"layer {s['layer']} " if nlayers > 1 else ""
+        print(f"    {where}label {s['label_value']:>3}: {s['name']!r} (colour {rgb}, "
+              f"id {s['id']})", file=out)
+
+
+def cli_repair_file(task, entry, t0):
+    """``repair IN.seg.nrrd OUT.seg.nrrd``: every layer repaired as a multi-label image.
+
+    Returns the result dict of :func:`wellcomposed.cli._repair_file`; raises CliError /
+    ValueError for bad input (the caller turns them into its one-line error).
+    """
+    import time
+
+    import wellcomposed as wc
+
+    from .cli import CliError
+    from .io import _fit, read_volume, stage_volume
+
+    src, dst, changed_path = task["input"], task["output"], task["changed"]
+    for flag, key in (("--threshold", "threshold"), ("--direction", "direction")):
+        if task.get(key) is not None:
+            raise CliError(f"{flag} does not apply to {src}: every layer of a .seg.nrrd is "
+                           f"repaired as a multi-label image (its segments in --order); drop "
+                           f"{flag}.")
+    if task.get("mode") == "binary":
+        raise CliError(f"--binary does not apply to {src}: every layer of a .seg.nrrd is "
+                       f"repaired as a multi-label image; drop --binary.")
+    vol = read_volume(src)
+    if task["volume"] is not None:
+        if vol.data.ndim != 4:
+            raise CliError(f"--volume applies to 4D data; {src} has one layer, shape "
+                           f"{vol.data.shape}.")
+        vol = vol.select(task["volume"])
+    order_items = parse_order_items(task["order"]) if task["order"] is not None else None
+    lock_items = parse_order_items(task["lock"]) if task["lock"] else []
+    layers = _layers(vol.data)
+    out = np.empty_like(layers)
+    changed = np.zeros(layers.shape, bool)
+    seed, reports, found, left, repair_seconds = task["seed"], [], 0, 0, 0.0
+    for k, layer in enumerate(layers):
+        names = _names(vol.segments, k)
+        present = [int(v) for v in np.unique(layer)]
+        order = resolve_order(order_items, vol.segments, k, present) \
+            if order_items is not None else None
+        locked = resolve_order(lock_items, vol.segments, k, present, what="--lock")
+        before, n_before = _counts(layer, names)
+        try:
+            result = wc.repair_labels(layer, order=order, seed=seed, method=task["method"],
+                                      locked=locked, preserve_topology=task["preserve_topology"],
+                                      min_component=task["min_component"],
+                                      topology=task["topology"])
+        except ValueError as exc:
+            raise CliError(f"{src}, layer {k}: {exc}") from None
+        seed = result.stats.seed  # every layer with the same seed: one seed reproduces all
+        out[k], changed[k] = result.image, result.changed
+        after, n_after = _counts(result.image, names)
+        found, left = found + n_before, left + n_after
+        stats = result.stats
+        repair_seconds += stats.seconds
+        lost = np.unique(layer[result.changed], return_counts=True)
+        gained = np.unique(result.image[result.changed], return_counts=True)
+        lost = {int(v): int(c) for v, c in zip(*lost)}
+        gained = {int(v): int(c) for v, c in zip(*gained)}
+        report = {
+            "layer": k,
+            "order": list(stats.order) if stats.order is not None else None,
+            "order_names": [names.get(int(v), "background" if v == 0 else str(v))
+                            for v in stats.order or ()],
+            "locked": locked,
+            "critical_before": n_before,
+            "critical_after": n_after,
+            "input_counts": {str(v): r for v, r in before.items()},
+            "output_counts": {str(v): r for v, r in after.items()},
+            "changed": int(stats.changed),
+            "changed_per_label": {str(v): {"gained": gained.get(v, 0), "lost": lost.get(v, 0)}
+                                  for v in sorted(set(lost) | set(gained))},
+            "cases": dict(stats.cases), "found": stats.found, "created": stats.created,
+            "eliminated": stats.eliminated, "pops": stats.pops, "removals": stats.removals,
+            "moves": stats.moves, "pruned": stats.pruned,
+            "undone_components": stats.undone_components,
+            "restored_voxels": stats.restored_voxels,
+            "repair_seconds": round(stats.seconds, 4),
+        }
+        if stats.topology is not None:
+            report["topology"] = {when: {str(v): t for v, t in table.items()}
+                                  for when, table in stats.topology.items()}
+        reports.append(report)
+    image = out if vol.data.ndim == 4 else out[0]
+    mask = changed if vol.data.ndim == 4 else changed[0]
+    if task["dtype"] is not None and image.dtype != task["dtype"]:
+        image = _fit(image, task["dtype"], dst)
+    staged = []
+    try:
+        staged.append(stage_volume(dst, image, like=vol, force=task["force"]))
+        if changed_path is not None:
+            like = vol
+            if is_seg_nrrd(changed_path):
+                marks = [Segment(f"changed_{k}" if len(layers) > 1 else "changed",
+                                 f"changed (layer {k})" if len(layers) > 1 else "changed",
+                                 (1.0, 0.0, 0.0), 1, k) for k in range(len(layers))]
+                like = replace(vol, segments=tuple(marks))
+            staged.append(stage_volume(changed_path, mask.astype(np.uint8), like=like,
+                                       force=task["force"]))
+        for s in staged:
+            s.commit()
+        staged = []
+    finally:
+        for s in staged:
+            s.discard()
+    seconds = time.perf_counter() - t0
+    n_changed = int(mask.sum())
+    entry.update({
+        "status": "ok", "mode": "labels", "format": FORMAT, "thresholded": None,
+        "volume": task["volume"], "shape": list(vol.data.shape), "dtype": str(vol.data.dtype),
+        "output_dtype": str(image.dtype), "method": task["method"], "direction": None,
+        "preserve_topology": task["preserve_topology"], "min_component": task["min_component"],
+        "seed": seed, "locked": list(task["lock"]) if task["lock"] else [],
+        "seconds": round(seconds, 4), "repair_seconds": round(repair_seconds, 4),
+        "critical_before": found, "critical_after": left, "changed": n_changed,
+        "segments": segments_json(vol), "layers": reports,
+    })
+    if len(reports) == 1:  # one layer: the usual top-level fields too
+        for key in ("order", "input_counts", "output_counts", "changed_per_label", "cases",
+                    "found", "created", "eliminated", "pops", "removals", "moves", "pruned",
+                    "undone_components", "restored_voxels", "topology"):
+            if key in reports[0]:
+                entry[key] = reports[0][key]
+    orders = "; ".join(
+        (f"layer {r['layer']} " if len(reports) > 1 else "") + "order " + ",".join(
+            r["order_names"]) for r in reports)
+    summary = (f"{src} -> {dst}: labels, {len(reports)} layer(s) ({orders}), {found} critical "
+               f"-> {left}, {n_changed} voxels changed, seed {seed}, {seconds:.2f} s")
+    if task["verbose"]:
+        for r in reports:
+            cases = ", ".join(f"{k} {v}" for k, v in r["cases"].items())
+            summary += (f"\n  layer {r['layer']}: cases: {cases}; found {r['found']}, created "
+                        f"{r['created']}, eliminated {r['eliminated']}, pops {r['pops']}")
+    return {"ok": True, "summary": summary, "entry": entry, "error": None}
