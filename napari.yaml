@@ -10,11 +10,14 @@ contributions:
       title: Well-composed repair
       python_name: wellcomposed.napari._widget:RepairWidget
     - id: wellcomposed.get_reader
-      title: Read NIfTI (.nii, .nii.gz) keeping the geometry
+      title: Read NIfTI (.nii, .nii.gz) and 3D Slicer .seg.nrrd keeping the geometry
       python_name: wellcomposed.napari._io:napari_get_reader
     - id: wellcomposed.write_nifti
       title: Write NIfTI (.nii, .nii.gz) with the original affine, header and dtype
       python_name: wellcomposed.napari._io:write_nifti
+    - id: wellcomposed.write_seg_nrrd
+      title: Write a 3D Slicer segmentation (.seg.nrrd) with the segment names and colours
+      python_name: wellcomposed.napari._io:write_seg_nrrd
     - id: wellcomposed.sample_tissue
       title: Load the ICBM152 tissue segmentation
       python_name: wellcomposed.napari._io:sample_tissue
@@ -26,7 +29,7 @@ contributions:
       display_name: Well-composed repair
   readers:
     - command: wellcomposed.get_reader
-      filename_patterns: ["*.nii", "*.nii.gz"]
+      filename_patterns: ["*.nii", "*.nii.gz", "*.seg.nrrd"]
       accepts_directories: false
   writers:
     - command: wellcomposed.write_nifti
@@ -37,6 +40,10 @@ contributions:
       layer_types: ["image"]
       filename_extensions: [".nii.gz", ".nii"]
       display_name: NIfTI (wellcomposed)
+    - command: wellcomposed.write_seg_nrrd
+      layer_types: ["labels"]
+      filename_extensions: [".seg.nrrd"]
+      display_name: 3D Slicer segmentation (wellcomposed)
   sample_data:
     - key: tissue
       display_name: Brain tissue segmentation (ICBM152, 4 labels)

@@ -505,7 +505,8 @@ def stage_volume(path, data, like: Optional[Volume] = None, *, force=False, dtyp
         raise VolumeError(f"{fmt} cannot store dtype {data.dtype} ({path!r}).")
     if like is not None and like.format != fmt:
         like = Volume(data=like.data, spacing=like.spacing, format=None,
-                      affine=like.affine if fmt in ("nifti", "seg.nrrd") else None)
+                      affine=like.affine if fmt in ("nifti", "seg.nrrd") else None,
+                      segments=like.segments if fmt == "seg.nrrd" else ())
     tmp = _tmp_target(path, fmt)
     try:
         _WRITERS[fmt](tmp, data, like)

@@ -219,11 +219,24 @@ def read_segmentation(path) -> Volume:
     slicerio = _require()
     import nrrd
 
+    _check_ascii_header(path)
     try:
         raw = nrrd.read_header(path)
         seg = slicerio.read_segmentation(path)
     except MemoryError:
         raise VolumeError(f"not enough memory to read {path!r}.") from None
+    except UnicodeDecodeError as exc:
+        raise VolumeError(
+            f"the header of {path!r} is not ASCII text (byte {exc.object[exc.start]:#04x} at "
+            f"position {exc.start}), but a NRRD header is ASCII: a segment name with accents or "
+            f"other non-ASCII letters? Rename the segment in Slicer with ASCII letters only."
+        ) from None
+    except ValueError as exc:  # slicerio converts the Segment<N>_ fields with int() / float()
+        raise VolumeError(
+            f"cannot read {path!r} as a Slicer segmentation: a header field holds a value of "
+            f"the wrong kind ({_reason(exc)}); fix the Segment<N>_ fields (label values and "
+            f"layers are integers, colours three numbers) or save the file again from Slicer."
+        ) from None
     except Exception as exc:  # pynrrd / slicerio raise many kinds of errors on bad files
         raise VolumeError(
             f"cannot read {path!r} as a Slicer segmentation: {_reason(exc)}. Is it a complete "
@@ -255,6 +268,29 @@ def read_segmentation(path) -> Volume:
         spacing = (1.0,) + spacing
     return Volume(data=voxels, spacing=spacing, format=FORMAT, path=path, affine=affine,
                   header=header, volume_axis=0, segments=tuple(segments))
+
+
+def _check_ascii_header(path, limit=1 << 24):
+    """Refuse a header with non-ASCII bytes (pynrrd would drop them silently: 'ä' -> '')."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 16)
+        while b"\n\n" not in head and len(head) < limit:
+            more = f.read(1 << 16)
+            if not more:
+                break
+            head += more
+    end = head.find(b"\n\n")
+    head = head[: end if end >= 0 else len(head)]
+    if not head.startswith(b"NRRD"):
+        return  # not a NRRD: pynrrd says so
+    for number, line in enumerate(head.split(b"\n"), 1):
+        if any(b > 126 for b in line):
+            text = line.decode("utf-8", "replace")
+            raise VolumeError(
+                f"the header of {path!r} is not ASCII text (line {number}: {text[:80]!r}), but a "
+                f"NRRD header is ASCII: rename the segment in Slicer with ASCII letters only "
+                f"and save it again."
+            )
 
 
 def _reason(exc):

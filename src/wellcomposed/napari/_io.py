@@ -21,10 +21,27 @@ def _is_nifti(path):
 
 
 def napari_get_reader(path):
-    """npe2 reader: a function for a NIfTI path (or a list of them), else None."""
+    """npe2 reader: a function for a NIfTI or 3D Slicer .seg.nrrd path (or a list), else None."""
+    from wellcomposed.io_slicer import is_seg_nrrd
+
+    paths = list(path) if isinstance(path, (list, tuple)) else [path]
+    if paths and all(is_seg_nrrd(p) for p in paths):
+        return read_seg_nrrd  # 3D Slicer segmentations: see _slicer_io.py
     if isinstance(path, (list, tuple)):
         return read_nifti if path and all(_is_nifti(p) for p in path) else None
     return read_nifti if _is_nifti(path) else None
+
+
+def read_seg_nrrd(path):
+    from ._slicer_io import read_seg_nrrd as read
+
+    return read(path)
+
+
+def write_seg_nrrd(path, data, attributes):
+    from ._slicer_io import write_seg_nrrd as write
+
+    return write(path, data, attributes)
 
 
 def _layer_for(vol, name):
