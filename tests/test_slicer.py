@@ -174,16 +174,17 @@ def test_label_table_and_json(tmp_path):
     vol = read_volume(tmp_path / "a.seg.nrrd")
     with pytest.raises(ValueError, match="2 layers"):
         label_table(vol)
-    assert label_table(vol, layer=0) == {
-        1: {"name": "liver", "color": (0.866667, 0.509804, 0.396078), "id": "liver"},
-        2: {"name": "gall bladder", "color": (0.545098, 0.807843, 0.313725), "id": "gb"}}
-    assert label_table(vol, layer=1) == {
-        1: {"name": "liver tumour", "color": (0.9, 0.9, 0.1), "id": "tumour"}}
+    t0, t1 = label_table(vol, layer=0), label_table(vol, layer=1)
+    assert t0.names == {1: "liver", 2: "gall bladder"} and t1.names == {1: "liver tumour"}
+    assert t0.colors == {1: (0.866667, 0.509804, 0.396078, 1.0),
+                         2: (0.545098, 0.807843, 0.313725, 1.0)}
+    assert t0.format == "seg.nrrd" and t0.path == str(tmp_path / "a.seg.nrrd")
+    assert t0.features() == {"index": [1, 2], "name": ["liver", "gall bladder"]}
     doc = json.loads(json.dumps(segments_json(vol)))
     assert doc[1] == {"id": "tumour", "name": "liver tumour", "color": [0.9, 0.9, 0.1],
                       "label_value": 1, "layer": 1}
     layer1 = vol.select(1)
-    assert layer1.data.shape == SHAPE and label_table(layer1) == label_table(vol, layer=1)
+    assert layer1.data.shape == SHAPE and label_table(layer1).names == t1.names
 
 
 def test_labels_from_another_format_become_segments(tmp_path):

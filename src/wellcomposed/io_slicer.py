@@ -10,8 +10,9 @@ the same segments, names, colours, layers and geometry. :mod:`wellcomposed.io` r
 along in :attr:`wellcomposed.io.Volume.segments`.
 
 The label table of a layer -- what the CLI reports and the napari widget show -- is
-:func:`label_table`: ``{label value: {"name": str, "color": (r, g, b), "id": str}}``, colours
-as floats in 0..1 as Slicer stores them.
+:func:`label_table`, a :class:`wellcomposed.labeltable.LabelTable` (``names`` {value: name},
+``colors`` {value: (r, g, b, a)}, floats in 0..1 as Slicer stores them); the segments
+themselves (with IDs and layers) are ``Volume.segments``.
 
 .. _slicerio: https://pypi.org/project/slicerio/
 
@@ -27,8 +28,8 @@ Examples
 >>> vol = read_segmentation(path)
 >>> [s.name for s in vol.segments], vol.spacing
 (['liver', 'left kidney'], (0.5, 0.5, 2.0))
->>> label_table(vol)[2]["name"]
-'left kidney'
+>>> label_table(vol).names
+{1: 'liver', 2: 'left kidney'}
 """
 
 from __future__ import annotations
@@ -113,7 +114,11 @@ def _require():
 
 
 def label_table(segments, layer=None):
-    """``{label value: {"name", "color", "id"}}`` of one layer.
+    """The label table of one layer: a :class:`wellcomposed.labeltable.LabelTable`.
+
+    ``names`` {label value: segment name} and ``colors`` {label value: (r, g, b, 1.0)}, floats
+    in 0..1 as Slicer stores them; ``format`` ``"seg.nrrd"``, ``path`` the file's. The
+    background (0) is not a segment and is not listed.
 
     Parameters
     ----------
@@ -123,10 +128,15 @@ def label_table(segments, layer=None):
 
     Examples
     --------
-    >>> label_table([Segment("a", "bone", (1.0, 1.0, 0.8), 3)])
-    {3: {'name': 'bone', 'color': (1.0, 1.0, 0.8), 'id': 'a'}}
+    >>> t = label_table([Segment("a", "bone", (1.0, 1.0, 0.8), 3)])
+    >>> t.names, t.colors
+    ({3: 'bone'}, {3: (1.0, 1.0, 0.8, 1.0)})
     """
+    from .labeltable import LabelTable
+
+    path = ""
     if isinstance(segments, Volume):
+        path = segments.path or ""
         segments = segments.segments
     segments = list(segments or ())
     if layer is None:
@@ -134,8 +144,11 @@ def label_table(segments, layer=None):
         if len(layers) > 1:
             raise ValueError(f"the segments sit in {len(layers)} layers ({layers}); pass layer=")
         layer = layers[0] if layers else 0
-    return {int(s.label_value): {"name": s.name, "color": tuple(s.color), "id": s.id}
-            for s in segments if s.layer == layer}
+    mine = [s for s in segments if s.layer == layer]
+    return LabelTable(names={int(s.label_value): s.name for s in mine},
+                      colors={int(s.label_value): tuple(float(c) for c in s.color) + (1.0,)
+                              for s in mine},
+                      path=path, format=FORMAT)
 
 
 def segments_json(segments):
