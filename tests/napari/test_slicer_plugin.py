@@ -1,0 +1,35 @@
+"""The plugin's .seg.nrrd reader and writer through the viewer (File > Open / Save)."""
+
+import numpy as np
+import pytest
+
+slicerio = pytest.importorskip("slicerio")
+
+
+def test_viewer_opens_and_saves_seg_nrrd(viewer, tmp_path):
+    ijk_to_lps = np.array([[0.0, -0.75, 0.0, 12.5], [1.25, 0.0, 0.0, -30.125],
+                           [0.0, 0.0, 2.5, 41.0], [0.0, 0.0, 0.0, 1.0]])
+    seg = slicerio.create_segmentation((6, 7, 8), ijk_to_lps)
+    a = np.zeros((6, 7, 8), bool)
+    a[1:4, 1:5, 2:6] = True
+    b = np.zeros_like(a)
+    b[3:6, 4:7, 5:8] = True  # overlaps a: second layer
+    slicerio.add_segment(seg, a, {"id": "s1", "name": "left kidney", "color": [0.8, 0.2, 0.1]})
+    slicerio.add_segment(seg, b, {"id": "s2", "name": "cyst", "color": [0.1, 0.3, 0.9]})
+    src = tmp_path / "kidney.seg.nrrd"
+    slicerio.write_segmentation(str(src), seg)
+    layers = viewer.open(str(src), plugin="wellcomposed")
+    assert [layer.name for layer in layers] == ["kidney layer 0", "kidney layer 1"]
+    first = layers[0]
+    assert type(first).__name__ == "Labels"
+    assert list(first.features["name"]) == ["background", "left kidney"]
+    np.testing.assert_allclose(first.get_color(1), [0.8, 0.2, 0.1, 1.0], atol=1e-6)
+    np.testing.assert_allclose(first.scale, [1.25, 0.75, 2.5])
+    viewer.layers.selection = {layers[1]}
+    out = tmp_path / "saved.seg.nrrd"
+    viewer.layers.save(str(out), selected=True, plugin="wellcomposed")
+    back = slicerio.read_segmentation(str(out))
+    assert [(s["id"], s["name"], s["color"], s["labelValue"], s["layer"])
+            for s in back["segments"]] == [("s2", "cyst", [0.1, 0.3, 0.9], 1, 0)]
+    np.testing.assert_array_equal(back["voxels"], seg["voxels"][1])
+    np.testing.assert_array_equal(back["ijkToLPS"], ijk_to_lps)
