@@ -676,7 +676,9 @@ def cli_info(entry, vol):
         return entry
     entry["space"] = vol.header.get("space") if isinstance(vol.header, dict) else None
     entry["segments"] = segments_json(vol)
-    if vol.data.ndim == 4:
+    if vol.data.ndim == 4:  # label values of different layers are different segments
+        entry.pop("volume_axis", None)
+        entry.pop("labels", None)
         entry["layers"] = []
         for k, layer in enumerate(vol.data):
             values, counts = np.unique(layer, return_counts=True)
@@ -699,6 +701,11 @@ def cli_print_info(entry, out):
         where = f"layer {s['layer']} " if nlayers > 1 else ""
         print(f"    {where}label {s['label_value']:>3}: {s['name']!r} (colour {rgb}, "
               f"id {s['id']})", file=out)
+    for layer in entry.get("layers", []):
+        names = {s["label_value"]: s["name"] for s in segments if s["layer"] == layer["layer"]}
+        print(f"  layer {layer['layer']}  {len(layer['labels'])} labels", file=out)
+        for v, n in layer["labels"].items():
+            print(f"    label {_label_text(int(v), names)}: {n} voxels", file=out)
 
 
 def cli_repair_file(task, entry, t0):
