@@ -538,3 +538,82 @@ def test_napari_writer_plain_layer_and_non_ascii(tmp_path):
         write_seg_nrrd(str(tmp_path / "bad.seg.nrrd"), data,
                        {"features": {"index": [4], "name": ["Knöchel"]}})
     assert not (tmp_path / "bad.seg.nrrd").exists()
+
+
+# --- 3D Slicer's own reader (slicer-core; skipped where it is not installed) -------------------
+
+
+def _slicer_open(path):
+    """Segments of ``path`` as 3D Slicer reads it: {id: (name, colour, value, layer, mask,
+    ijk->RAS)}, masks on the file's full grid (i, j, k)."""
+    pytest.importorskip("slicer_core")
+    import slicer  # slicer-core's namespace of Slicer's MRML and module logic libraries
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkCommonMath import vtkMatrix4x4
+
+    scene = slicer.vtkMRMLScene()
+    node = slicer.vtkMRMLSegmentationNode()
+    scene.AddNode(node)
+    storage = slicer.vtkMRMLSegmentationStorageNode()
+    scene.AddNode(storage)
+    node.SetAndObserveStorageNodeID(storage.GetID())
+    storage.SetFileName(str(path))
+    assert storage.ReadData(node) == 1
+    seg = node.GetSegmentation()
+    out = {}
+    for i in range(seg.GetNumberOfSegments()):
+        sid = seg.GetNthSegmentID(i)
+        s = seg.GetNthSegment(i)
+        image = s.GetRepresentation("Binary labelmap")
+        e = image.GetExtent()
+        values = vtk_to_numpy(image.GetPointData().GetScalars())
+        values = values.reshape(e[5] - e[4] + 1, e[3] - e[2] + 1, e[1] - e[0] + 1).transpose()
+        mask = np.zeros(SHAPE, bool)
+        mask[e[0]:e[1] + 1, e[2]:e[3] + 1, e[4]:e[5] + 1] = values == s.GetLabelValue()
+        m = vtkMatrix4x4()
+        image.GetImageToWorldMatrix(m)
+        ijk_to_ras = np.array([[m.GetElement(r, c) for c in range(4)] for r in range(4)])
+        out[sid] = (s.GetName(), tuple(s.GetColor()), s.GetLabelValue(), seg.GetLayerIndex(sid),
+                    mask, ijk_to_ras)
+    return out
+
+
+def test_slicer_itself_opens_the_repaired_file(tmp_path, capsys):
+    pytest.importorskip("slicer_core")
+    src, dst = tmp_path / "in.seg.nrrd", tmp_path / "out.seg.nrrd"
+    two_layers(src)
+    assert main(["repair", str(src), str(dst), "--seed", "2", "--order",
+                 "liver,gall bladder,liver tumour"]) == 0
+    before, after = _slicer_open(src), _slicer_open(dst)
+    ours = read_volume(dst)
+    assert sorted(after) == sorted(before) == ["gb", "liver", "tumour"]
+    changed = 0
+    for sid, (name, color, value, layer, mask, ijk_to_ras) in after.items():
+        assert (name, value, layer) == before[sid][0:1] + before[sid][2:4]
+        np.testing.assert_allclose(color, before[sid][1], atol=1e-6)
+        np.testing.assert_allclose(ijk_to_ras, before[sid][5], atol=1e-9)
+        np.testing.assert_allclose(ijk_to_ras, np.diag([-1, -1, 1, 1]) @ IJK_TO_LPS, atol=1e-9)
+        np.testing.assert_array_equal(mask, ours.data[layer] == value)
+        changed += int((mask != before[sid][4]).sum())
+    assert changed > 0
+
+
+def test_slicer_itself_reads_a_ras_file_written_back(tmp_path):
+    pytest.importorskip("slicer_core")
+    lps = tmp_path / "lps.seg.nrrd"
+    one_layer(lps)
+    data, header = nrrd.read(str(lps))
+    header["space"] = "right-anterior-superior"
+    header["space directions"] = header["space directions"] * [-1, -1, 1]
+    header["space origin"] = header["space origin"] * [-1, -1, 1]
+    ras = tmp_path / "ras.seg.nrrd"
+    nrrd.write(str(ras), data, header)
+    out = tmp_path / "out.seg.nrrd"
+    vol = read_volume(ras)
+    write_volume(out, vol.data, like=vol)
+    assert nrrd.read_header(str(out))["space"] == "right-anterior-superior"
+    a, b = _slicer_open(lps), _slicer_open(out)
+    for sid in a:
+        np.testing.assert_allclose(b[sid][5], a[sid][5], atol=1e-9)  # same place in the world
+        np.testing.assert_array_equal(b[sid][4], a[sid][4])
+        assert b[sid][:4] == a[sid][:4]
