@@ -459,8 +459,7 @@ def test_resolve_order():
 # --- napari reader / writer (functions; the viewer test is in tests/napari) -------------------
 
 
-def test_napari_reader_layers_names_colours(tmp_path):
-    pytest.importorskip("napari")
+def test_napari_reader_layers_names_colours(tmp_path):  # the reader needs no napari
     from wellcomposed.napari._io import META, napari_get_reader
 
     src = tmp_path / "abdomen.seg.nrrd"
@@ -485,8 +484,10 @@ def test_napari_reader_layers_names_colours(tmp_path):
 
 
 def test_napari_writer_keeps_names_colours_geometry(tmp_path):
-    napari = pytest.importorskip("napari")
+    pytest.importorskip("napari.layers")  # (a bare "napari" may be the tests/napari folder)
     pd = pytest.importorskip("pandas")
+    import napari
+
     from wellcomposed.napari._io import napari_get_reader, write_seg_nrrd
 
     src = tmp_path / "in.seg.nrrd"
@@ -522,7 +523,6 @@ def test_napari_writer_keeps_names_colours_geometry(tmp_path):
 
 
 def test_napari_writer_plain_layer_and_non_ascii(tmp_path):
-    pytest.importorskip("napari")
     from wellcomposed.napari._io import write_seg_nrrd
 
     data = np.zeros(SHAPE, np.int32)
