@@ -18,6 +18,9 @@ contributions:
     - id: wellcomposed.write_seg_nrrd
       title: Write a 3D Slicer segmentation (.seg.nrrd) with the segment names and colours
       python_name: wellcomposed.napari._io:write_seg_nrrd
+    - id: wellcomposed.write_seg_nrrd_layers
+      title: Write several Labels layers as the layers of one 3D Slicer segmentation (.seg.nrrd)
+      python_name: wellcomposed.napari._io:write_seg_nrrd_layers
     - id: wellcomposed.sample_tissue
       title: Load the ICBM152 tissue segmentation
       python_name: wellcomposed.napari._io:sample_tissue
@@ -44,6 +47,10 @@ contributions:
       layer_types: ["labels"]
       filename_extensions: [".seg.nrrd"]
       display_name: 3D Slicer segmentation (wellcomposed)
+    - command: wellcomposed.write_seg_nrrd_layers
+      layer_types: ["labels{2,64}"]
+      filename_extensions: [".seg.nrrd"]
+      display_name: 3D Slicer segmentation, one file layer per Labels layer (wellcomposed)
   sample_data:
     - key: tissue
       display_name: Brain tissue segmentation (ICBM152, 4 labels)

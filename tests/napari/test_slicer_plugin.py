@@ -33,3 +33,29 @@ def test_viewer_opens_and_saves_seg_nrrd(viewer, tmp_path):
             for s in back["segments"]] == [("s2", "cyst", [0.1, 0.3, 0.9], 1, 0)]
     np.testing.assert_array_equal(back["voxels"], seg["voxels"][1])
     np.testing.assert_array_equal(back["ijkToLPS"], ijk_to_lps)
+
+
+def test_viewer_saves_several_layers_as_one_file(viewer, tmp_path):
+    ijk_to_lps = np.diag([-0.5, -0.5, 2.0, 1.0])
+    ijk_to_lps[:3, 3] = [3.0, -4.0, 5.5]
+    seg = slicerio.create_segmentation((5, 6, 7), ijk_to_lps)
+    a = np.zeros((5, 6, 7), bool)
+    a[0:3, 0:4, 0:5] = True
+    b = np.zeros_like(a)
+    b[2:5, 3:6, 4:7] = True
+    c = np.zeros_like(a)
+    c[4, 0, 0] = True
+    for mask, sid, name in ((a, "a", "vessel"), (b, "b", "vessel wall"), (c, "c", "dot")):
+        slicerio.add_segment(seg, mask, {"id": sid, "name": name, "color": [0.25, 0.5, 0.75]})
+    src = tmp_path / "two.seg.nrrd"
+    slicerio.write_segmentation(str(src), seg)
+    layers = viewer.open(str(src), plugin="wellcomposed")
+    assert len(layers) == 2
+    viewer.layers.selection = set(layers)
+    out = tmp_path / "both.seg.nrrd"
+    viewer.layers.save(str(out), selected=True, plugin="wellcomposed")
+    back = slicerio.read_segmentation(str(out))
+    np.testing.assert_array_equal(back["voxels"], seg["voxels"])
+    np.testing.assert_array_equal(back["ijkToLPS"], ijk_to_lps)
+    assert [(s["id"], s["name"], s["labelValue"], s["layer"]) for s in back["segments"]] == [
+        (s["id"], s["name"], s["labelValue"], s["layer"]) for s in seg["segments"]]

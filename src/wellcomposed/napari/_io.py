@@ -44,6 +44,12 @@ def write_seg_nrrd(path, data, attributes):
     return write(path, data, attributes)
 
 
+def write_seg_nrrd_layers(path, layer_data):
+    from ._slicer_io import write_seg_nrrd_layers as write
+
+    return write(path, layer_data)
+
+
 def _layer_for(vol, name):
     data = vol.data
     ndim = data.ndim

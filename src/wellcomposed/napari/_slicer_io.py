@@ -69,6 +69,7 @@ def read_seg_nrrd(path):
                 "header": vol.header,
                 "affine": np.asarray(vol.affine, float).copy(),
                 "segments": segments,
+                "segment_order": [s.id for s in vol.segments],  # the file's, all layers
                 "layer": k,
                 "layers": len(layers),
                 "shape": tuple(data.shape),
@@ -118,16 +119,10 @@ def _colormap_colors(colormap, values):
             if len(row) < 4 or row[3] > 0}
 
 
-def write_seg_nrrd(path, data, attributes):
-    """npe2 single-layer writer for Labels layers: a .seg.nrrd with names and colours."""
-    from wellcomposed.io import Volume, write_volume
+def _layer_segments(data, attributes, layer):
+    """(segments of one Labels layer as file layer ``layer``, its seg.nrrd metadata or {})."""
     from wellcomposed.io_slicer import _PALETTE, FORMAT, Segment
 
-    data = np.asarray(data)
-    if data.ndim != 3:
-        from wellcomposed.io import VolumeError
-
-        raise VolumeError(f"a .seg.nrrd layer is 3D; this Labels layer has shape {data.shape}.")
     meta = (attributes.get("metadata") or {}).get(META) or {}
     if meta.get("format") != FORMAT:
         meta = {k: meta[k] for k in ("affine", "spacing", "dtype") if k in meta}
@@ -141,7 +136,7 @@ def write_seg_nrrd(path, data, attributes):
         v = int(s.label_value)
         color = colors.get(v)
         keep = color is None or np.allclose(color, s.color, atol=0.5 / 255)
-        segments.append(replace(s, layer=0, name=names.get(v, s.name),
+        segments.append(replace(s, layer=layer, name=names.get(v, s.name),
                                 color=tuple(s.color) if keep else color))
     known = {int(s.label_value) for s in segments}
     ids = {s.id for s in segments}
@@ -155,8 +150,16 @@ def write_seg_nrrd(path, data, attributes):
             sid = f"{name}_{n}"
         ids.add(sid)
         segments.append(Segment(sid, name, colors.get(v, _PALETTE[(v - 1) % len(_PALETTE)]),
-                                v, 0))
-    header = meta.get("header") if tuple(meta.get("shape", ())) == data.shape else None
+                                v, layer))
+    return segments, meta
+
+
+def _like(data_shape, attributes, meta, segments):
+    """The Volume whose geometry the written file takes."""
+    from wellcomposed.io import Volume
+    from wellcomposed.io_slicer import FORMAT
+
+    header = meta.get("header") if tuple(meta.get("shape", ())) == tuple(data_shape) else None
     scale = [float(s) for s in (attributes.get("scale") if attributes.get("scale") is not None
                                 else [1.0] * 3)]
     translate = [float(t) for t in (attributes.get("translate")
@@ -166,11 +169,79 @@ def write_seg_nrrd(path, data, attributes):
         affine = np.eye(4)
         affine[range(3), range(3)] = scale[-3:]
         affine[:3, 3] = translate[-3:]
-    like = Volume(data=data, spacing=tuple(scale[-3:]), format=FORMAT if header else None,
-                  affine=np.asarray(affine, float), header=header, segments=tuple(segments))
+    return Volume(data=np.empty(0), spacing=tuple(scale[-3:]),
+                  format=FORMAT if header else None, affine=np.asarray(affine, float),
+                  header=header, segments=tuple(segments))
+
+
+def _dtype_for(data, meta):
     dtype = meta.get("dtype")
     if dtype is None:
-        dtype = "uint8" if data.size == 0 or (data.min() >= 0 and data.max() <= 255) else (
-            "int16" if data.min() >= -2**15 and data.max() < 2**15 else "int32")
-    write_volume(path, data, like=like, force=True, dtype=dtype)
+        lo, hi = (int(data.min()), int(data.max())) if data.size else (0, 0)
+        dtype = "uint8" if lo >= 0 and hi <= 255 else (
+            "int16" if lo >= -2**15 and hi < 2**15 else "int32")
+    return dtype
+
+
+def _check_3d(data):
+    if data.ndim != 3:
+        from wellcomposed.io import VolumeError
+
+        raise VolumeError(f"a .seg.nrrd layer is 3D; this Labels layer has shape {data.shape}.")
+
+
+def write_seg_nrrd(path, data, attributes):
+    """npe2 single-layer writer for Labels layers: a .seg.nrrd with names and colours."""
+    from wellcomposed.io import write_volume
+
+    data = np.asarray(data)
+    _check_3d(data)
+    segments, meta = _layer_segments(data, attributes, 0)
+    like = _like(data.shape, attributes, meta, segments)
+    write_volume(path, data, like=like, force=True, dtype=_dtype_for(data, meta))
+    return [os.fspath(path)]
+
+
+def write_seg_nrrd_layers(path, layer_data):
+    """npe2 writer for several Labels layers: one .seg.nrrd, one file layer per napari layer.
+
+    Layers read from the same .seg.nrrd go back in their original layer order (and with its
+    geometry); others in the order given. All must have the same shape.
+    """
+    from wellcomposed.io import VolumeError, write_volume
+
+    items = [(np.asarray(d), a) for d, a, *_ in layer_data]
+    for d, _ in items:
+        _check_3d(d)
+    shapes = {d.shape for d, _ in items}
+    if len(shapes) > 1:
+        raise VolumeError(f"the Labels layers saved together as {os.fspath(path)!r} must have "
+                          f"one shape; received {sorted(shapes)}. Save them one by one.")
+    metas = [(a.get("metadata") or {}).get(META) or {} for _, a in items]
+    sources = {(m.get("path"), m.get("layers")) for m in metas}
+    index = [m.get("layer") for m in metas]
+    same_file = len(sources) == 1 and None not in index and len(set(index)) == len(index)
+    if same_file:
+        items = [it for _, it in sorted(zip(index, items), key=lambda t: t[0])]
+    segments, first_meta = [], None
+    for k, (d, a) in enumerate(items):
+        segs, meta = _layer_segments(d, a, k)
+        segments += segs
+        first_meta = meta if first_meta is None else first_meta
+    if same_file:  # the file's segment order (Slicer lists them so); new segments last
+        order = {sid: i for i, sid in enumerate(metas[0].get("segment_order") or [])}
+        segments.sort(key=lambda s: order.get(s.id, len(order)))
+    ids, unique = set(), []
+    for s in segments:  # IDs must be unique across layers
+        sid, n = s.id, 1
+        while sid in ids:
+            n += 1
+            sid = f"{s.id}_{n}"
+        ids.add(sid)
+        unique.append(s if sid == s.id else replace(s, id=sid))
+    data = np.stack([d for d, _ in items])
+    like = _like(data.shape[1:], items[0][1], first_meta, unique)
+    dtypes = [np.dtype(_dtype_for(d, (a.get("metadata") or {}).get(META) or {}))
+              for d, a in items]
+    write_volume(path, data, like=like, force=True, dtype=np.result_type(*dtypes))
     return [os.fspath(path)]
