@@ -617,3 +617,26 @@ def test_slicer_itself_reads_a_ras_file_written_back(tmp_path):
         np.testing.assert_allclose(b[sid][5], a[sid][5], atol=1e-9)  # same place in the world
         np.testing.assert_array_equal(b[sid][4], a[sid][4])
         assert b[sid][:4] == a[sid][:4]
+
+
+def test_repair_to_and_from_other_formats(tmp_path, capsys):
+    nib = pytest.importorskip("nibabel")
+    src = tmp_path / "in.seg.nrrd"
+    two_layers(src)
+    vol = read_volume(src)
+    # to NIfTI: one layer (--volume), voxels as labels, the voxel -> RAS affine
+    assert main(["repair", str(src), str(tmp_path / "l0.nii.gz"), "--seed", "4"]) == 2
+    assert "--volume N" in one_error_line(capsys.readouterr().err)
+    assert main(["repair", str(src), str(tmp_path / "l0.nii.gz"), "--seed", "4",
+                 "--volume", "0"]) == 0
+    img = nib.load(tmp_path / "l0.nii.gz")
+    np.testing.assert_allclose(img.affine, vol.affine)
+    np.testing.assert_array_equal(np.asarray(img.dataobj),
+                                  wc.repair_labels(vol.data[0], seed=4).image)
+    # from NIfTI: a segment per label, the affine as the geometry
+    assert main(["repair", str(tmp_path / "l0.nii.gz"), str(tmp_path / "back.seg.nrrd"),
+                 "--seed", "4"]) == 0
+    got, seg = slicer_segments(tmp_path / "back.seg.nrrd")
+    assert [(n, v, layer) for _, n, _, v, layer in got] == [("Segment_1", 1, 0),
+                                                            ("Segment_2", 2, 0)]
+    np.testing.assert_allclose(seg["ijkToLPS"], IJK_TO_LPS)
