@@ -640,3 +640,20 @@ def test_repair_to_and_from_other_formats(tmp_path, capsys):
     assert [(n, v, layer) for _, n, _, v, layer in got] == [("Segment_1", 1, 0),
                                                             ("Segment_2", 2, 0)]
     np.testing.assert_allclose(seg["ijkToLPS"], IJK_TO_LPS)
+
+
+def test_spacings_only_header(tmp_path):
+    """A hand-made file with 'spacings' and no orientation: the spacing is kept."""
+    data = np.zeros(SHAPE, np.uint8)
+    data[2:6, 2:6, 2:6] = 1
+    path = tmp_path / "s.seg.nrrd"
+    nrrd.write(str(path), data, {"spacings": [0.5, 0.25, 3.0], "Segment0_ID": "s",
+                                 "Segment0_Name": "cube", "Segment0_LabelValue": "1",
+                                 "Segment0_Layer": "0", "Segment0_Color": "1 0 0"})
+    vol = read_volume(path)
+    assert vol.spacing == (0.5, 0.25, 3.0)
+    assert [s.name for s in vol.segments] == ["cube"]
+    write_volume(tmp_path / "o.seg.nrrd", vol.data, like=vol)
+    back = read_volume(tmp_path / "o.seg.nrrd")
+    assert back.spacing == (0.5, 0.25, 3.0)
+    np.testing.assert_array_equal(back.data, data)

@@ -273,7 +273,7 @@ def read_segmentation(path) -> Volume:
         ijk_to_lps[:3, :3] = np.diag(sp)
     spacing = tuple(float(np.linalg.norm(ijk_to_lps[:3, i])) for i in range(3))
     for key in ("space", "space directions", "space origin", "kinds", "data file", "datafile",
-                "line skip", "lineskip", "byte skip", "byteskip"):
+                "line skip", "lineskip", "byte skip", "byteskip", "spacings"):
         seg.pop(key, None)
     header = {"space": space, "ijkToLPS": ijk_to_lps, "fields": seg}
     affine = _LPS_TO_RAS @ ijk_to_lps
