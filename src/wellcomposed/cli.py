@@ -31,10 +31,10 @@ examples:
   wellcomposed repair prob.nii.gz mask.nii.gz --threshold 0.5
   wellcomposed repair dwi.nii.gz b0.nii.gz --volume 0
   wellcomposed repair a.nii.gz b.nii.gz c.nii.gz outdir/ --jobs 3
-  wellcomposed repair seg.seg.nrrd fixed.seg.nrrd --order "liver,left kidney"
 
-formats (by extension): .nii .nii.gz (nibabel), .nrrd (pynrrd), .seg.nrrd (3D Slicer
-segmentations, slicerio), .tif .tiff (tifffile), .npy, .zarr directories (zarr). The output keeps the input's geometry and dtype.
+formats (by extension): .nii .nii.gz (nibabel), .nrrd (pynrrd), .tif .tiff (tifffile),
+.npy, .zarr directories (zarr). The output keeps the input's geometry and dtype.
+3D Slicer .seg.nrrd (slicerio): every layer, segment names in --order (docs/cli.md).
 
 exit status: 0 ok / well-composed, 1 not well-composed (check), 2 error, 130 interrupted.
 """
@@ -53,11 +53,16 @@ def _error_line(message):
 
 
 def _order(text):
-    # integers are label values; other items are segment names (.seg.nrrd inputs only,
-    # checked by io_slicer.cli_order_check before anything runs)
-    from .io_slicer import parse_order_items
+    if any(not v.strip().lstrip("-").isdigit() for v in text.split(",") if v.strip()):
+        from .io_slicer import order_with_names  # segment names: .seg.nrrd inputs only
 
-    values = tuple(parse_order_items(v for v in text.split(",") if v.strip()))
+        return order_with_names(text)
+    try:
+        values = tuple(int(v) for v in text.replace(" ", "").split(",") if v != "")
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"invalid order {text!r}: expected comma-separated integer labels, e.g. 3,2,1,0"
+        ) from None
     if not values:
         raise argparse.ArgumentTypeError("empty order: list the labels, e.g. 3,2,1,0")
     return values
@@ -317,18 +322,14 @@ def _json_counts(counts):
 
 
 def _cmd_check(args, out, err):
-    from .io_slicer import cli_check, is_seg_nrrd
-
     results, status = [], 0
     for path in args.paths:
+        if path.lower().endswith(".seg.nrrd"):  # 3D Slicer segmentation: every layer, names
+            from .io_slicer import cli_check_file
+
+            status = max(status, cli_check_file(path, args, out, err, results))
+            continue
         try:
-            if is_seg_nrrd(path):  # 3D Slicer segmentation: every layer, with segment names
-                result, lines, seg_status = cli_check(path, args)
-                results.append(result)
-                status = max(status, seg_status)
-                if not (args.json or args.quiet):
-                    print("\n".join(lines), file=out)
-                continue
             vol, data, _ = _load(path, args.volume, args.threshold)
             counts = _label_counts(data)
         except (CliError, ValueError, TypeError) as exc:
@@ -361,6 +362,11 @@ def _cmd_check(args, out, err):
 def _cmd_info(args, out, err):
     results, status = [], 0
     for path in args.paths:
+        if path.lower().endswith(".seg.nrrd"):  # 3D Slicer segmentation: segments, layers
+            from .io_slicer import cli_info_file
+
+            status = max(status, cli_info_file(path, args, out, err, results))
+            continue
         try:
             vol, data, _ = (_load(path, args.volume, args.threshold)
                             if args.volume is not None or args.threshold is not None
@@ -412,9 +418,7 @@ def _info_entry(path, vol, data):
     elif data.size:
         entry["min"], entry["max"] = float(np.nanmin(data)), float(np.nanmax(data))
         entry["integral"] = False
-    from .io_slicer import cli_info
-
-    return cli_info(entry, vol)  # .seg.nrrd: segments, space, per-layer counts
+    return entry
 
 
 def _print_info(entry, out, verbose=False):
@@ -432,9 +436,6 @@ def _print_info(entry, out, verbose=False):
             print(head + " ".join(f"{x:10.4g}" for x in row), file=out)
     if "space_origin" in entry:
         print(f"  origin   {entry['space_origin']} ({entry.get('space', 'space')})", file=out)
-    from .io_slicer import cli_print_info
-
-    cli_print_info(entry, out)  # .seg.nrrd segments
     if "labels" in entry:
         labels = entry["labels"]
         shown = list(labels.items()) if verbose else list(labels.items())[:20]
@@ -547,12 +548,12 @@ def _repair_file(task):
     staged = []
     try:
         t0 = time.perf_counter()
+        if src.lower().endswith(".seg.nrrd") and dst.lower().endswith(".seg.nrrd"):
+            from .io_slicer import cli_repair_file  # 3D Slicer segmentation: every layer
+
+            return cli_repair_file(task, entry, t0)
         if _use_chunked(task):
             return _repair_file_chunked(task, entry, t0)
-        from .io_slicer import cli_repair_file, is_seg_nrrd
-
-        if is_seg_nrrd(src) and is_seg_nrrd(dst):  # Slicer segmentation: every layer
-            return cli_repair_file(task, entry, t0)
         vol, data, thresholded = _load(src, task["volume"], task["threshold"])
         mode = task["mode"]
         if mode is None:
@@ -1031,10 +1032,10 @@ def _check_method_options(args):
 
 
 def _cmd_repair(args, out, err):
-    from .io_slicer import cli_order_check
-
     _check_method_options(args)
-    cli_order_check(args)  # segment names in --order/--lock: .seg.nrrd inputs only
+    from .io_slicer import cli_order_check  # segment names in --order/--lock: .seg.nrrd only
+
+    cli_order_check(args)
     tasks = _plan(args)
     n = len(tasks)
     if args.chunks is not None:

@@ -503,10 +503,13 @@ def stage_volume(path, data, like: Optional[Volume] = None, *, force=False, dtyp
         data = _fit(data, target, path)
     if fmt in ("nifti", "nrrd") and data.dtype.kind not in "iuf":
         raise VolumeError(f"{fmt} cannot store dtype {data.dtype} ({path!r}).")
+    if fmt == "seg.nrrd" and like is not None and like.format != fmt:
+        from .io_slicer import geometry_like
+
+        like = geometry_like(like)  # its affine (or spacing) and segments, as a seg.nrrd volume
     if like is not None and like.format != fmt:
         like = Volume(data=like.data, spacing=like.spacing, format=None,
-                      affine=like.affine if fmt in ("nifti", "seg.nrrd") else None,
-                      segments=like.segments if fmt == "seg.nrrd" else ())
+                      affine=like.affine if fmt == "nifti" else None)
     tmp = _tmp_target(path, fmt)
     try:
         _WRITERS[fmt](tmp, data, like)

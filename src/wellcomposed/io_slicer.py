@@ -346,6 +346,19 @@ def _segments_from_slicerio(items, nlayers, path):
     return segments
 
 
+def geometry_like(like):
+    """A volume of another format as the geometry of a .seg.nrrd: its voxel -> RAS affine (or
+    its spacing, axis-aligned, when it has none) and its segments (if any)."""
+    if like.affine is not None:
+        ijk_to_lps = _LPS_TO_RAS @ np.asarray(like.affine, float)
+    else:
+        sp = tuple(like.spacing[-3:]) if like.spacing else (1.0,) * 3
+        ijk_to_lps = np.diag([float(s) for s in (sp + (1.0,) * 3)[:3]] + [1.0])
+    header = {"space": _LPS, "ijkToLPS": ijk_to_lps, "fields": {}}
+    return Volume(data=like.data, spacing=like.spacing, format=FORMAT, affine=like.affine,
+                  header=header, segments=tuple(like.segments))
+
+
 def select_layer(vol, index):
     """Layer ``index`` of a 4D segmentation volume, as a 3D one with that layer's segments."""
     n = vol.data.shape[0]
@@ -614,6 +627,71 @@ def _label_text(value, names):
     return f"{value} ({names[value]})" if value in names else str(value)
 
 
+def order_with_names(text):
+    """argparse type of --order / --lock when they hold segment names (label values may mix)."""
+    import argparse
+
+    values = tuple(parse_order_items(v for v in text.split(",") if v.strip()))
+    if not values:
+        raise argparse.ArgumentTypeError("empty label list: list the labels, e.g. 3,2,0")
+    seen = set()
+    dupes = [v for v in values if v in seen or seen.add(v)]
+    if dupes:
+        raise argparse.ArgumentTypeError(f"{dupes[0]!r} is listed twice in {text!r}; give each "
+                                         f"segment once")
+    return values
+
+
+def _one_line_error(exc, path, err, results):
+    from .cli import _error_line
+
+    message = str(exc)
+    if isinstance(exc, OSError) and getattr(exc, "filename", None):
+        message = f"{exc.filename}: {exc.strerror}"
+    print(_error_line(message), file=err)
+    results.append({"path": path, "error": message})
+    return 2
+
+
+def cli_check_file(path, args, out, err, results):
+    """``check`` of one .seg.nrrd: print, append its result; return its status (0, 1, 2)."""
+    from .cli import CliError
+
+    try:
+        result, lines, status = cli_check(path, args)
+    except (CliError, ValueError, TypeError, OSError) as exc:
+        return _one_line_error(exc, path, err, results)
+    results.append(result)
+    if not (args.json or args.quiet):
+        print("\n".join(lines), file=out)
+    return status
+
+
+def cli_info_file(path, args, out, err, results):
+    """``info`` of one .seg.nrrd: the usual entry plus segments and layers; status 0 or 2."""
+    from .cli import CliError, _info_entry, _print_info
+    from .io import read_volume
+
+    try:
+        if args.threshold is not None:
+            raise CliError(f"--threshold does not apply to {path}: a .seg.nrrd holds label "
+                           f"values.")
+        vol = read_volume(path)
+        if args.volume is not None:
+            if vol.data.ndim != 4:
+                raise CliError(f"--volume applies to 4D data; {path} has one layer, shape "
+                               f"{vol.data.shape}.")
+            vol = vol.select(args.volume)
+        entry = cli_info(_info_entry(path, vol, vol.data), vol)
+    except (CliError, ValueError, TypeError, OSError) as exc:
+        return _one_line_error(exc, path, err, results)
+    results.append(entry)
+    if not (args.json or args.quiet):
+        _print_info(entry, out, verbose=args.verbose)
+        cli_print_info(entry, out)
+    return 0
+
+
 def cli_order_check(args):
     """Segment names in --order / --lock need .seg.nrrd inputs: one clear error otherwise."""
     from .cli import CliError
@@ -677,8 +755,8 @@ def cli_info(entry, vol):
     entry["space"] = vol.header.get("space") if isinstance(vol.header, dict) else None
     entry["segments"] = segments_json(vol)
     if vol.data.ndim == 4:  # label values of different layers are different segments
-        entry.pop("volume_axis", None)
-        entry.pop("labels", None)
+        for key in ("volume_axis", "labels", "volumes", "looks_like"):
+            entry.pop(key, None)
         entry["layers"] = []
         for k, layer in enumerate(vol.data):
             values, counts = np.unique(layer, return_counts=True)
