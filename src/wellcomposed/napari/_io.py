@@ -32,24 +32,6 @@ def napari_get_reader(path):
     return read_nifti if _is_nifti(path) else None
 
 
-def read_seg_nrrd(path):
-    from ._slicer_io import read_seg_nrrd as read
-
-    return read(path)
-
-
-def write_seg_nrrd(path, data, attributes):
-    from ._slicer_io import write_seg_nrrd as write
-
-    return write(path, data, attributes)
-
-
-def write_seg_nrrd_layers(path, layer_data):
-    from ._slicer_io import write_seg_nrrd_layers as write
-
-    return write(path, layer_data)
-
-
 def _layer_for(vol, name):
     data = vol.data
     ndim = data.ndim
@@ -140,3 +122,24 @@ def sample_phantom():
 
     mask = noisy_phantom(shape=(64, 64, 64), sigma=0.3, seed=0)
     return [(mask.astype(np.uint8), {"name": "noisy phantom"}, "labels")]
+
+
+# --- 3D Slicer .seg.nrrd (implementation in _slicer_io.py) ----------------------------------
+
+
+def read_seg_nrrd(path):
+    from ._slicer_io import read_seg_nrrd as read
+
+    return read(path)
+
+
+def write_seg_nrrd(path, data, attributes):
+    from ._slicer_io import write_seg_nrrd as write
+
+    return write(path, data, attributes)
+
+
+def write_seg_nrrd_layers(path, layer_data):
+    from ._slicer_io import write_seg_nrrd_layers as write
+
+    return write(path, layer_data)
