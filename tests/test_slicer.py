@@ -541,6 +541,8 @@ def test_napari_writer_plain_layer_and_non_ascii(tmp_path):
 
 
 # --- 3D Slicer's own reader (slicer-core; skipped where it is not installed) -------------------
+# `pip install slicer-core` (3D Slicer's MRML and module-logic libraries, ~800 MB with VTK) in a
+# separate venv with wellcomposed[io,test], then `pytest tests/test_slicer.py -k slicer_itself`.
 
 
 def _slicer_open(path):
