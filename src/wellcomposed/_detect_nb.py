@@ -249,3 +249,506 @@ def scan_labels_slab(ranks, n_ranks, i0, i1, c1, c2, dist, stop, origin, kind, l
                 if stop and m:
                     return m
     return m
+
+
+# --- label images scanned as they are (no rank volume), skipping uniform rows and cubes --------
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _rows_uniform(r00, r01, r10, r11, n2):
+    """True if the four rows hold one value (a branch-free reduction the compiler vectorizes)."""
+    v0 = r00[0]
+    acc = False
+    for k in range(n2):
+        v = r00[k]
+        acc |= (r01[k] != v) | (r10[k] != v) | (r11[k] != v) | (v != v0)
+    return not acc
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cube_flags(r00, r01, r10, r11, n2, flags):
+    """flags[k]: the cube at column k holds two or more values (its inside voxels)."""
+    for k in range(n2):
+        v = r00[k]
+        flags[k] = (r01[k] != v) | (r10[k] != v) | (r11[k] != v)
+    for k in range(n2 - 1):
+        flags[k] = flags[k] | flags[k + 1] | (r00[k] != r00[k + 1])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _c1_any(p, q, r, s):
+    """Square with diagonals (p, q) and (r, s): critical for some label (p's or r's)."""
+    return ((p == q) & (r != p) & (s != p)) | ((r == s) & (p != r) & (q != r))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _maybe_critical(a, b, c, d, e, f, g, h):
+    """Necessary condition for the cube (values in code-bit order) to be critical for some label:
+    a C1 on one of its three low faces, or two opposite corners each differing from its three
+    neighbours (true of every C2, of either kind). Branch-free, so a row of it vectorizes."""
+    face2 = _c1_any(a, d, b, c)  # normal 2: bits 0..3
+    face1 = _c1_any(a, g, c, e)  # normal 1: bits 0, 2, 4, 6
+    face0 = _c1_any(a, f, b, e)  # normal 0: bits 0, 1, 4, 5
+    # the 12 edges of the cube: bit t and t ^ 1, t ^ 2, t ^ 4
+    ab = a != b
+    ac = a != c
+    ae = a != e
+    bd = b != d
+    bf = b != f
+    cd = c != d
+    cg = c != g
+    dh = d != h
+    ef = e != f
+    eg = e != g
+    fh = f != h
+    gh = g != h
+    iso0 = ab & ac & ae
+    iso7 = dh & fh & gh
+    iso1 = ab & bd & bf
+    iso6 = cg & eg & gh
+    iso2 = ac & cd & cg
+    iso5 = bf & ef & fh
+    iso3 = bd & cd & dh
+    iso4 = ae & ef & eg
+    c2 = (iso0 & iso7) | (iso1 & iso6) | (iso2 & iso5) | (iso3 & iso4)
+    return face0 | face1 | face2 | c2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _crit_flags(r00, r01, r10, r11, n2, flags):
+    """flags[k]: the cube at column k may be critical for some label (see _maybe_critical);
+    rows and columns outside the grid must read as a face neighbour (they then never flag)."""
+    for k in range(n2 - 1):
+        kk = k + 1
+        flags[k] = _maybe_critical(r00[k], r01[k], r10[k], r11[k],
+                                   r00[kk], r01[kk], r10[kk], r11[kk])
+    k = n2 - 1
+    flags[k] = _maybe_critical(r00[k], r01[k], r10[k], r11[k], r00[k], r01[k], r10[k], r11[k])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _inside_bits(hi, hj, hk):
+    """Code bits of the cube voxels inside the grid (bit t = c*4 + a*2 + b)."""
+    inside = 0xFF
+    if not hj:
+        inside &= 0x55  # b = 1 outside
+    if not hi:
+        inside &= 0x33  # a = 1 outside
+    if not hk:
+        inside &= 0x0F  # c = 1 outside
+    return inside
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _eq_bits(r00, r01, r10, r11, k, kk, v):
+    """Code bits of the cube voxels at columns k, kk equal to v."""
+    return (
+        np.int64(r00[k] == v)
+        | (np.int64(r01[k] == v) << 1)
+        | (np.int64(r10[k] == v) << 2)
+        | (np.int64(r11[k] == v) << 3)
+        | (np.int64(r00[kk] == v) << 4)
+        | (np.int64(r01[kk] == v) << 5)
+        | (np.int64(r10[kk] == v) << 6)
+        | (np.int64(r11[kk] == v) << 7)
+    )
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _voxel(r00, r01, r10, r11, k, kk, t):
+    """Value of cube voxel t (code-bit order)."""
+    row = r00
+    if t & 3 == 1:
+        row = r01
+    elif t & 3 == 2:
+        row = r10
+    elif t & 3 == 3:
+        row = r11
+    return row[kk] if t >= 4 else row[k]
+
+
+@njit(cache=True, nogil=True)
+def scan_values_slab(vol, lo, i0, i1, pos, seen, c1, c2, dist, stop, sites,
+                     origin, kind, labs):
+    """One pass over the cube origins of slab [i0, i1) of a label volume, for every label.
+
+    Labels are read as *slots* ``value - lo[0]`` (``lo`` a 1-element array of vol's dtype, the
+    smallest value; slots below ``len(seen)``). Marks ``seen[slot]`` for every value of the
+    slab, adds each label's critical squares / cubes to ``c1[slot]`` / ``c2[slot]``, the distinct
+    configurations (critical for at least one label, each once) to ``dist[0]`` / ``dist[1]``.
+
+    With ``sites``, writes each distinct configuration: ``origin`` (linear index of its origin),
+    ``kind`` (0, 1, 2: square of that normal axis; 3: cube) and ``labs`` (the slots it is
+    critical for, ascending, padded with -1), and returns how many. The scan starts at row
+    ``pos = [i, j]``; when fewer than ``4 * n2`` entries are left it stops at a row boundary and
+    leaves the next row in ``pos`` (the caller continues with new buffers), else it sets
+    ``pos[0] = i1``. With ``stop`` it returns at the first configuration.
+
+    Rows whose four voxel rows hold one value, and cubes holding one value, are skipped (only a
+    cube with two or more values can be critical for any label); a two-value cube costs a few
+    comparisons and four table loads.
+    """
+    n0, n1, n2 = vol.shape
+    base = lo[0]
+    flags = np.empty(n2, np.bool_)
+    crit_slot = np.empty(8, np.int64)
+    crit_code = np.empty(8, np.int64)
+    face_labs = np.empty((3, 2), np.int64)
+    face_n = np.zeros(3, np.int64)
+    cube_labs = np.empty(4, np.int64)
+    cap = origin.shape[0]
+    m = 0
+    first_row = True
+    for i in range(pos[0], i1):
+        hi = i + 1 < n0
+        j_start = pos[1] if first_row else 0
+        first_row = False
+        for j in range(j_start, n1):
+            if sites and cap - m < 4 * n2 + 4:
+                pos[0] = i
+                pos[1] = j
+                return m
+            hj = j + 1 < n1
+            r00 = vol[i, j]
+            # rows outside the grid read as r00 (their bits are masked below): a configuration
+            # needs two values inside
+            r01 = vol[i, j + 1] if hj else r00
+            r10 = vol[i + 1, j] if hi else r00
+            r11 = vol[i + 1, j + 1] if (hi and hj) else (r10 if hi else r01)
+            if _rows_uniform(r00, r01, r10, r11, n2):
+                seen[np.int64(r00[0] - base)] = 1
+                continue
+            _crit_flags(r00, r01, r10, r11, n2, flags)
+            base_index = (i * n1 + j) * n2
+            inside_row = _inside_bits(hi, hj, True)
+            prev = r00[0]
+            seen[np.int64(prev - base)] = 1
+            for k in range(n2):
+                x = r00[k]
+                if x != prev:  # every value of the row r00, marked where it starts
+                    seen[np.int64(x - base)] = 1
+                    prev = x
+                if not flags[k]:
+                    continue
+                kk = k + 1
+                inside = inside_row
+                if kk == n2:
+                    kk = k  # column k again, masked out
+                    inside = _inside_bits(hi, hj, False)
+                v0 = r00[k]
+                code0 = _eq_bits(r00, r01, r10, r11, k, kk, v0) & inside
+                rest = inside & ~code0
+                t1 = 0
+                while not (rest >> t1) & 1:
+                    t1 += 1
+                v1 = _voxel(r00, r01, r10, r11, k, kk, t1)
+                code1 = _eq_bits(r00, r01, r10, r11, k, kk, v1) & inside
+                s0 = np.int64(v0 - base)
+                s1 = np.int64(v1 - base)
+                seen[s0] = 1
+                seen[s1] = 1
+                n_crit = 0
+                if code0 | code1 == inside:  # two values (the usual case)
+                    if _C1_FACES[code0] | _C2[code0]:
+                        crit_slot[n_crit] = s0
+                        crit_code[n_crit] = code0
+                        n_crit += 1
+                    if _C1_FACES[code1] | _C2[code1]:
+                        crit_slot[n_crit] = s1
+                        crit_code[n_crit] = code1
+                        n_crit += 1
+                    if n_crit == 0:
+                        continue
+                else:  # three or more values: every value with its code
+                    left = inside
+                    while left:
+                        t = 0
+                        while not (left >> t) & 1:
+                            t += 1
+                        v = _voxel(r00, r01, r10, r11, k, kk, t)
+                        code = _eq_bits(r00, r01, r10, r11, k, kk, v) & inside
+                        left &= ~code
+                        sv = np.int64(v - base)
+                        seen[sv] = 1
+                        if _C1_FACES[code] | _C2[code]:
+                            crit_slot[n_crit] = sv
+                            crit_code[n_crit] = code
+                            n_crit += 1
+                    if n_crit == 0:
+                        continue
+                face_n[0] = 0
+                face_n[1] = 0
+                face_n[2] = 0
+                n_cube = 0
+                for q in range(n_crit):
+                    r = crit_slot[q]
+                    code = crit_code[q]
+                    faces = _C1_FACES[code]
+                    if faces:
+                        for d in range(3):
+                            if faces >> d & 1:
+                                c1[r] += 1
+                                face_labs[d, face_n[d]] = r
+                                face_n[d] += 1
+                    elif _C2[code]:
+                        c2[r] += 1
+                        cube_labs[n_cube] = r
+                        n_cube += 1
+                for d in range(3):
+                    nl = face_n[d]
+                    if nl == 0:
+                        continue
+                    dist[0] += 1
+                    if sites:
+                        origin[m] = base_index + k
+                        kind[m] = d
+                        a = face_labs[d, 0]
+                        b = face_labs[d, 1] if nl == 2 else -1
+                        if nl == 2 and b < a:
+                            a, b = b, a
+                        labs[m, 0] = a
+                        labs[m, 1] = b
+                        labs[m, 2] = -1
+                        labs[m, 3] = -1
+                    m += 1
+                if n_cube:
+                    dist[1] += 1
+                    if sites:
+                        origin[m] = base_index + k
+                        kind[m] = 3
+                        for t in range(n_cube):  # insertion sort of at most 4 slots
+                            x = cube_labs[t]
+                            u = t
+                            while u > 0 and labs[m, u - 1] > x:
+                                labs[m, u] = labs[m, u - 1]
+                                u -= 1
+                            labs[m, u] = x
+                        for t in range(n_cube, 4):
+                            labs[m, t] = -1
+                    m += 1
+                if stop and m:
+                    pos[0] = i1
+                    return m
+    pos[0] = i1
+    return m
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _nz_rows_uniform(r00, r01, r10, r11, n2):
+    """True if the four rows are all background or all foreground."""
+    v0 = r00[0] != 0
+    acc = False
+    for k in range(n2):
+        v = r00[k] != 0
+        acc |= ((r01[k] != 0) != v) | ((r10[k] != 0) != v) | ((r11[k] != 0) != v) | (v != v0)
+    return not acc
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _nz_crit_flags(r00, r01, r10, r11, n2, flags):
+    """_crit_flags of the binary image ``row != 0``."""
+    for k in range(n2 - 1):
+        kk = k + 1
+        flags[k] = _maybe_critical(r00[k] != 0, r01[k] != 0, r10[k] != 0, r11[k] != 0,
+                                   r00[kk] != 0, r01[kk] != 0, r10[kk] != 0, r11[kk] != 0)
+    k = n2 - 1
+    a = r00[k] != 0
+    b = r01[k] != 0
+    c = r10[k] != 0
+    d = r11[k] != 0
+    flags[k] = _maybe_critical(a, b, c, d, a, b, c, d)
+
+
+@njit(cache=True, nogil=True)
+def scan_binary_slab(vol, i0, i1, pos, counts, stop, sites, origin, kind):
+    """C1 / C2 of the nonzero set for cube origins in slab [i0, i1), added to counts[0:2].
+
+    Rows that are all background or all foreground are skipped with a vectorized test, the
+    rest are filtered branch-free (_maybe_critical) before the exact table lookup. With
+    ``sites``, writes the origin (linear index) and kind (0, 1, 2: square of that normal axis;
+    3: cube) of each configuration in scan order, starting at row ``pos`` and stopping at a row
+    boundary when fewer than ``4 * n2`` entries are left, as :func:`scan_values_slab`.
+    """
+    n0, n1, n2 = vol.shape
+    flags = np.empty(n2, np.bool_)
+    cap = origin.shape[0]
+    m = 0
+    first_row = True
+    for i in range(pos[0], i1):
+        hi = i + 1 < n0
+        j_start = pos[1] if first_row else 0
+        first_row = False
+        for j in range(j_start, n1):
+            if sites and cap - m < 4 * n2 + 4:
+                pos[0] = i
+                pos[1] = j
+                return m
+            hj = j + 1 < n1
+            r00 = vol[i, j]
+            r01 = vol[i, j + 1] if hj else r00
+            r10 = vol[i + 1, j] if hi else r00
+            r11 = vol[i + 1, j + 1] if (hi and hj) else (r10 if hi else r01)
+            if _nz_rows_uniform(r00, r01, r10, r11, n2):
+                continue
+            _nz_crit_flags(r00, r01, r10, r11, n2, flags)
+            base_index = (i * n1 + j) * n2
+            inside_row = _inside_bits(hi, hj, True)
+            for k in range(n2):
+                if not flags[k]:
+                    continue
+                kk = k + 1
+                inside = inside_row
+                if kk == n2:
+                    kk = k
+                    inside = _inside_bits(hi, hj, False)
+                code = (
+                    np.int64(r00[k] != 0)
+                    | (np.int64(r01[k] != 0) << 1)
+                    | (np.int64(r10[k] != 0) << 2)
+                    | (np.int64(r11[k] != 0) << 3)
+                    | (np.int64(r00[kk] != 0) << 4)
+                    | (np.int64(r01[kk] != 0) << 5)
+                    | (np.int64(r10[kk] != 0) << 6)
+                    | (np.int64(r11[kk] != 0) << 7)
+                ) & inside
+                faces = _C1_FACES[code]
+                if faces:
+                    for d in range(3):
+                        if faces >> d & 1:
+                            counts[0] += 1
+                            if sites:
+                                origin[m] = base_index + k
+                                kind[m] = d
+                            m += 1
+                elif _C2[code]:
+                    counts[1] += 1
+                    if sites:
+                        origin[m] = base_index + k
+                        kind[m] = 3
+                    m += 1
+                if stop and m:
+                    pos[0] = i1
+                    return m
+    pos[0] = i1
+    return m
+
+
+# --- binary images on bit-packed rows: 64 voxels per machine word ------------------------------
+
+
+# uint64 constants as globals: numba freezes them (np.uint64(...) inside a kernel is a call)
+_U0 = np.uint64(0)
+_U1 = np.uint64(1)
+_U2 = np.uint64(2)
+_U4 = np.uint64(4)
+_U56 = np.uint64(56)
+_U63 = np.uint64(63)
+_M1 = np.uint64(0x5555555555555555)
+_M2 = np.uint64(0x3333333333333333)
+_M4 = np.uint64(0x0F0F0F0F0F0F0F0F)
+_H01 = np.uint64(0x0101010101010101)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _popcount(x):
+    x = x - ((x >> _U1) & _M1)
+    x = (x & _M2) + ((x >> _U2) & _M2)
+    x = (x + (x >> _U4)) & _M4
+    return np.int64((x * _H01) >> _U56)
+
+
+@njit(cache=True, nogil=True)
+def scan_packed_slab(packed, n_planes, i_global, n2, pos, counts, stop, sites, origin, kind):
+    """C1 / C2 of a bit-packed binary slab, 64 cube origins per step.
+
+    ``packed[p, j, w]`` bit b is voxel (i_global + p, j, 64 w + b); the array has one zero
+    plane, row and word more than the slab's voxels (n_planes + 1, n1 + 1, nw + 1) (or the next
+    plane of the volume as its last plane), so outside reads as background with no branch and
+    no array view in the loop. Cube origins of planes p < n_planes are scanned. Each
+    configuration is added to counts[0] (C1) / counts[1] (C2); with ``sites`` its origin (linear
+    index) and kind (0, 1, 2: square of that normal axis; 3: cube) are written, starting at row
+    ``pos = [p, j]`` and stopping at a row boundary when fewer than ``4 * 64 * nw`` entries are
+    left.
+    """
+    n1 = packed.shape[1] - 1
+    nw = packed.shape[2] - 1
+    cap = origin.shape[0]
+    m = 0
+    first_row = True
+    for p in range(pos[0], n_planes):
+        j_start = pos[1] if first_row else 0
+        first_row = False
+        for j in range(j_start, n1):
+            if sites and cap - m < 4 * 64 * nw + 4:
+                pos[0] = p
+                pos[1] = j
+                return m
+            base_index = ((i_global + p) * n1 + j) * n2
+            for w in range(nw):
+                x0 = packed[p, j, w]
+                x1 = packed[p, j + 1, w]
+                x2 = packed[p + 1, j, w]
+                x3 = packed[p + 1, j + 1, w]
+                x4 = (x0 >> _U1) | (packed[p, j, w + 1] << _U63)
+                x5 = (x1 >> _U1) | (packed[p, j + 1, w + 1] << _U63)
+                x6 = (x2 >> _U1) | (packed[p + 1, j, w + 1] << _U63)
+                x7 = (x3 >> _U1) | (packed[p + 1, j + 1, w + 1] << _U63)
+                if (x0 == x1) and (x0 == x2) and (x0 == x3) and (x0 == x4) and (x0 == x5) \
+                        and (x0 == x6) and (x0 == x7):
+                    continue
+                f2 = ~(x0 ^ x3) & ~(x1 ^ x2) & (x0 ^ x1)  # normal 2: x0 x1 x2 x3
+                f1 = ~(x0 ^ x6) & ~(x2 ^ x4) & (x0 ^ x2)  # normal 1: x0 x2 x4 x6
+                f0 = ~(x0 ^ x5) & ~(x1 ^ x4) & (x0 ^ x1)  # normal 0: x0 x1 x4 x5
+                # C2: opposite corners (t, 7 - t) equal, the other six equal and different
+                # ones. Relative to voxel 0: y_t = x_t ^ x0.
+                y1 = x1 ^ x0
+                y2 = x2 ^ x0
+                y3 = x3 ^ x0
+                y4 = x4 ^ x0
+                y5 = x5 ^ x0
+                y6 = x6 ^ x0
+                y7 = x7 ^ x0
+                # pair (0, 7): y7 = 0, the others 1
+                c2 = ~y7 & y1 & y2 & y3 & y4 & y5 & y6
+                # pair (1, 6): y1 = y6, the other six (0, 2, 3, 4, 5, 7) equal, i.e. y = 0,
+                # and y1 = 1; similarly for (2, 5) and (3, 4)
+                c2 |= y1 & y6 & ~(y2 | y3 | y4 | y5 | y7)
+                c2 |= y2 & y5 & ~(y1 | y3 | y4 | y6 | y7)
+                c2 |= y3 & y4 & ~(y1 | y2 | y5 | y6 | y7)
+                if (f0 | f1 | f2 | c2) == _U0:
+                    continue
+                n0_ = _popcount(f0)
+                n1_ = _popcount(f1)
+                n2_ = _popcount(f2)
+                nc = _popcount(c2)
+                counts[0] += n0_ + n1_ + n2_
+                counts[1] += nc
+                if sites:
+                    k0 = base_index + 64 * w
+                    bit = _U1
+                    for b in range(64):
+                        if (f0 | f1 | f2 | c2) & bit:
+                            if f0 & bit:
+                                origin[m] = k0 + b
+                                kind[m] = 0
+                                m += 1
+                            if f1 & bit:
+                                origin[m] = k0 + b
+                                kind[m] = 1
+                                m += 1
+                            if f2 & bit:
+                                origin[m] = k0 + b
+                                kind[m] = 2
+                                m += 1
+                            if c2 & bit:
+                                origin[m] = k0 + b
+                                kind[m] = 3
+                                m += 1
+                        bit <<= _U1
+                else:
+                    m += n0_ + n1_ + n2_ + nc
+                if stop and m:
+                    pos[0] = n_planes
+                    return m
+    pos[0] = n_planes
+    return m

@@ -1,12 +1,15 @@
 """Find and count critical configurations (paper §4, Definitions 4.2 and 4.3)."""
 
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
 
-from . import _detect_nb
-from ._labels import to_ranks
-from ._validation import as_volume
+from . import _detect_nb, _labels_nb
+from ._labels import _LUT_RANGE, to_ranks
+from ._validation import as_volume, native_c_contiguous
 
 __all__ = [
     "CriticalCounts",
@@ -20,8 +23,9 @@ __all__ = [
     "is_well_composed",
 ]
 
-# voxels per kernel call: bounded batches keep numba calls short (responsive callers)
-_SLAB_VOXELS = 1 << 23
+# voxels per kernel call: bounded batches keep numba calls short (responsive callers) and
+# give every thread of a scan several slabs
+_SLAB_VOXELS = 1 << 21
 
 
 class CriticalCounts(NamedTuple):
@@ -54,20 +58,17 @@ class CriticalSites(NamedTuple):
 
 
 def _binary_volume(mask):
-    """3D uint8-or-bool C-contiguous view/copy of the nonzero set, and whether it is transposed.
+    """3D array whose nonzero voxels are the set (no copy), and whether it is transposed.
 
     Counting is invariant under reversing the axes, so a Fortran-ordered input is scanned as its
-    (C-ordered) transpose instead of being copied.
+    (C-ordered) transpose. Any integer or bool dtype, byte order or strides: the scan reads it
+    slab by slab through ``numpy.packbits``.
     """
     vol, ndim, _ = as_volume(mask)
     transposed = False
     if not vol.flags.c_contiguous and vol.flags.f_contiguous:
         vol = vol.T
         transposed = True
-    if vol.dtype == np.bool_ or vol.dtype.itemsize == 1:
-        vol = np.ascontiguousarray(vol).view(np.uint8)
-    else:
-        vol = np.not_equal(vol, 0, order="C").view(np.uint8)
     return vol, ndim, transposed
 
 
@@ -78,13 +79,59 @@ def _slabs(shape):
         yield i0, min(n0, i0 + step)
 
 
-def count_critical(mask):
+def _packed_planes(vol, i0, i1):
+    """Planes [i0, i1) of the nonzero set and the next plane (zeros past the volume), 64 voxels
+    per uint64 word along the last axis, with one zero row and one zero word appended."""
+    n0, n1, n2 = vol.shape
+    nw = (n2 + 63) // 64
+    hi = min(n0, i1 + 1)
+    bits = np.packbits(vol[i0:hi], axis=-1, bitorder="little")
+    padded = np.zeros((i1 - i0 + 1, n1 + 1, (nw + 1) * 8), np.uint8)
+    padded[: hi - i0, :n1, : bits.shape[-1]] = bits
+    return padded.view("<u8").astype(np.uint64, copy=False)
+
+
+def _scan_binary(vol, *, sites=False, stop=False, progress=None, threads=None):
+    """Counts (c1, c2) of the nonzero set of a 3D array and, with ``sites``, the per-slab
+    (origins, kinds) in scan order. Each slab is bit-packed (with one plane of overlap) and
+    scanned 64 voxels per word."""
+    n0, n1, n2 = vol.shape
+    slabs = list(_slabs(vol.shape)) if vol.size else []
+    nw = (n2 + 63) // 64
+
+    def work(s, i0, i1):
+        packed = _packed_planes(vol, i0, i1)
+        counts = np.zeros(2, np.int64)
+        pos = np.array([0, 0], np.int64)
+        parts = []
+        cap = max(1024, 8 * 64 * nw, (i1 - i0) * n1 * n2 // 256) if sites else 0
+        while pos[0] < i1 - i0:
+            origin = np.empty(cap, np.int64)
+            kind = np.empty(cap, np.int8)
+            m = _detect_nb.scan_packed_slab(packed, i1 - i0, i0, n2, pos, counts, stop, sites,
+                                            origin, kind)
+            if sites:
+                parts.append((origin[:m], kind[:m]))
+            cap *= 2
+        return counts, parts
+
+    results = _map_slabs(work, slabs, threads=threads, progress=progress,
+                         stop=(lambda r: r[0].sum() > 0) if stop else None)
+    counts = sum((r[0] for r in results), np.zeros(2, np.int64))
+    parts = [p for r in results for p in r[1]]
+    return CriticalCounts(int(counts[0]), int(counts[1])), parts
+
+
+def count_critical(mask, *, threads=None):
     """Count the critical configurations of a binary image.
 
     Parameters
     ----------
     mask : array_like, 2D or 3D
         Binary image; nonzero voxels are foreground. Outside the grid is background.
+    threads : int, optional
+        Threads scanning slabs in parallel (default: $WELLCOMPOSED_THREADS, else every CPU
+        available). The result does not depend on it.
 
     Returns
     -------
@@ -103,21 +150,18 @@ def count_critical(mask):
     vol, _, _ = _binary_volume(mask)
     if vol.size == 0:
         return CriticalCounts(0, 0)
-    c1 = c2 = 0
-    for i0, i1 in _slabs(vol.shape):
-        a, b = _detect_nb.count_binary_slab(vol, i0, i1)
-        c1 += int(a)
-        c2 += int(b)
-    return CriticalCounts(c1, c2)
+    return _scan_binary(vol, threads=threads)[0]
 
 
-def find_critical(mask):
+def find_critical(mask, *, threads=None):
     """Locate the critical configurations of a binary image.
 
     Parameters
     ----------
     mask : array_like, 2D or 3D
         Binary image; nonzero voxels are foreground.
+    threads : int, optional
+        As in :func:`count_critical`; the result does not depend on it.
 
     Returns
     -------
@@ -136,17 +180,16 @@ def find_critical(mask):
     array([0])
     """
     vol, ndim, transposed = _binary_volume(mask)
-    total = count_critical(vol)  # exact sizes; the scan is cheap next to the fill
-    origins1 = np.empty(total.c1, np.int64)
-    axes = np.empty(total.c1, np.int64)
-    origins2 = np.empty(total.c2, np.int64)
-    m1 = m2 = 0
-    for i0, i1 in _slabs(vol.shape):
-        a, b = _detect_nb.find_binary_slab(
-            vol, i0, i1, origins1[m1:], axes[m1:], origins2[m2:]
-        )
-        m1 += a
-        m2 += b
+    if vol.size:
+        _, parts = _scan_binary(vol, sites=True, threads=threads)
+    else:
+        parts = []
+    origins = np.concatenate([p[0] for p in parts]) if parts else np.empty(0, np.int64)
+    kinds = np.concatenate([p[1] for p in parts]) if parts else np.empty(0, np.int8)
+    is_c1 = kinds < 3
+    origins1 = origins[is_c1]
+    axes = kinds[is_c1].astype(np.int64)
+    origins2 = origins[~is_c1]
     shape = vol.shape
     p1 = np.stack(np.unravel_index(origins1, shape), axis=1).astype(np.float64)
     p2 = np.stack(np.unravel_index(origins2, shape), axis=1).astype(np.float64)
@@ -237,50 +280,189 @@ def _cancelled(progress, done, total):
         raise RepairCancelled("cancelled by the progress callback")
 
 
-def _scan_labels(labels, *, sites=False, stop=False, progress=None):
-    """One pass over a label image for every label: (ranks shape, values, c1, c2, dist, found).
+def _n_threads(threads):
+    """Threads for a slab-parallel scan: ``threads``, else $WELLCOMPOSED_THREADS, else the CPUs
+    this process may use. Results never depend on it."""
+    if threads is None:
+        env = os.environ.get("WELLCOMPOSED_THREADS", "")
+        if env.strip():
+            threads = env
+        else:
+            try:
+                threads = len(os.sched_getaffinity(0))
+            except (AttributeError, OSError):  # pragma: no cover - not Linux
+                threads = os.cpu_count() or 1
+    try:
+        n = int(threads)
+    except (TypeError, ValueError):
+        raise TypeError(
+            f"threads must be a positive integer (or None for all CPUs); received {threads!r}."
+        ) from None
+    if n < 1:
+        raise ValueError(
+            f"threads must be a positive integer (or None for all CPUs); received {threads!r}."
+        )
+    return n
 
-    ``found`` is (origins, kinds, rank lists) when ``sites``; the scan runs in slabs of
-    ``_SLAB_VOXELS`` voxels, asking ``progress(done, total)`` between them.
+
+def _map_slabs(work, slabs, *, threads, progress, offset=0, total=None, stop=None):
+    """``work(s, i0, i1)`` for every slab, on ``threads`` threads (the kernels release the GIL).
+
+    Results come back in slab order, so whatever is built from them does not depend on the
+    number of threads. ``progress(offset + done, total)`` is asked in the calling thread as
+    slabs finish; ``False`` cancels (pending slabs are skipped) with RepairCancelled. With
+    ``stop(result)`` true, later slabs are skipped and the results so far are returned.
+    """
+    total = offset + len(slabs) if total is None else total
+    n = min(_n_threads(threads), len(slabs))
+    results = []
+    if n <= 1:
+        for s, (i0, i1) in enumerate(slabs):
+            r = work(s, i0, i1)
+            results.append(r)
+            if stop is not None and stop(r):
+                break
+            _cancelled(progress, offset + s + 1, total)
+        return results
+    halt = threading.Event()
+
+    def task(s, i0, i1):
+        if halt.is_set():
+            return None
+        return work(s, i0, i1)
+
+    with ThreadPoolExecutor(n) as pool:
+        futures = [pool.submit(task, s, i0, i1) for s, (i0, i1) in enumerate(slabs)]
+        try:
+            for s, f in enumerate(futures):
+                r = f.result()
+                results.append(r)
+                if stop is not None and stop(r):
+                    halt.set()
+                    break
+                _cancelled(progress, offset + s + 1, total)
+        except BaseException:
+            halt.set()
+            raise
+    return results
+
+
+def _scan_labels(labels, *, sites=False, stop=False, progress=None, threads=None):
+    """One pass over a label image for every label.
+
+    Returns ``(shape, ndim, values, c1, c2, dist, found)``: the label values present
+    (ascending, input dtype), each one's C1 / C2 counts, the distinct counts, and when ``sites``
+    the per-slab ``(origins, kinds, label indices)``. With ``stop``, the scan ends at the first
+    configuration (the counts are then partial). The volume is read as it is (no rank copy)
+    when its value range is small, else through ranks.
     """
     vol, ndim, _ = as_volume(labels, name="labels")
     slabs = list(_slabs(vol.shape)) if vol.size else []
     total = len(slabs) + 1
     _cancelled(progress, 0, total)
-    ranks, values = to_ranks(vol)
+    if not vol.size:
+        return (vol.shape, ndim, np.empty(0, vol.dtype), np.zeros(0, np.int64),
+                np.zeros(0, np.int64), np.zeros(2, np.int64), [])
+    flat = native_c_contiguous(vol)
+    if flat.dtype == np.bool_:
+        flat = flat.view(np.uint8)
+    lo, hi = _labels_nb.min_max(flat.reshape(-1))
+    span = int(hi) - int(lo) + 1
+    direct = span <= _LUT_RANGE
+    if direct:
+        lo_arr = np.full(1, lo, flat.dtype)
+        n_slots = span
+        scan_vol = flat
+    else:  # values too spread for a table indexed by value: read ranks instead
+        scan_vol, values = to_ranks(vol)
+        n_slots = len(values)
     _cancelled(progress, 1, total)
-    n = len(values)
-    c1 = np.zeros(n + 1, np.int64)
-    c2 = np.zeros(n + 1, np.int64)
-    dist = np.zeros(2, np.int64)
-    found = []
-    cap = 4096 if sites else 0
-    for s, (i0, i1) in enumerate(slabs):
+
+    owners = {}  # thread id -> that thread's accumulators, for this call only
+
+    def accumulators():
+        acc = owners.get(threading.get_ident())
+        if acc is None:
+            acc = {"seen": np.zeros(n_slots, np.uint8),
+                   "c1": np.zeros(n_slots + 1, np.int64), "c2": np.zeros(n_slots + 1, np.int64),
+                   "dist": np.zeros(2, np.int64), "scratch": None}
+            owners[threading.get_ident()] = acc
+        return acc
+
+    n2 = vol.shape[2]
+
+    def work(s, i0, i1):
+        acc = accumulators()
+        if direct:
+            pos = np.array([i0, 0], np.int64)
+            parts = []
+            cap = max(1024, 8 * n2, (i1 - i0) * vol.shape[1] * n2 // 256) if sites else 0
+            while pos[0] < i1:
+                origin = np.empty(cap, np.int64)
+                kind = np.empty(cap, np.int8)
+                labs = np.empty((cap, 4), np.int32)
+                m = _detect_nb.scan_values_slab(scan_vol, lo_arr, i0, i1, pos, acc["seen"],
+                                                acc["c1"], acc["c2"], acc["dist"], stop, sites,
+                                                origin, kind, labs)
+                parts.append((origin[:m], kind[:m], labs[:m]))
+                cap *= 2
+            m = sum(len(p[0]) for p in parts) if sites else int(m)
+            if not sites:
+                return m, None
+            if len(parts) == 1:
+                return m, parts[0]
+            return m, tuple(np.concatenate([p[q] for p in parts]) for q in range(3))
+        # ranks: count, and when the sites do not fit, scan again for them (counts to scratch)
+        c1, c2, dist = acc["c1"], acc["c2"], acc["dist"]
+        cap = 1024 if sites else 0
         while True:
             origin = np.empty(cap, np.int64)
             kind = np.empty(cap, np.int8)
             labs = np.empty((cap, 4), np.int32)
-            sc1 = np.zeros(n + 1, np.int64)
-            sc2 = np.zeros(n + 1, np.int64)
-            sdist = np.zeros(2, np.int64)
-            m = _detect_nb.scan_labels_slab(
-                ranks, n, i0, i1, sc1, sc2, sdist, stop, origin, kind, labs
-            )
-            if m <= cap or not sites:
+            m = int(_detect_nb.scan_labels_slab(scan_vol, n_slots, i0, i1, c1, c2, dist, stop,
+                                                origin, kind, labs))
+            if not sites or m <= cap:
                 break
-            cap = int(m)  # room for every site of this slab, then scan it again
-        c1 += sc1
-        c2 += sc2
-        dist += sdist
-        if sites:
-            found.append((origin[:m], kind[:m], labs[:m]))
-        if stop and m:
-            break
-        _cancelled(progress, s + 2, total)
+            if acc["scratch"] is None:
+                acc["scratch"] = (np.zeros(n_slots + 1, np.int64),
+                                  np.zeros(n_slots + 1, np.int64), np.zeros(2, np.int64))
+            c1, c2, dist = acc["scratch"]
+            cap = m
+        return m, ((origin[:m], kind[:m], labs[:m]) if sites else None)
+
+    results = _map_slabs(work, slabs, threads=threads, progress=progress, offset=1,
+                         total=total, stop=(lambda r: r[0] > 0) if stop else None)
+    c1 = np.zeros(n_slots + 1, np.int64)
+    c2 = np.zeros(n_slots + 1, np.int64)
+    dist = np.zeros(2, np.int64)
+    seen = np.zeros(n_slots, np.uint8)
+    for acc in owners.values():
+        c1 += acc["c1"]
+        c2 += acc["c2"]
+        dist += acc["dist"]
+        seen |= acc["seen"]
+    found = [r[1] for r in results if r is not None and r[1] is not None]
+    if direct:
+        slots = np.flatnonzero(seen)
+        if not stop:
+            values = slots.astype(flat.dtype) + lo_arr
+            if vol.dtype == np.bool_:
+                values = values.astype(np.bool_)
+            else:
+                values = values.astype(vol.dtype)
+        else:
+            values = None  # not every slab was read
+        c1, c2 = c1[slots], c2[slots]
+        if sites:  # slots -> indices into values
+            index = np.full(n_slots + 1, -1, np.int32)
+            index[slots] = np.arange(len(slots), dtype=np.int32)
+            found = [(o, k, index[lab]) for o, k, lab in found]
+    else:
+        c1, c2 = c1[:n_slots], c2[:n_slots]
     return vol.shape, ndim, values, c1, c2, dist, found
 
 
-def count_critical_labels(labels, *, progress=None):
+def count_critical_labels(labels, *, progress=None, threads=None):
     """Count the critical configurations of a label image: distinct, and per label.
 
     Parameters
@@ -290,6 +472,9 @@ def count_critical_labels(labels, *, progress=None):
     progress : callable, optional
         ``progress(done, total)`` between slabs of the scan; returning ``False`` cancels it
         (``wellcomposed.RepairCancelled``).
+    threads : int, optional
+        Threads scanning slabs in parallel (default: $WELLCOMPOSED_THREADS, else every CPU
+        available). The result does not depend on it.
 
     Returns
     -------
@@ -307,12 +492,12 @@ def count_critical_labels(labels, *, progress=None):
     >>> counts.distinct
     CriticalCounts(c1=1, c2=0)
     """
-    _, _, values, c1, c2, dist, _ = _scan_labels(labels, progress=progress)
+    _, _, values, c1, c2, dist, _ = _scan_labels(labels, progress=progress, threads=threads)
     per_label = {_py(v): CriticalCounts(int(c1[r]), int(c2[r])) for r, v in enumerate(values)}
     return LabelCounts(per_label, (int(dist[0]), int(dist[1])))
 
 
-def find_critical_labels(labels, *, progress=None):
+def find_critical_labels(labels, *, progress=None, threads=None):
     """Locate the critical configurations of a label image, with the labels of each, in one pass.
 
     Parameters
@@ -322,6 +507,8 @@ def find_critical_labels(labels, *, progress=None):
     progress : callable, optional
         ``progress(done, total)`` between slabs of the scan; returning ``False`` cancels it
         (``wellcomposed.RepairCancelled``).
+    threads : int, optional
+        As in :func:`count_critical_labels`; the result does not depend on it.
 
     Returns
     -------
@@ -340,7 +527,8 @@ def find_critical_labels(labels, *, progress=None):
     >>> sites.values[sites.label_index[0, :2]]
     array([1, 2])
     """
-    shape, ndim, values, _, _, _, found = _scan_labels(labels, sites=True, progress=progress)
+    shape, ndim, values, _, _, _, found = _scan_labels(labels, sites=True, progress=progress,
+                                                        threads=threads)
     if found:
         origin = np.concatenate([f[0] for f in found])
         kind = np.concatenate([f[1] for f in found])
@@ -364,7 +552,7 @@ def find_critical_labels(labels, *, progress=None):
     return CriticalLabelSites(points, kinds, axis, labs[order], values)
 
 
-def is_well_composed(volume):
+def is_well_composed(volume, *, threads=None):
     """True if the image has no critical configuration.
 
     A bool array is a binary image; any other array is a label image and is well-composed when
@@ -381,8 +569,9 @@ def is_well_composed(volume):
     """
     vol, _, _ = as_volume(volume, name="volume")
     if vol.dtype == np.bool_:
-        return count_critical(vol).total == 0
-    dist = _scan_labels(vol, stop=True)[5]
+        vol, _, _ = _binary_volume(vol)
+        return vol.size == 0 or _scan_binary(vol, stop=True, threads=threads)[0].total == 0
+    dist = _scan_labels(vol, stop=True, threads=threads)[5]
     return int(dist.sum()) == 0
 
 
