@@ -3,7 +3,10 @@
 Run: ``make bench`` (or ``.venv/bin/python benchmarks/bench_core.py``). Prints a Markdown table
 of medians with the target of each line and, in the same run, the ratio against a vectorized
 numpy reference (detection) and the pure-Python reference of ``tests/reference.py`` (repair, on
-a crop). Copy the output into docs/benchmarks.md with the date and the machine.
+a crop); then the speed sections of issue 16: every call as a multiple of ``vol.copy()`` of the
+same volume (interleaved, median of per-round ratios), 1 vs 2 threads, density of
+configurations, time per voxel against size. ``--speed [table threads density scaling]`` runs
+only those. Copy the output into docs/benchmarks.md with the date and the machine.
 """
 
 import json
@@ -109,6 +112,194 @@ def in_subprocess(script, *args):
     out = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True,
                          check=True)
     return out.stdout.strip().splitlines()[-1]
+
+
+# --- issue 16: every call as a multiple of a copy of the same volume ----------------------------
+
+
+def copy_ratios(calls, volume_of, rounds):
+    """Median over ``rounds`` of (call time / time of ``volume_of[name].copy()`` in the same
+    round), the calls and their copies interleaved so that load from other jobs hits them alike.
+    Returns {name: (ratio, median seconds, median copy seconds)}."""
+    ratios = {k: [] for k in calls}
+    secs = {k: [] for k in calls}
+    copies = {k: [] for k in calls}
+    for _ in range(rounds):
+        for name, func in calls.items():
+            vol = volume_of[name]
+            t0 = time.perf_counter()
+            vol.copy()
+            t1 = time.perf_counter()
+            func()
+            t2 = time.perf_counter()
+            ratios[name].append((t2 - t1) / (t1 - t0))
+            secs[name].append(t2 - t1)
+            copies[name].append(t1 - t0)
+    return {k: (float(np.median(ratios[k])), float(np.median(secs[k])),
+                float(np.median(copies[k]))) for k in calls}
+
+
+def padded(labels, n=256):
+    out = np.zeros((n, n, n), labels.dtype)
+    out[tuple(slice(0, s) for s in labels.shape)] = labels
+    return out
+
+
+def resampled(labels, n):
+    """The tissue labels resampled (nearest neighbour) to an n^3 volume."""
+    idx = [np.minimum((np.arange(n) * s) // n, s - 1) for s in labels.shape]
+    return labels[np.ix_(*idx)]
+
+
+def speed_section(rounds=15):
+    labels = data.load_tissue()
+    vol = padded(labels)
+    csf = (vol == 1).astype(np.uint8)
+    clean = wc.repair_labels(vol, seed=1).image
+    for f in (lambda: wc.count_critical(csf), lambda: wc.find_critical(csf),
+              lambda: wc.repair(csf, seed=1), lambda: wc.count_critical_labels(vol),
+              lambda: wc.find_critical_labels(vol), lambda: wc.repair_labels(vol, seed=1),
+              lambda: wc.is_well_composed(vol), lambda: wc.is_well_composed(clean)):
+        f()  # compile / load every specialization first
+    sites = wc.find_critical(csf)
+    n_sites = len(sites.c1) + len(sites.c2)
+    found = wc.repair(csf, seed=1).stats.found
+    lab_found = wc.count_critical_labels(vol).total
+    assert not wc.is_well_composed(vol) and wc.is_well_composed(clean)
+    rows = [
+        ("count_critical (binary)", lambda: wc.count_critical(csf), csf, "13×", 4),
+        (f"find_critical (binary, {n_sites} sites)", lambda: wc.find_critical(csf), csf,
+         "33×", 6),
+        (f'repair, method "paper" (binary, {found} configurations)',
+         lambda: wc.repair(csf, seed=1), csf, "38×", 10),
+        (f"count_critical_labels, 4 labels ({lab_found} distinct)",
+         lambda: wc.count_critical_labels(vol), vol, "42×", 8),
+        ("find_critical_labels, 4 labels", lambda: wc.find_critical_labels(vol), vol, "—", None),
+        ('repair_labels, 4 labels, "paper"', lambda: wc.repair_labels(vol, seed=1), vol, "95×",
+         20),
+        ("is_well_composed, 4 labels, defective", lambda: wc.is_well_composed(vol), vol, "56×", 2),
+        ("is_well_composed, 4 labels, clean (repaired)", lambda: wc.is_well_composed(clean),
+         clean, "56×", 8),
+    ]
+    calls = {r[0]: r[1] for r in rows}
+    res = copy_ratios(calls, {r[0]: r[2] for r in rows}, rounds)
+    out = ["| call | issue 16 before | now | target | met | ms (copy ms) |", "|---|---|---|---|---|---|"]
+    for name, _, _, before, target in rows:
+        ratio, sec, copy = res[name]
+        met = "—" if target is None else ("yes" if ratio <= target else "**no**")
+        tgt = "—" if target is None else f"≤ {target}×"
+        out.append(f"| `{name}` | {before} | {ratio:.1f}× | {tgt} | {met} | "
+                   f"{sec * 1e3:.1f} ({copy * 1e3:.2f}) |")
+    return out
+
+
+def scaling_section(sizes=(64, 128, 256, 384, 512), rounds=5):
+    labels = data.load_tissue()
+    out = ["| size | voxels | copy ns/vox | count_critical | find_critical | repair | "
+           "count_critical_labels | repair_labels |", "|---|---|---|---|---|---|---|---|"]
+    for n in sizes:
+        lab = resampled(labels, n)
+        csf = (lab == 1).astype(np.uint8)
+        calls = {"cc": lambda: wc.count_critical(csf), "fc": lambda: wc.find_critical(csf),
+                 "rep": lambda: wc.repair(csf, seed=1),
+                 "ccl": lambda: wc.count_critical_labels(lab),
+                 "repl": lambda: wc.repair_labels(lab, seed=1)}
+        for f in calls.values():
+            f()
+        res = copy_ratios(calls, {"cc": csf, "fc": csf, "rep": csf, "ccl": lab, "repl": lab},
+                          rounds if n < 512 else 3)
+        copy_ns = np.median([res[k][2] for k in res]) / lab.size * 1e9
+        cells = [f"{res[k][1] / lab.size * 1e9:.2f} ns ({res[k][0]:.1f}×)"
+                 for k in ("cc", "fc", "rep", "ccl", "repl")]
+        out.append(f"| {n}³ | {lab.size / 1e6:.1f} M | {copy_ns:.2f} | " + " | ".join(cells) + " |")
+        del lab, csf
+    return out
+
+
+def density_section(rounds=5):
+    labels = data.load_tissue()
+    csf = padded((labels == 1).astype(np.uint8))
+    wm = padded((labels == 3).astype(np.uint8))
+    rng = np.random.default_rng(0)
+    images = [
+        ("empty", np.zeros_like(csf)),
+        ("CSF mask, repaired (clean)", wc.repair(csf, seed=1).image),
+        ("CSF mask", csf),
+        ("WM + G3 noise σ=0.2", data.add_noise_g3(wm, 0.2, seed=0).astype(np.uint8)),
+        ("WM + G3 noise σ=0.4", data.add_noise_g3(wm, 0.4, seed=0).astype(np.uint8)),
+        ("uniform noise p=0.5", (rng.random(csf.shape) < 0.5).astype(np.uint8)),
+    ]
+    out = ["| image (256³ uint8) | configurations | count_critical | find_critical | "
+           "repair \"paper\" |", "|---|---|---|---|---|"]
+    for name, img in images:
+        calls = {"cc": lambda: wc.count_critical(img), "fc": lambda: wc.find_critical(img),
+                 "rep": lambda: wc.repair(img, seed=1)}
+        for f in calls.values():
+            f()
+        res = copy_ratios(calls, {k: img for k in calls}, rounds)
+        total = wc.count_critical(img).total
+        cells = [f"{res[k][1] * 1e3:.1f} ms ({res[k][0]:.1f}×)" for k in ("cc", "fc", "rep")]
+        out.append(f"| {name} | {total} ({total / img.size * 1e3:.2f}‰) | " + " | ".join(cells)
+                   + " |")
+    return out
+
+
+def threads_section(rounds=9):
+    labels = data.load_tissue()
+    vol = padded(labels)
+    csf = (vol == 1).astype(np.uint8)
+    clean = wc.repair_labels(vol, seed=1).image
+    calls = {
+        "count_critical (binary)": lambda t: wc.count_critical(csf, threads=t),
+        "find_critical (binary)": lambda t: wc.find_critical(csf, threads=t),
+        "count_critical_labels": lambda t: wc.count_critical_labels(vol, threads=t),
+        "find_critical_labels": lambda t: wc.find_critical_labels(vol, threads=t),
+        "is_well_composed, clean": lambda t: wc.is_well_composed(clean, threads=t),
+    }
+    out = ["| call (256³) | 1 thread | 2 threads | speed-up | same result |", "|---|---|---|---|---|"]
+    for name, f in calls.items():
+        same = repr(f(1)) == repr(f(2))
+        times = {1: [], 2: []}
+        for _ in range(rounds):
+            for t in (1, 2):
+                t0 = time.perf_counter()
+                f(t)
+                times[t].append(time.perf_counter() - t0)
+        a, b = (float(np.median(times[t])) for t in (1, 2))
+        out.append(f"| `{name}` | {a * 1e3:.1f} ms | {b * 1e3:.1f} ms | ×{a / b:.2f} | "
+                   f"{'yes' if same else '**no**'} |")
+    return out
+
+
+def header(extra=""):
+    import numba
+
+    return (f"{time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
+            f"{os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}, "
+            f"numba {numba.__version__}; medians{extra}")
+
+
+def speed_main(sections):
+    print(f"# wellcomposed {wc.__version__} core speed (issue 16)")
+    print(header(f"; threads: {detection_threads()} unless stated") + "\n")
+    if "table" in sections:
+        print("## Calls as multiples of a copy of the same volume (256³ uint8)\n")
+        print("\n".join(speed_section()) + "\n")
+    if "threads" in sections:
+        print("## 1 vs 2 threads\n")
+        print("\n".join(threads_section()) + "\n")
+    if "density" in sections:
+        print("## Density of configurations\n")
+        print("\n".join(density_section()) + "\n")
+    if "scaling" in sections:
+        print("## Time per voxel against size (tissue resampled to n³)\n")
+        print("\n".join(scaling_section()) + "\n")
+
+
+def detection_threads():
+    from wellcomposed.detection import _n_threads
+
+    return _n_threads(None)
 
 
 def main():
@@ -235,4 +426,16 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--speed", nargs="*", metavar="SECTION",
+                        choices=["table", "threads", "density", "scaling"],
+                        help="only the issue-16 speed sections (default: all four)")
+    args = parser.parse_args()
+    if args.speed is not None:
+        speed_main(args.speed or ["table", "threads", "density", "scaling"])
+    else:
+        main()
+        print()
+        speed_main(["table", "threads", "density", "scaling"])

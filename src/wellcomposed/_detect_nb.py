@@ -658,7 +658,8 @@ def _popcount(x):
 
 
 @njit(cache=True, nogil=True)
-def scan_packed_slab(packed, n_planes, i_global, n2, pos, counts, stop, sites, origin, kind):
+def scan_packed_slab(packed, n_planes, i_global, n2, pos, counts, stop, sites, origin, kind,
+                     once=False):
     """C1 / C2 of a bit-packed binary slab, 64 cube origins per step.
 
     ``packed[p, j, w]`` bit b is voxel (i_global + p, j, 64 w + b); the array has one zero
@@ -668,7 +669,8 @@ def scan_packed_slab(packed, n_planes, i_global, n2, pos, counts, stop, sites, o
     configuration is added to counts[0] (C1) / counts[1] (C2); with ``sites`` its origin (linear
     index) and kind (0, 1, 2: square of that normal axis; 3: cube) are written, starting at row
     ``pos = [p, j]`` and stopping at a row boundary when fewer than ``4 * 64 * nw`` entries are
-    left.
+    left. With ``once`` (the repair's initial queue), each origin with a critical configuration
+    is written once, in increasing linear index, and ``kind`` is not written.
     """
     n1 = packed.shape[1] - 1
     nw = packed.shape[2] - 1
@@ -723,7 +725,16 @@ def scan_packed_slab(packed, n_planes, i_global, n2, pos, counts, stop, sites, o
                 nc = _popcount(c2)
                 counts[0] += n0_ + n1_ + n2_
                 counts[1] += nc
-                if sites:
+                if sites and once:
+                    k0 = base_index + 64 * w
+                    u = f0 | f1 | f2 | c2
+                    bit = _U1
+                    for b in range(64):
+                        if u & bit:
+                            origin[m] = k0 + b
+                            m += 1
+                        bit <<= _U1
+                elif sites:
                     k0 = base_index + 64 * w
                     bit = _U1
                     for b in range(64):
@@ -752,3 +763,65 @@ def scan_packed_slab(packed, n_planes, i_global, n2, pos, counts, stop, sites, o
                     return m
     pos[0] = n_planes
     return m
+
+
+@njit(cache=True, nogil=True)
+def repair_scan_ranks_slab(ranks, n_ranks, keep, i0, i1, out, n, found):
+    """The repair's initial scan of slices [i0, i1) (the output of _repair_nb.scan_slab): for
+    every origin p in increasing linear index and rank r < keep, ascending, with J(p) critical
+    for X_r, write ``p * keep + r`` to ``out[n]``; add the configurations to ``found[0]``.
+
+    Rows of one rank and cubes that cannot be critical for any rank are skipped first
+    (_rows_uniform, _crit_flags). Stops before a slice that might not fit in ``out``; returns
+    (n, first slice not scanned).
+    """
+    n0, n1, n2 = ranks.shape
+    flags = np.empty(n2, np.bool_)
+    crit = np.empty(8, np.int64)
+    per_slice = min(keep, 8) * n1 * n2
+    for i in range(i0, i1):
+        if out.shape[0] - n < per_slice:
+            return n, i
+        hi = i + 1 < n0
+        for j in range(n1):
+            hj = j + 1 < n1
+            r00 = ranks[i, j]
+            r01 = ranks[i, j + 1] if hj else r00
+            r10 = ranks[i + 1, j] if hi else r00
+            r11 = ranks[i + 1, j + 1] if (hi and hj) else (r10 if hi else r01)
+            if _rows_uniform(r00, r01, r10, r11, n2):
+                continue
+            _crit_flags(r00, r01, r10, r11, n2, flags)
+            base = (i * n1 + j) * n2
+            inside_row = _inside_bits(hi, hj, True)
+            for k in range(n2):
+                if not flags[k]:
+                    continue
+                kk = k + 1
+                inside = inside_row
+                if kk == n2:
+                    kk = k
+                    inside = _inside_bits(hi, hj, False)
+                left = inside
+                n_crit = 0
+                while left:
+                    t = 0
+                    while not (left >> t) & 1:
+                        t += 1
+                    v = _voxel(r00, r01, r10, r11, k, kk, t)
+                    code = _eq_bits(r00, r01, r10, r11, k, kk, v) & inside
+                    left &= ~code
+                    r = np.int64(v)
+                    if r < keep and (_C1_FACES[code] | _C2[code]):
+                        packed = _PACKED[code]
+                        found[0] += (packed & _LOW32) + (packed >> 32)
+                        u = n_crit  # insertion: ranks ascending
+                        while u > 0 and crit[u - 1] > r:
+                            crit[u] = crit[u - 1]
+                            u -= 1
+                        crit[u] = r
+                        n_crit += 1
+                for q in range(n_crit):
+                    out[n] = (base + k) * keep + crit[q]
+                    n += 1
+    return n, i1

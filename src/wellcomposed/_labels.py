@@ -32,8 +32,8 @@ def label_values(vol):
         # argument, so a uint64 lo >= 2**63 cannot meet an int64 specialization of an earlier
         # call, and the offsets stay in flat's dtype (wrap-around arithmetic, exact)
         lo_arr = np.full(1, lo, flat.dtype)
-        counts = _labels_nb.histogram(flat, lo_arr, span)
-        values = np.flatnonzero(counts).astype(flat.dtype) + lo_arr
+        seen = _labels_nb.present(flat, lo_arr, span)
+        values = np.flatnonzero(seen).astype(flat.dtype) + lo_arr
     else:
         values = np.unique(flat)
     if vol.dtype == np.bool_:

@@ -122,6 +122,60 @@ def _scan_binary(vol, *, sites=False, stop=False, progress=None, threads=None):
     return CriticalCounts(int(counts[0]), int(counts[1])), parts
 
 
+def _repair_queue_binary(ranks, threads=None):
+    """The repair's initial queue of a binary rank image (0/1): every origin whose J holds a
+    critical configuration, in increasing linear index, and the number of configurations."""
+    n0, n1, n2 = ranks.shape
+    slabs = list(_slabs(ranks.shape)) if ranks.size else []
+    nw = (n2 + 63) // 64
+
+    def work(s, i0, i1):
+        packed = _packed_planes(ranks, i0, i1)
+        counts = np.zeros(2, np.int64)
+        pos = np.array([0, 0], np.int64)
+        parts = []
+        cap = max(1024, 8 * 64 * nw, (i1 - i0) * n1 * n2 // 256)
+        while pos[0] < i1 - i0:
+            origin = np.empty(cap, np.int64)
+            m = _detect_nb.scan_packed_slab(packed, i1 - i0, i0, n2, pos, counts, False, True,
+                                            origin, _NO_KIND, True)
+            parts.append(origin[:m])
+            cap *= 2
+        return int(counts.sum()), parts
+
+    results = _map_slabs(work, slabs, threads=threads, progress=None)
+    parts = [p for r in results for p in r[1]]
+    origins = np.concatenate(parts) if parts else np.empty(0, np.int64)
+    return origins, sum(r[0] for r in results)
+
+
+def _repair_queue_ranks(ranks, n_ranks, keep, threads=None):
+    """The repair's initial scan of a rank image (``_repair_nb.scan_slab``'s output):
+    ``origin * keep + rank`` for every rank < keep whose configurations J(origin) has, in
+    increasing origin then rank, and the number of configurations."""
+    n0, n1, n2 = ranks.shape
+    slabs = list(_slabs(ranks.shape)) if ranks.size else []
+
+    def work(s, i0, i1):
+        found = np.zeros(1, np.int64)
+        out = np.empty(max(1024, 4 * min(keep, 8) * n1 * n2), np.int64)
+        n = 0
+        i = i0
+        while i < i1:
+            n, i = _detect_nb.repair_scan_ranks_slab(ranks, n_ranks, keep, i, i1, out, n, found)
+            if i < i1:  # out is full: grow it and go on where the scan stopped
+                out = np.concatenate([out[:n], np.empty(n + len(out), np.int64)])
+        return int(found[0]), out[:n]
+
+    results = _map_slabs(work, slabs, threads=threads, progress=None)
+    parts = [r[1] for r in results]
+    out = np.concatenate(parts) if parts else np.empty(0, np.int64)
+    return out, sum(r[0] for r in results)
+
+
+_NO_KIND = np.empty(0, np.int8)
+
+
 def count_critical(mask, *, threads=None):
     """Count the critical configurations of a binary image.
 

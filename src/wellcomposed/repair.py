@@ -223,22 +223,18 @@ def _split_by_rank(found, keep):
 
 
 def _initial_queues(ranks, n_ranks, keep, stats):
-    """The paper's initial scan, in bounded slabs: one array of origins per kept rank."""
-    n0, n1, n2 = ranks.shape
-    out = np.empty(max(1024, 4 * min(keep, 8) * n1 * n2), np.int64)
-    n = 0
-    step = max(1, _SLAB_VOXELS // max(1, n1 * n2))
-    for i0 in range(0, n0, step):
-        i = i0
-        i1 = min(n0, i0 + step)
-        while i < i1:
-            if n_ranks == 2:
-                n, i = _repair_nb.scan_binary_slab(ranks, i, i1, out, n, stats)
-            else:
-                n, i = _repair_nb.scan_slab(ranks, n_ranks, keep, i, i1, out, n, stats)
-            if i < i1:  # out is full: grow it and go on where the scan stopped
-                out = np.concatenate([out[:n], np.empty(n + len(out), np.int64)])
-    return _split_by_rank(out[:n], keep)
+    """The paper's initial scan, in bounded slabs (on threads): one array of origins per kept
+    rank. The scans live in detection (bit-packed for a binary image); same output as
+    _repair_nb.scan_slab."""
+    from .detection import _repair_queue_binary, _repair_queue_ranks
+
+    if n_ranks == 2:
+        found_origins, found = _repair_queue_binary(ranks)
+        stats[_repair_nb.FOUND] += found
+        return [found_origins]
+    out, found = _repair_queue_ranks(ranks, n_ranks, keep)
+    stats[_repair_nb.FOUND] += found
+    return _split_by_rank(out, keep)
 
 
 def _py_list(values):
