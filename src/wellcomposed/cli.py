@@ -34,6 +34,7 @@ examples:
 
 formats (by extension): .nii .nii.gz (nibabel), .nrrd (pynrrd), .tif .tiff (tifffile),
 .npy, .zarr directories (zarr). The output keeps the input's geometry and dtype.
+3D Slicer .seg.nrrd (slicerio): every layer, segment names in --order (docs/cli.md).
 
 exit status: 0 ok / well-composed, 1 not well-composed (check), 2 error, 130 interrupted.
 """
@@ -52,6 +53,10 @@ def _error_line(message):
 
 
 def _order(text):
+    if any(not v.strip().lstrip("-").isdigit() for v in text.split(",") if v.strip()):
+        from .io_slicer import order_with_names  # segment names: .seg.nrrd inputs only
+
+        return order_with_names(text)
     try:
         values = tuple(int(v) for v in text.replace(" ", "").split(",") if v != "")
     except ValueError:
@@ -230,6 +235,9 @@ def _get_parser():
                       help="force the multi-label repair")
     kind.add_argument("--binary", action="store_const", const="binary", dest="mode",
                       help="force the binary repair (nonzero = foreground)")
+    from ._cli_mesh import add_parser as _add_mesh_parser  # `mesh` lives in its own module
+
+    _add_mesh_parser(sub, common)
     return parser
 
 
@@ -319,6 +327,11 @@ def _json_counts(counts):
 def _cmd_check(args, out, err):
     results, status = [], 0
     for path in args.paths:
+        if path.lower().endswith(".seg.nrrd"):  # 3D Slicer segmentation: every layer, names
+            from .io_slicer import cli_check_file
+
+            status = max(status, cli_check_file(path, args, out, err, results))
+            continue
         try:
             vol, data, _ = _load(path, args.volume, args.threshold)
             counts = _label_counts(data)
@@ -352,6 +365,11 @@ def _cmd_check(args, out, err):
 def _cmd_info(args, out, err):
     results, status = [], 0
     for path in args.paths:
+        if path.lower().endswith(".seg.nrrd"):  # 3D Slicer segmentation: segments, layers
+            from .io_slicer import cli_info_file
+
+            status = max(status, cli_info_file(path, args, out, err, results))
+            continue
         try:
             vol, data, _ = (_load(path, args.volume, args.threshold)
                             if args.volume is not None or args.threshold is not None
@@ -533,6 +551,10 @@ def _repair_file(task):
     staged = []
     try:
         t0 = time.perf_counter()
+        if src.lower().endswith(".seg.nrrd") and dst.lower().endswith(".seg.nrrd"):
+            from .io_slicer import cli_repair_file  # 3D Slicer segmentation: every layer
+
+            return cli_repair_file(task, entry, t0)
         if _use_chunked(task):
             return _repair_file_chunked(task, entry, t0)
         vol, data, thresholded = _load(src, task["volume"], task["threshold"])
@@ -1014,6 +1036,9 @@ def _check_method_options(args):
 
 def _cmd_repair(args, out, err):
     _check_method_options(args)
+    from .io_slicer import cli_order_check  # segment names in --order/--lock: .seg.nrrd only
+
+    cli_order_check(args)
     tasks = _plan(args)
     n = len(tasks)
     if args.chunks is not None:
@@ -1138,6 +1163,12 @@ def _write_json(path, obj, force=False):
         raise
 
 
+def _cmd_mesh(args, out, err):
+    from ._cli_mesh import run
+
+    return run(args, out, err)
+
+
 # --- entry point ------------------------------------------------------------------------------
 
 
@@ -1149,7 +1180,7 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, usage errors (status 2)
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
-    commands = {"check": _cmd_check, "info": _cmd_info, "repair": _cmd_repair}
+    commands = {"check": _cmd_check, "info": _cmd_info, "repair": _cmd_repair, "mesh": _cmd_mesh}
     try:
         return commands[args.command](args, out, err)
     except (CliError, ValueError, TypeError, OSError) as exc:
