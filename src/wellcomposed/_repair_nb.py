@@ -435,19 +435,19 @@ def _wide_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, big)
 def _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _WR):
     """Whether the neighbours of block voxel b (its 26 neighbours, or with ``six`` its 6 face
     neighbours) in the set S = {voxels whose rank is ``rank``} (``inside``) or its complement,
-    v itself left out, are connected to each other within the 7x7x7 window around v (26- or
-    6-adjacency). True means: the step cannot split S there, it only changes a tunnel."""
+    v itself left out, are connected to each other within the (2 _WR + 1)^3 window around v
+    (26- or 6-adjacency). True means: the step cannot split S there, it only changes a tunnel.
+    A depth-first flood that reads voxels only when it reaches them and stops as soon as every
+    seed is reached. ``mark`` (int64): ``base + state`` with state 1 in S and reached, 2 not in
+    S (or v), 3 a seed not reached yet; anything below ``base`` is not seen yet, so nothing
+    is cleared between calls (``mark[-1]`` holds the call count)."""
     _WW = 2 * _WR + 1
+    plane = _WW * _WW
     v0, v1, v2 = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
-    for u in range(_WW * _WW * _WW):
-        g0 = v0 + u // (_WW * _WW) - _WR
-        g1 = v1 + (u // _WW) % _WW - _WR
-        g2 = v2 + u % _WW - _WR
-        in_s = (_wide_value(ranks, tmp, i, j, k, g0, g1, g2) == rank) == inside
-        mark[u] = 1 if in_s else 0
-    centre = _WR * _WW * _WW + _WR * _WW + _WR
-    mark[centre] = 0
-    # seeds: the neighbours of v in S
+    mark[mark.shape[0] - 1] += 1
+    base = mark[mark.shape[0] - 1] * 4
+    centre = _WR * plane + _WR * _WW + _WR
+    mark[centre] = base + 2
     n_seeds = 0
     first = -1
     for dx in range(-1, 2):
@@ -457,43 +457,56 @@ def _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _W
                     continue
                 if six and abs(dx) + abs(dy) + abs(dz) != 1:
                     continue
-                u = centre + dx * _WW * _WW + dy * _WW + dz
-                if mark[u] == 1:
-                    mark[u] = 2  # a seed not reached yet
+                u = centre + dx * plane + dy * _WW + dz
+                if (_wide_value(ranks, tmp, i, j, k, v0 + dx, v1 + dy, v2 + dz) == rank) \
+                        == inside:
+                    mark[u] = base + 3
                     n_seeds += 1
                     if first < 0:
                         first = u
+                else:
+                    mark[u] = base + 2
     if n_seeds <= 1:
         return True
-    # flood from the first seed; 3 = reached
     top = 0
     stack[top] = first
     top += 1
     reached = 1
-    mark[first] = 3
+    mark[first] = base + 1
     while top > 0:
         top -= 1
         u = stack[top]
-        x, y, z = u // (_WW * _WW), (u // _WW) % _WW, u % _WW
+        x, y, z = u // plane, (u // _WW) % _WW, u % _WW
         for dx in range(-1, 2):
+            xx = x + dx
+            if not 0 <= xx < _WW:
+                continue
             for dy in range(-1, 2):
+                yy = y + dy
+                if not 0 <= yy < _WW:
+                    continue
                 for dz in range(-1, 2):
-                    if dx == 0 and dy == 0 and dz == 0:
-                        continue
                     if six and abs(dx) + abs(dy) + abs(dz) != 1:
                         continue
-                    xx, yy, zz = x + dx, y + dy, z + dz
-                    if not (0 <= xx < _WW and 0 <= yy < _WW and 0 <= zz < _WW):
+                    zz = z + dz
+                    if not 0 <= zz < _WW:
                         continue
-                    w = xx * _WW * _WW + yy * _WW + zz
-                    if mark[w] == 1 or mark[w] == 2:
-                        if mark[w] == 2:
-                            reached += 1
-                            if reached == n_seeds:
-                                return True
-                        mark[w] = 3
-                        stack[top] = w
-                        top += 1
+                    w = xx * plane + yy * _WW + zz
+                    mw = mark[w] - base
+                    if mw == 1 or mw == 2:
+                        continue
+                    if mw < 0:
+                        if (_wide_value(ranks, tmp, i, j, k, v0 + xx - _WR, v1 + yy - _WR,
+                                        v2 + zz - _WR) == rank) != inside:
+                            mark[w] = base + 2
+                            continue
+                    else:  # a seed
+                        reached += 1
+                        if reached == n_seeds:
+                            return True
+                    mark[w] = base + 1
+                    stack[top] = w
+                    top += 1
     return False
 
 
@@ -525,17 +538,46 @@ def _step_breaks(vals, b, new, topo, ranks, i, j, k, mark, stack, big):
 
 
 @njit(cache=True, nogil=True)
-def _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big):
-    """Whether giving the block voxels of ``s`` the ranks ``targets[b]``, one at a time in
-    increasing b, keeps every checked label's topology (each step simple for both labels)."""
+def _step_eval(vals, b, new, topo, ranks, i, j, k, mark, stack, big):
+    """_step_breaks and the strict test at once: 2 when the step is a simple point for both
+    labels (nothing changes, tunnels included), 1 when it only keeps components and cavities,
+    0 when it may break them. The simple-point test comes first: it is the common case."""
+    old = vals[b]
+    strict = True
+    if topo[old]:
+        m = _mask27_at(vals, b, old)
+        if not _is_simple(m):
+            strict = False
+            if not _loss_keeps(m) and ((m & _N26) == 0 or (~m & _FACES6) == 0 or not
+                                       _wide_connected(ranks, vals, i, j, k, b, old, True,
+                                                       False, mark, stack, big)):
+                return 0
+    if topo[new]:
+        m = _mask27_at(vals, b, new)
+        if not _is_simple(m):
+            strict = False
+            if not _gain_keeps(m) and ((m & _N26) == 0 or not _wide_connected(
+                    ranks, vals, i, j, k, b, new, False, True, mark, stack, big)):
+                return 0
+    return 2 if strict else 1
+
+
+@njit(cache=True, nogil=True)
+def _change_eval(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big):
+    """_step_eval over the steps of a change, one at a time in increasing b: 0 if a step may
+    break a label, 1 if all keep components and cavities, 2 if all are simple points."""
     for b in range(64):
         tmp[b] = vals[b]
+    worst = 2
     for b in range(64):
         if (s >> np.uint64(b)) & _U1:
-            if _step_breaks(tmp, b, targets[b], topo, ranks, i, j, k, mark, stack, big):
-                return False
+            e = _step_eval(tmp, b, targets[b], topo, ranks, i, j, k, mark, stack, big)
+            if e == 0:
+                return 0
+            if e < worst:
+                worst = e
             tmp[b] = targets[b]
-    return True
+    return worst
 
 
 @njit(cache=True, nogil=True)
@@ -590,10 +632,11 @@ def _popcount(x):
 
 
 @njit(cache=True, nogil=True)
-def _in_configs(code, t, before, cand):
-    """Whether rank ``cand`` holds a voxel of a critical configuration of J(q) (pattern
-    ``code``) that contains cube bit t."""
+def _config_ranks(code, t, before, out):
+    """The distinct ranks of the voxels of the critical configurations of J(q) (pattern
+    ``code``) that contain cube bit t, ascending, in out[:n]; returns n (at most 8)."""
     faces = _C1_FACES[code]
+    n = 0
     for a_idx in range(4):
         if a_idx < 3:
             if not (faces >> a_idx) & 1:
@@ -607,9 +650,18 @@ def _in_configs(code, t, before, cand):
             continue
         for u in range(8):
             if (a_mask >> u) & 1:
-                if before[(_OFF[u, 0] + 1) * 16 + (_OFF[u, 1] + 1) * 4 + (_OFF[u, 2] + 1)] == cand:
-                    return True
-    return False
+                ru = before[(_OFF[u, 0] + 1) * 16 + (_OFF[u, 1] + 1) * 4 + (_OFF[u, 2] + 1)]
+                if ru < 0:
+                    continue
+                seen = False
+                for w in range(n):
+                    if out[w] == ru:
+                        seen = True
+                if not seen:
+                    out[n] = ru
+                    n += 1
+    _sort_small(out, n)
+    return n
 
 
 @njit(cache=True, nogil=True)
@@ -627,16 +679,20 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
     n0, n1, n2 = dims
     for b in range(64):
         tmp[b] = vals[b]
+    cands = np.empty(8, np.int64)
     all_ok = True
     up = False
     for t in range(8):
         if not (cm >> t) & 1:
             continue
         b = (_OFF[t, 0] + 1) * 16 + (_OFF[t, 1] + 1) * 4 + (_OFF[t, 2] + 1)
+        # the ranks of the critical configurations holding t, sorted (at most 8)
+        n_c = _config_ranks(code, t, before, cands)
         best = -1
         chosen = -1
-        for cand in range(r - 1, -1, -1):
-            if frozen[cand] or not _in_configs(code, t, before, cand):
+        for u in range(n_c - 1, -1, -1):  # below r, largest first
+            cand = cands[u]
+            if cand >= r or frozen[cand]:
                 continue
             if best < 0:
                 best = cand
@@ -646,8 +702,9 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
         if chosen < 0 and r > 0:
             lin = ((i + _OFF[t, 0]) * n1 + (j + _OFF[t, 1])) * n2 + (k + _OFF[t, 2])
             if not demoted[lin]:
-                for cand in range(r + 1, n_ranks - 1):
-                    if frozen[cand] or not _in_configs(code, t, before, cand):
+                for u in range(n_c):  # above r, nearest first
+                    cand = cands[u]
+                    if cand <= r or cand >= n_ranks - 1 or frozen[cand]:
                         continue
                     if not _step_breaks(tmp, b, cand, topo, ranks, i, j, k, mark, stack, big):
                         chosen = cand
@@ -701,10 +758,11 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                 continue
             for b in range(64):
                 targets[b] = r
-            good = _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big)
+            ev = _change_eval(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big)
+            good = ev > 0
             new = _count_touching(m | s, s) > 0
             cand_s[n] = s
-            strict = good and _change_simple(vals, tmp, s, targets, topo)
+            strict = ev == 2
             cand_key[n] = (((0 if good else 1) << 13) | ((1 if new else 0) << 12)
                            | ((0 if strict else 1) << 11) | _popcount(s))
             cand_up[n] = 0
@@ -745,11 +803,13 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                     continue
                 for b in range(64):
                     targets[b] = r
-                if not _change_ok(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big):
+                ev = _change_eval(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack,
+                                  big)
+                if ev == 0:
                     continue
                 new = _count_touching(m | s, s) > 0
                 cand_s[n] = s
-                strict = _change_simple(vals, tmp, s, targets, topo)
+                strict = ev == 2
                 cand_key[n] = (((1 if new else 0) << 12) | ((0 if strict else 1) << 11)
                                | (2 << 9) | _popcount(s))
                 cand_up[n] = 1  # growth with a demotion
@@ -862,7 +922,7 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
     cand_s = np.empty(18, np.uint64)
     cand_t = np.empty((18, 64), np.int64)
     new_rank = np.empty(64, np.int64)
-    wmark = np.empty(_WMAX, np.uint8)
+    wmark = np.zeros(_WMAX + 1, np.int64)
     wstack = np.empty(_WMAX, np.int64)
     budget = max_pops
     while budget > 0:
