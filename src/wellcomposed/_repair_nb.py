@@ -736,7 +736,8 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
     growth before removal, then at random. Nothing is changed here: returns (status, buf, s)
     and the new rank of each block voxel of ``s`` in ``out``; status 0 no candidate at all
     (stuck on locks), 1 keeps the topology, 2 a change logged as unsafe (segment keep + 1).
-    ``scratch`` (5, 66), ``cand_s`` (18,), ``cand_t`` (18, 64): work space.
+    ``scratch`` (5, 66), ``cand_s`` (24,), ``cand_t`` (18, 64): work space (``cand_s[12:]``
+    and ``scratch[3]`` also sort B'(q) first).
     """
     tmp = scratch[0]
     targets = scratch[1]
@@ -747,6 +748,9 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
     for big in (False, True):
         n = 0
         m = _block_mask(vals, r)
+        # B'(q) with the cheap part of the key (new, size), in increasing order: a candidate
+        # whose best possible key (good, strict) is above the best key found is skipped
+        n_allowed = 0
         for c in range(_N_CHOICES[code]):
             s = _CENTRE_TO_BLOCK[_CHOICES[code, c]]
             ok = True
@@ -756,15 +760,30 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                     break
             if not ok:
                 continue
+            new = _count_touching(m | s, s) > 0
+            cheap = ((1 if new else 0) << 12) | _popcount(s)
+            w = n_allowed
+            while w > 0 and ties[w - 1] > cheap:  # insertion sort of (cheap, s)
+                ties[w] = ties[w - 1]
+                cand_s[12 + w] = cand_s[12 + w - 1]
+                w -= 1
+            ties[w] = cheap
+            cand_s[12 + w] = s
+            n_allowed += 1
+        best_good = 1 << 20
+        for u in range(n_allowed):
+            cheap = ties[u]
+            if cheap > best_good:
+                break
+            s = cand_s[12 + u]
             for b in range(64):
                 targets[b] = r
             ev = _change_eval(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big)
-            good = ev > 0
-            new = _count_touching(m | s, s) > 0
+            key = ((0 if ev > 0 else 1) << 13) | cheap | ((0 if ev == 2 else 1) << 11)
+            if ev > 0 and key < best_good:
+                best_good = key
             cand_s[n] = s
-            strict = ev == 2
-            cand_key[n] = (((0 if good else 1) << 13) | ((1 if new else 0) << 12)
-                           | ((0 if strict else 1) << 11) | _popcount(s))
+            cand_key[n] = key
             cand_up[n] = 0
             for b in range(64):
                 cand_t[n, b] = r
@@ -919,7 +938,7 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
         if topo[t]:
             use_topo = True
     scratch = np.empty((5, 66), np.int64)
-    cand_s = np.empty(18, np.uint64)
+    cand_s = np.empty(24, np.uint64)
     cand_t = np.empty((18, 64), np.int64)
     new_rank = np.empty(64, np.int64)
     wmark = np.zeros(_WMAX + 1, np.int64)
