@@ -12,6 +12,10 @@ CriticalCounts(c1=1, c2=0)
 True
 """
 
+from ._cache import configure as _configure_cache
+
+_configure_cache()  # before numba compiles: a read-only install caches in the user's cache dir
+
 from .detection import (
     CriticalCounts,
     CriticalSites,

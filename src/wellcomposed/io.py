@@ -42,6 +42,7 @@ __all__ = [
     "Volume",
     "VolumeError",
     "detect_format",
+    "open_volume",
     "read_volume",
     "write_volume",
     "stage_volume",
@@ -143,11 +144,7 @@ def _require(fmt):
 # --- reading ----------------------------------------------------------------------------------
 
 
-def read_volume(path) -> Volume:
-    """Read ``path`` (format by extension) into a :class:`Volume`.
-
-    Raises VolumeError for a missing, unreadable or corrupt file or an unknown extension.
-    """
+def _check_path(path):
     path = os.fspath(path)
     fmt = detect_format(path)
     if not os.path.exists(path):
@@ -157,8 +154,25 @@ def read_volume(path) -> Volume:
     if fmt != "zarr" and os.path.isdir(path):
         raise VolumeError(f"{path!r} is a directory, expected a {fmt} file.")
     _require(fmt)
+    return path, fmt
+
+
+def _reading(path, fmt, read):
+    """Call ``read()``; turn the libraries' many errors on corrupt files into one VolumeError."""
+    import logging
+
+    # tifffile (and others) log warnings about damaged files before raising: our error line
+    # says it all, so keep their loggers quiet while reading
+    loggers = [logging.getLogger(name) for name in ("tifffile", "nibabel", "nrrd", "zarr")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR + 10)
     try:
-        vol = _READERS[fmt](path)
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return read()
     except VolumeError:
         raise
     except MemoryError:
@@ -168,11 +182,226 @@ def read_volume(path) -> Volume:
         raise VolumeError(
             f"cannot read {path!r} as {fmt}: {reason}. Is the file complete and not corrupt?"
         ) from None
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
+def _finish(vol, path, fmt):
     vol.path, vol.format = path, fmt
     vol.spacing = tuple(float(s) for s in vol.spacing)
     if len(vol.spacing) != vol.data.ndim:
         vol.spacing = (tuple(vol.spacing) + (1.0,) * vol.data.ndim)[: vol.data.ndim]
     return vol
+
+
+def read_volume(path, *, volume=None) -> Volume:
+    """Read ``path`` (format by extension) into a :class:`Volume`.
+
+    ``volume``: the index of one volume of 4D data; only that volume is read where the format
+    allows it (NIfTI through nibabel's array proxy, ``.npy`` memory-mapped, zarr by slicing;
+    NRRD and TIFF are read whole, then sliced). VolumeError if the data are not 4D or the index
+    is out of range.
+
+    Raises VolumeError for a missing, unreadable or corrupt file or an unknown extension.
+    """
+    path, fmt = _check_path(path)
+    if volume is not None and fmt in _LAZY:
+        lazy = _reading(path, fmt, lambda: _LAZY[fmt](path))
+        lazy.path, lazy.format = path, fmt
+        index = lazy.check_index(volume)
+        vol = _reading(path, fmt, lambda: lazy.volume(index))
+        return _finish(vol, path, fmt)
+    vol = _finish(_reading(path, fmt, lambda: _READERS[fmt](path)), path, fmt)
+    if volume is not None:
+        vol = vol.select(volume)
+    return vol
+
+
+class LazyVolume:
+    """A file's geometry and shape without its data, and its 4D volumes one at a time.
+
+    Attributes: ``shape``, ``dtype``, ``ndim``, ``spacing``, ``affine``, ``header``, ``attrs``,
+    ``volume_axis``, ``path``, ``format`` as in :class:`Volume`.
+    """
+
+    def __init__(self, shape, dtype, spacing, get, *, affine=None, header=None, attrs=None,
+                 volume_axis=-1, iterate=None, select_header=None, close=None):
+        self.shape, self.dtype = tuple(int(n) for n in shape), np.dtype(dtype)
+        self.ndim = len(self.shape)
+        self.spacing = tuple(float(s) for s in spacing)
+        if len(self.spacing) != self.ndim:
+            self.spacing = (self.spacing + (1.0,) * self.ndim)[: self.ndim]
+        self.affine, self.header, self.attrs = affine, header, dict(attrs or {})
+        self.volume_axis = volume_axis
+        self.path = self.format = None
+        self._get, self._iterate = get, iterate
+        self._select_header = select_header or (lambda h: h)
+        self._close = close
+
+    @property
+    def n_volumes(self):
+        return self.shape[self.volume_axis % self.ndim] if self.ndim == 4 else 1
+
+    def check_index(self, index):
+        where = self.path or "the input"
+        if self.ndim != 4:
+            raise VolumeError(f"--volume applies to 4D data; {where} has shape {self.shape}.")
+        n = self.n_volumes
+        if not -n <= index < n:
+            raise VolumeError(f"--volume {index} is out of range: {where} holds {n} volumes "
+                              f"(0..{n - 1}).")
+        return index % n
+
+    def _as_volume(self, data):
+        axis = self.volume_axis % 4
+        spacing = tuple(s for i, s in enumerate(self.spacing) if i != axis)
+        return Volume(data=data, spacing=spacing, affine=self.affine,
+                      header=self._select_header(self.header), attrs=dict(self.attrs),
+                      volume_axis=-1)
+
+    def volume(self, index):
+        """Volume ``index`` of 4D data as a 3D :class:`Volume` (only that volume is read)."""
+        return self._as_volume(np.asarray(self._get(index)))
+
+    def read(self):
+        """The whole data (3D), as a :class:`Volume`."""
+        return Volume(data=np.asarray(self._get(None)), spacing=self.spacing,
+                      affine=self.affine, header=self.header, attrs=dict(self.attrs),
+                      volume_axis=self.volume_axis)
+
+    def volumes(self):
+        """Iterate over the volumes of 4D data, one ndarray at a time, in file order."""
+        if self._iterate is not None:
+            yield from self._iterate()
+        else:
+            for i in range(self.n_volumes):
+                yield np.asarray(self._get(i))
+
+    def close(self):
+        if self._close is not None:
+            self._close()
+
+
+def open_volume(path) -> LazyVolume:
+    """Open ``path`` without reading its data (NIfTI, ``.npy``, zarr; others are read whole).
+
+    For :func:`wellcomposed.cli`'s ``info``: the geometry at once, then the volumes of 4D data
+    one at a time (:meth:`LazyVolume.volumes`), so a 4D file is never held in memory at once.
+    """
+    path, fmt = _check_path(path)
+    if fmt in _LAZY:
+        lazy = _reading(path, fmt, lambda: _LAZY[fmt](path))
+    else:
+        vol = _finish(_reading(path, fmt, lambda: _READERS[fmt](path)), path, fmt)
+        data = vol.data
+        axis = vol.volume_axis
+
+        def get(i):
+            return data if i is None else np.take(data, i, axis=axis)
+
+        lazy = LazyVolume(data.shape, data.dtype, vol.spacing, get, affine=vol.affine,
+                          header=vol.header, attrs=vol.attrs, volume_axis=axis)
+    lazy.path, lazy.format = path, fmt
+    return lazy
+
+
+def _nifti_scaled(img):
+    """Whether the data have a real scaling (scl_slope/scl_inter; nibabel moves them from the
+    header into the array proxy on load)."""
+    proxy = img.dataobj
+    slope = float(getattr(proxy, "slope", 1.0))
+    inter = float(getattr(proxy, "inter", 0.0))
+    return (np.isfinite(slope) and slope != 1.0) or (np.isfinite(inter) and inter != 0.0)
+
+
+def _lazy_nifti(path):
+    import nibabel as nib
+
+    img = nib.load(path)
+    if not isinstance(img, (nib.Nifti1Image, nib.Nifti2Image)):
+        raise VolumeError(f"{path!r} is not a NIfTI image.")
+    header = img.header
+    proxy = img.dataobj
+    scaled = _nifti_scaled(img)
+    shape = tuple(proxy.shape)
+    raw = np.dtype(header.get_data_dtype())
+    dtype = raw
+    if scaled and all(shape):  # the scaled dtype, from one voxel
+        dtype = np.asarray(proxy[(slice(0, 1),) * len(shape)]).dtype
+
+    def get(i):
+        index = (Ellipsis,) if i is None else (slice(None),) * 3 + (i,)
+        data = proxy[index] if scaled else proxy._get_unscaled(index)
+        return np.asarray(data)
+
+    def iterate():
+        # one sequential pass over the file: a .nii.gz is decompressed once, not once per volume
+        n = shape[3]
+        per = int(np.prod(shape[:3])) * raw.itemsize
+        import nibabel.volumeutils
+        from nibabel.openers import ImageOpener
+
+        with ImageOpener(path, "rb") as f:
+            f.seek(int(proxy.offset))
+            for _ in range(n):
+                buf = f.read(per)
+                if len(buf) != per:
+                    raise VolumeError(f"{path!r} ends early (truncated NIfTI data); is the file "
+                                      f"complete?")
+                data = np.frombuffer(buf, raw).reshape(shape[:3], order="F")
+                if scaled:
+                    data = nib.volumeutils.apply_read_scaling(data, proxy.slope, proxy.inter)
+                yield np.asarray(data)
+
+    zooms = header.get_zooms()[: len(shape)]
+    return LazyVolume(shape, dtype, zooms, get, affine=img.affine.copy(),
+                      header=header.copy(), volume_axis=-1,
+                      iterate=iterate if len(shape) == 4 and proxy.order == "F" else None)
+
+
+def _lazy_npy(path):
+    with open(path, "rb") as f:
+        if f.read(6) != b"\x93NUMPY":
+            raise VolumeError(f"{path!r} is not a .npy file (bad magic); is it complete?")
+    try:
+        data = np.load(path, mmap_mode="r", allow_pickle=False)
+    except ValueError as exc:
+        if "pickle" in str(exc).lower() or "object" in str(exc).lower():
+            raise VolumeError(
+                f"{path!r} holds Python objects (pickled data), which are not read for safety; "
+                f"save a numeric array instead."
+            ) from None
+        raise
+    if not isinstance(data, np.ndarray):
+        raise VolumeError(f"{path!r} does not hold a single array.")
+
+    def get(i):
+        return np.array(data if i is None else data[i])
+
+    return LazyVolume(data.shape, data.dtype, (1.0,) * data.ndim, get, volume_axis=0)
+
+
+def _lazy_zarr(path):
+    import zarr
+
+    node, key, group_attrs = zarr_array(zarr.open(path, mode="r"), path)
+    attrs = dict(node.attrs)
+    ndim = len(node.shape)
+    spacing = attrs.get("spacing")
+    if not (isinstance(spacing, (list, tuple)) and len(spacing) == ndim):
+        spacing = (1.0,) * ndim
+    header = {"key": key, "group_attrs": group_attrs, "chunks": tuple(node.chunks),
+              "zarr_format": node.metadata.zarr_format}
+
+    def get(i):
+        return np.asarray(node[...] if i is None else node[i])
+
+    return LazyVolume(node.shape, node.dtype, spacing, get, header=header, attrs=attrs,
+                      volume_axis=0, select_header=lambda h: dict(h, chunks=None))
+
+
+_LAZY = {"nifti": _lazy_nifti, "npy": _lazy_npy, "zarr": _lazy_zarr}
 
 
 def _read_nifti(path):
@@ -182,10 +411,7 @@ def _read_nifti(path):
     if not isinstance(img, (nib.Nifti1Image, nib.Nifti2Image)):
         raise VolumeError(f"{path!r} is not a NIfTI image.")
     header = img.header
-    slope, inter = header.get_slope_inter()
-    scaled = (slope not in (None, 1.0) and np.isfinite(slope)) or (
-        inter not in (None, 0.0) and np.isfinite(inter)
-    )
+    scaled = _nifti_scaled(img)
     data = np.asanyarray(img.dataobj) if scaled else img.dataobj.get_unscaled()
     data = np.asarray(data)
     zooms = header.get_zooms()[: data.ndim]
