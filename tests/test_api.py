@@ -150,8 +150,11 @@ def test_bad_options():
     with pytest.raises(TypeError, match="seed must be"):
         wc.repair(mask, seed="1")
     labels = mask.astype(np.uint8) * 2
-    with pytest.raises(ValueError, match=r"does not include the labels \[0\]"):
-        wc.repair_labels(labels, order=[2])
+    # a partial order: the listed labels first, then the rest in the default order
+    assert wc.repair_labels(labels, order=[2], seed=0).stats.order == (2, 0)
+    three = labels + (mask & (np.indices(mask.shape)[0] < 2)).astype(np.uint8)
+    assert wc.repair_labels(three, order=[0], seed=0).stats.order == (0, 2, 3)
+    assert wc.repair_labels(three, order=[3, 0], seed=0).stats.order == (3, 0, 2)
     with pytest.raises(ValueError, match="more than once"):
         wc.repair_labels(labels, order=[2, 0, 2])
     with pytest.raises(TypeError, match="sequence of label values"):

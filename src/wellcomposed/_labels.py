@@ -73,7 +73,8 @@ def to_ranks(vol, order=None):
 
 
 def order_values(present, order, dtype):
-    """Check a user's importance order against the labels present; return it as an array."""
+    """The importance order used: ``order``'s labels first, then the other labels present in the
+    default order (non-zero ascending, then 0), as an array; labels absent are dropped."""
     try:
         order_list = [_to_python(v) for v in order]
     except TypeError:
@@ -89,14 +90,12 @@ def order_values(present, order, dtype):
             f"important first."
         )
     present_list = [_to_python(v) for v in present]
-    missing = [v for v in present_list if v not in seen]
-    if missing:
-        raise ValueError(
-            f"order {order_list} does not include the labels {missing} present in the image; "
-            f"list every label, most important first (e.g. order={present_list[::-1]})."
-        )
+    # a partial order: the listed labels first, then the others in the default order
+    # (non-zero labels ascending, then 0; ``present`` is sorted)
+    rest = [v for v in present_list if v not in seen]
+    rest = [v for v in rest if v != 0] + [v for v in rest if v == 0]
     kept = [v for v in order_list if v in set(present_list)]  # labels absent from the image
-    return np.array(kept, dtype=dtype)                       # have no voxel to rank
+    return np.array(kept + rest, dtype=dtype)                # have no voxel to rank
 
 
 def from_ranks(ranks, values, dtype):

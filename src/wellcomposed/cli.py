@@ -43,9 +43,72 @@ class CliError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl+C so every temporary file is removed on the way out."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+_BUSY = [False]  # a worker process is repairing a file (it has temporaries to remove)
+
+
+def _worker_signal(signum, frame):
+    if _BUSY[0]:
+        raise Terminated()
+    os._exit(128 + signum)  # idle: nothing to clean up
+
+
+def _worker_init():
+    """--jobs workers: SIGTERM and SIGINT remove the file's temporaries, then end quietly."""
+    import signal
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, _worker_signal)
+
+
+def _repair_file_worker(task):
+    _BUSY[0] = True
+    try:
+        return _repair_file(task)
+    except KeyboardInterrupt:  # the temporaries are gone (finally clauses): stop now
+        os._exit(143)
+    finally:
+        _BUSY[0] = False
+
+
+def _catch_sigterm():
+    """Handle SIGTERM like SIGINT (in the main thread); return the previous handler or None."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    try:
+        return signal.signal(signal.SIGTERM, _on_sigterm)
+    except (ValueError, OSError):  # pragma: no cover - no signals here
+        return None
+
+
 def _error_line(message):
     message = " ".join(str(message).split())
     return f"{PROG}: error: {message}"
+
+
+def _os_message(exc):
+    """An OSError as 'path: reason' (the path the user gave, see io.VolumeError for writes)."""
+    if exc.filename:
+        return f"{exc.filename}: {exc.strerror or exc}"
+    return str(exc.strerror or exc)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (``CliError``, exit 2), not a usage dump."""
+
+    def error(self, message):
+        message = message.rstrip(".")
+        raise CliError(f"{message}; see `{self.prog} --help`.")
 
 
 # --- argument parsing -------------------------------------------------------------------------
@@ -56,10 +119,15 @@ def _order(text):
         values = tuple(int(v) for v in text.replace(" ", "").split(",") if v != "")
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"invalid order {text!r}: expected comma-separated integer labels, e.g. 3,2,1,0"
+            f"invalid label list {text!r}: expected comma-separated integer labels, e.g. 3,2,0"
         ) from None
     if not values:
-        raise argparse.ArgumentTypeError("empty order: list the labels, e.g. 3,2,1,0")
+        raise argparse.ArgumentTypeError("empty label list: list the labels, e.g. 3,2,0")
+    seen = set()
+    dupes = [v for v in values if v in seen or seen.add(v)]
+    if dupes:
+        raise argparse.ArgumentTypeError(f"label {dupes[0]} is listed twice in {text!r}; give "
+                                         f"each label once")
     return values
 
 
@@ -67,16 +135,27 @@ def _non_negative(text):
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+        value = -1
     if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer (0, 1, 2, ...), "
+                                         f"got {text!r}")
     return value
 
 
 def _positive(text):
     value = _non_negative(text)
     if value == 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a positive integer (1, 2, ...), got {text!r}")
+    return value
+
+
+def _threshold(text):
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not np.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, e.g. 0.5, got {text!r}")
     return value
 
 
@@ -84,9 +163,11 @@ def _dtype(text):
     try:
         dtype = np.dtype(text)
     except TypeError:
-        raise argparse.ArgumentTypeError(f"unknown dtype {text!r}, e.g. uint8, int16, float32")
+        raise argparse.ArgumentTypeError(f"unknown dtype {text!r}; use e.g. uint8, int16, "
+                                         f"uint16, int32, float32")
     if dtype.kind not in "biuf":
-        raise argparse.ArgumentTypeError(f"dtype {text!r} is not bool, integer or float")
+        raise argparse.ArgumentTypeError(f"dtype {text!r} is not bool, integer or float; use "
+                                         f"e.g. uint8, int16, float32")
     return dtype
 
 
@@ -124,7 +205,7 @@ def _size_arg(text):
 def _get_parser():
     import wellcomposed as wc
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog=PROG,
         description="Find and repair the critical configurations (C1, C2) of 3D binary and "
         "multi-label segmentations, so that every label becomes well-composed.",
@@ -133,11 +214,11 @@ def _get_parser():
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {wc.__version__}")
 
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     g = common.add_argument_group("input")
     g.add_argument("--volume", type=int, metavar="N",
                    help="pick volume N (0-based) of 4D data (time, channels)")
-    g.add_argument("--threshold", type=float, metavar="T",
+    g.add_argument("--threshold", type=_threshold, metavar="T",
                    help="binarize the input: voxels with value > T are foreground "
                    "(needed for non-integral float data such as probabilities)")
     v = common.add_argument_group("output")
@@ -157,6 +238,9 @@ def _get_parser():
     )
     check.add_argument("paths", nargs="+", metavar="PATH", help="input volume(s)")
     check.add_argument("--json", action="store_true", help="print a JSON document on stdout")
+    check.add_argument("--labels", action="store_const", const="labels", dest="mode",
+                       help="treat an integer image that looks like intensities (many distinct "
+                       "values, few equal neighbours) as labels anyway")
 
     info = sub.add_parser(
         "info", parents=[common], formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -236,30 +320,44 @@ def _get_parser():
 # --- loading ----------------------------------------------------------------------------------
 
 
-def _load(path, volume=None, threshold=None):
-    """Read ``path`` and return (Volume, data to process, thresholded)."""
-    from .io import read_volume
+def _read(path, volume=None):
+    """Read ``path`` (one volume of 4D data: only that volume where the format allows it)."""
+    from .io import _LAZY, detect_format, open_volume, read_volume
 
-    vol = read_volume(path)
+    if volume is None and detect_format(path) in _LAZY:
+        lazy = open_volume(path)  # the header only: a 4D file is refused before it is read
+        try:
+            if lazy.ndim == 4:
+                _need_volume(path, lazy.shape, lazy.volume_axis)
+        finally:
+            lazy.close()
+    return read_volume(path, volume=volume)
+
+
+def _need_volume(path, shape, volume_axis):
+    axis = volume_axis % 4
+    raise CliError(f"{path} is 4D (shape {tuple(shape)}, {shape[axis]} volumes along axis "
+                   f"{axis}); pick one with --volume N (0..{shape[axis] - 1}).")
+
+
+def _load(path, volume=None, threshold=None, mode=None):
+    """Read ``path``; return (Volume, data to process, thresholded, value counts or None).
+
+    Refuses (CliError) 4D data without ``--volume``, non-finite or non-integral floats without
+    ``--threshold``, and integer images that look like intensities unless ``mode`` forces
+    labels or binary.
+    """
+    vol = _read(path, volume)
     data = vol.data
     if data.ndim == 4:
-        if volume is None:
-            axis = vol.volume_axis % 4
-            raise CliError(
-                f"{path} is 4D (shape {data.shape}, {data.shape[axis]} volumes along axis "
-                f"{axis}); pick one with --volume N (0..{data.shape[axis] - 1})."
-            )
-        vol = vol.select(volume)
-        data = vol.data
-    elif volume is not None:
-        raise CliError(f"--volume applies to 4D data; {path} has shape {data.shape}.")
+        _need_volume(path, data.shape, vol.volume_axis)
     if data.ndim not in (2, 3):
         raise CliError(f"{path} has {data.ndim} dimensions (shape {data.shape}); expected a "
                        f"2D image or a 3D volume.")
     if data.dtype.kind not in "biuf":
         raise CliError(f"{path} has dtype {data.dtype}; expected booleans, integers or floats.")
     if threshold is not None:
-        return vol, data > threshold, True
+        return vol, data > threshold, True, None
     if data.dtype.kind == "f":
         finite = np.isfinite(data)
         if not finite.all():
@@ -273,7 +371,19 @@ def _load(path, volume=None, threshold=None):
                 f"{path} has non-integral float values (e.g. {data[frac].flat[0]:g}), not labels;"
                 f" binarize it with --threshold T (foreground: value > T), e.g. --threshold 0.5."
             )
-    return vol, data, False
+    value_counts = _value_counts(data)
+    if mode is None:
+        looks = _classify(data, value_counts)
+        if looks["kind"] == "intensities":
+            raise CliError(_intensity_message(path, data, value_counts))
+    return vol, data, False, value_counts
+
+
+def _intensity_message(path, data, value_counts):
+    values = value_counts[0]
+    return (f"{path} looks like an intensity image, not labels ({len(values)} distinct values "
+            f"{_py(values[0])}..{_py(values[-1])}, few equal neighbours); binarize it with "
+            f"--threshold T, or pass --labels to treat it as labels anyway.")
 
 
 def _py(value):
@@ -285,27 +395,142 @@ def _py(value):
     return value
 
 
-def _voxel_counts(data):
+def _value_counts(data):
+    """(sorted distinct values, their voxel counts); a histogram for small integer ranges."""
+    flat = np.asarray(data).reshape(-1)
+    if flat.dtype == np.bool_:
+        flat = flat.view(np.uint8)
+    if flat.size and flat.dtype.kind in "iu":
+        lo, hi = int(flat.min()), int(flat.max())
+        if hi - lo < (1 << 22):
+            shifted = flat.astype(np.int64) - lo if lo or flat.dtype.kind == "i" else flat
+            hist = np.bincount(shifted, minlength=hi - lo + 1)
+            present = np.flatnonzero(hist)
+            values = (present + lo).astype(data.dtype)
+            return values, hist[present]
     values, counts = np.unique(data, return_counts=True)
+    return values, counts
+
+
+def _voxel_counts(data, value_counts=None):
+    values, counts = value_counts if value_counts is not None else _value_counts(data)
     return {_py(v): int(c) for v, c in zip(values, counts)}
 
 
-def _label_counts(data):
-    """{label: {"c1", "c2", "voxels"}} for every label present."""
+def _distinct(crit, data):
+    """CriticalCounts of the DISTINCT configurations (critical for at least one label).
+
+    ``crit`` is ``wc.count_critical_labels(data)``; its ``.distinct`` is the one definition of
+    the count (docs/algorithm.md). Without it (an older core), the union of the per-label sites.
+    """
     import wellcomposed as wc
 
-    crit = wc.count_critical_labels(data)
-    voxels = _voxel_counts(data)
-    return {
-        _py(k): {"c1": int(c.c1), "c2": int(c.c2), "voxels": voxels.get(_py(k), 0)}
-        for k, c in crit.items()
-    }
+    distinct = getattr(crit, "distinct", None)
+    if distinct is not None:
+        return wc.CriticalCounts(int(distinct.c1), int(distinct.c2))
+    if len(crit) <= 2:  # two labels share every configuration: the binary count
+        return wc.count_critical(data != data.flat[0]) if data.size else wc.CriticalCounts(0, 0)
+    c1, c2 = set(), set()
+    for k in crit:
+        sites = wc.find_critical(data == k)
+        c1.update(map(tuple, np.asarray(sites.c1).tolist()))
+        c2.update(map(tuple, np.asarray(sites.c2).tolist()))
+    return wc.CriticalCounts(len(c1), len(c2))
 
 
-def _is_binary(data):
+class Counts:
+    """The critical configurations of one image: ``total`` (distinct, the one count) and
+    ``labels`` ({label: {"c1", "c2", "voxels"}}, the per-label table)."""
+
+    def __init__(self, data, value_counts=None):
+        import wellcomposed as wc
+
+        crit = wc.count_critical_labels(data)
+        voxels = _voxel_counts(data, value_counts)
+        self.labels = {
+            _py(k): {"c1": int(c.c1), "c2": int(c.c2), "voxels": voxels.get(_py(k), 0)}
+            for k, c in crit.items()
+        }
+        d = _distinct(crit, data)
+        self.c1, self.c2, self.total = int(d.c1), int(d.c2), int(d.c1) + int(d.c2)
+
+    @classmethod
+    def from_parts(cls, c1, c2, labels):
+        self = cls.__new__(cls)
+        self.c1, self.c2, self.total, self.labels = int(c1), int(c2), int(c1) + int(c2), labels
+        return self
+
+    def json(self):
+        return {"c1": self.c1, "c2": self.c2, "total": self.total}
+
+    def worst(self, n=3):
+        """The ``n`` labels with the most (per-label) critical configurations, most first."""
+        ranked = sorted(((c["c1"] + c["c2"], k) for k, c in self.labels.items()
+                         if c["c1"] + c["c2"]), key=lambda t: (-t[0], str(t[1])))
+        return [(k, m) for m, k in ranked[:n]]
+
+    def text(self):
+        """'6442 critical configurations (C1 6000, C2 442)'."""
+        word = "configuration" if self.total == 1 else "configurations"
+        return f"{self.total} critical {word} (C1 {self.c1}, C2 {self.c2})"
+
+
+def _worst_text(counts, n=3):
+    """'; most affected labels (per-label C1+C2): 17: 812, 53: 640 (of 84)' or ''."""
+    worst = counts.worst(n)
+    if not worst or len(counts.labels) <= 2:
+        return ""
+    shown = ", ".join(f"{k}: {m}" for k, m in worst)
+    return (f"; most affected labels (per-label C1+C2): {shown}"
+            + (f" (of {len(counts.labels)} labels)" if len(counts.labels) > n else ""))
+
+
+#: integer images with more distinct values than this are examined for looking like intensities
+_MANY_VALUES = 32
+#: ... and look like intensities when fewer face-neighbour pairs than this have equal values
+#: (both voxels outside the two most frequent values; label maps: 0.8-0.99, T1 / probability
+#: maps / distance maps: well below)
+_EQUAL_NEIGHBOURS = 0.6
+
+
+def _classify(data, values=None):
+    """What an image looks like: dict(kind=binary|labels|intensities|non-integral, values=n).
+
+    Integral data with many distinct values (> 32) whose neighbouring voxels rarely share a value
+    (outside the two most frequent values, e.g. background and a saturated plateau) are
+    ``intensities``: a label map is made of regions, an intensity image of gradients and noise.
+    """
+    if data.dtype == np.bool_:
+        return {"kind": "binary", "values": int(len(np.unique(data)))}
+    if data.dtype.kind == "f":
+        finite = np.isfinite(data)
+        if not finite.all() or not bool((data[finite] == np.round(data[finite])).all()):
+            return {"kind": "non-integral", "values": None}
+    values, freq = _value_counts(data) if values is None else values
+    n = len(values)
+    if n <= 1 or (n == 2 and values[0] == 0):
+        return {"kind": "binary", "values": n}
+    if n <= _MANY_VALUES or data.ndim < 2:
+        return {"kind": "labels", "values": n}
+    common = values[np.argsort(freq, kind="stable")[-2:]]
+    inside = (data != common[0]) & (data != common[1])
+    equal = pairs = 0
+    for axis in range(data.ndim):
+        a = [slice(None)] * data.ndim
+        b = [slice(None)] * data.ndim
+        a[axis], b[axis] = slice(1, None), slice(None, -1)
+        both = inside[tuple(a)] & inside[tuple(b)]
+        pairs += int(both.sum())
+        equal += int((both & (data[tuple(a)] == data[tuple(b)])).sum())
+    ratio = equal / pairs if pairs else 1.0
+    kind = "intensities" if ratio < _EQUAL_NEIGHBOURS else "labels"
+    return {"kind": kind, "values": n, "equal_neighbours": round(ratio, 3)}
+
+
+def _is_binary(data, value_counts=None):
     if data.dtype == np.bool_:
         return True
-    values = np.unique(data)
+    values = value_counts[0] if value_counts is not None else _value_counts(data)[0]
     return len(values) <= 1 or (len(values) == 2 and values[0] == 0)
 
 
@@ -320,26 +545,32 @@ def _cmd_check(args, out, err):
     results, status = [], 0
     for path in args.paths:
         try:
-            vol, data, _ = _load(path, args.volume, args.threshold)
-            counts = _label_counts(data)
-        except (CliError, ValueError, TypeError) as exc:
-            print(_error_line(exc), file=err)
-            results.append({"path": path, "error": str(exc)})
+            vol, data, _, value_counts = _load(path, args.volume, args.threshold, args.mode)
+            counts = Counts(data, value_counts)
+        except (CliError, ValueError, TypeError, OSError) as exc:
+            message = _os_message(exc) if isinstance(exc, OSError) else str(exc)
+            print(_error_line(message), file=err)
+            results.append({"path": path, "error": message})
             status = 2
             continue
-        ok = all(c["c1"] + c["c2"] == 0 for c in counts.values())
+        ok = counts.total == 0
         if not ok and status == 0:
             status = 1
         results.append({"path": path, "well_composed": ok, "shape": list(data.shape),
-                        "dtype": str(vol.data.dtype), "labels": _json_counts(counts)})
+                        "dtype": str(vol.data.dtype), "volume": args.volume,
+                        "critical": counts.json(), "labels": _json_counts(counts.labels)})
         if args.json or args.quiet:
             continue
-        c1 = sum(c["c1"] for c in counts.values())
-        c2 = sum(c["c2"] for c in counts.values())
-        verdict = "well-composed" if ok else f"NOT well-composed (C1 {c1}, C2 {c2})"
+        n = len(counts.labels)
+        what = f"{n} label{'s' if n != 1 else ''}"
+        verdict = (f"well-composed ({what})" if ok else
+                   f"NOT well-composed: {counts.text()}{_worst_text(counts)}")
         print(f"{path}: {verdict}", file=out)
-        for label, c in counts.items():
-            print(f"  label {label}: C1 {c['c1']}, C2 {c['c2']}, voxels {c['voxels']}", file=out)
+        if args.verbose:
+            print("  per label (a configuration can be critical for several labels):", file=out)
+            for label, c in counts.labels.items():
+                print(f"  label {label}: C1 {c['c1']}, C2 {c['c2']}, voxels {c['voxels']}",
+                      file=out)
     if args.json:
         json.dump({"files": results}, out, indent=2)
         out.write("\n")
@@ -353,13 +584,19 @@ def _cmd_info(args, out, err):
     results, status = [], 0
     for path in args.paths:
         try:
-            vol, data, _ = (_load(path, args.volume, args.threshold)
-                            if args.volume is not None or args.threshold is not None
-                            else _info_load(path))
-            entry = _info_entry(path, vol, data)
-        except (CliError, ValueError, TypeError) as exc:
-            print(_error_line(exc), file=err)
-            results.append({"path": path, "error": str(exc)})
+            if args.volume is not None or args.threshold is not None:
+                vol = _read(path, args.volume)
+                data = vol.data
+                if data.ndim == 4:
+                    _need_volume(path, data.shape, vol.volume_axis)
+                entry = _info_entry(path, vol, data > args.threshold
+                                    if args.threshold is not None else data)
+            else:
+                entry = _info_lazy(path)
+        except (CliError, ValueError, TypeError, OSError) as exc:
+            message = _os_message(exc) if isinstance(exc, OSError) else str(exc)
+            print(_error_line(message), file=err)
+            results.append({"path": path, "error": message})
             status = 2
             continue
         results.append(entry)
@@ -371,16 +608,27 @@ def _cmd_info(args, out, err):
     return status
 
 
-def _info_load(path):
-    from .io import read_volume
+def _info_lazy(path):
+    """info without holding a 4D file in memory: the header, then one volume at a time."""
+    from .io import open_volume
 
-    vol = read_volume(path)
-    return vol, vol.data, False
+    lazy = open_volume(path)
+    try:
+        if lazy.ndim != 4:
+            return _info_entry(path, lazy.read(), None)
+        entry = _info_geometry(path, lazy, lazy.shape, lazy.dtype)
+        entry["volume_axis"] = lazy.volume_axis % 4
+        entry["volumes"] = [dict(_info_values(v), volume=i) for i, v in enumerate(lazy.volumes())]
+        kinds = sorted({v["looks_like"] for v in entry["volumes"]})
+        entry["looks_like"] = kinds[0] if len(kinds) == 1 else "mixed (" + ", ".join(kinds) + ")"
+        return entry
+    finally:
+        lazy.close()
 
 
-def _info_entry(path, vol, data):
-    entry = {"path": path, "format": vol.format, "shape": list(data.shape),
-             "dtype": str(data.dtype), "spacing": list(vol.spacing)[: data.ndim]}
+def _info_geometry(path, vol, shape, dtype):
+    entry = {"path": path, "format": vol.format, "shape": list(shape), "dtype": str(dtype),
+             "spacing": list(vol.spacing)[: len(shape)]}
     if vol.affine is not None:
         entry["affine"] = np.asarray(vol.affine).tolist()
     if vol.format == "nrrd" and vol.header is not None:
@@ -392,18 +640,53 @@ def _info_entry(path, vol, data):
                     if isinstance(value, np.ndarray) and value.dtype.kind == "f"
                     else np.asarray(value).tolist() if isinstance(value, np.ndarray) else value
                 )
-    if data.ndim == 4:
-        entry["volume_axis"] = vol.volume_axis % 4
-    integral = data.dtype.kind in "biu" or (
-        data.dtype.kind == "f" and bool(np.isfinite(data).all())
-        and bool((data == np.round(data)).all())
-    )
-    if integral:
-        entry["labels"] = {str(k): v for k, v in _voxel_counts(data).items()}
-    elif data.size:
-        entry["min"], entry["max"] = float(np.nanmin(data)), float(np.nanmax(data))
-        entry["integral"] = False
     return entry
+
+
+_LOOKS = {"binary": "binary mask", "labels": "label map", "intensities": "intensity image",
+          "non-integral": "non-integral values"}
+
+
+def _info_values(data):
+    """What one 2D/3D array holds: looks_like, its values (or range) and voxel counts."""
+    entry = {}
+    looks = _classify(data) if data.size else {"kind": "labels", "values": 0}
+    entry["looks_like"] = _LOOKS[looks["kind"]]
+    if data.size:
+        lo, hi = np.nanmin(data), np.nanmax(data)
+        entry["min"], entry["max"] = _py(lo), _py(hi)
+        entry["nonzero"] = int(np.count_nonzero(data))
+    if looks["kind"] in ("binary", "labels"):
+        entry["labels"] = {str(k): v for k, v in _voxel_counts(data).items()}
+    else:
+        entry["distinct_values"] = looks["values"]
+        entry["integral"] = looks["kind"] != "non-integral"
+    return entry
+
+
+def _info_entry(path, vol, data):
+    data = vol.data if data is None else data
+    entry = _info_geometry(path, vol, data.shape, data.dtype)
+    if data.ndim == 4:  # formats read whole (NRRD, TIFF) after --volume-less reads
+        entry["volume_axis"] = vol.volume_axis % 4
+        entry["volumes"] = [dict(_info_values(np.take(data, i, axis=vol.volume_axis)), volume=i)
+                            for i in range(data.shape[vol.volume_axis])]
+        kinds = sorted({v["looks_like"] for v in entry["volumes"]})
+        entry["looks_like"] = kinds[0] if len(kinds) == 1 else "mixed (" + ", ".join(kinds) + ")"
+        return entry
+    entry.update(_info_values(data))
+    return entry
+
+
+def _values_text(e):
+    if "labels" in e:
+        n = len(e["labels"])
+        return f"{e['looks_like']}, {n} label{'s' if n != 1 else ''}"
+    rng = f"{e['min']:g}..{e['max']:g}" if "min" in e else "empty"
+    hint = "use --threshold T"
+    if e.get("distinct_values") is not None:
+        return f"{e['looks_like']}, {e['distinct_values']} distinct values {rng} ({hint})"
+    return f"{e['looks_like']} {rng} ({hint})"
 
 
 def _print_info(entry, out, verbose=False):
@@ -412,8 +695,6 @@ def _print_info(entry, out, verbose=False):
     print(f"  shape    {tuple(entry['shape'])}", file=out)
     print(f"  dtype    {entry['dtype']}", file=out)
     print(f"  spacing  {tuple(round(s, 6) for s in entry['spacing'])}", file=out)
-    if "volume_axis" in entry:
-        print(f"  4D       volumes along axis {entry['volume_axis']} (use --volume N)", file=out)
     if "affine" in entry:
         rows = entry["affine"]
         for i, row in enumerate(rows):
@@ -421,17 +702,25 @@ def _print_info(entry, out, verbose=False):
             print(head + " ".join(f"{x:10.4g}" for x in row), file=out)
     if "space_origin" in entry:
         print(f"  origin   {entry['space_origin']} ({entry.get('space', 'space')})", file=out)
+    if "volumes" in entry:
+        vols = entry["volumes"]
+        print(f"  4D       {len(vols)} volumes along axis {entry['volume_axis']} (pick one with "
+              f"--volume N); each looks like: {entry['looks_like']}", file=out)
+        shown = vols if verbose else vols[:10]
+        for v in shown:
+            print(f"    {v['volume']:>5}: {_values_text(v)}, {v.get('nonzero', 0)} nonzero voxels",
+                  file=out)
+        if len(shown) < len(vols):
+            print(f"    ... {len(vols) - len(shown)} more (--verbose lists all)", file=out)
+        return
+    print(f"  values   {_values_text(entry)}", file=out)
     if "labels" in entry:
         labels = entry["labels"]
         shown = list(labels.items()) if verbose else list(labels.items())[:20]
-        print(f"  labels   {len(labels)}", file=out)
         for k, v in shown:
             print(f"    {k:>8}: {v} voxels", file=out)
         if len(shown) < len(labels):
             print(f"    ... {len(labels) - len(shown)} more (--verbose lists all)", file=out)
-    elif "min" in entry:
-        print(f"  values   {entry['min']:g} .. {entry['max']:g} (not integral: use --threshold T)",
-              file=out)
 
 
 # --- repair -----------------------------------------------------------------------------------
@@ -506,10 +795,88 @@ def _plan(args):
             problems.append(f"{out_path} is given for two outputs; choose distinct paths.")
         if os.path.lexists(out_path) and not args.force:
             problems.append(f"{out_path} exists; pass --force to overwrite it.")
+        elif what == "--report" and os.path.isdir(out_path):
+            problems.append(f"--report {out_path} is a directory; give a file name, e.g. "
+                            f"{os.path.join(out_path, 'report.json')}.")
+        problem = _unwritable(out_path, what, make_parents=len(inputs) > 1 and what != "--report")
+        if problem:
+            problems.append(problem)
     if problems:
         raise CliError(problems[0] if len(problems) == 1 else
                        problems[0] + f" (and {len(problems) - 1} more problem(s))")
     return tasks
+
+
+def _full_order(order, values, src):
+    """The importance order used: ``--order``'s labels first, then the others in the default
+    order (non-zero labels ascending, then 0). Unknown labels are an error naming them."""
+    from ._labels import order_values
+
+    present = [_py(v) for v in values]
+    known = set(present)
+    unknown = [v for v in order if v not in known]
+    if unknown:
+        names = ", ".join(map(str, unknown[:5])) + (", ..." if len(unknown) > 5 else "")
+        raise CliError(f"--order lists {'labels' if len(unknown) > 1 else 'label'} {names}, "
+                       f"not in {src} (its labels: {_labels_text(present)}); drop "
+                       f"{'them' if len(unknown) > 1 else 'it'}.")
+    return [_py(v) for v in order_values(values, order, values.dtype)]
+
+
+def _labels_text(present, n=8):
+    if len(present) <= n:
+        return ", ".join(map(str, present))
+    return ", ".join(map(str, present[:n - 2])) + f", ..., {present[-1]} ({len(present)} labels)"
+
+
+def _mode_text(mode, counts, order):
+    if mode == "binary":
+        return "binary"
+    n = len(counts.labels)
+    text = f"labels ({n})"
+    if order is not None:
+        listed = ",".join(map(str, order))
+        text = f"labels ({n}, order {listed}{',...' if len(order) < n else ''})"
+    return text
+
+
+def _per_label_lines(before, after, changed):
+    lines = ["\n  per label (a configuration can be critical for several labels):"]
+    for k, c in before.labels.items():
+        a = after.labels.get(k, {"c1": 0, "c2": 0})
+        ch = changed.get(str(k), {"gained": 0, "lost": 0})
+        lines.append(f"\n  label {k}: C1 {c['c1']}, C2 {c['c2']} -> C1 {a['c1']}, C2 {a['c2']};"
+                     f" voxels {c['voxels']} +{ch['gained']} -{ch['lost']}")
+    return "".join(lines)
+
+
+def _unwritable(path, what, make_parents=False):
+    """Why ``path`` cannot be written (its directory is missing or not writable), or None.
+
+    Checked before any work starts, by really creating (and removing) a file there: correct for
+    root, ACLs and read-only mounts. ``make_parents``: the directory itself may be created (an
+    OUTDIR), so its first existing ancestor must be writable.
+    """
+    import tempfile
+
+    directory = os.path.dirname(os.path.abspath(path.rstrip("/\\") or path))
+    if make_parents:
+        directory = os.path.abspath(path)
+        while not os.path.exists(directory):
+            directory = os.path.dirname(directory)
+        if not os.path.isdir(directory):
+            return f"{what} {path}: {directory} is not a directory; choose another path."
+    elif not os.path.isdir(directory):
+        return (f"{what} {path}: the directory {directory} does not exist; create it first "
+                f"(mkdir -p {directory}).")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".wellcomposed-probe-", dir=directory)
+    except OSError as exc:
+        return (f"{what} {path}: cannot write in {directory} ({exc.strerror or exc}); choose "
+                f"another output path or fix its permissions.")
+    os.close(fd)
+    os.remove(probe)
+    return None
 
 
 def _changed_per_label(before, after, changed):
@@ -535,12 +902,18 @@ def _repair_file(task):
         t0 = time.perf_counter()
         if _use_chunked(task):
             return _repair_file_chunked(task, entry, t0)
-        vol, data, thresholded = _load(src, task["volume"], task["threshold"])
+        vol, data, thresholded, value_counts = _load(src, task["volume"], task["threshold"],
+                                                     task["mode"])
+        if value_counts is None:
+            value_counts = _value_counts(data)
         mode = task["mode"]
         if mode is None:
-            mode = ("labels" if task["order"] is not None or task["lock"] or not _is_binary(data)
-                    else "binary")
-        before = _label_counts(data)
+            mode = ("labels" if task["order"] is not None or task["lock"]
+                    or not _is_binary(data, value_counts) else "binary")
+        order = None
+        if mode == "labels" and task["order"] is not None:
+            order = _full_order(task["order"], value_counts[0], src)
+        before = Counts(data, value_counts)
         progress, bar = _volume_progress(task, data, src)
         if mode == "binary":
             if task["lock"]:
@@ -555,7 +928,7 @@ def _repair_file(task):
                 raise CliError("--direction applies to the binary repair (a multi-label repair "
                                "grows the first label of --order and shrinks the last); drop "
                                "--direction or pass --binary")
-            result = wc.repair_labels(data, order=task["order"], seed=task["seed"],
+            result = wc.repair_labels(data, order=order, seed=task["seed"],
                                       method=task["method"], locked=task["lock"] or (),
                                       preserve_topology=task["preserve_topology"],
                                       min_component=task["min_component"],
@@ -569,7 +942,7 @@ def _repair_file(task):
 
             image = _fit(image if image.dtype != np.bool_ else image.astype(np.uint8),
                          out_dtype, dst)
-        after = _label_counts(result.image)
+        after = Counts(result.image)
         staged.append(stage_volume(dst, image, like=vol, force=task["force"]))
         if changed_path is not None:
             staged.append(stage_volume(changed_path, result.changed.astype(np.uint8), like=vol,
@@ -579,13 +952,6 @@ def _repair_file(task):
         staged = []
         stats = result.stats
         seconds = time.perf_counter() - t0
-        if mode == "binary":
-            fg = [k for k in before if k != 0]
-            found = sum(before[k]["c1"] + before[k]["c2"] for k in fg[:1]) if fg else 0
-            left = sum(c["c1"] + c["c2"] for k, c in after.items() if k != 0)
-        else:
-            found = sum(c["c1"] + c["c2"] for c in before.values())
-            left = sum(c["c1"] + c["c2"] for c in after.values())
         entry.update({
             "status": "ok",
             "mode": mode,
@@ -603,8 +969,9 @@ def _repair_file(task):
             "locked": list(task["lock"]) if task["lock"] else [],
             "seconds": round(seconds, 4),
             "repair_seconds": round(stats.seconds, 4),
-            "input_counts": _json_counts(before),
-            "output_counts": _json_counts(after),
+            "critical": {"input": before.json(), "output": after.json()},
+            "input_counts": _json_counts(before.labels),
+            "output_counts": _json_counts(after.labels),
             "changed": int(stats.changed),
             "changed_per_label": _changed_per_label(data, result.image, result.changed),
             "cases": dict(stats.cases),
@@ -621,14 +988,18 @@ def _repair_file(task):
         if stats.topology is not None:
             entry["topology"] = {when: {str(k): v for k, v in table.items()}
                                  for when, table in stats.topology.items()}
-        order = f" (order {','.join(map(str, stats.order))})" if stats.order else ""
-        summary = (f"{src} -> {dst}: {mode}{order}, {found} critical -> {left}, "
-                   f"{stats.changed} voxels changed, seed {stats.seed}, {seconds:.2f} s")
+        summary = (f"{src} -> {dst}: {_mode_text(mode, before, task['order'])}, "
+                   f"{before.total} critical -> {after.total}, {stats.changed} voxels changed, "
+                   f"seed {stats.seed}, {seconds:.2f} s{_worst_text(before)}")
         if task["verbose"]:
             cases = ", ".join(f"{k} {v}" for k, v in stats.cases.items())
-            summary += (f"\n  cases: {cases}\n  found {stats.found}, created {stats.created}, "
+            summary += (f"\n  {before.text()} -> {after.text()}"
+                        f"\n  cases: {cases}\n  found {stats.found}, created {stats.created}, "
                         f"eliminated {stats.eliminated}, pops {stats.pops}, removals "
                         f"{stats.removals}")
+            if stats.order is not None:
+                summary += f"\n  order {','.join(map(str, stats.order))}"
+            summary += _per_label_lines(before, after, entry["changed_per_label"])
         return {"ok": True, "summary": summary, "entry": entry, "error": None}
     except (CliError, VolumeError, ValueError, TypeError, MemoryError) as exc:
         message = str(exc) if not isinstance(exc, MemoryError) else f"not enough memory for {src}"
@@ -1075,8 +1446,9 @@ def _cmd_repair(args, out, err):
             import concurrent.futures as cf
 
             _warm_up()
-            with cf.ProcessPoolExecutor(max_workers=jobs) as pool:
-                futures = {pool.submit(_repair_file, p): k for k, p in enumerate(payloads)}
+            with cf.ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
+                futures = {pool.submit(_repair_file_worker, p): k
+                           for k, p in enumerate(payloads)}
                 try:
                     for fut in cf.as_completed(futures):
                         k = futures[fut]
@@ -1091,6 +1463,12 @@ def _cmd_repair(args, out, err):
                         handle(k, res)
                 except BaseException:
                     pool.shutdown(wait=False, cancel_futures=True)
+                    # workers clean up their temporary files on SIGTERM, then stop
+                    for proc in list(getattr(pool, "_processes", {}).values()):
+                        try:
+                            proc.terminate()
+                        except Exception:  # pragma: no cover - already gone
+                            pass
                     raise
     finally:
         if bar is not None:
@@ -1120,21 +1498,26 @@ def _cmd_repair(args, out, err):
 def _write_json(path, obj, force=False):
     import tempfile
 
+    from .io import _atomic_replace, _default_permissions, _write_error
+
     directory = os.path.dirname(os.path.abspath(path))
     if os.path.lexists(path) and not force:
         raise CliError(f"{path} exists; pass --force to overwrite it.")
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".tmp-", dir=directory)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".tmp-", dir=directory)
+    except OSError as exc:
+        raise _write_error(path, exc) from None
     try:
         with os.fdopen(fd, "w") as f:
             json.dump(obj, f, indent=2)
             f.write("\n")
-        from .io import _default_permissions
-
         _default_permissions(tmp)
-        os.replace(tmp, path)
-    except BaseException:
+        _atomic_replace(tmp, path)
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.remove(tmp)
+        if isinstance(exc, OSError):
+            raise _write_error(path, exc, tmp) from None
         raise
 
 
@@ -1147,20 +1530,31 @@ def main(argv=None) -> int:
     parser = _get_parser()
     try:
         args = parser.parse_args(argv)
-    except SystemExit as exc:  # --help, --version, usage errors (status 2)
+    except CliError as exc:  # usage errors: one line, status 2
+        print(_error_line(exc), file=err)
+        return 2
+    except SystemExit as exc:  # --help, --version
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
     commands = {"check": _cmd_check, "info": _cmd_info, "repair": _cmd_repair}
+    previous = _catch_sigterm()
     try:
         return commands[args.command](args, out, err)
     except (CliError, ValueError, TypeError, OSError) as exc:
         # io.VolumeError is a ValueError; OSError: permissions, full disk, ...
-        message = str(exc) if not isinstance(exc, OSError) or not exc.filename else (
-            f"{exc.filename}: {exc.strerror}")
+        message = _os_message(exc) if isinstance(exc, OSError) else str(exc)
         print(_error_line(message), file=err)
         return 2
+    except Terminated:
+        print(f"{PROG}: terminated (SIGTERM); no partial output left", file=err)
+        return 143
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=err)
         return 130
+    finally:
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -640,6 +640,53 @@ def _default_permissions(path):
         pass
 
 
+def _fsync_path(path, directory=False):
+    try:
+        fd = os.open(path, (os.O_RDONLY | getattr(os, "O_DIRECTORY", 0)) if directory
+                     else os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # e.g. directories on some file systems
+        pass
+    finally:
+        os.close(fd)
+
+
+def _fsync_tree(path):
+    """Flush a written file (or every file and directory of a zarr tree) to disk."""
+    if os.path.isdir(path) and not os.path.islink(path):
+        for root, dirs, names in os.walk(path):
+            for name in names:
+                _fsync_path(os.path.join(root, name))
+            _fsync_path(root, directory=True)
+    else:
+        _fsync_path(path)
+
+
+def _write_error(path, exc, tmp=None):
+    """A VolumeError for a failed write that names ``path`` (the user's), never the temporary."""
+    if isinstance(exc, OSError) and exc.strerror:
+        reason = exc.strerror
+    else:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    if tmp:
+        reason = reason.replace(tmp, path)
+    directory = os.path.dirname(os.path.abspath(path))
+    hint = ("choose another output path or fix its permissions"
+            if isinstance(exc, PermissionError) or getattr(exc, "errno", None) == 30
+            else "check the path and the free disk space")
+    return VolumeError(f"cannot write {path!r} (in {directory}): {reason}; {hint}.")
+
+
+def _atomic_replace(tmp, path):
+    """fsync ``tmp``, rename it to ``path``, fsync the directory (the rename is durable)."""
+    _fsync_tree(tmp)
+    os.replace(tmp, path)
+    _fsync_path(os.path.dirname(os.path.abspath(path)) or ".", directory=True)
+
+
 class Staged:
     """A volume written to a temporary path; :meth:`commit` renames it into place."""
 
@@ -662,17 +709,21 @@ class Staged:
             os.rmdir(trash)
             os.replace(path, trash)
             try:
-                os.replace(tmp, path)
-            except BaseException:
+                _atomic_replace(tmp, path)
+            except BaseException as exc:
                 os.replace(trash, path)
                 _remove(tmp)
+                if isinstance(exc, OSError):
+                    raise _write_error(path, exc, tmp) from None
                 raise
             _remove(trash)
         else:
             try:
-                os.replace(tmp, path)
-            except BaseException:
+                _atomic_replace(tmp, path)
+            except BaseException as exc:
                 _remove(tmp)
+                if isinstance(exc, OSError):
+                    raise _write_error(path, exc, tmp) from None
                 raise
 
     def discard(self):
@@ -713,7 +764,10 @@ def stage_volume(path, data, like: Optional[Volume] = None, *, force=False, dtyp
     if like is not None and like.format != fmt:
         like = Volume(data=like.data, spacing=like.spacing, format=None,
                       affine=like.affine if fmt == "nifti" else None)
-    tmp = _tmp_target(path, fmt)
+    try:
+        tmp = _tmp_target(path, fmt)
+    except OSError as exc:
+        raise _write_error(path, exc) from None
     try:
         _WRITERS[fmt](tmp, data, like)
     except BaseException as exc:
@@ -722,8 +776,7 @@ def stage_volume(path, data, like: Optional[Volume] = None, *, force=False, dtyp
             raise
         if isinstance(exc, MemoryError):
             raise VolumeError(f"not enough memory to write {path!r}.") from None
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise VolumeError(f"cannot write {path!r} as {fmt}: {reason}.") from None
+        raise _write_error(path, exc, tmp) from None
     return Staged(tmp, path, fmt, force)
 
 

@@ -490,7 +490,9 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         integral floats. Never modified.
     order : sequence of label values, optional, keyword-only
         Importance, most important first: the first label only grows, the last only shrinks.
-        Must list every label present. Default: non-zero labels ascending, then 0.
+        May be partial: the listed labels come first, in that order, then the others in the
+        default order (non-zero labels ascending, then 0); listed labels absent from the image
+        are ignored. Default: non-zero labels ascending, then 0.
     locked : sequence of label values, optional, keyword-only
         Labels that must not change at all: their voxels keep their label and no other voxel
         takes it. Raises :class:`RepairImpossible` (a ``ValueError``) if a locked label has
