@@ -25,9 +25,49 @@ def labels(seed=0, n=3, shape=(12, 12, 12), dtype=np.uint8):
     return np.random.default_rng(seed).integers(0, n, shape).astype(dtype)
 
 
+def t1_like(shape=(24, 24, 24), seed=0):
+    """An int16 'intensity image': a smooth ramp plus noise (hundreds of distinct values)."""
+    rng = np.random.default_rng(seed)
+    ramp = np.indices(shape).sum(axis=0) * 10.0
+    return np.round(ramp + rng.normal(0, 20, shape) + 300).astype(np.int16)
+
+
 def save_nifti(path, data, affine=AFFINE):
     nib.save(nib.Nifti1Image(data, affine), path)
     return str(path)
+
+
+def distinct_count(x):
+    """Slow, obviously correct: 2x2 squares / 2x2x2 cubes critical for at least one label."""
+    x = np.asarray(x)
+    x = x[None] if x.ndim == 2 else x
+    c1 = c2 = 0
+    for axis in range(3):  # C1: squares normal to ``axis``
+        a = np.moveaxis(x, axis, 0)
+        for i in range(a.shape[0]):
+            for j in range(a.shape[1] - 1):
+                for k in range(a.shape[2] - 1):
+                    q = a[i, j:j + 2, k:k + 2]
+                    if any(((q == v) == np.array([[1, 0], [0, 1]], bool)).all()
+                           or ((q == v) == np.array([[0, 1], [1, 0]], bool)).all()
+                           for v in np.unique(q)):
+                        c1 += 1
+    for i in range(x.shape[0] - 1):  # C2: cubes where one label has exactly two voxels at
+        for j in range(x.shape[1] - 1):  # opposite corners and the 6 others are not it, or the
+            for k in range(x.shape[2] - 1):  # complement: 6 voxels with the 2 opposite missing
+                cube = x[i:i + 2, j:j + 2, k:k + 2]
+                crit = False
+                for v in np.unique(cube):
+                    m = cube == v
+                    for pair in (((0, 0, 0), (1, 1, 1)), ((0, 0, 1), (1, 1, 0)),
+                                 ((0, 1, 0), (1, 0, 1)), ((1, 0, 0), (0, 1, 1))):
+                        two = np.zeros((2, 2, 2), bool)
+                        two[pair[0]] = two[pair[1]] = True
+                        if (m == two).all() or (m == ~two).all():
+                            crit = True
+                if crit:
+                    c2 += 1
+    return wc.CriticalCounts(c1, c2)
 
 
 def one_error_line(err):
@@ -52,13 +92,20 @@ def test_check_exit_status_and_per_label_output(tmp_path, capsys):
     good_path = save_nifti(tmp_path / "good.nii.gz", good)
     assert main(["check", good_path]) == 0
     out = capsys.readouterr().out
-    assert "good.nii.gz: well-composed" in out
-    assert "label 1: C1 0, C2 0, voxels 64" in out
+    assert out == f"{good_path}: well-composed (2 labels)\n"
+    assert main(["check", "-v", good_path]) == 0
+    assert "label 1: C1 0, C2 0, voxels 64" in capsys.readouterr().out
     assert main(["check", good_path, bad]) == 1
     out = capsys.readouterr().out
+    assert len(out.splitlines()) == 2  # compact: one line per file
+    total = distinct_count(labels())
+    assert f"bad.nii.gz: NOT well-composed: {total.c1 + total.c2} critical configurations " \
+           f"(C1 {total.c1}, C2 {total.c2})" in out
+    assert main(["check", "--verbose", bad]) == 1
+    out = capsys.readouterr().out
     counts = wc.count_critical_labels(labels())
+    assert "per label" in out
     assert f"label 2: C1 {counts[2].c1}, C2 {counts[2].c2}" in out
-    assert "NOT well-composed" in out
     assert main(["check", "-q", bad]) == 1
     assert capsys.readouterr().out == ""
 
@@ -71,6 +118,8 @@ def test_check_json(tmp_path, capsys):
     (entry,) = doc["files"]
     assert entry["well_composed"] is False
     assert set(entry["labels"]) == {"0", "1", "2"}
+    total = distinct_count(data)
+    assert entry["critical"] == {"c1": total.c1, "c2": total.c2, "total": total.c1 + total.c2}
     counts = wc.count_critical_labels(data)
     for k, c in counts.items():
         got = entry["labels"][str(k)]
@@ -109,7 +158,8 @@ def test_info_probabilities_and_4d(tmp_path, capsys):
     np.save(tmp_path / "t.npy", labels(shape=(2, 5, 6, 7)))
     assert main(["info", str(tmp_path / "p.npy"), str(tmp_path / "t.npy")]) == 0
     out = capsys.readouterr().out
-    assert "not integral" in out and "--volume" in out
+    assert "non-integral values" in out and "--threshold T" in out
+    assert "2 volumes along axis 0 (pick one with --volume N); each looks like: label map" in out
 
 
 # --- repair -----------------------------------------------------------------------------------
@@ -121,7 +171,9 @@ def test_repair_labels_keeps_geometry_and_dtype(tmp_path, capsys):
     dst = str(tmp_path / "out.nii.gz")
     assert main(["repair", src, dst, "--seed", "3"]) == 0
     line = capsys.readouterr().out.strip()
-    assert line.startswith(f"{src} -> {dst}: labels (order 1,2,0)")
+    total = distinct_count(data)
+    assert line.startswith(f"{src} -> {dst}: labels (3), {total.c1 + total.c2} critical -> 0, ")
+    assert len(line.splitlines()) == 1
     img = nib.load(dst)
     np.testing.assert_allclose(img.affine, AFFINE)
     assert img.get_data_dtype() == np.int16
@@ -253,6 +305,7 @@ def _bad_cases(tmp_path):
     np.save(tmp_path / "four.npy", labels(shape=(2, 6, 6, 6)))
     np.save(tmp_path / "big.npy", labels().astype(np.int32) * 200)
     (tmp_path / "corrupt.nii.gz").write_bytes(b"not a nifti file at all")
+    np.save(tmp_path / "t1.npy", t1_like())
     (tmp_path / "odd.mha").write_bytes(b"whatever")
     return {
         "missing": (["missing.nii.gz", "o.npy"], "no such file"),
@@ -264,7 +317,10 @@ def _bad_cases(tmp_path):
         "unknown out ext": (["ok.npy", "o.mha"], "unknown file extension"),
         "unknown in ext": (["odd.mha", "o.npy"], "unknown file extension"),
         "does not fit": (["big.npy", "o.npy", "--dtype", "uint8"], "do not fit"),
-        "bad order": (["ok.npy", "o.npy", "--order", "1,2"], "order"),
+        "unknown order label": (["ok.npy", "o.npy", "--order", "1,2,999,0"],
+                                "--order lists label 999, not in ok.npy (its labels: 0, 1, 2); "
+                                "drop it."),
+        "intensities": (["t1.npy", "o.npy"], "looks like an intensity image"),
         "only one path": (["ok.npy"], "needs an input and an output"),
         "out is input": (["ok.npy", "ok.npy", "--force"], "never overwritten"),
         "changed is input": (["ok.npy", "o.npy", "--changed", "ok.npy", "--force"],
@@ -274,7 +330,8 @@ def _bad_cases(tmp_path):
 
 @pytest.mark.parametrize("case", ["missing", "corrupt", "4d", "bad volume", "volume of 3d",
                                   "non-integral", "unknown out ext", "unknown in ext",
-                                  "does not fit", "bad order", "only one path", "out is input",
+                                  "does not fit", "unknown order label", "intensities",
+                                  "only one path", "out is input",
                                   "changed is input"])
 def test_bad_input(tmp_path, capsys, monkeypatch, case):
     argv, expected = _bad_cases(tmp_path)[case]
@@ -288,14 +345,38 @@ def test_bad_input(tmp_path, capsys, monkeypatch, case):
     assert all((tmp_path / n).read_bytes() == b for n, b in before.items())
 
 
-def test_usage_errors_exit_2(capsys):
-    assert main(["repair", "a.npy", "b.npy", "--method", "nope"]) == 2
-    assert "invalid choice" in capsys.readouterr().err
-    assert main(["repair", "a.npy", "b.npy", "--order", "x,y"]) == 2
-    assert "invalid order" in capsys.readouterr().err
-    assert main(["repair", "a.npy", "b.npy", "--min-component", "0"]) == 2
-    assert "expected a positive integer, got '0'" in capsys.readouterr().err
+@pytest.mark.parametrize("argv, expected", [
+    (["--seed", "-1"], "argument --seed: expected a non-negative integer (0, 1, 2, ...), got '-1'"),
+    (["--method", "bogus"], "argument --method: invalid choice: 'bogus'"),
+    (["--jobs", "-1"], "argument --jobs/-j: expected a non-negative integer"),
+    (["--dtype", "wibble"], "argument --dtype: unknown dtype 'wibble'; use e.g. uint8"),
+    (["--order", "a,b"], "argument --order: invalid label list 'a,b'"),
+    (["--order", "3,1,3"], "label 3 is listed twice in '3,1,3'; give each label once"),
+    (["--max-memory", "lots"], "argument --max-memory: invalid size 'lots'"),
+    (["--min-component", "0"], "expected a positive integer (1, 2, ...), got '0'"),
+    (["--threshold", "nan"], "argument --threshold: expected a finite number, e.g. 0.5"),
+    (["--threshold", "inf"], "argument --threshold: expected a finite number"),
+    (["--chunks", "1"], "argument --chunks: invalid chunks '1'"),
+    (["--bogus-flag"], "unrecognized arguments: --bogus-flag"),
+])
+def test_usage_errors_are_one_line_exit_2(tmp_path, capsys, argv, expected):
+    np.save(tmp_path / "a.npy", labels())
+    assert main(["repair", str(tmp_path / "a.npy"), str(tmp_path / "b.npy"), *argv]) == 2
+    captured = capsys.readouterr()
+    line = one_error_line(captured.err)
+    assert expected in line, line
+    assert line.endswith("see `wellcomposed repair --help`.") or "unrecognized" in line
+    assert len(line) <= 200, line
+    assert captured.out == "" and files(tmp_path) == ["a.npy"]
+
+
+def test_usage_errors_without_command(capsys):
     assert main([]) == 2
+    assert "required: COMMAND" in one_error_line(capsys.readouterr().err)
+    assert main(["frobnicate"]) == 2
+    assert "invalid choice: 'frobnicate'" in one_error_line(capsys.readouterr().err)
+    assert main(["check", "--threshold", "nan", "a.npy"]) == 2
+    assert "finite number" in one_error_line(capsys.readouterr().err)
 
 
 def test_refuses_existing_output_then_force(tmp_path, capsys):

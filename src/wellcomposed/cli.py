@@ -1096,6 +1096,69 @@ def _block_values(block, check_float):
     return np.unique(block), ok
 
 
+def _block_census(vol, ext, check_float):
+    """One block of the chunked census: (its distinct values, float ok, counts).
+
+    ``vol`` is the block ``ext`` plus a one-voxel halo on its high side where a next block
+    exists. Counted: the squares and cubes whose origin lies in the block itself, so every
+    configuration is counted once whatever the blocks: all those of ``vol``, minus the C1 squares
+    lying in a halo plane (they belong to the next block along that axis).
+    Counts: ({label: [c1, c2, voxels]}, distinct c1, distinct c2).
+    """
+    import wellcomposed as wc
+
+    vol = np.asarray(vol)
+    own = vol[tuple(slice(0, e) for e in ext)]
+    values, ok = _block_values(own, check_float)
+    if not ok:
+        return values, False, ({}, 0, 0)
+    if vol.dtype.kind == "f":
+        vol = vol.astype(np.int64)
+    crit = wc.count_critical_labels(vol)
+    distinct = _distinct(crit, vol)
+    table = {_py(k): [int(c.c1), int(c.c2), 0] for k, c in crit.items()}
+    c1, c2 = int(distinct.c1), int(distinct.c2)
+    for d in range(3):
+        if vol.shape[d] == ext[d] + 1:
+            plane = np.take(vol, ext[d], axis=d)
+            pc = wc.count_critical_labels(plane)
+            c1 -= int(_distinct(pc, plane).c1)
+            for k, c in pc.items():
+                table[_py(k)][0] -= int(c.c1)
+    for k, n in _voxel_counts(own).items():
+        table.setdefault(k, [0, 0, 0])[2] = n
+    return values, True, (table, c1, c2)
+
+
+def _chunked_census(dask, x3, grid, check_float):
+    """Run :func:`_block_census` over the blocks ``grid`` of the 3D dask array ``x3``."""
+    from . import chunked
+
+    shape = x3.shape
+    tasks = []
+    for b in np.ndindex(*chunked._nblocks(shape, grid)):
+        lo, hi = chunked._block_box(b, shape, grid)
+        ext = tuple(h - l for l, h in zip(lo, hi))
+        sl = tuple(slice(l, min(h + 1, n)) for l, h, n in zip(lo, hi, shape))
+        tasks.append(dask.delayed(_block_census)(x3[sl], ext, check_float))
+    return dask.compute(*tasks)
+
+
+def _merge_counts(parts):
+    """Counts of the whole image from the blocks' counts."""
+    table, c1, c2 = {}, 0, 0
+    for t, a, b in parts:
+        c1, c2 = c1 + a, c2 + b
+        for k, (p, q, v) in t.items():
+            row = table.setdefault(k, [0, 0, 0])
+            row[0] += p
+            row[1] += q
+            row[2] += v
+    labels = {k: {"c1": r[0], "c2": r[1], "voxels": r[2]}
+              for k, r in sorted(table.items(), key=lambda kv: kv[0])}
+    return Counts.from_parts(c1, c2, labels)
+
+
 def _default_blocks(chunks, shape):
     """The input's chunks if they make sensible blocks, else 256 per axis (clipped)."""
     good = all(c >= min(64, n) for c, n in zip(chunks, shape)) and int(np.prod(chunks)) <= 2 << 24
@@ -1229,13 +1292,14 @@ def _repair_file_chunked(task, entry, t0):
     grid = chunked._block_grid(x3, blocks if ndim == 3 else (1,) + blocks)
     store_chunks = grid if ndim == 3 else grid[1:]
 
-    # one read of the input: its values decide binary / labels, the new value and the order
-    parts = [dask.delayed(_block_values)(b, not thresholded) for b in x.to_delayed().ravel()]
-    found = dask.compute(*parts)
-    if not all(ok for _, ok in found):
+    # one read of the input (blocks and a one-voxel halo): its values decide binary / labels,
+    # the new value and the order; its critical configurations are counted on the way
+    found = _chunked_census(dask, x3, grid, not thresholded)
+    if not all(ok for _, ok, _ in found):
         raise CliError(f"{src} has non-integral or non-finite float values, not labels; binarize "
                        f"it with --threshold T (foreground: value > T), e.g. --threshold 0.5.")
-    values = np.unique(np.concatenate([v for v, _ in found])) if found else np.empty(0)
+    values = np.unique(np.concatenate([v for v, _, _ in found])) if found else np.empty(0)
+    before = _merge_counts([c for _, _, c in found])
     mode = task["mode"]
     if mode is None:
         binary = x.dtype == np.bool_ or len(values) <= 1 or (len(values) == 2 and values[0] == 0)
@@ -1250,8 +1314,8 @@ def _repair_file_chunked(task, entry, t0):
         written = list(values) + [value]
     else:
         value = None
-        order = tuple(task["order"]) if task["order"] is not None else (
-            tuple(nonzero) + tuple(v.item() for v in values if v == 0))
+        order = tuple(_full_order(task["order"], values, src)) if task["order"] is not None \
+            else (tuple(nonzero) + tuple(v.item() for v in values if v == 0))
         written = list(values)
     if written and out_dtype != x.dtype:
         from .io import _fit
@@ -1280,6 +1344,8 @@ def _repair_file_chunked(task, entry, t0):
                 bar.__exit__(None, None, None)
         repair_seconds = info.seconds_phase1 + info.seconds_seams
         y = da.from_zarr(z)
+        y3 = y if ndim == 3 else y[None]
+        after = _merge_counts([c for _, _, c in _chunked_census(dask, y3, grid, False)])
         if changed_path is not None:
             ctmp = _tmp_target(changed_path, "zarr")
             staged.append(Staged(ctmp, changed_path, "zarr", task["force"]))
@@ -1323,17 +1389,24 @@ def _repair_file_chunked(task, entry, t0):
         "seconds": round(seconds, 4),
         "repair_seconds": round(repair_seconds, 4),
         "changed": int(changed),
+        "critical": {"input": before.json(), "output": after.json()},
+        "input_counts": _json_counts(before.labels),
+        "output_counts": _json_counts(after.labels),
         "chunked": chunk_info,
     })
-    order_txt = f" (order {','.join(map(str, order))})" if mode == "labels" else ""
-    summary = (f"{src} -> {dst}: {mode}{order_txt}, chunked "
+    summary = (f"{src} -> {dst}: {_mode_text(mode, before, task['order'])}, chunked "
                f"{'x'.join(map(str, chunk_info['chunks']))} ({chunk_info['blocks']} blocks), "
-               f"{info.found_seams} seam configurations after phase 1 -> 0 in {info.rounds} "
-               f"round(s), {changed} voxels changed, seed {info.seed}, {seconds:.2f} s")
+               f"{before.total} critical -> {after.total}, {changed} voxels changed, seed "
+               f"{info.seed}, {seconds:.2f} s{_worst_text(before)}")
     if task["verbose"]:
-        summary += (f"\n  phase 1 {info.seconds_phase1:.2f} s ({info.changed_phase1} changed), "
-                    f"seams {info.seconds_seams:.2f} s ({info.changed_seams} changed), windows "
+        summary += (f"\n  {before.text()} -> {after.text()}"
+                    f"\n  phase 1 {info.seconds_phase1:.2f} s ({info.changed_phase1} changed), "
+                    f"{info.found_seams} seam configurations -> 0 in {info.rounds} round(s) "
+                    f"{info.seconds_seams:.2f} s ({info.changed_seams} changed), windows "
                     f"{chunk_info['windows']}")
+        if mode == "labels":
+            summary += f"\n  order {','.join(map(str, order))}"
+        summary += _per_label_lines(before, after, {})
     return {"ok": True, "summary": summary, "entry": entry, "error": None}
 
 
