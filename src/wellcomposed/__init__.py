@@ -18,10 +18,13 @@ _configure_cache()  # before numba compiles: a read-only install caches in the u
 
 from .detection import (
     CriticalCounts,
+    CriticalLabelSites,
     CriticalSites,
+    LabelCounts,
     count_critical,
     count_critical_labels,
     find_critical,
+    find_critical_labels,
     is_well_composed,
 )
 from .metrics import hausdorff, pwcd
@@ -40,7 +43,9 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CriticalCounts",
+    "CriticalLabelSites",
     "CriticalSites",
+    "LabelCounts",
     "LabelTopology",
     "METHODS",
     "RepairCancelled",
@@ -50,6 +55,7 @@ __all__ = [
     "count_critical",
     "count_critical_labels",
     "find_critical",
+    "find_critical_labels",
     "hausdorff",
     "is_well_composed",
     "pwcd",
