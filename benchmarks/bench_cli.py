@@ -3,9 +3,9 @@
 Builds realistic inputs from the bundled ICBM152 tissue sample (cropped to the brain's bounding
 box, 1 mm, with its affine):
 
-* ``atlas.nii.gz`` -- a parcellation into ``--labels`` regions (default 110): each tissue class
-  (CSF, GM, WM) is split into Voronoi cells of k-means centres of its voxel coordinates, so the
-  region boundaries follow the real, jagged tissue boundaries (like DK / AAL-style atlases);
+* ``atlas.nii.gz`` -- ``wellcomposed.data.load_parcellation(--labels)`` (default 110 labels:
+  the cortex cut into Voronoi parcels, white matter, CSF; FreeSurfer-style values), whose parcel
+  boundaries follow the real, jagged tissue boundaries like those of DK / Destrieux atlases;
 * ``prob4d.nii.gz`` -- a 4D probabilistic atlas with ``--volumes`` volumes (default 100): volume
   i is the blurred indicator of region i, as uint8 percent (0..100), like the issue's 113-volume
   atlas; about 0.6 GB in memory, 4 MB on disk;
@@ -43,31 +43,12 @@ def _crop(labels, affine, margin=2):
 
 
 def make_atlas(n_labels=110, seed=0):
-    """(atlas uint8/uint16, affine): tissue classes split into k-means Voronoi cells."""
-    from scipy.cluster.vq import kmeans2
-    from scipy.spatial import cKDTree
-
+    """(atlas uint16, affine): ``wellcomposed.data.load_parcellation`` (cortex cut into Voronoi
+    parcels, FreeSurfer-style values), cropped to the brain."""
     from wellcomposed import data
 
-    tissue, affine, _ = data.load_tissue_with_geometry()
-    tissue, affine = _crop(np.asarray(tissue), affine)
-    rng = np.random.default_rng(seed)
-    # regions per class in proportion to its size (CSF 1, GM 2, WM 3)
-    sizes = np.array([(tissue == k).sum() for k in (1, 2, 3)], float)
-    per = np.maximum(1, np.round(n_labels * sizes / sizes.sum()).astype(int))
-    per[np.argmax(per)] += n_labels - per.sum()
-    dtype = np.uint8 if n_labels < 256 else np.uint16
-    atlas = np.zeros(tissue.shape, dtype)
-    first = 1
-    for k, m in zip((1, 2, 3), per):
-        coords = np.argwhere(tissue == k).astype(float)
-        sample = coords[rng.choice(len(coords), min(len(coords), 20000), replace=False)]
-        centres, _ = kmeans2(sample, int(m), minit="++", seed=int(rng.integers(1 << 31)))
-        _, which = cKDTree(centres).query(coords)
-        idx = coords.astype(int)
-        atlas[idx[:, 0], idx[:, 1], idx[:, 2]] = first + which
-        first += m
-    return atlas, affine
+    atlas, affine, _ = data.load_parcellation(n_labels, seed=seed)
+    return _crop(atlas, affine)
 
 
 def make_prob4d(atlas, n_volumes=100, sigma=2.0):
@@ -75,7 +56,10 @@ def make_prob4d(atlas, n_volumes=100, sigma=2.0):
     from scipy.ndimage import find_objects, gaussian_filter
 
     out = np.zeros(atlas.shape + (n_volumes,), np.uint8)
-    boxes = find_objects(atlas)
+    values = [v for v in np.unique(atlas) if v != 0]
+    dense = np.searchsorted(values, atlas) + 1
+    dense[atlas == 0] = 0
+    boxes = find_objects(dense)
     pad = int(4 * sigma) + 1
     for i in range(n_volumes):
         box = boxes[i % len(boxes)]
@@ -83,12 +67,12 @@ def make_prob4d(atlas, n_volumes=100, sigma=2.0):
             continue
         sl = tuple(slice(max(b.start - pad, 0), min(b.stop + pad, n))
                    for b, n in zip(box, atlas.shape))
-        ind = (atlas[sl] == (i % len(boxes)) + 1).astype(np.float32)
+        ind = (dense[sl] == (i % len(boxes)) + 1).astype(np.float32)
         out[sl + (i,)] = np.round(100 * np.clip(gaussian_filter(ind, sigma), 0, 1))
     return out
 
 
-def make_t1(atlas, seed=0):
+def make_t1(seed=0):
     """An int16 'T1': tissue means, a smooth bias field, Gaussian noise; 0 outside the head."""
     from scipy.ndimage import gaussian_filter
 
@@ -123,7 +107,7 @@ def build(directory, n_labels=110, n_volumes=100):
     nib.save(img, paths["prob4d"])
     nib.save(nib.Nifti1Image(np.ascontiguousarray(prob[..., 5]), affine), paths["vol"])
     del prob
-    nib.save(nib.Nifti1Image(make_t1(atlas), affine), paths["t1"])
+    nib.save(nib.Nifti1Image(make_t1(), affine), paths["t1"])
     return paths
 
 

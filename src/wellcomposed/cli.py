@@ -397,16 +397,20 @@ def _py(value):
 
 def _value_counts(data):
     """(sorted distinct values, their voxel counts); a histogram for small integer ranges."""
-    flat = np.asarray(data).reshape(-1)
+    from . import _labels_nb
+
+    flat = np.asarray(data).ravel(order="K")  # no copy for C or Fortran order
     if flat.dtype == np.bool_:
         flat = flat.view(np.uint8)
     if flat.size and flat.dtype.kind in "iu":
-        lo, hi = int(flat.min()), int(flat.max())
-        if hi - lo < (1 << 22):
-            shifted = flat.astype(np.int64) - lo if lo or flat.dtype.kind == "i" else flat
-            hist = np.bincount(shifted, minlength=hi - lo + 1)
+        if not flat.dtype.isnative:
+            flat = flat.astype(flat.dtype.newbyteorder("="))
+        lo, hi = _labels_nb.min_max(flat)
+        if int(hi) - int(lo) < (1 << 22):
+            hist = _labels_nb.histogram(flat, np.array([lo], flat.dtype), int(hi) - int(lo) + 1)
             present = np.flatnonzero(hist)
-            values = (present + lo).astype(data.dtype)
+            values = np.array([int(lo) + int(p) for p in present]).astype(data.dtype) \
+                if flat.dtype == np.uint64 else (present + int(lo)).astype(data.dtype)
             return values, hist[present]
     values, counts = np.unique(data, return_counts=True)
     return values, counts
@@ -417,25 +421,12 @@ def _voxel_counts(data, value_counts=None):
     return {_py(v): int(c) for v, c in zip(values, counts)}
 
 
-def _distinct(crit, data):
-    """CriticalCounts of the DISTINCT configurations (critical for at least one label).
-
-    ``crit`` is ``wc.count_critical_labels(data)``; its ``.distinct`` is the one definition of
-    the count (docs/algorithm.md). Without it (an older core), the union of the per-label sites.
-    """
+def _distinct(crit, data=None):
+    """CriticalCounts of the DISTINCT configurations (critical for at least one label): the one
+    definition of the count (docs/algorithm.md), ``wc.count_critical_labels(x).distinct``."""
     import wellcomposed as wc
 
-    distinct = getattr(crit, "distinct", None)
-    if distinct is not None:
-        return wc.CriticalCounts(int(distinct.c1), int(distinct.c2))
-    if len(crit) <= 2:  # two labels share every configuration: the binary count
-        return wc.count_critical(data != data.flat[0]) if data.size else wc.CriticalCounts(0, 0)
-    c1, c2 = set(), set()
-    for k in crit:
-        sites = wc.find_critical(data == k)
-        c1.update(map(tuple, np.asarray(sites.c1).tolist()))
-        c2.update(map(tuple, np.asarray(sites.c2).tolist()))
-    return wc.CriticalCounts(len(c1), len(c2))
+    return wc.CriticalCounts(int(crit.distinct.c1), int(crit.distinct.c2))
 
 
 class Counts:
@@ -513,9 +504,13 @@ def _classify(data, values=None):
     if n <= _MANY_VALUES or data.ndim < 2:
         return {"kind": "labels", "values": n}
     common = values[np.argsort(freq, kind="stable")[-2:]]
+    axes = range(data.ndim)
+    step = -(-data.size // (1 << 21))
+    if step > 1 and data.ndim == 3 and data.shape[0] >= 2 * step:
+        data, axes = data[::step], (1, 2)  # in-plane pairs of every step-th plane suffice
     inside = (data != common[0]) & (data != common[1])
     equal = pairs = 0
-    for axis in range(data.ndim):
+    for axis in axes:
         a = [slice(None)] * data.ndim
         b = [slice(None)] * data.ndim
         a[axis], b[axis] = slice(1, None), slice(None, -1)
@@ -650,14 +645,20 @@ _LOOKS = {"binary": "binary mask", "labels": "label map", "intensities": "intens
 def _info_values(data):
     """What one 2D/3D array holds: looks_like, its values (or range) and voxel counts."""
     entry = {}
-    looks = _classify(data) if data.size else {"kind": "labels", "values": 0}
+    integral = data.dtype.kind != "f" or bool(np.isfinite(data).all() and
+                                               (data == np.round(data)).all())
+    value_counts = _value_counts(data) if integral and data.size else None
+    looks = (_classify(data, value_counts) if data.size else {"kind": "labels", "values": 0})
     entry["looks_like"] = _LOOKS[looks["kind"]]
-    if data.size:
-        lo, hi = np.nanmin(data), np.nanmax(data)
-        entry["min"], entry["max"] = _py(lo), _py(hi)
+    if value_counts is not None:
+        values, counts = value_counts
+        entry["min"], entry["max"] = _py(values[0]), _py(values[-1])
+        entry["nonzero"] = int(data.size - counts[values == 0].sum())
+    elif data.size:
+        entry["min"], entry["max"] = _py(np.nanmin(data)), _py(np.nanmax(data))
         entry["nonzero"] = int(np.count_nonzero(data))
     if looks["kind"] in ("binary", "labels"):
-        entry["labels"] = {str(k): v for k, v in _voxel_counts(data).items()}
+        entry["labels"] = {str(k): v for k, v in _voxel_counts(data, value_counts).items()}
     else:
         entry["distinct_values"] = looks["values"]
         entry["integral"] = looks["kind"] != "non-integral"
@@ -784,7 +785,7 @@ def _plan(args):
     outputs = [(o, "OUT") for _, o, _ in tasks] + [(c, "--changed") for _, _, c in tasks if c]
     if args.report is not None:
         outputs.append((args.report, "--report"))
-    problems = []
+    problems, unwritable = [], set()
     all_outputs = [o for o, _ in outputs]
     for out_path, what in outputs:
         for in_path in inputs:
@@ -799,7 +800,9 @@ def _plan(args):
             problems.append(f"--report {out_path} is a directory; give a file name, e.g. "
                             f"{os.path.join(out_path, 'report.json')}.")
         problem = _unwritable(out_path, what, make_parents=len(inputs) > 1 and what != "--report")
-        if problem:
+        where = os.path.dirname(os.path.abspath(out_path))
+        if problem and where not in unwritable:  # one problem per directory
+            unwritable.add(where)
             problems.append(problem)
     if problems:
         raise CliError(problems[0] if len(problems) == 1 else

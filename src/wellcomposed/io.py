@@ -256,9 +256,9 @@ class LazyVolume:
     def _as_volume(self, data):
         axis = self.volume_axis % 4
         spacing = tuple(s for i, s in enumerate(self.spacing) if i != axis)
-        return Volume(data=data, spacing=spacing, affine=self.affine,
-                      header=self._select_header(self.header), attrs=dict(self.attrs),
-                      volume_axis=-1)
+        return Volume(data=data, spacing=spacing, format=self.format, path=self.path,
+                      affine=self.affine, header=self._select_header(self.header),
+                      attrs=dict(self.attrs), volume_axis=-1)
 
     def volume(self, index):
         """Volume ``index`` of 4D data as a 3D :class:`Volume` (only that volume is read)."""
@@ -267,8 +267,8 @@ class LazyVolume:
     def read(self):
         """The whole data (3D), as a :class:`Volume`."""
         return Volume(data=np.asarray(self._get(None)), spacing=self.spacing,
-                      affine=self.affine, header=self.header, attrs=dict(self.attrs),
-                      volume_axis=self.volume_axis)
+                      format=self.format, path=self.path, affine=self.affine,
+                      header=self.header, attrs=dict(self.attrs), volume_axis=self.volume_axis)
 
     def volumes(self):
         """Iterate over the volumes of 4D data, one ndarray at a time, in file order."""
