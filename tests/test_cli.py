@@ -653,3 +653,343 @@ def test_chunks_and_size_arguments(capsys):
     assert main(["repair", "a.zarr", "b.zarr", "--max-memory", "lots"]) == 2
     assert "invalid size" in capsys.readouterr().err
     assert cli._default_max_memory() > 0
+
+
+# --- issue 11: one count, partial orders, intensities, 4D, compact output ---------------------
+
+
+def test_one_count_everywhere(tmp_path, capsys):
+    """check, repair, info-free JSON and the report give the distinct count of the API."""
+    data = labels(seed=4, n=4)
+    src = save_nifti(tmp_path / "in.nii.gz", data)
+    total = distinct_count(data)
+    api = wc.count_critical_labels(data)
+    assert (api.distinct.c1, api.distinct.c2) == (total.c1, total.c2)
+    n = total.c1 + total.c2
+    per_label_sum = sum(c.c1 + c.c2 for c in api.values())
+    assert per_label_sum > n  # the sum over labels counts shared configurations repeatedly
+    assert main(["check", src]) == 1
+    assert f"{n} critical configurations (C1 {total.c1}, C2 {total.c2})" in capsys.readouterr().out
+    rep = str(tmp_path / "r.json")
+    assert main(["repair", src, str(tmp_path / "o.nii.gz"), "--seed", "0", "--report", rep]) == 0
+    assert f", {n} critical -> 0, " in capsys.readouterr().out
+    entry = json.loads(open(rep).read())["files"][0]
+    assert entry["critical"] == {"input": {"c1": total.c1, "c2": total.c2, "total": n},
+                                 "output": {"c1": 0, "c2": 0, "total": 0}}
+    assert {k: (v["c1"], v["c2"]) for k, v in entry["input_counts"].items()} == {
+        str(k): (c.c1, c.c2) for k, c in api.items()}
+    # a binary mask: foreground and background share every configuration, counted once
+    mask = (labels(seed=5, n=2) == 1).astype(np.uint8)
+    msrc = save_nifti(tmp_path / "m.nii.gz", mask)
+    mc = wc.count_critical(mask.astype(bool))
+    assert main(["check", msrc]) == 1
+    assert f"{mc.c1 + mc.c2} critical configurations (C1 {mc.c1}, C2 {mc.c2})" in \
+        capsys.readouterr().out
+    assert main(["repair", msrc, str(tmp_path / "mo.nii.gz"), "--seed", "0"]) == 0
+    assert f"binary, {mc.c1 + mc.c2} critical -> 0" in capsys.readouterr().out
+
+
+def _atlas(n_labels=84):
+    """A crop of the bundled many-label parcellation (atlas-like, FreeSurfer-style values)."""
+    from wellcomposed import data
+
+    lab, affine, _ = data.load_parcellation(n_labels)
+    return np.ascontiguousarray(lab[::2, ::2, ::2]), affine @ np.diag([2.0, 2.0, 2.0, 1.0])
+
+
+def test_compact_output_on_an_atlas_and_verbose_detail(tmp_path, capsys):
+    lab, affine = _atlas()
+    src = save_nifti(tmp_path / "atlas.nii.gz", lab, affine)
+    counts = wc.count_critical_labels(lab)
+    n_labels = len(counts)
+    assert n_labels > 20
+    assert main(["check", src]) == 1
+    out = capsys.readouterr().out
+    assert len(out.splitlines()) == 1 and len(out) < 300
+    worst = sorted(counts.items(), key=lambda kv: (-(kv[1].c1 + kv[1].c2), str(kv[0])))[:3]
+    shown = ", ".join(f"{k}: {c.c1 + c.c2}" for k, c in worst)
+    assert f"most affected labels (per-label C1+C2): {shown} (of {n_labels} labels)" in out
+    assert main(["check", "-v", src]) == 1
+    out = capsys.readouterr().out
+    assert len(out.splitlines()) == 2 + n_labels
+    dst = str(tmp_path / "o.nii.gz")
+    assert main(["repair", src, dst, "--seed", "1"]) == 0
+    out = capsys.readouterr().out
+    assert len(out.splitlines()) == 1 and f"labels ({n_labels})" in out
+    assert main(["repair", src, dst, "--seed", "1", "--force", "--verbose"]) == 0
+    out = capsys.readouterr().out
+    assert "per label (a configuration can be critical for several labels)" in out
+    assert sum(1 for line in out.splitlines() if line.startswith("  label ")) == n_labels
+
+
+def test_partial_order(tmp_path, capsys):
+    data = labels(seed=6, n=4)  # labels 0..3
+    src = save_nifti(tmp_path / "in.nii.gz", data)
+    rep = str(tmp_path / "r.json")
+    assert main(["repair", src, str(tmp_path / "o.nii.gz"), "--order", "2,0", "--seed", "3",
+                 "--report", rep]) == 0
+    assert "labels (4, order 2,0,...)" in capsys.readouterr().out
+    entry = json.loads(open(rep).read())["files"][0]
+    assert entry["order"] == [2, 0, 1, 3]  # listed first, then the default order
+    expected = wc.repair_labels(data, order=[2, 0, 1, 3], seed=3).image
+    np.testing.assert_array_equal(np.asarray(nib.load(tmp_path / "o.nii.gz").dataobj), expected)
+    # the same rule in the API
+    np.testing.assert_array_equal(wc.repair_labels(data, order=[2, 0], seed=3).image, expected)
+    assert wc.repair_labels(data, order=[2, 0], seed=3).stats.order == (2, 0, 1, 3)
+    assert wc.repair_labels(data, order=[3], seed=3).stats.order == (3, 1, 2, 0)
+
+
+def test_unknown_order_labels_are_named(tmp_path, capsys):
+    lab, affine = _atlas()
+    src = save_nifti(tmp_path / "atlas.nii.gz", lab, affine)
+    assert main(["repair", src, str(tmp_path / "o.nii.gz"), "--order", "41,2,999,0,7"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "--order lists labels 999, 7, not in" in line and "drop them." in line
+    assert len(line) - len(src) <= 200
+    assert files(tmp_path) == ["atlas.nii.gz"]
+
+
+def test_intensity_images_stop_unless_labels_or_threshold(tmp_path, capsys):
+    src = save_nifti(tmp_path / "t1.nii.gz", t1_like())
+    for cmd in (["check", src], ["repair", src, str(tmp_path / "o.nii.gz")]):
+        assert main(cmd) == 2
+        line = one_error_line(capsys.readouterr().err)
+        assert "looks like an intensity image" in line and "--threshold T" in line
+        assert "--labels" in line and len(line) - len(src) <= 200
+    assert files(tmp_path) == ["t1.nii.gz"]
+    assert main(["check", "--labels", src]) == 1          # treated as labels on request
+    assert "NOT well-composed" in capsys.readouterr().out
+    assert main(["check", "--threshold", "500", src]) in (0, 1)
+    assert main(["repair", "-q", "--labels", src, str(tmp_path / "o.nii.gz"), "--seed", "0"]) == 0
+    assert main(["info", src]) == 0
+    assert "intensity image, " in capsys.readouterr().out
+    # a many-label atlas is not mistaken for intensities
+    lab, affine = _atlas(193)
+    assert main(["check", save_nifti(tmp_path / "a.nii.gz", lab, affine)]) == 1
+    assert main(["info", str(tmp_path / "a.nii.gz")]) == 0
+    assert "label map, " in capsys.readouterr().out
+
+
+def _forbid_whole_reads(monkeypatch):
+    """Make any read of a whole NIfTI array fail: only per-volume slices may be read."""
+    import nibabel.arrayproxy as ap
+
+    real = ap.ArrayProxy.__getitem__
+
+    def getitem(self, slicer):
+        if len(self.shape) == 4 and not (isinstance(slicer, tuple) and len(slicer) == 4
+                                         and isinstance(slicer[3], (int, np.integer))):
+            raise AssertionError(f"whole 4D read {slicer!r}")
+        return real(self, slicer)
+
+    def unscaled(self, slicer):
+        if len(self.shape) == 4 and not (isinstance(slicer, tuple) and len(slicer) == 4
+                                         and isinstance(slicer[3], (int, np.integer))):
+            raise AssertionError(f"whole 4D read {slicer!r}")
+        return real_unscaled(self, slicer)
+
+    real_unscaled = ap.ArrayProxy._get_unscaled
+    monkeypatch.setattr(ap.ArrayProxy, "__getitem__", getitem)
+    monkeypatch.setattr(ap.ArrayProxy, "_get_unscaled", unscaled)
+    monkeypatch.setattr(ap.ArrayProxy, "__array__", lambda self, *a, **k: (_ for _ in ()).throw(
+        AssertionError("whole 4D read")))
+    monkeypatch.setattr(ap.ArrayProxy, "get_unscaled", lambda self: (_ for _ in ()).throw(
+        AssertionError("whole 4D read")))
+
+
+def test_4d_reads_one_volume_at_a_time(tmp_path, capsys, monkeypatch):
+    prob = np.zeros((10, 11, 12, 6), np.uint8)
+    rng = np.random.default_rng(0)
+    for i in range(6):
+        prob[..., i] = rng.integers(0, 101, (10, 11, 12))
+    lab4 = labels(seed=2, shape=(10, 11, 12, 5))
+    src = save_nifti(tmp_path / "p.nii.gz", prob)
+    lsrc = save_nifti(tmp_path / "l.nii", lab4)
+    _forbid_whole_reads(monkeypatch)
+    assert main(["repair", src, str(tmp_path / "v.nii.gz"), "--volume", "4", "--threshold",
+                 "50", "--seed", "0"]) == 0
+    capsys.readouterr()
+    out = np.asarray(nib.load(tmp_path / "v.nii.gz").dataobj[...])
+    np.testing.assert_array_equal(out, wc.repair(prob[..., 4] > 50, seed=0).image)
+    assert main(["repair", lsrc, str(tmp_path / "w.nii"), "--volume", "-1", "--seed", "0"]) == 0
+    capsys.readouterr()
+    np.testing.assert_array_equal(np.asarray(nib.load(tmp_path / "w.nii").dataobj[...]),
+                                  wc.repair_labels(lab4[..., 4], seed=0).image)
+    # info: per-volume facts, streamed
+    assert main(["info", "--json", src]) == 0
+    (entry,) = json.loads(capsys.readouterr().out)["files"]
+    assert entry["shape"] == [10, 11, 12, 6] and len(entry["volumes"]) == 6
+    for i, v in enumerate(entry["volumes"]):
+        assert v["volume"] == i and v["nonzero"] == int(np.count_nonzero(prob[..., i]))
+        assert v["max"] == int(prob[..., i].max()) and v["looks_like"] == "intensity image"
+    assert main(["info", lsrc]) == 0
+    out = capsys.readouterr().out
+    assert "5 volumes along axis 3" in out and out.count("label map, 3 labels") == 5
+    # a 4D file without --volume is refused before it is read
+    assert main(["check", src]) == 2
+    assert "pick one with --volume N (0..5)" in one_error_line(capsys.readouterr().err)
+    assert main(["check", src, "--volume", "6"]) == 2
+    assert "out of range" in one_error_line(capsys.readouterr().err)
+
+
+def test_chunked_report_has_per_label_counts(tmp_path):
+    pytest.importorskip("dask")
+    lab = labels(seed=8, n=4, shape=(14, 13, 12))
+    src = _zarr_in(tmp_path / "lab.zarr", lab, chunks=(5, 5, 5))
+    rep = tmp_path / "r.json"
+    assert main(["repair", "-q", src, str(tmp_path / "o.zarr"), "--chunks", "5", "--seed", "1",
+                 "--order", "3", "--report", str(rep)]) == 0
+    entry = json.loads(rep.read_text())["files"][0]
+    api = wc.count_critical_labels(lab)
+    assert entry["critical"]["input"] == {"c1": api.distinct.c1, "c2": api.distinct.c2,
+                                          "total": api.total}
+    assert entry["critical"]["output"]["total"] == 0
+    assert entry["order"] == [3, 1, 2, 0]
+    assert entry["input_counts"] == {
+        str(k): {"c1": c.c1, "c2": c.c2, "voxels": int((lab == k).sum())}
+        for k, c in api.items()}
+    assert all(v["c1"] == v["c2"] == 0 for v in entry["output_counts"].values())
+
+
+# --- issue 12: exit paths ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("case", ["report dir missing", "report is a dir", "out dir missing",
+                                  "changed dir missing"])
+def test_every_output_path_checked_before_work(tmp_path, capsys, monkeypatch, case):
+    np.save(tmp_path / "in.npy", labels())
+    (tmp_path / "adir").mkdir()
+    argv = {
+        "report dir missing": ["in.npy", "o.npy", "--report", "nowhere/r.json"],
+        "report is a dir": ["in.npy", "o.npy", "--report", "adir"],
+        "out dir missing": ["in.npy", "nowhere/o.npy"],
+        "changed dir missing": ["in.npy", "o.npy", "--changed", "nowhere/c.npy"],
+    }[case]
+    monkeypatch.chdir(tmp_path)
+    called = []
+    monkeypatch.setattr(wc, "repair_labels", lambda *a, **k: called.append(1))
+    assert main(["repair", *argv]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert ("does not exist; create it first" in line) or ("is a directory" in line)
+    assert not called  # refused before any work
+    assert files(tmp_path) == ["adir", "in.npy"] and files(tmp_path / "adir") == []
+
+
+def test_unwritable_targets_name_out_not_the_temporary(tmp_path, capsys, monkeypatch):
+    import tempfile
+
+    from wellcomposed import io as wio
+
+    np.save(tmp_path / "in.npy", labels())
+    monkeypatch.chdir(tmp_path)
+    real = tempfile.mkstemp
+
+    def mkstemp(*args, dir=None, prefix="", **kwargs):  # a read-only directory, even for root
+        if dir is not None and os.path.abspath(dir) == str(tmp_path / "ro"):
+            raise PermissionError(13, "Permission denied",
+                                  os.path.join(dir, prefix + "XXXX" + kwargs.get("suffix", "")))
+        return real(*args, dir=dir, prefix=prefix, **kwargs)
+
+    (tmp_path / "ro").mkdir()
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    assert main(["repair", "in.npy", "ro/o.npy"]) == 2  # found by the check before work
+    line = one_error_line(capsys.readouterr().err)
+    assert "OUT ro/o.npy: cannot write in" in line and "Permission denied" in line
+    assert ".tmp-" not in line and "probe" not in line
+    # failures at the write itself (the check passed) name OUT too
+    monkeypatch.setattr(tempfile, "mkstemp", real)
+
+    def failing_replace(tmp, path):
+        raise PermissionError(13, "Permission denied", tmp, None, path)
+
+    monkeypatch.setattr(wio, "_atomic_replace", failing_replace)
+    assert main(["repair", "in.npy", "o.npy", "--seed", "0"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "cannot write 'o.npy'" in line and ".tmp-" not in line
+    assert files(tmp_path) == ["in.npy", "ro"]
+
+    def disk_full(tmp, data, like):
+        raise OSError(28, "No space left on device", tmp)
+
+    monkeypatch.setitem(wio._WRITERS, "npy", disk_full)
+    assert main(["repair", "in.npy", "o.npy", "--seed", "0"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "cannot write 'o.npy'" in line and "No space left on device" in line
+    assert ".tmp-" not in line and files(tmp_path) == ["in.npy", "ro"]
+
+
+def test_truncated_tiff_gives_only_our_line(tmp_path):
+    import tifffile
+
+    tifffile.imwrite(tmp_path / "a.tif", labels(shape=(8, 64, 64)))
+    raw = (tmp_path / "a.tif").read_bytes()
+    (tmp_path / "cut.tif").write_bytes(raw[: len(raw) // 2])
+    proc = subprocess.run([sys.executable, "-m", "wellcomposed", "repair", "cut.tif", "o.tif"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    line = one_error_line(proc.stderr)
+    assert "cut.tif" in line and proc.stdout == ""
+    assert files(tmp_path) == ["a.tif", "cut.tif"]
+
+
+_SLOW_WRITE = """
+import os, sys, time
+import numpy as np
+from wellcomposed import cli, io
+real = io._WRITERS["npy"]
+def slow(tmp, data, like):
+    real(tmp, data, like)
+    open(sys.argv[1], "w").write(tmp)  # tell the test where the temporary is
+    time.sleep(120)
+io._WRITERS["npy"] = slow
+sys.exit(cli.main(["repair", "in.npy", "o.npy", "--seed", "0"]))
+"""
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_signal_during_write_leaves_no_temporary(tmp_path, sig):
+    import signal
+    import time
+
+    np.save(tmp_path / "in.npy", labels())
+    flag = tmp_path / "flag"
+    proc = subprocess.Popen([sys.executable, "-c", _SLOW_WRITE, str(flag)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for _ in range(3000):  # wait for the temporary (no time limit on the compile)
+            if flag.exists() and flag.read_text():
+                break
+            if proc.poll() is not None:
+                break
+            time.sleep(0.1)
+        tmp = flag.read_text()
+        assert os.path.exists(tmp)
+        proc.send_signal(getattr(signal, sig))
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == (143 if sig == "SIGTERM" else 130), err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not os.path.exists(tmp)
+    assert files(tmp_path) == ["flag", "in.npy"]
+
+
+def test_read_only_install_caches_in_the_user_cache_dir(tmp_path, monkeypatch):
+    from wellcomposed import _cache
+
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+    monkeypatch.setattr(sys, "platform", "linux")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    assert _cache.configure(str(pkg), env) is None  # writable: numba caches next to the code
+    assert "NUMBA_CACHE_DIR" not in env
+    real = _cache._writable
+    monkeypatch.setattr(_cache, "_writable", lambda d: False if str(d).startswith(str(pkg))
+                        else real(d))
+    got = _cache.configure(str(pkg), env)
+    assert got == env["NUMBA_CACHE_DIR"] == str(tmp_path / "cache" / "wellcomposed" / "numba")
+    assert os.path.isdir(got)
+    env = {"NUMBA_CACHE_DIR": "/somewhere"}  # an explicit choice is kept
+    assert _cache.configure(str(pkg), env) is None and env["NUMBA_CACHE_DIR"] == "/somewhere"

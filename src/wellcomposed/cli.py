@@ -381,9 +381,9 @@ def _load(path, volume=None, threshold=None, mode=None):
 
 def _intensity_message(path, data, value_counts):
     values = value_counts[0]
-    return (f"{path} looks like an intensity image, not labels ({len(values)} distinct values "
-            f"{_py(values[0])}..{_py(values[-1])}, few equal neighbours); binarize it with "
-            f"--threshold T, or pass --labels to treat it as labels anyway.")
+    return (f"{path} looks like an intensity image ({len(values)} distinct values "
+            f"{_py(values[0])}..{_py(values[-1])}), not labels; binarize it with --threshold T, "
+            f"or pass --labels to treat it as labels anyway.")
 
 
 def _py(value):
@@ -794,11 +794,11 @@ def _plan(args):
                                 f"overwritten: choose another output path.")
         if all_outputs.count(out_path) > 1:
             problems.append(f"{out_path} is given for two outputs; choose distinct paths.")
-        if os.path.lexists(out_path) and not args.force:
-            problems.append(f"{out_path} exists; pass --force to overwrite it.")
-        elif what == "--report" and os.path.isdir(out_path):
+        if what == "--report" and os.path.isdir(out_path):
             problems.append(f"--report {out_path} is a directory; give a file name, e.g. "
                             f"{os.path.join(out_path, 'report.json')}.")
+        elif os.path.lexists(out_path) and not args.force:
+            problems.append(f"{out_path} exists; pass --force to overwrite it.")
         problem = _unwritable(out_path, what, make_parents=len(inputs) > 1 and what != "--report")
         where = os.path.dirname(os.path.abspath(out_path))
         if problem and where not in unwritable:  # one problem per directory
