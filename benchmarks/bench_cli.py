@@ -115,13 +115,25 @@ _LOAD_ALL = ("import sys, numpy as np, nibabel as nib; "
              "d = np.asarray(nib.load(sys.argv[1]).dataobj); print(d.shape)")
 
 
-def run(argv):
-    """(seconds, peak RSS MiB, exit status) of one fresh process."""
+def run(argv, cold=False):
+    """(seconds, peak RSS MiB, exit status) of one fresh process.
+
+    ``cold``: with an empty numba cache (a fresh NUMBA_CACHE_DIR): the first run after install.
+    """
+    env = dict(os.environ)
+    tmp = None
+    if cold:
+        tmp = tempfile.mkdtemp(prefix="wc-cold-numba-")
+        env["NUMBA_CACHE_DIR"] = tmp
     t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     _, status, usage = os.wait4(proc.pid, 0)
     seconds = time.perf_counter() - t0
     proc.stderr.close()
+    if tmp is not None:
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
     return seconds, usage.ru_maxrss / 1024, os.waitstatus_to_exitcode(status)
 
 
@@ -153,12 +165,15 @@ def main():
         ("check atlas", wc + ["check", paths["atlas"], "-q"]),
         ("repair atlas", wc + ["repair", paths["atlas"], os.path.join(out, "atlas.nii.gz"),
                                "--seed", "0", "--force", "-q"]),
+        ("repair atlas, cold numba cache (first run)",
+         wc + ["repair", paths["atlas"], os.path.join(out, "atlas.nii.gz"), "--seed", "0",
+               "--force", "-q"], True),
     ]
     run(wc + ["check", paths["vol"], "--threshold", "25", "-q"])  # warm numba's cache
-    results = {name: [] for name, _ in cases}
+    results = {case[0]: [] for case in cases}
     for _ in range(args.repeat):  # interleaved repetitions
-        for name, argv in cases:
-            results[name].append(run(argv))
+        for name, argv, *cold in cases:
+            results[name].append(run(argv, cold=bool(cold)))
     print(f"\nwellcomposed CLI, {platform.node()} ({os.cpu_count()} CPUs, shared), "
           f"{time.strftime('%Y-%m-%d')}, median of {args.repeat}")
     print(f"{'case':45s} {'seconds':>8s} {'peak RSS MiB':>13s} {'exit':>5s}")

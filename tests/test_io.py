@@ -244,3 +244,138 @@ def test_written_files_have_normal_permissions(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert os.stat(tmp_path / "a.npy").st_mode & 0o777 == 0o666 & ~umask
+
+
+# --- one volume of 4D data, streamed volumes, NIfTI scaling, durability ----------------------
+
+DATA4 = RNG.integers(0, 5, (6, 7, 8, 4)).astype(np.int16)
+
+
+def _write4(path, ext):
+    if ext in (".nii", ".nii.gz"):
+        nib.save(nib.Nifti1Image(DATA4, AFFINE), path)
+        return DATA4, 3
+    moved = np.moveaxis(DATA4, 3, 0)
+    if ext == ".npy":
+        np.save(path, moved)
+    elif ext == ".zarr":
+        zarr.create_array(store=str(path), data=moved, chunks=(1, 6, 7, 8),
+                          attributes={"spacing": [1.0, 2.0, 3.0, 4.0]})
+    else:
+        tifffile.imwrite(path, moved)
+    return moved, 0
+
+
+@pytest.mark.parametrize("ext", [".nii", ".nii.gz", ".npy", ".zarr", ".tif"])
+def test_read_one_volume_and_stream_volumes(tmp_path, ext):
+    from wellcomposed.io import open_volume
+
+    path = tmp_path / f"four{ext}"
+    data, axis = _write4(path, ext)
+    for index in (0, 2, -1):
+        vol = read_volume(path, volume=index)
+        expected = np.take(data, index, axis=axis)
+        assert vol.data.ndim == 3 and vol.format == detect_format(path)
+        np.testing.assert_array_equal(vol.data, expected)
+        assert vol.data.dtype == data.dtype
+        assert vol.path == str(path)
+    whole = read_volume(path)
+    assert len(vol.spacing) == 3
+    assert vol.spacing == tuple(s for i, s in enumerate(whole.spacing) if i != axis % 4)
+    if ext.startswith(".nii"):
+        np.testing.assert_allclose(vol.affine, AFFINE)
+    lazy = open_volume(path)
+    assert lazy.shape == data.shape and lazy.dtype == data.dtype and lazy.n_volumes == 4
+    got = list(lazy.volumes())
+    assert len(got) == 4
+    for i, v in enumerate(got):
+        np.testing.assert_array_equal(v, np.take(data, i, axis=axis))
+    with pytest.raises(VolumeError, match=r"--volume 4 is out of range: .* holds 4 volumes"):
+        read_volume(path, volume=4)
+    three = tmp_path / f"three{ext}"
+    write_volume(three, LABELS.astype(np.int16))
+    with pytest.raises(VolumeError, match="--volume applies to 4D data"):
+        read_volume(three, volume=0)
+
+
+def test_nifti_scaling_is_applied(tmp_path):
+    """nibabel moves scl_slope/scl_inter into the array proxy: the reader must still see them."""
+    from wellcomposed.io import open_volume
+
+    img = nib.Nifti1Image(DATA4, AFFINE)
+    img.header.set_slope_inter(0.5, 1.0)
+    path = tmp_path / "scaled.nii.gz"
+    nib.save(img, path)
+    expected = np.asarray(nib.load(path).dataobj)  # nibabel's scaled values
+    assert not np.array_equal(expected, DATA4)
+    np.testing.assert_array_equal(read_volume(path).data, expected)
+    np.testing.assert_array_equal(read_volume(path, volume=1).data, expected[..., 1])
+    for i, v in enumerate(open_volume(path).volumes()):
+        np.testing.assert_array_equal(v, expected[..., i])
+
+
+def test_truncated_4d_nifti_stream_is_an_error(tmp_path):
+    from wellcomposed.io import open_volume
+
+    path = tmp_path / "cut.nii"
+    nib.save(nib.Nifti1Image(DATA4, AFFINE), path)
+    raw = path.read_bytes()
+    path.write_bytes(raw[: len(raw) - DATA4[..., 0].nbytes // 2])
+    with pytest.raises(VolumeError, match="truncated"):
+        list(open_volume(path).volumes())
+
+
+@pytest.mark.parametrize("ext", [".nii.gz", ".npy", ".zarr"])
+def test_writes_are_flushed_before_the_rename(tmp_path, monkeypatch, ext):
+    """fsync of the temporary (every file of a zarr tree), then rename, then its directory."""
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd):
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        return real_fsync(fd)
+
+    def replace(a, b):
+        events.append(("replace", os.fspath(b)))
+        return real_replace(a, b)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    target = tmp_path / f"out{ext}"
+    write_volume(target, LABELS.astype(np.uint8))
+    k = events.index(("replace", str(target)))  # (zarr renames its own files too)
+    before = [p for kind, p in events[:k] if kind == "fsync"]
+    assert ("fsync", str(tmp_path)) not in events[:k]
+    assert before and all(".tmp-" in p for p in before)
+    if ext == ".zarr":
+        assert any(p.endswith("zarr.json") for p in before)
+    assert events[k + 1:] == [("fsync", str(tmp_path))]
+    assert no_temporaries(tmp_path)
+
+
+def test_write_errors_name_the_target_not_the_temporary(tmp_path, monkeypatch):
+    import tempfile
+
+    from wellcomposed import io as wio
+
+    def denied(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(tmp_path / ".out.tmp-abc.npy"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", denied)
+    with pytest.raises(VolumeError) as exc:
+        write_volume(tmp_path / "out.npy", LABELS)
+    message = str(exc.value)
+    assert "cannot write" in message and "out.npy" in message and "Permission denied" in message
+    assert ".tmp-" not in message and "fix its permissions" in message
+    monkeypatch.undo()
+
+    def full(tmp, data, like):
+        with open(tmp, "wb") as f:
+            f.write(b"partial")
+        raise OSError(28, "No space left on device", tmp)
+
+    monkeypatch.setitem(wio._WRITERS, "npy", full)
+    with pytest.raises(VolumeError) as exc:
+        write_volume(tmp_path / "out.npy", LABELS)
+    assert "No space left on device" in str(exc.value) and ".tmp-" not in str(exc.value)
+    assert os.listdir(tmp_path) == []

@@ -1615,6 +1615,12 @@ def main(argv=None) -> int:
     previous = _catch_sigterm()
     try:
         return commands[args.command](args, out, err)
+    except BrokenPipeError:  # `wellcomposed check -v x | head`: the reader has gone, quietly
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:  # pragma: no cover
+            pass
+        return 141
     except (CliError, ValueError, TypeError, OSError) as exc:
         # io.VolumeError is a ValueError; OSError: permissions, full disk, ...
         message = _os_message(exc) if isinstance(exc, OSError) else str(exc)
