@@ -1538,13 +1538,17 @@ def _cmd_repair(args, out, err):
                                              "status": "error", "error": message}}
                         handle(k, res)
                 except BaseException:
-                    pool.shutdown(wait=False, cancel_futures=True)
-                    # workers clean up their temporary files on SIGTERM, then stop
-                    for proc in list(getattr(pool, "_processes", {}).values()):
+                    # stop the workers first (SIGTERM: each removes its temporary files and
+                    # exits, committing nothing), then the pool
+                    procs = list((getattr(pool, "_processes", None) or {}).values())
+                    for proc in procs:
                         try:
                             proc.terminate()
                         except Exception:  # pragma: no cover - already gone
                             pass
+                    for proc in procs:
+                        proc.join(timeout=30)
+                    pool.shutdown(wait=False, cancel_futures=True)
                     raise
     finally:
         if bar is not None:
