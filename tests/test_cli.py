@@ -993,3 +993,21 @@ def test_read_only_install_caches_in_the_user_cache_dir(tmp_path, monkeypatch):
     assert os.path.isdir(got)
     env = {"NUMBA_CACHE_DIR": "/somewhere"}  # an explicit choice is kept
     assert _cache.configure(str(pkg), env) is None and env["NUMBA_CACHE_DIR"] == "/somewhere"
+
+
+def test_uint64_labels_above_2_63_survive(tmp_path, capsys):
+    base = labels(seed=9, n=3, shape=(8, 8, 8)).astype(np.uint64)
+    data = np.uint64(2**63) + base * np.uint64(2**61 + 12345)  # 3 labels, all >= 2**63
+    np.save(tmp_path / "u.npy", data)
+    assert main(["check", str(tmp_path / "u.npy")]) == 1
+    total = wc.count_critical_labels(data).distinct
+    assert f"({total.c1 + total.c2} critical configurations" in capsys.readouterr().out.replace(
+        ": NOT well-composed: ", " (")
+    assert main(["repair", "-q", str(tmp_path / "u.npy"), str(tmp_path / "o.npy"), "--seed", "0",
+                 "--order", str(int(data.max()))]) == 0
+    out = np.load(tmp_path / "o.npy")
+    assert out.dtype == np.uint64 and set(np.unique(out).tolist()) <= set(np.unique(data).tolist())
+    assert wc.is_well_composed(out)
+    assert main(["info", "--json", str(tmp_path / "u.npy")]) == 0
+    entry = json.loads(capsys.readouterr().out)["files"][0]
+    assert entry["labels"] == {str(v): int((data == v).sum()) for v in np.unique(data).tolist()}

@@ -1633,6 +1633,11 @@ def main(argv=None) -> int:
     except Terminated:
         print(f"{PROG}: terminated (SIGTERM); no partial output left", file=err)
         return 143
+    except (ArithmeticError, RuntimeError, MemoryError, LookupError, AssertionError) as exc:
+        # a bug of ours: still one line and status 2 (1 would mean "not well-composed")
+        print(_error_line(f"internal error {type(exc).__name__}: {exc}; please report it "
+                          f"with the command line"), file=err)
+        return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=err)
         return 130
