@@ -321,6 +321,9 @@ def _bad_cases(tmp_path):
                                 "--order lists label 999, not in ok.npy (its labels: 0, 1, 2); "
                                 "drop it."),
         "intensities": (["t1.npy", "o.npy"], "looks like an intensity image"),
+        "unknown lock label": (["ok.npy", "o.npy", "--lock", "7"], "--lock lists label 7, not"),
+        "exact with lock": (["ok.npy", "o.npy", "--lock", "1", "--method", "exact"],
+                            "--method exact does not support --lock"),
         "only one path": (["ok.npy"], "needs an input and an output"),
         "out is input": (["ok.npy", "ok.npy", "--force"], "never overwritten"),
         "changed is input": (["ok.npy", "o.npy", "--changed", "ok.npy", "--force"],
@@ -331,6 +334,7 @@ def _bad_cases(tmp_path):
 @pytest.mark.parametrize("case", ["missing", "corrupt", "4d", "bad volume", "volume of 3d",
                                   "non-integral", "unknown out ext", "unknown in ext",
                                   "does not fit", "unknown order label", "intensities",
+                                  "unknown lock label", "exact with lock",
                                   "only one path", "out is input",
                                   "changed is input"])
 def test_bad_input(tmp_path, capsys, monkeypatch, case):

@@ -815,15 +815,20 @@ def _full_order(order, values, src):
     order (non-zero labels ascending, then 0). Unknown labels are an error naming them."""
     from ._labels import order_values
 
+    _known(order, values, src, "--order")
+    return [_py(v) for v in order_values(values, order, values.dtype)]
+
+
+def _known(listed, values, src, flag):
+    """CliError naming the labels of ``listed`` (--order, --lock) that ``src`` does not hold."""
     present = [_py(v) for v in values]
     known = set(present)
-    unknown = [v for v in order if v not in known]
+    unknown = [v for v in listed if v not in known]
     if unknown:
         names = ", ".join(map(str, unknown[:5])) + (", ..." if len(unknown) > 5 else "")
-        raise CliError(f"--order lists {'labels' if len(unknown) > 1 else 'label'} {names}, "
+        raise CliError(f"{flag} lists {'labels' if len(unknown) > 1 else 'label'} {names}, "
                        f"not in {src} (its labels: {_labels_text(present)}); drop "
                        f"{'them' if len(unknown) > 1 else 'it'}.")
-    return [_py(v) for v in order_values(values, order, values.dtype)]
 
 
 def _labels_text(present, n=8):
@@ -916,6 +921,8 @@ def _repair_file(task):
         order = None
         if mode == "labels" and task["order"] is not None:
             order = _full_order(task["order"], value_counts[0], src)
+        if mode == "labels" and task["lock"]:
+            _known(task["lock"], value_counts[0], src, "--lock")
         before = Counts(data, value_counts)
         progress, bar = _volume_progress(task, data, src)
         if mode == "binary":
@@ -1310,6 +1317,8 @@ def _repair_file_chunked(task, entry, t0):
                 else "binary")
     if mode == "binary" and task["lock"]:
         raise ValueError("--lock applies to the multi-label repair; drop --binary")
+    if task["lock"]:
+        _known(task["lock"], values, src, "--lock")
     out_dtype = np.dtype(task["dtype"]) if task["dtype"] is not None else in_dtype
     nonzero = [v.item() for v in values if v != 0]
     if mode == "binary":
@@ -1454,6 +1463,9 @@ def _check_method_options(args):
     if args.direction == "both" and one_sided:
         raise CliError(f"--method {args.method} changes voxels one way only (--direction grow "
                        f"or shrink); use --method minimal or exact to change them both ways.")
+    if args.lock and args.method == "exact":
+        raise CliError("--method exact does not support --lock; use --method paper, greedy or "
+                       "minimal with --lock.")
     if args.direction in ("grow", "shrink") and args.method == "minimal":
         raise CliError("--method minimal changes voxels both ways; drop --direction, or use "
                        "--method greedy for a one-way repair.")
