@@ -1015,3 +1015,14 @@ def test_uint64_labels_above_2_63_survive(tmp_path, capsys):
     assert main(["info", "--json", str(tmp_path / "u.npy")]) == 0
     entry = json.loads(capsys.readouterr().out)["files"][0]
     assert entry["labels"] == {str(v): int((data == v).sum()) for v in np.unique(data).tolist()}
+
+
+def test_closed_stdout_is_quiet(tmp_path):
+    """`wellcomposed check -v x | head -1`: the reader goes away; no traceback, status 141."""
+    np.save(tmp_path / "a.npy", labels())
+    proc = subprocess.Popen([sys.executable, "-m", "wellcomposed", "check", "-v", "a.npy"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # before the process writes anything (it is still importing)
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) == 141, err
+    assert err == ""
