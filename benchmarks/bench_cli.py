@@ -115,7 +115,7 @@ _LOAD_ALL = ("import sys, numpy as np, nibabel as nib; "
              "d = np.asarray(nib.load(sys.argv[1]).dataobj); print(d.shape)")
 
 
-def run(argv, cold=False):
+def run(argv, cold=False, pythonpath=None):
     """(seconds, peak RSS MiB, exit status) of one fresh process.
 
     ``cold``: with an empty numba cache (a fresh NUMBA_CACHE_DIR): the first run after install.
@@ -125,6 +125,8 @@ def run(argv, cold=False):
     if cold:
         tmp = tempfile.mkdtemp(prefix="wc-cold-numba-")
         env["NUMBA_CACHE_DIR"] = tmp
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath
     t0 = time.perf_counter()
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     _, status, usage = os.wait4(proc.pid, 0)
@@ -143,6 +145,9 @@ def main():
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--labels", type=int, default=110)
     p.add_argument("--volumes", type=int, default=100)
+    p.add_argument("--compare-src", metavar="DIR",
+                   help="also run --volume and info with the package found in DIR (e.g. the "
+                   "src/ of an older commit: git archive REV src | tar -x -C /tmp/old)")
     args = p.parse_args()
     directory = args.dir or os.path.join(tempfile.gettempdir(), "wellcomposed-bench-cli")
     os.makedirs(directory, exist_ok=True)
@@ -169,11 +174,21 @@ def main():
          wc + ["repair", paths["atlas"], os.path.join(out, "atlas.nii.gz"), "--seed", "0",
                "--force", "-q"], True),
     ]
+    if args.compare_src:
+        old = args.compare_src
+        cases += [
+            (f"  same, {os.path.basename(old.rstrip('/'))}: repair 4D --volume 5",
+             cases[2][1], False, old),
+            (f"  same, {os.path.basename(old.rstrip('/'))}: info 4D", cases[4][1], False, old),
+        ]
+        run(wc + ["check", paths["vol"], "--threshold", "25", "-q"], pythonpath=old)
     run(wc + ["check", paths["vol"], "--threshold", "25", "-q"])  # warm numba's cache
     results = {case[0]: [] for case in cases}
     for _ in range(args.repeat):  # interleaved repetitions
-        for name, argv, *cold in cases:
-            results[name].append(run(argv, cold=bool(cold)))
+        for name, argv, *extra in cases:
+            cold = bool(extra[0]) if extra else False
+            path = extra[1] if len(extra) > 1 else None
+            results[name].append(run(argv, cold=cold, pythonpath=path))
     print(f"\nwellcomposed CLI, {platform.node()} ({os.cpu_count()} CPUs, shared), "
           f"{time.strftime('%Y-%m-%d')}, median of {args.repeat}")
     print(f"{'case':45s} {'seconds':>8s} {'peak RSS MiB':>13s} {'exit':>5s}")
