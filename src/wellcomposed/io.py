@@ -339,8 +339,8 @@ def _lazy_nifti(path):
         # one sequential pass over the file: a .nii.gz is decompressed once, not once per volume
         n = shape[3]
         per = int(np.prod(shape[:3])) * raw.itemsize
-        import nibabel.volumeutils
         from nibabel.openers import ImageOpener
+        from nibabel.volumeutils import apply_read_scaling
 
         with ImageOpener(path, "rb") as f:
             f.seek(int(proxy.offset))
@@ -351,7 +351,7 @@ def _lazy_nifti(path):
                                       f"complete?")
                 data = np.frombuffer(buf, raw).reshape(shape[:3], order="F")
                 if scaled:
-                    data = nib.volumeutils.apply_read_scaling(data, proxy.slope, proxy.inter)
+                    data = apply_read_scaling(data, proxy.slope, proxy.inter)
                 yield np.asarray(data)
 
     zooms = header.get_zooms()[: len(shape)]
