@@ -27,6 +27,7 @@ from .detection import (
     find_critical_labels,
     is_well_composed,
 )
+from .mesh import NotWellComposedError, Surface, surface, surfaces, write_surface
 from .metrics import hausdorff, pwcd
 from .topology import LabelTopology, topology
 from .repair import (
@@ -48,10 +49,12 @@ __all__ = [
     "LabelCounts",
     "LabelTopology",
     "METHODS",
+    "NotWellComposedError",
     "RepairCancelled",
     "RepairImpossible",
     "RepairResult",
     "RepairStats",
+    "Surface",
     "count_critical",
     "count_critical_labels",
     "find_critical",
@@ -61,5 +64,8 @@ __all__ = [
     "pwcd",
     "repair",
     "repair_labels",
+    "surface",
+    "surfaces",
     "topology",
+    "write_surface",
 ]
