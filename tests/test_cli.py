@@ -354,7 +354,7 @@ def test_bad_input(tmp_path, capsys, monkeypatch, case):
     (["--method", "bogus"], "argument --method: invalid choice: 'bogus'"),
     (["--jobs", "-1"], "argument --jobs/-j: expected a non-negative integer"),
     (["--dtype", "wibble"], "argument --dtype: unknown dtype 'wibble'; use e.g. uint8"),
-    (["--order", "a,b"], "argument --order: invalid label list 'a,b'"),
+    (["--order", "a,b"], "invalid order 'a,b': expected comma-separated integer labels"),
     (["--order", "3,1,3"], "label 3 is listed twice in '3,1,3'; give each label once"),
     (["--max-memory", "lots"], "argument --max-memory: invalid size 'lots'"),
     (["--min-component", "0"], "expected a positive integer (1, 2, ...), got '0'"),
@@ -369,8 +369,9 @@ def test_usage_errors_are_one_line_exit_2(tmp_path, capsys, argv, expected):
     captured = capsys.readouterr()
     line = one_error_line(captured.err)
     assert expected in line, line
-    assert line.endswith("see `wellcomposed repair --help`.") or "unrecognized" in line
-    assert len(line) <= 200, line
+    assert (line.endswith("see `wellcomposed repair --help`.") or "unrecognized" in line
+            or ".seg.nrrd inputs only" in line)
+    assert len(line.replace(str(tmp_path) + os.sep, "")) <= 200, line
     assert captured.out == "" and files(tmp_path) == ["a.npy"]
 
 

@@ -415,7 +415,11 @@ def _value_counts(data):
             flat = flat.astype(flat.dtype.newbyteorder("="))
         lo, hi = _labels_nb.min_max(flat)
         if int(hi) - int(lo) < (1 << 22):
-            hist = _labels_nb.histogram(flat, np.array([lo], flat.dtype), int(hi) - int(lo) + 1)
+            if flat.dtype.kind == "u":  # no overflow: every value >= lo
+                shifted = flat - flat.dtype.type(lo) if lo else flat
+            else:
+                shifted = flat.astype(np.int64) - int(lo)
+            hist = np.bincount(shifted, minlength=int(hi) - int(lo) + 1)
             present = np.flatnonzero(hist)
             values = np.array([int(lo) + int(p) for p in present]).astype(data.dtype) \
                 if flat.dtype == np.uint64 else (present + int(lo)).astype(data.dtype)
@@ -732,7 +736,8 @@ def _print_info(entry, out, verbose=False):
         if len(shown) < len(vols):
             print(f"    ... {len(vols) - len(shown)} more (--verbose lists all)", file=out)
         return
-    print(f"  values   {_values_text(entry)}", file=out)
+    if "looks_like" in entry:  # (a .seg.nrrd with several layers prints its own lines)
+        print(f"  values   {_values_text(entry)}", file=out)
     if "labels" in entry:
         labels = entry["labels"]
         shown = list(labels.items()) if verbose else list(labels.items())[:20]
