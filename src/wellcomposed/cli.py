@@ -4,7 +4,8 @@ A thin layer over the public API (:func:`wellcomposed.count_critical_labels`,
 :func:`wellcomposed.repair`, :func:`wellcomposed.repair_labels`) and :mod:`wellcomposed.io`.
 
 Exit status: 0 success (``check``: every file is well-composed), 1 (``check`` only) some file is
-not well-composed, 2 error (bad input, refused overwrite, failed file), 130 interrupted.
+not well-composed, 2 error (bad input, refused overwrite, failed file), 130 interrupted, 143
+terminated (SIGTERM), 141 stdout closed early.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ formats (by extension): .nii .nii.gz (nibabel), .nrrd (pynrrd), .tif .tiff (tiff
 .npy, .zarr directories (zarr). The output keeps the input's geometry and dtype.
 3D Slicer .seg.nrrd (slicerio): every layer, segment names in --order (docs/cli.md).
 
-exit status: 0 ok / well-composed, 1 not well-composed (check), 2 error, 130 interrupted.
+exit status: 0 ok / well-composed, 1 not well-composed (check), 2 error, 130 interrupted,
+143 terminated.
 """
 
 
