@@ -310,6 +310,20 @@ def test_count_critical_labels_and_is_well_composed():
     assert not wc.is_well_composed(checker)
 
 
+def test_one_count_distinct_and_per_label():
+    """The one count: configurations critical for at least one label, each once."""
+    labels = np.array([[[1, 2], [2, 1]]])
+    counts = wc.count_critical_labels(labels)
+    assert isinstance(counts, wc.LabelCounts) and isinstance(counts, dict)
+    assert counts.distinct == wc.CriticalCounts(1, 0) and counts.total == 1
+    assert sum(c.total for c in counts.values()) == 2  # per label: both labels have it
+    sites = wc.find_critical_labels(labels)
+    assert isinstance(sites, wc.CriticalLabelSites)
+    assert len(sites.points) == counts.total
+    mask = np.random.default_rng(0).random((6, 6, 6)) < 0.5
+    assert wc.count_critical_labels(mask.astype(np.uint8)).distinct == wc.count_critical(mask)
+
+
 # --- locked labels ----------------------------------------------------------------------------
 
 
