@@ -825,3 +825,39 @@ def repair_scan_ranks_slab(ranks, n_ranks, keep, i0, i1, out, n, found):
                     out[n] = (base + k) * keep + crit[q]
                     n += 1
     return n, i1
+
+
+@njit(cache=True, nogil=True)
+def site_keys(origins, kinds, n1, n2, reverse, spans, x, key):
+    """Twice the coordinates of each site into ``x`` (N, 3) (a C1 of normal d at 2 * origin + 1
+    off axis d, a C2, kind 3, at 2 * origin + 1; columns reversed with ``reverse``) and the sort
+    key (C2 after C1, then lexicographic by position; ``spans`` the ranges of the 3 columns)."""
+    plane = n1 * n2
+    for t in range(origins.shape[0]):
+        o = origins[t]
+        d = kinds[t]
+        c0 = 2 * (o // plane) + 1
+        c1 = 2 * ((o // n2) % n1) + 1
+        c2 = 2 * (o % n2) + 1
+        if d == 0:
+            c0 -= 1
+        elif d == 1:
+            c1 -= 1
+        elif d == 2:
+            c2 -= 1
+        if reverse:
+            c0, c2 = c2, c0
+        x[t, 0] = c0
+        x[t, 1] = c1
+        x[t, 2] = c2
+        key[t] = ((np.int64(d == 3) * spans[0] + c0) * spans[1] + c1) * spans[2] + c2
+
+
+@njit(cache=True, nogil=True)
+def gather_points(x, order, first_col, out):
+    """out[t] = x[order[t], first_col:] / 2 (float64)."""
+    m = out.shape[1]
+    for t in range(order.shape[0]):
+        r = order[t]
+        for c in range(m):
+            out[t, c] = x[r, first_col + c] * 0.5

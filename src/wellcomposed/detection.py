@@ -176,6 +176,25 @@ def _repair_queue_ranks(ranks, n_ranks, keep, threads=None):
 _NO_KIND = np.empty(0, np.int8)
 
 
+def _sorted_sites(origins, kinds, shape, reverse, ndim):
+    """Sites (origin, kind 0-3) -> (points (N, ndim) float64, kinds), C1 first then C2, each
+    lexicographic by position in the input's axis order (``reverse``: the scan ran on the
+    transpose)."""
+    n = len(origins)
+    x = np.empty((n, 3), np.int64)
+    key = np.empty(n, np.int64)
+    spans = np.array([2 * s + 1 for s in (shape[::-1] if reverse else shape)], np.int64)
+    _detect_nb.site_keys(origins, kinds.astype(np.int64), shape[1], shape[2], reverse, spans,
+                         x, key)
+    order = np.argsort(key)
+    points = np.empty((n, ndim), np.float64)
+    _detect_nb.gather_points(x, order, 3 - ndim, points)
+    kinds = kinds[order].astype(np.int64)
+    if reverse:
+        kinds = np.where(kinds < 3, 2 - kinds, 3)
+    return points, kinds, order
+
+
 def count_critical(mask, *, threads=None):
     """Count the critical configurations of a binary image.
 
@@ -240,27 +259,9 @@ def find_critical(mask, *, threads=None):
         parts = []
     origins = np.concatenate([p[0] for p in parts]) if parts else np.empty(0, np.int64)
     kinds = np.concatenate([p[1] for p in parts]) if parts else np.empty(0, np.int8)
-    is_c1 = kinds < 3
-    origins1 = origins[is_c1]
-    axes = kinds[is_c1].astype(np.int64)
-    origins2 = origins[~is_c1]
-    shape = vol.shape
-    p1 = np.stack(np.unravel_index(origins1, shape), axis=1).astype(np.float64)
-    p2 = np.stack(np.unravel_index(origins2, shape), axis=1).astype(np.float64)
-    p1 += 0.5
-    p1[np.arange(len(axes)), axes] -= 0.5  # the shared edge runs along the normal axis
-    p2 += 0.5
-    if transposed:
-        p1 = p1[:, ::-1]
-        p2 = p2[:, ::-1]
-        axes = 2 - axes
-    # lexicographic by coordinates, whatever the memory layout scanned
-    order1 = np.lexsort(p1.T[::-1])
-    order2 = np.lexsort(p2.T[::-1])
-    p1, axes, p2 = p1[order1], axes[order1], p2[order2]
-    if ndim == 2:
-        p1 = p1[:, 1:]
-        p2 = p2[:, 1:]
+    points, kinds, _ = _sorted_sites(origins, kinds, vol.shape, transposed, ndim)
+    n1 = int(np.count_nonzero(kinds < 3))  # C1 rows come first
+    p1, axes, p2 = points[:n1], kinds[:n1], points[n1:]
     return CriticalSites(np.ascontiguousarray(p1), axes, np.ascontiguousarray(p2))
 
 
@@ -591,16 +592,7 @@ def find_critical_labels(labels, *, progress=None, threads=None):
         origin = np.empty(0, np.int64)
         kind = np.empty(0, np.int8)
         labs = np.empty((0, 4), np.int32)
-    points = np.stack(np.unravel_index(origin, shape), axis=1).astype(np.float64) + 0.5
-    is_c1 = kind < 3
-    rows = np.flatnonzero(is_c1)
-    points[rows, kind[rows]] -= 0.5  # the shared edge runs along the normal axis
-    if ndim == 2:
-        points = points[:, 1:]
-    # C1 first, then C2, each lexicographic by position
-    order = np.lexsort(tuple(points.T[::-1]) + (~is_c1,))
-    points = np.ascontiguousarray(points[order])
-    kind = kind[order]
+    points, kind, order = _sorted_sites(origin, kind, shape, False, ndim)
     axis = np.where(kind < 3, kind, -1).astype(np.int8)
     kinds = np.where(kind < 3, 1, 2).astype(np.uint8)
     return CriticalLabelSites(points, kinds, axis, labs[order], values)
