@@ -25,9 +25,49 @@ def labels(seed=0, n=3, shape=(12, 12, 12), dtype=np.uint8):
     return np.random.default_rng(seed).integers(0, n, shape).astype(dtype)
 
 
+def t1_like(shape=(24, 24, 24), seed=0):
+    """An int16 'intensity image': a smooth ramp plus noise (hundreds of distinct values)."""
+    rng = np.random.default_rng(seed)
+    ramp = np.indices(shape).sum(axis=0) * 10.0
+    return np.round(ramp + rng.normal(0, 20, shape) + 300).astype(np.int16)
+
+
 def save_nifti(path, data, affine=AFFINE):
     nib.save(nib.Nifti1Image(data, affine), path)
     return str(path)
+
+
+def distinct_count(x):
+    """Slow, obviously correct: 2x2 squares / 2x2x2 cubes critical for at least one label."""
+    x = np.asarray(x)
+    x = x[None] if x.ndim == 2 else x
+    c1 = c2 = 0
+    for axis in range(3):  # C1: squares normal to ``axis``
+        a = np.moveaxis(x, axis, 0)
+        for i in range(a.shape[0]):
+            for j in range(a.shape[1] - 1):
+                for k in range(a.shape[2] - 1):
+                    q = a[i, j:j + 2, k:k + 2]
+                    if any(((q == v) == np.array([[1, 0], [0, 1]], bool)).all()
+                           or ((q == v) == np.array([[0, 1], [1, 0]], bool)).all()
+                           for v in np.unique(q)):
+                        c1 += 1
+    for i in range(x.shape[0] - 1):  # C2: cubes where one label has exactly two voxels at
+        for j in range(x.shape[1] - 1):  # opposite corners and the 6 others are not it, or the
+            for k in range(x.shape[2] - 1):  # complement: 6 voxels with the 2 opposite missing
+                cube = x[i:i + 2, j:j + 2, k:k + 2]
+                crit = False
+                for v in np.unique(cube):
+                    m = cube == v
+                    for pair in (((0, 0, 0), (1, 1, 1)), ((0, 0, 1), (1, 1, 0)),
+                                 ((0, 1, 0), (1, 0, 1)), ((1, 0, 0), (0, 1, 1))):
+                        two = np.zeros((2, 2, 2), bool)
+                        two[pair[0]] = two[pair[1]] = True
+                        if (m == two).all() or (m == ~two).all():
+                            crit = True
+                if crit:
+                    c2 += 1
+    return wc.CriticalCounts(c1, c2)
 
 
 def one_error_line(err):
@@ -52,13 +92,20 @@ def test_check_exit_status_and_per_label_output(tmp_path, capsys):
     good_path = save_nifti(tmp_path / "good.nii.gz", good)
     assert main(["check", good_path]) == 0
     out = capsys.readouterr().out
-    assert "good.nii.gz: well-composed" in out
-    assert "label 1: C1 0, C2 0, voxels 64" in out
+    assert out == f"{good_path}: well-composed (2 labels)\n"
+    assert main(["check", "-v", good_path]) == 0
+    assert "label 1: C1 0, C2 0, voxels 64" in capsys.readouterr().out
     assert main(["check", good_path, bad]) == 1
     out = capsys.readouterr().out
+    assert len(out.splitlines()) == 2  # compact: one line per file
+    total = distinct_count(labels())
+    assert f"bad.nii.gz: NOT well-composed: {total.c1 + total.c2} critical configurations " \
+           f"(C1 {total.c1}, C2 {total.c2})" in out
+    assert main(["check", "--verbose", bad]) == 1
+    out = capsys.readouterr().out
     counts = wc.count_critical_labels(labels())
+    assert "per label" in out
     assert f"label 2: C1 {counts[2].c1}, C2 {counts[2].c2}" in out
-    assert "NOT well-composed" in out
     assert main(["check", "-q", bad]) == 1
     assert capsys.readouterr().out == ""
 
@@ -71,6 +118,8 @@ def test_check_json(tmp_path, capsys):
     (entry,) = doc["files"]
     assert entry["well_composed"] is False
     assert set(entry["labels"]) == {"0", "1", "2"}
+    total = distinct_count(data)
+    assert entry["critical"] == {"c1": total.c1, "c2": total.c2, "total": total.c1 + total.c2}
     counts = wc.count_critical_labels(data)
     for k, c in counts.items():
         got = entry["labels"][str(k)]
@@ -109,7 +158,8 @@ def test_info_probabilities_and_4d(tmp_path, capsys):
     np.save(tmp_path / "t.npy", labels(shape=(2, 5, 6, 7)))
     assert main(["info", str(tmp_path / "p.npy"), str(tmp_path / "t.npy")]) == 0
     out = capsys.readouterr().out
-    assert "not integral" in out and "--volume" in out
+    assert "non-integral values" in out and "--threshold T" in out
+    assert "2 volumes along axis 0 (pick one with --volume N); each looks like: label map" in out
 
 
 # --- repair -----------------------------------------------------------------------------------
@@ -121,7 +171,9 @@ def test_repair_labels_keeps_geometry_and_dtype(tmp_path, capsys):
     dst = str(tmp_path / "out.nii.gz")
     assert main(["repair", src, dst, "--seed", "3"]) == 0
     line = capsys.readouterr().out.strip()
-    assert line.startswith(f"{src} -> {dst}: labels (order 1,2,0)")
+    total = distinct_count(data)
+    assert line.startswith(f"{src} -> {dst}: labels (3), {total.c1 + total.c2} critical -> 0, ")
+    assert len(line.splitlines()) == 1
     img = nib.load(dst)
     np.testing.assert_allclose(img.affine, AFFINE)
     assert img.get_data_dtype() == np.int16
@@ -253,6 +305,7 @@ def _bad_cases(tmp_path):
     np.save(tmp_path / "four.npy", labels(shape=(2, 6, 6, 6)))
     np.save(tmp_path / "big.npy", labels().astype(np.int32) * 200)
     (tmp_path / "corrupt.nii.gz").write_bytes(b"not a nifti file at all")
+    np.save(tmp_path / "t1.npy", t1_like())
     (tmp_path / "odd.mha").write_bytes(b"whatever")
     return {
         "missing": (["missing.nii.gz", "o.npy"], "no such file"),
@@ -264,7 +317,13 @@ def _bad_cases(tmp_path):
         "unknown out ext": (["ok.npy", "o.mha"], "unknown file extension"),
         "unknown in ext": (["odd.mha", "o.npy"], "unknown file extension"),
         "does not fit": (["big.npy", "o.npy", "--dtype", "uint8"], "do not fit"),
-        "bad order": (["ok.npy", "o.npy", "--order", "1,2"], "order"),
+        "unknown order label": (["ok.npy", "o.npy", "--order", "1,2,999,0"],
+                                "--order lists label 999, not in ok.npy (its labels: 0, 1, 2); "
+                                "drop it."),
+        "intensities": (["t1.npy", "o.npy"], "looks like an intensity image"),
+        "unknown lock label": (["ok.npy", "o.npy", "--lock", "7"], "--lock lists label 7, not"),
+        "exact with lock": (["ok.npy", "o.npy", "--lock", "1", "--method", "exact"],
+                            "--method exact does not support --lock"),
         "only one path": (["ok.npy"], "needs an input and an output"),
         "out is input": (["ok.npy", "ok.npy", "--force"], "never overwritten"),
         "changed is input": (["ok.npy", "o.npy", "--changed", "ok.npy", "--force"],
@@ -274,7 +333,9 @@ def _bad_cases(tmp_path):
 
 @pytest.mark.parametrize("case", ["missing", "corrupt", "4d", "bad volume", "volume of 3d",
                                   "non-integral", "unknown out ext", "unknown in ext",
-                                  "does not fit", "bad order", "only one path", "out is input",
+                                  "does not fit", "unknown order label", "intensities",
+                                  "unknown lock label", "exact with lock",
+                                  "only one path", "out is input",
                                   "changed is input"])
 def test_bad_input(tmp_path, capsys, monkeypatch, case):
     argv, expected = _bad_cases(tmp_path)[case]
@@ -288,14 +349,39 @@ def test_bad_input(tmp_path, capsys, monkeypatch, case):
     assert all((tmp_path / n).read_bytes() == b for n, b in before.items())
 
 
-def test_usage_errors_exit_2(capsys):
-    assert main(["repair", "a.npy", "b.npy", "--method", "nope"]) == 2
-    assert "invalid choice" in capsys.readouterr().err
-    assert main(["repair", "a.npy", "b.npy", "--order", "x,y"]) == 2
-    assert "invalid order" in capsys.readouterr().err
-    assert main(["repair", "a.npy", "b.npy", "--min-component", "0"]) == 2
-    assert "expected a positive integer, got '0'" in capsys.readouterr().err
+@pytest.mark.parametrize("argv, expected", [
+    (["--seed", "-1"], "argument --seed: expected a non-negative integer (0, 1, 2, ...), got '-1'"),
+    (["--method", "bogus"], "argument --method: invalid choice: 'bogus'"),
+    (["--jobs", "-1"], "argument --jobs/-j: expected a non-negative integer"),
+    (["--dtype", "wibble"], "argument --dtype: unknown dtype 'wibble'; use e.g. uint8"),
+    (["--order", "a,b"], "invalid order 'a,b': expected comma-separated integer labels"),
+    (["--order", "3,1,3"], "label 3 is listed twice in '3,1,3'; give each label once"),
+    (["--max-memory", "lots"], "argument --max-memory: invalid size 'lots'"),
+    (["--min-component", "0"], "expected a positive integer (1, 2, ...), got '0'"),
+    (["--threshold", "nan"], "argument --threshold: expected a finite number, e.g. 0.5"),
+    (["--threshold", "inf"], "argument --threshold: expected a finite number"),
+    (["--chunks", "1"], "argument --chunks: invalid chunks '1'"),
+    (["--bogus-flag"], "unrecognized arguments: --bogus-flag"),
+])
+def test_usage_errors_are_one_line_exit_2(tmp_path, capsys, argv, expected):
+    np.save(tmp_path / "a.npy", labels())
+    assert main(["repair", str(tmp_path / "a.npy"), str(tmp_path / "b.npy"), *argv]) == 2
+    captured = capsys.readouterr()
+    line = one_error_line(captured.err)
+    assert expected in line, line
+    assert (line.endswith("see `wellcomposed repair --help`.") or "unrecognized" in line
+            or ".seg.nrrd inputs only" in line)
+    assert len(line.replace(str(tmp_path) + os.sep, "")) <= 200, line
+    assert captured.out == "" and files(tmp_path) == ["a.npy"]
+
+
+def test_usage_errors_without_command(capsys):
     assert main([]) == 2
+    assert "required: COMMAND" in one_error_line(capsys.readouterr().err)
+    assert main(["frobnicate"]) == 2
+    assert "invalid choice: 'frobnicate'" in one_error_line(capsys.readouterr().err)
+    assert main(["check", "--threshold", "nan", "a.npy"]) == 2
+    assert "finite number" in one_error_line(capsys.readouterr().err)
 
 
 def test_refuses_existing_output_then_force(tmp_path, capsys):
@@ -572,3 +658,372 @@ def test_chunks_and_size_arguments(capsys):
     assert main(["repair", "a.zarr", "b.zarr", "--max-memory", "lots"]) == 2
     assert "invalid size" in capsys.readouterr().err
     assert cli._default_max_memory() > 0
+
+
+# --- issue 11: one count, partial orders, intensities, 4D, compact output ---------------------
+
+
+def test_one_count_everywhere(tmp_path, capsys):
+    """check, repair, info-free JSON and the report give the distinct count of the API."""
+    data = labels(seed=4, n=4)
+    src = save_nifti(tmp_path / "in.nii.gz", data)
+    total = distinct_count(data)
+    api = wc.count_critical_labels(data)
+    assert (api.distinct.c1, api.distinct.c2) == (total.c1, total.c2)
+    n = total.c1 + total.c2
+    per_label_sum = sum(c.c1 + c.c2 for c in api.values())
+    assert per_label_sum > n  # the sum over labels counts shared configurations repeatedly
+    assert main(["check", src]) == 1
+    assert f"{n} critical configurations (C1 {total.c1}, C2 {total.c2})" in capsys.readouterr().out
+    rep = str(tmp_path / "r.json")
+    assert main(["repair", src, str(tmp_path / "o.nii.gz"), "--seed", "0", "--report", rep]) == 0
+    assert f", {n} critical -> 0, " in capsys.readouterr().out
+    entry = json.loads(open(rep).read())["files"][0]
+    assert entry["critical"] == {"input": {"c1": total.c1, "c2": total.c2, "total": n},
+                                 "output": {"c1": 0, "c2": 0, "total": 0}}
+    assert {k: (v["c1"], v["c2"]) for k, v in entry["input_counts"].items()} == {
+        str(k): (c.c1, c.c2) for k, c in api.items()}
+    # a binary mask: foreground and background share every configuration, counted once
+    mask = (labels(seed=5, n=2) == 1).astype(np.uint8)
+    msrc = save_nifti(tmp_path / "m.nii.gz", mask)
+    mc = wc.count_critical(mask.astype(bool))
+    assert main(["check", msrc]) == 1
+    assert f"{mc.c1 + mc.c2} critical configurations (C1 {mc.c1}, C2 {mc.c2})" in \
+        capsys.readouterr().out
+    assert main(["repair", msrc, str(tmp_path / "mo.nii.gz"), "--seed", "0"]) == 0
+    assert f"binary, {mc.c1 + mc.c2} critical -> 0" in capsys.readouterr().out
+
+
+def _atlas(n_labels=84):
+    """A crop of the bundled many-label parcellation (atlas-like, FreeSurfer-style values)."""
+    from wellcomposed import data
+
+    lab, affine, _ = data.load_parcellation(n_labels)
+    return np.ascontiguousarray(lab[::2, ::2, ::2]), affine @ np.diag([2.0, 2.0, 2.0, 1.0])
+
+
+def test_compact_output_on_an_atlas_and_verbose_detail(tmp_path, capsys):
+    lab, affine = _atlas()
+    src = save_nifti(tmp_path / "atlas.nii.gz", lab, affine)
+    counts = wc.count_critical_labels(lab)
+    n_labels = len(counts)
+    assert n_labels > 20
+    assert main(["check", src]) == 1
+    out = capsys.readouterr().out
+    assert len(out.splitlines()) == 1 and len(out) < 300
+    worst = sorted(counts.items(), key=lambda kv: (-(kv[1].c1 + kv[1].c2), str(kv[0])))[:3]
+    shown = ", ".join(f"{k}: {c.c1 + c.c2}" for k, c in worst)
+    assert f"most affected labels (per-label C1+C2): {shown} (of {n_labels} labels)" in out
+    assert main(["check", "-v", src]) == 1
+    out = capsys.readouterr().out
+    assert len(out.splitlines()) == 2 + n_labels
+    dst = str(tmp_path / "o.nii.gz")
+    assert main(["repair", src, dst, "--seed", "1"]) == 0
+    out = capsys.readouterr().out
+    assert len(out.splitlines()) == 1 and f"labels ({n_labels})" in out
+    assert main(["repair", src, dst, "--seed", "1", "--force", "--verbose"]) == 0
+    out = capsys.readouterr().out
+    assert "per label (a configuration can be critical for several labels)" in out
+    assert sum(1 for line in out.splitlines() if line.startswith("  label ")) == n_labels
+
+
+def test_partial_order(tmp_path, capsys):
+    data = labels(seed=6, n=4)  # labels 0..3
+    src = save_nifti(tmp_path / "in.nii.gz", data)
+    rep = str(tmp_path / "r.json")
+    assert main(["repair", src, str(tmp_path / "o.nii.gz"), "--order", "2,0", "--seed", "3",
+                 "--report", rep]) == 0
+    assert "labels (4, order 2,0,...)" in capsys.readouterr().out
+    entry = json.loads(open(rep).read())["files"][0]
+    assert entry["order"] == [2, 0, 1, 3]  # listed first, then the default order
+    expected = wc.repair_labels(data, order=[2, 0, 1, 3], seed=3).image
+    np.testing.assert_array_equal(np.asarray(nib.load(tmp_path / "o.nii.gz").dataobj), expected)
+    # the same rule in the API
+    np.testing.assert_array_equal(wc.repair_labels(data, order=[2, 0], seed=3).image, expected)
+    assert wc.repair_labels(data, order=[2, 0], seed=3).stats.order == (2, 0, 1, 3)
+    assert wc.repair_labels(data, order=[3], seed=3).stats.order == (3, 1, 2, 0)
+
+
+def test_unknown_order_labels_are_named(tmp_path, capsys):
+    lab, affine = _atlas()
+    src = save_nifti(tmp_path / "atlas.nii.gz", lab, affine)
+    assert main(["repair", src, str(tmp_path / "o.nii.gz"), "--order", "41,2,999,0,7"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "--order lists labels 999, 7, not in" in line and "drop them." in line
+    assert len(line) - len(src) <= 200
+    assert files(tmp_path) == ["atlas.nii.gz"]
+
+
+def test_intensity_images_stop_unless_labels_or_threshold(tmp_path, capsys):
+    src = save_nifti(tmp_path / "t1.nii.gz", t1_like())
+    for cmd in (["check", src], ["repair", src, str(tmp_path / "o.nii.gz")]):
+        assert main(cmd) == 2
+        line = one_error_line(capsys.readouterr().err)
+        assert "looks like an intensity image" in line and "--threshold T" in line
+        assert "--labels" in line and len(line) - len(src) <= 200
+    assert files(tmp_path) == ["t1.nii.gz"]
+    assert main(["check", "--labels", src]) == 1          # treated as labels on request
+    assert "NOT well-composed" in capsys.readouterr().out
+    assert main(["check", "--threshold", "500", src]) in (0, 1)
+    assert main(["repair", "-q", "--labels", src, str(tmp_path / "o.nii.gz"), "--seed", "0"]) == 0
+    assert main(["info", src]) == 0
+    assert "intensity image, " in capsys.readouterr().out
+    # a many-label atlas is not mistaken for intensities
+    lab, affine = _atlas(193)
+    assert main(["check", save_nifti(tmp_path / "a.nii.gz", lab, affine)]) == 1
+    assert main(["info", str(tmp_path / "a.nii.gz")]) == 0
+    assert "label map, " in capsys.readouterr().out
+
+
+def _forbid_whole_reads(monkeypatch):
+    """Make any read of a whole NIfTI array fail: only per-volume slices may be read."""
+    import nibabel.arrayproxy as ap
+
+    real = ap.ArrayProxy.__getitem__
+
+    def getitem(self, slicer):
+        if len(self.shape) == 4 and not (isinstance(slicer, tuple) and len(slicer) == 4
+                                         and isinstance(slicer[3], (int, np.integer))):
+            raise AssertionError(f"whole 4D read {slicer!r}")
+        return real(self, slicer)
+
+    def unscaled(self, slicer):
+        if len(self.shape) == 4 and not (isinstance(slicer, tuple) and len(slicer) == 4
+                                         and isinstance(slicer[3], (int, np.integer))):
+            raise AssertionError(f"whole 4D read {slicer!r}")
+        return real_unscaled(self, slicer)
+
+    real_unscaled = ap.ArrayProxy._get_unscaled
+    monkeypatch.setattr(ap.ArrayProxy, "__getitem__", getitem)
+    monkeypatch.setattr(ap.ArrayProxy, "_get_unscaled", unscaled)
+    monkeypatch.setattr(ap.ArrayProxy, "__array__", lambda self, *a, **k: (_ for _ in ()).throw(
+        AssertionError("whole 4D read")))
+    monkeypatch.setattr(ap.ArrayProxy, "get_unscaled", lambda self: (_ for _ in ()).throw(
+        AssertionError("whole 4D read")))
+
+
+def test_4d_reads_one_volume_at_a_time(tmp_path, capsys, monkeypatch):
+    prob = np.zeros((10, 11, 12, 6), np.uint8)
+    rng = np.random.default_rng(0)
+    for i in range(6):
+        prob[..., i] = rng.integers(0, 101, (10, 11, 12))
+    lab4 = labels(seed=2, shape=(10, 11, 12, 5))
+    src = save_nifti(tmp_path / "p.nii.gz", prob)
+    lsrc = save_nifti(tmp_path / "l.nii", lab4)
+    _forbid_whole_reads(monkeypatch)
+    assert main(["repair", src, str(tmp_path / "v.nii.gz"), "--volume", "4", "--threshold",
+                 "50", "--seed", "0"]) == 0
+    capsys.readouterr()
+    out = np.asarray(nib.load(tmp_path / "v.nii.gz").dataobj[...])
+    np.testing.assert_array_equal(out, wc.repair(prob[..., 4] > 50, seed=0).image)
+    assert main(["repair", lsrc, str(tmp_path / "w.nii"), "--volume", "-1", "--seed", "0"]) == 0
+    capsys.readouterr()
+    np.testing.assert_array_equal(np.asarray(nib.load(tmp_path / "w.nii").dataobj[...]),
+                                  wc.repair_labels(lab4[..., 4], seed=0).image)
+    # info: per-volume facts, streamed
+    assert main(["info", "--json", src]) == 0
+    (entry,) = json.loads(capsys.readouterr().out)["files"]
+    assert entry["shape"] == [10, 11, 12, 6] and len(entry["volumes"]) == 6
+    for i, v in enumerate(entry["volumes"]):
+        assert v["volume"] == i and v["nonzero"] == int(np.count_nonzero(prob[..., i]))
+        assert v["max"] == int(prob[..., i].max()) and v["looks_like"] == "intensity image"
+    assert main(["info", lsrc]) == 0
+    out = capsys.readouterr().out
+    assert "5 volumes along axis 3" in out and out.count("label map, 3 labels") == 5
+    # a 4D file without --volume is refused before it is read
+    assert main(["check", src]) == 2
+    assert "pick one with --volume N (0..5)" in one_error_line(capsys.readouterr().err)
+    assert main(["check", src, "--volume", "6"]) == 2
+    assert "out of range" in one_error_line(capsys.readouterr().err)
+
+
+def test_chunked_report_has_per_label_counts(tmp_path):
+    pytest.importorskip("dask")
+    lab = labels(seed=8, n=4, shape=(14, 13, 12))
+    src = _zarr_in(tmp_path / "lab.zarr", lab, chunks=(5, 5, 5))
+    rep = tmp_path / "r.json"
+    assert main(["repair", "-q", src, str(tmp_path / "o.zarr"), "--chunks", "5", "--seed", "1",
+                 "--order", "3", "--report", str(rep)]) == 0
+    entry = json.loads(rep.read_text())["files"][0]
+    api = wc.count_critical_labels(lab)
+    assert entry["critical"]["input"] == {"c1": api.distinct.c1, "c2": api.distinct.c2,
+                                          "total": api.total}
+    assert entry["critical"]["output"]["total"] == 0
+    assert entry["order"] == [3, 1, 2, 0]
+    assert entry["input_counts"] == {
+        str(k): {"c1": c.c1, "c2": c.c2, "voxels": int((lab == k).sum())}
+        for k, c in api.items()}
+    assert all(v["c1"] == v["c2"] == 0 for v in entry["output_counts"].values())
+
+
+# --- issue 12: exit paths ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("case", ["report dir missing", "report is a dir", "out dir missing",
+                                  "changed dir missing"])
+def test_every_output_path_checked_before_work(tmp_path, capsys, monkeypatch, case):
+    np.save(tmp_path / "in.npy", labels())
+    (tmp_path / "adir").mkdir()
+    argv = {
+        "report dir missing": ["in.npy", "o.npy", "--report", "nowhere/r.json"],
+        "report is a dir": ["in.npy", "o.npy", "--report", "adir"],
+        "out dir missing": ["in.npy", "nowhere/o.npy"],
+        "changed dir missing": ["in.npy", "o.npy", "--changed", "nowhere/c.npy"],
+    }[case]
+    monkeypatch.chdir(tmp_path)
+    called = []
+    monkeypatch.setattr(wc, "repair_labels", lambda *a, **k: called.append(1))
+    assert main(["repair", *argv]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert ("does not exist; create it first" in line) or ("is a directory" in line)
+    assert not called  # refused before any work
+    assert files(tmp_path) == ["adir", "in.npy"] and files(tmp_path / "adir") == []
+
+
+def test_unwritable_targets_name_out_not_the_temporary(tmp_path, capsys, monkeypatch):
+    import tempfile
+
+    from wellcomposed import io as wio
+
+    np.save(tmp_path / "in.npy", labels())
+    monkeypatch.chdir(tmp_path)
+    real = tempfile.mkstemp
+
+    def mkstemp(*args, dir=None, prefix="", **kwargs):  # a read-only directory, even for root
+        if dir is not None and os.path.abspath(dir) == str(tmp_path / "ro"):
+            raise PermissionError(13, "Permission denied",
+                                  os.path.join(dir, prefix + "XXXX" + kwargs.get("suffix", "")))
+        return real(*args, dir=dir, prefix=prefix, **kwargs)
+
+    (tmp_path / "ro").mkdir()
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    assert main(["repair", "in.npy", "ro/o.npy"]) == 2  # found by the check before work
+    line = one_error_line(capsys.readouterr().err)
+    assert "OUT ro/o.npy: cannot write in" in line and "Permission denied" in line
+    assert ".tmp-" not in line and "probe" not in line
+    # failures at the write itself (the check passed) name OUT too
+    monkeypatch.setattr(tempfile, "mkstemp", real)
+
+    def failing_replace(tmp, path):
+        raise PermissionError(13, "Permission denied", tmp, None, path)
+
+    monkeypatch.setattr(wio, "_atomic_replace", failing_replace)
+    assert main(["repair", "in.npy", "o.npy", "--seed", "0"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "cannot write 'o.npy'" in line and ".tmp-" not in line
+    assert files(tmp_path) == ["in.npy", "ro"]
+
+    def disk_full(tmp, data, like):
+        raise OSError(28, "No space left on device", tmp)
+
+    monkeypatch.setitem(wio._WRITERS, "npy", disk_full)
+    assert main(["repair", "in.npy", "o.npy", "--seed", "0"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "cannot write 'o.npy'" in line and "No space left on device" in line
+    assert ".tmp-" not in line and files(tmp_path) == ["in.npy", "ro"]
+
+
+def test_truncated_tiff_gives_only_our_line(tmp_path):
+    import tifffile
+
+    tifffile.imwrite(tmp_path / "a.tif", labels(shape=(8, 64, 64)))
+    raw = (tmp_path / "a.tif").read_bytes()
+    (tmp_path / "cut.tif").write_bytes(raw[: len(raw) // 2])
+    proc = subprocess.run([sys.executable, "-m", "wellcomposed", "repair", "cut.tif", "o.tif"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    line = one_error_line(proc.stderr)
+    assert "cut.tif" in line and proc.stdout == ""
+    assert files(tmp_path) == ["a.tif", "cut.tif"]
+
+
+_SLOW_WRITE = """
+import os, sys, time
+import numpy as np
+from wellcomposed import cli, io
+real = io._WRITERS["npy"]
+def slow(tmp, data, like):
+    real(tmp, data, like)
+    open(sys.argv[1], "w").write(tmp)  # tell the test where the temporary is
+    time.sleep(120)
+io._WRITERS["npy"] = slow
+sys.exit(cli.main(["repair", "in.npy", "o.npy", "--seed", "0"]))
+"""
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_signal_during_write_leaves_no_temporary(tmp_path, sig):
+    import signal
+    import time
+
+    np.save(tmp_path / "in.npy", labels())
+    flag = tmp_path / "flag"
+    proc = subprocess.Popen([sys.executable, "-c", _SLOW_WRITE, str(flag)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for _ in range(3000):  # wait for the temporary (no time limit on the compile)
+            if flag.exists() and flag.read_text():
+                break
+            if proc.poll() is not None:
+                break
+            time.sleep(0.1)
+        tmp = flag.read_text()
+        assert os.path.exists(tmp)
+        proc.send_signal(getattr(signal, sig))
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == (143 if sig == "SIGTERM" else 130), err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not os.path.exists(tmp)
+    assert files(tmp_path) == ["flag", "in.npy"]
+
+
+def test_read_only_install_caches_in_the_user_cache_dir(tmp_path, monkeypatch):
+    from wellcomposed import _cache
+
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+    monkeypatch.setattr(sys, "platform", "linux")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    assert _cache.configure(str(pkg), env) is None  # writable: numba caches next to the code
+    assert "NUMBA_CACHE_DIR" not in env
+    real = _cache._writable
+    monkeypatch.setattr(_cache, "_writable", lambda d: False if str(d).startswith(str(pkg))
+                        else real(d))
+    got = _cache.configure(str(pkg), env)
+    assert got == env["NUMBA_CACHE_DIR"] == str(tmp_path / "cache" / "wellcomposed" / "numba")
+    assert os.path.isdir(got)
+    env = {"NUMBA_CACHE_DIR": "/somewhere"}  # an explicit choice is kept
+    assert _cache.configure(str(pkg), env) is None and env["NUMBA_CACHE_DIR"] == "/somewhere"
+
+
+def test_uint64_labels_above_2_63_survive(tmp_path, capsys):
+    base = labels(seed=9, n=3, shape=(8, 8, 8)).astype(np.uint64)
+    data = np.uint64(2**63) + base * np.uint64(2**61 + 12345)  # 3 labels, all >= 2**63
+    np.save(tmp_path / "u.npy", data)
+    assert main(["check", str(tmp_path / "u.npy")]) == 1
+    total = wc.count_critical_labels(data).distinct
+    assert f"({total.c1 + total.c2} critical configurations" in capsys.readouterr().out.replace(
+        ": NOT well-composed: ", " (")
+    assert main(["repair", "-q", str(tmp_path / "u.npy"), str(tmp_path / "o.npy"), "--seed", "0",
+                 "--order", str(int(data.max()))]) == 0
+    out = np.load(tmp_path / "o.npy")
+    assert out.dtype == np.uint64 and set(np.unique(out).tolist()) <= set(np.unique(data).tolist())
+    assert wc.is_well_composed(out)
+    assert main(["info", "--json", str(tmp_path / "u.npy")]) == 0
+    entry = json.loads(capsys.readouterr().out)["files"][0]
+    assert entry["labels"] == {str(v): int((data == v).sum()) for v in np.unique(data).tolist()}
+
+
+def test_closed_stdout_is_quiet(tmp_path):
+    """`wellcomposed check -v x | head -1`: the reader goes away; no traceback, status 141."""
+    np.save(tmp_path / "a.npy", labels())
+    proc = subprocess.Popen([sys.executable, "-m", "wellcomposed", "check", "-v", "a.npy"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # before the process writes anything (it is still importing)
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) == 141, err
+    assert err == ""

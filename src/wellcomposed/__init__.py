@@ -12,6 +12,10 @@ CriticalCounts(c1=1, c2=0)
 True
 """
 
+from ._cache import configure as _configure_cache
+
+_configure_cache()  # before numba compiles: a read-only install caches in the user's cache dir
+
 from .detection import (
     CriticalCounts,
     CriticalLabelSites,
@@ -23,6 +27,7 @@ from .detection import (
     find_critical_labels,
     is_well_composed,
 )
+from .mesh import NotWellComposedError, Surface, surface, surfaces, write_surface
 from .metrics import hausdorff, pwcd
 from .topology import LabelTopology, topology
 from .repair import (
@@ -44,10 +49,12 @@ __all__ = [
     "LabelCounts",
     "LabelTopology",
     "METHODS",
+    "NotWellComposedError",
     "RepairCancelled",
     "RepairImpossible",
     "RepairResult",
     "RepairStats",
+    "Surface",
     "count_critical",
     "count_critical_labels",
     "find_critical",
@@ -57,5 +64,8 @@ __all__ = [
     "pwcd",
     "repair",
     "repair_labels",
+    "surface",
+    "surfaces",
     "topology",
+    "write_surface",
 ]
