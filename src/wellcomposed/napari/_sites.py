@@ -118,7 +118,7 @@ def _origin_mask(points, lo, hi):
     return keep
 
 
-def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None):
+def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None, progress=None):
     """Distinct critical configurations of ``data`` (2D or 3D integer or bool array).
 
     ``values``: the labels present (computed if None). ``binary``: treat as a binary image
@@ -129,6 +129,9 @@ def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None):
     whose origin (the lowest corner of the square or cube) lies in [lo, hi) -- used to count
     each configuration of a big volume once when it is searched region by region, every region
     read with one extra voxel on its high sides.
+
+    ``progress(done, total)`` is called after every label; if it returns False the search
+    stops with :class:`wellcomposed.RepairCancelled`.
     """
     data = np.asarray(data)
     if values is None:
@@ -157,7 +160,9 @@ def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None):
         labels = np.full(n1 + n2, names, dtype=object)
         return LabelSites(coords, kind, axis, labels, per_label)
     c1, a1, c2 = [], [], []
-    for v in values:
+    for k, v in enumerate(values):
+        if progress is not None and progress(k, len(values)) is False:
+            raise wc.RepairCancelled("cancelled")
         s = wc.find_critical(data == v)
         p1 = np.asarray(s.c1, float).reshape(-1, ndim)
         ax1 = np.asarray(s.c1_axis, np.int64).reshape(-1)
