@@ -582,6 +582,17 @@ class Session:
         self.changed.emit("busy")
         return job
 
+    def start_job(self, job):
+        """Make ``job`` (e.g. a big-layer job of :mod:`._lazy`) the running one; None while
+        busy. Its ``token`` is set to the current data token of its time point."""
+        if self.layer is None or self.job is not None:
+            return None
+        self._lead = tuple(job.lead)
+        job.token = self.token(job.lead)
+        self.job = job
+        self.changed.emit("busy")
+        return job
+
     def cancel(self):
         if self.job is not None:
             self.job.cancel.set()
@@ -623,6 +634,8 @@ class Session:
         reason = self._job_stale(job)
         if reason:
             return "dropped", reason
+        if job.kind.startswith("lazy"):
+            return "ok", result
         if job.kind == "find":
             self.sites = Sites(job, result, job.token)
             counts = result.sites.per_label

@@ -1,0 +1,402 @@
+"""The label table: a Qt model/view over the session's evented list of labels.
+
+Columns: ``#`` (importance, 1 = most important), colour swatch and value, name, C1, C2 (the
+label's own critical configurations, after Find), gained / lost (voxels, after a preview) and
+a lock box. Rows are reordered by drag and drop, by the Top / Up / Down / Bottom buttons and by
+Ctrl+Up / Ctrl+Down / Ctrl+Home / Ctrl+End; every move goes to the session
+(:meth:`Session.move`), which invalidates the preview in one place. A filter box hides rows
+(value or name). Clicking a header sorts the *view* only: the importance order (the ``#``
+column) does not change, and the note under the table says so; click ``#`` to get back to the
+importance order (drag and drop works in that view only).
+"""
+
+from __future__ import annotations
+
+from qtpy.QtCore import QAbstractTableModel, QModelIndex, QSortFilterProxyModel, Qt, Signal
+from qtpy.QtGui import QColor, QKeySequence, QShortcut
+from qtpy.QtWidgets import (
+    QAbstractItemView,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QLineEdit,
+    QPushButton,
+    QTableView,
+    QVBoxLayout,
+    QWidget,
+)
+
+__all__ = ["LabelTableModel", "LabelTableView", "LabelTable", "COLUMNS"]
+
+COLUMNS = ("#", "label", "name", "C1", "C2", "gained", "lost", "lock")
+RANK, VALUE, NAME, C1, C2, GAINED, LOST, LOCK = range(len(COLUMNS))
+SORT_ROLE = Qt.ItemDataRole.UserRole + 1
+VALUE_ROLE = Qt.ItemDataRole.UserRole
+TIPS = {
+    RANK: "Importance: 1 = most important (only grows); the last only shrinks",
+    VALUE: "Label value and its colour in the layer",
+    NAME: "Name (layer features or the label table file beside the image)",
+    C1: "Critical C1 squares of this label's own binary image (after Find)",
+    C2: "Critical C2 cubes of this label's own binary image (after Find)",
+    GAINED: "Voxels that become this label in the preview",
+    LOST: "Voxels that leave this label in the preview",
+    LOCK: "Locked: never changed by the repair",
+}
+
+
+class LabelTableModel(QAbstractTableModel):
+    """Rows = ``session.labels`` in importance order."""
+
+    def __init__(self, session, parent=None):
+        super().__init__(parent)
+        self.session = session
+        ev = session.labels.events
+        ev.moving.connect(self._on_moving)
+        ev.moved.connect(self._on_moved)
+        ev.inserted.connect(self._reset)
+        ev.removed.connect(self._reset)
+        ev.changed.connect(self._reset)
+        ev.reordered.connect(self._reset)
+        session.changed.connect(self._on_session)
+        self._moving = False
+
+    def disconnect_session(self):
+        ev = self.session.labels.events
+        for sig, slot in ((ev.moving, self._on_moving), (ev.moved, self._on_moved),
+                          (ev.inserted, self._reset), (ev.removed, self._reset),
+                          (ev.changed, self._reset), (ev.reordered, self._reset),
+                          (self.session.changed, self._on_session)):
+            try:
+                sig.disconnect(slot)
+            except Exception:
+                pass
+
+    # --- following the session ------------------------------------------------------------
+
+    def _on_moving(self, src, dest):
+        # psygnal's move(src, dest) inserts before ``dest``: Qt's convention too
+        if dest in (src, src + 1):
+            return
+        self._moving = self.beginMoveRows(QModelIndex(), src, src, QModelIndex(), dest)
+
+    def _on_moved(self, *args):
+        if self._moving:
+            self._moving = False
+            self.endMoveRows()
+        self._changed_all(RANK, RANK)
+
+    def _reset(self, *args):
+        self.beginResetModel()
+        self.endResetModel()
+
+    def _on_session(self, what):
+        if what in ("labels", "layer"):
+            self._reset()
+        elif what in ("sites", "preview", "accepted", "undone"):
+            self._changed_all(C1, LOST)
+
+    def _changed_all(self, c0, c1):
+        n = self.rowCount()
+        if n:
+            self.dataChanged.emit(self.index(0, c0), self.index(n - 1, c1))
+
+    # --- Qt model ----------------------------------------------------------------------------
+
+    def rowCount(self, parent=QModelIndex()):
+        return 0 if parent.isValid() else len(self.session.labels)
+
+    def columnCount(self, parent=QModelIndex()):
+        return 0 if parent.isValid() else len(COLUMNS)
+
+    def headerData(self, section, orientation, role=Qt.ItemDataRole.DisplayRole):
+        if orientation == Qt.Orientation.Horizontal:
+            if role == Qt.ItemDataRole.DisplayRole:
+                return COLUMNS[section]
+            if role == Qt.ItemDataRole.ToolTipRole:
+                return TIPS[section]
+        return None
+
+    def entry(self, row):
+        return self.session.labels[row]
+
+    def data(self, index, role=Qt.ItemDataRole.DisplayRole):
+        if not index.isValid() or index.row() >= len(self.session.labels):
+            return None
+        e = self.entry(index.row())
+        col = index.column()
+        if role == VALUE_ROLE:
+            return e.value
+        if role == Qt.ItemDataRole.DisplayRole:
+            if col == RANK:
+                return str(index.row() + 1)
+            if col == VALUE:
+                return str(e.value)
+            if col == NAME:
+                return e.name
+            if col in (C1, C2, GAINED, LOST):
+                v = (e.c1, e.c2, e.gained, e.lost)[col - C1]
+                if v is None:
+                    return ""
+                return (f"+{v:,}" if col == GAINED and v else f"−{v:,}" if col == LOST and v
+                        else f"{v:,}")
+            return None
+        if role == SORT_ROLE:
+            if col == RANK:
+                return index.row()
+            if col == VALUE:
+                return e.value
+            if col == NAME:
+                return e.name.lower()
+            if col == LOCK:
+                return int(e.locked)
+            v = (e.c1, e.c2, e.gained, e.lost)[col - C1]
+            return -1 if v is None else v
+        if role == Qt.ItemDataRole.DecorationRole and col == VALUE:
+            c = e.color
+            if c is None:
+                return None
+            return QColor.fromRgbF(*[float(x) for x in c[:3]], 1.0)
+        if role == Qt.ItemDataRole.CheckStateRole and col == LOCK \
+                and self.session.locked_supported:
+            return Qt.CheckState.Checked if e.locked else Qt.CheckState.Unchecked
+        if role == Qt.ItemDataRole.TextAlignmentRole and col in (RANK, VALUE, C1, C2, GAINED,
+                                                                 LOST):
+            return int(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+        if role == Qt.ItemDataRole.ToolTipRole:
+            return f"{e.title} — importance {index.row() + 1} of {self.rowCount()}"
+        return None
+
+    def setData(self, index, value, role=Qt.ItemDataRole.EditRole):
+        if index.isValid() and index.column() == LOCK and \
+                role == Qt.ItemDataRole.CheckStateRole and self.session.locked_supported:
+            checked = value == Qt.CheckState.Checked or value == Qt.CheckState.Checked.value
+            self.session.set_locked(self.entry(index.row()).value, bool(checked))
+            self.dataChanged.emit(index, index)
+            return True
+        return False
+
+    def flags(self, index):
+        if not index.isValid():
+            return Qt.ItemFlag.ItemIsDropEnabled
+        f = (Qt.ItemFlag.ItemIsEnabled | Qt.ItemFlag.ItemIsSelectable
+             | Qt.ItemFlag.ItemIsDragEnabled)
+        if index.column() == LOCK and self.session.locked_supported:
+            f |= Qt.ItemFlag.ItemIsUserCheckable
+        return f
+
+    def supportedDropActions(self):
+        return Qt.DropAction.MoveAction
+
+    def moveRows(self, src_parent, src, count, dst_parent, dst):
+        """Qt's reordering entry point (``dst``: the row it goes before, in the old order)."""
+        if count != 1 or src_parent.isValid() or dst_parent.isValid():
+            return False
+        n = len(self.session.labels)
+        if not (0 <= src < n and 0 <= dst <= n) or dst in (src, src + 1):
+            return False
+        value = self.entry(src).value
+        self.session.move(value, dst - 1 if dst > src else dst)
+        return True
+
+
+class _Proxy(QSortFilterProxyModel):
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.setSortRole(SORT_ROLE)
+        self.setFilterCaseSensitivity(Qt.CaseSensitivity.CaseInsensitive)
+        self._text = ""
+
+    def set_text(self, text):
+        self._text = text.strip().lower()
+        self.invalidateFilter()
+
+    def filterAcceptsRow(self, row, parent):
+        if not self._text:
+            return True
+        e = self.sourceModel().entry(row)
+        return self._text in f"{e.value} {e.name}".lower()
+
+
+class LabelTableView(QTableView):
+    """The table; drops become ``Session.move`` calls (nothing is removed or copied)."""
+
+    moved_by_drop = Signal(object, int)  # value, new position
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
+        self.setSelectionMode(QAbstractItemView.SelectionMode.SingleSelection)
+        self.setDragDropMode(QAbstractItemView.DragDropMode.InternalMove)
+        self.setDefaultDropAction(Qt.DropAction.MoveAction)
+        self.setDragDropOverwriteMode(False)
+        self.setDropIndicatorShown(True)
+        self.setAlternatingRowColors(True)
+        self.setWordWrap(False)
+        self.verticalHeader().setVisible(False)
+        self.verticalHeader().setDefaultSectionSize(20)
+        self.setSortingEnabled(True)
+        self.setHorizontalScrollMode(QAbstractItemView.ScrollMode.ScrollPerPixel)
+
+    def drop_target(self, pos):
+        """(target row in the session's order, before=True/False) for a drop at ``pos``."""
+        proxy = self.model()
+        idx = self.indexAt(pos)
+        n = proxy.rowCount()
+        if not idx.isValid():
+            return (len(proxy.sourceModel().session.labels), True) if n else (0, True)
+        rect = self.visualRect(idx)
+        below = pos.y() > rect.center().y()
+        src_row = proxy.mapToSource(idx).row()
+        return src_row + (1 if below else 0), True
+
+    def dropEvent(self, event):
+        proxy = self.model()
+        sel = self.selectionModel().selectedRows()
+        if event.source() is not self or not sel or not self.dragEnabled():
+            event.ignore()
+            return
+        model = proxy.sourceModel()
+        src = proxy.mapToSource(sel[0]).row()
+        pos = event.position().toPoint() if hasattr(event, "position") else event.pos()
+        dst, _ = self.drop_target(pos)
+        value = model.entry(src).value
+        if model.moveRows(QModelIndex(), src, 1, QModelIndex(), dst):
+            self.moved_by_drop.emit(value, model.session.index_of(value))
+        # never let Qt remove the dragged row afterwards (it is moved, not copied)
+        event.setDropAction(Qt.DropAction.CopyAction)
+        event.accept()
+        self.setState(QAbstractItemView.State.NoState)
+        self.viewport().update()
+
+
+class LabelTable(QWidget):
+    """Filter box, the table, the move buttons and the note on sorting."""
+
+    def __init__(self, session, parent=None):
+        super().__init__(parent)
+        self.session = session
+        self.model = LabelTableModel(session, self)
+        self.proxy = _Proxy(self)
+        self.proxy.setSourceModel(self.model)
+        self.view = LabelTableView(self)
+        self.view.setModel(self.proxy)
+        self.view.sortByColumn(RANK, Qt.SortOrder.AscendingOrder)
+        header = self.view.horizontalHeader()
+        header.setSectionResizeMode(QHeaderView.ResizeMode.Interactive)
+        header.setSectionResizeMode(NAME, QHeaderView.ResizeMode.Stretch)
+        header.setMinimumSectionSize(24)
+        for col, w in ((RANK, 34), (VALUE, 64), (C1, 54), (C2, 50), (GAINED, 60), (LOST, 60),
+                       (LOCK, 40)):
+            self.view.setColumnWidth(col, w)
+        header.sortIndicatorChanged.connect(self._on_sort)
+
+        self.filter = QLineEdit(self)
+        self.filter.setPlaceholderText("Filter labels (value or name)…")
+        self.filter.setClearButtonEnabled(True)
+        self.filter.textChanged.connect(self._on_filter)
+
+        self.top_button = QPushButton("⤒ Top")
+        self.up_button = QPushButton("↑ Up")
+        self.down_button = QPushButton("↓ Down")
+        self.bottom_button = QPushButton("⤓ Bottom")
+        for b, tip in ((self.top_button, "Most important (Ctrl+Home)"),
+                       (self.up_button, "One place up (Ctrl+Up)"),
+                       (self.down_button, "One place down (Ctrl+Down)"),
+                       (self.bottom_button, "Least important (Ctrl+End)")):
+            b.setToolTip(tip)
+        self.top_button.clicked.connect(lambda: self.move_selected("top"))
+        self.up_button.clicked.connect(lambda: self.move_selected("up"))
+        self.down_button.clicked.connect(lambda: self.move_selected("down"))
+        self.bottom_button.clicked.connect(lambda: self.move_selected("bottom"))
+        self._shortcuts = []
+        for key, where in (("Ctrl+Up", "up"), ("Ctrl+Down", "down"), ("Ctrl+Home", "top"),
+                           ("Ctrl+End", "bottom")):
+            sc = QShortcut(QKeySequence(key), self.view)
+            sc.setContext(Qt.ShortcutContext.WidgetShortcut)
+            sc.activated.connect(lambda where=where: self.move_selected(where))
+            self._shortcuts.append(sc)
+
+        self.note = QLabel("")
+        self.note.setWordWrap(True)
+        self.note.setVisible(False)
+
+        layout = QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        layout.setSpacing(2)
+        layout.addWidget(self.filter)
+        layout.addWidget(self.view, 1)
+        row = QHBoxLayout()
+        for b in (self.top_button, self.up_button, self.down_button, self.bottom_button):
+            row.addWidget(b)
+        layout.addLayout(row)
+        layout.addWidget(self.note)
+        self.view.moved_by_drop.connect(lambda value, row: self.select_value(value))
+        self.view.selectionModel().currentRowChanged.connect(lambda *a: self._update_buttons())
+        self._update_buttons()
+
+    # --- selection -------------------------------------------------------------------------
+
+    def selected_value(self):
+        idx = self.view.currentIndex()
+        if not idx.isValid():
+            return None
+        return self.proxy.data(idx, VALUE_ROLE)
+
+    def select_value(self, value):
+        try:
+            row = self.session.index_of(value)
+        except ValueError:
+            return
+        idx = self.proxy.mapFromSource(self.model.index(row, VALUE))
+        if idx.isValid():
+            self.view.setCurrentIndex(idx)
+            self.view.scrollTo(idx)
+
+    def move_selected(self, where):
+        value = self.selected_value()
+        if value is None or not self.isEnabled():
+            return None
+        s = self.session
+        if where == "top":
+            s.to_top(value)
+        elif where == "bottom":
+            s.to_bottom(value)
+        else:
+            s.move_by(value, -1 if where == "up" else +1)
+        self.select_value(value)
+        return s.index_of(value)
+
+    # --- sorting and filtering -----------------------------------------------------------------
+
+    @property
+    def importance_view(self):
+        """True when the rows show the importance order (sorted by #, ascending)."""
+        h = self.view.horizontalHeader()
+        return h.sortIndicatorSection() == RANK and \
+            h.sortIndicatorOrder() == Qt.SortOrder.AscendingOrder
+
+    def _on_sort(self, *args):
+        self._update_buttons()
+
+    def _on_filter(self, text):
+        self.proxy.set_text(text)
+        self._update_buttons()
+
+    def _update_buttons(self):
+        imp = self.importance_view
+        self.view.setDragEnabled(imp and not self.proxy._text)
+        self.view.setAcceptDrops(imp and not self.proxy._text)
+        has = self.selected_value() is not None
+        for b in (self.top_button, self.up_button, self.down_button, self.bottom_button):
+            b.setEnabled(has)
+        notes = []
+        if not imp:
+            col = COLUMNS[self.view.horizontalHeader().sortIndicatorSection()]
+            notes.append(f"Sorted by {col} for viewing only: the importance order (#) is "
+                         "unchanged. Click # to see it and to drag rows.")
+        if self.proxy._text:
+            shown = self.proxy.rowCount()
+            notes.append(f"Filter: {shown} of {self.model.rowCount()} labels shown; "
+                         "the hidden ones keep their place.")
+        self.note.setText(" ".join(notes))
+        self.note.setVisible(bool(notes))

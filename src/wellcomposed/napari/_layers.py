@@ -1,0 +1,167 @@
+"""The napari layers the widget adds: critical configurations, the current one, the preview.
+
+Every layer gets the transform of the labels layer it belongs to (scale, translate, rotate,
+shear and the affine, e.g. a NIfTI's voxel-to-RAS matrix), so points and changed voxels sit
+where the labels are in world coordinates, oblique affines included.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from napari.layers import Labels, Points
+from napari.utils.colormaps import DirectLabelColormap
+
+ROLE = "wellcomposed_role"  # metadata key marking the layers this widget creates
+YELLOW = (1.0, 0.9, 0.0, 1.0)  # the paper's changed voxels
+KIND_COLORS = {"C1": (1.0, 0.0, 1.0, 1.0), "C2": (0.0, 1.0, 1.0, 1.0)}  # magenta / cyan
+MIN_POINT_PX = 7  # points never drawn smaller than this on screen (visible at any zoom)
+CURRENT_PX = 22
+
+
+def transform_kwargs(layer, ndim=None):
+    """The transform of ``layer`` restricted to its last ``ndim`` axes, as layer keywords."""
+    n = layer.ndim
+    ndim = n if ndim is None else ndim
+    k = n - ndim
+    if k == 0:
+        return dict(scale=layer.scale, translate=layer.translate, rotate=layer.rotate,
+                    shear=layer.shear, affine=layer.affine.affine_matrix)
+    axes = list(range(k, n))
+    rotate = np.asarray(layer.rotate, float)[k:, k:]
+    return dict(scale=layer.scale[k:], translate=layer.translate[k:], rotate=rotate,
+                affine=layer.affine.set_slice(axes).affine_matrix)
+
+
+def _voxel_size(layer):
+    """A world length of about one voxel (largest spacing, affine included)."""
+    lin = np.asarray(layer.affine.affine_matrix, float)[:-1, :-1] @ np.diag(
+        np.asarray(layer.scale, float))
+    cols = np.linalg.norm(lin, axis=0)
+    return float(cols[-3:].max()) if cols.size else 1.0
+
+
+def _set_transform(target, layer):
+    for key, value in transform_kwargs(layer, target.ndim).items():
+        setattr(target, key, value)
+
+
+def points_layer(viewer, layer, coords, features, *, existing=None):
+    """Add (or update) the Points layer of the critical configurations of ``layer``."""
+    n = len(coords)
+    ndim = layer.ndim
+    coords = np.asarray(coords, float).reshape(n, ndim)
+    colors = np.empty((n, 4), np.float32)
+    is_c1 = np.asarray(features["kind"]) == "C1"
+    colors[is_c1] = KIND_COLORS["C1"]
+    colors[~is_c1] = KIND_COLORS["C2"]
+    size = _voxel_size(layer) * (1.0 if n < 20000 else 0.7)
+    name = f"critical configurations [{layer.name}]"
+    pts = existing
+    if pts is None or pts not in viewer.layers or pts.ndim != ndim:
+        if pts is not None and pts in viewer.layers:
+            viewer.layers.remove(pts)
+        pts = Points(
+            coords, ndim=ndim, name=name, features=features,
+            face_color=colors if n else "magenta",  # no points: napari wants one colour
+            border_width=0, size=size, symbol="disc", projection_mode="none",
+            canvas_size_limits=(MIN_POINT_PX, 10000), blending="translucent_no_depth",
+            metadata={ROLE: "sites", "source": layer.name}, **transform_kwargs(layer))
+        pts = viewer.add_layer(pts)
+    else:
+        pts.name = name
+        _set_transform(pts, layer)
+        pts.data = coords
+        pts.features = features
+        if n:
+            pts.face_color = colors
+        pts.size = size
+        pts.refresh()
+    return pts
+
+
+def current_layer(viewer, layer, point, *, existing=None):
+    """A one-point layer ringing the current configuration (white ring, larger)."""
+    ndim = layer.ndim
+    data = np.asarray(point, float).reshape(1, ndim)
+    name = f"current configuration [{layer.name}]"
+    cur = existing
+    if cur is None or cur not in viewer.layers or cur.ndim != ndim:
+        if cur is not None and cur in viewer.layers:
+            viewer.layers.remove(cur)
+        cur = viewer.add_points(
+            data, ndim=ndim, name=name, symbol="ring", face_color="white",
+            border_width=0, size=_voxel_size(layer) * 4, projection_mode="none",
+            canvas_size_limits=(CURRENT_PX, 10000), blending="translucent_no_depth",
+            metadata={ROLE: "current", "source": layer.name}, **transform_kwargs(layer))
+    else:
+        cur.name = name
+        _set_transform(cur, layer)
+        cur.data = data
+    return cur
+
+
+def preview_codes(shape, changed_index, new_values, values, colors, *, by_label=False):
+    """(uint8 codes, {code: RGBA}) of the changed-voxels layer.
+
+    Default: every changed voxel is code 1, the paper's yellow, whatever label it joins (so it
+    shows against the label colours). ``by_label``: code = the label it became, in its colour.
+    """
+    codes = np.zeros(shape, np.uint8)
+    cmap = {None: (0, 0, 0, 0), 0: (0, 0, 0, 0)}
+    if not by_label or len(values) > 254:
+        codes[changed_index] = 1
+        cmap[1] = YELLOW
+        return codes, cmap
+    values = np.asarray(sorted(values))
+    pos = np.searchsorted(values, new_values)
+    codes[changed_index] = (pos + 1).astype(np.uint8)
+    for k, v in enumerate(values.tolist()):
+        c = colors.get(v)
+        cmap[k + 1] = tuple(c[:3]) + (1.0,) if c is not None else (0.85, 0.85, 0.85, 1.0)
+    return codes, cmap
+
+
+def preview_layer(viewer, layer, codes, cmap, name, *, existing=None):
+    colormap = DirectLabelColormap(color_dict=cmap)
+    pl = existing
+    if pl is not None and pl in viewer.layers and pl.ndim == codes.ndim:
+        pl.data = codes
+        pl.colormap = colormap
+        pl.name = name
+        return pl
+    if pl is not None and pl in viewer.layers:
+        viewer.layers.remove(pl)
+    return viewer.add_labels(codes, name=name, colormap=colormap, opacity=1.0,
+                             metadata={ROLE: "preview", "source": layer.name},
+                             **transform_kwargs(layer, codes.ndim))
+
+
+def label_color(layer, value):
+    """RGBA of ``value`` in a Labels layer (None for other layers / transparent)."""
+    if isinstance(layer, Labels):
+        try:
+            c = np.asarray(layer.get_color(value), float)
+            if c.size >= 3 and (c.size < 4 or c[3] > 0):
+                return tuple(float(x) for x in c)
+        except Exception:
+            pass
+    return None
+
+
+def label_names(layer):
+    """{value: name} from ``layer.features`` (columns ``index``/``label``/``value`` and
+    ``name``)."""
+    feats = getattr(layer, "features", None)
+    if feats is None or not len(feats) or "name" not in feats:
+        return {}
+    key = next((k for k in ("index", "label", "value") if k in feats), None)
+    if key is None:
+        return {}
+    out = {}
+    for i, n in zip(feats[key], feats["name"]):
+        try:
+            i = i.item() if hasattr(i, "item") else i
+            out[int(i)] = str(n)
+        except (TypeError, ValueError):
+            continue
+    return out

@@ -1,0 +1,174 @@
+"""Run the session's jobs in a background thread and bring their outcome back to the GUI thread.
+
+A :class:`JobRunner` is a QObject owned by the dock widget. ``start(job, on_done)`` runs
+``job.run(progress)`` in a daemon thread; progress (throttled) and the outcome come back through
+queued Qt signals, and ``on_done(job, result, error)`` is called on the GUI thread. When the
+widget goes (:meth:`JobRunner.shutdown`, also on ``destroyed``) every job is cancelled, its
+callbacks dropped and the threads joined (each stops at its next bounded batch), so no signal
+ever reaches a deleted widget ("wrapped C/C++ object has been deleted").
+
+:func:`warm_up` compiles / loads the numba kernels the widget uses, on tiny inputs; the widget
+runs it in a thread as soon as it opens.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+from qtpy.QtCore import QObject, Signal
+
+__all__ = ["JobRunner", "warm_up", "Warmer"]
+
+
+class JobRunner(QObject):
+    """Runs jobs in threads; see the module docstring."""
+
+    _progressed = Signal(object, int, int)
+    _finished = Signal(object, object, object)
+
+    def __init__(self, parent=None, *, throttle=0.05):
+        super().__init__(parent)
+        self._threads = {}  # job -> (thread, on_done, on_progress)
+        self._closed = False
+        self._throttle = throttle
+        self._progressed.connect(self._on_progress)
+        self._finished.connect(self._on_finished)
+
+    @property
+    def running(self):
+        return [j for j, (t, _, _) in self._threads.items() if t.is_alive()]
+
+    def start(self, job, on_done, on_progress=None):
+        if self._closed:
+            raise RuntimeError("the widget is closed")
+        last = [0.0]
+
+        def progress(done, total):
+            now = time.perf_counter()
+            if now - last[0] >= self._throttle or done >= total:
+                last[0] = now
+                self._emit(self._progressed, job, int(done), int(total))
+
+        def target():
+            result = error = None
+            try:
+                result = job.run(progress)
+            except BaseException as exc:  # handed to the GUI thread
+                error = exc
+            self._emit(self._finished, job, result, error)
+
+        thread = threading.Thread(target=target, name=f"wellcomposed-{job.kind}", daemon=True)
+        self._threads[job] = (thread, on_done, on_progress)
+        thread.start()
+        return thread
+
+    def _emit(self, signal, *args):
+        if self._closed:
+            return
+        try:
+            signal.emit(*args)
+        except RuntimeError:  # the QObject went away between the check and the emit
+            pass
+
+    def _on_progress(self, job, done, total):
+        entry = self._threads.get(job)
+        if entry is not None and entry[2] is not None and not self._closed:
+            entry[2](job, done, total)
+
+    def _on_finished(self, job, result, error):
+        entry = self._threads.pop(job, None)
+        if entry is None or self._closed:
+            return
+        entry[0].join(timeout=1.0)
+        entry[1](job, result, error)
+
+    def wait(self, timeout=None):
+        """Wait for every running thread (the GUI callbacks still come through the queue)."""
+        end = None if timeout is None else time.perf_counter() + timeout
+        for thread, _, _ in list(self._threads.values()):
+            left = None if end is None else max(0.0, end - time.perf_counter())
+            thread.join(left)
+
+    def shutdown(self, timeout=10.0):
+        """Cancel every job, drop their callbacks, join their threads."""
+        self._closed = True
+        for job in list(self._threads):
+            if getattr(job, "stale", None) is None:
+                job.stale = "the widget was closed"
+            job.cancel.set()
+        self.wait(timeout)
+        self._threads.clear()
+        for sig, slot in ((self._progressed, self._on_progress),
+                          (self._finished, self._on_finished)):
+            try:
+                sig.disconnect(slot)
+            except (TypeError, RuntimeError):
+                pass
+
+
+def warm_up():
+    """Compile / load every kernel the widget calls, on tiny inputs (seconds on a cold cache,
+    milliseconds on a warm one). Safe to call from any thread."""
+    import wellcomposed as wc
+
+    from ._sites import label_sites, label_values
+
+    labels = np.zeros((3, 3, 3), np.uint8)
+    labels[0, 0, 0] = labels[1, 1, 1] = 1
+    labels[2, 2, 2] = 2
+    mask = labels == 1
+    wc.count_critical(mask)
+    wc.find_critical(mask)
+    wc.count_critical_labels(labels)
+    values = label_values(labels)
+    label_sites(labels, values, binary=False)
+    find_all = getattr(wc, "find_critical_labels", None)
+    if find_all is not None:
+        find_all(labels)
+    wc.repair(mask, seed=0)
+    wc.repair_labels(labels, seed=0)
+    for method in ("greedy", "minimal"):
+        try:
+            wc.repair(mask, seed=0, method=method)
+            wc.repair_labels(labels, seed=0, method=method)
+        except Exception:  # a method this core does not have: nothing to warm
+            pass
+
+
+class Warmer(QObject):
+    """Runs :func:`warm_up` once in a daemon thread; ``ready`` is emitted on the GUI thread."""
+
+    ready = Signal(float, str)  # seconds, error ("" if none)
+    _lock = threading.Lock()
+    _done = threading.Event()  # once per process: later widgets are ready at once
+    _seconds = 0.0
+
+    def start(self):
+        cls = type(self)
+        if cls._done.is_set():
+            return False
+
+        def target():
+            t0 = time.perf_counter()
+            err = ""
+            with cls._lock:
+                if not cls._done.is_set():
+                    try:
+                        warm_up()
+                    except Exception as exc:  # pragma: no cover - reported, not raised
+                        err = str(exc)
+                    cls._seconds = time.perf_counter() - t0
+                    cls._done.set()
+            try:
+                self.ready.emit(cls._seconds, err)
+            except RuntimeError:  # the widget is gone
+                pass
+
+        threading.Thread(target=target, name="wellcomposed-warm-up", daemon=True).start()
+        return True
+
+    @classmethod
+    def is_ready(cls):
+        return cls._done.is_set()
