@@ -13,6 +13,21 @@ import wellcomposed as wc  # noqa: E402
 WIDGET = ("wellcomposed", "Well-composed repair")
 
 
+@pytest.fixture(scope="session", autouse=True)
+def warm_kernels():
+    """Compile / load every kernel the widget uses ONCE, outside any wall-clock wait: the GUI
+    tests' timeouts then only cover the work itself, never numba compilation (issue 10)."""
+    from wellcomposed.napari._model import warm_up
+
+    warm_up()
+    try:
+        from wellcomposed.napari._workers import Warmer
+
+        Warmer._done.set()  # the widget's own background warm-up has nothing left to do
+    except ImportError:  # pragma: no cover - no Qt
+        pass
+
+
 @pytest.fixture
 def viewer(make_napari_viewer):
     return make_napari_viewer()
@@ -43,7 +58,7 @@ def notes():
 def wait_idle():
     """wait_idle(qtbot, widget): wait until the widget's run has finished and been handled."""
 
-    def wait(qtbot, w, timeout=20000):
+    def wait(qtbot, w, timeout=60000):
         qtbot.waitUntil(lambda: not w.busy, timeout=timeout)
         qtbot.wait(10)  # let the worker's last signals be delivered
 

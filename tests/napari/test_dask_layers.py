@@ -197,7 +197,7 @@ def test_repair_to_zarr_multilabel_dask(viewer, widget, qtbot, wait_idle, tmp_pa
     x = da.from_array(noise_labels, chunks=10)
     layer = viewer.add_labels(x, scale=(1, 2, 3))
     widget.layer_combo.value = layer
-    assert widget.order_list.model().moveRow(QModelIndex(), 2, QModelIndex(), 0)  # 3 on top
+    assert widget.table.model.moveRow(QModelIndex(), 2, QModelIndex(), 0)  # 3 on top
     assert widget.order() == [3, 1, 2, 0]
     widget.seed_spin.value = 7
     n = len(viewer.layers)
@@ -267,13 +267,13 @@ def test_never_writes_into_the_input_or_a_used_directory(viewer, widget, tmp_pat
 @pytest.mark.parametrize("when", ["reading labels", "repairing"])
 def test_cancel_removes_the_partial_store(viewer, widget, qtbot, wait_idle, tmp_path, notes,
                                           noise, monkeypatch, when):
-    import wellcomposed.napari._widget as mod
+    import wellcomposed.napari._lazy as mod
 
     if when == "reading labels":  # cancelled between two batches of the label pass
         real = mod.lazy_values
 
         def slow(x, **kw):
-            widget._job.cancel.wait(10)
+            widget.session.job.cancel.wait(10)
             return real(x, **kw)
 
         monkeypatch.setattr(mod, "lazy_values", slow)

@@ -20,3 +20,9 @@ def test_import_wellcomposed_does_not_import_qt():
 
 def test_reader_module_does_not_import_qt():
     assert _loaded_after("import wellcomposed.napari._io, wellcomposed.napari._sites") == []
+
+
+def test_model_and_jobs_do_not_import_qt():
+    """The session model, the label tables and the big-layer jobs are Qt- and napari-free."""
+    assert _loaded_after("import wellcomposed.napari._model, wellcomposed.napari._labeltable, "
+                         "wellcomposed.napari._lazy") == []

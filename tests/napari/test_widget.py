@@ -10,6 +10,18 @@ import wellcomposed as wc
 from wellcomposed.napari._widget import RepairWidget
 
 
+def _find(qtbot, widget, wait_idle):
+    """Find runs in the worker: start it, wait for the points."""
+    assert widget.find() is not None
+    wait_idle(qtbot, widget)
+    return widget.session.sites.result.sites
+
+
+def _move(widget, src, dst):
+    """Qt's reordering entry point on the table's model (what a drop does)."""
+    return widget.table.model.moveRow(QModelIndex(), src, QModelIndex(), dst)
+
+
 def test_widget_opens_from_manifest(viewer):
     import npe2
 
@@ -26,18 +38,20 @@ def test_layer_picker_follows_the_viewer(needs_gl, viewer, widget):
     b = viewer.add_image(np.zeros((4, 4, 4), np.int16), name="int image")
     viewer.add_image(np.zeros((4, 4, 4), np.float32), name="float image")
     viewer.add_points(np.zeros((1, 3)), name="pts")
+    f = viewer.layers["float image"]
     names = [c for c in widget.layer_combo.choices]
-    assert names == [a, b]
+    assert names == [a, b, f]  # the float layer is listed, with the reason
+    assert "float" in widget.layer_combo.native.itemText(2)
     viewer.layers.remove(a)
-    assert list(widget.layer_combo.choices) == [b]
+    assert list(widget.layer_combo.choices) == [b, f]
     b.name = "renamed"
     assert widget.layer_combo.native.itemText(0) == "renamed"
 
 
-def test_find_binary_one_point_per_configuration(viewer, widget, phantom):
+def test_find_binary_one_point_per_configuration(viewer, widget, qtbot, wait_idle, phantom):
     layer = viewer.add_labels(phantom, scale=(2, 1, 0.5), translate=(10, -5, 3))
     widget.layer_combo.value = layer
-    sites = widget.find()
+    sites = _find(qtbot, widget, wait_idle)
     pts = widget._points_layer
     counts = wc.count_critical(phantom)
     assert len(pts.data) == len(sites) == counts.c1 + counts.c2
@@ -51,17 +65,17 @@ def test_find_binary_one_point_per_configuration(viewer, widget, phantom):
     assert str(counts.c1) in widget.find_summary.text()
     assert layer.metadata  # order stored
     # find again updates the same layer
-    widget.find()
+    _find(qtbot, widget, wait_idle)
     assert [l for l in viewer.layers if l.metadata.get("wellcomposed_role") == "sites"] == [pts]
 
 
-def test_find_multilabel_merges_shared_configurations(viewer, widget):
+def test_find_multilabel_merges_shared_configurations(viewer, widget, qtbot, wait_idle):
     labels = np.ones((1, 2, 2), np.uint8)
     labels[0, 0, 0] = labels[0, 1, 1] = 2
     labels = np.pad(labels, 1, constant_values=3)
     layer = viewer.add_labels(labels)
     widget.layer_combo.value = layer
-    widget.find()
+    _find(qtbot, widget, wait_idle)
     feats = widget._points_layer.features
     per_label = {v: wc.count_critical(labels == v) for v in (1, 2, 3)}
     assert per_label[1].c1 == per_label[2].c1 == 1
@@ -69,13 +83,18 @@ def test_find_multilabel_merges_shared_configurations(viewer, widget):
     assert len(c1_shared) == 1
 
 
-def test_previous_next_move_the_slice(viewer, widget, phantom):
+def test_previous_next_move_the_slice(viewer, widget, qtbot, wait_idle, phantom):
     layer = viewer.add_labels(phantom)
     widget.layer_combo.value = layer
-    widget.find()
+    _find(qtbot, widget, wait_idle)
     pts = widget._points_layer
     w1 = widget.step(+1)
     assert pts.selected_data == {0}
+    cur = widget._current_layer  # the current point, ringed
+    assert cur is not None and cur in viewer.layers
+    np.testing.assert_allclose(cur.data[0], pts.data[0])
+    assert cur.canvas_size_limits[0] > pts.canvas_size_limits[0] >= 5  # visible at any zoom
+    assert widget.point_label.text().startswith(f"#1/{len(pts.data)} C")
     np.testing.assert_allclose(viewer.dims.point[0], w1[0], atol=0.5)
     widget.step(+1)
     widget.step(-1)
@@ -89,13 +108,13 @@ def test_preview_accept_undo(viewer, widget, qtbot, wait_idle, small_labels):
     widget.layer_combo.value = layer
     before = layer.data.copy()
     assert not wc.is_well_composed(before)
-    widget.find()
+    _find(qtbot, widget, wait_idle)
     widget.preview()
     wait_idle(qtbot, widget)
     np.testing.assert_array_equal(layer.data, before)  # untouched until Accept
     preview = widget._preview_layer
     assert preview is not None and preview.data.dtype == np.uint8
-    assert preview.data.astype(bool).sum() == widget._preview.result.stats.changed > 0
+    assert preview.data.astype(bool).sum() == widget._preview.outcome.result.stats.changed > 0
     assert "seed 0" in widget.summary.text() and "order [1, 2, 3, 0]" in widget.summary.text()
     assert widget.progress.value == widget.progress.max
     assert widget.accept()
@@ -134,7 +153,7 @@ def test_accept_on_integer_image_layer_and_undo_button(needs_gl, viewer, widget,
     before = layer.data.copy()
     widget.preview()
     wait_idle(qtbot, widget)
-    assert widget._preview.binary
+    assert widget._preview.params.binary
     np.testing.assert_array_equal(layer.data, before)
     widget.accept()
     assert wc.is_well_composed(layer.data.astype(bool))
@@ -175,24 +194,28 @@ def test_reorder_via_model_changes_the_order(viewer, widget, qtbot, wait_idle, s
     layer = viewer.add_labels(small_labels.copy())
     widget.layer_combo.value = layer
     assert widget.order() == [1, 2, 3, 0]
-    model = widget.order_list.model()
-    assert model.moveRow(QModelIndex(), 2, QModelIndex(), 0)  # 3 to the top
+    assert _move(widget, 2, 0)  # 3 to the top
     assert widget.order() == [3, 1, 2, 0]
     assert layer.metadata["wellcomposed"]["order"] == [3, 1, 2, 0]
     widget.preview()
     wait_idle(qtbot, widget)
     assert seen == [[3, 1, 2, 0]]
-    assert widget._preview.result.stats.order == (3, 1, 2, 0)
+    assert widget._preview.outcome.result.stats.order == (3, 1, 2, 0)
     assert "order [3, 1, 2, 0]" in widget.summary.text()
 
 
-def test_multilabel_preview_colours_are_the_new_labels(viewer, widget, qtbot, wait_idle,
-                                                       small_labels):
+def test_multilabel_preview_yellow_by_default_or_by_new_label(viewer, widget, qtbot, wait_idle,
+                                                              small_labels):
     layer = viewer.add_labels(small_labels.copy())
     widget.layer_combo.value = layer
     widget.preview()
     wait_idle(qtbot, widget)
-    res = widget._preview.result
+    res = widget._preview.outcome.result
+    preview = widget._preview_layer
+    assert set(np.unique(preview.data)) == {0, 1}  # every changed voxel: the paper's yellow
+    assert preview.data.astype(bool).sum() == res.stats.changed
+    assert np.isclose(preview.colormap.map(1), [1.0, 0.9, 0.0, 1.0]).all()
+    widget.by_label.value = True  # option: colour by the label each voxel became
     preview = widget._preview_layer
     idx = np.argwhere(res.changed)[0]
     became = res.image[tuple(idx)]
@@ -242,8 +265,10 @@ def test_layer_removed_during_run(viewer, widget, qtbot, wait_idle, notes, monke
     vol = noisy_phantom(shape=(64, 64, 64), sigma=0.5, seed=1).astype(np.uint8)
     layer = viewer.add_labels(vol)
     widget.layer_combo.value = layer
-    widget.preview()
+    job = widget.preview()
     viewer.layers.remove(layer)
+    assert job.cancel.is_set() and not widget.busy  # cancelled at once, the worker winds down
+    assert job.done.wait(30)
     wait_idle(qtbot, widget)
     assert widget._preview is None and len(viewer.layers) == 0
     assert any("removed" in m for _, m in notes)
@@ -268,7 +293,7 @@ def test_4d_layer_works_on_the_current_time_point(viewer, widget, qtbot, wait_id
     layer = viewer.add_labels(series)
     widget.layer_combo.value = layer
     viewer.dims.set_point(0, 2)
-    widget.find()
+    _find(qtbot, widget, wait_idle)
     pts = widget._points_layer
     assert pts.ndim == 4 and np.all(pts.data[:, 0] == 2)
     assert len(pts.data) == wc.count_critical(series[2]).total
@@ -287,14 +312,17 @@ def test_lock_control_only_if_the_core_offers_it(viewer, widget, small_labels):
 
     from qtpy.QtCore import Qt
 
+    from wellcomposed.napari._label_table import LOCK
+
     layer = viewer.add_labels(small_labels)
     widget.layer_combo.value = layer
-    item = widget.order_list.item(0)
+    model = widget.table.model
+    idx = model.index(0, LOCK)
     has = "locked" in inspect.signature(wc.repair_labels).parameters
-    assert bool(item.flags() & Qt.ItemFlag.ItemIsUserCheckable) == has
+    assert bool(model.flags(idx) & Qt.ItemFlag.ItemIsUserCheckable) == has
     if has:
-        item.setCheckState(Qt.CheckState.Checked)
-        assert widget.locked() == [item.data(Qt.ItemDataRole.UserRole)]
+        assert model.setData(idx, Qt.CheckState.Checked, Qt.ItemDataRole.CheckStateRole)
+        assert widget.locked() == [widget.order()[0]]
 
 
 def test_reorder_by_real_drag_and_drop(make_napari_viewer, qtbot, wait_idle, small_labels,
@@ -312,12 +340,14 @@ def test_reorder_by_real_drag_and_drop(make_napari_viewer, qtbot, wait_idle, sma
     seen = _spy_order(monkeypatch)
     layer = viewer.add_labels(small_labels.copy())
     widget.layer_combo.value = layer
-    qtbot.waitExposed(widget.order_list)
+    tv = widget.order_list  # the label table's view
+    qtbot.waitExposed(tv)
     assert widget.order() == [1, 2, 3, 0]
-    lw = widget.order_list
-    vp = lw.viewport()
-    src = lw.visualItemRect(lw.item(2)).center()
-    top = lw.visualItemRect(lw.item(0))
+    vp = tv.viewport()
+    from wellcomposed.napari._label_table import NAME
+
+    src = tv.visualRect(tv.model().index(2, NAME)).center()
+    top = tv.visualRect(tv.model().index(0, NAME))
     dst = QPoint(top.center().x(), top.top() + 2)
 
     def move_and_drop():  # runs inside the drag's event loop
@@ -327,7 +357,7 @@ def test_reorder_by_real_drag_and_drop(make_napari_viewer, qtbot, wait_idle, sma
                            20)
 
     def unstick():  # never leave a drag loop running if the drop did not happen
-        if lw.state() == lw.State.DraggingState:
+        if tv.state() == tv.State.DraggingState:
             QTest.keyClick(vp, Qt.Key.Key_Escape)
             QTest.mouseRelease(vp, Qt.MouseButton.LeftButton)
 
@@ -352,8 +382,7 @@ def test_reorder_by_real_drag_and_drop(make_napari_viewer, qtbot, wait_idle, sma
 def test_order_is_per_layer_and_kept_in_metadata(viewer, widget, phantom, small_labels):
     a = viewer.add_labels(small_labels, name="a")
     widget.layer_combo.value = a
-    model = widget.order_list.model()
-    model.moveRow(QModelIndex(), 1, QModelIndex(), 0)
+    _move(widget, 1, 0)
     assert widget.order() == [2, 1, 3, 0]
     b = viewer.add_labels(phantom, name="b")
     widget.layer_combo.value = b
@@ -375,7 +404,7 @@ def test_locked_label_is_passed_to_the_core(viewer, widget, qtbot, wait_idle, no
     widget.layer_combo.value = layer
     # label 3 has critical configurations of its own: locking it cannot hold -> an error note
     assert wc.count_critical(small_labels == 3).total > 0
-    widget.order_list.item(2).setCheckState(Qt.CheckState.Checked)
+    widget.session.set_locked(3, True)
     assert widget.locked() == [3]
     widget.preview()
     wait_idle(qtbot, widget)
@@ -390,24 +419,19 @@ def test_topology_and_surfaces_before_after(viewer, widget, qtbot, wait_idle, sm
     widget.preview()
     wait_idle(qtbot, widget)
     assert widget.surface_button.enabled
-    widget.order_list.setCurrentRow(1)  # the second most important label
-    label = widget.order_list.item(1).data(wc_value_role())
+    label = widget.order()[1]  # the second most important label
+    widget.table.select_value(label)
+    assert widget.table.selected_value() == label
     layers = widget.show_topology()
     assert [ly.name.split()[1] for ly in layers] == ["before", "after"]
     shown_label, before, after = widget._topology
     assert shown_label == label
-    expected = wc.topology(widget._preview.result.image == label)[True]
+    expected = wc.topology(widget._preview.outcome.result.image == label)[True]
     assert after.b0 == expected.b0 and after.closed_manifold and after.well_composed
     assert before == wc.topology(small_labels == label)[True]
     assert "Topology of label" in widget.topology_summary.text()
     again = widget.show_topology()  # replaces, does not pile up
     assert sum(ly.name.startswith("surface") for ly in viewer.layers) == len(again)
-
-
-def wc_value_role():
-    from wellcomposed.napari._widget import VALUE_ROLE
-
-    return VALUE_ROLE
 
 
 def test_preserve_topology_checkbox(viewer, widget, qtbot, wait_idle, small_labels):
@@ -424,8 +448,184 @@ def test_preserve_topology_checkbox(viewer, widget, qtbot, wait_idle, small_labe
     expected = wc.repair_labels(small_labels, order=[1, 2, 3, 0], seed=0, method="minimal",
                                 preserve_topology=True)
     free = wc.repair_labels(small_labels, order=[1, 2, 3, 0], seed=0, method="minimal")
-    assert widget._preview.result.stats.changed == expected.stats.changed
+    assert widget._preview.outcome.result.stats.changed == expected.stats.changed
     assert not np.array_equal(expected.image, free.image)
     assert "method minimal, topology preserved" in widget.summary.text()
     assert widget.accept()
     np.testing.assert_array_equal(layer.data, expected.image)
+
+
+# --- issue 10 -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("change", ["move", "lock", "method", "seed", "paint"])
+def test_accept_refuses_a_stale_preview(viewer, widget, qtbot, wait_idle, notes, small_labels,
+                                        change):
+    """Issue 10.1: a change after Preview makes it out of date; Accept never applies it."""
+    layer = viewer.add_labels(small_labels.copy())
+    widget.layer_combo.value = layer
+    widget.preview()
+    wait_idle(qtbot, widget)
+    assert widget.accept_button.enabled
+    if change == "move":
+        assert _move(widget, 2, 0)
+    elif change == "lock":
+        if not widget.session.locked_supported:
+            pytest.skip("no locked= in this core")
+        widget.session.set_locked(2, True)
+    elif change == "method":
+        widget.method_combo.value = "greedy"
+    elif change == "seed":
+        widget.seed_spin.value = 5
+    elif change == "paint":
+        layer.paint((0, 0, 0), 3, refresh=True)
+    qtbot.wait(10)
+    before = layer.data.copy()
+    assert not widget.accept_button.enabled
+    assert "out of date: Preview again" in widget.summary.text()
+    assert "out of date: Preview again" in widget._preview_layer.name
+    assert widget.accept() is False
+    np.testing.assert_array_equal(layer.data, before)  # nothing written
+    assert any("not applied" in m for _, m in notes)
+    if change == "move":  # preview again: the new order's result is accepted
+        widget.preview()
+        wait_idle(qtbot, widget)
+        assert widget.accept()
+        expected = wc.repair_labels(small_labels, order=[3, 1, 2, 0], seed=0).image
+        np.testing.assert_array_equal(layer.data, expected)
+        assert layer.metadata["wellcomposed"]["order"] == [3, 1, 2, 0]
+
+
+def test_find_runs_in_the_worker_with_cancel(viewer, widget, qtbot, wait_idle, notes):
+    from wellcomposed.napari import _model
+
+    labels = np.random.default_rng(2).integers(0, 40, (30, 30, 30)).astype(np.uint8)
+    layer = viewer.add_labels(labels)
+    widget.layer_combo.value = layer
+    gate = __import__("threading").Event()
+    real = _model.label_sites
+
+    def slow(*args, progress=None, **kw):  # waits in the worker until the test cancelled
+        gate.wait(20)
+        return real(*args, progress=progress, **kw)
+
+    _model.label_sites = slow
+    try:
+        job = widget.find()
+        assert widget.busy and widget.cancel_button.enabled and not widget.find_button.enabled
+        widget.cancel_button.native.click()
+        gate.set()
+        wait_idle(qtbot, widget)
+    finally:
+        _model.label_sites = real
+    assert job.cancel.is_set() and widget._points_layer is None
+    assert any("cancelled" in m for _, m in notes)
+    # and a Find that runs to the end gives every label's counts in the table
+    _find(qtbot, widget, wait_idle)
+    per = wc.count_critical_labels(labels)
+    for e in widget.session.labels:
+        assert (e.c1, e.c2) == tuple(per[e.value])
+
+
+def test_progress_reported_during_find(viewer, widget, qtbot, wait_idle):
+    labels = np.random.default_rng(3).integers(0, 30, (24, 24, 24)).astype(np.uint8)
+    widget.layer_combo.value = viewer.add_labels(labels)
+    seen = []
+    widget.progress.changed.connect(seen.append)
+    _find(qtbot, widget, wait_idle)
+    assert seen and seen[-1] == 1000
+
+
+def test_closing_the_widget_during_a_run_stops_it(make_napari_viewer, qtbot, monkeypatch):
+    """Issue 10.9: no 'wrapped C/C++ object has been deleted', the worker is cancelled."""
+    from wellcomposed.data import noisy_phantom
+
+    monkeypatch.setattr(importlib.import_module("wellcomposed.repair"), "_BATCH_POPS", 16)
+    viewer = make_napari_viewer()
+    dock, widget = viewer.window.add_plugin_dock_widget("wellcomposed", "Well-composed repair")
+    vol = noisy_phantom(shape=(64, 64, 64), sigma=0.5, seed=1).astype(np.uint8)
+    widget.layer_combo.value = viewer.add_labels(vol)
+    job = widget.preview()
+    assert widget.busy
+    viewer.window.remove_dock_widget(dock)
+    widget.close()
+    assert job.cancel.is_set() and job.done.wait(30)
+    qtbot.wait(50)  # any queued signal would be delivered (and dropped) here
+    assert widget.runner.running == []
+
+
+def test_names_and_colours_from_features_refresh(viewer, widget, small_labels):
+    import pandas as pd
+
+    layer = viewer.add_labels(small_labels)
+    widget.layer_combo.value = layer
+    assert widget.session.entry(2).name == ""
+    layer.features = pd.DataFrame({"index": [0, 1, 2, 3],
+                                   "name": ["bg", "CSF", "grey matter", "white matter"]})
+    assert widget.session.entry(2).name == "grey matter"
+    from wellcomposed.napari._label_table import NAME
+
+    row = widget.order().index(2)
+    assert widget.table.model.index(row, NAME).data() == "grey matter"
+    assert widget.session.entry(2).color is not None
+
+
+def test_table_buttons_keyboard_filter_and_sort(viewer, widget, qtbot, small_labels):
+    from qtpy.QtCore import Qt
+
+    from wellcomposed.napari._label_table import C1, RANK
+
+    layer = viewer.add_labels(small_labels)
+    widget.layer_combo.value = layer
+    t = widget.table
+    t.select_value(3)
+    t.top_button.click()
+    assert widget.order() == [3, 1, 2, 0] and t.selected_value() == 3
+    t.down_button.click()
+    assert widget.order() == [1, 3, 2, 0]
+    t.bottom_button.click()
+    assert widget.order() == [1, 2, 0, 3]
+    t.up_button.click()
+    assert widget.order() == [1, 2, 3, 0]
+    t.view.setFocus()
+    qtbot.keyClick(t.view, Qt.Key.Key_Home, Qt.KeyboardModifier.ControlModifier)
+    assert widget.order() == [3, 1, 2, 0]
+    # sorting the view does not change the importance order, and says so
+    t.view.sortByColumn(C1, Qt.SortOrder.DescendingOrder)
+    assert widget.order() == [3, 1, 2, 0]
+    assert "importance order (#) is unchanged" in t.note.text()
+    assert not t.view.dragEnabled()
+    t.view.sortByColumn(RANK, Qt.SortOrder.AscendingOrder)
+    assert t.view.dragEnabled() and not t.note.isVisibleTo(t)
+    # filter
+    t.filter.setText("2")
+    assert t.proxy.rowCount() == 1 and "1 of 4 labels shown" in t.note.text()
+    t.filter.setText("")
+    assert t.proxy.rowCount() == 4
+
+
+def test_float_image_is_listed_with_a_threshold(needs_gl, viewer, widget):
+    img = np.zeros((8, 8, 8), np.float32)
+    img[2:6, 2:6, 2:6] = 0.9
+    f = viewer.add_image(img, name="prob", scale=(2, 2, 2))
+    widget.layer_combo.value = f
+    assert widget.layer is None and not widget.find_button.enabled
+    assert "float" in widget.float_note.text() and widget.float_form.native.isVisibleTo(widget)
+    new = widget.threshold()
+    assert new in viewer.layers and widget.layer is new
+    np.testing.assert_array_equal(new.data, (img > 0.5).astype(np.uint8))
+    np.testing.assert_allclose(new.scale, f.scale)
+
+
+def test_keyboard_shortcuts_step_through_points(viewer, widget, qtbot, wait_idle, phantom):
+    from wellcomposed.napari._widget import NEXT_KEY, PREV_KEY
+
+    layer = viewer.add_labels(phantom)
+    widget.layer_combo.value = layer
+    _find(qtbot, widget, wait_idle)
+    keymap = {str(k).replace("+", "-").lower(): f for k, f in viewer.keymap.items()}
+    keymap[NEXT_KEY.lower()](viewer)
+    assert widget._site_index == 0
+    keymap[NEXT_KEY.lower()](viewer)
+    keymap[PREV_KEY.lower()](viewer)
+    assert widget._site_index == 0

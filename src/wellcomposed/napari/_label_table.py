@@ -13,7 +13,7 @@ importance order (drag and drop works in that view only).
 from __future__ import annotations
 
 from qtpy.QtCore import QAbstractTableModel, QModelIndex, QSortFilterProxyModel, Qt, Signal
-from qtpy.QtGui import QColor, QKeySequence, QShortcut
+from qtpy.QtGui import QColor
 from qtpy.QtWidgets import (
     QAbstractItemView,
     QHBoxLayout,
@@ -221,6 +221,18 @@ class LabelTableView(QTableView):
     """The table; drops become ``Session.move`` calls (nothing is removed or copied)."""
 
     moved_by_drop = Signal(object, int)  # value, new position
+    move_requested = Signal(str)  # "top", "up", "down", "bottom" (Ctrl+Home/Up/Down/End)
+
+    _KEYS = {Qt.Key.Key_Up: "up", Qt.Key.Key_Down: "down", Qt.Key.Key_Home: "top",
+             Qt.Key.Key_End: "bottom"}
+
+    def keyPressEvent(self, event):
+        where = self._KEYS.get(event.key())
+        if where and event.modifiers() & Qt.KeyboardModifier.ControlModifier:
+            self.move_requested.emit(where)
+            event.accept()
+            return
+        super().keyPressEvent(event)
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -308,13 +320,7 @@ class LabelTable(QWidget):
         self.up_button.clicked.connect(lambda: self.move_selected("up"))
         self.down_button.clicked.connect(lambda: self.move_selected("down"))
         self.bottom_button.clicked.connect(lambda: self.move_selected("bottom"))
-        self._shortcuts = []
-        for key, where in (("Ctrl+Up", "up"), ("Ctrl+Down", "down"), ("Ctrl+Home", "top"),
-                           ("Ctrl+End", "bottom")):
-            sc = QShortcut(QKeySequence(key), self.view)
-            sc.setContext(Qt.ShortcutContext.WidgetShortcut)
-            sc.activated.connect(lambda where=where: self.move_selected(where))
-            self._shortcuts.append(sc)
+        self.view.move_requested.connect(self.move_selected)
 
         self.note = QLabel("")
         self.note.setWordWrap(True)

@@ -38,7 +38,7 @@ import wellcomposed as wc
 from ._sites import LabelSites, label_sites, label_values
 
 __all__ = ["LabelEntry", "Settings", "RunParams", "Session", "FindJob", "PreviewJob",
-           "Preview", "is_binary", "default_order", "STALE_HINT"]
+           "Preview", "is_binary", "default_order", "STALE_HINT", "warm_up"]
 
 TOPOLOGY_METHODS = ("greedy", "minimal")  # the methods with a preserve_topology option
 STALE_HINT = "out of date: Preview again"
@@ -756,3 +756,30 @@ class Session:
     def describe_labels(self, values):
         """``"2 Left-WM, 41 Right-WM"`` for label values (names where known)."""
         return ", ".join(self.title(v) for v in values)
+
+
+def warm_up():
+    """Compile / load every kernel the widget calls, on tiny inputs (seconds on a cold cache,
+    milliseconds on a warm one). Safe to call from any thread."""
+    labels = np.zeros((3, 3, 3), np.uint8)
+    labels[0, 0, 0] = labels[1, 1, 1] = 1
+    labels[2, 2, 2] = 2
+    mask = labels == 1
+    wc.count_critical(mask)
+    wc.find_critical(mask)
+    wc.count_critical_labels(labels)
+    values = label_values(labels)
+    label_sites(labels, values, binary=False)
+    find_all = getattr(wc, "find_critical_labels", None)
+    if find_all is not None:
+        find_all(labels)
+    wc.repair(mask, seed=0)
+    wc.repair_labels(labels, seed=0)
+    for method in ("greedy", "minimal"):
+        try:
+            wc.repair(mask, seed=0, method=method)
+            wc.repair_labels(labels, seed=0, method=method)
+            wc.repair(mask, seed=0, method=method, preserve_topology=True)
+            wc.repair_labels(labels, seed=0, method=method, preserve_topology=True)
+        except Exception:  # a method this core does not have: nothing to warm
+            pass

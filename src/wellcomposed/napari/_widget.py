@@ -253,10 +253,8 @@ class RepairWidget(QWidget):
         self._values_timer.setSingleShot(True)
         self._values_timer.setInterval(150)
         self._values_timer.timeout.connect(self._refresh_values)
-        qt_window = getattr(getattr(self.viewer, "window", None), "_qt_window", None)
-        if qt_window is not None:
-            self._watcher = _CloseWatcher(self.close_session, self)
-            qt_window.installEventFilter(self._watcher)
+        self._watcher = _CloseWatcher(self.close_session, self)
+        self._watched = None
         runner, conns = self.runner, self._connections
         self.destroyed.connect(lambda *a: _teardown(runner, conns))
 
@@ -305,6 +303,10 @@ class RepairWidget(QWidget):
             self.close_session()
         if event.type() == QEvent.Type.ParentChange and self.parent() is not None:
             self._docked = True
+            top = self.window()  # the viewer's main window: close_session when it closes
+            if top is not self and top is not self._watched:
+                top.installEventFilter(self._watcher)
+                self._watched = top
         return super().event(event)
 
     # --- warm-up ------------------------------------------------------------------------------

@@ -7,8 +7,8 @@ widget goes (:meth:`JobRunner.shutdown`, also on ``destroyed``) every job is can
 callbacks dropped and the threads joined (each stops at its next bounded batch), so no signal
 ever reaches a deleted widget ("wrapped C/C++ object has been deleted").
 
-:func:`warm_up` compiles / loads the numba kernels the widget uses, on tiny inputs; the widget
-runs it in a thread as soon as it opens.
+:class:`Warmer` runs :func:`._model.warm_up` (compile / load the numba kernels on tiny inputs)
+in a thread as soon as the widget opens.
 """
 
 from __future__ import annotations
@@ -16,10 +16,11 @@ from __future__ import annotations
 import threading
 import time
 
-import numpy as np
 from qtpy.QtCore import QObject, Signal
 
-__all__ = ["JobRunner", "warm_up", "Warmer"]
+from ._model import warm_up
+
+__all__ = ["JobRunner", "Warmer"]
 
 
 class JobRunner(QObject):
@@ -106,35 +107,6 @@ class JobRunner(QObject):
                 sig.disconnect(slot)
             except (TypeError, RuntimeError):
                 pass
-
-
-def warm_up():
-    """Compile / load every kernel the widget calls, on tiny inputs (seconds on a cold cache,
-    milliseconds on a warm one). Safe to call from any thread."""
-    import wellcomposed as wc
-
-    from ._sites import label_sites, label_values
-
-    labels = np.zeros((3, 3, 3), np.uint8)
-    labels[0, 0, 0] = labels[1, 1, 1] = 1
-    labels[2, 2, 2] = 2
-    mask = labels == 1
-    wc.count_critical(mask)
-    wc.find_critical(mask)
-    wc.count_critical_labels(labels)
-    values = label_values(labels)
-    label_sites(labels, values, binary=False)
-    find_all = getattr(wc, "find_critical_labels", None)
-    if find_all is not None:
-        find_all(labels)
-    wc.repair(mask, seed=0)
-    wc.repair_labels(labels, seed=0)
-    for method in ("greedy", "minimal"):
-        try:
-            wc.repair(mask, seed=0, method=method)
-            wc.repair_labels(labels, seed=0, method=method)
-        except Exception:  # a method this core does not have: nothing to warm
-            pass
 
 
 class Warmer(QObject):
