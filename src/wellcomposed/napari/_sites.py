@@ -2,8 +2,8 @@
 
 A 2x2 square or 2x2x2 cube can be critical for several labels at once (in a binary image, for
 the foreground and the background alike); the paper (§7) counts it once. :func:`label_sites`
-runs :func:`wellcomposed.find_critical` on every label's binary image and merges identical
-configurations: same kind, same position and, for C1, the same normal axis.
+takes them from :func:`wellcomposed.find_critical_labels`: one pass over the volume for every
+label, one row per distinct configuration with the labels it is critical for.
 """
 
 from __future__ import annotations
@@ -118,21 +118,69 @@ def _origin_mask(points, lo, hi):
     return keep
 
 
+def _label_strings(label_index, values):
+    """"1,2"-style strings of the labels of every configuration (one join per combination)."""
+    n = len(label_index)
+    if n == 0:
+        return np.empty(0, object)
+    combos, inverse = np.unique(label_index, axis=0, return_inverse=True)
+    names = np.asarray([",".join(str(values[k]) for k in row if k >= 0) for row in combos],
+                       object)
+    return names[inverse.reshape(-1)]
+
+
+def _from_core(found, origin_lo=None, origin_hi=None):
+    """LabelSites from :func:`wellcomposed.find_critical_labels` (one pass, all labels)."""
+    values = found.values
+    py_values = [int(v) if isinstance(v, (bool, np.bool_)) else
+                 (v.item() if hasattr(v, "item") else v) for v in values]
+    points, kind, axis, index = found.points, found.kind, found.axis, found.label_index
+    if origin_lo is not None or origin_hi is not None:
+        keep = _origin_mask(points, origin_lo, origin_hi)
+        points, kind, axis, index = points[keep], kind[keep], axis[keep], index[keep]
+    is_c1 = kind == 1
+    k = len(values)
+    flat = index.reshape(-1)
+    rows_kind = np.repeat(is_c1, index.shape[1])
+    ok = flat >= 0
+    c1 = np.bincount(flat[ok & rows_kind], minlength=k)
+    c2 = np.bincount(flat[ok & ~rows_kind], minlength=k)
+    per_label = {v: (int(c1[r]), int(c2[r])) for r, v in enumerate(py_values)}
+    kinds = np.where(is_c1, "C1", "C2").astype("<U2")
+    return LabelSites(np.asarray(points, np.float64), kinds, np.asarray(axis, np.int64),
+                      _label_strings(index, py_values), per_label)
+
+
 def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None, progress=None):
     """Distinct critical configurations of ``data`` (2D or 3D integer or bool array).
 
-    ``values``: the labels present (computed if None). ``binary``: treat as a binary image
-    (nonzero = foreground): the configurations of the foreground, which are those of the
-    background too, listed for both ``0`` and the foreground value(s).
+    With :func:`wellcomposed.find_critical_labels` (one pass over the volume for every label)
+    when the core has it; else one :func:`wellcomposed.find_critical` pass per label, merged.
+    A binary image (``binary``: bool, or values {0, v}) has its configurations listed for ``0``
+    and the foreground alike (the same squares and cubes).
 
     ``origin_lo`` / ``origin_hi`` (one int or None per axis): keep only the configurations
     whose origin (the lowest corner of the square or cube) lies in [lo, hi) -- used to count
     each configuration of a big volume once when it is searched region by region, every region
     read with one extra voxel on its high sides.
 
-    ``progress(done, total)`` is called after every label; if it returns False the search
-    stops with :class:`wellcomposed.RepairCancelled`.
+    ``progress(done, total)`` is called during the scan; if it returns False the search stops
+    with :class:`wellcomposed.RepairCancelled`.
     """
+    data = np.asarray(data)
+    find_all = getattr(wc, "find_critical_labels", None)
+    if find_all is not None:
+        if data.size == 0:
+            return LabelSites(np.empty((0, data.ndim)), np.empty(0, "<U2"),
+                              np.empty(0, np.int64), np.empty(0, object), {})
+        return _from_core(find_all(data, progress=progress), origin_lo, origin_hi)
+    return _label_sites_per_label(data, values, binary, origin_lo, origin_hi, progress)
+
+
+def _label_sites_per_label(data, values=None, binary=None, origin_lo=None, origin_hi=None,
+                           progress=None):
+    """The former path: one binary pass per label (kept for cores without
+    ``find_critical_labels``)."""
     data = np.asarray(data)
     if values is None:
         values = label_values(data)
