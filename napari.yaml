@@ -21,6 +21,12 @@ contributions:
     - id: wellcomposed.sample_phantom
       title: Load a noisy binary phantom
       python_name: wellcomposed.napari._io:sample_phantom
+    - id: wellcomposed.sample_parcellation
+      title: Load an atlas-like parcellation (200 labels)
+      python_name: wellcomposed.napari._io:sample_parcellation
+    - id: wellcomposed.sample_parcellation_84
+      title: Load an atlas-like parcellation (84 labels)
+      python_name: wellcomposed.napari._io:sample_parcellation_84
   widgets:
     - command: wellcomposed.repair_widget
       display_name: Well-composed repair
@@ -44,3 +50,9 @@ contributions:
     - key: phantom
       display_name: Noisy binary phantom (64³)
       command: wellcomposed.sample_phantom
+    - key: parcellation
+      display_name: Atlas-like parcellation of the brain (200 labels, names and colours)
+      command: wellcomposed.sample_parcellation
+    - key: parcellation84
+      display_name: Atlas-like parcellation of the brain (84 labels, names and colours)
+      command: wellcomposed.sample_parcellation_84

@@ -5,7 +5,12 @@ import pytest
 
 nib = pytest.importorskip("nibabel")
 
-from wellcomposed.napari._io import META, napari_get_reader, write_nifti  # noqa: E402
+from wellcomposed.napari._io import (  # noqa: E402
+    META,
+    data_to_world_matrix,
+    napari_get_reader,
+    write_nifti,
+)
 
 AFFINE = np.array([[2.0, 0, 0, -10.0], [0, 1.5, 0, 20.0], [0, 0, 3.0, 5.0], [0, 0, 0, 1]])
 
@@ -24,15 +29,15 @@ def test_reader_writer_round_trip(tmp_path, ext, dtype):
     assert kind == "labels"
     assert layer_data.dtype == np.dtype(dtype)
     np.testing.assert_allclose(kwargs["scale"], [2.0, 1.5, 3.0])
-    np.testing.assert_allclose(kwargs["translate"], [-10.0, 20.0, 5.0])
+    np.testing.assert_allclose(data_to_world_matrix(kwargs, 3), AFFINE)  # world = RAS mm
     meta = kwargs["metadata"][META]
-    np.testing.assert_allclose(meta["affine"], AFFINE)
+    np.testing.assert_array_equal(meta["affine"], AFFINE)
     # a napari-side change of dtype (e.g. int64 after editing) is undone by the writer
     out = tmp_path / f"out{ext}"
     attributes = dict(kwargs, data=None)
     assert write_nifti(str(out), layer_data.astype(np.int64), attributes) == [str(out)]
     back = nib.load(out)
-    np.testing.assert_allclose(back.affine, AFFINE)
+    np.testing.assert_array_equal(back.affine, AFFINE)  # exactly
     assert back.get_data_dtype() == np.dtype(dtype)
     assert bytes(back.header["descrip"]).rstrip(b"\0") == b"wellcomposed test"
     np.testing.assert_array_equal(np.asarray(back.dataobj), data)
@@ -60,16 +65,16 @@ def test_viewer_open_and_save_round_trip(viewer, tmp_path):
     [layer] = viewer.open(str(src), plugin="wellcomposed")
     assert type(layer).__name__ == "Labels"
     np.testing.assert_allclose(layer.scale, [2.0, 1.5, 3.0])
-    np.testing.assert_allclose(layer.translate, [-10.0, 20.0, 5.0])
+    np.testing.assert_allclose(layer.data_to_world([1, 2, 3]), (AFFINE @ [1, 2, 3, 1])[:3])
     out = tmp_path / "saved.nii.gz"
     viewer.layers.save(str(out), selected=False, plugin="wellcomposed")
     back = nib.load(out)
-    np.testing.assert_allclose(back.affine, AFFINE)
+    np.testing.assert_array_equal(back.affine, AFFINE)
     assert back.get_data_dtype() == np.int16
     np.testing.assert_array_equal(np.asarray(back.dataobj), data)
 
 
-@pytest.mark.parametrize("key", ["tissue", "phantom"])
+@pytest.mark.parametrize("key", ["tissue", "phantom", "parcellation84"])
 def test_sample_data_loads(viewer, key):
     layers = viewer.open_sample("wellcomposed", key)
     assert len(layers) == 1
@@ -79,3 +84,87 @@ def test_sample_data_loads(viewer, key):
     if key == "tissue":
         assert set(np.unique(layer.data).tolist()) == {0, 1, 2, 3}
         assert layer.metadata[META]["affine"].shape == (4, 4)
+
+
+def _oblique():
+    """A usual scanner affine: negative x axis (LPI-stored), rotated 20° about z, 1x1.2x2 mm."""
+    a = np.deg2rad(20)
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    aff = np.eye(4)
+    aff[:3, :3] = rot @ np.diag([-1.0, 1.2, 2.0])
+    aff[:3, 3] = [90.0, -126.0, -72.0]
+    return aff
+
+
+def test_world_coordinates_are_ras_mm_oblique_and_flipped(viewer, tmp_path):
+    """Issue 10.8: the status bar's world coordinates are those of the NIfTI affine."""
+    aff = _oblique()
+    data = np.zeros((20, 21, 22), np.uint8)
+    data[5:9, 6:10, 7:12] = 1
+    src = tmp_path / "oblique.nii.gz"
+    nib.save(nib.Nifti1Image(data, aff), src)
+    [layer] = viewer.open(str(src), plugin="wellcomposed")
+    for ijk in ([0, 0, 0], [3, 4, 5], [19, 20, 21]):
+        np.testing.assert_allclose(layer.data_to_world(ijk), (aff @ [*ijk, 1])[:3], atol=1e-9)
+    # x = 54 voxels from the origin along the flipped axis: RAS x = 90 - 54·cos(20°)...
+    np.testing.assert_allclose(layer.world_to_data((aff @ [7, 8, 9, 1])[:3]), [7, 8, 9],
+                               atol=1e-9)
+    out = tmp_path / "back.nii.gz"
+    viewer.layers.save(str(out), selected=False, plugin="wellcomposed")
+    # bit for bit what the file holds (NIfTI stores the matrix in float32)
+    np.testing.assert_array_equal(nib.load(out).affine, nib.load(src).affine)
+    # a layer moved in napari is written where it is now
+    layer.translate = (1.0, 0.0, 0.0)
+    out2 = tmp_path / "moved.nii.gz"
+    viewer.layers.save(str(out2), selected=False, plugin="wellcomposed")
+    moved = nib.load(out2).affine
+    np.testing.assert_allclose(moved[:3, 3], aff[:3, 3] + aff[:3, :3] @ [1.0, 0, 0] / 1.0,
+                               atol=1e-9)
+
+
+def test_points_and_preview_share_the_affine(viewer, widget, qtbot, tmp_path):
+    aff = _oblique()
+    rng = np.random.default_rng(0)
+    data = (rng.random((16, 16, 16)) < 0.3).astype(np.uint8)
+    src = tmp_path / "noise.nii.gz"
+    nib.save(nib.Nifti1Image(data, aff), src)
+    [layer] = viewer.open(str(src), plugin="wellcomposed")
+    widget.layer_combo.value = layer
+    widget.find()
+    qtbot.waitUntil(lambda: not widget.busy, timeout=60000)
+    pts = widget._points_layer
+    import wellcomposed as wc
+
+    first = wc.find_critical(data).c1[0]
+    np.testing.assert_allclose(pts.data_to_world(pts.data[0]), (aff @ [*first, 1])[:3],
+                               atol=1e-9)
+    widget.preview()
+    qtbot.waitUntil(lambda: not widget.busy, timeout=60000)
+    pl = widget._preview_layer
+    np.testing.assert_allclose(pl.data_to_world([1, 2, 3]), layer.data_to_world([1, 2, 3]))
+
+
+TSV = "index\tname\tcolor\n0\tbackground\t#000000\n1\tLeft-Hippocampus\t#dcd814\n" \
+      "2\tRight-Hippocampus\t#dcd816\n"
+FS = "# FreeSurfer colour LUT\n0  Unknown  0 0 0 0\n1  Left-Hippocampus  220 216 20 0\n" \
+     "2  Right-Hippocampus 220 216 22 0\n"
+ITK = ('################################################\n'
+       '    0     0    0    0        0  0  0    "Clear Label"\n'
+       '    1   220  216   20        1  1  1    "Left-Hippocampus"\n'
+       '    2   220  216   22        1  1  1    "Right-Hippocampus"\n')
+
+
+@pytest.mark.parametrize("suffix,text", [(".tsv", TSV), ("_LUT.txt", FS), (".txt", ITK)])
+def test_reader_picks_up_the_label_table(viewer, widget, tmp_path, suffix, text):
+    data = np.zeros((6, 6, 6), np.int16)
+    data[1:3] = 1
+    data[3:5] = 2
+    nib.save(nib.Nifti1Image(data, np.eye(4)), tmp_path / "atlas.nii.gz")
+    (tmp_path / f"atlas{suffix}").write_text(text)
+    [layer] = viewer.open(str(tmp_path / "atlas.nii.gz"), plugin="wellcomposed")
+    assert list(layer.features["name"])[1:] == ["Left-Hippocampus", "Right-Hippocampus"]
+    np.testing.assert_allclose(layer.get_color(1)[:3], [220 / 255, 216 / 255, 20 / 255],
+                               atol=1e-3)
+    widget.layer_combo.value = layer
+    assert widget.session.entry(1).name == "Left-Hippocampus"
+    assert widget.session.title(2) == "2 Right-Hippocampus"

@@ -1,9 +1,16 @@
 """NIfTI reader / writer and sample data for napari (no Qt imports here).
 
-The reader keeps the geometry: voxel spacing -> layer ``scale``, origin (the affine's
-translation) -> layer ``translate``; the full affine, the nibabel header and the file's dtype
-travel in ``layer.metadata["wellcomposed"]``. The writer restores them: same affine, same
-header, same dtype (when the values fit; else an error, never a silent cast).
+The reader puts the image's voxel-to-world matrix on the layer: ``scale`` = the voxel spacing
+and ``affine`` = the rest (rotation, flips, shear, origin), so that napari's world coordinates
+are the scanner's RAS millimetres (status bar, points, oblique images included). The exact
+affine, the nibabel header and the file's dtype also travel in
+``layer.metadata["wellcomposed"]``; the writer restores them: the same affine bit for bit (if
+the layer was not moved since; else the layer's current transform), header and dtype (when the
+values fit; else an error, never a silent cast).
+
+A label table beside the image (``atlas.tsv``, ``atlas.txt``, ``atlas_LUT.txt``…; FreeSurfer
+LUT, ITK-SNAP label description or BIDS-style TSV, see :mod:`wellcomposed.labeltable`) gives
+the layer its label names (``features``) and colours.
 """
 
 from __future__ import annotations
@@ -27,13 +34,57 @@ def napari_get_reader(path):
     return read_nifti if _is_nifti(path) else None
 
 
+def layer_affine(affine, spacing, ndim):
+    """(scale, affine) of a napari layer whose data-to-world map is the 4x4 ``affine``:
+    ``affine @ index = world`` for the first 3 axes, other axes (time) unscaled."""
+    affine = np.asarray(affine, float)
+    n = min(3, ndim)
+    scale = [1.0] * ndim
+    spacing = list(spacing) + [1.0] * ndim
+    for d in range(n):
+        scale[d] = float(spacing[d]) if spacing[d] else 1.0
+    m = np.eye(ndim + 1)
+    lin = affine[:3, :3] @ np.diag(1.0 / np.asarray(scale[:3] + [1.0] * (3 - len(scale[:3]))))
+    m[:n, :n] = lin[:n, :n]
+    m[:n, ndim] = affine[:n, 3]
+    return scale, m
+
+
+def data_to_world_matrix(attributes, ndim):
+    """The (ndim+1)² data-to-world matrix of layer ``attributes`` (affine ∘ translate ∘
+    rotate ∘ shear ∘ scale, as napari composes them)."""
+    from_attr = attributes.get
+    scale = np.asarray(from_attr("scale") if from_attr("scale") is not None else [1.0] * ndim,
+                       float)
+    translate = np.asarray(from_attr("translate") if from_attr("translate") is not None
+                           else [0.0] * ndim, float)
+    rotate = np.asarray(from_attr("rotate") if from_attr("rotate") is not None else np.eye(ndim),
+                        float)
+    shear = from_attr("shear")
+    lin = rotate
+    if shear is not None:
+        shear = np.asarray(shear, float)
+        if shear.ndim == 2:
+            lin = lin @ shear
+        elif shear.size:
+            up = np.eye(ndim)
+            up[np.triu_indices(ndim, 1)] = shear
+            lin = lin @ up
+    lin = lin @ np.diag(scale)
+    inner = np.eye(ndim + 1)
+    inner[:ndim, :ndim] = lin
+    inner[:ndim, ndim] = translate
+    outer = from_attr("affine")
+    outer = np.eye(ndim + 1) if outer is None else np.asarray(
+        getattr(outer, "affine_matrix", outer), float)
+    return outer @ inner
+
+
 def _layer_for(vol, name):
     data = vol.data
     ndim = data.ndim
     spacing = tuple(float(s) for s in vol.spacing) or (1.0,) * ndim
     affine = np.asarray(vol.affine, float) if vol.affine is not None else np.eye(4)
-    origin = affine[:3, 3].tolist()
-    translate = (origin + [0.0] * ndim)[:ndim]
     meta = {
         "affine": affine.copy(),
         "header": vol.header,
@@ -46,9 +97,37 @@ def _layer_for(vol, name):
             bool(np.all(data == np.round(data))) and np.abs(data).max() < 2**31:
         integer = True  # integral floats: a label map stored as float
         data = data.astype(np.int32)
-    kwargs = {"name": name, "scale": list(spacing), "translate": translate,
-              "metadata": {META: meta}}
+    kwargs = {"name": name, "metadata": {META: meta}}
+    if ndim >= 3:
+        scale, m = layer_affine(affine, spacing, ndim)
+        kwargs.update(scale=scale, affine=m)
+        meta["world"] = "RAS mm"
+    else:  # 2D: spacing and origin only
+        kwargs.update(scale=list(spacing),
+                      translate=(affine[:3, 3].tolist() + [0.0] * ndim)[:ndim])
+    if integer and vol.path:
+        _add_label_table(kwargs, meta, vol.path)
     return data, kwargs, ("labels" if integer else "image")
+
+
+def _add_label_table(kwargs, meta, path):
+    """Names (features) and colours from a label table file beside ``path``, if any."""
+    from wellcomposed.labeltable import find_label_table, read_label_table
+
+    table_path = find_label_table(path)
+    if table_path is None:
+        return
+    try:
+        table = read_label_table(table_path)
+    except (OSError, ValueError) as exc:
+        import warnings
+
+        warnings.warn(f"wellcomposed: label table {table_path} not used: {exc}", stacklevel=3)
+        return
+    kwargs["features"] = table.features()
+    if table.colors:
+        kwargs["colormap"] = table.colormap()
+    meta["label_table"] = table_path
 
 
 def read_nifti(path):
@@ -71,17 +150,20 @@ def write_nifti(path, data, attributes):
 
     data = np.asarray(data)
     meta = (attributes.get("metadata") or {}).get(META) or {}
+    ndim = data.ndim
     scale = [float(s) for s in (attributes.get("scale") if attributes.get("scale") is not None
-                                else [1.0] * data.ndim)]
-    translate = [float(t) for t in (attributes.get("translate")
-                                    if attributes.get("translate") is not None
-                                    else [0.0] * data.ndim)]
-    affine = meta.get("affine")
-    if affine is None:
-        affine = np.eye(4)
-        n = min(3, data.ndim)
-        affine[range(n), range(n)] = scale[:n]
-        affine[:n, 3] = translate[:n]
+                                else [1.0] * ndim)]
+    m = data_to_world_matrix(attributes, ndim)  # the layer's transform now
+    n = min(3, ndim)
+    current = np.eye(4)
+    current[:n, :n] = m[:n, :n]
+    current[:n, 3] = m[:n, ndim]
+    stored = meta.get("affine")
+    if stored is not None and np.allclose(np.asarray(stored, float), current, rtol=1e-9,
+                                          atol=1e-6):
+        affine = np.asarray(stored, float)  # not moved since it was read: the file's bits
+    else:
+        affine = current
     like = Volume(data=data, spacing=tuple(meta.get("spacing") or scale), format="nifti",
                   affine=np.asarray(affine, float), header=meta.get("header"))
     dtype = meta.get("dtype")
@@ -103,12 +185,31 @@ def sample_tissue():
     labels, affine, spacing = load_tissue_with_geometry()
     labels = np.array(labels)  # writable copy
     features = {"index": list(TISSUE_NAMES), "name": list(TISSUE_NAMES.values())}
-    translate = np.asarray(affine, float)[:3, 3].tolist()
     meta = {"affine": np.asarray(affine, float).copy(), "header": None, "dtype": "uint8",
-            "spacing": tuple(float(s) for s in spacing), "path": None}
-    return [(labels, {"name": "tissue (ICBM152)", "scale": [float(s) for s in spacing],
-                      "translate": translate, "features": features,
-                      "metadata": {META: meta}}, "labels")]
+            "spacing": tuple(float(s) for s in spacing), "path": None, "world": "RAS mm"}
+    scale, m = layer_affine(affine, spacing, 3)
+    return [(labels, {"name": "tissue (ICBM152)", "scale": scale, "affine": m,
+                      "features": features, "metadata": {META: meta}}, "labels")]
+
+
+def sample_parcellation(n_labels=200):
+    """An atlas-like parcellation of the bundled brain (``n_labels`` labels, names and
+    colours from its label table), in RAS millimetres."""
+    from wellcomposed.data import load_parcellation
+
+    labels, affine, table = load_parcellation(n_labels)
+    spacing = np.linalg.norm(np.asarray(affine, float)[:3, :3], axis=0)
+    meta = {"affine": np.asarray(affine, float).copy(), "header": None,
+            "dtype": str(labels.dtype), "spacing": tuple(float(s) for s in spacing),
+            "path": None, "world": "RAS mm"}
+    scale, m = layer_affine(affine, spacing, 3)
+    return [(labels, {"name": f"parcellation ({n_labels} labels)", "scale": scale,
+                      "affine": m, "features": table.features(),
+                      "colormap": table.colormap(), "metadata": {META: meta}}, "labels")]
+
+
+def sample_parcellation_84():
+    return sample_parcellation(84)
 
 
 def sample_phantom():
