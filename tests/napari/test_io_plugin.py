@@ -168,3 +168,14 @@ def test_reader_picks_up_the_label_table(viewer, widget, tmp_path, suffix, text)
     widget.layer_combo.value = layer
     assert widget.session.entry(1).name == "Left-Hippocampus"
     assert widget.session.title(2) == "2 Right-Hippocampus"
+
+
+def test_clinical_planes_on_a_ras_layer(viewer, widget):
+    [layer] = viewer.open_sample("wellcomposed", "tissue")
+    widget.layer_combo.value = layer
+    assert widget.view_row.native.isVisibleTo(widget)
+    assert widget.orient("axial") == (2, 1, 0)  # slice S; rows A (up), columns R
+    cam = widget._camera()
+    assert tuple(str(getattr(o, "value", o)) for o in cam.orientation2d) == ("up", "right")
+    assert widget.orient("coronal") == (1, 2, 0)
+    assert widget.orient("sagittal") == (0, 2, 1)

@@ -42,6 +42,10 @@ __all__ = ["LabelEntry", "Settings", "RunParams", "Session", "FindJob", "Preview
 
 TOPOLOGY_METHODS = ("greedy", "minimal")  # the methods with a preserve_topology option
 STALE_HINT = "out of date: Preview again"
+# issue 14 hook: the keyword of a topology-keeping multi-label repair, whichever the core has;
+# the widget shows "keep every label in one piece" (ticked by default) when one is found
+MULTILABEL_TOPOLOGY_OPTIONS = ("keep_components", "keep_label_topology", "keep_topology",
+                               "label_topology")
 
 
 def is_binary(values):
@@ -91,6 +95,7 @@ class Settings:
     seed: int = 0
     random_seed: bool = False  # draw a new seed for every Preview
     preserve_topology: bool = False
+    keep_labels: bool = True  # issue 14 option (used only when the core offers it)
 
 
 @dataclass(frozen=True)
@@ -104,6 +109,7 @@ class RunParams:
     locked: tuple
     binary: bool
     lead: tuple = ()
+    keep_labels: Optional[bool] = None  # None: the core has no such option
 
 
 @dataclass(frozen=True)
@@ -265,7 +271,8 @@ class Session:
         self._lead: tuple = ()
         self.locked_supported = _core_accepts("locked")
         # issue 14 hook: a topology-keeping multi-label repair, used when the core has it
-        self.multilabel_topology_supported = _core_accepts("keep_topology")
+        self.multilabel_option = next(
+            (n for n in MULTILABEL_TOPOLOGY_OPTIONS if _core_accepts(n)), None)
         self.labels.events.moved.connect(self._on_labels_edited)
         self.labels.events.inserted.connect(self._on_label_inserted)
         self.labels.events.removed.connect(self._on_labels_edited)
@@ -479,7 +486,9 @@ class Session:
             seed=seed,
             preserve_topology=bool(s.preserve_topology) and s.method in TOPOLOGY_METHODS,
             order=tuple(order), locked=tuple(locked), binary=binary,
-            lead=tuple(self._lead if lead is None else lead))
+            lead=tuple(self._lead if lead is None else lead),
+            keep_labels=(bool(s.keep_labels) if self.multilabel_option and not binary
+                         else None))
 
     def _current_params_like(self, params):
         """The current parameters, in the form of ``params`` (same seed rule)."""
@@ -517,6 +526,8 @@ class Session:
             what.append("the seed")
         if old.preserve_topology != new.preserve_topology:
             what.append("preserve topology")
+        if old.keep_labels != new.keep_labels:
+            what.append("keep every label in one piece")
         if old.binary != new.binary and not what:
             what.append("the mode")
         return " and ".join(what or ["the parameters"]) + " changed"
@@ -575,8 +586,8 @@ class Session:
             seed = _resolve_seed(None)
         params = self.run_params(values=values, lead=lead, seed=seed)
         extra = None
-        if self.multilabel_topology_supported and not params.binary:
-            extra = {"keep_topology": bool(self.settings.preserve_topology)}
+        if params.keep_labels is not None:
+            extra = {self.multilabel_option: params.keep_labels}
         job = PreviewJob(self, vol, lead, self.token(lead), self.layer.data, params, extra)
         self.job = job
         self.changed.emit("busy")

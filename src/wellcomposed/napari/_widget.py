@@ -143,8 +143,13 @@ class RepairWidget(QWidget):
         self.preserve_topology.tooltip = (
             "greedy / minimal: flip only voxels whose change keeps every component, tunnel and "
             "cavity, next to the input, so thin structures are not cut (costs some savings)")
+        self.keep_labels = CheckBox(text="keep every label in one piece", value=True)
+        self.keep_labels.tooltip = ("Multi-label: the core's topology-keeping repair (no label "
+                                    "split, no new cavity, where some repair achieves it)")
+        self.keep_labels.visible = self.session.multilabel_option is not None
         self.form = Container(widgets=[self.layer_combo, self.method_combo, self.seed_spin,
-                                       self.random_seed, self.preserve_topology])
+                                       self.random_seed, self.preserve_topology,
+                                       self.keep_labels])
         # float Image layers: why not usable, and a threshold
         self.float_note = QLabel("")
         self.float_note.setWordWrap(True)
@@ -162,6 +167,17 @@ class RepairWidget(QWidget):
                                   "along the sliced axis (whole extent along the others).")
         self.big_form = Container(widgets=[self.whole_volume, self.slab_spin])
 
+        # RAS layers (NIfTI): clinical planes
+        self.axial_button = PushButton(text="Axial")
+        self.coronal_button = PushButton(text="Coronal")
+        self.sagittal_button = PushButton(text="Sagittal")
+        for b in (self.axial_button, self.coronal_button, self.sagittal_button):
+            b.tooltip = ("Show this plane of the scanner's RAS space, superior / anterior up, "
+                         "the patient's right on the right (neurological convention)")
+        self.view_row = Container(widgets=[self.axial_button, self.coronal_button,
+                                           self.sagittal_button], layout="horizontal",
+                                  labels=False)
+        self.view_row.native.layout().setContentsMargins(0, 0, 0, 0)
         self.status = QElidingLabel("")
         self.find_button = PushButton(text="Find critical configurations")
         self.cancel_button = PushButton(text="Cancel")
@@ -197,6 +213,7 @@ class RepairWidget(QWidget):
         layout.addWidget(self.float_note)
         layout.addWidget(self.float_form.native)
         layout.addWidget(self.big_form.native)
+        layout.addWidget(self.view_row.native)
         layout.addWidget(self.status)
         row = QHBoxLayout()
         row.addWidget(self.find_button.native, 1)
@@ -233,11 +250,15 @@ class RepairWidget(QWidget):
         self.undo_button.changed.connect(self.undo)
         self.surface_button.changed.connect(self.show_topology)
         self.threshold_button.changed.connect(self.threshold)
+        self.axial_button.changed.connect(lambda: self.orient("axial"))
+        self.coronal_button.changed.connect(lambda: self.orient("coronal"))
+        self.sagittal_button.changed.connect(lambda: self.orient("sagittal"))
         self.layer_combo.changed.connect(self._on_layer_changed)
         self.method_combo.changed.connect(lambda v: self._set(method=v))
         self.seed_spin.changed.connect(lambda v: self._set(seed=int(v)))
         self.random_seed.changed.connect(lambda v: self._set(random_seed=bool(v)))
         self.preserve_topology.changed.connect(lambda v: self._set(preserve_topology=bool(v)))
+        self.keep_labels.changed.connect(lambda v: self._set(keep_labels=bool(v)))
         self.by_label.changed.connect(self._redraw_preview)
         self.session.changed.connect(self._on_session)
 
@@ -486,6 +507,35 @@ class RepairWidget(QWidget):
         self.layer_combo.value = new
         return new
 
+    # --- clinical planes -----------------------------------------------------------------------
+
+    def _camera(self):
+        scene = getattr(self.viewer, "scene", None)  # napari >= 0.9: viewer.scene.camera
+        return scene.camera if scene is not None and hasattr(scene, "camera") \
+            else self.viewer.camera
+
+    def orient(self, plane):
+        """Show the axial / coronal / sagittal plane of RAS world coordinates (world axes
+        x = R, y = A, z = S are the last three viewer axes), superior / anterior up."""
+        dims = self.viewer.dims
+        n = dims.ndim
+        if n < 3:
+            return None
+        off = n - 3
+        x, y, z = off, off + 1, off + 2
+        sliced, rows, cols = {"axial": (z, y, x), "coronal": (y, z, x),
+                              "sagittal": (x, z, y)}[plane]
+        dims.order = tuple(range(off)) + (sliced, rows, cols)
+        if dims.ndisplay != 2:
+            dims.ndisplay = 2
+        cam = self._camera()
+        try:
+            cam.orientation2d = ("up", "right")
+        except Exception:  # older napari: no orientation
+            pass
+        self.viewer.reset_view()
+        return dims.order
+
     # --- the volume worked on -----------------------------------------------------------------
 
     def _lead_index(self, layer):
@@ -719,9 +769,7 @@ class RepairWidget(QWidget):
         for d, w in enumerate(world):
             point[offset + d] = float(w)
         dims.point = point
-        scene = getattr(self.viewer, "scene", None)  # napari >= 0.9: viewer.scene.camera
-        camera = scene.camera if scene is not None and hasattr(scene, "camera") \
-            else self.viewer.camera
+        camera = self._camera()
         camera.center = tuple(point[d] for d in dims.displayed)
         pts.selected_data = {i}
         layer = self.session.layer or self.layer
@@ -938,6 +986,9 @@ class RepairWidget(QWidget):
         self.find_button.enabled = has_layer and not busy
         self.preview_button.enabled = has_layer and not busy
         self.big_form.native.setVisible(lazy)
+        ras = self.layer is not None and isinstance(self.layer.metadata.get(META), dict) and \
+            self.layer.metadata[META].get("world") == "RAS mm"
+        self.view_row.native.setVisible(ras)
         self.whole_volume.enabled = self.slab_spin.enabled = not busy
         self.preview_button.text = "Repair to zarr…" if lazy else "Preview repair"
         self.preview_button.tooltip = (
