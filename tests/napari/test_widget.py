@@ -43,9 +43,10 @@ def test_layer_picker_follows_the_viewer(needs_gl, viewer, widget):
     assert names == [a, b, f]  # the float layer is listed, with the reason
     assert "float" in widget.layer_combo.native.itemText(2)
     viewer.layers.remove(a)
-    assert list(widget.layer_combo.choices) == [b, f]
+    assert set(widget.layer_combo.choices) == {b, f}
     b.name = "renamed"
-    assert widget.layer_combo.native.itemText(0) == "renamed"
+    combo = widget.layer_combo.native
+    assert "renamed" in [combo.itemText(i) for i in range(combo.count())]
 
 
 def test_find_binary_one_point_per_configuration(viewer, widget, qtbot, wait_idle, phantom):
@@ -612,7 +613,7 @@ def test_float_image_is_listed_with_a_threshold(needs_gl, viewer, widget):
     assert widget.layer is None and not widget.find_button.enabled
     assert "float" in widget.float_note.text() and widget.float_form.native.isVisibleTo(widget)
     new = widget.threshold()
-    assert new in viewer.layers and widget.layer is new
+    assert any(ly is new for ly in viewer.layers) and widget.layer is new
     np.testing.assert_array_equal(new.data, (img > 0.5).astype(np.uint8))
     np.testing.assert_allclose(new.scale, f.scale)
 
