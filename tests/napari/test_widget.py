@@ -613,7 +613,7 @@ def test_float_image_is_listed_with_a_threshold(needs_gl, viewer, widget):
     assert widget.layer is None and not widget.find_button.enabled
     assert "float" in widget.float_note.text() and widget.float_form.native.isVisibleTo(widget)
     new = widget.threshold()
-    assert any(ly is new for ly in viewer.layers) and widget.layer is new
+    assert new in viewer.layers and widget.layer is new
     np.testing.assert_array_equal(new.data, (img > 0.5).astype(np.uint8))
     np.testing.assert_allclose(new.scale, f.scale)
 

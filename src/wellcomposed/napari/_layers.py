@@ -18,6 +18,12 @@ MIN_POINT_PX = 7  # points never drawn smaller than this on screen (visible at a
 CURRENT_PX = 22
 
 
+def real(obj):
+    """The object behind napari's plugin proxy (``PublicOnlyProxy``), so that identity
+    comparisons with layers from events and the layer list hold."""
+    return getattr(obj, "__wrapped__", obj)
+
+
 def transform_kwargs(layer, ndim=None):
     """The transform of ``layer`` restricted to its last ``ndim`` axes, as layer keywords."""
     n = layer.ndim
@@ -66,7 +72,7 @@ def points_layer(viewer, layer, coords, features, *, existing=None):
             border_width=0, size=size, symbol="disc", projection_mode="none",
             canvas_size_limits=(MIN_POINT_PX, 10000), blending="translucent_no_depth",
             metadata={ROLE: "sites", "source": layer.name}, **transform_kwargs(layer))
-        pts = viewer.add_layer(pts)
+        pts = real(viewer.add_layer(pts))
     else:
         pts.name = name
         _set_transform(pts, layer)
@@ -88,11 +94,11 @@ def current_layer(viewer, layer, point, *, existing=None):
     if cur is None or cur not in viewer.layers or cur.ndim != ndim:
         if cur is not None and cur in viewer.layers:
             viewer.layers.remove(cur)
-        cur = viewer.add_points(
+        cur = real(viewer.add_points(
             data, ndim=ndim, name=name, symbol="ring", face_color="white",
             border_width=0, size=_voxel_size(layer) * 4, projection_mode="none",
             canvas_size_limits=(CURRENT_PX, 10000), blending="translucent_no_depth",
-            metadata={ROLE: "current", "source": layer.name}, **transform_kwargs(layer))
+            metadata={ROLE: "current", "source": layer.name}, **transform_kwargs(layer)))
     else:
         cur.name = name
         _set_transform(cur, layer)
@@ -131,9 +137,9 @@ def preview_layer(viewer, layer, codes, cmap, name, *, existing=None):
         return pl
     if pl is not None and pl in viewer.layers:
         viewer.layers.remove(pl)
-    return viewer.add_labels(codes, name=name, colormap=colormap, opacity=1.0,
-                             metadata={ROLE: "preview", "source": layer.name},
-                             **transform_kwargs(layer, codes.ndim))
+    return real(viewer.add_labels(codes, name=name, colormap=colormap, opacity=1.0,
+                                  metadata={ROLE: "preview", "source": layer.name},
+                                  **transform_kwargs(layer, codes.ndim)))
 
 
 def label_color(layer, value):

@@ -41,6 +41,7 @@ from ._layers import (
     points_layer,
     preview_codes,
     preview_layer,
+    real,
     transform_kwargs,
 )
 from ._lazy import (
@@ -349,6 +350,7 @@ class RepairWidget(QWidget):
     def _layer_choices(self, _widget=None):
         out = []
         for layer in self.viewer.layers:
+            layer = real(layer)
             if is_candidate(layer):
                 out.append((layer.name, layer))
             elif float_reason(layer):
@@ -367,7 +369,7 @@ class RepairWidget(QWidget):
         self._refresh_choices()
 
     def _on_layers_removed(self, event):
-        layer = event.value
+        layer = real(event.value)
         try:
             layer.events.name.disconnect(self._refresh_choices)
         except (TypeError, ValueError, RuntimeError):
@@ -396,7 +398,7 @@ class RepairWidget(QWidget):
     @property
     def layer(self):
         """The layer being worked on (None if none, or a float layer)."""
-        layer = self.layer_combo.value
+        layer = real(self.layer_combo.value)
         return layer if layer is not None and is_candidate(layer) else None
 
     def _follow(self, layer, on):
@@ -414,6 +416,7 @@ class RepairWidget(QWidget):
     def _on_layer_changed(self, layer=None):
         if self._closed:
             return
+        layer = real(layer)
         old = self._layer_obj
         if old is not None and old is not layer:
             self._follow(old, False)
@@ -496,14 +499,14 @@ class RepairWidget(QWidget):
 
     def threshold(self):
         """Add ``layer > threshold`` of the selected float Image layer as a Labels layer."""
-        layer = self.layer_combo.value
+        layer = real(self.layer_combo.value)
         if layer is None or not float_reason(layer):
             return None
         t = float(self.threshold_spin.value)
         mask = (np.asarray(layer.data) > t).astype(np.uint8)
-        new = self.viewer.add_labels(mask, name=f"{layer.name} > {t:g}",
-                                     metadata={META: dict(layer.metadata.get(META) or {})},
-                                     **transform_kwargs(layer))
+        new = real(self.viewer.add_labels(
+            mask, name=f"{layer.name} > {t:g}",
+            metadata={META: dict(layer.metadata.get(META) or {})}, **transform_kwargs(layer)))
         self.layer_combo.value = new
         return new
 
@@ -1131,8 +1134,8 @@ class RepairWidget(QWidget):
                                 "chunks": list(info.chunks), "halo": info.halo,
                                 "changed": info.changed_phase1 + info.changed_seams}}
         name = f"{layer.name} (well-composed)"
-        new = self.viewer.add_labels(store, name=name, metadata={META: meta},
-                                     **transform_kwargs(layer, layer.ndim - k))
+        new = real(self.viewer.add_labels(store, name=name, metadata={META: meta},
+                                          **transform_kwargs(layer, layer.ndim - k)))
         self.viewer.layers.selection.active = layer
         self._repaired_layer = new
         mode = "binary (foreground grows)" if result["binary"] else "multi-label"
