@@ -1,80 +1,190 @@
-"""napari round trip: Find + show points and Preview on a 256³ label layer.
+"""napari widget on atlas-like volumes: Find, Preview, event-loop blocking, cold start.
 
-Run under a display: ``xvfb-run -a .venv/bin/python benchmarks/bench_napari.py``. Drives the
-dock widget the way a user does (Find button, Preview button, wait for the worker to hand the
-result back to the GUI thread) and prints a Markdown table of medians with the targets of
-issue 5 (find + show ≤ 0.5 s, preview ≤ 1 s) and the core time of the same repair.
+Run under a display::
+
+    xvfb-run -a -s "-screen 0 1280x1024x24" .venv/bin/python benchmarks/bench_napari.py
+
+Volumes: :func:`wellcomposed.data.load_parcellation` with 84 and 200 labels (the bundled brain,
+197×233×189, cut into parcels like a Desikan-Killiany / Destrieux atlas). The widget is driven as
+a user does (Find / Preview buttons, then wait for the worker's result to be shown); the core
+calls are timed in the same run, interleaved with the widget's (medians of ``--repeat``):
+
+- Find (worker + points layer shown) against ``wc.count_critical_labels`` (target ≤ 2×);
+- Preview (worker + changed-voxels layer shown) against ``wc.repair_labels`` (≤ 1.5× + 0.3 s);
+- the longest the event loop was blocked during Find and Preview: a 10 ms QTimer heartbeat, the
+  largest gap between two ticks (target ≤ 100 ms);
+- cold start: a fresh process with an empty numba cache (``NUMBA_CACHE_DIR`` a new directory)
+  from ``import napari`` to the first Find result shown, and the same with the warm cache.
 """
 
+import argparse
+import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
 
+CHILD = r"""
+import json, sys, time
+t0 = time.perf_counter()
+import napari
+from qtpy.QtWidgets import QApplication
+from wellcomposed.data import load_parcellation
+labels, affine, table = load_parcellation(int(sys.argv[1]))
+viewer = napari.Viewer(show=False)
+_, w = viewer.window.add_plugin_dock_widget("wellcomposed", "Well-composed repair")
+t_open = time.perf_counter() - t0
+app = QApplication.instance()
+layer = viewer.add_labels(labels)
+w.layer_combo.value = layer
+t_click = time.perf_counter() - t0
+w.find()
+while w.busy:
+    app.processEvents(); time.sleep(0.002)
+app.processEvents()
+t_find = time.perf_counter() - t0
+while not w.ready:
+    app.processEvents(); time.sleep(0.01)
+print(json.dumps(dict(open=t_open, click=t_click, first_find=t_find,
+                      find_only=t_find - t_click, points=len(w._points_layer.data))))
+w.close_session()
+viewer.close()
+"""
 
-def main(repeat=5):
+
+class Heartbeat:
+    """A 10 ms QTimer; ``max_gap`` is the longest time between two ticks since ``reset``."""
+
+    def __init__(self, interval_ms=10):
+        from qtpy.QtCore import QTimer
+
+        self.timer = QTimer()
+        self.timer.setInterval(interval_ms)
+        self.timer.timeout.connect(self._tick)
+        self.last = None
+        self.max_gap = 0.0
+        self.timer.start()
+
+    def _tick(self):
+        now = time.perf_counter()
+        if self.last is not None:
+            self.max_gap = max(self.max_gap, now - self.last)
+        self.last = now
+
+    def reset(self):
+        self.last = None
+        self.max_gap = 0.0
+
+
+def cold_start(n_labels):
+    """First Find in fresh processes: empty numba cache, then the warm one."""
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for what in ("cold", "warm"):
+            r = subprocess.run([sys.executable, "-c", CHILD, str(n_labels)], env=env,
+                               capture_output=True, text=True, check=True)
+            out[what] = json.loads(r.stdout.strip().splitlines()[-1])
+    return out
+
+
+def main(repeat=5, sizes=(84, 200), cold=True):
     import napari
     from qtpy.QtWidgets import QApplication
 
     import wellcomposed as wc
-    from wellcomposed.data import load_tissue
-
-    tissue = load_tissue()
-    vol = np.zeros((256, 256, 256), np.uint8)
-    vol[:197, :233, :189] = tissue  # the real sample, padded to 256³
-    rng = np.random.default_rng(0)
-    noise = (rng.random((256, 256, 256)) < 0.02).astype(np.uint8)  # 1 % defects, many points
+    from wellcomposed.data import load_parcellation
 
     viewer = napari.Viewer(show=False)
     _, widget = viewer.window.add_plugin_dock_widget("wellcomposed", "Well-composed repair")
     app = QApplication.instance()
-    rows = []
-
-    def timed(func):
-        t = time.perf_counter()
-        func()
+    beat = Heartbeat()
+    while not widget.ready:
         app.processEvents()
-        return time.perf_counter() - t
+        time.sleep(0.01)
 
-    def preview_and_wait():
-        widget.preview()
+    def run(start):
+        beat.reset()
+        t = time.perf_counter()
+        start()
         while widget.busy:
             app.processEvents()
             time.sleep(0.001)
         app.processEvents()
-        widget.discard()
+        return time.perf_counter() - t, beat.max_gap
 
-    for name, data, targets in (("tissue padded to 256³ (4 labels)", vol, (0.5, 1.0)),
-                                ("256³ binary noise, p = 0.02", noise, (None, None))):
-        layer = viewer.add_labels(data, name=name)
+    rows = []
+    for n in sizes:
+        labels, affine, table = load_parcellation(n)
+        layer = viewer.add_labels(labels, name=f"parcellation {n}")
         widget.layer_combo.value = layer
-        widget.find()  # warm-up: kernels loaded, layer created
-        preview_and_wait()
-        t_find = float(np.median([timed(widget.find) for _ in range(repeat)]))
+        run(widget.find)  # first call: layers created, caches warm
+        run(widget.preview)
+        widget.discard()
+        t_count, t_find, t_core, t_prev, gap_find, gap_prev = [], [], [], [], [], []
+        for _ in range(repeat):  # interleaved: core, widget, core, widget
+            t = time.perf_counter()
+            counts = wc.count_critical_labels(labels)
+            t_count.append(time.perf_counter() - t)
+            dt, gap = run(widget.find)
+            t_find.append(dt)
+            gap_find.append(gap)
+            t = time.perf_counter()
+            wc.repair_labels(labels, seed=0)
+            t_core.append(time.perf_counter() - t)
+            dt, gap = run(widget.preview)
+            t_prev.append(dt)
+            gap_prev.append(gap)
+            widget.discard()
+        med = {k: float(np.median(v)) for k, v in dict(
+            count=t_count, find=t_find, core=t_core, prev=t_prev).items()}
         n_points = len(widget._points_layer.data)
-        t_prev = float(np.median([timed(preview_and_wait) for _ in range(repeat)]))
-        core = float(np.median([wc.repair_labels(data, seed=0).stats.seconds
-                                for _ in range(repeat)]))
-        target_find, target_prev = targets
-        rows.append((f"find + show points, {name}", f"{t_find:.2f} s ({n_points} points)",
-                     f"≤ {target_find} s" if target_find else "—",
-                     "yes" if not target_find or t_find <= target_find else "**no**"))
-        rows.append((f"preview (repair + changed-voxels layer), {name}", f"{t_prev:.2f} s",
-                     f"≤ {target_prev} s" if target_prev else "—",
-                     ("yes" if not target_prev or t_prev <= target_prev else "**no**")
-                     + f" (core repair {core:.2f} s)"))
+        assert n_points == counts.total, (n_points, counts.total)
+        changed = widget.session.preview
+        rows.append((f"{n} labels: Find (worker + {n_points:,} points shown)",
+                     f"{med['find']:.2f} s", f"count_critical_labels {med['count']:.2f} s",
+                     f"{med['find'] / med['count']:.2f}×", "≤ 2×",
+                     "yes" if med["find"] <= 2 * med["count"] else "**no**"))
+        budget = 1.5 * med["core"] + 0.3
+        rows.append((f"{n} labels: Preview (worker + changed voxels shown)",
+                     f"{med['prev']:.2f} s", f"repair_labels {med['core']:.2f} s",
+                     f"{med['prev'] / med['core']:.2f}×",
+                     f"≤ 1.5× + 0.3 s = {budget:.2f} s",
+                     "yes" if med["prev"] <= budget else "**no**"))
+        gf, gp = max(gap_find), max(gap_prev)
+        rows.append((f"{n} labels: longest event-loop block (10 ms heartbeat, worst of "
+                     f"{repeat})", f"Find {1000 * gf:.0f} ms, Preview {1000 * gp:.0f} ms", "",
+                     "", "≤ 100 ms", "yes" if max(gf, gp) <= 0.1 else "**no**"))
+        del changed
         viewer.layers.remove(layer)
 
+    if cold:
+        for n in sizes[-1:]:
+            c = cold_start(n)
+            for what in ("cold", "warm"):
+                r = c[what]
+                rows.append((f"{n} labels, fresh process, {what} numba cache: first Find",
+                             f"{r['first_find']:.1f} s from `import napari`",
+                             f"widget open {r['open']:.1f} s; Find click → points "
+                             f"{r['find_only']:.2f} s", "", "—", ""))
+    widget.close_session()
     viewer.close()
-    print(f"{time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores, "
+    print(f"{time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores (shared), "
           f"napari {napari.__version__}, display {os.environ.get('DISPLAY', 'none')}; "
-          f"medians of {repeat}\n")
-    print("| what | measured | target | met |")
-    print("|---|---|---|---|")
+          f"medians of {repeat}, interleaved\n")
+    print("| what | widget | core, same run | ratio | target | met |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
         print("| " + " | ".join(r) + " |")
 
 
 if __name__ == "__main__":
-    main()
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--no-cold", action="store_true")
+    args = ap.parse_args()
+    main(repeat=args.repeat, cold=not args.no_cold)

@@ -1,11 +1,14 @@
-"""Screenshots of the napari plugin for docs/napari.md (canvas included).
+"""Screenshots of the napari plugin for docs/napari.md, on the 200-label atlas-like sample.
 
-Run under an X server with OpenGL (``QT_QPA_PLATFORM=offscreen`` renders a black canvas):
+Run under an X server with OpenGL (``QT_QPA_PLATFORM=offscreen`` renders a black canvas), in a
+1280×1024 window as a clinician's screen would have:
 
-    xvfb-run -a -s "-screen 0 1600x1200x24" .venv/bin/python tools/napari_screenshots.py
+    xvfb-run -a -s "-screen 0 1280x1024x24" .venv/bin/python tools/napari_screenshots.py
 
-Writes docs/img/napari-defects.png, docs/img/napari-preview.png, docs/img/napari-importance.png
-(and docs/img/napari-window.png, the whole window, for the README).
+Writes docs/img/napari-window.png (the whole window after Find, axial plane, on a
+configuration), napari-defects.png (its canvas), napari-preview.png (the whole window with the
+preview in yellow), napari-importance.png (the dock widget: label table after a preview) and
+napari-stale.png (the dock widget after a label was moved: the preview is out of date).
 """
 
 import os
@@ -15,12 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".numba_cache"))
+ROOT = Path(__file__).resolve().parents[1]
+os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))
 
 import napari  # noqa: E402
 from qtpy.QtWidgets import QApplication  # noqa: E402
 
-OUT = Path(__file__).resolve().parents[1] / "docs" / "img"
+OUT = ROOT / "docs" / "img"
+SIZE = (1280, 1024)
 
 
 def settle(seconds=0.3):
@@ -31,89 +36,87 @@ def settle(seconds=0.3):
 
 
 def wait(widget):
-    while widget.busy:
+    while widget.busy or not widget.ready:
         settle(0.05)
-    settle(0.3)
-
-
-def save_window(viewer, path):
-    img = viewer.screenshot(canvas_only=False, flash=False)
-    _write(img, path)
-
-
-def save_canvas(viewer, path):
-    img = viewer.screenshot(canvas_only=True, flash=False)
-    _write(img, path)
+    settle(0.4)
 
 
 def _write(img, path):
     from imageio.v3 import imwrite  # napari depends on imageio
 
-    imwrite(path, np.asarray(img))
-    print("wrote", path, img.shape, "mean", float(np.asarray(img)[..., :3].mean()))
+    img = np.asarray(img)
+    imwrite(path, img)
+    print("wrote", path, img.shape, "mean", float(img[..., :3].mean()))
+
+
+def save_window(viewer, path):
+    _write(viewer.screenshot(canvas_only=False, flash=False), path)
+
+
+def save_canvas(viewer, path):
+    _write(viewer.screenshot(canvas_only=True, flash=False), path)
+
+
+def save_widget(widget, path):
+    pix = widget.grab()
+    pix.save(str(path))
+    print("wrote", path, pix.width(), pix.height())
+
+
+def zoom_mm(viewer, widget, mm):
+    """Zoom so that about ``mm`` millimetres fit across the canvas."""
+    canvas = widget._camera()
+    w = viewer.window._qt_viewer.canvas.native.width()
+    canvas.zoom = w / mm
 
 
 def main():
     OUT.mkdir(parents=True, exist_ok=True)
     viewer = napari.Viewer(show=True, title="wellcomposed")
-    viewer.window._qt_window.resize(1500, 950)
-    [layer] = viewer.open_sample("wellcomposed", "tissue")
+    viewer.window._qt_window.resize(*SIZE)
+    [layer] = viewer.open_sample("wellcomposed", "parcellation")
     _, widget = viewer.window.add_plugin_dock_widget("wellcomposed", "Well-composed repair")
     widget.layer_combo.value = layer
-    settle(1.0)
+    settle(0.5)
+    wait(widget)
+    widget.orient("axial")
+    settle(0.5)
 
-    # 1. the defects overlay on an axial slice, zoomed on a configuration
+    # 1. Find, then step to a configuration in a slice with many of them
     widget.find()
+    wait(widget)
     pts = widget._points_layer
-    pts.size = 1.6
-    # a slice with many configurations: pick the most common index along axis 0
-    axis0 = np.rint(pts.data[:, 0]).astype(int)
-    target = int(np.bincount(axis0).argmax())
-    i = int(np.flatnonzero(axis0 == target)[len(np.flatnonzero(axis0 == target)) // 2])
+    zs = np.rint(pts.data[:, 2]).astype(int)
+    target = int(np.bincount(zs).argmax())
+    i = int(np.flatnonzero(zs == target)[len(np.flatnonzero(zs == target)) // 3])
     widget._site_index = i - 1
     widget.step(+1)
-    viewer.camera.zoom = 5
+    zoom_mm(viewer, widget, 70)
     settle(1.0)
     save_window(viewer, OUT / "napari-window.png")
     save_canvas(viewer, OUT / "napari-defects.png")
 
-    # 2. the preview in yellow, on the binary phantom
-    for lyr in list(viewer.layers):
-        viewer.layers.remove(lyr)
-    [ph] = viewer.open_sample("wellcomposed", "phantom")
-    widget.layer_combo.value = ph
-    settle(0.5)
-    widget.find()
+    # 2. Preview: changed voxels in yellow over the label colours
     widget.preview()
     wait(widget)
-    widget._points_layer.visible = False
-    viewer.dims.set_point(0, 32)
+    pts.visible = False
+    if widget._current_layer is not None:
+        widget._current_layer.visible = False
     viewer.reset_view()
-    viewer.camera.zoom *= 1.15
+    widget._camera().zoom *= 1.6
     settle(1.0)
-    save_canvas(viewer, OUT / "napari-preview.png")
+    save_window(viewer, OUT / "napari-preview.png")
 
-    # 3. the importance list (the dock widget), on the tissue sample after a preview
-    widget.discard()
-    for lyr in list(viewer.layers):
-        viewer.layers.remove(lyr)
-    [layer] = viewer.open_sample("wellcomposed", "tissue")
-    widget.layer_combo.value = layer
+    # 3. the label table after the preview (gained / lost), sorted by C1 for viewing
+    save_widget(widget, OUT / "napari-importance.png")
+
+    # 4. a label moved after the preview: out of date, Accept disabled
+    second = widget.order()[5]
+    widget.table.select_value(second)
+    widget.table.move_selected("top")
     settle(0.5)
-    model = widget.order_list.model()
-    from qtpy.QtCore import QModelIndex
-
-    model.moveRow(QModelIndex(), 1, QModelIndex(), 0)  # grey matter most important
-    widget.find()
-    widget.preview()
-    wait(widget)
-    from qtpy.QtCore import QRect
-
-    bottom = widget.summary.geometry().bottom() + 12
-    pix = widget.grab(QRect(0, 0, widget.width(), min(widget.height(), bottom)))
-    path = OUT / "napari-importance.png"
-    pix.save(str(path))
-    print("wrote", path, pix.width(), pix.height())
+    save_widget(widget, OUT / "napari-stale.png")
+    widget.close_session()
     viewer.close()
     return 0
 

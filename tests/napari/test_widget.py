@@ -483,7 +483,7 @@ def test_accept_refuses_a_stale_preview(viewer, widget, qtbot, wait_idle, notes,
     qtbot.wait(10)
     before = layer.data.copy()
     assert not widget.accept_button.enabled
-    assert "out of date: Preview again" in widget.summary.text()
+    assert "out of date: preview again" in widget.summary.text().lower()
     assert "out of date: Preview again" in widget._preview_layer.name
     assert widget.accept() is False
     np.testing.assert_array_equal(layer.data, before)  # nothing written
@@ -567,7 +567,7 @@ def test_names_and_colours_from_features_refresh(viewer, widget, small_labels):
     from wellcomposed.napari._label_table import NAME
 
     row = widget.order().index(2)
-    assert widget.table.model.index(row, NAME).data() == "grey matter"
+    assert widget.table.model.index(row, NAME).data() == "2  grey matter"
     assert widget.session.entry(2).color is not None
 
 
@@ -630,3 +630,16 @@ def test_keyboard_shortcuts_step_through_points(viewer, widget, qtbot, wait_idle
     keymap[NEXT_KEY.lower()](viewer)
     keymap[PREV_KEY.lower()](viewer)
     assert widget._site_index == 0
+
+
+def test_moving_the_slice_keeps_the_preview(viewer, widget, qtbot, wait_idle, small_labels):
+    """Slicing (napari's set_data event) is not an edit: the preview stays acceptable."""
+    layer = viewer.add_labels(small_labels.copy())
+    widget.layer_combo.value = layer
+    widget.preview()
+    wait_idle(qtbot, widget)
+    viewer.dims.set_point(0, 5)
+    viewer.dims.set_point(0, 30)
+    qtbot.wait(10)
+    assert widget.session.preview_stale is None and widget.accept_button.enabled
+    assert widget.accept()

@@ -1,8 +1,8 @@
 """The label table: a Qt model/view over the session's evented list of labels.
 
-Columns: ``#`` (importance, 1 = most important), colour swatch and value, name, C1, C2 (the
-label's own critical configurations, after Find), gained / lost (voxels, after a preview) and
-a lock box. Rows are reordered by drag and drop, by the Top / Up / Down / Bottom buttons and by
+Columns: ``#`` (importance, 1 = most important), label (colour swatch, value and name), C1,
+C2 (the label's own critical configurations, after Find), gained / lost (voxels, after a
+preview) and a lock box. Rows are reordered by drag and drop, by the Top / Up / Down / Bottom buttons and by
 Ctrl+Up / Ctrl+Down / Ctrl+Home / Ctrl+End; every move goes to the session
 (:meth:`Session.move`), which invalidates the preview in one place. A filter box hides rows
 (value or name). Clicking a header sorts the *view* only: the importance order (the ``#``
@@ -28,14 +28,15 @@ from qtpy.QtWidgets import (
 
 __all__ = ["LabelTableModel", "LabelTableView", "LabelTable", "COLUMNS"]
 
-COLUMNS = ("#", "label", "name", "C1", "C2", "gained", "lost", "lock")
-RANK, VALUE, NAME, C1, C2, GAINED, LOST, LOCK = range(len(COLUMNS))
+COLUMNS = ("#", "label", "C1", "C2", "gained", "lost", "lock")
+RANK, VALUE, C1, C2, GAINED, LOST, LOCK = range(len(COLUMNS))
+NAME = VALUE  # value and name share the column (swatch, value, name): room for long names
 SORT_ROLE = Qt.ItemDataRole.UserRole + 1
 VALUE_ROLE = Qt.ItemDataRole.UserRole
 TIPS = {
     RANK: "Importance: 1 = most important (only grows); the last only shrinks",
-    VALUE: "Label value and its colour in the layer",
-    NAME: "Name (layer features or the label table file beside the image)",
+    VALUE: "Colour in the layer, value and name (layer features or the label table file beside "
+           "the image); sorts by value",
     C1: "Critical C1 squares of this label's own binary image (after Find)",
     C2: "Critical C2 cubes of this label's own binary image (after Find)",
     GAINED: "Voxels that become this label in the preview",
@@ -92,7 +93,7 @@ class LabelTableModel(QAbstractTableModel):
     def _on_session(self, what):
         if what in ("labels", "layer"):
             self._reset()
-        elif what in ("sites", "preview", "accepted", "undone"):
+        elif what in ("sites", "preview", "accepted", "undone", "stale"):
             self._changed_all(C1, LOST)
 
     def _changed_all(self, c0, c1):
@@ -130,27 +131,26 @@ class LabelTableModel(QAbstractTableModel):
             if col == RANK:
                 return str(index.row() + 1)
             if col == VALUE:
-                return str(e.value)
-            if col == NAME:
-                return e.name
+                return f"{e.value}  {e.name}" if e.name else str(e.value)
             if col in (C1, C2, GAINED, LOST):
                 v = (e.c1, e.c2, e.gained, e.lost)[col - C1]
                 if v is None:
                     return ""
-                return (f"+{v:,}" if col == GAINED and v else f"−{v:,}" if col == LOST and v
-                        else f"{v:,}")
+                return (f"+{v}" if col == GAINED and v else f"−{v}" if col == LOST and v
+                        else f"{v}")
             return None
         if role == SORT_ROLE:
             if col == RANK:
                 return index.row()
             if col == VALUE:
                 return e.value
-            if col == NAME:
-                return e.name.lower()
             if col == LOCK:
                 return int(e.locked)
             v = (e.c1, e.c2, e.gained, e.lost)[col - C1]
             return -1 if v is None else v
+        if role == Qt.ItemDataRole.ForegroundRole and col in (GAINED, LOST) \
+                and self.session.preview_stale:
+            return QColor(128, 128, 128)  # the preview these come from is out of date
         if role == Qt.ItemDataRole.DecorationRole and col == VALUE:
             c = e.color
             if c is None:
@@ -159,8 +159,7 @@ class LabelTableModel(QAbstractTableModel):
         if role == Qt.ItemDataRole.CheckStateRole and col == LOCK \
                 and self.session.locked_supported:
             return Qt.CheckState.Checked if e.locked else Qt.CheckState.Unchecked
-        if role == Qt.ItemDataRole.TextAlignmentRole and col in (RANK, VALUE, C1, C2, GAINED,
-                                                                 LOST):
+        if role == Qt.ItemDataRole.TextAlignmentRole and col in (RANK, C1, C2, GAINED, LOST):
             return int(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
         if role == Qt.ItemDataRole.ToolTipRole:
             return f"{e.title} — importance {index.row() + 1} of {self.rowCount()}"
@@ -242,8 +241,9 @@ class LabelTableView(QTableView):
         self.setDefaultDropAction(Qt.DropAction.MoveAction)
         self.setDragDropOverwriteMode(False)
         self.setDropIndicatorShown(True)
-        self.setAlternatingRowColors(True)
+        self.setAlternatingRowColors(False)  # napari's dark theme: white rows, pale text
         self.setWordWrap(False)
+        self.setTextElideMode(Qt.TextElideMode.ElideMiddle)  # "1003 ctx…cel003"
         self.verticalHeader().setVisible(False)
         self.verticalHeader().setDefaultSectionSize(20)
         self.setSortingEnabled(True)
@@ -295,11 +295,13 @@ class LabelTable(QWidget):
         self.view.sortByColumn(RANK, Qt.SortOrder.AscendingOrder)
         header = self.view.horizontalHeader()
         header.setSectionResizeMode(QHeaderView.ResizeMode.Interactive)
-        header.setSectionResizeMode(NAME, QHeaderView.ResizeMode.Stretch)
+        header.setSectionResizeMode(VALUE, QHeaderView.ResizeMode.Stretch)
         header.setMinimumSectionSize(24)
-        for col, w in ((RANK, 34), (VALUE, 64), (C1, 54), (C2, 50), (GAINED, 60), (LOST, 60),
-                       (LOCK, 40)):
-            self.view.setColumnWidth(col, w)
+        fm = self.view.fontMetrics()
+        digits = fm.horizontalAdvance("0")
+        for col, n in ((RANK, 3.2), (C1, 4.6), (C2, 4.6), (GAINED, 5.8), (LOST, 5.4),
+                       (LOCK, 4.0)):
+            self.view.setColumnWidth(col, int(n * digits + 8))
         header.sortIndicatorChanged.connect(self._on_sort)
 
         self.filter = QLineEdit(self)
@@ -311,6 +313,8 @@ class LabelTable(QWidget):
         self.up_button = QPushButton("↑ Up")
         self.down_button = QPushButton("↓ Down")
         self.bottom_button = QPushButton("⤓ Bottom")
+        for b in (self.top_button, self.up_button, self.down_button, self.bottom_button):
+            b.setMinimumWidth(40)
         for b, tip in ((self.top_button, "Most important (Ctrl+Home)"),
                        (self.up_button, "One place up (Ctrl+Up)"),
                        (self.down_button, "One place down (Ctrl+Down)"),

@@ -95,8 +95,9 @@ def current_layer(viewer, layer, point, *, existing=None):
         if cur is not None and cur in viewer.layers:
             viewer.layers.remove(cur)
         cur = real(viewer.add_points(
-            data, ndim=ndim, name=name, symbol="ring", face_color="white",
-            border_width=0, size=_voxel_size(layer) * 4, projection_mode="none",
+            data, ndim=ndim, name=name, symbol="disc", face_color="transparent",
+            border_color="white", border_width=0.18, border_width_is_relative=True,
+            size=_voxel_size(layer) * 4, projection_mode="none",
             canvas_size_limits=(CURRENT_PX, 10000), blending="translucent_no_depth",
             metadata={ROLE: "current", "source": layer.name}, **transform_kwargs(layer)))
     else:

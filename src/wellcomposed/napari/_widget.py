@@ -181,6 +181,7 @@ class RepairWidget(QWidget):
         self.view_row.native.layout().setContentsMargins(0, 0, 0, 0)
         self.status = QElidingLabel("")
         self.find_button = PushButton(text="Find critical configurations")
+        self.setMinimumWidth(460)
         self.cancel_button = PushButton(text="Cancel")
         self.progress = ProgressBar(min=0, max=1000, value=0, label="")
         self.find_summary = QElidingLabel("")
@@ -208,6 +209,20 @@ class RepairWidget(QWidget):
             "label's surface before and after as two Surface layers")
         self.topology_summary = QElidingLabel("")
 
+        from qtpy.QtWidgets import QSizePolicy
+
+        for lab in (self.status, self.find_summary, self.point_label, self.summary,
+                    self.topology_summary):
+            # elided lines: never widen the dock (full text in the tooltip)
+            lab.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Fixed)
+            lab.setMinimumWidth(40)
+        for lab in (self.find_summary, self.summary, self.topology_summary):
+            lab.setWordWrap(True)  # two lines, the end elided
+            lab.setFixedHeight(2 * lab.fontMetrics().lineSpacing() + 4)
+        self.float_note.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        title = QLabel("<b>Label importance</b> (1 = most important; drag or Ctrl+↑/↓)")
+        title.setWordWrap(True)
+        title.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         layout = QVBoxLayout(self)
         layout.setSpacing(3)
         layout.addWidget(self.form.native)
@@ -227,8 +242,7 @@ class RepairWidget(QWidget):
         row.addWidget(self.next_button.native)
         row.addWidget(self.point_label, 1)
         layout.addLayout(row)
-        layout.addWidget(QLabel("<b>Label importance</b> (1 = most important; drag, buttons "
-                                "or Ctrl+↑/↓ to reorder)"))
+        layout.addWidget(title)
         layout.addWidget(self.table, 1)
         row = QHBoxLayout()
         for b in (self.preview_button, self.accept_button, self.discard_button,
@@ -402,11 +416,12 @@ class RepairWidget(QWidget):
         return layer if layer is not None and is_candidate(layer) else None
 
     def _follow(self, layer, on):
-        for name in ("data", "paint", "set_data", "features", "colormap"):
+        # "data": replaced; "paint": painted / data_setitem (NOT "set_data": that is slicing)
+        for name in ("data", "paint", "features", "colormap"):
             emitter = getattr(layer.events, name, None)
             if emitter is None:
                 continue
-            cb = (self._on_layer_edited if name in ("data", "paint", "set_data")
+            cb = (self._on_layer_edited if name in ("data", "paint")
                   else self._on_names_changed)
             try:
                 emitter.connect(cb) if on else emitter.disconnect(cb)
@@ -863,8 +878,8 @@ class RepairWidget(QWidget):
         if pl is not None and pl in self.viewer.layers:
             pl.name = self._preview_name(p.job.layer, reason)
         if reason:
-            self.summary.setText(f"Preview {STALE_HINT} — {reason} since it was computed; "
-                                 "Accept is disabled.")
+            self.summary.setText(f"{STALE_HINT[0].upper()}{STALE_HINT[1:]} ({reason}); Accept "
+                                 "is disabled.")
         else:
             self.summary.setText(self._preview_text())
         self.summary.setToolTip(self.summary.text())
