@@ -47,8 +47,12 @@ def _voxel_size(layer):
 
 
 def _set_transform(target, layer):
+    """Copy the transform, touching only what differs (each change re-slices the layer)."""
     for key, value in transform_kwargs(layer, target.ndim).items():
-        setattr(target, key, value)
+        current = getattr(target, key)
+        current = getattr(current, "affine_matrix", current)
+        if np.shape(current) != np.shape(value) or not np.array_equal(current, value):
+            setattr(target, key, value)
 
 
 def points_layer(viewer, layer, coords, features, *, existing=None):
@@ -73,15 +77,16 @@ def points_layer(viewer, layer, coords, features, *, existing=None):
             canvas_size_limits=(MIN_POINT_PX, 10000), blending="translucent_no_depth",
             metadata={ROLE: "sites", "source": layer.name}, **transform_kwargs(layer))
         pts = real(viewer.add_layer(pts))
-    else:
-        pts.name = name
+    else:  # update in place, touching only what changed (each setter re-slices)
+        if pts.name != name:
+            pts.name = name
         _set_transform(pts, layer)
         pts.data = coords
         pts.features = features
         if n:
             pts.face_color = colors
-        pts.size = size
-        pts.refresh()
+        if n and not np.allclose(pts.size, size):
+            pts.size = size
     return pts
 
 
@@ -133,8 +138,14 @@ def preview_layer(viewer, layer, codes, cmap, name, *, existing=None):
     pl = existing
     if pl is not None and pl in viewer.layers and pl.ndim == codes.ndim:
         pl.data = codes
-        pl.colormap = colormap
-        pl.name = name
+        old = getattr(pl.colormap, "color_dict", None)
+        if old is None or set(old) != set(cmap) or any(
+                not np.allclose(np.asarray(old[k], float), np.asarray(cmap[k], float))
+                for k in cmap):
+            pl.colormap = colormap
+        if pl.name != name:
+            pl.name = name
+        pl.visible = True
         return pl
     if pl is not None and pl in viewer.layers:
         viewer.layers.remove(pl)

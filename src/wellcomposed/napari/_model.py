@@ -220,6 +220,13 @@ def _py(v):
     return v.item() if hasattr(v, "item") else v
 
 
+def _quiet(entry, **values):
+    """Set count fields of a LabelEntry without one event per field (hundreds of labels):
+    the session emits one ``changed`` for all of them."""
+    for k, v in values.items():
+        object.__setattr__(entry, k, v)
+
+
 @dataclass
 class Preview:
     """A finished preview, with what it was computed from."""
@@ -578,7 +585,9 @@ class Session:
             return None
         self._lead = tuple(lead)
         vol = self._volume(lead)
-        values = label_values(vol)
+        # the values listed (kept current by data_changed / set_values): no scan on the caller's
+        # thread; if they were wrong the core says so, and Accept compares the voxels anyway
+        values = sorted(self.order())
         seed = None if self.settings.random_seed else int(self.settings.seed)
         if seed is None:
             from wellcomposed.repair import _resolve_seed
@@ -652,14 +661,13 @@ class Session:
             counts = result.sites.per_label
             for e in self.labels:
                 c = counts.get(e.value)
-                e.c1, e.c2 = (c if c is not None else (None, None))
+                _quiet(e, c1=c[0] if c else None, c2=c[1] if c else None)
             self.changed.emit("sites")
             return "ok", self.sites
         self.last_seed = result.result.stats.seed
         self.preview = Preview(job, result, job.params, job.token)
         for e in self.labels:
-            e.gained = result.gained.get(e.value, 0)
-            e.lost = result.lost.get(e.value, 0)
+            _quiet(e, gained=result.gained.get(e.value, 0), lost=result.lost.get(e.value, 0))
         self.changed.emit("preview")
         return "ok", self.preview
 
@@ -669,7 +677,7 @@ class Session:
         had = self.preview is not None
         self.preview = None
         for e in self.labels:
-            e.gained = e.lost = None
+            _quiet(e, gained=None, lost=None)
         if had:
             self.changed.emit("preview")
         return had
@@ -730,8 +738,7 @@ class Session:
         self.preview = None
         self.sites = None
         for e in self.labels:
-            e.gained = e.lost = None
-            e.c1 = e.c2 = None
+            _quiet(e, gained=None, lost=None, c1=None, c2=None)
         self.changed.emit("accepted")
         return int(stats.changed)
 

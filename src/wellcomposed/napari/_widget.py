@@ -741,9 +741,14 @@ class RepairWidget(QWidget):
         import pandas as pd
 
         n = len(sites)
+        if n:  # few distinct label combinations: categorical (fast to build and to show)
+            combos, inverse = np.unique(sites.labels.astype(str), return_inverse=True)
+            labels = pd.Categorical.from_codes(inverse.reshape(-1), categories=combos)
+        else:
+            labels = np.empty(0, str)
         return pd.DataFrame({
             "kind": pd.Categorical(sites.kind, categories=["C1", "C2"]),
-            "labels": sites.labels.astype(str) if n else np.empty(0, str),
+            "labels": labels,
             "axis": sites.axis,
         })
 
@@ -1125,9 +1130,11 @@ class RepairWidget(QWidget):
         self._show_points(layer, coords, sites)
         self._add_known_values(layer, values)
         per = sites.per_label or getattr(result, "per_label", {}) or {}
+        from ._model import _quiet
+
         for e in self.session.labels:
             c = per.get(e.value)
-            e.c1, e.c2 = c if c is not None else (None, None)
+            _quiet(e, c1=c[0] if c else None, c2=c[1] if c else None)
         self.session.changed.emit("sites")
         when = f" (time point {job.lead})" if job.lead else ""
         self.find_summary.setText(
