@@ -166,9 +166,10 @@ class FindJob(_Job):
 
     def _run(self, report):
         t0 = time.perf_counter()
-        values = label_values(self.volume)
+        # one pass: the sites know every label present (per_label lists them all)
+        sites = label_sites(self.volume, progress=report)
+        values = sorted(sites.per_label) if sites.per_label else label_values(self.volume)
         binary = is_binary(values)
-        sites = label_sites(self.volume, values, binary=binary, progress=report)
         if self.cancel.is_set():
             raise wc.RepairCancelled("cancelled")
         return FindResult(sites, values, binary, time.perf_counter() - t0)
