@@ -96,6 +96,7 @@ def test_previous_next_move_the_slice(viewer, widget, qtbot, wait_idle, phantom)
     np.testing.assert_allclose(cur.data[0], pts.data[0])
     assert cur.canvas_size_limits[0] > pts.canvas_size_limits[0] >= 5  # visible at any zoom
     assert widget.point_label.text().startswith(f"#1/{len(pts.data)} C")
+    assert widget.point_label.toolTip() == widget.point_label.text()  # full text when elided
     np.testing.assert_allclose(viewer.dims.point[0], w1[0], atol=0.5)
     widget.step(+1)
     widget.step(-1)
@@ -567,7 +568,7 @@ def test_names_and_colours_from_features_refresh(viewer, widget, small_labels):
     from wellcomposed.napari._label_table import NAME
 
     row = widget.order().index(2)
-    assert widget.table.model.index(row, NAME).data() == "2  grey matter"
+    assert widget.table.model.index(row, NAME).data() == "grey matter"
     assert widget.session.entry(2).color is not None
 
 
@@ -603,6 +604,10 @@ def test_table_buttons_keyboard_filter_and_sort(viewer, widget, qtbot, small_lab
     assert t.proxy.rowCount() == 1 and "1 of 4 labels shown" in t.note.text()
     t.filter.setText("")
     assert t.proxy.rowCount() == 4
+    from wellcomposed.napari._label_table import compact
+
+    assert [compact(v) for v in (0, 9999, 12507, 1_250_000)] == ["0", "9999", "12.5k", "1.25M"]
+    assert compact(12507, "+") == "+12.5k"
 
 
 def test_float_image_is_listed_with_a_threshold(needs_gl, viewer, widget):

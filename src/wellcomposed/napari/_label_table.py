@@ -1,8 +1,9 @@
 """The label table: a Qt model/view over the session's evented list of labels.
 
-Columns: ``#`` (importance, 1 = most important), label (colour swatch, value and name), C1,
+Columns: ``#`` (importance, 1 = most important), label (colour swatch and value), name, C1,
 C2 (the label's own critical configurations, after Find), gained / lost (voxels, after a
-preview) and a lock box. Rows are reordered by drag and drop, by the Top / Up / Down / Bottom buttons and by
+preview; 12.5k style above 9999) and a lock box; the row's tooltip has the full name and
+numbers. Rows are reordered by drag and drop, by the Top / Up / Down / Bottom buttons and by
 Ctrl+Up / Ctrl+Down / Ctrl+Home / Ctrl+End; every move goes to the session
 (:meth:`Session.move`), which invalidates the preview in one place. A filter box hides rows
 (value or name). Clicking a header sorts the *view* only: the importance order (the ``#``
@@ -28,15 +29,26 @@ from qtpy.QtWidgets import (
 
 __all__ = ["LabelTableModel", "LabelTableView", "LabelTable", "COLUMNS"]
 
-COLUMNS = ("#", "label", "C1", "C2", "gained", "lost", "lock")
-RANK, VALUE, C1, C2, GAINED, LOST, LOCK = range(len(COLUMNS))
-NAME = VALUE  # value and name share the column (swatch, value, name): room for long names
+COLUMNS = ("#", "label", "name", "C1", "C2", "gained", "lost", "lock")
+RANK, VALUE, NAME, C1, C2, GAINED, LOST, LOCK = range(len(COLUMNS))
+
+
+def compact(v, sign=""):
+    """1234 -> '1234', 12507 -> '12.5k', 1250000 -> '1.25M' (fits a narrow column)."""
+    a = abs(int(v))
+    if a < 10_000:
+        text = f"{a}"
+    elif a < 1_000_000:
+        text = f"{a / 1000:.3g}k"
+    else:
+        text = f"{a / 1e6:.3g}M"
+    return f"{sign}{text}" if a else "0"
 SORT_ROLE = Qt.ItemDataRole.UserRole + 1
 VALUE_ROLE = Qt.ItemDataRole.UserRole
 TIPS = {
     RANK: "Importance: 1 = most important (only grows); the last only shrinks",
-    VALUE: "Colour in the layer, value and name (layer features or the label table file beside "
-           "the image); sorts by value",
+    VALUE: "Colour in the layer and label value",
+    NAME: "Name (layer features or the label table file beside the image)",
     C1: "Critical C1 squares of this label's own binary image (after Find)",
     C2: "Critical C2 cubes of this label's own binary image (after Find)",
     GAINED: "Voxels that become this label in the preview",
@@ -131,19 +143,22 @@ class LabelTableModel(QAbstractTableModel):
             if col == RANK:
                 return str(index.row() + 1)
             if col == VALUE:
-                return f"{e.value}  {e.name}" if e.name else str(e.value)
+                return str(e.value)
+            if col == NAME:
+                return e.name
             if col in (C1, C2, GAINED, LOST):
                 v = (e.c1, e.c2, e.gained, e.lost)[col - C1]
                 if v is None:
                     return ""
-                return (f"+{v}" if col == GAINED and v else f"−{v}" if col == LOST and v
-                        else f"{v}")
+                return compact(v, "+" if col == GAINED else "−" if col == LOST else "")
             return None
         if role == SORT_ROLE:
             if col == RANK:
                 return index.row()
             if col == VALUE:
                 return e.value
+            if col == NAME:
+                return e.name.lower()
             if col == LOCK:
                 return int(e.locked)
             v = (e.c1, e.c2, e.gained, e.lost)[col - C1]
@@ -159,10 +174,16 @@ class LabelTableModel(QAbstractTableModel):
         if role == Qt.ItemDataRole.CheckStateRole and col == LOCK \
                 and self.session.locked_supported:
             return Qt.CheckState.Checked if e.locked else Qt.CheckState.Unchecked
-        if role == Qt.ItemDataRole.TextAlignmentRole and col in (RANK, C1, C2, GAINED, LOST):
+        if role == Qt.ItemDataRole.TextAlignmentRole and col in (RANK, VALUE, C1, C2, GAINED,
+                                                                 LOST):
             return int(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
         if role == Qt.ItemDataRole.ToolTipRole:
-            return f"{e.title} — importance {index.row() + 1} of {self.rowCount()}"
+            counts = ""
+            if e.c1 is not None:
+                counts += f"; C1 {e.c1:,}, C2 {e.c2:,}"
+            if e.gained is not None:
+                counts += f"; preview +{e.gained:,} / −{e.lost:,} voxels"
+            return f"{e.title} — importance {index.row() + 1} of {self.rowCount()}{counts}"
         return None
 
     def setData(self, index, value, role=Qt.ItemDataRole.EditRole):
@@ -243,7 +264,7 @@ class LabelTableView(QTableView):
         self.setDropIndicatorShown(True)
         self.setAlternatingRowColors(False)  # napari's dark theme: white rows, pale text
         self.setWordWrap(False)
-        self.setTextElideMode(Qt.TextElideMode.ElideMiddle)  # "1003 ctx…cel003"
+        self.setTextElideMode(Qt.TextElideMode.ElideRight)  # full name in the tooltip
         self.verticalHeader().setVisible(False)
         self.verticalHeader().setDefaultSectionSize(20)
         self.setSortingEnabled(True)
@@ -295,12 +316,12 @@ class LabelTable(QWidget):
         self.view.sortByColumn(RANK, Qt.SortOrder.AscendingOrder)
         header = self.view.horizontalHeader()
         header.setSectionResizeMode(QHeaderView.ResizeMode.Interactive)
-        header.setSectionResizeMode(VALUE, QHeaderView.ResizeMode.Stretch)
+        header.setSectionResizeMode(NAME, QHeaderView.ResizeMode.Stretch)
         header.setMinimumSectionSize(24)
         fm = self.view.fontMetrics()
         digits = fm.horizontalAdvance("0")
-        for col, n in ((RANK, 3.2), (C1, 4.6), (C2, 4.6), (GAINED, 5.8), (LOST, 5.4),
-                       (LOCK, 4.0)):
+        for col, n in ((RANK, 3.2), (VALUE, 8.6), (C1, 4.6), (C2, 4.6), (GAINED, 5.8),
+                       (LOST, 5.4), (LOCK, 4.0)):
             self.view.setColumnWidth(col, int(n * digits + 8))
         header.sortIndicatorChanged.connect(self._on_sort)
 

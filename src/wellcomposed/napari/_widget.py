@@ -86,6 +86,14 @@ def _is_lazy_layer(layer):
     return layer is not None and is_lazy(layer.data)
 
 
+class _Line(QElidingLabel):
+    """An elided summary line whose tooltip always holds the full text."""
+
+    def setText(self, text):
+        super().setText(text)
+        self.setToolTip(text)
+
+
 class _CloseWatcher(QObject):
     """Calls ``callback`` when the viewer's main window closes."""
 
@@ -179,17 +187,17 @@ class RepairWidget(QWidget):
                                            self.sagittal_button], layout="horizontal",
                                   labels=False)
         self.view_row.native.layout().setContentsMargins(0, 0, 0, 0)
-        self.status = QElidingLabel("")
+        self.status = _Line("")
         self.find_button = PushButton(text="Find critical configurations")
-        self.setMinimumWidth(460)
+        self.setMinimumWidth(520)
         self.cancel_button = PushButton(text="Cancel")
         self.progress = ProgressBar(min=0, max=1000, value=0, label="")
-        self.find_summary = QElidingLabel("")
+        self.find_summary = _Line("")
         self.prev_button = PushButton(text="◀ Previous")
         self.next_button = PushButton(text="Next ▶")
         self.prev_button.tooltip = f"Previous configuration ({PREV_KEY.replace('-', '+')})"
         self.next_button.tooltip = f"Next configuration ({NEXT_KEY.replace('-', '+')})"
-        self.point_label = QElidingLabel("")
+        self.point_label = _Line("")
         self.point_label.setMinimumWidth(120)
 
         self.table = LabelTable(self.session, self)
@@ -202,12 +210,12 @@ class RepairWidget(QWidget):
         self.by_label = CheckBox(text="colour changed voxels by their new label", value=False)
         self.by_label.tooltip = ("Unticked: every changed voxel is yellow (the paper's colour), "
                                  "visible against any label colour.")
-        self.summary = QElidingLabel("")
+        self.summary = _Line("")
         self.surface_button = PushButton(text="Topology and surfaces of the selected label")
         self.surface_button.tooltip = (
             "Components, tunnels and cavities before and after the previewed repair, and the "
             "label's surface before and after as two Surface layers")
-        self.topology_summary = QElidingLabel("")
+        self.topology_summary = _Line("")
 
         from qtpy.QtWidgets import QSizePolicy
 
