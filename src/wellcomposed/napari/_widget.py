@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import os
 import time
-from typing import Optional
-
 import numpy as np
 from magicgui.widgets import (
     CheckBox,
@@ -25,7 +23,7 @@ from magicgui.widgets import (
 )
 from napari.layers import Image, Labels
 from napari.utils.notifications import show_error, show_info, show_warning
-from qtpy.QtCore import QEvent, QObject, Qt, QTimer
+from qtpy.QtCore import QEvent, QObject, QTimer
 from qtpy.QtWidgets import QFileDialog, QHBoxLayout, QLabel, QVBoxLayout, QWidget
 from superqt import QElidingLabel
 
