@@ -3,13 +3,12 @@
 The state and every action live in :class:`._model.Session` (no Qt); this module only builds the
 form, wires buttons to session methods and session events to widgets, and adds the napari
 layers (:mod:`._layers`). Find and Preview run in a thread (:mod:`._workers`) with progress and
-Cancel; big (dask / zarr) layers use the jobs of :mod:`._lazy`. The label table is
-:mod:`._label_table`.
+Cancel; big (dask / zarr) layers are handled by the mixin :mod:`._lazy_widget` with the jobs of
+:mod:`._lazy`. The label table is :mod:`._label_table`.
 """
 
 from __future__ import annotations
 
-import os
 import time
 import numpy as np
 from magicgui.widgets import (
@@ -24,7 +23,7 @@ from magicgui.widgets import (
 from napari.layers import Image, Labels
 from napari.utils.notifications import show_error, show_info, show_warning
 from qtpy.QtCore import QEvent, QObject, QTimer
-from qtpy.QtWidgets import QFileDialog, QHBoxLayout, QLabel, QVBoxLayout, QWidget
+from qtpy.QtWidgets import QHBoxLayout, QLabel, QVBoxLayout, QWidget
 from superqt import QElidingLabel
 
 import wellcomposed as wc
@@ -42,15 +41,10 @@ from ._layers import (
     real,
     transform_kwargs,
 )
-from ._lazy import (
-    LAZY_METHODS,
-    POINTS_CAP,
-    LazyJob,
-    check_store_target,
-    default_store_path,
-)
+from ._lazy import LAZY_METHODS, POINTS_CAP
+from ._lazy_widget import BigLayers
 from ._model import STALE_HINT, TOPOLOGY_METHODS, Session
-from ._sites import as_dask, is_lazy, label_values
+from ._sites import is_lazy, label_values
 from ._workers import JobRunner, Warmer
 
 __all__ = ["RepairWidget", "is_candidate", "float_reason", "VALUE_ROLE"]
@@ -105,7 +99,7 @@ class _CloseWatcher(QObject):
         return False
 
 
-class RepairWidget(QWidget):
+class RepairWidget(BigLayers, QWidget):
     """Find critical configurations, preview the repair, reorder label importance, accept."""
 
     def __init__(self, napari_viewer, parent=None):
@@ -575,27 +569,6 @@ class RepairWidget(QWidget):
             idx.append(int(np.clip(i, 0, layer.data.shape[d] - 1)))
         return tuple(idx)
 
-    def _lazy_volume(self, layer):
-        """A dask array over the 2D / 3D volume worked on (current time point), nothing read."""
-        lead = self._lead_index(layer)
-        x = as_dask(layer.data)
-        return (x[lead] if lead else x), lead
-
-    def _slab(self, layer, shape, margin=None):
-        """(axis, lo, hi, index): the slab Find reads on a big layer (the sliced axis, the
-        current slice ± a margin, clipped)."""
-        nd = len(shape)
-        k = layer.ndim - nd  # leading (time) axes
-        dims = self.viewer.dims
-        offset = dims.ndim - layer.ndim  # layer axis a is viewer axis offset + a
-        sliced = [a - offset - k for a in dims.not_displayed if a - offset - k >= 0]
-        axis = sliced[-1] if sliced else 0
-        world = np.asarray(dims.point, float)[offset:]
-        i = int(np.clip(np.round(np.asarray(layer.world_to_data(world), float)[k + axis]),
-                        0, shape[axis] - 1))
-        m = int(self.slab_spin.value if margin is None else margin)
-        return axis, max(0, i - m), min(shape[axis], i + m + 1), i
-
     def _layer_values(self, layer):
         """Label values of the layer: all (numpy), or those seen so far (big layer)."""
         if not _is_lazy_layer(layer):
@@ -609,15 +582,6 @@ class RepairWidget(QWidget):
             known = set(label_values(np.asarray(x[key])))
             self._known_values[id(layer)] = known
         return sorted(known)
-
-    def _add_known_values(self, layer, values):
-        known = self._known_values.setdefault(id(layer), set())
-        before = len(known)
-        known.update(values)
-        if len(known) != before and layer is self.layer:
-            vals = sorted(known)
-            self.session.set_values(vals, names=self._names(layer),
-                                    colors=self._colors(layer, vals))
 
     # --- label order (kept for scripts and tests) ---------------------------------------------
 
@@ -1043,142 +1007,6 @@ class RepairWidget(QWidget):
         self.surface_button.enabled = has_preview and not busy
         self.by_label.enabled = has_preview and not s.preview.params.binary if has_preview \
             else True
-
-    # --- big (dask / zarr) layers ------------------------------------------------------------
-
-    def _find_lazy(self, layer):
-        try:
-            x, lead = self._lazy_volume(layer)
-        except Exception as exc:
-            show_error(f"wellcomposed: cannot read {layer.name!r}: {exc}")
-            return None
-        whole = bool(self.whole_volume.value)
-        job = LazyJob(layer=layer, data_ref=layer.data, kind="lazy-find", x=x, lead=lead,
-                      whole=whole, cap=int(self.points_cap), margin=int(self.slab_spin.value))
-        if not whole:
-            job.region = self._slab(layer, x.shape)
-        if self.session.start_job(job) is None:
-            return None
-        return self._start(job, "Searching the whole volume…" if whole
-                           else "Searching the slab…", self.find_summary)
-
-    def _ask_store_path(self, layer):
-        """Ask where to write the repaired zarr store (a new directory); None if cancelled."""
-        path, _ = QFileDialog.getSaveFileName(
-            self, "Repair to a new zarr store", default_store_path(layer),
-            "zarr store (*.zarr)", options=QFileDialog.Option.DontConfirmOverwrite)
-        if not path:
-            return None
-        if not os.path.splitext(path)[1]:
-            path += ".zarr"
-        return path
-
-    def repair_to_zarr(self, path):
-        """Repair the big layer block by block into a new zarr store at ``path`` (in the
-        worker), then add it as a new Labels layer. The layer itself is never written."""
-        layer = self.layer
-        if layer is None:
-            show_warning("wellcomposed: pick a Labels layer first.")
-            return None
-        if self.session.busy:
-            return None
-        method = self.method_combo.value
-        if method not in LAZY_METHODS:
-            show_error(
-                f"wellcomposed: method {method!r} cannot repair a big layer block by block: the "
-                f"chunked repair needs monotone changes; choose {' or '.join(LAZY_METHODS)}.")
-            return None
-        try:
-            from wellcomposed import chunked  # noqa: F401  (needs dask and zarr)
-            import zarr  # noqa: F401
-        except ImportError as exc:
-            show_error(f"wellcomposed: the repair to zarr needs dask and zarr: {exc}")
-            return None
-        path = os.path.abspath(os.path.expanduser(str(path)))
-        problem = check_store_target(path, layer)
-        if problem:
-            show_error(f"wellcomposed: {problem}")
-            return None
-        existed = os.path.exists(path)
-        try:
-            x, lead = self._lazy_volume(layer)
-        except Exception as exc:
-            show_error(f"wellcomposed: cannot read {layer.name!r}: {exc}")
-            return None
-        job = LazyJob(layer=layer, data_ref=layer.data, kind="lazy-repair", x=x, lead=lead,
-                      seed=None if self.random_seed.value else int(self.seed_spin.value),
-                      method=method, order=self.order(), locked=self.locked(), path=path,
-                      existed=existed)
-        if self.session.start_job(job) is None:
-            return None
-        return self._start(job, f"Repairing block by block into {path}…", self.summary)
-
-    def _show_lazy_find(self, job, result):
-        layer = job.layer
-        if job.whole:
-            sites, values = result.sites, result.values
-            n1, n2 = result.n_c1, result.n_c2
-            chunks = tuple(int(c[0]) for c in job.x.chunks)
-            where = f"in the whole volume ({result.blocks} blocks of {chunks})"
-            if result.capped:
-                where += (f"; showing the first {len(sites):,} points (in block order, cap "
-                          f"{job.cap:,})")
-        else:
-            sites, values = result
-            n1, n2 = sites.n_c1, sites.n_c2
-            axis, lo, hi, i = job.region
-            where = (f"in the slab {lo}–{hi - 1} of axis {axis} (slice {i} ± {job.margin}; "
-                     "tick 'whole volume' to search everything)")
-        coords = np.asarray(sites.coords, float).reshape(-1, job.x.ndim)
-        if job.lead:
-            coords = np.concatenate([np.tile(np.asarray(job.lead, float), (len(coords), 1)),
-                                     coords], axis=1)
-        self._show_points(layer, coords, sites)
-        self._add_known_values(layer, values)
-        per = sites.per_label or getattr(result, "per_label", {}) or {}
-        from ._model import _quiet
-
-        for e in self.session.labels:
-            c = per.get(e.value)
-            _quiet(e, c1=c[0] if c else None, c2=c[1] if c else None)
-        self.session.changed.emit("sites")
-        when = f" (time point {job.lead})" if job.lead else ""
-        self.find_summary.setText(
-            f"{n1 + n2} critical configurations {where}{when}: {n1} C1, {n2} C2 (magenta C1, "
-            f"cyan C2). [{time.perf_counter() - job.t0:.2f} s]")
-        self.find_summary.setToolTip(self.find_summary.text())
-        self._find_counts = (n1, n2)
-
-    def _show_lazy_repair(self, job, result):
-        import zarr
-
-        layer, info = job.layer, result["info"]
-        self._add_known_values(layer, result["values"])
-        store = zarr.open_array(job.path, mode="r+")
-        k = layer.ndim - job.x.ndim
-        meta = {"order": list(result["order"]), "locked": list(result["locked"]),
-                "source": layer.name, "store": job.path,
-                "last_repair": {"seed": info.seed, "method": job.method,
-                                "chunks": list(info.chunks), "halo": info.halo,
-                                "changed": info.changed_phase1 + info.changed_seams}}
-        name = f"{layer.name} (well-composed)"
-        new = real(self.viewer.add_labels(store, name=name, metadata={META: meta},
-                                          **transform_kwargs(layer, layer.ndim - k)))
-        self.viewer.layers.selection.active = layer
-        self._repaired_layer = new
-        mode = "binary (foreground grows)" if result["binary"] else "multi-label"
-        order = "" if result["binary"] else f", order {list(result['order'])}"
-        lock = f", locked {result['locked']}" if result["locked"] else ""
-        when = f" Time point {job.lead} only (4D layer)." if job.lead else ""
-        self.summary.setText(
-            f"Repaired to {job.path} ({mode}): {info.changed_phase1 + info.changed_seams} voxels "
-            f"changed ({info.changed_phase1} in the blocks, {info.changed_seams} at the seams, "
-            f"{info.found_seams} seam configurations, {info.rounds} seam rounds); method "
-            f"{job.method}, seed {info.seed}, chunks {tuple(info.chunks)}{order}{lock}; "
-            f"{result['seconds']:.2f} s.{when} Added as layer {name!r}; {layer.name!r} is "
-            "untouched.")
-        self.summary.setToolTip(self.summary.text())
-
 
 def _parse(text):
     try:
