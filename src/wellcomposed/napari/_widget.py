@@ -354,6 +354,10 @@ class RepairWidget(BigLayers, QWidget):
             self.status.setText(f"kernels not prepared ({error}); they load on first use")
         else:
             self.status.setText(f"ready (kernels prepared in {seconds:.1f} s)")
+        import os
+
+        where = os.environ.get("NUMBA_CACHE_DIR") or "__pycache__ next to the package"
+        self.status.setToolTip(f"{self.status.text()}; numba cache: {where}")
 
     @property
     def ready(self):
