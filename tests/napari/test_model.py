@@ -62,7 +62,7 @@ def test_default_order_moves_and_metadata(labels):
 def test_preview_matches_the_core_and_accept_writes_it(labels):
     s, layer = _session(labels)
     p = _preview(s)
-    expected = wc.repair_labels(labels, order=[1, 2, 3, 0], seed=0)
+    expected = wc.repair_labels(labels, order=[1, 2, 3, 0], seed=0, keep_topology=True)
     np.testing.assert_array_equal(p.outcome.result.image, expected.image)
     np.testing.assert_array_equal(layer.data, labels)  # untouched until accept
     assert s.preview_stale is None and s.can_accept
@@ -126,7 +126,7 @@ def test_preview_after_reorder_uses_the_new_order_and_accepts(labels):
     p = _preview(s)
     assert p.params.order == (3, 1, 2, 0) and s.can_accept
     s.accept()
-    expected = wc.repair_labels(labels, order=[3, 1, 2, 0], seed=0).image
+    expected = wc.repair_labels(labels, order=[3, 1, 2, 0], seed=0, keep_topology=True).image
     np.testing.assert_array_equal(layer.data, expected)
     assert layer.metadata["wellcomposed"]["order"] == [3, 1, 2, 0]
 

@@ -445,6 +445,8 @@ def test_preserve_topology_checkbox(viewer, widget, qtbot, wait_idle, small_labe
     widget.method_combo.value = "minimal"
     assert widget.preserve_topology.enabled
     widget.preserve_topology.value = True
+    # the option on its own (the default "keep every label in one piece" already keeps these)
+    widget.keep_labels.value = False
     widget.preview()
     wait_idle(qtbot, widget)
     expected = wc.repair_labels(small_labels, order=[1, 2, 3, 0], seed=0, method="minimal",
@@ -493,7 +495,8 @@ def test_accept_refuses_a_stale_preview(viewer, widget, qtbot, wait_idle, notes,
         widget.preview()
         wait_idle(qtbot, widget)
         assert widget.accept()
-        expected = wc.repair_labels(small_labels, order=[3, 1, 2, 0], seed=0).image
+        expected = wc.repair_labels(small_labels, order=[3, 1, 2, 0], seed=0,
+                                    keep_topology=True).image
         np.testing.assert_array_equal(layer.data, expected)
         assert layer.metadata["wellcomposed"]["order"] == [3, 1, 2, 0]
 
