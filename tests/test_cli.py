@@ -635,6 +635,8 @@ def test_chunked_binary_and_labels(tmp_path, capsys):
      "--preserve-topology needs the whole volume"),
     (["in.zarr", "o.zarr", "--chunks", "5", "--min-component", "3"], "--min-component needs"),
     (["in.zarr", "o.zarr", "--chunks", "5", "--direction", "shrink"], "--direction needs"),
+    (["in.zarr", "o.zarr", "--chunks", "5", "--keep-topology"],
+     "--keep-topology needs the whole volume"),
 ])
 def test_chunked_refusals(tmp_path, capsys, monkeypatch, argv, expected):
     pytest.importorskip("dask")
@@ -1027,3 +1029,105 @@ def test_closed_stdout_is_quiet(tmp_path):
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=300) == 141, err
     assert err == ""
+
+
+# --- issue 14: --keep-topology ------------------------------------------------------------------
+
+
+def _strand():
+    """Label 2 (a thick block) holding a one-voxel diagonal strand of label 3 (order 1,2,3,0):
+    the paper's repair of label 2 cuts the strand, --keep-topology keeps it in one piece."""
+    a = np.full((12, 12, 12), 2, np.uint8)
+    a[0] = a[-1] = 0
+    a[:, 0] = a[:, -1] = 0
+    a[:, :, 0] = a[:, :, -1] = 0
+    a[1:4, 1:4, 1:4] = 1
+    for t in range(6):
+        a[6, 3 + t, 3 + t] = 3
+    return a
+
+
+def _components(x, label):
+    from scipy import ndimage
+
+    return ndimage.label(x == label, np.ones((3, 3, 3), bool))[1]
+
+
+def test_keep_topology_keeps_the_strand_the_paper_cuts(tmp_path, capsys):
+    a = _strand()
+    src = save_nifti(tmp_path / "s.nii.gz", a)
+    assert _components(a, 3) == 1
+    paper, kept = str(tmp_path / "paper.nii.gz"), str(tmp_path / "kept.nii.gz")
+    assert main(["repair", src, paper, "--order", "1,2,3,0", "--seed", "0"]) == 0
+    assert "split" not in capsys.readouterr().out  # without the option: no claim either way
+    assert _components(read_volume(paper).data, 3) > 1  # the case fails without the option
+    rep = tmp_path / "r.json"
+    assert main(["repair", src, kept, "--order", "1,2,3,0", "--seed", "0", "--keep-topology",
+                 "--report", str(rep)]) == 0
+    out = capsys.readouterr().out
+    assert "no label split" in out and len(out.strip().splitlines()) == 1
+    y = read_volume(kept).data
+    assert wc.is_well_composed(y)
+    for label in (0, 1, 2, 3):
+        assert _components(y, label) == _components(a, label)
+    report = json.loads(rep.read_text())
+    entry = report["files"][0]
+    assert report["keep_topology"] is True and entry["keep_topology"] is True
+    assert entry["topology_breaks"] == {} and entry["unsafe"] == 0
+    assert isinstance(entry["demotions"], int)
+    ref = wc.repair_labels(a, order=[1, 2, 3, 0], seed=0, keep_topology=True)
+    np.testing.assert_array_equal(y, ref.image)
+    assert entry["demotions"] == ref.stats.demotions
+
+
+def _blocky(seed=100, shape=(14, 13, 12), k=4):
+    rng = np.random.default_rng(seed)
+    coarse = rng.integers(0, k, size=tuple((x + 2) // 3 for x in shape))
+    idx = coarse[np.ix_(*[np.arange(x) // 3 for x in shape])]
+    return np.where(rng.random(shape) < 0.15, rng.integers(0, k, size=shape),
+                    idx).astype(np.uint8)
+
+
+def test_keep_topology_reports_where_labels_split(tmp_path, capsys):
+    a = _blocky()
+    ref = wc.repair_labels(a, seed=0, keep_topology=True)
+    breaks = ref.stats.topology_breaks
+    assert len(breaks) >= 2  # this input has splits no local choice avoids (checked here)
+    src = save_nifti(tmp_path / "b.nii.gz", a)
+    (tmp_path / "b.tsv").write_text("index\tname\tcolor\n0\tbackground\t#000000\n"
+                                    "2\tCSF\t#3c3cff\n3\tctx-lh-parcel003\t#dcd814\n")
+    rep = tmp_path / "r.json"
+    assert main(["repair", src, str(tmp_path / "o.nii.gz"), "--seed", "0", "--keep-topology",
+                 "--report", str(rep)]) == 0
+    out = capsys.readouterr().out
+    labels_split = sorted(breaks)
+    named = {0: "0 background", 1: "1", 2: "2 CSF", 3: "3 ctx-lh-parcel003"}
+    expected = (f"{len(labels_split)} labels split: "
+                + ", ".join(named[k] for k in labels_split))
+    assert expected in out, out
+    entry = json.loads(rep.read_text())["files"][0]
+    assert entry["unsafe"] == ref.stats.unsafe > 0
+    assert entry["demotions"] == ref.stats.demotions
+    assert sorted(entry["topology_breaks"]) == [str(k) for k in labels_split]
+    for k, voxels in breaks.items():
+        e = entry["topology_breaks"][str(k)]
+        assert e["count"] == len(voxels)
+        assert e["voxels"] == [list(v) for v in voxels]
+        world = np.array(voxels, float) @ AFFINE[:3, :3].T + AFFINE[:3, 3]
+        np.testing.assert_allclose(e["world_mm"], world, atol=1e-3)
+        assert e.get("name") == {0: "background", 2: "CSF", 3: "ctx-lh-parcel003"}.get(k)
+
+
+def test_keep_topology_errors_and_mesh(tmp_path, capsys):
+    src = save_nifti(tmp_path / "s.nii.gz", _strand())
+    before = files(tmp_path)
+    assert main(["repair", src, str(tmp_path / "o.nii.gz"), "--method", "exact",
+                 "--keep-topology"]) == 2
+    assert "--keep-topology applies to --method paper, greedy or minimal" in one_error_line(
+        capsys.readouterr().err)
+    assert main(["mesh", src, str(tmp_path / "m.stl"), "-l", "3", "--keep-topology"]) == 2
+    assert "--keep-topology applies with --repair" in one_error_line(capsys.readouterr().err)
+    assert files(tmp_path) == before
+    assert main(["mesh", src, str(tmp_path / "m.stl"), "-l", "3", "--repair", "--order",
+                 "1,2,3,0", "--seed", "0", "--keep-topology"]) == 0
+    assert "no label split" in capsys.readouterr().out

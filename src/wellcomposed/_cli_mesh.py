@@ -27,7 +27,8 @@ _dseg.tsv; FreeSurfer LUT, ITK-SNAP label descriptions or a BIDS-style TSV).
 
 #: options that only make sense with --repair (dest -> flag)
 _REPAIR_ONLY = {"order": "--order", "lock": "--lock", "direction": "--direction",
-                "preserve_topology": "--preserve-topology", "min_component": "--min-component",
+                "preserve_topology": "--preserve-topology",
+                "keep_topology": "--keep-topology", "min_component": "--min-component",
                 "seed": "--seed", "mode": "--labels/--binary", "repaired": "--repaired"}
 
 
@@ -73,6 +74,8 @@ def add_parser(sub, common):
                    help="binary repair: grow, shrink or both")
     r.add_argument("--preserve-topology", action="store_true", default=None,
                    help="greedy/minimal: keep every component, tunnel and cavity")
+    r.add_argument("--keep-topology", action="store_true", default=None,
+                   help="multi-label: prefer changes that split no label (see `repair --help`)")
     r.add_argument("--min-component", type=cli._positive, metavar="N",
                    help="undo new components smaller than N voxels when possible")
     r.add_argument("--seed", type=cli._non_negative, metavar="N",
@@ -221,7 +224,8 @@ def _repair(args, data):
         mode = ("labels" if args.order is not None or args.lock or not cli._is_binary(data)
                 else "binary")
     common = dict(seed=args.seed, method=args.method, min_component=args.min_component,
-                  preserve_topology=bool(args.preserve_topology))
+                  preserve_topology=bool(args.preserve_topology),
+                  keep_topology=bool(args.keep_topology))
     if mode == "binary":
         if args.lock:
             raise cli.CliError("--lock applies to the multi-label repair; drop --binary.")
@@ -278,8 +282,10 @@ def run(args, out, err):
         result, mode = _repair(args, data)
         image = result.image
         stats = result.stats
+        split = (", " + cli._breaks_text(stats.topology_breaks, table)
+                 if args.keep_topology else "")
         summary.append(f"{args.input}: repaired ({mode}, {stats.method}), {stats.changed} voxels "
-                       f"changed, seed {stats.seed}")
+                       f"changed, seed {stats.seed}{split}")
     else:
         bad = _critical(data, values)
         if bad:

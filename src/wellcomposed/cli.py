@@ -288,6 +288,10 @@ def _get_parser():
                         help="greedy/minimal: flip only voxels whose change keeps every "
                         "component, tunnel and cavity, next to the input (fewer savings, no "
                         "cut or peeled thin structures)")
+    repair.add_argument("--keep-topology", action="store_true",
+                        help="multi-label paper/greedy/minimal: prefer the changes that split no "
+                        "label and add no component or cavity; where none can, the report says "
+                        "which labels split and where (in memory only)")
     repair.add_argument("--min-component", type=_positive, metavar="N",
                         help="afterwards undo new components (made only of changed voxels, "
                         "touching none of the input's) smaller than N voxels when that keeps "
@@ -919,6 +923,58 @@ def _changed_per_label(before, after, changed):
     return {str(k): {"gained": gained.get(k, 0), "lost": lost.get(k, 0)} for k in labels}
 
 
+def _label_names(src):
+    """{value: name} from the label table beside ``src`` (empty if none or unreadable)."""
+    from .labeltable import find_label_table, read_label_table
+
+    try:
+        path = find_label_table(src)
+        return read_label_table(path).names if path else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def _world_affine(vol, ndim):
+    """The voxel-to-world (mm) 4x4 matrix of a 3D input with a geometry, else None."""
+    if ndim != 3 or (vol.affine is None and vol.format != "nrrd"):
+        return None
+    from ._cli_mesh import _affine_of
+
+    return _affine_of(vol, ndim)
+
+
+def _breaks_json(breaks, names, affine=None):
+    """The report's ``topology_breaks``: per label its count, voxel index triples (and mm)."""
+    out = {}
+    for label in sorted(breaks, key=_py):
+        idx = np.asarray(breaks[label], np.int64).reshape(len(breaks[label]), -1)
+        e = {"count": int(len(idx))}
+        name = names.get(_py(label)) if not isinstance(label, (bool, np.bool_)) else None
+        if name is not None:
+            e["name"] = name
+        e["voxels"] = idx.tolist()
+        if affine is not None and idx.shape[1] == 3:
+            world = idx @ affine[:3, :3].T + affine[:3, 3]
+            e["world_mm"] = np.round(world, 4).tolist()
+        out[str(_py(label))] = e
+    return out
+
+
+def _breaks_text(breaks, names, n=4):
+    """``"2 labels split: 24 CSF, 1003 ctx-lh-parcel003"`` / ``"no label split"``."""
+    if not breaks:
+        return "no label split"
+    labels = sorted(breaks, key=_py)
+    parts = []
+    for label in labels[:n]:
+        v = _py(label)
+        name = names.get(v) if not isinstance(v, bool) else None
+        parts.append(f"{v} {name}" if name else f"{v}")
+    more = f", {len(labels) - n} more" if len(labels) > n else ""
+    return (f"{len(labels)} label{'s' if len(labels) != 1 else ''} split: "
+            f"{', '.join(parts)}{more}")
+
+
 def _repair_file(task):
     """Repair one file (runs in a worker process with --jobs); never raises for bad input.
 
@@ -960,6 +1016,7 @@ def _repair_file(task):
             result = wc.repair(data, seed=task["seed"], method=task["method"],
                                direction=task["direction"],
                                preserve_topology=task["preserve_topology"],
+                               keep_topology=task["keep_topology"],
                                min_component=task["min_component"],
                                topology=task["topology"], progress=progress)
         else:
@@ -970,6 +1027,7 @@ def _repair_file(task):
             result = wc.repair_labels(data, order=order, seed=task["seed"],
                                       method=task["method"], locked=task["lock"] or (),
                                       preserve_topology=task["preserve_topology"],
+                                      keep_topology=task["keep_topology"],
                                       min_component=task["min_component"],
                                       topology=task["topology"], progress=progress)
         if bar is not None:
@@ -1002,6 +1060,7 @@ def _repair_file(task):
             "method": stats.method,
             "direction": task["direction"],
             "preserve_topology": task["preserve_topology"],
+            "keep_topology": task["keep_topology"],
             "min_component": task["min_component"],
             "seed": stats.seed,
             "order": list(stats.order) if stats.order is not None else None,
@@ -1024,12 +1083,22 @@ def _repair_file(task):
             "undone_components": stats.undone_components,
             "restored_voxels": stats.restored_voxels,
         })
+        split = ""
+        if task["keep_topology"]:
+            names = _label_names(src)
+            entry.update({
+                "topology_breaks": _breaks_json(stats.topology_breaks, names,
+                                                _world_affine(vol, data.ndim)),
+                "unsafe": stats.unsafe,
+                "demotions": stats.demotions,
+            })
+            split = ", " + _breaks_text(stats.topology_breaks, names)
         if stats.topology is not None:
             entry["topology"] = {when: {str(k): v for k, v in table.items()}
                                  for when, table in stats.topology.items()}
         summary = (f"{src} -> {dst}: {_mode_text(mode, before, task['order'])}, "
                    f"{before.total} critical -> {after.total}, {stats.changed} voxels changed, "
-                   f"seed {stats.seed}, {seconds:.2f} s{_worst_text(before)}")
+                   f"seed {stats.seed}, {seconds:.2f} s{split}{_worst_text(before)}")
         if task["verbose"]:
             cases = ", ".join(f"{k} {v}" for k, v in stats.cases.items())
             summary += (f"\n  {before.text()} -> {after.text()}"
@@ -1144,7 +1213,7 @@ def _block_census(vol, ext, check_float):
     lying in a halo plane (they belong to the next block along that axis).
     Counts: ({label: [c1, c2, voxels]}, distinct c1, distinct c2).
     """
-    import wellcomposed as wc
+    from .chunked import _label_census_block
 
     vol = np.asarray(vol)
     own = vol[tuple(slice(0, e) for e in ext)]
@@ -1153,17 +1222,8 @@ def _block_census(vol, ext, check_float):
         return values, False, ({}, 0, 0)
     if vol.dtype.kind == "f":
         vol = vol.astype(np.int64)
-    crit = wc.count_critical_labels(vol)
-    distinct = _distinct(crit, vol)
-    table = {_py(k): [int(c.c1), int(c.c2), 0] for k, c in crit.items()}
-    c1, c2 = int(distinct.c1), int(distinct.c2)
-    for d in range(3):
-        if vol.shape[d] == ext[d] + 1:
-            plane = np.take(vol, ext[d], axis=d)
-            pc = wc.count_critical_labels(plane)
-            c1 -= int(_distinct(pc, plane).c1)
-            for k, c in pc.items():
-                table[_py(k)][0] -= int(c.c1)
+    crit, c1, c2 = _label_census_block(vol, ext)  # the one chunked count (distinct + per label)
+    table = {_py(k): [c[0], c[1], 0] for k, c in crit.items()}
     for k, n in _voxel_counts(own).items():
         table.setdefault(k, [0, 0, 0])[2] = n
     return values, True, (table, c1, c2)
@@ -1173,14 +1233,7 @@ def _chunked_census(dask, x3, grid, check_float):
     """Run :func:`_block_census` over the blocks ``grid`` of the 3D dask array ``x3``."""
     from . import chunked
 
-    shape = x3.shape
-    tasks = []
-    for b in np.ndindex(*chunked._nblocks(shape, grid)):
-        lo, hi = chunked._block_box(b, shape, grid)
-        ext = tuple(h - l for l, h in zip(lo, hi))
-        sl = tuple(slice(l, min(h + 1, n)) for l, h, n in zip(lo, hi, shape))
-        tasks.append(dask.delayed(_block_census)(x3[sl], ext, check_float))
-    return dask.compute(*tasks)
+    return dask.compute(*chunked._label_census_tasks(dask, x3, grid, _block_census, check_float))
 
 
 def _merge_counts(parts):
@@ -1282,6 +1335,7 @@ def _repair_file_chunked(task, entry, t0):
             f"repair in memory with a larger --max-memory.")
     for flag, key in (("--topology", "topology"), ("--direction", "direction"),
                       ("--preserve-topology", "preserve_topology"),
+                      ("--keep-topology", "keep_topology"),
                       ("--min-component", "min_component")):
         if task[key] not in (None, False):
             raise CliError(f"{flag} needs the whole volume in memory; it is not available with "
@@ -1489,6 +1543,9 @@ def _check_method_options(args):
     if args.preserve_topology and args.method not in ("greedy", "minimal"):
         raise CliError(f"--preserve-topology applies to --method greedy or minimal; received "
                        f"--method {args.method}.")
+    if getattr(args, "keep_topology", False) and args.method == "exact":
+        raise CliError("--keep-topology applies to --method paper, greedy or minimal; received "
+                       "--method exact (drop --keep-topology or pick another method).")
     if args.direction == "both" and one_sided:
         raise CliError(f"--method {args.method} changes voxels one way only (--direction grow "
                        f"or shrink); use --method minimal or exact to change them both ways.")
@@ -1521,7 +1578,8 @@ def _cmd_repair(args, out, err):
         {"input": i, "output": o, "changed": c, "volume": args.volume,
          "threshold": args.threshold, "mode": args.mode, "order": args.order,
          "lock": args.lock, "topology": args.topology, "direction": args.direction,
-         "preserve_topology": args.preserve_topology, "min_component": args.min_component,
+         "preserve_topology": args.preserve_topology, "keep_topology": args.keep_topology,
+         "min_component": args.min_component,
          "seed": args.seed, "method": args.method, "dtype": args.dtype, "force": args.force,
          "verbose": args.verbose, "chunks": args.chunks, "max_memory": max_memory,
          # one big file in a terminal: a bar fed by the core's progress callback
@@ -1606,6 +1664,7 @@ def _cmd_repair(args, out, err):
             "method": args.method,
             "direction": args.direction,
             "preserve_topology": args.preserve_topology,
+            "keep_topology": args.keep_topology,
             "min_component": args.min_component,
             "seed": args.seed,
             "order": list(args.order) if args.order is not None else None,

@@ -830,6 +830,7 @@ def cli_repair_file(task, entry, t0):
         try:
             result = wc.repair_labels(layer, order=order, seed=seed, method=task["method"],
                                       locked=locked, preserve_topology=task["preserve_topology"],
+                                      keep_topology=task.get("keep_topology", False),
                                       min_component=task["min_component"],
                                       topology=task["topology"])
         except ValueError as exc:
