@@ -50,6 +50,44 @@ def test_count_labels_total():
     assert chunked.count_critical_labels_total(x).total == want
 
 
+@pytest.mark.parametrize("chunks", [(4, 5, 3), (1, 6, 2), (2, 2, 2), (7, 13, 13), (40, 40, 40)])
+@pytest.mark.parametrize("seed", range(4))
+def test_count_labels_distinct_and_per_label_equal_in_memory(chunks, seed):
+    """The one count (distinct configurations) and the per-label table, whatever the blocks."""
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(n) for n in rng.integers(5, 14, 3))
+    k = int(rng.integers(2, 6))
+    lab = (rng.integers(0, k, shape) * 7 - 3).astype(np.int16)
+    want = wc.count_critical_labels(lab)
+    got = chunked.count_critical_labels(da.from_array(lab, chunks=chunks))
+    assert got.distinct == want.distinct and (got.c1, got.c2, got.total) == (
+        want.c1, want.c2, want.total)
+    assert dict(got) == dict(want) and list(got) == list(want)
+    # the same via ``chunks=`` on a numpy input, and the per-label sum stays what it says
+    again = chunked.count_critical_labels(lab, chunks=chunks)
+    assert again.distinct == want.distinct and dict(again) == dict(want)
+    total = chunked.count_critical_labels_total(da.from_array(lab, chunks=chunks))
+    assert total.total == sum(c.total for c in want.values())
+    if want.total:
+        assert want.total < total.total  # shared configurations: the sum counts them twice
+
+
+def test_count_labels_2d_bool_zarr_and_empty(tmp_path):
+    rng = np.random.default_rng(5)
+    b = rng.random((13, 11)) < 0.5
+    got = chunked.count_critical_labels(da.from_array(b, chunks=(4, 3)))
+    assert got.distinct == wc.count_critical_labels(b).distinct == wc.count_critical(b)
+    lab = rng.integers(0, 4, (9, 10, 11)).astype(np.uint8)
+    z = zarr.open_array(store=str(tmp_path / "l.zarr"), mode="w", shape=lab.shape,
+                        chunks=(4, 3, 5), dtype="uint8")
+    z[:] = lab
+    want = wc.count_critical_labels(lab)
+    got = chunked.count_critical_labels(z)
+    assert got.distinct == want.distinct and dict(got) == dict(want)
+    empty = chunked.count_critical_labels(np.zeros((0, 3, 3), np.uint8))
+    assert empty.total == 0 and dict(empty) == {}
+
+
 # --------------------------------------------------------------------------------- repair
 
 

@@ -32,6 +32,7 @@ from .repair import _resolve_seed, check_locked, repair, repair_labels
 __all__ = [
     "ChunkedRepairInfo",
     "count_critical",
+    "count_critical_labels",
     "count_critical_labels_total",
     "repair_chunked",
     "repair_labels_chunked",
@@ -108,8 +109,9 @@ def _as_dask(array, chunks=None):
     return x, ndim
 
 
-def _block_grid(x, chunks):
-    """Regular chunk shape (c0, c1, c2) of the block grid."""
+def _block_grid(x, chunks, *, split_min=2):
+    """Regular chunk shape (c0, c1, c2) of the block grid (``split_min``: the smallest block
+    along an axis split into several; the repair needs 2, a census 1)."""
     if chunks is None:
         sizes = []
         for d, cs in enumerate(x.chunks):
@@ -128,7 +130,7 @@ def _block_grid(x, chunks):
     if len(chunks) != 3 or any(c < 1 for c in chunks):
         raise ValueError(f"chunks must be one positive int or one per axis; received {chunks}.")
     for d in range(3):
-        if x.shape[d] > chunks[d] and chunks[d] < 2:
+        if x.shape[d] > chunks[d] and chunks[d] < split_min:
             raise ValueError(
                 f"chunks along axis {d} must be at least 2 when the axis is split into several "
                 f"blocks; received {chunks}."
@@ -216,10 +218,113 @@ def count_critical(array, **compute_kwargs):
     return CriticalCounts(int(res[0]), int(res[1]))
 
 
+def _label_census_block(vol, ext):
+    """One block of :func:`count_critical_labels`: ``({label: [c1, c2]}, c1, c2)``.
+
+    ``vol`` is the block ``ext`` plus a one-voxel halo on its high side where a next block
+    exists. Counted: the squares and cubes whose origin lies in the block itself, so every
+    configuration is counted once whatever the blocks: all those of ``vol``, minus the C1
+    squares lying in a halo plane (they belong to the next block along that axis). ``c1, c2``
+    are the distinct configurations (critical for at least one label), the table per label.
+    """
+    from .detection import count_critical_labels as _count
+
+    vol = np.asarray(vol)
+    crit = _count(vol)
+    table = {k: [int(c.c1), int(c.c2)] for k, c in crit.items()}
+    c1, c2 = int(crit.distinct.c1), int(crit.distinct.c2)
+    for d in range(vol.ndim):
+        if vol.shape[d] == ext[d] + 1:
+            plane = np.take(vol, ext[d], axis=d)
+            pc = _count(plane)
+            c1 -= int(pc.distinct.c1)
+            for k, c in pc.items():
+                table[k][0] -= int(c.c1)
+    return table, c1, c2
+
+
+def _label_census_tasks(dask, x3, grid, block_fn, *args):
+    """``dask.delayed(block_fn)(block + high halo, ext, *args)`` for every block of ``grid``."""
+    shape = x3.shape
+    tasks = []
+    for b in np.ndindex(*_nblocks(shape, grid)):
+        lo, hi = _block_box(b, shape, grid)
+        ext = tuple(h - l for l, h in zip(lo, hi))
+        sl = tuple(slice(l, min(h + 1, n)) for l, h, n in zip(lo, hi, shape))
+        tasks.append(dask.delayed(block_fn)(x3[sl], ext, *args))
+    return tasks
+
+
+def _merge_label_census(parts):
+    """LabelCounts of the whole image from the blocks' ``(table, c1, c2)``."""
+    from .detection import LabelCounts
+
+    table, c1, c2 = {}, 0, 0
+    for t, a, b in parts:
+        c1, c2 = c1 + a, c2 + b
+        for k, (p, q) in t.items():
+            row = table.setdefault(k, [0, 0])
+            row[0] += p
+            row[1] += q
+    return LabelCounts({k: CriticalCounts(*table[k]) for k in sorted(table)}, (c1, c2))
+
+
+def count_critical_labels(array, *, chunks=None, **compute_kwargs):
+    """Critical configurations of a chunked label image: distinct total and per-label table.
+
+    The chunked twin of :func:`wellcomposed.count_critical_labels`, with the one definition of
+    the count (docs/algorithm.md): ``.distinct`` (and ``.c1``, ``.c2``, ``.total``) counts the
+    2x2 squares and 2x2x2 cubes critical for at least one label, each once; the mapping
+    ``{label: CriticalCounts}`` is the per-label table (every value present, increasing).
+    Each block, extended by one voxel on its high side, counts the configurations whose origin
+    lies in it, so nothing is counted twice whatever the blocks. Memory: one block plus its
+    halo per task.
+
+    Parameters
+    ----------
+    array : dask array, zarr array or numpy array, 2D or 3D
+    chunks : int or tuple of int, optional, keyword-only
+        Block shape of the census; default: the array's chunks.
+    **compute_kwargs : passed to ``dask.compute`` (e.g. ``scheduler="processes"``).
+
+    Returns
+    -------
+    LabelCounts
+        Equal to ``wc.count_critical_labels(np.asarray(array))``: the same table and the same
+        ``.distinct``.
+
+    Examples
+    --------
+    >>> import numpy as np, dask.array as da, wellcomposed as wc
+    >>> from wellcomposed import chunked
+    >>> a = np.random.default_rng(0).integers(0, 3, (9, 8, 7)).astype(np.uint8)
+    >>> c = chunked.count_critical_labels(da.from_array(a, chunks=4))
+    >>> ref = wc.count_critical_labels(a)
+    >>> c.distinct == ref.distinct and dict(c) == dict(ref)
+    True
+    >>> c.total < sum(v.total for v in c.values())  # configurations shared by labels count once
+    True
+    """
+    from .detection import LabelCounts
+
+    dask, _ = _dask()
+    x, _ = _as_dask(array)
+    if x.size == 0:
+        return LabelCounts({}, (0, 0))
+    grid = _block_grid(x, chunks, split_min=1)
+    parts = dask.compute(*_label_census_tasks(dask, x, grid, _label_census_block),
+                         **compute_kwargs)
+    return _merge_label_census(parts)
+
+
 def count_critical_labels_total(array, **compute_kwargs):
     """Critical configurations of a chunked label image, summed over all label values.
 
-    Zero exactly when ``wc.is_well_composed(np.asarray(array))`` holds for a label image.
+    The per-label SUM: a configuration critical for two labels counts twice. Kept for the
+    well-composedness test (zero exactly when ``wc.is_well_composed(np.asarray(array))`` holds
+    for a label image; one fast numba pass per block); for the number of critical
+    configurations (each counted once) and the per-label table use
+    :func:`count_critical_labels`.
     """
     dask, _ = _dask()
     x, _ = _as_dask(array)
