@@ -961,7 +961,11 @@ def _breaks_json(breaks, names, affine=None):
 
 
 def _breaks_text(breaks, names, n=4):
-    """``"2 labels split: 24 CSF, 1003 ctx-lh-parcel003"`` / ``"no label split"``."""
+    """``"2 labels may be split: 24 CSF, 1003 ctx-lh-parcel003"`` / ``"no label split"``.
+
+    ``breaks``: ``stats.topology_breaks``, where a change was made although no choice kept the
+    label's topology (a *may*: a later change can reconnect it); empty: no label was split.
+    """
     if not breaks:
         return "no label split"
     labels = sorted(breaks, key=_py)
@@ -971,7 +975,7 @@ def _breaks_text(breaks, names, n=4):
         name = names.get(v) if not isinstance(v, bool) else None
         parts.append(f"{v} {name}" if name else f"{v}")
     more = f", {len(labels) - n} more" if len(labels) > n else ""
-    return (f"{len(labels)} label{'s' if len(labels) != 1 else ''} split: "
+    return (f"{len(labels)} label{'s' if len(labels) != 1 else ''} may be split: "
             f"{', '.join(parts)}{more}")
 
 
