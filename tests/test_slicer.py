@@ -659,3 +659,24 @@ def test_spacings_only_header(tmp_path):
     back = read_volume(tmp_path / "o.seg.nrrd")
     assert back.spacing == (0.5, 0.25, 3.0)
     np.testing.assert_array_equal(back.data, data)
+
+
+def test_repair_keep_topology_reports_per_layer(tmp_path, capsys):
+    src, dst = tmp_path / "in.seg.nrrd", tmp_path / "out.seg.nrrd"
+    two_layers(src)
+    vol = read_volume(src)
+    rep = tmp_path / "r.json"
+    assert main(["repair", str(src), str(dst), "--seed", "3", "--keep-topology",
+                 "--report", str(rep)]) == 0
+    line = capsys.readouterr().out.strip()
+    entry = json.loads(rep.read_text())["files"][0]
+    for k, layer in enumerate(vol.data):
+        ref = wc.repair_labels(layer, seed=3, keep_topology=True)
+        np.testing.assert_array_equal(read_volume(dst).data[k], ref.image)
+        got = entry["layers"][k]
+        assert got["keep_topology"] is True and got["unsafe"] == ref.stats.unsafe
+        assert got["demotions"] == ref.stats.demotions
+        breaks = ref.stats.topology_breaks
+        assert {int(v): e["count"] for v, e in got["topology_breaks"].items()} == {
+            int(v): len(w) for v, w in breaks.items()}
+        assert f"layer {k}: " + ("no label split" if not breaks else "") in line

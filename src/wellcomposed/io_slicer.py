@@ -820,6 +820,7 @@ def cli_repair_file(task, entry, t0):
     out = np.empty_like(layers)
     changed = np.zeros(layers.shape, bool)
     seed, reports, found, left, repair_seconds = task["seed"], [], 0, 0, 0.0
+    splits = []
     for k, layer in enumerate(layers):
         names = _names(vol.segments, k)
         present = [int(v) for v in np.unique(layer)]
@@ -868,6 +869,14 @@ def cli_repair_file(task, entry, t0):
         if stats.topology is not None:
             report["topology"] = {when: {str(v): t for v, t in table.items()}
                                   for when, table in stats.topology.items()}
+        if task.get("keep_topology"):  # --keep-topology: where a label may be split (issue 14)
+            from .cli import _breaks_json, _breaks_text, _world_affine
+
+            report.update({"keep_topology": True, "topology_breaks": _breaks_json(
+                stats.topology_breaks, names, _world_affine(vol, layer.ndim)),
+                "unsafe": stats.unsafe, "demotions": stats.demotions})
+            splits.append((f"layer {k}: " if len(layers) > 1 else "")
+                          + _breaks_text(stats.topology_breaks, names))
         reports.append(report)
     image = out if vol.data.ndim == 4 else out[0]
     mask = changed if vol.data.ndim == 4 else changed[0]
@@ -906,14 +915,16 @@ def cli_repair_file(task, entry, t0):
     if len(reports) == 1:  # one layer: the usual top-level fields too
         for key in ("order", "input_counts", "output_counts", "changed_per_label", "cases",
                     "found", "created", "eliminated", "pops", "removals", "moves", "pruned",
-                    "undone_components", "restored_voxels", "topology"):
+                    "undone_components", "restored_voxels", "topology", "keep_topology",
+                    "topology_breaks", "unsafe", "demotions"):
             if key in reports[0]:
                 entry[key] = reports[0][key]
     orders = "; ".join(
         (f"layer {r['layer']} " if len(reports) > 1 else "") + "order " + ",".join(
             r["order_names"]) for r in reports)
     summary = (f"{src} -> {dst}: labels, {len(reports)} layer(s) ({orders}), {found} critical "
-               f"-> {left}, {n_changed} voxels changed, seed {seed}, {seconds:.2f} s")
+               f"-> {left}, {n_changed} voxels changed, seed {seed}, {seconds:.2f} s"
+               + "".join(f", {t}" for t in splits))
     if task["verbose"]:
         for r in reports:
             cases = ", ".join(f"{k} {v}" for k, v in r["cases"].items())
