@@ -338,7 +338,8 @@ def test_info_lists_segments(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("order", [None, "gall bladder,liver,liver tumour",
-                                   "2, 1", "liver tumour, 2, liver, 0"])
+                                   "2, 1", "liver tumour, 2, liver, 0", "gall bladder",
+                                   "0,liver tumour"])
 def test_repair_every_layer_keeps_segments_and_geometry(tmp_path, capsys, order):
     src, dst = tmp_path / "in.seg.nrrd", tmp_path / "out.seg.nrrd"
     two_layers(src)
@@ -352,7 +353,10 @@ def test_repair_every_layer_keeps_segments_and_geometry(tmp_path, capsys, order)
     orders = {None: [None, None],
               "gall bladder,liver,liver tumour": [[2, 1, 0], [1, 0]],
               "2, 1": [[2, 1, 0], [1, 0]],
-              "liver tumour, 2, liver, 0": [[2, 1, 0], [1, 0]]}[order]
+              "liver tumour, 2, liver, 0": [[2, 1, 0], [1, 0]],
+              # partial orders: the listed labels first, then the rest (ascending, then 0)
+              "gall bladder": [[2, 1, 0], [1, 0]],
+              "0,liver tumour": [[0, 1, 2], [0, 1]]}[order]
     expected = expected_layers(vol, orders, 3)
     got = read_volume(dst)
     for k, res in enumerate(expected):
@@ -368,7 +372,8 @@ def test_repair_every_layer_keeps_segments_and_geometry(tmp_path, capsys, order)
     assert entry["changed"] == sum(int(r.changed.sum()) for r in expected) > 0
     assert entry["critical_after"] == 0
     assert entry["critical_before"] == sum(critical(layer) for layer in vol.data)
-    assert entry["layers"][0]["order_names"][-1] == "background"
+    if order is None or "0" not in order:
+        assert entry["layers"][0]["order_names"][-1] == "background"
     assert [s["name"] for s in entry["segments"]] == ["liver", "liver tumour", "gall bladder"]
 
 
@@ -407,7 +412,10 @@ def test_repair_volume_picks_one_layer(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, expected", [
-    (["--order", "liver"], "leaves out label(s) 2 ('gall bladder') of layer 0"),
+    (["--order", "liver,7"], "--order lists label 7, which no segment or voxel of the file "
+                             "has (its labels: 0, 1, 2); drop it"),
+    (["--order", "9,liver,7"], "--order lists labels 9, 7, which no segment"),
+    (["--lock", "7"], "--lock lists label 7, which no segment"),
     (["--order", "spleen,liver"], "names segment 'spleen', which is not in the file"),
     (["--binary"], "--binary does not apply"),
     (["--threshold", "0.5"], "--threshold does not apply"),
@@ -452,8 +460,29 @@ def test_resolve_order():
     assert resolve_order(["b b", "a"], segs, 0, [0, 1, 2]) == [2, 1, 0]
     assert resolve_order(["b b", "a", "c"], segs, 1, [0, 1]) == [1, 0]
     assert resolve_order([0, "a", "b b"], segs, 0, [0, 1, 2]) == [0, 1, 2]
-    with pytest.raises(ValueError, match="leaves out"):
-        resolve_order(["a"], segs, 0, [0, 1, 2])
+    # partial orders: the listed labels first, then the others in the default order
+    assert resolve_order(["a"], segs, 0, [0, 1, 2]) == [1, 2, 0]
+    assert resolve_order(["b b"], segs, 0, [0, 1, 2, 5]) == [2, 1, 5, 0]
+    assert resolve_order([0], segs, 0, [0, 1, 2]) == [0, 1, 2]
+    assert resolve_order(["c"], segs, 0, [0, 1, 2]) == [1, 2, 0]  # c is in layer 1
+    assert resolve_order([1, "a"], segs, 0, [0, 1, 2]) == [1, 2, 0]  # a is label 1: once
+    # the same rule as the API's (one function)
+    from wellcomposed._labels import order_values
+    for listed in ([2], [0, 2], [2, 0, 1], []):
+        assert resolve_order(listed, segs, 0, [0, 1, 2]) == \
+            [int(v) for v in order_values([0, 1, 2], listed, np.int64)]
+    # an empty segment's value is known; a value no segment or voxel has is not
+    assert resolve_order([2], segs, 0, [0, 1]) == [1, 0]
+    with pytest.raises(ValueError, match=r"^--order lists label 7, which no segment or voxel "
+                                         r"of the file has \(its labels: 0, 1, 2\); drop it"):
+        resolve_order([7, "a"], segs, 0, [0, 1, 2])
+    with pytest.raises(ValueError, match="lists labels 7, 8,"):
+        resolve_order([7, 8], segs, 0, [0, 1], known={0, 1, 2})
+    assert resolve_order([2], segs, 1, [0, 1], known={0, 1, 2}) == [1, 0]
+    with pytest.raises(ValueError, match="names segment 'z', which is not in the file"):
+        resolve_order(["z"], segs, 0, [0, 1, 2])
+    assert resolve_order(["b b", 5], segs, 0, [0, 1, 2], what="--lock", known={0, 1, 2, 5}) \
+        == [2]
 
 
 # --- napari reader / writer (functions; the viewer test is in tests/napari) -------------------

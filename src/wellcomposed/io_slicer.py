@@ -532,26 +532,45 @@ def _check_segments(segments, nlayers, path):
 # --- importance order by label value or segment name -------------------------------------------
 
 
-def resolve_order(items, segments, layer, present, *, what="--order"):
-    """A layer's order of label values from ``items`` (label values and/or segment names).
+def resolve_order(items, segments, layer, present, *, what="--order", known=None):
+    """A layer's order (or locks) of label values from ``items`` (label values and/or names).
 
-    Names are looked up among the segments of every layer; those of other layers are skipped.
-    Background 0 goes last unless listed. Raises ValueError for an unknown or ambiguous name,
-    or for a label value present in the layer that the order leaves out (``what`` is
-    ``"--lock"``: only names and listed values are kept, nothing needs to be complete).
+    The rule of :func:`wellcomposed._labels.order_values`, the one every order follows: the
+    listed labels first, in that order, then the layer's other labels in the default order
+    (non-zero ascending, then 0); the order may be partial. Names are looked up among the
+    segments of every layer; those of other layers are skipped, as are listed values that this
+    layer does not hold. A label listed twice (a value and its segment's name) counts once.
+
+    Raises ValueError (one line naming them) for a name that no segment has, a name two
+    segments of the layer share, or a value in ``known`` nowhere (default: ``present`` and the
+    layer's segment label values; the CLI passes those of every layer). For ``what="--lock"``
+    the resolved values are returned as listed (absent ones dropped), not completed.
+
+    Examples
+    --------
+    >>> segs = [Segment("a", "liver", (1, 0, 0), 1), Segment("b", "spleen", (0, 1, 0), 2)]
+    >>> resolve_order(["spleen"], segs, 0, [0, 1, 2, 3])
+    [2, 1, 3, 0]
+    >>> resolve_order([0, "liver"], segs, 0, [0, 1, 2, 3])
+    [0, 1, 2, 3]
     """
+    from ._labels import order_values
+
     by_name = {}
     for s in segments:
         by_name.setdefault(s.name, []).append(s)
-    values = []
+    present = sorted(int(v) for v in present)
+    if known is None:
+        known = set(present) | {int(s.label_value) for s in segments if s.layer == layer}
+    values, unknown = [], []
     for item in items:
         if isinstance(item, str):
             found = by_name.get(item)
             if not found:
-                names = ", ".join(repr(n) for n in by_name) or "none"
                 raise ValueError(f"{what} names segment {item!r}, which is not in the file "
-                                 f"(segments: {names}); check the spelling (names are "
-                                 f"case-sensitive) or give label values.")
+                                 f"(segments: {_some([repr(n) for n in by_name]) or 'none'}); "
+                                 f"check the spelling (names are case-sensitive) or give label "
+                                 f"values.")
             mine = [s for s in found if s.layer == layer]
             if len(mine) > 1:
                 raise ValueError(f"{what}: {len(mine)} segments of layer {layer} are named "
@@ -560,18 +579,26 @@ def resolve_order(items, segments, layer, present, *, what="--order"):
                 values.append(int(mine[0].label_value))
         else:
             values.append(int(item))
+            if int(item) not in known:
+                unknown.append(int(item))
+    if unknown:
+        labels = "labels" if len(unknown) > 1 else "label"
+        raise ValueError(f"{what} lists {labels} {_some(unknown, 5)}, which no segment or voxel "
+                         f"of the file has (its labels: {_some(sorted(known))}); drop "
+                         f"{'them' if len(unknown) > 1 else 'it'}, or give segment names.")
+    seen, here = set(), set(present)
+    values = [v for v in values if v in here and not (v in seen or seen.add(v))]
     if what == "--lock":
         return values
-    present = [int(v) for v in present]
-    if 0 not in values:
-        values.append(0)
-    missing = [v for v in present if v not in values]
-    if missing:
-        names = {int(s.label_value): s.name for s in segments if s.layer == layer}
-        shown = ", ".join(f"{v} ({names[v]!r})" if v in names else str(v) for v in missing)
-        raise ValueError(f"{what} leaves out label(s) {shown} of layer {layer}; list every "
-                         f"segment of the layer, by label value or name, most important first.")
-    return values
+    return [int(v) for v in order_values(present, values, object)]
+
+
+def _some(items, n=8):
+    """``items`` as text, at most ``n`` of them (a one-line error stays short)."""
+    items = [str(v) for v in items]
+    if len(items) <= n:
+        return ", ".join(items)
+    return ", ".join(items[:n - 1]) + f", ... ({len(items)} in all)"
 
 
 def parse_order_items(items: Sequence):
@@ -817,15 +844,16 @@ def cli_repair_file(task, entry, t0):
     order_items = parse_order_items(task["order"]) if task["order"] is not None else None
     lock_items = parse_order_items(task["lock"]) if task["lock"] else []
     layers = _layers(vol.data)
+    presents = [[int(v) for v in np.unique(layer)] for layer in layers]
+    known = set().union(*presents) | {int(s.label_value) for s in vol.segments}
     out = np.empty_like(layers)
     changed = np.zeros(layers.shape, bool)
     seed, reports, found, left, repair_seconds = task["seed"], [], 0, 0, 0.0
     for k, layer in enumerate(layers):
-        names = _names(vol.segments, k)
-        present = [int(v) for v in np.unique(layer)]
-        order = resolve_order(order_items, vol.segments, k, present) \
+        names, present = _names(vol.segments, k), presents[k]
+        order = resolve_order(order_items, vol.segments, k, present, known=known) \
             if order_items is not None else None
-        locked = resolve_order(lock_items, vol.segments, k, present, what="--lock")
+        locked = resolve_order(lock_items, vol.segments, k, present, what="--lock", known=known)
         before, n_before = _counts(layer, names)
         try:
             result = wc.repair_labels(layer, order=order, seed=seed, method=task["method"],
