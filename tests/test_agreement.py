@@ -235,11 +235,18 @@ def test_repair_labels_custom_order(lab, seed):
 
 
 def test_repair_labels_order_with_absent_label():
+    """wc.repair_labels refuses an order naming a label the image lacks; the chunked repair's
+    blocks (the whole file's order, wellcomposed.repair._BlockOrder) drop it, as the
+    reference does."""
+    from wellcomposed.repair import _BlockOrder
+
     rng = np.random.default_rng(8)
     for seed in range(6):
         lab = rng.choice([1, 2], size=(5, 5, 5)).astype(np.int16)
-        check_repair_labels(lab, [2, 9, 1], seed)
-        check_repair_labels(lab, [9, 1, 2], seed)
+        with pytest.raises(ValueError, match="order lists label 9, not in the image"):
+            wc.repair_labels(lab, order=[2, 9, 1], seed=seed)
+        check_repair_labels(lab, _BlockOrder([2, 9, 1]), seed)
+        check_repair_labels(lab, _BlockOrder([9, 1, 2]), seed)
 
 
 @pytest.mark.parametrize("seed", SEEDS)

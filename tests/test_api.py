@@ -275,8 +275,21 @@ def test_order_semantics():
     assert ((r.image == first) >= (labels == first)).all()   # only grows
     assert ((r.image == last) <= (labels == last)).all()     # only shrinks
     assert wc.is_well_composed(r.image)
-    # a label in the order but absent from the image is fine
-    wc.repair_labels(labels, order=[9, 3, 0, 2, 1], seed=5)
+    # a label in the order but absent from the image is an error naming it (what, fix)
+    with pytest.raises(ValueError, match=r"^order lists label 9, not in the image \(its labels: "
+                                         r"0, 1, 2, 3\); drop it: the order may be partial"):
+        wc.repair_labels(labels, order=[9, 3, 0, 2, 1], seed=5)
+    with pytest.raises(ValueError, match=r"order lists labels 9, -4, not in the image"):
+        wc.repair_labels(labels, order=[3, 9, -4], seed=5)
+    many = list(range(100, 110))
+    with pytest.raises(ValueError, match=r"labels 100, 101, 102, 103, \.\.\. \(10 in all\)"):
+        wc.repair_labels(labels, order=many)
+    assert labels.max() == 3  # the caller's array is untouched
+    # the chunked repair gives every block the whole file's order: absent labels dropped there
+    from wellcomposed.repair import _BlockOrder
+    block = wc.repair_labels(labels, order=_BlockOrder([9, 3, 0, 2, 1]), seed=5)
+    assert block.stats.order == tuple(order)
+    np.testing.assert_array_equal(block.image, r.image)
 
 
 def test_binary_as_labels_matches_binary_repair():

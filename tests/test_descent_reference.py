@@ -235,7 +235,9 @@ def test_repair_labels_two_labels(method):
     for n, vol in enumerate(random_masks(5, seed=47, max_side=6)):
         lab = np.where(vol, 5, -1).astype(np.int16)
         check_repair_labels(lab, method, SEEDS[n % 3])
-        check_repair_labels(lab, method, SEEDS[n % 3], order=[-1, 5])
+        # (an order may name only labels the image holds: one of the two may be absent)
+        check_repair_labels(lab, method, SEEDS[n % 3],
+                            order=[v for v in (-1, 5) if (lab == v).any()])
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -190,7 +190,9 @@ def test_repair_labels_properties(labels, seed, data):
         assert stats.found == sum(sum(c) for c in ref_count_critical_labels(labels).values())
     again = wc.repair_labels(labels, order=order, seed=seed)
     assert np.array_equal(again.image, image)
-    twice = wc.repair_labels(image, order=expected_order, seed=seed ^ 1)
+    kept = set(np.unique(image).tolist())  # a label may vanish; an order names present ones
+    twice = wc.repair_labels(image, order=[v for v in expected_order if v in kept],
+                             seed=seed ^ 1)
     assert np.array_equal(twice.image, image) and not twice.changed.any()
 
 

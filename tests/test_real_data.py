@@ -53,8 +53,9 @@ def test_multilabel_repair_of_tissue(tissue):
 
 def test_reversed_order_changes_who_grows(tissue):
     crop = tissue[60:120, 80:140, 60:120]
-    a = wc.repair_labels(crop, order=[1, 2, 3, 0], seed=3)
-    b = wc.repair_labels(crop, order=[3, 2, 1, 0], seed=3)
+    present = set(np.unique(crop).tolist())  # an order names only labels the crop holds
+    a = wc.repair_labels(crop, order=[v for v in (1, 2, 3, 0) if v in present], seed=3)
+    b = wc.repair_labels(crop, order=[v for v in (3, 2, 1, 0) if v in present], seed=3)
     assert wc.is_well_composed(a.image) and wc.is_well_composed(b.image)
     assert ((b.image == 3) >= (crop == 3)).all()
     assert not np.array_equal(a.image, b.image)

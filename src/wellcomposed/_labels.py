@@ -41,13 +41,15 @@ def label_values(vol):
     return values, flat
 
 
-def to_ranks(vol, order=None):
+def to_ranks(vol, order=None, *, absent="drop"):
     """Map ``vol`` to a C-contiguous rank volume.
 
     Parameters
     ----------
     vol : 3D integer or bool array
     order : sequence of label values, most important first, or None for sorted values.
+    absent : "drop" or "error", what to do with labels of ``order`` absent from ``vol``
+        (see :func:`order_values`).
 
     Returns
     -------
@@ -56,7 +58,7 @@ def to_ranks(vol, order=None):
     """
     values, flat = label_values(vol)
     if order is not None:
-        values = order_values(values, order, vol.dtype)
+        values = order_values(values, order, vol.dtype, absent=absent)
     dtype = rank_dtype(len(values))
     ranks = np.empty(vol.shape, dtype)
     if flat.size == 0:
@@ -80,9 +82,10 @@ def to_ranks(vol, order=None):
     return ranks, values
 
 
-def order_values(present, order, dtype):
+def order_values(present, order, dtype, *, absent="drop"):
     """The importance order used: ``order``'s labels first, then the other labels present in the
-    default order (non-zero ascending, then 0), as an array; labels absent are dropped."""
+    default order (non-zero ascending, then 0), as an array. Labels of ``order`` absent from
+    ``present`` are dropped (``absent="drop"``) or a ValueError naming them (``"error"``)."""
     try:
         order_list = [_to_python(v) for v in order]
     except TypeError:
@@ -98,12 +101,34 @@ def order_values(present, order, dtype):
             f"important first."
         )
     present_list = [_to_python(v) for v in present]
+    if absent == "error":
+        _refuse_absent(order_list, present_list)
     # a partial order: the listed labels first, then the others in the default order
     # (non-zero labels ascending, then 0; ``present`` is sorted)
     rest = [v for v in present_list if v not in seen]
     rest = [v for v in rest if v != 0] + [v for v in rest if v == 0]
     kept = [v for v in order_list if v in set(present_list)]  # labels absent from the image
     return np.array(kept + rest, dtype=dtype)                # have no voxel to rank
+
+
+def _refuse_absent(order_list, present_list):
+    known = set(present_list)
+    missing = [v for v in order_list if v not in known]
+    if not missing:
+        return
+    one = len(missing) == 1
+    raise ValueError(
+        f"order lists {'label' if one else 'labels'} {_some(missing, 5)}, not in the image (its "
+        f"labels: {_some(present_list, 8)}); drop {'it' if one else 'them'}: the order may be "
+        f"partial, the labels it leaves out follow in the default order."
+    )
+
+
+def _some(items, n):
+    items = [str(v) for v in items]
+    if len(items) <= n:
+        return ", ".join(items)
+    return ", ".join(items[:n - 1]) + f", ... ({len(items)} in all)"
 
 
 def from_ranks(ranks, values, dtype):

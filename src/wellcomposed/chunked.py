@@ -328,8 +328,10 @@ def _fix(vol, kind, seed, value, options):
             vol = vol.copy()
             vol[res.changed] = value
         return vol, res.changed, n
-    res = repair_labels(vol, order=options["order"], seed=seed, method=options["method"],
-                        locked=options["locked"])
+    from .repair import _BlockOrder  # the whole file's order: labels absent here are dropped
+
+    res = repair_labels(vol, order=_BlockOrder(options["order"]), seed=seed,
+                        method=options["method"], locked=options["locked"])
     return res.image, res.changed, int(res.stats.changed)
 
 

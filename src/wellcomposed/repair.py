@@ -489,8 +489,8 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     order : sequence of label values, optional, keyword-only
         Importance, most important first: the first label only grows, the last only shrinks.
         May be partial: the listed labels come first, in that order, then the others in the
-        default order (non-zero labels ascending, then 0); listed labels absent from the image
-        are ignored. Default: non-zero labels ascending, then 0.
+        default order (non-zero labels ascending, then 0). Listing a label the image does not
+        hold is a ValueError naming it. Default: non-zero labels ascending, then 0.
     locked : sequence of label values, optional, keyword-only
         Labels that must not change at all: their voxels keep their label and no other voxel
         takes it. Raises :class:`RepairImpossible` (a ``ValueError``) if a locked label has
@@ -535,7 +535,9 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         present, _ = label_values(vol)
         present = [v.item() for v in present]
         order = [v for v in present if v != 0] + [v for v in present if v == 0]
-    ranks, values = to_ranks(vol, order)
+    # labels of ``order`` absent from the image: an error, except for a _BlockOrder
+    ranks, values = to_ranks(vol, order, absent="drop" if isinstance(order, _BlockOrder)
+                             else "error")
     n = len(values)
     if method == "exact" and locked:
         raise ValueError("method='exact' does not support locked labels; use 'paper', "
@@ -574,3 +576,9 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     if topology:
         result_stats.topology = _topology_pair(np.asarray(labels), image)
     return RepairResult(image, changed, result_stats)
+
+
+class _BlockOrder(tuple):
+    """An order whose labels need not all be in the image: the chunked repair gives every block
+    the whole file's order (``repair_labels(block, order=_BlockOrder(order))``), and a label
+    absent from a block is dropped there instead of being an error."""
