@@ -620,6 +620,12 @@ def test_chunked_binary_and_labels(tmp_path, capsys):
     entry2 = json.loads((tmp_path / "r2.json").read_text())["files"][0]
     # input chunks under 64: blocks of 256 (clipped), here the whole volume
     assert entry2["mode"] == "labels" and entry2["chunked"]["chunks"] == [14, 13, 12]
+    # --verbose labels a label image's seam count as the per-label sum it is
+    assert main(["repair", "-v", src2, str(tmp_path / "lab_v.zarr"), "--chunks", "5",
+                 "--seed", "2", "--report", str(tmp_path / "r4.json")]) == 0
+    seams = json.loads((tmp_path / "r4.json").read_text())["files"][0]["chunked"]["found_seams"]
+    assert f" {seams} seam configurations (summed over labels) -> 0 in " in \
+        capsys.readouterr().out
     # below the threshold: the in-memory path, as before
     assert main(["repair", "-q", src2, str(tmp_path / "mem.zarr"), "--seed", "2",
                  "--report", str(tmp_path / "r3.json")]) == 0
@@ -724,6 +730,12 @@ def test_compact_output_on_an_atlas_and_verbose_detail(tmp_path, capsys):
     assert main(["repair", src, dst, "--seed", "1", "--force", "--verbose"]) == 0
     out = capsys.readouterr().out
     assert "per label (a configuration can be critical for several labels)" in out
+    # the queue's found is the per-label sum, shown as such next to the count (issue 11.1)
+    found = wc.repair_labels(lab, seed=1).stats.found
+    per_label = sum(c.c1 + c.c2 for c in counts.values())
+    assert found == per_label > counts.total
+    assert f"{counts.total} critical -> 0" in out
+    assert f"\n  queue (summed over labels): found {found}, created " in out
     assert sum(1 for line in out.splitlines() if line.startswith("  label ")) == n_labels
 
 

@@ -385,6 +385,11 @@ def test_repair_one_layer_changed_mask_and_names_in_order(tmp_path, capsys):
                  "renal cell carcinoma,left kidney", "--changed",
                  str(tmp_path / "changed.seg.nrrd")]) == 0
     assert "order renal cell carcinoma,left kidney,background" in capsys.readouterr().out
+    assert main(["repair", str(src), str(tmp_path / "v.seg.nrrd"), "--seed", "9", "-v"]) == 0
+    layer0 = capsys.readouterr().out.splitlines()[1]  # the count, then the per-label queue
+    found = wc.repair_labels(vol.data, seed=9).stats.found
+    assert layer0.startswith(f"  layer 0: {critical(vol.data)} critical; cases: ")
+    assert f"; queue (summed over labels): found {found}, created " in layer0
     expected = wc.repair_labels(vol.data, order=[2, 1, 0], seed=9)
     np.testing.assert_array_equal(read_volume(dst).data, expected.image)
     changed, seg = slicer_segments(tmp_path / "changed.seg.nrrd")

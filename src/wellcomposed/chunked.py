@@ -239,7 +239,8 @@ class ChunkedRepairInfo:
     ----------
     seed : the seed that reproduces the run (with the same chunks and halo).
     chunks, halo : the block shape and the seam half-thickness used.
-    found_seams : configurations straddling block boundaries after phase 1.
+    found_seams : configurations straddling block boundaries after phase 1 (for a label image
+        summed over labels: one configuration critical for two labels counts twice).
     rounds : passes of the seam loop over the 27 (class, colour) steps (0: none was needed).
     windows : windows repaired in the seam loop, by origin class (0 = whole blocks again).
     changed_phase1, changed_seams : voxels changed by phase 1 and by the seam loop.

@@ -873,6 +873,12 @@ def _mode_text(mode, counts, order):
     return text
 
 
+def _queue_text(mode):
+    """Label of the repair queue's counts (``RepairStats.found`` ...): per-label sums for labels
+    (a configuration is queued once per label it is critical for), not the count."""
+    return "queue (summed over labels): " if mode == "labels" else "queue: "
+
+
 def _per_label_lines(before, after, changed):
     lines = ["\n  per label (a configuration can be critical for several labels):"]
     for k, c in before.labels.items():
@@ -1033,9 +1039,9 @@ def _repair_file(task):
         if task["verbose"]:
             cases = ", ".join(f"{k} {v}" for k, v in stats.cases.items())
             summary += (f"\n  {before.text()} -> {after.text()}"
-                        f"\n  cases: {cases}\n  found {stats.found}, created {stats.created}, "
-                        f"eliminated {stats.eliminated}, pops {stats.pops}, removals "
-                        f"{stats.removals}")
+                        f"\n  cases: {cases}\n  {_queue_text(mode)}found {stats.found}, created "
+                        f"{stats.created}, eliminated {stats.eliminated}, pops {stats.pops}, "
+                        f"removals {stats.removals}")
             if stats.order is not None:
                 summary += f"\n  order {','.join(map(str, stats.order))}"
             summary += _per_label_lines(before, after, entry["changed_per_label"])
@@ -1442,7 +1448,9 @@ def _repair_file_chunked(task, entry, t0):
     if task["verbose"]:
         summary += (f"\n  {before.text()} -> {after.text()}"
                     f"\n  phase 1 {info.seconds_phase1:.2f} s ({info.changed_phase1} changed), "
-                    f"{info.found_seams} seam configurations -> 0 in {info.rounds} round(s) "
+                    f"{info.found_seams} seam configurations"
+                    f"{' (summed over labels)' if mode == 'labels' else ''} -> 0 in "
+                    f"{info.rounds} round(s) "
                     f"{info.seconds_seams:.2f} s ({info.changed_seams} changed), windows "
                     f"{chunk_info['windows']}")
         if mode == "labels":

@@ -104,7 +104,8 @@ def main(argv=None):
     print(f"  {entry['changed']} voxels changed in {entry['repair_seconds'] * 1e3:.0f} ms "
           f"(seed {entry['seed']})")
     (wm,) = json.load(open(paths["wm_report.json"]))["files"]
-    print(f"binary repair of the white-matter mask: {wm['found']} configurations, "
+    print(f"binary repair of the white-matter mask: {wm['critical']['input']['total']} "
+          f"critical configurations, "
           f"{wm['changed']} voxels added in {wm['repair_seconds'] * 1e3:.0f} ms")
 
     repaired = np.asarray(nib.load(paths["tissue_repaired.nii.gz"]).dataobj)

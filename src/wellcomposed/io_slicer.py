@@ -944,6 +944,7 @@ def cli_repair_file(task, entry, t0):
     if task["verbose"]:
         for r in reports:
             cases = ", ".join(f"{k} {v}" for k, v in r["cases"].items())
-            summary += (f"\n  layer {r['layer']}: cases: {cases}; found {r['found']}, created "
+            summary += (f"\n  layer {r['layer']}: {r['critical_before']} critical; cases: "
+                        f"{cases}; queue (summed over labels): found {r['found']}, created "
                         f"{r['created']}, eliminated {r['eliminated']}, pops {r['pops']}")
     return {"ok": True, "summary": summary, "entry": entry, "error": None}
