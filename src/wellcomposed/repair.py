@@ -57,6 +57,13 @@ class RepairStats:
     pruned : changes undone at the end because they were not needed ("greedy", "minimal").
     solver : for "exact", the solver's report: status, optimal, objective, bound, gap, seconds.
     topology : with ``topology=True``, :func:`wellcomposed.topology` before and after.
+    topology_breaks : with ``keep_topology=True``, ``{label: [voxel, ...]}``: where a change was
+        made although no allowed choice kept every label simple-point consistent, so that
+        label's components, tunnels or cavities may differ from the input's there (each voxel
+        an index tuple). Empty: every label's topology is exactly the input's.
+    unsafe : the number of such changes (pops), 0 without ``keep_topology``.
+    demotions : ``keep_topology`` only: removals that gave voxels to a less important label
+        because that kept both labels' topology (see :func:`repair_labels`).
     undone_components, restored_voxels : what the ``min_component`` post-pass gave back.
     changed : voxels changed.
     seconds : wall time.
@@ -75,6 +82,9 @@ class RepairStats:
     pruned: int = 0
     solver: Optional[dict] = None
     topology: Optional[dict] = None
+    topology_breaks: dict = field(default_factory=dict)
+    unsafe: int = 0
+    demotions: int = 0
     undone_components: int = 0
     restored_voxels: int = 0
     changed: int = 0
@@ -138,36 +148,49 @@ def _new_stats():
     return stats
 
 
-def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simple=0):
+def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simple=0,
+         topo=None, unsafe=None):
     """Repair ``ranks`` in place with ``method``; return the stats array and the changed mask.
 
     ``frozen`` (uint8 per rank) marks locked ranks. "greedy" and "minimal" first run the descent
     phase of _descent_nb, then the paper's algorithm on what is left, then a prune pass;
     ``simple`` (see _descent_nb.descent) keeps the topology in the descent and the prune.
+    ``topo`` (uint8 per rank): keep_topology in the paper's phase (_repair_nb._repair_topo) for
+    the ranks set; its unsafe steps (``linear index * n_ranks + rank``) are appended to the
+    list ``unsafe``.
     """
     if frozen is None:
         frozen = np.zeros(max(n_ranks, 1), np.uint8)
+    if topo is None:
+        topo = np.zeros(max(n_ranks, 1), np.uint8)
     stats = _new_stats()
     if ranks.size == 0:
         return stats, np.zeros(ranks.shape, np.bool_)
     queues = _initial_queues(ranks, n_ranks, keep, stats)
     orig = None
+    # keep_topology, "paper": the input ranks of the voxels that change (see the end)
+    first = ranks.reshape(-1).copy() if (topo.any() and method == "paper") else None
     if method != "paper":
         orig = ranks.copy()
         queues = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
                                  simple)
-    buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)])  # + log
+    # + the log of changed voxels + the log of keep_topology's unsafe steps
+    buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)] * 2)
     current = np.full(1, -1, np.int64)
     rng = np.array([seed], np.uint64)
+    demoted = np.zeros(ranks.size if topo.any() else 1, np.uint8)
     done = False
     while not done:
         done, buf = _repair_nb.run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads,
-                                   tails, current, rng, stats, _BATCH_POPS)
+                                   tails, current, rng, stats, _BATCH_POPS, topo, demoted)
         if progress is not None:
             pops = int(stats[_repair_nb.POPS])
             remaining = int((tails[:keep] - heads[:keep]).sum())
             if progress(pops, pops + remaining) is False:
                 raise RepairCancelled("repair cancelled by the progress callback")
+    if unsafe is not None:
+        seg = starts[keep + 1]
+        unsafe.extend(buf[seg + heads[keep + 1]:seg + tails[keep + 1]].tolist())
     if orig is not None:
         # undo every change that is not needed any more (see _descent_nb.prune)
         changed = np.not_equal(ranks, orig)
@@ -175,7 +198,12 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
                                                      np.flatnonzero(changed))
         return stats, np.not_equal(ranks, orig, out=changed)
     log = starts[keep]
-    return stats, _changed_mask(ranks.shape, buf[log + heads[keep]:log + tails[keep]])
+    changed = _changed_mask(ranks.shape, buf[log + heads[keep]:log + tails[keep]])
+    if first is not None:
+        # keep_topology's demotions can take a voxel back to its input rank: drop those
+        where = np.flatnonzero(changed)
+        changed.reshape(-1)[where] = ranks.reshape(-1)[where] != first[where]
+    return stats, changed
 
 
 def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simple):
@@ -241,17 +269,41 @@ def _py_list(values):
     return [v.item() if hasattr(v, "item") else v for v in values]
 
 
+def _is_label_value(v):
+    if isinstance(v, (bool, np.bool_, int, np.integer)):
+        return True
+    return isinstance(v, (float, np.floating)) and np.isfinite(v) and float(v).is_integer()
+
+
+def check_locked(locked):
+    """``locked`` as a list of Python label values; one clear error for anything else."""
+    if locked is None:
+        return []
+    if isinstance(locked, (str, bytes)) or not hasattr(locked, "__iter__"):
+        raise TypeError(
+            f"locked must be a sequence of label values, e.g. locked=[3]; received "
+            f"{type(locked).__name__} {locked!r}."
+            + (" Give the label as a number, not a string." if isinstance(locked, (str, bytes))
+               else "")
+        )
+    out = []
+    items = locked.reshape(-1).tolist() if isinstance(locked, np.ndarray) else list(locked)
+    for v in _py_list(items):
+        if not _is_label_value(v):
+            raise TypeError(
+                f"locked must hold label values (integers); received {v!r} "
+                f"({type(v).__name__}) in locked={locked!r}. Give labels as numbers, e.g. "
+                f"locked=[3].")
+        out.append(int(v) if isinstance(v, float) else v)
+    return out
+
+
 def _frozen_ranks(vol, values, locked):
     """uint8 flag per rank for the locked labels; refuse locks that cannot hold."""
     frozen = np.zeros(max(len(values), 1), np.uint8)
-    if locked is None:
+    locked = check_locked(locked)
+    if not locked:
         return frozen
-    try:
-        locked = _py_list(locked)
-    except TypeError:
-        raise TypeError(
-            f"locked must be a sequence of label values; received {type(locked).__name__}."
-        ) from None
     index = {v: r for r, v in enumerate(_py_list(values))}
     from .detection import count_critical
 
@@ -300,6 +352,32 @@ def _check_preserve_topology(preserve_topology, method):
             f"phase); received method={method!r}. Use method='minimal', preserve_topology=True "
             f"for few changes that keep the topology.")
     return bool(preserve_topology)
+
+
+def _check_keep_topology(keep_topology, method):
+    if not isinstance(keep_topology, (bool, np.bool_)):
+        raise TypeError(f"keep_topology must be True or False; received {keep_topology!r}.")
+    if keep_topology and method == "exact":
+        raise ValueError(
+            "keep_topology applies to method='paper', 'greedy' or 'minimal'; the integer "
+            "program of method='exact' has no topology constraints. Use method='paper', "
+            "keep_topology=True.")
+    return bool(keep_topology)
+
+
+def _topology_breaks(unsafe, n_ranks, shape, ndim, label_of):
+    """{label: [voxel index tuple, ...]} from the kernel's ``linear * n_ranks + rank`` log."""
+    out = {}
+    if not unsafe:
+        return out
+    codes = np.asarray(unsafe, np.int64)
+    lin, rank = np.divmod(codes, n_ranks)
+    where = np.stack(np.unravel_index(lin, shape), axis=1)
+    if ndim == 2:
+        where = where[:, 1:]
+    for r, w in zip(rank.tolist(), where.tolist()):
+        out.setdefault(label_of(r), []).append(tuple(w))
+    return out
 
 
 def _check_time_limit(time_limit, method):
@@ -358,6 +436,8 @@ def _make_stats(stats, method, seed, order, changed, t0, post=(0, 0)):
         removals=int(stats[_repair_nb.REMOVALS]),
         moves=int(stats[_repair_nb.MOVES]),
         pruned=int(stats[_repair_nb.PRUNED]),
+        unsafe=int(stats[_repair_nb.UNSAFE]),
+        demotions=int(stats[_repair_nb.DEMOTIONS]),
         undone_components=int(post[0]),
         restored_voxels=int(post[1]),
         changed=int(changed.sum()),
@@ -366,7 +446,7 @@ def _make_stats(stats, method, seed, order, changed, t0, post=(0, 0)):
 
 
 def repair(mask, *, seed=None, method="paper", direction=None, min_component=None,
-           time_limit=None, topology=False, preserve_topology=False,
+           time_limit=None, topology=False, preserve_topology=False, keep_topology=False,
            progress: Optional[Callable] = None):
     """Make a binary image well-composed by turning background voxels into foreground (§5).
 
@@ -402,6 +482,15 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         joins it only beside an input foreground voxel, so thin strands are neither cut nor
         peeled away. Configurations left without such a flip go to the paper's algorithm, as
         without the option. Costs some of "minimal"'s savings (docs/results.md).
+    keep_topology : bool, keyword-only
+        Split no foreground component, add none and open no cavity (26-connected foreground,
+        6-connected background; tunnels may change) wherever a local choice can: at each
+        configuration the paper's phase prefers, among the choices §5 allows, one whose every
+        voxel step keeps that (a local test, widened to a 7^3 then 17^3 window), then applies
+        §5's rule; "greedy" and "minimal" also get ``preserve_topology``. Where no choice
+        can, the paper's choice is made and recorded in ``stats.topology_breaks`` (``{1:
+        [voxel, ...]}``) and ``stats.unsafe``; both empty: no component split or added, no
+        cavity added. See :func:`repair_labels`. Not for "exact".
     topology : bool, keyword-only
         Also compute :func:`wellcomposed.topology` of the input and the output into
         ``stats.topology`` (``{"before": ..., "after": ...}``; seconds per label on big volumes).
@@ -436,6 +525,7 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
     direction = _check_direction(direction, method)
     _check_time_limit(time_limit, method)
     preserve_topology = _check_preserve_topology(preserve_topology, method)
+    keep_topology = _check_keep_topology(keep_topology, method)
     min_component = _check_min_component(min_component)
     vol, ndim, in_dtype = as_volume(mask)
     # ranks: the set that grows is rank 0 (foreground, or background when shrinking)
@@ -447,8 +537,13 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         stats, changed, solver = _run_exact_binary(ranks, direction != "both", time_limit)
     else:
         # the foreground is rank 0, or rank 1 when shrinking
-        simple = (2 if direction == "shrink" else 1) if preserve_topology else 0
-        stats, changed = _run(ranks, 2, 1, seed, progress, method=method, simple=simple)
+        fg = 1 if direction == "shrink" else 0
+        simple = fg + 1 if (preserve_topology or keep_topology) else 0
+        topo = np.zeros(2, np.uint8)
+        topo[fg] = keep_topology
+        unsafe = []
+        stats, changed = _run(ranks, 2, 1, seed, progress, method=method, simple=simple,
+                              topo=topo, unsafe=unsafe)
     if direction == "shrink":
         np.bitwise_xor(ranks, 1, out=ranks)  # back to foreground = rank 0
     flat = native_c_contiguous(vol).reshape(-1)
@@ -471,6 +566,9 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         image, changed = image[0], changed[0]
     result_stats = _make_stats(stats, method, seed, None, changed, t0, post)
     result_stats.solver = solver
+    if method != "exact":
+        result_stats.topology_breaks = _topology_breaks(unsafe, 2, vol.shape, ndim,
+                                                        lambda r: 1)
     if topology:
         result_stats.topology = _topology_pair(np.asarray(mask) != 0, image != 0)
     return RepairResult(image, changed, result_stats)
@@ -478,7 +576,8 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
 
 def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
                   min_component=None, time_limit=None, topology=False,
-                  preserve_topology=False, progress: Optional[Callable] = None):
+                  preserve_topology=False, keep_topology=False,
+                  progress: Optional[Callable] = None):
     """Make every label of a label image well-composed (§6).
 
     Parameters
@@ -503,6 +602,25 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     preserve_topology : bool, keyword-only
         As in :func:`repair`, for every label: a descent move from label ``a`` to ``b`` must
         keep the topology of both (each label 26-connected, its complement 6-connected).
+    keep_topology : bool, keyword-only
+        Split no label's 26-connected components, add no component and open no new cavity in
+        any label (0 included; tunnels may change) wherever a local choice can. At each
+        configuration the paper's phase weighs every change that fixes it: §6's growth
+        choices B'(q); removals of the label's voxels to a more important label of the
+        configuration (§6's fall-back; for each voxel the least important such label whose
+        step keeps both labels); and, only when they keep every label, growth into a more
+        important label or a removal to a less important one (a *demotion*: never of the most
+        important label, never into the least important, each voxel at most once, so the run
+        still ends). It takes first a change whose every voxel step keeps both labels involved
+        (a local test on the 26-neighbourhood, widened to a 7^3 and then a 17^3 window when the
+        neighbours connect only farther away), then §5's rule (nothing new, then the smallest,
+        growth before removal before demotion, then at random). The order's guarantees hold
+        (the first label only grows, the last only shrinks, locks). "greedy" and "minimal"
+        also get ``preserve_topology`` for their descent and undo pass. Where no change keeps
+        the topology, the paper's choice is made and recorded: ``stats.topology_breaks`` maps
+        each label that may be split (or gain a component or cavity) to the voxel positions,
+        ``stats.unsafe`` counts those pops; both empty means no label was split, gained a
+        component or a cavity. Not for "exact".
     seed, method, time_limit, topology, progress
         As in :func:`repair` (``topology`` reports every non-zero label). ``"exact"`` minimizes
         the number of voxels whose label changes (a one-hot integer program; the order plays no
@@ -528,7 +646,9 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     _check_method(method)
     _check_time_limit(time_limit, method)
     preserve_topology = _check_preserve_topology(preserve_topology, method)
+    keep_topology = _check_keep_topology(keep_topology, method)
     min_component = _check_min_component(min_component)
+    locked = check_locked(locked)
     seed = _resolve_seed(seed)
     vol, ndim, in_dtype = as_volume(labels, name="labels")
     if order is None:
@@ -555,8 +675,10 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         changed = np.not_equal(solution.reshape(vol.shape), vol)
     else:
         # two labels: rank 0's topology is rank 1's too (keep == 1 counts rank 0 only)
+        topo = np.full(max(n, 1), 1 if keep_topology else 0, np.uint8)
+        unsafe = []
         stats, changed = _run(ranks, n, 1 if n <= 2 else n, seed, progress, frozen, method,
-                              1 if preserve_topology else 0)
+                              1 if (preserve_topology or keep_topology) else 0, topo, unsafe)
     if stats[_repair_nb.STUCK_ORIGIN] >= 0:
         where = np.unravel_index(int(stats[_repair_nb.STUCK_ORIGIN]), vol.shape)
         where = tuple(int(x) for x in (where if ndim == 3 else where[1:]))
@@ -573,6 +695,9 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     used = tuple(_py_list(values))
     result_stats = _make_stats(stats, method, seed, used, changed, t0, post)
     result_stats.solver = solver
+    if method != "exact":
+        result_stats.topology_breaks = _topology_breaks(unsafe, n, vol.shape, ndim,
+                                                        lambda r: used[r])
     if topology:
         result_stats.topology = _topology_pair(np.asarray(labels), image)
     return RepairResult(image, changed, result_stats)
