@@ -132,7 +132,7 @@ def test_on_a_crop_of_the_bundled_brain():
     from wellcomposed import data
 
     a = np.ascontiguousarray(data.load_tissue()[80:112, 90:122, 60:92])
-    order = [1, 2, 3, 0]
+    order = [v for v in (1, 2, 3, 0) if (a == v).any()]  # an order names present labels only
     res = wc.repair_labels(a, order=order, seed=0, keep_topology=True)
     _check_guarantees(a, res, order)
     paper = wc.repair_labels(a, order=order, seed=0)
