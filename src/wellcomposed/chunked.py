@@ -345,7 +345,8 @@ class ChunkedRepairInfo:
     ----------
     seed : the seed that reproduces the run (with the same chunks and halo).
     chunks, halo : the block shape and the seam half-thickness used.
-    found_seams : configurations straddling block boundaries after phase 1.
+    found_seams : configurations straddling block boundaries after phase 1 (for a label image
+        summed over labels: one configuration critical for two labels counts twice).
     rounds : passes of the seam loop over the 27 (class, colour) steps (0: none was needed).
     windows : windows repaired in the seam loop, by origin class (0 = whole blocks again).
     changed_phase1, changed_seams : voxels changed by phase 1 and by the seam loop.
@@ -434,8 +435,10 @@ def _fix(vol, kind, seed, value, options):
             vol = vol.copy()
             vol[res.changed] = value
         return vol, res.changed, n
-    res = repair_labels(vol, order=options["order"], seed=seed, method=options["method"],
-                        locked=options["locked"])
+    from .repair import _BlockOrder  # the whole file's order: labels absent here are dropped
+
+    res = repair_labels(vol, order=_BlockOrder(options["order"]), seed=seed,
+                        method=options["method"], locked=options["locked"])
     return res.image, res.changed, int(res.stats.changed)
 
 
