@@ -1101,3 +1101,84 @@ def finish_binary(ranks_flat, mask_flat, fill, out_flat):
             out_flat[n] = x if x != 0 else f
         else:
             out_flat[n] = 0
+
+
+@njit(cache=True, nogil=True)
+def binary_ranks(flat, shrink, out):
+    """One pass over a binary repair's input: ``out[n] = flat[n] == 0`` (``shrink``: ``!= 0``),
+    the run's ranks, and the value :func:`foreground_fill` returns, in 64-voxel blocks (a block
+    of zeros costs one vectorized loop)."""
+    n = flat.shape[0]
+    zero = flat.dtype.type(0)
+    fill = zero
+    multi = False
+    s = np.uint8(1) if shrink else np.uint8(0)
+    whole = n - n % 64
+    for a in range(0, whole + 64, 64):
+        b = min(a + 64, n)
+        if a >= b:
+            break
+        acc = zero
+        for t in range(a, b):
+            x = flat[t]
+            acc |= x
+            out[t] = np.uint8(x == zero) ^ s
+        if acc != zero and not multi:
+            if fill == zero:
+                for t in range(a, b):
+                    x = flat[t]
+                    if x != zero:
+                        if fill == zero:
+                            fill = x
+                        elif x != fill:
+                            multi = True
+                            break
+            else:
+                bad = np.uint8(0)
+                for t in range(a, b):
+                    x = flat[t]
+                    bad |= np.uint8(x != zero) & np.uint8(x != fill)
+                multi = bad != 0
+    if multi or fill == zero:
+        return flat.dtype.type(1)
+    return fill
+
+
+@njit(cache=True, nogil=True)
+def finish_binary_at(ranks_flat, mask_flat, fill, shrink, where, out_flat, changed_flat):
+    """The binary repair's output where it can differ from the input: ``out_flat`` holds a copy
+    of ``mask_flat``; at the voxels ``where`` (the log of changes, repeats allowed) write what
+    :func:`finish_binary` writes and mark ``changed_flat`` where the rank is not the input's.
+    Ranks as the run left them (``shrink``: rank 0 is the background). Returns the number of
+    changed voxels."""
+    f = fill[0]
+    zero = mask_flat.dtype.type(0)
+    s = 1 if shrink else 0
+    count = 0
+    for p in where:
+        r = np.int64(ranks_flat[p])
+        x = mask_flat[p]
+        r0 = (1 if x == zero else 0) ^ s
+        if r != r0 and not changed_flat[p]:
+            changed_flat[p] = True
+            count += 1
+        if (r ^ s) == 0:
+            out_flat[p] = x if x != zero else f
+        else:
+            out_flat[p] = zero
+    return count
+
+
+@njit(cache=True, nogil=True)
+def finish_labels_at(ranks_flat, values, vol_flat, where, out_flat, changed_flat):
+    """The label repair's output where it can differ from the input: ``out_flat`` holds a copy
+    of ``vol_flat``; at the voxels ``where`` (repeats allowed) write ``values[rank]`` and mark
+    ``changed_flat`` where that differs from the input. Returns the number of changed voxels."""
+    count = 0
+    for p in where:
+        v = values[ranks_flat[p]]
+        out_flat[p] = v
+        if v != vol_flat[p] and not changed_flat[p]:
+            changed_flat[p] = True
+            count += 1
+    return count

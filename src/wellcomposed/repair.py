@@ -149,8 +149,12 @@ def _new_stats():
 
 
 def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simple=0,
-         topo=None, unsafe=None):
+         topo=None, unsafe=None, lazy=False):
     """Repair ``ranks`` in place with ``method``; return the stats array and the changed mask.
+
+    ``lazy`` and method "paper": return ``(stats, None, log)`` instead, ``log`` the linear
+    indices of every voxel the run changed (repeats allowed), a superset of the changed mask,
+    for the caller to build the output and the mask in one pass over those voxels only.
 
     ``frozen`` (uint8 per rank) marks locked ranks. "greedy" and "minimal" first run the descent
     phase of _descent_nb, then the paper's algorithm on what is left, then a prune pass;
@@ -165,11 +169,14 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         topo = np.zeros(max(n_ranks, 1), np.uint8)
     stats = _new_stats()
     if ranks.size == 0:
+        if lazy:
+            return stats, None, np.empty(0, np.int64)
         return stats, np.zeros(ranks.shape, np.bool_)
     queues = _initial_queues(ranks, n_ranks, keep, stats)
     orig = None
     # keep_topology, "paper": the input ranks of the voxels that change (see the end)
-    first = ranks.reshape(-1).copy() if (topo.any() and method == "paper") else None
+    first = (ranks.reshape(-1).copy() if (topo.any() and method == "paper" and not lazy)
+             else None)
     if method != "paper":
         orig = ranks.copy()
         queues = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
@@ -198,6 +205,8 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
                                                      np.flatnonzero(changed))
         return stats, np.not_equal(ranks, orig, out=changed)
     log = starts[keep]
+    if lazy:
+        return stats, None, buf[log + heads[keep]:log + tails[keep]]
     changed = _changed_mask(ranks.shape, buf[log + heads[keep]:log + tails[keep]])
     if first is not None:
         # keep_topology's demotions can take a voxel back to its input rank: drop those
@@ -423,7 +432,7 @@ def _post_pass(image, original, changed, min_component):
     return undo_small_components(image, original, changed, min_component)
 
 
-def _make_stats(stats, method, seed, order, changed, t0, post=(0, 0)):
+def _make_stats(stats, method, seed, order, changed, t0, post=(0, 0), n_changed=None):
     return RepairStats(
         method=method,
         seed=seed,
@@ -440,7 +449,7 @@ def _make_stats(stats, method, seed, order, changed, t0, post=(0, 0)):
         demotions=int(stats[_repair_nb.DEMOTIONS]),
         undone_components=int(post[0]),
         restored_voxels=int(post[1]),
-        changed=int(changed.sum()),
+        changed=int(changed.sum()) if n_changed is None else int(n_changed),
         seconds=time.perf_counter() - t0,
     )
 
@@ -528,6 +537,9 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
     keep_topology = _check_keep_topology(keep_topology, method)
     min_component = _check_min_component(min_component)
     vol, ndim, in_dtype = as_volume(mask)
+    if method == "paper":
+        return _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology,
+                             topology, min_component, progress, t0)
     # ranks: the set that grows is rank 0 (foreground, or background when shrinking)
     ranks = np.empty(vol.shape, np.bool_)
     (np.not_equal if direction == "shrink" else np.equal)(vol, 0, out=ranks)
@@ -569,6 +581,48 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
     if method != "exact":
         result_stats.topology_breaks = _topology_breaks(unsafe, 2, vol.shape, ndim,
                                                         lambda r: 1)
+    if topology:
+        result_stats.topology = _topology_pair(np.asarray(mask) != 0, image != 0)
+    return RepairResult(image, changed, result_stats)
+
+
+def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, topology,
+                  min_component, progress, t0):
+    """repair(method="paper") in few passes: the ranks and the fill value in one pass, the
+    output a copy of the input rewritten, with the changed mask and its count, only at the
+    voxels the run logged."""
+    shrink = direction == "shrink"
+    flat = native_c_contiguous(vol).reshape(-1)
+    if flat.dtype == np.bool_:
+        flat = flat.view(np.uint8)
+    # ranks: the set that grows is rank 0 (foreground, or background when shrinking)
+    ranks = np.empty(vol.shape, np.uint8)
+    fill = np.ones(1, flat.dtype)
+    if flat.size:
+        fill[0] = _repair_nb.binary_ranks(flat, shrink, ranks.reshape(-1))
+    fg = 1 if shrink else 0
+    topo = np.zeros(2, np.uint8)
+    topo[fg] = keep_topology
+    unsafe = []
+    stats, _, log = _run(ranks, 2, 1, seed, progress, method="paper",
+                         simple=fg + 1 if keep_topology else 0, topo=topo, unsafe=unsafe,
+                         lazy=True)
+    out = flat.copy()
+    changed = np.zeros(vol.shape, np.bool_)
+    n_changed = _repair_nb.finish_binary_at(ranks.reshape(-1), flat, fill, shrink, log, out,
+                                            changed.reshape(-1))
+    del ranks
+    image = out.reshape(vol.shape)
+    if vol.dtype == np.bool_:
+        image = image.view(np.bool_)
+    image = image.astype(in_dtype, copy=False)
+    post = _post_pass(image, vol, changed, min_component)
+    if post != (0, 0):
+        n_changed = None
+    if ndim == 2:
+        image, changed = image[0], changed[0]
+    result_stats = _make_stats(stats, "paper", seed, None, changed, t0, post, n_changed)
+    result_stats.topology_breaks = _topology_breaks(unsafe, 2, vol.shape, ndim, lambda r: 1)
     if topology:
         result_stats.topology = _topology_pair(np.asarray(mask) != 0, image != 0)
     return RepairResult(image, changed, result_stats)
