@@ -41,7 +41,7 @@ def label_values(vol):
     return values, flat
 
 
-def to_ranks(vol, order=None, *, absent="drop"):
+def to_ranks(vol, order=None, *, absent="drop", present=None):
     """Map ``vol`` to a C-contiguous rank volume.
 
     Parameters
@@ -50,13 +50,14 @@ def to_ranks(vol, order=None, *, absent="drop"):
     order : sequence of label values, most important first, or None for sorted values.
     absent : "drop" or "error", what to do with labels of ``order`` absent from ``vol``
         (see :func:`order_values`).
+    present : ``label_values(vol)`` if the caller has it already (saves two passes).
 
     Returns
     -------
     ranks : 3D array of rank_dtype(k)
     values : 1D array of the input dtype, ``values[r]`` is the label of rank r
     """
-    values, flat = label_values(vol)
+    values, flat = label_values(vol) if present is None else present
     if order is not None:
         values = order_values(values, order, vol.dtype, absent=absent)
     dtype = rank_dtype(len(values))

@@ -705,13 +705,15 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     locked = check_locked(locked)
     seed = _resolve_seed(seed)
     vol, ndim, in_dtype = as_volume(labels, name="labels")
+    present = label_values(vol)
     if order is None:
-        present, _ = label_values(vol)
-        present = [v.item() for v in present]
-        order = [v for v in present if v != 0] + [v for v in present if v == 0]
+        order = [v.item() for v in present[0]]
+        order = [v for v in order if v != 0] + [v for v in order if v == 0]
     # labels of ``order`` absent from the image: an error, except for a _BlockOrder
     ranks, values = to_ranks(vol, order, absent="drop" if isinstance(order, _BlockOrder)
-                             else "error")
+                             else "error", present=present)
+    flat = present[1]
+    del present
     n = len(values)
     if method == "exact" and locked:
         raise ValueError("method='exact' does not support locked labels; use 'paper', "
@@ -731,8 +733,11 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         # two labels: rank 0's topology is rank 1's too (keep == 1 counts rank 0 only)
         topo = np.full(max(n, 1), 1 if keep_topology else 0, np.uint8)
         unsafe = []
-        stats, changed = _run(ranks, n, 1 if n <= 2 else n, seed, progress, frozen, method,
-                              1 if (preserve_topology or keep_topology) else 0, topo, unsafe)
+        # "paper": the output is a copy of the input rewritten at the logged voxels only
+        lazy = method == "paper" and vol.dtype.isnative
+        stats, changed, *log = _run(ranks, n, 1 if n <= 2 else n, seed, progress, frozen,
+                                    method, 1 if (preserve_topology or keep_topology) else 0,
+                                    topo, unsafe, lazy=lazy)
     if stats[_repair_nb.STUCK_ORIGIN] >= 0:
         where = np.unravel_index(int(stats[_repair_nb.STUCK_ORIGIN]), vol.shape)
         where = tuple(int(x) for x in (where if ndim == 3 else where[1:]))
@@ -742,12 +747,27 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
             f"without changing a locked label (locked: {sorted(_py_list(locked))}); unlock a "
             f"label that touches it, or change the order."
         )
-    image = from_ranks(ranks, values, vol.dtype).astype(in_dtype, copy=False)
+    n_changed = None
+    if method != "exact" and lazy:
+        out = flat.copy()
+        changed = np.zeros(vol.shape, np.bool_)
+        vals = values.view(np.uint8) if values.dtype == np.bool_ else values
+        n_changed = _repair_nb.finish_labels_at(ranks.reshape(-1), vals.astype(flat.dtype),
+                                                flat, log[0], out, changed.reshape(-1))
+        image = out.reshape(vol.shape)
+        if vol.dtype == np.bool_:
+            image = image.view(np.bool_)
+        image = image.astype(in_dtype, copy=False)
+    else:
+        image = from_ranks(ranks, values, vol.dtype).astype(in_dtype, copy=False)
+    del ranks, flat
     post = _post_pass(image, vol, changed, min_component)
+    if post != (0, 0):
+        n_changed = None
     if ndim == 2:
         image, changed = image[0], changed[0]
     used = tuple(_py_list(values))
-    result_stats = _make_stats(stats, method, seed, used, changed, t0, post)
+    result_stats = _make_stats(stats, method, seed, used, changed, t0, post, n_changed)
     result_stats.solver = solver
     if method != "exact":
         result_stats.topology_breaks = _topology_breaks(unsafe, n, vol.shape, ndim,
