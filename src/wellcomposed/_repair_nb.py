@@ -1113,19 +1113,17 @@ def binary_ranks(flat, shrink, out):
     fill = zero
     multi = False
     s = np.uint8(1) if shrink else np.uint8(0)
-    whole = n - n % 64
-    for a in range(0, whole + 64, 64):
-        b = min(a + 64, n)
-        if a >= b:
-            break
+    nb = n // 64
+    for blk in range(nb):
+        a = blk * 64
         acc = zero
-        for t in range(a, b):
-            x = flat[t]
+        for t in range(64):
+            x = flat[a + t]
             acc |= x
-            out[t] = np.uint8(x == zero) ^ s
+            out[a + t] = np.uint8(x == zero) ^ s
         if acc != zero and not multi:
             if fill == zero:
-                for t in range(a, b):
+                for t in range(a, a + 64):
                     x = flat[t]
                     if x != zero:
                         if fill == zero:
@@ -1135,10 +1133,18 @@ def binary_ranks(flat, shrink, out):
                             break
             else:
                 bad = np.uint8(0)
-                for t in range(a, b):
-                    x = flat[t]
+                for t in range(64):
+                    x = flat[a + t]
                     bad |= np.uint8(x != zero) & np.uint8(x != fill)
                 multi = bad != 0
+    for t in range(nb * 64, n):
+        x = flat[t]
+        out[t] = np.uint8(x == zero) ^ s
+        if x != zero:
+            if fill == zero:
+                fill = x
+            elif x != fill:
+                multi = True
     if multi or fill == zero:
         return flat.dtype.type(1)
     return fill
