@@ -417,10 +417,11 @@ def test_locked_label_is_passed_to_the_core(viewer, widget, qtbot, wait_idle, no
 
 def test_topology_and_surfaces_before_after(viewer, widget, qtbot, wait_idle, small_labels):
     viewer.add_labels(small_labels, name="tissue crop")
-    assert not widget.surface_button.enabled
+    # no preview: the button exports the surface of the layer as it is
+    assert widget.surface_button.text.startswith("Export surface")
     widget.preview()
     wait_idle(qtbot, widget)
-    assert widget.surface_button.enabled
+    assert widget.surface_button.enabled and widget.surface_button.text.startswith("Topology")
     label = widget.order()[1]  # the second most important label
     widget.table.select_value(label)
     assert widget.table.selected_value() == label
@@ -648,3 +649,77 @@ def test_moving_the_slice_keeps_the_preview(viewer, widget, qtbot, wait_idle, sm
     qtbot.wait(10)
     assert widget.session.preview_stale is None and widget.accept_button.enabled
     assert widget.accept()
+
+
+def _wait_surface(qtbot, widget):
+    qtbot.waitUntil(lambda: widget._surface_job is None, timeout=60000)
+    qtbot.wait(10)
+
+
+def test_export_surface_after_accept(viewer, widget, qtbot, wait_idle, small_labels, tmp_path):
+    """Preview + Accept, then the one surface button exports: a Surface layer in the layer's
+    world coordinates and a file; an existing file is kept unless replacing is confirmed."""
+    layer = viewer.add_labels(small_labels.copy(), name="tissue crop", scale=(2, 1, 0.5),
+                              translate=(10, -5, 3))
+    widget.layer_combo.value = layer
+    assert widget.surface_button.text.startswith("Export surface")
+    widget.preview()
+    wait_idle(qtbot, widget)
+    assert widget.surface_button.text.startswith("Topology")  # with a preview: before / after
+    label = widget.order()[1]
+    widget.table.select_value(label)
+    assert widget.accept()
+    assert widget.surface_button.text.startswith("Export surface") and \
+        widget.surface_button.enabled
+    widget.table.select_value(label)
+    out = tmp_path / "label.stl"
+    assert widget.export_surface(out) is not None
+    assert not widget.surface_button.enabled  # one surface job at a time
+    _wait_surface(qtbot, widget)
+    surf = widget._surface_layer
+    assert surf in viewer.layers and surf.metadata["wellcomposed"]["label"] == label
+    expected = wc.surface(layer.data, label, spacing=(2, 1, 0.5))
+    verts, faces = surf.data[0], surf.data[1]
+    np.testing.assert_allclose(verts, expected.vertices + (10, -5, 3))
+    assert len(faces) == len(expected.faces)
+    # the vertices span the label's voxels in world coordinates
+    idx = np.argwhere(layer.data == label)
+    lo = (idx.min(0) - 0.5) * (2, 1, 0.5) + (10, -5, 3)
+    hi = (idx.max(0) + 0.5) * (2, 1, 0.5) + (10, -5, 3)
+    assert np.all(verts.min(0) >= lo - 1e-6) and np.all(verts.max(0) <= hi + 1e-6)
+    assert out.exists() and "saved to" in widget.topology_summary.text()
+    import meshio
+
+    assert len(meshio.read(out).cells_dict["triangle"]) == len(faces)
+    # again: replaces the Surface layer; the existing file is kept unless confirmed
+    before = out.read_bytes()
+    out.write_bytes(b"keep me")
+    widget.export_surface(out, overwrite=False)
+    _wait_surface(qtbot, widget)
+    assert out.read_bytes() == b"keep me" and "not replaced" in widget.topology_summary.text()
+    assert sum(ly.metadata.get("wellcomposed", {}) == {"label": label, "source": layer.name}
+               for ly in viewer.layers) == 1
+    widget.export_surface(out, overwrite=True)
+    _wait_surface(qtbot, widget)
+    assert out.read_bytes() == before
+    # the dialog path is injectable: the widget asks it only when no path is given
+    asked = []
+    widget._ask_surface_path = lambda ly, v: asked.append(v) or str(tmp_path / "asked.ply")
+    widget.export_surface()
+    _wait_surface(qtbot, widget)
+    assert asked == [label] and (tmp_path / "asked.ply").exists()
+
+
+def test_export_surface_not_well_composed(viewer, widget, qtbot, small_labels, notes, tmp_path):
+    layer = viewer.add_labels(small_labels.copy(), name="raw")
+    widget.layer_combo.value = layer
+    label = next(v for v in widget.order() if wc.count_critical(small_labels == v).total)
+    widget.table.select_value(label)
+    widget.export_surface(tmp_path / "x.stl")
+    _wait_surface(qtbot, widget)
+    text = widget.topology_summary.text()
+    assert "not well-composed" in text and "Preview repair + Accept first" in text
+    assert not (tmp_path / "x.stl").exists()
+    assert not any(ly.metadata.get("wellcomposed", {}).get("label") == label
+                   for ly in viewer.layers if ly is not layer)
+    assert [m for sev, m in notes if "not well-composed" in m]

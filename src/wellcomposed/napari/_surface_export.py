@@ -123,3 +123,43 @@ def export_surface(path, layer, label=None, *, force=False, coordinates="file"):
     surf = label_surface(layer, label, coordinates=coordinates)
     wc.write_surface(path, surf, force=force)
     return path
+
+
+#: Save-dialog filters of the dock widget's "Export surface" (formats of ``wc.write_surface``).
+SURFACE_FILTERS = ("STL binary (*.stl);;PLY (*.ply);;Wavefront OBJ (*.obj);;"
+                   "VTK legacy (*.vtk);;VTK XML (*.vtu)")
+
+
+class SurfaceJob:
+    """The surface of one label of a layer, made in a worker thread (``JobRunner.start``).
+
+    ``run`` returns ``(shown, saved)``: the surface in the layer's world coordinates (for the
+    Surface layer) and the one in the source file's coordinates (for the file; the same object
+    when the layer did not come from a file with an affine). Raises
+    :class:`wellcomposed.NotWellComposedError` for a label with critical configurations.
+    """
+
+    kind = "surface"
+
+    def __init__(self, layer, label):
+        import threading
+        import time
+
+        self.layer, self.label = layer, label
+        self.cancel = threading.Event()
+        self.stale = None
+        self.t0 = time.perf_counter()
+        # read on the GUI thread: the worker touches only arrays
+        self.data = np.array(_data(layer))  # a snapshot: painting meanwhile cannot tear it
+        self.world = layer_affine(layer)
+        meta = (layer.metadata or {}).get(META) or {}
+        file = meta.get("affine")
+        self.file = None if file is None else np.asarray(file, np.float64)
+
+    def run(self, progress=None):
+        import wellcomposed as wc
+
+        shown = wc.surface(self.data, self.label, affine=self.world)
+        if self.file is None or np.array_equal(self.file, self.world):
+            return shown, shown
+        return shown, wc.surface(self.data, self.label, affine=self.file)

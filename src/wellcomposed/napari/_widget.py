@@ -45,7 +45,18 @@ from ._lazy import LAZY_METHODS, POINTS_CAP
 from ._lazy_widget import BigLayers
 from ._model import STALE_HINT, TOPOLOGY_METHODS, Session
 from ._sites import is_lazy, label_values
+from ._surface_export import SURFACE_FILTERS, SurfaceJob, add_surface_layer
 from ._workers import JobRunner, Warmer
+
+EXPORT_TEXT = "Export surface of the selected label…"
+TOPOLOGY_TEXT = "Topology and surfaces of the selected label (before / after)"
+EXPORT_TIP = ("The selected label's surface (closed, outward-oriented; marching cubes in the "
+              "background) as a Surface layer in the image's world coordinates, then a file "
+              "(STL / PLY / OBJ / VTK / VTU). The label must be well-composed: Preview + Accept "
+              "first.")
+TOPOLOGY_TIP = ("Components, tunnels and cavities before and after the previewed repair, and the "
+                "label's surface before and after as two Surface layers. Accept, then this "
+                "button exports the repaired label's surface to a file.")
 
 __all__ = ["RepairWidget", "is_candidate", "float_reason", "VALUE_ROLE"]
 
@@ -114,6 +125,8 @@ class RepairWidget(BigLayers, QWidget):
         self._preview_layer = None
         self._site_index = -1
         self._topology = None  # (label, before, after) last shown by show_topology
+        self._surface_job = None  # SurfaceJob running in the worker
+        self._surface_layer = None  # the last Surface layer export_surface added
         self._repaired_layer = None  # last layer added by a repair to zarr
         self._find_counts = None  # (C1, C2) of the last Find
         self._known_values = {}  # big layers: id(layer) -> label values seen so far
@@ -203,10 +216,9 @@ class RepairWidget(BigLayers, QWidget):
         self.by_label.tooltip = ("Unticked: every changed voxel is yellow (the paper's colour), "
                                  "visible against any label colour.")
         self.summary = _Line("")
-        self.surface_button = PushButton(text="Topology and surfaces of the selected label")
-        self.surface_button.tooltip = (
-            "Components, tunnels and cavities before and after the previewed repair, and the "
-            "label's surface before and after as two Surface layers")
+        # one button, two jobs: with a preview, topology and surfaces before / after; without
+        # (after Accept, or on a layer as it is), the label's surface shown and saved to a file
+        self.surface_button = PushButton(text=EXPORT_TEXT)
         self.topology_summary = _Line("")
 
         from qtpy.QtWidgets import QSizePolicy
@@ -263,7 +275,7 @@ class RepairWidget(BigLayers, QWidget):
         self.accept_button.changed.connect(self.accept)
         self.discard_button.changed.connect(self.discard)
         self.undo_button.changed.connect(self.undo)
-        self.surface_button.changed.connect(self.show_topology)
+        self.surface_button.changed.connect(self._on_surface_button)
         self.threshold_button.changed.connect(self.threshold)
         self.axial_button.changed.connect(lambda: self.orient("axial"))
         self.coronal_button.changed.connect(lambda: self.orient("coronal"))
@@ -915,6 +927,134 @@ class RepairWidget(BigLayers, QWidget):
         self._topology = (label, t_before, t_after)
         return added
 
+    # --- surface export (after Accept, or of the layer as it is) ------------------------------
+
+    def _on_surface_button(self):
+        if self.session.preview is not None:
+            return self.show_topology()
+        return self.export_surface()
+
+    def _surface_layer_ok(self):
+        layer = self.layer
+        return isinstance(layer, Labels) and layer.ndim == 3
+
+    def _export_label(self, layer):
+        """The label picked in the table, else the most important one."""
+        value = self.table.selected_value()
+        order = self.order()
+        if value in order:
+            return value
+        return order[0] if order else None
+
+    def export_surface(self, path=None, *, overwrite=None):
+        """Make the selected label's surface in the worker, show it, then save it.
+
+        ``path``: where to save (default: ask with a save dialog once the surface is made;
+        ``False``: only show it). ``overwrite``: whether to replace an existing file (default:
+        ask). Returns the job (None if not started).
+        """
+        layer = self.layer
+        if layer is None or self._surface_job is not None or self.session.busy:
+            return None
+        if not self._surface_layer_ok():
+            show_warning(f"wellcomposed: a surface needs a 3D Labels layer; {layer.name!r} is "
+                         "not one.")
+            return None
+        label = self._export_label(layer)
+        if label is None:
+            show_warning(f"wellcomposed: {layer.name!r} has no label to make a surface of.")
+            return None
+        try:
+            job = SurfaceJob(layer, label)
+        except Exception as exc:
+            show_error(f"wellcomposed: cannot read {layer.name!r}: {exc}")
+            return None
+        job.path, job.overwrite = path, overwrite
+        self._surface_job = job
+        self.topology_summary.setText(f"Making the surface of {self.session.title(label)}…")
+        self._update_buttons()
+        self.runner.start(job, self._on_surface_done)
+        return job
+
+    def _ask_surface_path(self, layer, label):
+        from qtpy.QtWidgets import QFileDialog
+
+        src = (layer.metadata.get(META) or {}).get("path") if isinstance(
+            layer.metadata.get(META), dict) else None
+        stem = f"{layer.name}_label{label}.stl"
+        if src:
+            import os
+
+            stem = os.path.join(os.path.dirname(str(src)), stem)
+        path, _ = QFileDialog.getSaveFileName(
+            self, "Save the surface", stem, SURFACE_FILTERS,
+            options=QFileDialog.Option.DontConfirmOverwrite)  # asked below, with the reason
+        return path or None
+
+    def _confirm_overwrite(self, path):
+        from qtpy.QtWidgets import QMessageBox
+
+        answer = QMessageBox.question(
+            self, "Replace the file?", f"{path} exists. Replace it?",
+            QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
+            QMessageBox.StandardButton.No)
+        return answer == QMessageBox.StandardButton.Yes
+
+    def _on_surface_done(self, job, result, error):
+        self._surface_job = None
+        if self._closed:
+            return
+        layer, label = job.layer, job.label
+        title = self.session.title(label)
+        line = self.topology_summary
+        self._update_buttons()
+        if error is not None:
+            if isinstance(error, wc.NotWellComposedError):
+                text = (f"No surface: label {title} of {layer.name!r} is not well-composed "
+                        f"(critical configurations: its surface would not be a closed manifold)."
+                        " Preview repair + Accept first, then export.")
+                show_warning(f"wellcomposed: {text}")
+            else:
+                text = f"Surface failed: {error}"
+                show_error(f"wellcomposed: {text}")
+            line.setText(text)
+            line.setToolTip(f"{text}\n{error}")
+            return
+        shown, saved = result
+        if layer not in self.viewer.layers:
+            line.setText(f"Surface dropped: {layer.name!r} was removed.")
+            return
+        self._surface_layer = None
+        for old in [ly for ly in self.viewer.layers
+                    if ly.metadata.get(META, {}) == {"label": label, "source": layer.name}]:
+            self.viewer.layers.remove(old)
+        self._surface_layer = add_surface_layer(self.viewer, layer, label, surface=shown)
+        self.viewer.layers.selection.active = layer
+        text = (f"Surface of {title}: {len(shown.faces):,} triangles, shown as "
+                f"{self._surface_layer.name!r} (3D view: Ctrl+Y)")
+        path = job.path if job.path is not None else self._ask_surface_path(layer, label)
+        if path:
+            import os
+
+            path = str(path)
+            force = False
+            if os.path.exists(path):
+                force = job.overwrite if job.overwrite is not None \
+                    else self._confirm_overwrite(path)
+            if os.path.exists(path) and not force:
+                text += f"; not saved: {path} exists (not replaced)."
+            else:
+                try:
+                    wc.write_surface(path, saved, force=force)
+                    text += f"; saved to {path}."
+                except Exception as exc:
+                    show_error(f"wellcomposed: cannot save the surface: {exc}")
+                    text += f"; not saved: {exc}"
+        else:
+            text += "; not saved."
+        line.setText(text)
+        line.setToolTip(text)
+
     # --- accept / discard / undo --------------------------------------------------------------
 
     def _remove_derived(self, points=True):
@@ -1008,7 +1148,12 @@ class RepairWidget(BigLayers, QWidget):
                                       "Write the preview into the layer (one undoable step)")
         self.discard_button.enabled = has_preview and not busy
         self.undo_button.enabled = s.can_undo and not busy
-        self.surface_button.enabled = has_preview and not busy
+        surfacing = self._surface_job is not None
+        self.surface_button.text = TOPOLOGY_TEXT if has_preview else EXPORT_TEXT
+        self.surface_button.tooltip = TOPOLOGY_TIP if has_preview else EXPORT_TIP
+        self.surface_button.enabled = (has_preview or (has_layer and not lazy
+                                                       and self._surface_layer_ok())) \
+            and not busy and not surfacing
         self.by_label.enabled = has_preview and not s.preview.params.binary if has_preview \
             else True
 
