@@ -8,7 +8,8 @@ Run under an X server with OpenGL (``QT_QPA_PLATFORM=offscreen`` renders a black
 Writes docs/img/napari-window.png (the whole window after Find, axial plane, on a
 configuration), napari-defects.png (its canvas), napari-preview.png (the whole window with the
 preview in yellow), napari-importance.png (the dock widget: label table after a preview) and
-napari-stale.png (the dock widget after a label was moved: the preview is out of date).
+napari-stale.png (the dock widget after a label was moved: the preview is out of date) and
+napari-surface.png (after Accept: the left white matter's exported surface, 3D view).
 """
 
 import os
@@ -116,6 +117,27 @@ def main():
     widget.table.move_selected("top")
     settle(0.5)
     save_widget(widget, OUT / "napari-stale.png")
+
+    # 5. preview again, Accept, export the surface of the left white matter (shown in 3D)
+    widget.preview()
+    wait(widget)
+    widget.accept()
+    settle(0.3)
+    label = 2  # Left-Cerebral-White-Matter: a large, folded label
+    widget.table.select_value(label)
+    viewer.dims.ndisplay = 3  # (a Surface layer sliced in 2D crashed Xvfb's software GL here)
+    layer.visible = False
+    widget.export_surface(False)  # no file: only the Surface layer
+    while widget._surface_job is not None:
+        settle(0.05)
+    viewer.reset_view()
+    verts = widget._surface_layer.data[0]
+    viewer.camera.center = tuple((verts.min(0) + verts.max(0)) / 2)
+    viewer.camera.angles = (0, -60, 60)
+    viewer.camera.zoom *= 1.2
+    settle(0.5)
+    settle(1.0)
+    save_window(viewer, OUT / "napari-surface.png")
     widget.close_session()
     viewer.close()
     return 0
