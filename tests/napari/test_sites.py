@@ -41,3 +41,22 @@ def test_origin_filter_and_progress_cancel():
     assert _rows(new) == _rows(old) and len(new) > 0
     with pytest.raises(wc.RepairCancelled):
         label_sites(x, progress=lambda done, total: False)
+
+
+def test_label_combos_match_a_plain_unique():
+    """The packed-key path and the row-unique fallback give the same strings."""
+    from wellcomposed.napari._sites import _label_combos
+
+    rng = np.random.default_rng(3)
+    values = list(range(0, 3000, 7))
+    index = np.sort(rng.integers(-1, len(values), (500, 4)), axis=1)[:, ::-1].copy()
+    index = np.where(index < 0, -1, index).astype(np.int32)
+    expected = [",".join(str(values[k]) for k in row if k >= 0) for row in index]
+    codes, combos = _label_combos(index, values)
+    assert list(combos[codes]) == expected
+    assert len(combos) == len(set(expected))
+    # many labels (keys would overflow int64): the fallback
+    big = list(range(10 ** 6))
+    codes, combos = _label_combos(index * 2000, big)
+    assert list(combos[codes]) == [",".join(str(big[k * 2000]) for k in row if k >= 0)
+                                   for row in index]

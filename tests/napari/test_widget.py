@@ -723,3 +723,26 @@ def test_export_surface_not_well_composed(viewer, widget, qtbot, small_labels, n
     assert not any(ly.metadata.get("wellcomposed", {}).get("label") == label
                    for ly in viewer.layers if ly is not layer)
     assert [m for sev, m in notes if "not well-composed" in m]
+
+
+def test_find_again_updates_points_in_one_go(viewer, widget, qtbot, wait_idle, small_labels):
+    """The second Find updates the Points layer in place: data, features and colours agree."""
+    from wellcomposed.napari._sites import KIND_COLORS
+
+    layer = viewer.add_labels(small_labels.copy())
+    widget.layer_combo.value = layer
+    _find(qtbot, widget, wait_idle)
+    pts = widget._points_layer
+    layer.data = np.ascontiguousarray(small_labels[:, :20])  # fewer configurations
+    widget.layer_combo.value = layer
+    sites = _find(qtbot, widget, wait_idle)
+    assert widget._points_layer is pts and len(pts.data) == len(sites)
+    np.testing.assert_array_equal(pts.data, sites.coords)
+    assert len(pts.features) == len(sites) and len(pts.face_color) == len(sites)
+    is_c1 = np.asarray(pts.features["kind"]) == "C1"
+    np.testing.assert_array_equal(is_c1, sites.kind == "C1")
+    np.testing.assert_allclose(pts.face_color[is_c1], np.tile(KIND_COLORS["C1"], (is_c1.sum(), 1)))
+    np.testing.assert_allclose(pts.face_color[~is_c1],
+                               np.tile(KIND_COLORS["C2"], ((~is_c1).sum(), 1)))
+    assert list(pts.features["labels"].astype(str)) == list(sites.labels)
+    assert len(pts._view_data) <= len(pts.data)  # re-sliced for the new points

@@ -13,7 +13,7 @@ from napari.utils.colormaps import DirectLabelColormap
 
 ROLE = "wellcomposed_role"  # metadata key marking the layers this widget creates
 YELLOW = (1.0, 0.9, 0.0, 1.0)  # the paper's changed voxels
-KIND_COLORS = {"C1": (1.0, 0.0, 1.0, 1.0), "C2": (0.0, 1.0, 1.0, 1.0)}  # magenta / cyan
+from ._sites import KIND_COLORS, site_colors  # noqa: E402,F401  (KIND_COLORS re-exported)
 MIN_POINT_PX = 7  # points never drawn smaller than this on screen (visible at any zoom)
 CURRENT_PX = 22
 
@@ -55,15 +55,17 @@ def _set_transform(target, layer):
             setattr(target, key, value)
 
 
-def points_layer(viewer, layer, coords, features, *, existing=None):
-    """Add (or update) the Points layer of the critical configurations of ``layer``."""
+def points_layer(viewer, layer, coords, features, *, colors=None, existing=None):
+    """Add (or update) the Points layer of the critical configurations of ``layer``.
+
+    ``colors``: the (P, 4) face colours (default: from ``features["kind"]``; the widget makes
+    them in the worker). An existing layer is updated in one go: data, features and colours
+    are set with the layer's events held, then the layer is refreshed once."""
     n = len(coords)
     ndim = layer.ndim
     coords = np.asarray(coords, float).reshape(n, ndim)
-    colors = np.empty((n, 4), np.float32)
-    is_c1 = np.asarray(features["kind"]) == "C1"
-    colors[is_c1] = KIND_COLORS["C1"]
-    colors[~is_c1] = KIND_COLORS["C2"]
+    if colors is None:
+        colors = site_colors(np.asarray(features["kind"]))
     size = _voxel_size(layer) * (1.0 if n < 20000 else 0.7)
     name = f"critical configurations [{layer.name}]"
     pts = existing
@@ -81,13 +83,47 @@ def points_layer(viewer, layer, coords, features, *, existing=None):
         if pts.name != name:
             pts.name = name
         _set_transform(pts, layer)
-        pts.data = coords
-        pts.features = features
-        if n:
-            pts.face_color = colors
-        if n and not np.allclose(pts.size, size):
-            pts.size = size
+        _set_points(pts, coords, features, colors if n else None, size if n else None)
     return pts
+
+
+def _set_points(pts, coords, features, colors, size):
+    """data + features + colours (+ size) of a Points layer with one refresh.
+
+    Each of napari's setters re-slices the layer, redraws its thumbnail, updates the viewer's
+    dims and the GL visual; with ~20,000 points that was most of the GUI thread's share of
+    Find. Here the setters run with the layer's events and refresh held, then the layer is
+    refreshed once (extent -> viewer dims, slice, GL data, thumbnail)."""
+    from contextlib import ExitStack
+
+    hold = hasattr(pts, "_refresh_blocked")
+    with ExitStack() as stack:
+        # the layer's and its colour managers' events (napari's own _set_data does the same)
+        for owner in (pts, getattr(pts, "_face", None), getattr(pts, "_border", None)):
+            if owner is not None and hasattr(getattr(owner, "events", None), "blocker_all"):
+                stack.enter_context(owner.events.blocker_all())
+        if hold:
+            pts._refresh_blocked = True
+        try:
+            pts.data = coords
+            pts.features = features
+            if colors is not None:
+                pts.face_color = colors
+            if size is not None and not np.allclose(pts.size, size):
+                pts.size = size
+        finally:
+            if hold:
+                pts._refresh_blocked = False
+    pts.refresh()
+    try:
+        from napari.layers.base._base_constants import ActionType
+
+        changed = ActionType.CHANGED
+    except ImportError:  # pragma: no cover - another napari
+        changed = "changed"
+    pts.events.data(value=pts.data, action=changed, data_indices=tuple(range(len(coords))),
+                    vertex_indices=((),))
+    pts.events.features()
 
 
 def current_layer(viewer, layer, point, *, existing=None):

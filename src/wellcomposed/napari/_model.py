@@ -35,7 +35,7 @@ from psygnal.containers import EventedList
 
 import wellcomposed as wc
 
-from ._sites import LabelSites, label_sites, label_values
+from ._sites import LabelSites, label_sites, label_values, site_colors, site_features
 
 __all__ = ["LabelEntry", "Settings", "RunParams", "Session", "FindJob", "PreviewJob",
            "Preview", "is_binary", "default_order", "STALE_HINT", "warm_up"]
@@ -157,6 +157,8 @@ class FindResult:
     values: list
     binary: bool
     seconds: float
+    features: Any = None  # the Points layer's features table (made in the worker)
+    colors: Any = None  # (P, 4) float32 face colours (made in the worker)
 
 
 class FindJob(_Job):
@@ -172,7 +174,9 @@ class FindJob(_Job):
         binary = is_binary(values)
         if self.cancel.is_set():
             raise wc.RepairCancelled("cancelled")
-        return FindResult(sites, values, binary, time.perf_counter() - t0)
+        # what the GUI thread would otherwise build: it only hands these to napari
+        features, colors = site_features(sites), site_colors(sites.kind)
+        return FindResult(sites, values, binary, time.perf_counter() - t0, features, colors)
 
 
 @dataclass

@@ -15,7 +15,10 @@ import numpy as np
 import wellcomposed as wc
 
 __all__ = ["LabelSites", "label_values", "label_sites", "is_lazy", "as_dask", "region_sites",
-           "block_boxes", "lazy_values", "lazy_sites"]
+           "block_boxes", "lazy_values", "lazy_sites", "KIND_COLORS", "site_features",
+           "site_colors"]
+
+KIND_COLORS = {"C1": (1.0, 0.0, 1.0, 1.0), "C2": (0.0, 1.0, 1.0, 1.0)}  # magenta / cyan
 
 
 def label_values(data):
@@ -39,6 +42,9 @@ class LabelSites:
     axis : (P,) int array, the normal axis of a C1 square, -1 for a C2.
     labels : (P,) object array of str, the labels a configuration is critical for, e.g. "1,2".
     per_label : {label: (c1, c2)}, configurations of every label's own binary image.
+    label_codes, label_combos : optional; ``labels == label_combos[label_codes]`` (the few
+        distinct label combinations and each site's index into them: a categorical, cheap to
+        hand to pandas / napari).
     """
 
     coords: np.ndarray
@@ -46,6 +52,8 @@ class LabelSites:
     axis: np.ndarray
     labels: np.ndarray
     per_label: dict = field(default_factory=dict)
+    label_codes: np.ndarray = None
+    label_combos: np.ndarray = None
 
     def __len__(self):
         return len(self.coords)
@@ -118,15 +126,60 @@ def _origin_mask(points, lo, hi):
     return keep
 
 
-def _label_strings(label_index, values):
-    """"1,2"-style strings of the labels of every configuration (one join per combination)."""
+def _label_combos(label_index, values):
+    """(codes, combos): the distinct label combinations as "1,2"-style strings (one join per
+    combination) and each configuration's index into them."""
     n = len(label_index)
     if n == 0:
-        return np.empty(0, object)
-    combos, inverse = np.unique(label_index, axis=0, return_inverse=True)
-    names = np.asarray([",".join(str(values[k]) for k in row if k >= 0) for row in combos],
-                       object)
-    return names[inverse.reshape(-1)]
+        return np.empty(0, np.intp), np.empty(0, object)
+    index = np.asarray(label_index)
+    base = len(values) + 1
+    if base ** index.shape[1] < 2 ** 62:  # one int64 key per row: a 1-D unique (fast)
+        key = np.zeros(n, np.int64)
+        for col in range(index.shape[1]):
+            key = key * base + (index[:, col].astype(np.int64) + 1)
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+        rows = index[first]
+    else:
+        rows, inverse = np.unique(index, axis=0, return_inverse=True)
+    combos = np.asarray([",".join(str(values[k]) for k in row if k >= 0) for row in rows],
+                        object)
+    return inverse.reshape(-1), combos
+
+
+def _label_strings(label_index, values):
+    """"1,2"-style strings of the labels of every configuration (one join per combination)."""
+    codes, combos = _label_combos(label_index, values)
+    return combos[codes]
+
+
+def site_features(sites):
+    """The Points layer's features table of ``sites``: kind, labels (categoricals), axis.
+
+    Built in the worker thread, so the GUI thread only hands it to napari."""
+    import pandas as pd
+
+    n = len(sites)
+    if n and sites.label_codes is not None:
+        labels = pd.Categorical.from_codes(sites.label_codes, categories=sites.label_combos)
+    elif n:
+        combos, inverse = np.unique(sites.labels.astype(str), return_inverse=True)
+        labels = pd.Categorical.from_codes(inverse.reshape(-1), categories=combos)
+    else:
+        labels = np.empty(0, str)
+    is_c1 = np.asarray(sites.kind) == "C1"
+    kind = pd.Categorical.from_codes(np.where(is_c1, 0, 1), categories=["C1", "C2"]) if n \
+        else pd.Categorical([], categories=["C1", "C2"])
+    return pd.DataFrame({"kind": kind, "labels": labels, "axis": sites.axis})
+
+
+def site_colors(kind):
+    """(P, 4) float32 face colours of the sites: magenta C1, cyan C2."""
+    is_c1 = np.asarray(kind) == "C1"
+    colors = np.empty((len(is_c1), 4), np.float32)
+    colors[is_c1] = KIND_COLORS["C1"]
+    colors[~is_c1] = KIND_COLORS["C2"]
+    return colors
 
 
 def _from_core(found, origin_lo=None, origin_hi=None):
@@ -147,8 +200,9 @@ def _from_core(found, origin_lo=None, origin_hi=None):
     c2 = np.bincount(flat[ok & ~rows_kind], minlength=k)
     per_label = {v: (int(c1[r]), int(c2[r])) for r, v in enumerate(py_values)}
     kinds = np.where(is_c1, "C1", "C2").astype("<U2")
+    codes, combos = _label_combos(index, py_values)
     return LabelSites(np.asarray(points, np.float64), kinds, np.asarray(axis, np.int64),
-                      _label_strings(index, py_values), per_label)
+                      combos[codes], per_label, codes, combos)
 
 
 def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None, progress=None):

@@ -44,7 +44,7 @@ from ._layers import (
 from ._lazy import LAZY_METHODS, POINTS_CAP
 from ._lazy_widget import BigLayers
 from ._model import STALE_HINT, TOPOLOGY_METHODS, Session
-from ._sites import is_lazy, label_values
+from ._sites import is_lazy, label_values, site_features
 from ._surface_export import SURFACE_FILTERS, SurfaceJob, add_surface_layer
 from ._workers import JobRunner, Warmer
 
@@ -724,22 +724,12 @@ class RepairWidget(BigLayers, QWidget):
     # --- find: points -------------------------------------------------------------------------
 
     def _features(self, sites):
-        import pandas as pd
+        return site_features(sites)
 
-        n = len(sites)
-        if n:  # few distinct label combinations: categorical (fast to build and to show)
-            combos, inverse = np.unique(sites.labels.astype(str), return_inverse=True)
-            labels = pd.Categorical.from_codes(inverse.reshape(-1), categories=combos)
-        else:
-            labels = np.empty(0, str)
-        return pd.DataFrame({
-            "kind": pd.Categorical(sites.kind, categories=["C1", "C2"]),
-            "labels": labels,
-            "axis": sites.axis,
-        })
-
-    def _show_points(self, layer, coords, sites):
-        self._points_layer = points_layer(self.viewer, layer, coords, self._features(sites),
+    def _show_points(self, layer, coords, sites, features=None, colors=None):
+        if features is None:
+            features = self._features(sites)
+        self._points_layer = points_layer(self.viewer, layer, coords, features, colors=colors,
                                           existing=self._points_layer)
         self._site_index = -1
         self.point_label.setText("")
@@ -755,7 +745,7 @@ class RepairWidget(BigLayers, QWidget):
         if job.lead:
             coords = np.concatenate([np.tile(np.asarray(job.lead, float), (len(coords), 1)),
                                      coords], axis=1)
-        self._show_points(job.layer, coords, sites)
+        self._show_points(job.layer, coords, sites, r.features, r.colors)
         self._find_counts = (sites.n_c1, sites.n_c2)
         with_sites = sum(1 for c in sites.per_label.values() if c[0] + c[1])
         when = f" (time point {job.lead})" if job.lead else ""
