@@ -50,6 +50,44 @@ def test_count_labels_total():
     assert chunked.count_critical_labels_total(x).total == want
 
 
+@pytest.mark.parametrize("chunks", [(4, 5, 3), (1, 6, 2), (2, 2, 2), (7, 13, 13), (40, 40, 40)])
+@pytest.mark.parametrize("seed", range(4))
+def test_count_labels_distinct_and_per_label_equal_in_memory(chunks, seed):
+    """The one count (distinct configurations) and the per-label table, whatever the blocks."""
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(n) for n in rng.integers(5, 14, 3))
+    k = int(rng.integers(2, 6))
+    lab = (rng.integers(0, k, shape) * 7 - 3).astype(np.int16)
+    want = wc.count_critical_labels(lab)
+    got = chunked.count_critical_labels(da.from_array(lab, chunks=chunks))
+    assert got.distinct == want.distinct and (got.c1, got.c2, got.total) == (
+        want.c1, want.c2, want.total)
+    assert dict(got) == dict(want) and list(got) == list(want)
+    # the same via ``chunks=`` on a numpy input, and the per-label sum stays what it says
+    again = chunked.count_critical_labels(lab, chunks=chunks)
+    assert again.distinct == want.distinct and dict(again) == dict(want)
+    total = chunked.count_critical_labels_total(da.from_array(lab, chunks=chunks))
+    assert total.total == sum(c.total for c in want.values())
+    if want.total:
+        assert want.total < total.total  # shared configurations: the sum counts them twice
+
+
+def test_count_labels_2d_bool_zarr_and_empty(tmp_path):
+    rng = np.random.default_rng(5)
+    b = rng.random((13, 11)) < 0.5
+    got = chunked.count_critical_labels(da.from_array(b, chunks=(4, 3)))
+    assert got.distinct == wc.count_critical_labels(b).distinct == wc.count_critical(b)
+    lab = rng.integers(0, 4, (9, 10, 11)).astype(np.uint8)
+    z = zarr.open_array(store=str(tmp_path / "l.zarr"), mode="w", shape=lab.shape,
+                        chunks=(4, 3, 5), dtype="uint8")
+    z[:] = lab
+    want = wc.count_critical_labels(lab)
+    got = chunked.count_critical_labels(z)
+    assert got.distinct == want.distinct and dict(got) == dict(want)
+    empty = chunked.count_critical_labels(np.zeros((0, 3, 3), np.uint8))
+    assert empty.total == 0 and dict(empty) == {}
+
+
 # --------------------------------------------------------------------------------- repair
 
 
@@ -231,3 +269,25 @@ def test_incremental_census_is_exact(monkeypatch, chunks):
     slow, info_slow = chunked.repair_chunked(x, seed=4, return_info=True)
     assert info_fast.changed_seams > 0 and info_fast.windows == info_slow.windows
     assert np.array_equal(fast, slow.compute())
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("kind", ["binary", "labels"])
+def test_non_finite_rejected_like_in_memory(bad, kind):
+    # issue 12.6: one validation for wc.repair and the chunked repair
+    a = np.zeros((6, 6, 6))
+    a[1, 1, 1] = bad
+    a[3, 3, 3] = 2
+    in_memory = wc.repair if kind == "binary" else wc.repair_labels
+    with pytest.raises(ValueError) as expected:
+        in_memory(a, seed=0)
+    assert "non-finite" in str(expected.value)
+    run = chunked.repair_chunked if kind == "binary" else chunked.repair_labels_chunked
+    with pytest.raises(ValueError) as got:
+        np.asarray(run(a, chunks=3, seed=0))
+    assert str(got.value) == str(expected.value)
+
+
+def test_labels_chunked_rejects_string_locks():
+    with pytest.raises(TypeError, match="locked must"):
+        chunked.repair_labels_chunked(np.zeros((4, 4, 4), np.uint8), chunks=2, locked="3")
