@@ -1147,3 +1147,31 @@ def test_keep_topology_errors_and_mesh(tmp_path, capsys):
     assert main(["mesh", src, str(tmp_path / "m.stl"), "-l", "3", "--repair", "--order",
                  "1,2,3,0", "--seed", "0", "--keep-topology"]) == 0
     assert "no label split" in capsys.readouterr().out
+
+
+def test_label_names_in_check_json_and_repair_report(tmp_path, capsys):
+    """A label table beside the input (issue 10.5): its names appear in the JSON outputs."""
+    data = labels()
+    src = tmp_path / "atlas.npy"
+    np.save(src, data)
+    (tmp_path / "atlas.tsv").write_text("index\tname\n1\tLeft-Thing\n2\tRight-Thing\n")
+    assert main(["check", "--json", str(src)]) == 1
+    (entry,) = json.loads(capsys.readouterr().out)["files"]
+    assert entry["labels"]["1"]["name"] == "Left-Thing"
+    assert entry["labels"]["2"]["name"] == "Right-Thing"
+    assert "name" not in entry["labels"]["0"]  # not in the table
+    report = tmp_path / "r.json"
+    assert main(["repair", str(src), str(tmp_path / "out.npy"), "--report", str(report)]) == 0
+    capsys.readouterr()
+    doc = json.loads(report.read_text())
+    rep = doc["files"][0] if "files" in doc else doc
+    assert rep["input_counts"]["2"]["name"] == "Right-Thing"
+    assert rep["output_counts"]["1"]["name"] == "Left-Thing"
+    changed = rep["changed_per_label"]
+    assert changed and all(v.get("name") == {"1": "Left-Thing", "2": "Right-Thing"}.get(k)
+                           for k, v in changed.items())
+    # no table: no names (and the same keys as before)
+    (tmp_path / "atlas.tsv").unlink()
+    assert main(["check", "--json", str(src)]) == 1
+    (entry,) = json.loads(capsys.readouterr().out)["files"]
+    assert all("name" not in c for c in entry["labels"].values())

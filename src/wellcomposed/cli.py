@@ -547,8 +547,22 @@ def _is_binary(data, value_counts=None):
     return len(values) <= 1 or (len(values) == 2 and values[0] == 0)
 
 
-def _json_counts(counts):
-    return {str(k): v for k, v in counts.items()}
+def _json_counts(counts, names=None):
+    """Per-label counts for JSON; with ``names`` ({value: name}, from the label table beside
+    the input) each label's entry gets its ``"name"``."""
+    if not names:
+        return {str(k): v for k, v in counts.items()}
+    out = {}
+    for k, v in counts.items():
+        key = _py(k)
+        if isinstance(key, str):  # "1001" (keys already made JSON strings)
+            try:
+                key = int(key)
+            except ValueError:
+                pass
+        name = None if isinstance(key, (bool, np.bool_)) else names.get(key)
+        out[str(k)] = {**v, "name": name} if name is not None and isinstance(v, dict) else v
+    return out
 
 
 # --- check ------------------------------------------------------------------------------------
@@ -576,7 +590,8 @@ def _cmd_check(args, out, err):
             status = 1
         results.append({"path": path, "well_composed": ok, "shape": list(data.shape),
                         "dtype": str(vol.data.dtype), "volume": args.volume,
-                        "critical": counts.json(), "labels": _json_counts(counts.labels)})
+                        "critical": counts.json(),
+                        "labels": _json_counts(counts.labels, _label_names(path))})
         if args.json or args.quiet:
             continue
         n = len(counts.labels)
@@ -1059,6 +1074,7 @@ def _repair_file(task):
         staged = []
         stats = result.stats
         seconds = time.perf_counter() - t0
+        names = _label_names(src)  # label table beside the input (issue 10.5): names in reports
         entry.update({
             "status": "ok",
             "mode": mode,
@@ -1078,10 +1094,11 @@ def _repair_file(task):
             "seconds": round(seconds, 4),
             "repair_seconds": round(stats.seconds, 4),
             "critical": {"input": before.json(), "output": after.json()},
-            "input_counts": _json_counts(before.labels),
-            "output_counts": _json_counts(after.labels),
+            "input_counts": _json_counts(before.labels, names),
+            "output_counts": _json_counts(after.labels, names),
             "changed": int(stats.changed),
-            "changed_per_label": _changed_per_label(data, result.image, result.changed),
+            "changed_per_label": _json_counts(
+                _changed_per_label(data, result.image, result.changed), names),
             "cases": dict(stats.cases),
             "found": stats.found,
             "created": stats.created,
@@ -1095,7 +1112,6 @@ def _repair_file(task):
         })
         split = ""
         if task["keep_topology"]:
-            names = _label_names(src)
             entry.update({
                 "topology_breaks": _breaks_json(stats.topology_breaks, names,
                                                 _world_affine(vol, data.ndim)),
