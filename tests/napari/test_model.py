@@ -219,3 +219,18 @@ def test_layer_removed_forgets_everything(labels):
     s.layer_removed(layer)
     assert job.cancel.is_set() and s.layer is None and s.preview is None and not s.busy
     assert list(s.labels) == []
+
+
+def test_preview_counts_distinct_configurations_and_keep_labels_follows_the_method(labels):
+    """The preview's count is the one count (not the per-label queue sum), and the
+    topology-keeping option is passed only to the methods that have it (not exact)."""
+    s, _ = _session(labels)
+    p = _preview(s)
+    counts = wc.count_critical_labels(labels)
+    assert p.outcome.critical == counts.total
+    assert p.outcome.critical < sum(c.total for c in counts.values())  # shared configurations
+    assert p.params.keep_labels is True
+    s.set_settings(method="exact")
+    assert s.run_params(values=[0, 1, 2, 3]).keep_labels is None
+    s.set_settings(method="greedy")
+    assert s.run_params(values=[0, 1, 2, 3]).keep_labels is True

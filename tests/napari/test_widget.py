@@ -118,6 +118,11 @@ def test_preview_accept_undo(viewer, widget, qtbot, wait_idle, small_labels):
     assert preview is not None and preview.data.dtype == np.uint8
     assert preview.data.astype(bool).sum() == widget._preview.outcome.result.stats.changed > 0
     assert "seed 0" in widget.summary.text() and "order [1, 2, 3, 0]" in widget.summary.text()
+    # the one count, and what the default "keep every label in one piece" achieved
+    n = wc.count_critical_labels(before).total
+    assert f"{n} critical configurations repaired" in widget.summary.text()
+    breaks = widget._preview.outcome.result.stats.topology_breaks
+    assert ("every label kept in one piece" in widget.summary.text()) == (not breaks)
     assert widget.progress.value == widget.progress.max
     assert widget.accept()
     assert wc.is_well_composed(layer.data)

@@ -41,6 +41,7 @@ __all__ = ["LabelEntry", "Settings", "RunParams", "Session", "FindJob", "Preview
            "Preview", "is_binary", "default_order", "STALE_HINT", "warm_up"]
 
 TOPOLOGY_METHODS = ("greedy", "minimal")  # the methods with a preserve_topology option
+KEEP_LABELS_METHODS = ("paper", "greedy", "minimal")  # the methods with keep_topology
 STALE_HINT = "out of date: Preview again"
 # issue 14 hook: the keyword of a topology-keeping multi-label repair, whichever the core has;
 # the widget shows "keep every label in one piece" (ticked by default) when one is found
@@ -187,6 +188,7 @@ class PreviewResult:
     gained: dict
     lost: dict
     seconds: float
+    critical: int = 0  # distinct critical configurations of the input (the one count)
 
 
 class PreviewJob(_Job):
@@ -218,7 +220,12 @@ class PreviewJob(_Job):
         old = self.volume[idx]
         gained = {_py(v): int(c) for v, c in zip(*np.unique(new, return_counts=True))}
         lost = {_py(v): int(c) for v, c in zip(*np.unique(old, return_counts=True))}
-        return PreviewResult(result, idx, new, gained, lost, time.perf_counter() - t0)
+        # the one count (squares / cubes critical for at least one label, each once); the
+        # repair's own `found` is a per-label queue statistic
+        critical = (wc.count_critical(self.volume) if p.binary
+                    else wc.count_critical_labels(self.volume)).total
+        return PreviewResult(result, idx, new, gained, lost, time.perf_counter() - t0,
+                             critical)
 
 
 def _py(v):
@@ -500,7 +507,7 @@ class Session:
             order=tuple(order), locked=tuple(locked), binary=binary,
             lead=tuple(self._lead if lead is None else lead),
             keep_labels=(bool(s.keep_labels) if self.multilabel_option and not binary
-                         else None))
+                         and s.method in KEEP_LABELS_METHODS else None))
 
     def _current_params_like(self, params):
         """The current parameters, in the form of ``params`` (same seed rule)."""
@@ -804,5 +811,10 @@ def warm_up():
             wc.repair_labels(labels, seed=0, method=method)
             wc.repair(mask, seed=0, method=method, preserve_topology=True)
             wc.repair_labels(labels, seed=0, method=method, preserve_topology=True)
+        except Exception:  # a method this core does not have: nothing to warm
+            pass
+    for method in KEEP_LABELS_METHODS:  # the widget's multi-label default (issue 14)
+        try:
+            wc.repair_labels(labels, seed=0, method=method, keep_topology=True)
         except Exception:  # a method this core does not have: nothing to warm
             pass

@@ -43,7 +43,7 @@ from ._layers import (
 )
 from ._lazy import LAZY_METHODS, POINTS_CAP
 from ._lazy_widget import BigLayers
-from ._model import STALE_HINT, TOPOLOGY_METHODS, Session
+from ._model import KEEP_LABELS_METHODS, STALE_HINT, TOPOLOGY_METHODS, Session
 from ._sites import is_lazy, label_values, site_features
 from ._surface_export import SURFACE_FILTERS, SurfaceJob, add_surface_layer
 from ._workers import JobRunner, Warmer
@@ -829,11 +829,24 @@ class RepairWidget(BigLayers, QWidget):
         g, lo = p.outcome.gained, p.outcome.lost
         most = sorted(set(g) | set(lo), key=lambda v: -(g.get(v, 0) + lo.get(v, 0)))[:3]
         top = "; ".join(f"{self.session.title(v)} +{g.get(v, 0)}/−{lo.get(v, 0)}" for v in most)
-        return (f"Preview ({mode}): {s.changed} voxels changed"
+        return (f"Preview ({mode}): {p.outcome.critical} critical configurations repaired, "
+                f"{s.changed} voxels changed"
                 + (f" (most: {top})" if top and not params.binary else "")
-                + f"; {s.found} configurations found, {s.created} created and eliminated; "
-                f"method {s.method}{kept}, seed {s.seed}{order}{lock}; {s.seconds:.2f} s.{when} "
-                f"Accept writes it into {job.layer.name!r}.")
+                + self._splits_text(s, params)
+                + f"; method {s.method}{kept}, seed {s.seed}{order}{lock}; "
+                f"{s.seconds:.2f} s.{when} Accept writes it into {job.layer.name!r}.")
+
+    def _splits_text(self, stats, params):
+        """Where the topology-keeping repair could not keep a label whole (issue 14)."""
+        if not params.keep_labels:
+            return ""
+        breaks = getattr(stats, "topology_breaks", None) or {}
+        if not breaks:
+            return "; every label kept in one piece"
+        names = [self.session.title(v) for v in sorted(breaks, key=lambda v: -len(breaks[v]))]
+        more = f", {len(names) - 3} more" if len(names) > 3 else ""
+        return (f"; {len(names)} label{'s' if len(names) != 1 else ''} may be split: "
+                + ", ".join(names[:3]) + more)
 
     # --- session events -----------------------------------------------------------------------
 
@@ -1127,6 +1140,8 @@ class RepairWidget(BigLayers, QWidget):
         self.seed_spin.enabled = not busy and not self.random_seed.value
         self.preserve_topology.enabled = (not busy and not lazy
                                           and self.method_combo.value in TOPOLOGY_METHODS)
+        self.keep_labels.enabled = (not busy and not lazy
+                                    and self.method_combo.value in KEEP_LABELS_METHODS)
         self.table.setEnabled(not busy)
         self.cancel_button.enabled = busy
         self.prev_button.enabled = has_pts
