@@ -1108,7 +1108,9 @@ def test_keep_topology_reports_where_labels_split(tmp_path, capsys):
         if len(breaks) >= 2:
             break
     else:
-        pytest.skip("keep_topology kept every label of these inputs: nothing to report")
+        # never skip: a report path that is never exercised is untested (if the core now
+        # keeps these labels whole, build an input where it cannot)
+        pytest.fail("keep_topology kept every label of seeds 100-109: no split to report")
     src = save_nifti(tmp_path / "b.nii.gz", a)
     (tmp_path / "b.tsv").write_text("index\tname\tcolor\n0\tbackground\t#000000\n"
                                     "2\tCSF\t#3c3cff\n3\tctx-lh-parcel003\t#dcd814\n")
