@@ -162,8 +162,9 @@ def read_label_table(path):
     if not content:
         raise ValueError(f"{path}: the label table is empty")
     first = content[0]
-    if "\t" in first and re.search(r"\bindex\b", first.lower()):
-        return _read_tsv(content, path)
+    if "\t" in first and (re.search(r"\bindex\b", first.lower())
+                          or os.fspath(path).lower().endswith(".tsv")):
+        return _read_tsv(content, path)  # a .tsv without index / name columns says so
     return _read_columns(lines, path)
 
 
@@ -171,14 +172,19 @@ def _hex_colour(c):
     return "#" + "".join(f"{int(round(float(x) * 255)):02x}" for x in tuple(c)[:3])
 
 
-def write_label_table(table, path, *, format="tsv"):
+def write_label_table(table, path, *, format="tsv", force=False):
     """Write ``table`` as a BIDS-style TSV (``index name color``) or a FreeSurfer LUT.
+
+    The file is written atomically (a temporary file beside it, then a rename) and an existing
+    one is replaced only with ``force=True``.
 
     Parameters
     ----------
     table : LabelTable
     path : str or path-like
     format : {"tsv", "freesurfer"}, keyword-only
+    force : bool, keyword-only
+        Replace an existing file (``FileExistsError`` otherwise).
 
     Examples
     --------
@@ -209,5 +215,20 @@ def write_label_table(table, path, *, format="tsv"):
             r, g, b = (int(round(float(x) * 255)) for x in tuple(c)[:3])
             rows.append(f"{v:<6d} {name:<40s} {r:3d} {g:3d} {b:3d} 0")
     head = ["index\tname\tcolor"] if format == "tsv" else ["#No. Label Name R G B A"]
-    with open(path, "w", encoding="utf-8", newline="\n") as f:
-        f.write("\n".join(head + rows) + "\n")
+    path = os.fspath(path)
+    if os.path.exists(path) and not force:
+        raise FileExistsError(f"{path} exists; pass force=True to replace it")
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.tmp-",
+                               dir=os.path.dirname(os.path.abspath(path)))
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
+            f.write("\n".join(head + rows) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -99,8 +99,9 @@ class BigLayers:
                 f"chunked repair needs monotone changes; choose {' or '.join(LAZY_METHODS)}.")
             return None
         try:
-            from wellcomposed import chunked  # noqa: F401  (needs dask and zarr)
-            import zarr  # noqa: F401
+            from wellcomposed import chunked
+
+            chunked._dask(), chunked._zarr()  # chunked imports them lazily: check them here
         except ImportError as exc:
             show_error(f"wellcomposed: the repair to zarr needs dask and zarr: {exc}")
             return None

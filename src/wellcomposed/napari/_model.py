@@ -43,10 +43,9 @@ __all__ = ["LabelEntry", "Settings", "RunParams", "Session", "FindJob", "Preview
 TOPOLOGY_METHODS = ("greedy", "minimal")  # the methods with a preserve_topology option
 KEEP_LABELS_METHODS = ("paper", "greedy", "minimal")  # the methods with keep_topology
 STALE_HINT = "out of date: Preview again"
-# issue 14 hook: the keyword of a topology-keeping multi-label repair, whichever the core has;
-# the widget shows "keep every label in one piece" (ticked by default) when one is found
-MULTILABEL_TOPOLOGY_OPTIONS = ("keep_components", "keep_label_topology", "keep_topology",
-                               "label_topology")
+# issue 14: the core's topology-keeping multi-label repair; the widget shows "keep every label
+# in one piece" (ticked by default) when the core has it
+MULTILABEL_TOPOLOGY_OPTIONS = ("keep_topology",)
 
 
 def is_binary(values):

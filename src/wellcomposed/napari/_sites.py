@@ -26,8 +26,10 @@ def label_values(data):
     data = np.asarray(data)
     if data.size == 0:
         return []
-    # one numba pass (keys of the per-label counts); much faster than np.unique / np.bincount
-    values = [v.item() if hasattr(v, "item") else v for v in wc.count_critical_labels(data)]
+    # the core's one-pass presence table (much faster than np.unique on numpy 2.4)
+    from wellcomposed._labels import label_values as _present
+
+    values = _present(data)[0].tolist()
     return [int(v) for v in values] if data.dtype == np.bool_ else values
 
 
