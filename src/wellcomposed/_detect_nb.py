@@ -28,65 +28,6 @@ def _column(r00, r01, r10, r11, k):
     )
 
 
-@njit(cache=True, nogil=True)
-def count_binary_slab(vol, i0, i1):
-    """(c1, c2) of the nonzero set for cube origins with first index in [i0, i1)."""
-    n0, n1, n2 = vol.shape
-    zrow = np.zeros(n2, vol.dtype)
-    total = np.int64(0)
-    c1 = np.int64(0)
-    c2 = np.int64(0)
-    for i in range(i0, i1):
-        for j in range(n1):
-            r00 = vol[i, j]
-            r01 = vol[i, j + 1] if j + 1 < n1 else zrow
-            r10 = vol[i + 1, j] if i + 1 < n0 else zrow
-            r11 = vol[i + 1, j + 1] if (i + 1 < n0 and j + 1 < n1) else zrow
-            col = _column(r00, r01, r10, r11, 0)
-            for k in range(n2 - 1):
-                nxt = _column(r00, r01, r10, r11, k + 1)
-                total += _PACKED[col | (nxt << 4)]
-                col = nxt
-            total += _PACKED[col]
-        # flush per slice so the packed low half cannot overflow
-        c1 += total & _LOW32
-        c2 += total >> 32
-        total = 0
-    return c1, c2
-
-
-@njit(cache=True, nogil=True)
-def find_binary_slab(vol, i0, i1, c1_out, c1_axis, c2_out):
-    """Write origins (linear index) of C1 squares / C2 cubes; return how many of each."""
-    n0, n1, n2 = vol.shape
-    zrow = np.zeros(n2, vol.dtype)
-    m1 = 0
-    m2 = 0
-    for i in range(i0, i1):
-        for j in range(n1):
-            r00 = vol[i, j]
-            r01 = vol[i, j + 1] if j + 1 < n1 else zrow
-            r10 = vol[i + 1, j] if i + 1 < n0 else zrow
-            r11 = vol[i + 1, j + 1] if (i + 1 < n0 and j + 1 < n1) else zrow
-            col = _column(r00, r01, r10, r11, 0)
-            base = (i * n1 + j) * n2
-            for k in range(n2):
-                nxt = _column(r00, r01, r10, r11, k + 1) if k + 1 < n2 else 0
-                code = col | (nxt << 4)
-                faces = _C1_FACES[code]
-                if faces:
-                    for d in range(3):
-                        if faces >> d & 1:
-                            c1_out[m1] = base + k
-                            c1_axis[m1] = d
-                            m1 += 1
-                elif _C2[code]:
-                    c2_out[m2] = base + k
-                    m2 += 1
-                col = nxt
-    return m1, m2
-
-
 @njit(cache=True, nogil=True, inline="always")
 def gather_cube(r00, r01, r10, r11, k, n2, outside, vals):
     """Values of the cube at column k into vals (code-bit order); True if they are all equal
@@ -111,46 +52,6 @@ def gather_cube(r00, r01, r10, r11, k, n2, outside, vals):
     vals[2] = r10[k]
     vals[3] = r11[k]
     return False
-
-
-@njit(cache=True, nogil=True)
-def count_ranks_slab(ranks, n_ranks, i0, i1, c1, c2):
-    """Add each rank's (c1, c2) to c1[r], c2[r]. ``ranks`` holds 0..n_ranks-1.
-
-    Only cubes with two or more distinct values can be critical for any rank, so uniform cubes
-    are skipped after eight loads.
-    """
-    n0, n1, n2 = ranks.shape
-    outside = n_ranks  # a value that is no rank
-    zrow = np.full(n2, outside, ranks.dtype)
-    vals = np.empty(8, np.int64)
-    for i in range(i0, i1):
-        for j in range(n1):
-            r00 = ranks[i, j]
-            r01 = ranks[i, j + 1] if j + 1 < n1 else zrow
-            r10 = ranks[i + 1, j] if i + 1 < n0 else zrow
-            r11 = ranks[i + 1, j + 1] if (i + 1 < n0 and j + 1 < n1) else zrow
-            for k in range(n2):
-                if gather_cube(r00, r01, r10, r11, k, n2, outside, vals):
-                    continue
-                for t in range(8):
-                    r = vals[t]
-                    if r == outside:
-                        continue
-                    seen = False
-                    for u in range(t):
-                        if vals[u] == r:
-                            seen = True
-                            break
-                    if seen:
-                        continue
-                    code = 0
-                    for u in range(8):
-                        if vals[u] == r:
-                            code |= 1 << u
-                    packed = _PACKED[code]
-                    c1[r] += packed & _LOW32
-                    c2[r] += packed >> 32
 
 
 @njit(cache=True, nogil=True)
@@ -263,16 +164,6 @@ def _rows_uniform(r00, r01, r10, r11, n2):
         v = r00[k]
         acc |= (r01[k] != v) | (r10[k] != v) | (r11[k] != v) | (v != v0)
     return not acc
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _cube_flags(r00, r01, r10, r11, n2, flags):
-    """flags[k]: the cube at column k holds two or more values (its inside voxels)."""
-    for k in range(n2):
-        v = r00[k]
-        flags[k] = (r01[k] != v) | (r10[k] != v) | (r11[k] != v)
-    for k in range(n2 - 1):
-        flags[k] = flags[k] | flags[k + 1] | (r00[k] != r00[k + 1])
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -525,106 +416,6 @@ def scan_values_slab(vol, lo, i0, i1, pos, seen, c1, c2, dist, stop, sites,
                             labs[m, u] = x
                         for t in range(n_cube, 4):
                             labs[m, t] = -1
-                    m += 1
-                if stop and m:
-                    pos[0] = i1
-                    return m
-    pos[0] = i1
-    return m
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _nz_rows_uniform(r00, r01, r10, r11, n2):
-    """True if the four rows are all background or all foreground."""
-    v0 = r00[0] != 0
-    acc = False
-    for k in range(n2):
-        v = r00[k] != 0
-        acc |= ((r01[k] != 0) != v) | ((r10[k] != 0) != v) | ((r11[k] != 0) != v) | (v != v0)
-    return not acc
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _nz_crit_flags(r00, r01, r10, r11, n2, flags):
-    """_crit_flags of the binary image ``row != 0``."""
-    for k in range(n2 - 1):
-        kk = k + 1
-        flags[k] = _maybe_critical(r00[k] != 0, r01[k] != 0, r10[k] != 0, r11[k] != 0,
-                                   r00[kk] != 0, r01[kk] != 0, r10[kk] != 0, r11[kk] != 0)
-    k = n2 - 1
-    a = r00[k] != 0
-    b = r01[k] != 0
-    c = r10[k] != 0
-    d = r11[k] != 0
-    flags[k] = _maybe_critical(a, b, c, d, a, b, c, d)
-
-
-@njit(cache=True, nogil=True)
-def scan_binary_slab(vol, i0, i1, pos, counts, stop, sites, origin, kind):
-    """C1 / C2 of the nonzero set for cube origins in slab [i0, i1), added to counts[0:2].
-
-    Rows that are all background or all foreground are skipped with a vectorized test, the
-    rest are filtered branch-free (_maybe_critical) before the exact table lookup. With
-    ``sites``, writes the origin (linear index) and kind (0, 1, 2: square of that normal axis;
-    3: cube) of each configuration in scan order, starting at row ``pos`` and stopping at a row
-    boundary when fewer than ``4 * n2`` entries are left, as :func:`scan_values_slab`.
-    """
-    n0, n1, n2 = vol.shape
-    flags = np.empty(n2, np.bool_)
-    cap = origin.shape[0]
-    m = 0
-    first_row = True
-    for i in range(pos[0], i1):
-        hi = i + 1 < n0
-        j_start = pos[1] if first_row else 0
-        first_row = False
-        for j in range(j_start, n1):
-            if sites and cap - m < 4 * n2 + 4:
-                pos[0] = i
-                pos[1] = j
-                return m
-            hj = j + 1 < n1
-            r00 = vol[i, j]
-            r01 = vol[i, j + 1] if hj else r00
-            r10 = vol[i + 1, j] if hi else r00
-            r11 = vol[i + 1, j + 1] if (hi and hj) else (r10 if hi else r01)
-            if _nz_rows_uniform(r00, r01, r10, r11, n2):
-                continue
-            _nz_crit_flags(r00, r01, r10, r11, n2, flags)
-            base_index = (i * n1 + j) * n2
-            inside_row = _inside_bits(hi, hj, True)
-            for k in range(n2):
-                if not flags[k]:
-                    continue
-                kk = k + 1
-                inside = inside_row
-                if kk == n2:
-                    kk = k
-                    inside = _inside_bits(hi, hj, False)
-                code = (
-                    np.int64(r00[k] != 0)
-                    | (np.int64(r01[k] != 0) << 1)
-                    | (np.int64(r10[k] != 0) << 2)
-                    | (np.int64(r11[k] != 0) << 3)
-                    | (np.int64(r00[kk] != 0) << 4)
-                    | (np.int64(r01[kk] != 0) << 5)
-                    | (np.int64(r10[kk] != 0) << 6)
-                    | (np.int64(r11[kk] != 0) << 7)
-                ) & inside
-                faces = _C1_FACES[code]
-                if faces:
-                    for d in range(3):
-                        if faces >> d & 1:
-                            counts[0] += 1
-                            if sites:
-                                origin[m] = base_index + k
-                                kind[m] = d
-                            m += 1
-                elif _C2[code]:
-                    counts[1] += 1
-                    if sites:
-                        origin[m] = base_index + k
-                        kind[m] = 3
                     m += 1
                 if stop and m:
                     pos[0] = i1
