@@ -129,7 +129,31 @@ def test_nrrd_geometry(tmp_path):
     affine = np.eye(4)
     affine[:3, :3] = dirs.T
     affine[:3, 3] = [5.0, -4.0, 3.0]
-    same_surface(tmp_path / "m.obj", wc.surface(y, 1, affine=affine), atol=1e-6)
+    ras = np.diag([-1.0, -1.0, 1.0, 1.0]) @ affine  # LPS world -> RAS, as every other input
+    same_surface(tmp_path / "m.obj", wc.surface(y, 1, affine=ras), atol=1e-6)
+
+
+@pytest.mark.parametrize("space", ["left-posterior-superior", "LPS", "right-anterior-superior"])
+def test_nrrd_and_nifti_with_the_same_geometry_give_the_same_mesh(tmp_path, space):
+    """World coordinates are RAS for every input: an LPS .nrrd (space directions 2*I, origin
+    (10, 20, 30)) and the NIfTI with the equivalent RAS affine give the same vertices."""
+    nrrd = pytest.importorskip("nrrd")
+    y = wc.repair(noisy_phantom((16, 16, 16), seed=2), seed=0).image.astype(np.uint8)
+    origin = np.array([10.0, 20.0, 30.0])
+    nrrd.write(str(tmp_path / "p.nrrd"), y, {"space": space, "space directions": 2 * np.eye(3),
+                                              "space origin": origin})
+    lps = space.lower() in ("lps", "left-posterior-superior")
+    flip = np.diag([-1.0, -1.0, 1.0, 1.0]) if lps else np.eye(4)
+    ras = flip @ np.array([[2.0, 0, 0, 10], [0, 2, 0, 20], [0, 0, 2, 30], [0, 0, 0, 1]])
+    save_nifti(tmp_path / "p.nii.gz", y, ras)
+    for name in ("p.nrrd", "p.nii.gz"):
+        assert main(["mesh", str(tmp_path / name), str(tmp_path / (name + ".obj"))]) == 0
+    va, fa = read_mesh(tmp_path / "p.nrrd.obj")
+    vb, fb = read_mesh(tmp_path / "p.nii.gz.obj")
+    np.testing.assert_allclose(va, vb, atol=1e-9)
+    assert np.array_equal(fa, fb)
+    if lps:  # RAS x = -(LPS x): the mesh lies at negative x, y (LPS as is: positive)
+        assert va[:, 0].max() < 0 and va[:, 1].max() < 0
 
 
 def test_refusals_before_any_work(tmp_path, capsys):

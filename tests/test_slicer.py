@@ -506,7 +506,11 @@ def test_napari_reader_layers_names_colours(tmp_path):  # the reader needs no na
         assert kind == "labels"
         np.testing.assert_array_equal(data, seg["voxels"][k])
         np.testing.assert_allclose(kw["scale"], [1.25, 0.75, 2.5])
-        np.testing.assert_allclose(kw["translate"], (np.diag([-1, -1, 1, 1]) @ IJK_TO_LPS)[:3, 3])
+        # voxel -> RAS, orientation included: affine @ diag(scale) is the file's ijk -> RAS
+        lin = np.asarray(kw["affine"])[:3, :3] @ np.diag(kw["scale"])
+        ras = np.diag([-1, -1, 1, 1]) @ IJK_TO_LPS
+        np.testing.assert_allclose(lin, ras[:3, :3], atol=1e-12)
+        np.testing.assert_allclose(np.asarray(kw["affine"])[:3, 3], ras[:3, 3])
         assert kw["metadata"][META]["format"] == "seg.nrrd"
     data, kw, _ = got[0]
     assert kw["features"]["index"] == [0, 1, 2]
@@ -676,6 +680,32 @@ def test_repair_to_and_from_other_formats(tmp_path, capsys):
     assert [(n, v, layer) for _, n, _, v, layer in got] == [("Segment_1", 1, 0),
                                                             ("Segment_2", 2, 0)]
     np.testing.assert_allclose(seg["ijkToLPS"], IJK_TO_LPS)
+
+
+def test_plain_nrrd_to_seg_nrrd_keeps_the_geometry(tmp_path):
+    """A plain .nrrd (LPS, space directions 2*I, origin (10, 20, 30)) written as .seg.nrrd keeps
+    its geometry exactly: voxel -> RAS diag(-2, -2, 2), origin (-10, -20, 30)."""
+    data = np.zeros(SHAPE, np.uint8)
+    data[2:6, 2:6, 2:6] = 1
+    src = tmp_path / "p.nrrd"
+    nrrd.write(str(src), data, {"space": "left-posterior-superior",
+                                "space directions": 2 * np.eye(3),
+                                "space origin": np.array([10.0, 20.0, 30.0])})
+    ras = np.array([[-2.0, 0, 0, -10], [0, -2, 0, -20], [0, 0, 2, 30], [0, 0, 0, 1]])
+    assert main(["repair", str(src), str(tmp_path / "o.seg.nrrd")]) == 0
+    back = read_volume(tmp_path / "o.seg.nrrd")
+    np.testing.assert_array_equal(back.affine, ras)
+    np.testing.assert_array_equal(back.data, data)
+    space, dirs, origin = header_geometry(tmp_path / "o.seg.nrrd")
+    assert space == "left-posterior-superior"
+    np.testing.assert_array_equal(dirs, 2 * np.eye(3))
+    np.testing.assert_array_equal(origin, [10.0, 20.0, 30.0])
+    # the same through write_volume, and from a RAS file
+    nrrd.write(str(tmp_path / "r.nrrd"), data, {"space": "right-anterior-superior",
+                                                "space directions": np.diag([-2.0, -2, 2]),
+                                                "space origin": np.array([-10.0, -20, 30])})
+    write_volume(tmp_path / "r.seg.nrrd", data, like=read_volume(tmp_path / "r.nrrd"))
+    np.testing.assert_array_equal(read_volume(tmp_path / "r.seg.nrrd").affine, ras)
 
 
 def test_spacings_only_header(tmp_path):

@@ -105,26 +105,11 @@ def safe_name(name):
 
 
 def _affine_of(vol, ndim):
-    """Voxel-to-world 4x4 matrix of a loaded Volume (None for a 2D image: spacing is used)."""
-    if ndim != 3:
-        return None
-    if vol.affine is not None:
-        return np.asarray(vol.affine, np.float64)
-    header = vol.header if vol.format == "nrrd" else None
-    if isinstance(header, dict) and "space directions" in header:
-        dirs = np.asarray(header["space directions"], dtype=np.float64)
-        if dirs.shape == (3, 3) and np.isfinite(dirs).all():
-            a = np.eye(4)
-            a[:3, :3] = dirs.T  # row i: the world step of array axis i
-            origin = header.get("space origin")
-            if origin is not None:
-                origin = np.asarray(origin, dtype=np.float64)
-                if origin.shape == (3,) and np.isfinite(origin).all():
-                    a[:3, 3] = origin
-            return a
-    a = np.eye(4)
-    a[[0, 1, 2], [0, 1, 2]] = [float(s) for s in vol.spacing[:3]]
-    return a
+    """Voxel-to-RAS 4x4 matrix of a loaded Volume (:func:`wellcomposed.io.voxel_to_ras`;
+    None for a 2D image: spacing is used)."""
+    from .io import voxel_to_ras
+
+    return voxel_to_ras(vol) if ndim == 3 else None
 
 
 def _label_values(tokens, present, table, binary, src):

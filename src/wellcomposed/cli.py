@@ -956,12 +956,10 @@ def _label_names(src):
 
 
 def _world_affine(vol, ndim):
-    """The voxel-to-world (mm) 4x4 matrix of a 3D input with a geometry, else None."""
-    if ndim != 3 or (vol.affine is None and vol.format != "nrrd"):
-        return None
-    from ._cli_mesh import _affine_of
+    """The voxel-to-RAS (mm) 4x4 matrix of a 3D input with an orientation, else None."""
+    from .io import voxel_to_ras
 
-    return _affine_of(vol, ndim)
+    return voxel_to_ras(vol, spacing=False) if ndim == 3 else None
 
 
 def _breaks_json(breaks, names, affine=None):

@@ -47,6 +47,7 @@ __all__ = [
     "read_volume",
     "write_volume",
     "stage_volume",
+    "voxel_to_ras",
 ]
 
 #: format name -> extensions (lower case)
@@ -123,6 +124,60 @@ class Volume:
         elif self.format == "zarr" and header is not None:
             header = dict(header, chunks=None)
         return replace(self, data=data, spacing=spacing, header=header)
+
+
+_TO_RAS = {  # NRRD ``space`` -> the sign flip taking its coordinates to RAS
+    "right-anterior-superior": (1.0, 1.0, 1.0), "ras": (1.0, 1.0, 1.0),
+    "left-posterior-superior": (-1.0, -1.0, 1.0), "lps": (-1.0, -1.0, 1.0),
+    "left-anterior-superior": (-1.0, 1.0, 1.0), "las": (-1.0, 1.0, 1.0),
+}
+
+
+def voxel_to_ras(vol, *, spacing=True):
+    """The 4x4 voxel-to-RAS (mm) matrix of a :class:`Volume`'s three spatial axes, or None.
+
+    The one definition of an input's world coordinates: the volume's ``affine`` (NIfTI,
+    ``.seg.nrrd``: already voxel -> RAS); else a NRRD's ``space directions`` and
+    ``space origin`` taken from its ``space`` to RAS (LPS and LAS are flipped; an unnamed or
+    other space, e.g. ``scanner-xyz``, is used as is); else, with ``spacing=True``, the voxel
+    spacing on the diagonal (None with ``spacing=False``, or with fewer than 3 spatial axes).
+
+    Examples
+    --------
+    >>> v = Volume(data=np.zeros((2, 2, 2)), spacing=(2.0, 2.0, 2.0), format="nrrd",
+    ...            header={"space": "left-posterior-superior",
+    ...                    "space directions": 2 * np.eye(3),
+    ...                    "space origin": np.array([10.0, 20.0, 30.0])})
+    >>> voxel_to_ras(v)[:3].tolist()
+    [[-2.0, 0.0, 0.0, -10.0], [0.0, -2.0, 0.0, -20.0], [0.0, 0.0, 2.0, 30.0]]
+    """
+    if vol.affine is not None:
+        return np.array(vol.affine, dtype=np.float64)
+    header = vol.header if vol.format == "nrrd" else None
+    if isinstance(header, dict) and header.get("space directions") is not None:
+        dirs = header["space directions"]
+        rows = [np.asarray(dirs[i], np.float64) for i in range(len(dirs))
+                if not _nrrd_is_none(dirs, i)]
+        if len(rows) == 3 and all(r.shape == (3,) for r in rows):
+            a = np.eye(4)
+            a[:3, :3] = np.array(rows).T  # column i: the world step of spatial axis i
+            origin = header.get("space origin")
+            if origin is not None:
+                origin = np.asarray(origin, np.float64)
+                if origin.shape == (3,) and np.isfinite(origin).all():
+                    a[:3, 3] = origin
+            flip = _TO_RAS.get(str(header.get("space", "")).strip().lower())
+            if flip is not None:
+                a = np.diag(list(flip) + [1.0]) @ a
+            return a
+    if not spacing:
+        return None
+    sp = list(vol.spacing)
+    if len(sp) == 4:
+        del sp[vol.volume_axis % 4]
+    if len(sp) < 3:
+        return None
+    return np.diag([float(s) for s in sp[:3]] + [1.0])
 
 
 def detect_format(path):

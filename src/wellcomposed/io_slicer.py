@@ -347,15 +347,19 @@ def _segments_from_slicerio(items, nlayers, path):
 
 
 def geometry_like(like):
-    """A volume of another format as the geometry of a .seg.nrrd: its voxel -> RAS affine (or
-    its spacing, axis-aligned, when it has none) and its segments (if any)."""
-    if like.affine is not None:
-        ijk_to_lps = _LPS_TO_RAS @ np.asarray(like.affine, float)
+    """A volume of another format as the geometry of a .seg.nrrd: its voxel -> RAS affine
+    (:func:`wellcomposed.io.voxel_to_ras`: NIfTI affine, NRRD space / directions / origin), or
+    its spacing with identity LPS directions when it has no orientation, and its segments."""
+    from .io import voxel_to_ras
+
+    affine = voxel_to_ras(like, spacing=False)
+    if affine is not None:
+        ijk_to_lps = _LPS_TO_RAS @ affine
     else:
         sp = tuple(like.spacing[-3:]) if like.spacing else (1.0,) * 3
         ijk_to_lps = np.diag([float(s) for s in (sp + (1.0,) * 3)[:3]] + [1.0])
     header = {"space": _LPS, "ijkToLPS": ijk_to_lps, "fields": {}}
-    return Volume(data=like.data, spacing=like.spacing, format=FORMAT, affine=like.affine,
+    return Volume(data=like.data, spacing=like.spacing, format=FORMAT, affine=affine,
                   header=header, segments=tuple(like.segments))
 
 

@@ -6,9 +6,20 @@ import pytest
 slicerio = pytest.importorskip("slicerio")
 
 
+def _oblique():
+    """ijk -> LPS: 1.25 x 0.75 x 2.5 mm, rotated 20 degrees about z (the layer now carries the
+    orientation, as a NIfTI layer does; napari's vispy cannot draw a 2D slice of an affine that
+    swaps array axes -- a singular displayed sub-matrix -- for NIfTI and .seg.nrrd alike)."""
+    a = np.deg2rad(20.0)
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    m = np.eye(4)
+    m[:3, :3] = rot @ np.diag([1.25, 0.75, 2.5])
+    m[:3, 3] = [12.5, -30.125, 41.0]
+    return m
+
+
 def test_viewer_opens_and_saves_seg_nrrd(viewer, tmp_path):
-    ijk_to_lps = np.array([[0.0, -0.75, 0.0, 12.5], [1.25, 0.0, 0.0, -30.125],
-                           [0.0, 0.0, 2.5, 41.0], [0.0, 0.0, 0.0, 1.0]])
+    ijk_to_lps = _oblique()
     seg = slicerio.create_segmentation((6, 7, 8), ijk_to_lps)
     a = np.zeros((6, 7, 8), bool)
     a[1:4, 1:5, 2:6] = True
@@ -59,3 +70,25 @@ def test_viewer_saves_several_layers_as_one_file(viewer, tmp_path):
     np.testing.assert_array_equal(back["ijkToLPS"], ijk_to_lps)
     assert [(s["id"], s["name"], s["labelValue"], s["layer"]) for s in back["segments"]] == [
         (s["id"], s["name"], s["labelValue"], s["layer"]) for s in seg["segments"]]
+
+
+def test_seg_nrrd_layer_has_the_nifti_layer_geometry(viewer, tmp_path):
+    """The same oblique geometry as .seg.nrrd and as NIfTI: the two layers' data-to-world maps
+    are equal (orientation included, as docs/napari.md says), and equal the voxel -> RAS map."""
+    nib = pytest.importorskip("nibabel")
+    ijk_to_lps = _oblique()
+    ras = np.diag([-1.0, -1.0, 1.0, 1.0]) @ ijk_to_lps
+    seg = slicerio.create_segmentation((6, 7, 8), ijk_to_lps)
+    a = np.zeros((6, 7, 8), bool)
+    a[1:4, 1:5, 2:6] = True
+    slicerio.add_segment(seg, a, {"id": "s1", "name": "kidney", "color": [0.8, 0.2, 0.1]})
+    slicerio.write_segmentation(str(tmp_path / "k.seg.nrrd"), seg)
+    nib.save(nib.Nifti1Image(a.astype(np.uint8), ras), str(tmp_path / "k.nii.gz"))
+    [s] = viewer.open(str(tmp_path / "k.seg.nrrd"), plugin="wellcomposed")
+    [n] = viewer.open(str(tmp_path / "k.nii.gz"), plugin="wellcomposed")
+    np.testing.assert_allclose(s.scale, n.scale)
+    np.testing.assert_allclose(s.affine.affine_matrix, n.affine.affine_matrix, atol=1e-12)
+    for layer in (s, n):
+        for ijk in ([0, 0, 0], [5, 6, 7], [1, 2, 3]):
+            np.testing.assert_allclose(layer.data_to_world(ijk), (ras @ (ijk + [1]))[:3],
+                                       atol=1e-9)

@@ -8,7 +8,8 @@ Reading: one Labels layer per layer of the file (``<name>`` for a one-layer file
   segment ID) -- the table the repair widget reads its label names from;
 - ``colormap``: the segment colours (a ``{value: rgba}`` dict, napari makes it a
   DirectLabelColormap; 0 transparent);
-- ``scale`` / ``translate``: voxel size and RAS origin, as the NIfTI reader does;
+- ``scale`` / ``affine``: voxel size and the rest of the voxel -> RAS matrix (orientation,
+  origin), exactly as the NIfTI reader does (``_io.layer_affine``);
 - ``metadata["wellcomposed"]``: format ``"seg.nrrd"``, the file's geometry (``header``,
   ``affine`` voxel -> RAS), the layer's :class:`~wellcomposed.io_slicer.Segment` list,
   ``layer``, ``dtype``, ``path``.
@@ -16,7 +17,7 @@ Reading: one Labels layer per layer of the file (``<name>`` for a one-layer file
 Writing (``File > Save Selected Layers...`` with a ``.seg.nrrd`` name): the segments of the
 layer with the names in ``features`` and the colours of the layer's colormap (a colour left
 unchanged keeps its exact value from the file), new labels as new segments, the original
-geometry when the layer came from a .seg.nrrd of the same shape (else scale / translate).
+geometry when the layer came from a .seg.nrrd of the same shape (else the layer's transform).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ._io import META
+from ._io import META, data_to_world_matrix, layer_affine
 
 _TRANSPARENT = (0.0, 0.0, 0.0, 0.0)
 _OTHER = (0.5, 0.5, 0.5, 1.0)  # a label without a segment
@@ -52,7 +53,7 @@ def read_seg_nrrd(path):
         vol = read_volume(p)
         layers = vol.data if vol.data.ndim == 4 else vol.data[None]
         spacing = [float(s) for s in vol.spacing[-3:]]
-        translate = np.asarray(vol.affine, float)[:3, 3].tolist()
+        scale, affine = layer_affine(vol.affine, spacing, 3)
         for k, data in enumerate(layers):
             segments = [s for s in vol.segments if s.layer == k]
             values = [0] + [int(s.label_value) for s in segments]
@@ -77,8 +78,8 @@ def read_seg_nrrd(path):
                 "spacing": tuple(spacing),
                 "path": vol.path,
             }
-            kwargs = {"name": _layer_name(p, k, len(layers)), "scale": spacing,
-                      "translate": translate, "features": features, "colormap": colormap,
+            kwargs = {"name": _layer_name(p, k, len(layers)), "scale": scale,
+                      "affine": affine, "features": features, "colormap": colormap,
                       "metadata": {META: meta}}
             out.append((np.ascontiguousarray(data), kwargs, "labels"))
     return out
@@ -165,6 +166,8 @@ def _like(data_shape, attributes, meta, segments):
     translate = [float(t) for t in (attributes.get("translate")
                                     if attributes.get("translate") is not None else [0.0] * 3)]
     affine = meta.get("affine") if header is not None else None
+    if affine is None and len(scale) == 3:
+        affine = data_to_world_matrix(attributes, 3)  # the layer's whole transform
     if affine is None:
         affine = np.eye(4)
         affine[range(3), range(3)] = scale[-3:]
