@@ -526,7 +526,9 @@ def test_topology_in_report(tmp_path):
 
 
 def test_direction_preserve_topology_and_min_component(tmp_path):
-    tissue = wc.data.load_tissue()[60:110, 70:120, 60:100]
+    from wellcomposed.data import load_tissue
+
+    tissue = load_tissue()[60:110, 70:120, 60:100]
     mask = (tissue == 1).astype(np.uint8)
     src = save_nifti(tmp_path / "csf.nii.gz", mask)
     report = str(tmp_path / "r.json")
