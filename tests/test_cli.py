@@ -526,7 +526,9 @@ def test_topology_in_report(tmp_path):
 
 
 def test_direction_preserve_topology_and_min_component(tmp_path):
-    tissue = wc.data.load_tissue()[60:110, 70:120, 60:100]
+    from wellcomposed.data import load_tissue
+
+    tissue = load_tissue()[60:110, 70:120, 60:100]
     mask = (tissue == 1).astype(np.uint8)
     src = save_nifti(tmp_path / "csf.nii.gz", mask)
     report = str(tmp_path / "r.json")
@@ -1108,7 +1110,9 @@ def test_keep_topology_reports_where_labels_split(tmp_path, capsys):
         if len(breaks) >= 2:
             break
     else:
-        pytest.skip("keep_topology kept every label of these inputs: nothing to report")
+        # never skip: a report path that is never exercised is untested (if the core now
+        # keeps these labels whole, build an input where it cannot)
+        pytest.fail("keep_topology kept every label of seeds 100-109: no split to report")
     src = save_nifti(tmp_path / "b.nii.gz", a)
     (tmp_path / "b.tsv").write_text("index\tname\tcolor\n0\tbackground\t#000000\n"
                                     "2\tCSF\t#3c3cff\n3\tctx-lh-parcel003\t#dcd814\n")
@@ -1147,3 +1151,31 @@ def test_keep_topology_errors_and_mesh(tmp_path, capsys):
     assert main(["mesh", src, str(tmp_path / "m.stl"), "-l", "3", "--repair", "--order",
                  "1,2,3,0", "--seed", "0", "--keep-topology"]) == 0
     assert "no label split" in capsys.readouterr().out
+
+
+def test_label_names_in_check_json_and_repair_report(tmp_path, capsys):
+    """A label table beside the input (issue 10.5): its names appear in the JSON outputs."""
+    data = labels()
+    src = tmp_path / "atlas.npy"
+    np.save(src, data)
+    (tmp_path / "atlas.tsv").write_text("index\tname\n1\tLeft-Thing\n2\tRight-Thing\n")
+    assert main(["check", "--json", str(src)]) == 1
+    (entry,) = json.loads(capsys.readouterr().out)["files"]
+    assert entry["labels"]["1"]["name"] == "Left-Thing"
+    assert entry["labels"]["2"]["name"] == "Right-Thing"
+    assert "name" not in entry["labels"]["0"]  # not in the table
+    report = tmp_path / "r.json"
+    assert main(["repair", str(src), str(tmp_path / "out.npy"), "--report", str(report)]) == 0
+    capsys.readouterr()
+    doc = json.loads(report.read_text())
+    rep = doc["files"][0] if "files" in doc else doc
+    assert rep["input_counts"]["2"]["name"] == "Right-Thing"
+    assert rep["output_counts"]["1"]["name"] == "Left-Thing"
+    changed = rep["changed_per_label"]
+    assert changed and all(v.get("name") == {"1": "Left-Thing", "2": "Right-Thing"}.get(k)
+                           for k, v in changed.items())
+    # no table: no names (and the same keys as before)
+    (tmp_path / "atlas.tsv").unlink()
+    assert main(["check", "--json", str(src)]) == 1
+    (entry,) = json.loads(capsys.readouterr().out)["files"]
+    assert all("name" not in c for c in entry["labels"].values())

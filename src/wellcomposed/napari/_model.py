@@ -35,17 +35,17 @@ from psygnal.containers import EventedList
 
 import wellcomposed as wc
 
-from ._sites import LabelSites, label_sites, label_values
+from ._sites import LabelSites, label_sites, label_values, site_colors, site_features
 
 __all__ = ["LabelEntry", "Settings", "RunParams", "Session", "FindJob", "PreviewJob",
            "Preview", "is_binary", "default_order", "STALE_HINT", "warm_up"]
 
 TOPOLOGY_METHODS = ("greedy", "minimal")  # the methods with a preserve_topology option
+KEEP_LABELS_METHODS = ("paper", "greedy", "minimal")  # the methods with keep_topology
 STALE_HINT = "out of date: Preview again"
-# issue 14 hook: the keyword of a topology-keeping multi-label repair, whichever the core has;
-# the widget shows "keep every label in one piece" (ticked by default) when one is found
-MULTILABEL_TOPOLOGY_OPTIONS = ("keep_components", "keep_label_topology", "keep_topology",
-                               "label_topology")
+# issue 14: the core's topology-keeping multi-label repair; the widget shows "keep every label
+# in one piece" (ticked by default) when the core has it
+MULTILABEL_TOPOLOGY_OPTIONS = ("keep_topology",)
 
 
 def is_binary(values):
@@ -157,6 +157,8 @@ class FindResult:
     values: list
     binary: bool
     seconds: float
+    features: Any = None  # the Points layer's features table (made in the worker)
+    colors: Any = None  # (P, 4) float32 face colours (made in the worker)
 
 
 class FindJob(_Job):
@@ -172,7 +174,9 @@ class FindJob(_Job):
         binary = is_binary(values)
         if self.cancel.is_set():
             raise wc.RepairCancelled("cancelled")
-        return FindResult(sites, values, binary, time.perf_counter() - t0)
+        # what the GUI thread would otherwise build: it only hands these to napari
+        features, colors = site_features(sites), site_colors(sites.kind)
+        return FindResult(sites, values, binary, time.perf_counter() - t0, features, colors)
 
 
 @dataclass
@@ -183,6 +187,7 @@ class PreviewResult:
     gained: dict
     lost: dict
     seconds: float
+    critical: int = 0  # distinct critical configurations of the input (the one count)
 
 
 class PreviewJob(_Job):
@@ -214,7 +219,12 @@ class PreviewJob(_Job):
         old = self.volume[idx]
         gained = {_py(v): int(c) for v, c in zip(*np.unique(new, return_counts=True))}
         lost = {_py(v): int(c) for v, c in zip(*np.unique(old, return_counts=True))}
-        return PreviewResult(result, idx, new, gained, lost, time.perf_counter() - t0)
+        # the one count (squares / cubes critical for at least one label, each once); the
+        # repair's own `found` is a per-label queue statistic
+        critical = (wc.count_critical(self.volume) if p.binary
+                    else wc.count_critical_labels(self.volume)).total
+        return PreviewResult(result, idx, new, gained, lost, time.perf_counter() - t0,
+                             critical)
 
 
 def _py(v):
@@ -496,7 +506,7 @@ class Session:
             order=tuple(order), locked=tuple(locked), binary=binary,
             lead=tuple(self._lead if lead is None else lead),
             keep_labels=(bool(s.keep_labels) if self.multilabel_option and not binary
-                         else None))
+                         and s.method in KEEP_LABELS_METHODS else None))
 
     def _current_params_like(self, params):
         """The current parameters, in the form of ``params`` (same seed rule)."""
@@ -800,5 +810,10 @@ def warm_up():
             wc.repair_labels(labels, seed=0, method=method)
             wc.repair(mask, seed=0, method=method, preserve_topology=True)
             wc.repair_labels(labels, seed=0, method=method, preserve_topology=True)
+        except Exception:  # a method this core does not have: nothing to warm
+            pass
+    for method in KEEP_LABELS_METHODS:  # the widget's multi-label default (issue 14)
+        try:
+            wc.repair_labels(labels, seed=0, method=method, keep_topology=True)
         except Exception:  # a method this core does not have: nothing to warm
             pass
