@@ -267,3 +267,20 @@ def test_parcellation_names_from_the_table_beside_the_image(tmp_path, capsys):
     assert main(["mesh", src, str(tmp_path / "one.ply"), "--repair", "--seed", "0", "-q",
                  "--label", table.names[v].upper()]) == 0
     same_surface(tmp_path / "one.ply", s)
+
+
+def test_repair_refuses_order_and_lock_labels_the_input_lacks(tmp_path, capsys):
+    """As `repair` does: one line naming the label, exit 2, nothing written."""
+    x = np.zeros((8, 8, 8), np.uint8)
+    x[1:4, 1:4, 1:4] = 1
+    x[4:7, 4:7, 4:7] = 2
+    src = save_nifti(tmp_path / "x.nii.gz", x)
+    for flag in ("--lock", "--order"):
+        out = tmp_path / f"s{flag}_{{label}}.off"
+        assert main(["mesh", src, str(out), "--label", "1", "--label", "2", "--repair",
+                     flag, "9"]) == 2
+        line = one_error_line(capsys.readouterr().err)
+        assert f"{flag} lists label 9" in line and "drop it" in line
+        assert not list(tmp_path.glob("s*"))
+    assert main(["mesh", src, str(tmp_path / "ok_{label}.off"), "--label", "1", "--label", "2",
+                 "--repair", "--lock", "2"]) == 0

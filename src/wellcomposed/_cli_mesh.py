@@ -218,10 +218,15 @@ def _repair(args, data):
     if args.direction is not None:
         raise cli.CliError("--direction applies to the binary repair; drop --direction or pass "
                            "--binary.")
+    # the same checks as `repair` (cli._full_order / cli._known): labels not in IN are refused
     order = args.order
-    full = getattr(cli, "_full_order", None)
-    if order is not None and full is not None:
-        order = tuple(full(order, np.unique(data), args.input))
+    from ._labels import label_values
+
+    values = label_values(data)[0] if (order or args.lock) else None
+    if order is not None:
+        order = tuple(cli._full_order(order, values, args.input))
+    if args.lock:
+        cli._known(args.lock, values, args.input, "--lock")
     return wc.repair_labels(data, order=order, locked=args.lock or (), **common), mode
 
 
