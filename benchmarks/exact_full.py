@@ -444,9 +444,139 @@ def self_check(lab, log):
     return out
 
 
+IMAGES = ",".join([f"G2:{m}" for m in ("CSF", "GM", "WM")]
+                  + [f"G3:{m}:{s}" for m in ("CSF", "GM", "WM") for s in (0.2, 0.3, 0.4, 0.5)])
+IMG_BEGIN = "<!-- images: begin (benchmarks/exact_full.py --images) -->"
+IMG_END = "<!-- images: end -->"
+TARGETS = os.path.join(HERE, "exact_grow_targets.json")
+
+
+def image_of(lab, spec):
+    """(name, mask) of an image spec of docs/results.md: ``G2:GM`` or ``G3:GM:0.3``."""
+    parts = spec.split(":")
+    mask = lab == MASKS[parts[1]]
+    if parts[0] == "G2":
+        return f"G2 {parts[1]}", mask
+    sigma = float(parts[2])
+    # the noise of benchmarks/results.py (NOISE_SEED = 0)
+    return f"G3 {parts[1]} σ={sigma}", data.add_noise_g3(mask, sigma, seed=0)
+
+
+def main_images(args, log, table_out):
+    """--images: the grow-only optimum (or a proven lower bound) of every image of
+    docs/results.md, against greedy and paper, into a section of docs/exact_full.md and
+    benchmarks/exact_grow_targets.json (read by benchmarks/results.py)."""
+    import json
+
+    t_all = time.perf_counter()
+    lab = data.load_tissue()
+    warm = np.zeros((4, 4, 4), bool)
+    warm[1, 1, 1] = warm[2, 2, 2] = True
+    for method in ("paper", "greedy"):
+        wc.repair(warm, seed=0, method=method)
+    old = {}
+    if os.path.exists(TARGETS):
+        with open(TARGETS) as f:
+            old = json.load(f)
+    for spec in args.images.split(","):
+        name, mask = image_of(lab, spec)
+        cc = wc.count_critical(mask)
+        paper = [int(wc.repair(mask, seed=s).stats.changed) for s in range(3)]
+        greedy = int(wc.repair(mask, seed=0, method="greedy").stats.changed)
+        budget = args.budget if spec.startswith("G2") or spec.endswith("0.2") else (
+            args.budget_noisy)
+        r = exact_full(mask, True, args.cluster_limit, budget, log, name,
+                       proof_limit=args.proof_limit)
+        img = r["image"]
+        crit = wc.count_critical(img)
+        assert crit.total == 0, crit
+        assert (img >= mask).all(), "grow-only solution is not a superset of the input"
+        if args.save_dir:
+            np.save(os.path.join(args.save_dir, spec.replace(":", "_") + ".npy"),
+                    np.packbits(img & ~mask))
+        upper = min([r["changed"], greedy] + paper)
+        lower = r["changed"] if r["optimal"] else int(r["bound"])
+        old[spec] = dict(name=name, configs=int(cc.total), lower=lower, upper=upper,
+                         optimal=bool(r["optimal"]), rounds=r["rounds"],
+                         seconds=round(r["seconds"], 1), largest_vars=r.get("largest_vars", 0),
+                         critical_left=r["critical_left"], paper=float(np.mean(paper)),
+                         greedy=greedy, date=datetime.date.today().isoformat())
+        log(f"{name}: lower {lower}, upper {upper}, optimal {r['optimal']}, greedy {greedy}, "
+            f"paper {np.mean(paper):.1f}")
+        with open(TARGETS, "w") as f:
+            json.dump(old, f, indent=1, sort_keys=True)
+    head = ["Image", "Configs", "paper (seeds 0–2)", "greedy (seed 0)",
+            "grow-only optimum", "greedy / opt", "solve"]
+    lines = ["| " + " | ".join(head) + " |",
+             "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
+    for spec in IMAGES.split(","):
+        if spec not in old:
+            continue
+        e = old[spec]
+        lo, hi = e["lower"], e["upper"]
+        opt = f"**{lo:,}** (proven)" if e["optimal"] else f"{lo:,} ≤ opt ≤ {hi:,}"
+        rat = (f"{e['greedy'] / lo:.3f}" if e["optimal"] else
+               f"{e['greedy'] / hi:.3f} – {e['greedy'] / lo:.3f}")
+        how = (f"{e['rounds']} rounds, largest component {e['largest_vars']:,} vars, "
+               f"{e['seconds']:.0f} s" + ("" if e["optimal"] or not e["critical_left"] else
+                                          f"; stopped with {e['critical_left']:,} critical "
+                                          f"left") + f" ({e['date']})")
+        lines.append("| " + " | ".join([
+            e["name"], f"{e['configs']:,}", f"{e['paper']:,.1f}", f"{e['greedy']:,}", opt,
+            rat, how]) + " |")
+    table = "\n".join(lines)
+    print(table, file=table_out, flush=True)
+    if args.no_write:
+        return
+    cmd = " ".join(shlex.quote(a) for a in [sys.executable] + sys.argv)
+    section = IMG_DOC.format(date=datetime.date.today().isoformat(), machine=machine(),
+                             versions=versions(), cmd=cmd, table=table,
+                             total=time.perf_counter() - t_all, budget=args.budget,
+                             budget_noisy=args.budget_noisy)
+    with open(args.out) as f:
+        doc = f.read()
+    if IMG_BEGIN in doc:
+        doc = doc[:doc.index(IMG_BEGIN)] + doc[doc.index(IMG_END) + len(IMG_END):].lstrip("\n")
+    doc = doc.rstrip("\n") + "\n\n" + IMG_BEGIN + "\n" + section + IMG_END + "\n"
+    with open(args.out, "w") as f:
+        f.write(doc)
+    log(f"wrote the images section of {args.out}")
+
+
+IMG_DOC = """## Grow-only optimum of every image of docs/results.md (issue 14)
+
+The target of issue 14 ("greedy within 3% of the grow-only optimum on every image of
+results.md"): the same lazy, decomposed solver as above, grow-only only, on the G2 masks and the
+G3 noisy masks of `benchmarks/results.py` (`add_noise_g3(mask, σ, seed=0)`). Where the loop did
+not finish within the budget the lower bound is the largest summed relaxation bound of a round
+(a relaxation of the full program, so a valid lower bound of the minimum) and the upper bound
+the best feasible grow-only image known (the solver's, made feasible by `paper`, or greedy's or
+paper's); the ratio is then the range.
+
+* Date of this section: {date}; machine: {machine}
+* Versions: {versions}
+* Command: `{cmd}` (last run; each row carries the date it was solved, rows are kept in
+  `benchmarks/exact_grow_targets.json` between runs)
+* Budget per image: {budget:.0f} s (G2, σ=0.2), {budget_noisy:.0f} s (σ ≥ 0.3); one solve at a
+  time on a 2-core machine shared with four other jobs, so the seconds are indicative.
+* greedy is the current `method="greedy"` at the time of the run (seed 0), paper the mean of
+  seeds 0–2.
+
+{table}
+
+"""
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--masks", default="WM,GM,CSF")
+    ap.add_argument("--images", default=None, nargs="?", const=IMAGES,
+                    help="grow-only optimum of the images of docs/results.md instead "
+                         "(comma-separated specs G2:GM or G3:GM:0.3; default all 15)")
+    ap.add_argument("--budget-noisy", type=float, default=300.0,
+                    help="--images: seconds per image with sigma >= 0.3 (default 300)")
+    ap.add_argument("--save-dir", default=None,
+                    help="--images: save the added voxels (np.packbits) of each solution here")
     ap.add_argument("--no-two-sided", action="store_true")
     ap.add_argument("--cluster-limit", type=float, default=10.0,
                     help="seconds per component MILP in the lazy loop (default 10)")
@@ -473,6 +603,9 @@ def main():
     def log(msg):
         print(msg, file=sys.stderr, flush=True)
 
+    if args.images:
+        main_images(args, log, table_out)
+        return
     lab = data.load_tissue()
     log(f"tissue {lab.shape}")
     warm = np.zeros((4, 4, 4), bool)

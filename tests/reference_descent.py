@@ -30,6 +30,9 @@ the *kept* ranks are all of them, or only rank 0 when k == 2, as in §6):
 5. **Prune**: over the voxels that differ from the input, in increasing linear index, in
    repeated passes until a pass changes nothing: give a voxel back its input rank if that creates
    no critical configuration (of the kept ranks among the two involved).
+6. **Polish** ("greedy" on two ranks, no locks, no ``preserve``): ``ref_polish`` over the pool
+   (the candidates of input rank 1 and every voxel the paper phase left changed), then the prune
+   again; ``polished`` counts the voxels it saved.
 
 With ``preserve`` (``preserve_topology=True``, docs/algorithm.md "Keeping the topology") a
 move of ``v`` from ``a`` to ``t`` also needs: ``v`` simple for the set of every kept rank among
@@ -45,6 +48,7 @@ from __future__ import annotations
 
 import functools
 import heapq
+import itertools
 from collections import deque
 
 import numpy as np
@@ -482,7 +486,13 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None,
     else:
         after, pstats = ref_repair_ranks(middle, seed, k=k)
     rank = {v: int(after[v]) for v in grid_voxels(shape)}
+    moved = [v for v in rank if rank[v] != orig[v]]
     pruned = ref_prune(rank, orig, kept, frozen, shape, preserve)
+    polished = 0
+    if method == "greedy" and k == 2 and not frozen and not preserve:
+        pool = {v for v in candidates if orig[v] == 1} | set(moved)
+        polished = ref_polish(rank, pool, shape)
+        pruned += ref_prune(rank, orig, kept, frozen, shape)
 
     stats = dict(pstats)
     stats["found"] = found
@@ -490,6 +500,7 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None,
     stats["eliminated"] = dstats["destroyed"] + pstats["eliminated"]
     stats["moves"] = dstats["moves"]
     stats["pruned"] = pruned
+    stats["polished"] = polished
     out = np.empty(shape, dtype=np.int64)
     for v, t in rank.items():
         out[v] = t
@@ -534,3 +545,70 @@ def ref_repair_labels_method(labels, seed, method, order=None, locked=(), trace=
     for idx in np.ndindex(lab.shape):
         out[idx] = order[out_ranks[idx]]
     return out, stats
+
+
+# --------------------------------------------------------------------------------------------
+# polish ("greedy" on two ranks): exact re-solve of small windows
+# --------------------------------------------------------------------------------------------
+
+POLISH_WINDOW = 12
+POLISH_PASSES = 3
+OFFSETS27 = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)]
+
+
+def ref_polish(rank, pool, shape, window=POLISH_WINDOW, passes=POLISH_PASSES):
+    """docs/algorithm.md, "polish": windows of at most ``window`` pool voxels (breadth-first from
+    a changed seed over in-grid 26-neighbours), each replaced by the first assignment, in
+    lexicographic order (window voxels by increasing linear index; per voxel bit 0 = rank 1
+    before bit 1 = rank 0), of the fewest rank-0 voxels that leaves no square or cube through
+    the window critical, when that is fewer than now. Returns the voxels saved."""
+    lin = lambda u: linear_index(u, shape)  # noqa: E731
+    pool = sorted(pool, key=lin)
+    in_pool = set(pool)
+    dirty = {v for v in pool if rank[v] == 0}
+    saved = 0
+    for _ in range(passes):
+        covered = set()
+        gain = 0
+        for s in pool:
+            if rank[s] != 0 or s not in dirty or s in covered:
+                continue
+            dirty.discard(s)
+            W = [s]
+            head = 0
+            while head < len(W) and len(W) < window:
+                v = W[head]
+                head += 1
+                for off in OFFSETS27:
+                    u = add(v, off)
+                    if in_grid(u, shape) and u in in_pool and u not in W and len(W) < window:
+                        W.append(u)
+            c0 = sum(1 for w in W if rank[w] == 0)
+            if c0 <= 1:
+                continue
+            W.sort(key=lin)
+            elements = {c for w in W for c in configs_containing(w, shape)}
+            old = {w: rank[w] for w in W}
+            found = None
+            for cost in range(c0):
+                for bits in itertools.product((0, 1), repeat=len(W)):  # lexicographic
+                    if sum(bits) != cost:
+                        continue
+                    for w, bit in zip(W, bits):
+                        rank[w] = 0 if bit else 1
+                    if not any(critical(c, lambda u: rank[u] == 0) for c in elements):
+                        found = bits
+                        break
+                if found is not None:
+                    break
+            if found is None:
+                for w in W:
+                    rank[w] = old[w]
+                covered.update(W)
+                continue
+            gain += c0 - sum(found)
+            dirty.update(W)
+        saved += gain
+        if gain == 0:
+            break
+    return saved

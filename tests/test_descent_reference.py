@@ -23,7 +23,8 @@ from reference_descent import (
 )
 
 SEEDS = [0, 1, 2**63 + 12345]
-STAT_FIELDS = ("found", "created", "eliminated", "pops", "removals", "moves", "pruned")
+STAT_FIELDS = ("found", "created", "eliminated", "pops", "removals", "moves", "pruned",
+               "polished")
 DENSITIES = (0.1, 0.3, 0.5, 0.7, 0.9)
 
 

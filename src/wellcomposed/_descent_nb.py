@@ -520,12 +520,18 @@ def descent(ranks, orig, keep, mode, frozen, simple, candidates, seed, log, stat
 def around(points, shape, reach, extra, out):
     """Distinct linear indices of the in-grid voxels p + (a, b, c), a, b, c in ``reach``, for
     the points (linear indices), together with the ``extra`` indices, in increasing order.
-    Returns the count written to ``out``. (A mark array: np.union1d's hashing took seconds on
-    millions of indices.)"""
+    Returns the count written to ``out`` (which must hold ``len(extra) + len(points) *
+    len(reach) ** 3`` entries). A mark array collects each index once (np.union1d's hashing
+    took seconds on millions of indices); the few found are sorted, or, when they are many,
+    read back from the marks in order."""
     n0, n1, n2 = shape
     mark = np.zeros(n0 * n1 * n2, np.uint8)
+    n = 0
     for p in extra:
-        mark[p] = 1
+        if not mark[p]:
+            mark[p] = 1
+            out[n] = p
+            n += 1
     for p in points:
         i = p // (n1 * n2)
         j = (p // n2) % n1
@@ -535,7 +541,14 @@ def around(points, shape, reach, extra, out):
                 for c in reach:
                     ii, jj, kk = i + a, j + b, k + c
                     if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
-                        mark[(ii * n1 + jj) * n2 + kk] = 1
+                        v = (ii * n1 + jj) * n2 + kk
+                        if not mark[v]:
+                            mark[v] = 1
+                            out[n] = v
+                            n += 1
+    if 16 * n < mark.shape[0]:
+        out[:n] = np.sort(out[:n])
+        return n
     n = 0
     for v in range(mark.shape[0]):
         if mark[v]:
@@ -586,3 +599,271 @@ def prune(ranks, orig, keep, frozen, simple, candidates):
                 reverts += 1
                 again = True
     return reverts
+
+
+# --- polish: exact re-optimisation of small windows ("greedy", two ranks) ----------------------
+#
+# After the repair, every window W of at most WINDOW pool voxels around a changed voxel is solved
+# exactly with the rest of the image fixed: the fewest voxels of W in rank 0 such that no square
+# or cube holding a voxel of W is critical (those are the only elements W touches). The current
+# assignment is feasible, so the image stays well-composed; only pool voxels change, all of
+# input rank 1, so rank 0 still only grows. While the window is solved the flag bits of
+# ``ranks`` (above the rank bit) mark the pool, the voxels to revisit and the window itself.
+
+def _block_bit(x, y, z):
+    return (x + 1) * 9 + (y + 1) * 3 + (z + 1)
+
+
+def _elements_through_centre():
+    """The 8 cubes and 12 squares holding the centre of a 3x3x3 block: their voxels' block
+    bits, in the corner order of CUBE_CRIT / SQUARE_CRIT (-1 padded)."""
+    out = []
+    for oa in (-1, 0):
+        for ob in (-1, 0):
+            for oc in (-1, 0):
+                out.append([_block_bit(oa + a, ob + b, oc + c)
+                            for a in (0, 1) for b in (0, 1) for c in (0, 1)])
+    for d in range(3):
+        ax = [e for e in range(3) if e != d]
+        for p in (-1, 0):
+            for q in (-1, 0):
+                corners = []
+                for a in (0, 1):
+                    for b in (0, 1):
+                        off = [0, 0, 0]
+                        off[ax[0]], off[ax[1]] = p + a, q + b
+                        corners.append(_block_bit(*off))
+                out.append(corners + [-1] * 4)
+    return np.array(out, np.int64)
+
+
+def _critical_codes():
+    """CUBE_CRIT[code] / SQUARE_CRIT[code]: whether the cube (corner a*4+b*2+c) or square
+    (corner a*2+b over its two in-plane axes) with that set of voxels is critical (C2 / C1)."""
+    cube = np.zeros(256, np.uint8)
+    for t in range(4):
+        two = (1 << t) | (1 << (7 - t))  # two opposite corners
+        cube[two] = cube[255 & ~two] = 1
+    square = np.zeros(16, np.uint8)
+    square[0b1001] = square[0b0110] = 1  # one diagonal in, the other out
+    return cube, square
+
+
+ELEMENTS20 = _elements_through_centre()
+CUBE_CRIT, SQUARE_CRIT = _critical_codes()
+OFFSETS27 = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)],
+                     np.int64)
+WINDOW = 12  # pool voxels per window (at most 15: the window index lives in 4 bits)
+POLISH_PASSES = 3
+_POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index << _LOC
+
+
+@njit(cache=True, nogil=True)
+def _solve_window(W, n, best, e_fixed, e_cube, e_n, e_loc, e_bit, start, order, x, best_x):
+    """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
+    assignment, in that order, of fewer than ``best`` ones making no element critical; an
+    element is tested once its last window voxel is set. Returns its cost, or ``best`` if none
+    (best_x then holds nothing)."""
+    d = 0
+    x[0] = -1
+    cost = 0
+    found = best
+    while d >= 0:
+        if x[d] == 1:
+            cost -= 1
+        x[d] += 1
+        if x[d] > 1:
+            d -= 1
+            continue
+        if x[d] == 1:
+            cost += 1
+        if cost >= found:
+            continue
+        good = True
+        for q in range(start[d], start[d + 1]):
+            e = order[q]
+            code = e_fixed[e]
+            for r in range(e_n[e]):
+                if x[e_loc[e, r]] == 1:
+                    code |= 1 << e_bit[e, r]
+            if (CUBE_CRIT[code] if e_cube[e] else SQUARE_CRIT[code]):
+                good = False
+                break
+        if not good:
+            continue
+        if d == n - 1:
+            found = cost
+            best_x[:n] = x[:n]
+            continue
+        d += 1
+        x[d] = -1
+    return found
+
+
+@njit(cache=True, nogil=True)
+def polish(ranks, pool, window, passes, stats):
+    """Re-solve windows of the well-composed two-rank image ``ranks`` (uint8 0/1) exactly.
+
+    ``pool``: increasing linear indices of the voxels that may take either rank, all of input
+    rank 1 (the changed voxels among them). In pool order, every changed voxel whose window was
+    not yet solved in this pass without gain seeds a window: itself, then pool voxels by
+    breadth-first search over in-grid 26-neighbours (in increasing offset order), up to
+    ``window`` voxels. Windows holding one
+    changed voxel are skipped (``prune`` covers them). An improved window's voxels seed again;
+    at most ``passes`` passes, stopping after one without gain. ``stats``: windows solved,
+    passes, voxels saved. Returns the voxels saved.
+    """
+    n0, n1, n2 = ranks.shape
+    flat = ranks.reshape(-1)
+    plane = n1 * n2
+    offs = np.empty(27, np.int64)
+    for b in range(27):
+        offs[b] = OFFSETS27[b, 0] * plane + OFFSETS27[b, 1] * n2 + OFFSETS27[b, 2]
+    W = np.empty(window, np.int64)
+    me = 20 * window
+    e_fixed = np.empty(me, np.int64)
+    e_cube = np.empty(me, np.bool_)
+    e_n = np.empty(me, np.int64)
+    e_loc = np.empty((me, 8), np.int64)
+    e_bit = np.empty((me, 8), np.int64)
+    e_done = np.empty(me, np.int64)
+    order = np.empty(me, np.int64)
+    start = np.zeros(window + 2, np.int64)
+    fill = np.zeros(window + 2, np.int64)
+    x = np.zeros(window, np.int64)
+    best_x = np.zeros(window, np.int64)
+    bl = np.empty(27, np.int64)
+    bf = np.empty(27, np.int64)
+    for s in pool:
+        flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0)
+    saved = 0
+    for _ in range(passes):
+        gain = 0
+        for s in pool:
+            f = flat[s]
+            if (f & 1) != 0 or (f & _DIRTY) == 0 or (f & _COVERED) != 0:
+                continue
+            flat[s] = f & ~_DIRTY
+            # the window: breadth-first over pool voxels
+            flat[s] |= 1 << _LOC
+            W[0] = s
+            n = 1
+            head = 0
+            c0 = 1
+            while head < n and n < window:
+                v = W[head]
+                head += 1
+                i = v // plane
+                j = (v // n2) % n1
+                k = v % n2
+                inner = 0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1
+                for b in range(27):
+                    if inner:
+                        u = v + offs[b]
+                    else:
+                        ii = i + OFFSETS27[b, 0]
+                        jj = j + OFFSETS27[b, 1]
+                        kk = k + OFFSETS27[b, 2]
+                        if not (0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2):
+                            continue
+                        u = (ii * n1 + jj) * n2 + kk
+                    g = flat[u]
+                    if (g >> _LOC) != 0 or (g & _POOL) == 0 or n == window:
+                        continue
+                    n += 1
+                    flat[u] = g | (n << _LOC)
+                    W[n - 1] = u
+                    if (g & 1) == 0:
+                        c0 += 1
+            if c0 <= 1:
+                for p in range(n):
+                    flat[W[p]] &= 15
+                continue
+            # window voxels in increasing linear index: elements complete early
+            for p in range(1, n):
+                key = W[p]
+                q = p - 1
+                while q >= 0 and W[q] > key:
+                    W[q + 1] = W[q]
+                    q -= 1
+                W[q + 1] = key
+            for p in range(n):
+                flat[W[p]] = (flat[W[p]] & 15) | ((p + 1) << _LOC)
+            # the elements through window voxels, each listed by its first window voxel
+            ne = 0
+            for p in range(n):
+                v = W[p]
+                i = v // plane
+                j = (v // n2) % n1
+                k = v % n2
+                inner = 0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1
+                for b in range(27):
+                    if inner:
+                        g = flat[v + offs[b]]
+                    else:
+                        ii = i + OFFSETS27[b, 0]
+                        jj = j + OFFSETS27[b, 1]
+                        kk = k + OFFSETS27[b, 2]
+                        if not (0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2):
+                            bl[b] = -2
+                            continue
+                        g = flat[(ii * n1 + jj) * n2 + kk]
+                    bl[b] = (g >> _LOC) - 1
+                    bf[b] = 1 - (g & 1)
+                for e in range(20):
+                    cube = e < 8
+                    ok = True
+                    fixed = 0
+                    cnt = 0
+                    last = -1
+                    for u in range(8 if cube else 4):
+                        bb = ELEMENTS20[e, u]
+                        loc = bl[bb]
+                        if loc == -2 or (loc >= 0 and loc < p):
+                            ok = False  # outside the grid, or listed by an earlier voxel
+                            break
+                        if loc >= 0:
+                            e_loc[ne, cnt] = loc
+                            e_bit[ne, cnt] = u
+                            cnt += 1
+                            last = max(last, loc)
+                        elif bf[bb]:
+                            fixed |= 1 << u
+                    if ok:
+                        e_fixed[ne] = fixed
+                        e_cube[ne] = cube
+                        e_n[ne] = cnt
+                        e_done[ne] = last
+                        ne += 1
+            # elements grouped by the window voxel that completes them
+            start[:n + 2] = 0
+            for e in range(ne):
+                start[e_done[e] + 1] += 1
+            for d in range(n):
+                start[d + 1] += start[d]
+            fill[:n + 1] = start[:n + 1]
+            for e in range(ne):
+                order[fill[e_done[e]]] = e
+                fill[e_done[e]] += 1
+            best = _solve_window(W, n, c0, e_fixed, e_cube, e_n, e_loc, e_bit, start, order,
+                                 x, best_x)
+            stats[0] += 1
+            for p in range(n):
+                flat[W[p]] &= 15
+            if best < c0:
+                for p in range(n):
+                    flat[W[p]] = (flat[W[p]] & 14) | (1 - best_x[p]) | _DIRTY
+                gain += c0 - best
+            else:
+                for p in range(n):
+                    flat[W[p]] |= _COVERED
+        for s in pool:
+            flat[s] &= ~_COVERED
+        saved += gain
+        stats[1] += 1
+        if gain == 0:
+            break
+    for s in pool:
+        flat[s] &= 1
+    stats[2] += saved
+    return saved

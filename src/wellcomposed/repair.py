@@ -55,6 +55,8 @@ class RepairStats:
     removals : pops that used §6's fall-back removal (multi-label only).
     moves : voxel changes of the descent phase ("greedy" and "minimal" only).
     pruned : changes undone at the end because they were not needed ("greedy", "minimal").
+    polished : voxels saved by "greedy"'s exact re-solve of small windows (binary images; see
+        docs/algorithm.md).
     solver : for "exact", the solver's report: status, optimal, objective, bound, gap, seconds.
     topology : with ``topology=True``, :func:`wellcomposed.topology` before and after.
     topology_breaks : with ``keep_topology=True``, ``{label: [voxel, ...]}``: where a change was
@@ -80,6 +82,7 @@ class RepairStats:
     removals: int = 0
     moves: int = 0
     pruned: int = 0
+    polished: int = 0
     solver: Optional[dict] = None
     topology: Optional[dict] = None
     topology_breaks: dict = field(default_factory=dict)
@@ -177,10 +180,11 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     # keep_topology, "paper": the input ranks of the voxels that change (see the end)
     first = (ranks.reshape(-1).copy() if (topo.any() and method == "paper" and not lazy)
              else None)
+    cand = None
     if method != "paper":
         orig = ranks.copy()
-        queues = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
-                                 simple)
+        queues, cand = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
+                                       simple)
     # + the log of changed voxels + the log of keep_topology's unsafe steps
     buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)] * 2)
     current = np.full(1, -1, np.int64)
@@ -201,8 +205,11 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     if orig is not None:
         # undo every change that is not needed any more (see _descent_nb.prune)
         changed = np.not_equal(ranks, orig)
-        stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple,
-                                                     np.flatnonzero(changed))
+        moved = np.flatnonzero(changed)
+        stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple, moved)
+        stats = np.append(stats, 0)  # + POLISHED (see _make_stats)
+        if method == "greedy" and n_ranks == 2 and not (simple or topo.any() or frozen.any()):
+            stats[-1] = _polish(ranks, orig, cand, moved, stats)
         return stats, np.not_equal(ranks, orig, out=changed)
     log = starts[keep]
     if lazy:
@@ -215,8 +222,24 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     return stats, changed
 
 
+def _polish(ranks, orig, cand, moved, stats):
+    """"greedy" on two ranks, after the prune: _descent_nb.polish's exact windows over the pool
+    (the input-rank-1 voxels of the descent's candidates, and every voxel the run changed), then
+    a last prune. Returns the voxels saved by the windows."""
+    flat = orig.reshape(-1)
+    pool = np.union1d(cand[flat[cand] == 1], moved)
+    pstats = np.zeros(3, np.int64)
+    saved = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
+                               pstats)
+    still = pool[ranks.reshape(-1)[pool] != flat[pool]]
+    stats[_repair_nb.PRUNED] += _descent_nb.prune(ranks, orig, 1, np.zeros(2, np.uint8), 0,
+                                                  still)
+    return saved
+
+
 def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simple):
-    """The descent of "greedy"/"minimal" on ``ranks``; returns the queues for the paper phase."""
+    """The descent of "greedy"/"minimal" on ``ranks``; returns the queues for the paper phase
+    and the descent's candidates (increasing linear indices)."""
     origins = np.concatenate(queues)
     # candidates: the voxels of the cubes whose J is critical
     cand = np.empty(8 * len(origins), np.int64)
@@ -236,7 +259,7 @@ def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simpl
     todo = todo[:_descent_nb.around(moved[:n_moved], ranks.shape, np.arange(-1, 1), origins,
                                     todo)]
     out = np.empty(len(todo) * keep, np.int64)
-    return _split_by_rank(out[:_repair_nb.rescan_origins(ranks, keep, todo, out)], keep)
+    return _split_by_rank(out[:_repair_nb.rescan_origins(ranks, keep, todo, out)], keep), cand
 
 
 def _pack_queues(queues):
@@ -445,6 +468,7 @@ def _make_stats(stats, method, seed, order, changed, t0, post=(0, 0), n_changed=
         removals=int(stats[_repair_nb.REMOVALS]),
         moves=int(stats[_repair_nb.MOVES]),
         pruned=int(stats[_repair_nb.PRUNED]),
+        polished=int(stats[_repair_nb.N_STATS]) if len(stats) > _repair_nb.N_STATS else 0,
         unsafe=int(stats[_repair_nb.UNSAFE]),
         demotions=int(stats[_repair_nb.DEMOTIONS]),
         undone_components=int(post[0]),
