@@ -481,8 +481,25 @@ def main_images(args, log, table_out):
     for spec in args.images.split(","):
         name, mask = image_of(lab, spec)
         cc = wc.count_critical(mask)
-        paper = [int(wc.repair(mask, seed=s).stats.changed) for s in range(3)]
-        greedy = int(wc.repair(mask, seed=0, method="greedy").stats.changed)
+        paper, greedy_runs, t_paper, t_greedy = [], [], [], []
+        for s in range(3):  # interleaved, medians of the times
+            t = time.perf_counter()
+            paper.append(int(wc.repair(mask, seed=s).stats.changed))
+            t_paper.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            greedy_runs.append(int(wc.repair(mask, seed=s, method="greedy").stats.changed))
+            t_greedy.append(time.perf_counter() - t)
+        greedy = greedy_runs[0]
+        times = dict(t_paper=float(np.median(t_paper)), t_greedy=float(np.median(t_greedy)),
+                     greedy_seeds=greedy_runs)
+        if args.reuse and spec in old:  # the solve of an earlier run, greedy/paper measured anew
+            e = old[spec]
+            e.update(paper=float(np.mean(paper)), greedy=greedy,
+                     upper=min([e["upper"], greedy] + paper), **times)
+            log(f"{name}: reused lower {e['lower']}, greedy {greedy}, paper {np.mean(paper):.1f}")
+            with open(TARGETS, "w") as f:
+                json.dump(old, f, indent=1, sort_keys=True)
+            continue
         budget = args.budget if spec.startswith("G2") or spec.endswith("0.2") else (
             args.budget_noisy)
         r = exact_full(mask, True, args.cluster_limit, budget, log, name,
@@ -500,13 +517,13 @@ def main_images(args, log, table_out):
                          optimal=bool(r["optimal"]), rounds=r["rounds"],
                          seconds=round(r["seconds"], 1), largest_vars=r.get("largest_vars", 0),
                          critical_left=r["critical_left"], paper=float(np.mean(paper)),
-                         greedy=greedy, date=datetime.date.today().isoformat())
+                         greedy=greedy, date=datetime.date.today().isoformat(), **times)
         log(f"{name}: lower {lower}, upper {upper}, optimal {r['optimal']}, greedy {greedy}, "
             f"paper {np.mean(paper):.1f}")
         with open(TARGETS, "w") as f:
             json.dump(old, f, indent=1, sort_keys=True)
     head = ["Image", "Configs", "paper (seeds 0–2)", "greedy (seed 0)",
-            "grow-only optimum", "greedy / opt", "solve"]
+            "grow-only optimum", "greedy / opt", "≤ 1.03", "greedy time / paper", "solve"]
     lines = ["| " + " | ".join(head) + " |",
              "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
     for spec in IMAGES.split(","):
@@ -521,9 +538,13 @@ def main_images(args, log, table_out):
                f"{e['seconds']:.0f} s" + ("" if e["optimal"] or not e["critical_left"] else
                                           f"; stopped with {e['critical_left']:,} critical "
                                           f"left") + f" ({e['date']})")
+        ok = ("yes" if e["greedy"] <= 1.03 * lo else
+              "**no**" if e["optimal"] or e["greedy"] > 1.03 * hi else "open")
+        tr = (f"{e['t_greedy'] / e['t_paper']:.2f} ({e['t_greedy']:.2f} / {e['t_paper']:.2f} s)"
+              if "t_paper" in e else "—")
         lines.append("| " + " | ".join([
             e["name"], f"{e['configs']:,}", f"{e['paper']:,.1f}", f"{e['greedy']:,}", opt,
-            rat, how]) + " |")
+            rat, ok, tr, how]) + " |")
     table = "\n".join(lines)
     print(table, file=table_out, flush=True)
     if args.no_write:
@@ -560,7 +581,9 @@ paper's); the ratio is then the range.
 * Budget per image: {budget:.0f} s (G2, σ=0.2), {budget_noisy:.0f} s (σ ≥ 0.3); one solve at a
   time on a 2-core machine shared with four other jobs, so the seconds are indicative.
 * greedy is the current `method="greedy"` at the time of the run (seed 0), paper the mean of
-  seeds 0–2.
+  seeds 0–2; the times are medians of three interleaved runs (seeds 0–2) of each, in the same
+  process (numba compiled beforehand). With `--reuse` the solver columns come from an earlier
+  run (its date in the last column) and only greedy and paper are measured again.
 
 {table}
 
@@ -575,6 +598,9 @@ def main():
                          "(comma-separated specs G2:GM or G3:GM:0.3; default all 15)")
     ap.add_argument("--budget-noisy", type=float, default=300.0,
                     help="--images: seconds per image with sigma >= 0.3 (default 300)")
+    ap.add_argument("--reuse", action="store_true",
+                    help="--images: take the optimum / bounds of the images already in "
+                         "benchmarks/exact_grow_targets.json, only re-measure greedy and paper")
     ap.add_argument("--save-dir", default=None,
                     help="--images: save the added voxels (np.packbits) of each solution here")
     ap.add_argument("--no-two-sided", action="store_true")

@@ -417,3 +417,74 @@ def test_locked_accepts_label_sequences():
     for r in (a, b, c):
         assert (r.image[labels == 3] == 3).all() and ((r.image == 3) == (labels == 3)).all()
     assert wc.repair_labels(labels, locked=None, seed=0).stats.changed >= 1
+
+
+def _tissue_crops(n, size, seed):
+    """Crops of the bundled tissue masks centred on drawn critical configurations."""
+    lab = data.load_tissue()
+    rng = np.random.default_rng(seed)
+    out = []
+    for t in (1, 2, 3):
+        m = lab == t
+        s = wc.find_critical(m)
+        pts = np.vstack([s.c1, s.c2])
+        for p in pts[rng.choice(len(pts), n, replace=False)]:
+            o = np.clip(np.floor(p).astype(int) - size // 2, 0, np.array(m.shape) - size)
+            out.append(np.ascontiguousarray(m[o[0]:o[0] + size, o[1]:o[1] + size,
+                                              o[2]:o[2] + size]))
+    return out
+
+
+@pytest.mark.slow
+def test_greedy_is_near_the_grow_only_optimum_on_tissue_crops():
+    # issue 14: within 3% of the grow-only optimum; method="exact" (HiGHS) gives the optimum
+    greedy = exact = 0
+    for crop in _tissue_crops(3, 16, seed=14):
+        g = wc.repair(crop, seed=0, method="greedy")
+        x = wc.repair(crop, seed=0, method="exact", direction="grow", time_limit=60)
+        assert x.stats.solver["optimal"]
+        assert (g.image >= crop).all() and wc.count_critical(g.image).total == 0
+        assert g.stats.changed >= x.stats.changed  # nothing grow-only beats the optimum
+        greedy += g.stats.changed
+        exact += x.stats.changed
+    assert greedy <= 1.03 * exact, (greedy, exact)
+
+
+@pytest.mark.parametrize("density", [0.2, 0.4, 0.6])
+def test_greedy_polish_keeps_every_guarantee(density):
+    # the window pass keeps the image well-composed and grow-only, is seeded-deterministic,
+    # and never loses against the repair without it (the same run with the pass switched off)
+    from wellcomposed import _descent_nb
+
+    rng = np.random.default_rng(int(density * 10))
+    mask = rng.random((14, 15, 16)) < density
+    a = wc.repair(mask, seed=5, method="greedy")
+    b = wc.repair(mask, seed=5, method="greedy")
+    assert np.array_equal(a.image, b.image)
+    assert (a.stats.changed, a.stats.polished) == (b.stats.changed, b.stats.polished)
+    assert (a.image >= mask).all() and wc.count_critical(a.image).total == 0
+    assert a.stats.changed == int((a.image != mask).sum())
+    shrunk = wc.repair(mask, seed=5, method="greedy", direction="shrink")
+    assert (shrunk.image <= mask).all() and wc.count_critical(shrunk.image).total == 0
+    passes = _descent_nb.POLISH_PASSES
+    try:
+        _descent_nb.POLISH_PASSES = 0
+        plain = wc.repair(mask, seed=5, method="greedy")
+    finally:
+        _descent_nb.POLISH_PASSES = passes
+    assert plain.stats.polished == 0
+    assert a.stats.changed == plain.stats.changed - a.stats.polished - (
+        a.stats.pruned - plain.stats.pruned)
+    assert a.stats.changed <= plain.stats.changed
+
+
+def test_greedy_is_within_one_voxel_of_the_optimum_on_tiny_images():
+    # 3x3x4 random images: the 12-voxel windows cover most of the free voxels, so greedy is at
+    # most one voxel above the grow-only optimum of method="exact" (and never below it)
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        mask = rng.random((3, 3, 4)) < 0.5
+        g = wc.repair(mask, seed=0, method="greedy")
+        x = wc.repair(mask, seed=0, method="exact", direction="grow")
+        assert (g.image >= mask).all() and wc.count_critical(g.image).total == 0
+        assert x.stats.changed <= g.stats.changed <= x.stats.changed + 1
