@@ -31,8 +31,9 @@ the *kept* ranks are all of them, or only rank 0 when k == 2, as in §6):
    repeated passes until a pass changes nothing: give a voxel back its input rank if that creates
    no critical configuration (of the kept ranks among the two involved).
 6. **Polish** ("greedy" on two ranks, no locks, no ``preserve``): ``ref_polish`` over the pool
-   (the candidates of input rank 1 and every voxel the paper phase left changed), then the prune
-   again; ``polished`` counts the voxels it saved.
+   (the input-rank-1 voxels of the input's critical configurations and every voxel the paper
+   phase left changed, off the grid's border), then the prune again; ``polished`` counts the
+   voxels it saved.
 
 With ``preserve`` (``preserve_topology=True``, docs/algorithm.md "Keeping the topology") a
 move of ``v`` from ``a`` to ``t`` also needs: ``v`` simple for the set of every kept rank among
@@ -490,7 +491,10 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None,
     pruned = ref_prune(rank, orig, kept, frozen, shape, preserve)
     polished = 0
     if method == "greedy" and k == 2 and not frozen and not preserve:
-        pool = {v for v in candidates if orig[v] == 1} | set(moved)
+        crit = {u for c in all_configs(shape) if critical(c, lambda u: orig[u] == 0)
+                for u in config_voxels(c) if orig[u] == 1}
+        pool = {v for v in crit | set(moved)
+                if all(0 < v[d] < shape[d] - 1 for d in range(3))}
         polished = ref_polish(rank, pool, shape)
         pruned += ref_prune(rank, orig, kept, frozen, shape)
 
@@ -551,29 +555,32 @@ def ref_repair_labels_method(labels, seed, method, order=None, locked=(), trace=
 # polish ("greedy" on two ranks): exact re-solve of small windows
 # --------------------------------------------------------------------------------------------
 
-POLISH_WINDOW = 12
+POLISH_WINDOW = 15
 POLISH_PASSES = 3
 OFFSETS27 = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)]
 
 
 def ref_polish(rank, pool, shape, window=POLISH_WINDOW, passes=POLISH_PASSES):
     """docs/algorithm.md, "polish": windows of at most ``window`` pool voxels (breadth-first from
-    a changed seed over in-grid 26-neighbours), each replaced by the first assignment, in
+    a changed seed over 26-neighbours), each replaced by the first assignment, in
     lexicographic order (window voxels by increasing linear index; per voxel bit 0 = rank 1
     before bit 1 = rank 0), of the fewest rank-0 voxels that leaves no square or cube through
-    the window critical, when that is fewer than now. Returns the voxels saved."""
+    the window critical, when that is fewer than now. ``pool``: voxels off the grid's border.
+    Returns the voxels saved."""
     lin = lambda u: linear_index(u, shape)  # noqa: E731
     pool = sorted(pool, key=lin)
     in_pool = set(pool)
     dirty = {v for v in pool if rank[v] == 0}
     saved = 0
     for _ in range(passes):
-        covered = set()
+        covered = set()  # voxels of windows solved without gain (since they last changed)
         gain = 0
         for s in pool:
-            if rank[s] != 0 or s not in dirty or s in covered:
+            if rank[s] != 0 or s not in dirty:
                 continue
             dirty.discard(s)
+            if s in covered:
+                continue
             W = [s]
             head = 0
             while head < len(W) and len(W) < window:
@@ -581,13 +588,15 @@ def ref_polish(rank, pool, shape, window=POLISH_WINDOW, passes=POLISH_PASSES):
                 head += 1
                 for off in OFFSETS27:
                     u = add(v, off)
-                    if in_grid(u, shape) and u in in_pool and u not in W and len(W) < window:
+                    if u in in_pool and u not in W and len(W) < window:
                         W.append(u)
             c0 = sum(1 for w in W if rank[w] == 0)
             if c0 <= 1:
                 continue
             W.sort(key=lin)
             elements = {c for w in W for c in configs_containing(w, shape)}
+            if any(sum(1 for u in config_voxels(c) if u in W) > 6 for c in elements):
+                continue  # the kernel's masks hold 2^6 assignments per element
             old = {w: rank[w] for w in W}
             found = None
             for cost in range(c0):
@@ -607,7 +616,10 @@ def ref_polish(rank, pool, shape, window=POLISH_WINDOW, passes=POLISH_PASSES):
                 covered.update(W)
                 continue
             gain += c0 - sum(found)
-            dirty.update(W)
+            for w in W:
+                if rank[w] != old[w]:
+                    dirty.add(w)
+                    covered.discard(w)
         saved += gain
         if gain == 0:
             break

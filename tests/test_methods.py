@@ -464,6 +464,7 @@ def test_greedy_polish_keeps_every_guarantee(density):
     assert (a.stats.changed, a.stats.polished) == (b.stats.changed, b.stats.polished)
     assert (a.image >= mask).all() and wc.count_critical(a.image).total == 0
     assert a.stats.changed == int((a.image != mask).sum())
+    assert np.array_equal(a.changed, a.image != mask)
     shrunk = wc.repair(mask, seed=5, method="greedy", direction="shrink")
     assert (shrunk.image <= mask).all() and wc.count_critical(shrunk.image).total == 0
     passes = _descent_nb.POLISH_PASSES

@@ -605,24 +605,34 @@ def prune(ranks, orig, keep, frozen, simple, candidates):
 #
 # After the repair, every window W of at most WINDOW pool voxels around a changed voxel is solved
 # exactly with the rest of the image fixed: the fewest voxels of W in rank 0 such that no square
-# or cube holding a voxel of W is critical (those are the only elements W touches). The current
+# or cube holding a voxel of W is critical (those are the only elements W touches; pool voxels
+# are off the grid's border, so the 3x3x3 block of each is in the grid). The current
 # assignment is feasible, so the image stays well-composed; only pool voxels change, all of
 # input rank 1, so rank 0 still only grows. While the window is solved the flag bits of
 # ``ranks`` (above the rank bit) mark the pool, the voxels to revisit and the window itself.
 
-def _block_bit(x, y, z):
-    return (x + 1) * 9 + (y + 1) * 3 + (z + 1)
+def _elements20():
+    """The 8 cubes and 12 squares through the centre of a 3x3x3 block (bit x*9+y*3+z for the
+    offset (x-1, y-1, z-1)): ELEMENTS20[e] the 27-bit mask of element e's voxels,
+    CRITICAL20[e] the patterns (subsets of it) that make it critical, -1 padded: a cube with
+    two opposite corners in the set, or all but two opposite corners (C2); a square with one
+    diagonal in and the other out (C1)."""
+    def bit(x, y, z):
+        return (x + 1) * 9 + (y + 1) * 3 + (z + 1)
 
-
-def _elements_through_centre():
-    """The 8 cubes and 12 squares holding the centre of a 3x3x3 block: their voxels' block
-    bits, in the corner order of CUBE_CRIT / SQUARE_CRIT (-1 padded)."""
-    out = []
+    masks, crit = [], []
     for oa in (-1, 0):
         for ob in (-1, 0):
             for oc in (-1, 0):
-                out.append([_block_bit(oa + a, ob + b, oc + c)
-                            for a in (0, 1) for b in (0, 1) for c in (0, 1)])
+                corners = [bit(oa + a, ob + b, oc + c) for a in (0, 1) for b in (0, 1)
+                           for c in (0, 1)]
+                full = sum(1 << c for c in corners)
+                pats = []
+                for t in range(4):  # corner t and its opposite 7 - t
+                    two = (1 << corners[t]) | (1 << corners[7 - t])
+                    pats += [two, full & ~two]
+                masks.append(full)
+                crit.append(pats)
     for d in range(3):
         ax = [e for e in range(3) if e != d]
         for p in (-1, 0):
@@ -632,38 +642,42 @@ def _elements_through_centre():
                     for b in (0, 1):
                         off = [0, 0, 0]
                         off[ax[0]], off[ax[1]] = p + a, q + b
-                        corners.append(_block_bit(*off))
-                out.append(corners + [-1] * 4)
-    return np.array(out, np.int64)
+                        corners.append(bit(*off))
+                masks.append(sum(1 << c for c in corners))
+                crit.append([(1 << corners[0]) | (1 << corners[3]),
+                             (1 << corners[1]) | (1 << corners[2])] + [-1] * 6)
+    corners20 = [[b for b in range(27) if (m >> b) & 1] for m in masks]
+    corners20 = [c + [-1] * (8 - len(c)) for c in corners20]
+    return np.array(masks, np.int64), np.array(crit, np.int64), np.array(corners20, np.int64)
 
 
-def _critical_codes():
-    """CUBE_CRIT[code] / SQUARE_CRIT[code]: whether the cube (corner a*4+b*2+c) or square
-    (corner a*2+b over its two in-plane axes) with that set of voxels is critical (C2 / C1)."""
-    cube = np.zeros(256, np.uint8)
-    for t in range(4):
-        two = (1 << t) | (1 << (7 - t))  # two opposite corners
-        cube[two] = cube[255 & ~two] = 1
-    square = np.zeros(16, np.uint8)
-    square[0b1001] = square[0b0110] = 1  # one diagonal in, the other out
-    return cube, square
-
-
-ELEMENTS20 = _elements_through_centre()
-CUBE_CRIT, SQUARE_CRIT = _critical_codes()
+ELEMENTS20, CRITICAL20, CORNERS20 = _elements20()
 OFFSETS27 = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)],
                      np.int64)
-WINDOW = 12  # pool voxels per window (at most 15: the window index lives in 4 bits)
+WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
 POLISH_PASSES = 3
 _POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index << _LOC
 
 
 @njit(cache=True, nogil=True)
-def _solve_window(W, n, best, e_fixed, e_cube, e_n, e_loc, e_bit, start, order, x, best_x):
+def _critical20(e, pat):
+    """Whether the pattern ``pat`` (27-bit, within ELEMENTS20[e]) makes element e critical."""
+    for c in range(8):
+        if CRITICAL20[e, c] == pat:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _solve_window(n, best, allowed, forced, e_forbid, e_n, e_loc, start, order, x, best_x):
     """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
-    assignment, in that order, of fewer than ``best`` ones making no element critical; an
-    element is tested once its last window voxel is set. Returns its cost, or ``best`` if none
-    (best_x then holds nothing)."""
+    assignment, in that order, of fewer than ``best`` ones allowed by every constraint.
+    ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one window
+    voxel). Constraint e (an element with several window voxels ``e_loc[e, :e_n[e]]``) forbids
+    the assignments a = sum x[e_loc[e, r]] << r with bit a of ``e_forbid[e]`` set; it is tested
+    once its last window voxel is set (``order[start[d]:start[d + 1]]``: those completed at
+    depth d). ``forced[d]``: how many of x[d..n-1] may only be 1 (a bound on what is left).
+    Returns the cost found (the assignment in ``best_x``), or ``best`` if none."""
     d = 0
     x[0] = -1
     cost = 0
@@ -677,16 +691,15 @@ def _solve_window(W, n, best, e_fixed, e_cube, e_n, e_loc, e_bit, start, order, 
             continue
         if x[d] == 1:
             cost += 1
-        if cost >= found:
+        if cost + forced[d + 1] >= found or ((allowed[d] >> x[d]) & 1) == 0:
             continue
         good = True
         for q in range(start[d], start[d + 1]):
             e = order[q]
-            code = e_fixed[e]
+            a = 0
             for r in range(e_n[e]):
-                if x[e_loc[e, r]] == 1:
-                    code |= 1 << e_bit[e, r]
-            if (CUBE_CRIT[code] if e_cube[e] else SQUARE_CRIT[code]):
+                a |= x[e_loc[e, r]] << r
+            if (e_forbid[e] >> a) & 1:
                 good = False
                 break
         if not good:
@@ -705,13 +718,14 @@ def polish(ranks, pool, window, passes, stats):
     """Re-solve windows of the well-composed two-rank image ``ranks`` (uint8 0/1) exactly.
 
     ``pool``: increasing linear indices of the voxels that may take either rank, all of input
-    rank 1 (the changed voxels among them). In pool order, every changed voxel whose window was
-    not yet solved in this pass without gain seeds a window: itself, then pool voxels by
-    breadth-first search over in-grid 26-neighbours (in increasing offset order), up to
-    ``window`` voxels. Windows holding one
-    changed voxel are skipped (``prune`` covers them). An improved window's voxels seed again;
-    at most ``passes`` passes, stopping after one without gain. ``stats``: windows solved,
-    passes, voxels saved. Returns the voxels saved.
+    rank 1 and none on the grid's border (so every square and cube through one is in the
+    grid); the changed voxels among them. In pool order, every changed voxel not in a window
+    solved without gain since it last changed seeds a window: itself, then pool voxels by
+    breadth-first search over 26-neighbours (in increasing offset order), up to ``window``
+    voxels. Windows holding one changed voxel are skipped (``prune`` covers them), and so are
+    windows with an element holding more than 6 window voxels. The voxels an improvement
+    changed seed again; at most ``passes`` passes, stopping after one without gain.
+    ``stats``: windows solved, passes, voxels saved. Returns the voxels saved.
     """
     n0, n1, n2 = ranks.shape
     flat = ranks.reshape(-1)
@@ -721,19 +735,19 @@ def polish(ranks, pool, window, passes, stats):
         offs[b] = OFFSETS27[b, 0] * plane + OFFSETS27[b, 1] * n2 + OFFSETS27[b, 2]
     W = np.empty(window, np.int64)
     me = 20 * window
-    e_fixed = np.empty(me, np.int64)
-    e_cube = np.empty(me, np.bool_)
+    e_forbid = np.empty(me, np.int64)
     e_n = np.empty(me, np.int64)
     e_loc = np.empty((me, 8), np.int64)
-    e_bit = np.empty((me, 8), np.int64)
     e_done = np.empty(me, np.int64)
     order = np.empty(me, np.int64)
     start = np.zeros(window + 2, np.int64)
     fill = np.zeros(window + 2, np.int64)
+    allowed = np.empty(window, np.int64)
+    forced = np.zeros(window + 1, np.int64)
     x = np.zeros(window, np.int64)
     best_x = np.zeros(window, np.int64)
-    bl = np.empty(27, np.int64)
-    bf = np.empty(27, np.int64)
+    locb = np.empty(27, np.int64)
+    wbit = np.empty(8, np.int64)
     for s in pool:
         flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0)
     saved = 0
@@ -741,9 +755,11 @@ def polish(ranks, pool, window, passes, stats):
         gain = 0
         for s in pool:
             f = flat[s]
-            if (f & 1) != 0 or (f & _DIRTY) == 0 or (f & _COVERED) != 0:
+            if (f & 1) != 0 or (f & _DIRTY) == 0:
                 continue
             flat[s] = f & ~_DIRTY
+            if (f & _COVERED) != 0:  # in a window solved without gain since it changed
+                continue
             # the window: breadth-first over pool voxels
             flat[s] |= 1 << _LOC
             W[0] = s
@@ -753,20 +769,8 @@ def polish(ranks, pool, window, passes, stats):
             while head < n and n < window:
                 v = W[head]
                 head += 1
-                i = v // plane
-                j = (v // n2) % n1
-                k = v % n2
-                inner = 0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1
                 for b in range(27):
-                    if inner:
-                        u = v + offs[b]
-                    else:
-                        ii = i + OFFSETS27[b, 0]
-                        jj = j + OFFSETS27[b, 1]
-                        kk = k + OFFSETS27[b, 2]
-                        if not (0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2):
-                            continue
-                        u = (ii * n1 + jj) * n2 + kk
+                    u = v + offs[b]
                     g = flat[u]
                     if (g >> _LOC) != 0 or (g & _POOL) == 0 or n == window:
                         continue
@@ -779,7 +783,7 @@ def polish(ranks, pool, window, passes, stats):
                 for p in range(n):
                     flat[W[p]] &= 15
                 continue
-            # window voxels in increasing linear index: elements complete early
+            # window voxels in increasing linear index
             for p in range(1, n):
                 key = W[p]
                 q = p - 1
@@ -789,52 +793,67 @@ def polish(ranks, pool, window, passes, stats):
                 W[q + 1] = key
             for p in range(n):
                 flat[W[p]] = (flat[W[p]] & 15) | ((p + 1) << _LOC)
-            # the elements through window voxels, each listed by its first window voxel
+            # the elements through window voxels, each listed by its first window voxel, as
+            # the assignments of its window voxels that make it critical
             ne = 0
+            allowed[:n] = 3
+            wide = False
             for p in range(n):
                 v = W[p]
-                i = v // plane
-                j = (v // n2) % n1
-                k = v % n2
-                inner = 0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1
+                fixed = 0
+                wm = 0
+                earlier = 0
                 for b in range(27):
-                    if inner:
-                        g = flat[v + offs[b]]
-                    else:
-                        ii = i + OFFSETS27[b, 0]
-                        jj = j + OFFSETS27[b, 1]
-                        kk = k + OFFSETS27[b, 2]
-                        if not (0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2):
-                            bl[b] = -2
-                            continue
-                        g = flat[(ii * n1 + jj) * n2 + kk]
-                    bl[b] = (g >> _LOC) - 1
-                    bf[b] = 1 - (g & 1)
+                    g = flat[v + offs[b]]
+                    loc = (g >> _LOC) - 1
+                    if loc >= 0:
+                        wm |= 1 << b
+                        locb[b] = loc
+                        if loc < p:
+                            earlier |= 1 << b
+                    elif (g & 1) == 0:
+                        fixed |= 1 << b
                 for e in range(20):
-                    cube = e < 8
-                    ok = True
-                    fixed = 0
-                    cnt = 0
-                    last = -1
-                    for u in range(8 if cube else 4):
-                        bb = ELEMENTS20[e, u]
-                        loc = bl[bb]
-                        if loc == -2 or (loc >= 0 and loc < p):
-                            ok = False  # outside the grid, or listed by an earlier voxel
+                    if ELEMENTS20[e] & earlier:
+                        continue
+                    k = 0
+                    last = p
+                    for c in range(8):
+                        b = CORNERS20[e, c]
+                        if b < 0:
                             break
-                        if loc >= 0:
-                            e_loc[ne, cnt] = loc
-                            e_bit[ne, cnt] = u
-                            cnt += 1
-                            last = max(last, loc)
-                        elif bf[bb]:
-                            fixed |= 1 << u
-                    if ok:
-                        e_fixed[ne] = fixed
-                        e_cube[ne] = cube
-                        e_n[ne] = cnt
-                        e_done[ne] = last
-                        ne += 1
+                        if (wm >> b) & 1:
+                            e_loc[ne, k] = locb[b]
+                            wbit[k] = b
+                            k += 1
+                            last = max(last, locb[b])
+                    if k > 6:  # 2^k assignments do not fit the mask: leave the window
+                        wide = True
+                        break
+                    base = fixed & ELEMENTS20[e]
+                    forbid = 0
+                    for a in range(1 << k):
+                        pat = base
+                        for r in range(k):
+                            if (a >> r) & 1:
+                                pat |= 1 << wbit[r]
+                        if _critical20(e, pat):
+                            forbid |= 1 << a
+                    if forbid == 0:
+                        continue
+                    if k == 1:
+                        allowed[e_loc[ne, 0]] &= ~forbid
+                        continue
+                    e_forbid[ne] = forbid
+                    e_n[ne] = k
+                    e_done[ne] = last
+                    ne += 1
+                if wide:
+                    break
+            if wide:
+                for p in range(n):
+                    flat[W[p]] &= 15
+                continue
             # elements grouped by the window voxel that completes them
             start[:n + 2] = 0
             for e in range(ne):
@@ -845,14 +864,19 @@ def polish(ranks, pool, window, passes, stats):
             for e in range(ne):
                 order[fill[e_done[e]]] = e
                 fill[e_done[e]] += 1
-            best = _solve_window(W, n, c0, e_fixed, e_cube, e_n, e_loc, e_bit, start, order,
+            forced[n] = 0
+            for d in range(n - 1, -1, -1):
+                forced[d] = forced[d + 1] + (1 if allowed[d] == 2 else 0)
+            best = _solve_window(n, c0, allowed, forced, e_forbid, e_n, e_loc, start, order,
                                  x, best_x)
             stats[0] += 1
             for p in range(n):
                 flat[W[p]] &= 15
             if best < c0:
                 for p in range(n):
-                    flat[W[p]] = (flat[W[p]] & 14) | (1 - best_x[p]) | _DIRTY
+                    g = flat[W[p]]
+                    if (g & 1) == best_x[p]:  # changed: seeds again
+                        flat[W[p]] = (g & (14 & ~_COVERED)) | (1 - best_x[p]) | _DIRTY
                 gain += c0 - best
             else:
                 for p in range(n):
@@ -867,3 +891,55 @@ def polish(ranks, pool, window, passes, stats):
         flat[s] &= 1
     stats[2] += saved
     return saved
+
+
+# the corners (bit a*4+b*2+c) of the square of N(p) with normal axis d, in increasing bit: the
+# diagonals are (0, 3) and (1, 2)
+FACE_CORNERS = np.array([[0, 1, 2, 3], [0, 1, 4, 5], [0, 2, 4, 6]], np.int64)
+
+
+@njit(cache=True, nogil=True)
+def critical_voxels(ranks, origins, out):
+    """The rank-1 voxels of the critical squares and cubes of J(p) for the origins ``p``
+    (linear indices) of a two-rank image, each once, in increasing linear index; returns the
+    count written to ``out`` (room for ``8 * len(origins)``). The polish pool starts from them."""
+    n0, n1, n2 = ranks.shape
+    plane = n1 * n2
+    mark = np.zeros(n0 * n1 * n2, np.uint8)
+    n = 0
+    for p in origins:
+        i = p // plane
+        j = (p // n2) % n1
+        k = p % n2
+        code = 0  # N(p): bit a*4+b*2+c set for the voxel p + (a, b, c) of rank 0
+        inside = 0
+        for t in range(8):
+            a, b, c = (t >> 2) & 1, (t >> 1) & 1, t & 1
+            if i + a < n0 and j + b < n1 and k + c < n2:
+                inside |= 1 << t
+                if ranks[i + a, j + b, k + c] == 0:
+                    code |= 1 << t
+        hit = 0  # cube corners (bit a*4+b*2+c) of the critical elements
+        if inside == 255:
+            for t in range(4):
+                two = (1 << t) | (1 << (7 - t))
+                if code == two or code == 255 - two:
+                    hit |= 255
+        for d in range(3):  # the square of J(p) with normal axis d
+            c0, c1, c2, c3 = FACE_CORNERS[d, 0], FACE_CORNERS[d, 1], FACE_CORNERS[d, 2], \
+                FACE_CORNERS[d, 3]
+            face = (1 << c0) | (1 << c1) | (1 << c2) | (1 << c3)
+            if (inside & face) != face:
+                continue
+            sq = code & face
+            if sq == (1 << c0) | (1 << c3) or sq == (1 << c1) | (1 << c2):  # one diagonal
+                hit |= face
+        for t in range(8):
+            if (hit >> t) & 1 and ((code >> t) & 1) == 0:
+                v = p + ((t >> 2) & 1) * plane + ((t >> 1) & 1) * n2 + (t & 1)
+                if not mark[v]:
+                    mark[v] = 1
+                    out[n] = v
+                    n += 1
+    out[:n] = np.sort(out[:n])
+    return n

@@ -180,10 +180,10 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     # keep_topology, "paper": the input ranks of the voxels that change (see the end)
     first = (ranks.reshape(-1).copy() if (topo.any() and method == "paper" and not lazy)
              else None)
-    cand = None
+    origins = descended = None
     if method != "paper":
         orig = ranks.copy()
-        queues, cand = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
+        queues, origins, descended = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
                                        simple)
     # + the log of changed voxels + the log of keep_topology's unsafe steps
     buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)] * 2)
@@ -203,14 +203,18 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         seg = starts[keep + 1]
         unsafe.extend(buf[seg + heads[keep + 1]:seg + tails[keep + 1]].tolist())
     if orig is not None:
-        # undo every change that is not needed any more (see _descent_nb.prune)
-        changed = np.not_equal(ranks, orig)
-        moved = np.flatnonzero(changed)
+        # undo every change that is not needed any more (see _descent_nb.prune); the voxels
+        # that differ from the input, in increasing linear index, from the two logs (the
+        # descent's and the paper phase's) rather than from a pass over the whole volume
+        seg = starts[keep]
+        moved = np.union1d(descended, buf[seg + heads[keep]:seg + tails[keep]])
+        flat, oflat = ranks.reshape(-1), orig.reshape(-1)
+        moved = moved[flat[moved] != oflat[moved]]
         stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple, moved)
         stats = np.append(stats, 0)  # + POLISHED (see _make_stats)
         if method == "greedy" and n_ranks == 2 and not (simple or topo.any() or frozen.any()):
-            stats[-1] = _polish(ranks, orig, cand, moved, stats)
-        return stats, np.not_equal(ranks, orig, out=changed)
+            stats[-1], moved = _polish(ranks, orig, origins, moved, stats)
+        return stats, _changed_mask(ranks.shape, moved[flat[moved] != oflat[moved]])
     log = starts[keep]
     if lazy:
         return stats, None, buf[log + heads[keep]:log + tails[keep]]
@@ -222,24 +226,32 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     return stats, changed
 
 
-def _polish(ranks, orig, cand, moved, stats):
+def _polish(ranks, orig, origins, moved, stats):
     """"greedy" on two ranks, after the prune: _descent_nb.polish's exact windows over the pool
-    (the input-rank-1 voxels of the descent's candidates, and every voxel the run changed), then
-    a last prune. Returns the voxels saved by the windows."""
+    (the input-rank-1 voxels of the input's critical configurations, at the scan's
+    ``origins``, and every voxel the run changed, off the grid's border), then a last prune.
+    Returns the voxels saved by the windows and the voxels that may differ from the input
+    (increasing linear index)."""
     flat = orig.reshape(-1)
-    pool = np.union1d(cand[flat[cand] == 1], moved)
+    crit = np.empty(8 * len(origins), np.int64)
+    crit = crit[:_descent_nb.critical_voxels(orig, origins, crit)]
+    pool = np.union1d(crit, moved)
+    n0, n1, n2 = ranks.shape
+    i, j, k = pool // (n1 * n2), (pool // n2) % n1, pool % n2
+    pool = pool[(i > 0) & (i < n0 - 1) & (j > 0) & (j < n1 - 1) & (k > 0) & (k < n2 - 1)]
     pstats = np.zeros(3, np.int64)
     saved = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
                                pstats)
-    still = pool[ranks.reshape(-1)[pool] != flat[pool]]
+    still = np.union1d(moved, pool)  # moved: border voxels too
+    still = still[ranks.reshape(-1)[still] != flat[still]]
     stats[_repair_nb.PRUNED] += _descent_nb.prune(ranks, orig, 1, np.zeros(2, np.uint8), 0,
                                                   still)
-    return saved
+    return saved, still
 
 
 def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simple):
-    """The descent of "greedy"/"minimal" on ``ranks``; returns the queues for the paper phase
-    and the descent's candidates (increasing linear indices)."""
+    """The descent of "greedy"/"minimal" on ``ranks``; returns the queues for the paper phase,
+    the origins of the initial scan and the voxels the descent moved (repeats allowed)."""
     origins = np.concatenate(queues)
     # candidates: the voxels of the cubes whose J is critical
     cand = np.empty(8 * len(origins), np.int64)
@@ -259,7 +271,8 @@ def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simpl
     todo = todo[:_descent_nb.around(moved[:n_moved], ranks.shape, np.arange(-1, 1), origins,
                                     todo)]
     out = np.empty(len(todo) * keep, np.int64)
-    return _split_by_rank(out[:_repair_nb.rescan_origins(ranks, keep, todo, out)], keep), cand
+    return (_split_by_rank(out[:_repair_nb.rescan_origins(ranks, keep, todo, out)], keep),
+            origins, moved[:n_moved])
 
 
 def _pack_queues(queues):
