@@ -517,15 +517,14 @@ def descent(ranks, orig, keep, mode, frozen, simple, candidates, seed, log, stat
 
 
 @njit(cache=True, nogil=True)
-def around(points, shape, reach, extra, out):
+def around(points, shape, reach, extra, out, mark):
     """Distinct linear indices of the in-grid voxels p + (a, b, c), a, b, c in ``reach``, for
     the points (linear indices), together with the ``extra`` indices, in increasing order.
     Returns the count written to ``out`` (which must hold ``len(extra) + len(points) *
-    len(reach) ** 3`` entries). A mark array collects each index once (np.union1d's hashing
-    took seconds on millions of indices); the few found are sorted, or, when they are many,
-    read back from the marks in order."""
+    len(reach) ** 3`` entries). ``mark``: one zero byte per voxel, a scratch array zero again
+    on return (np.union1d's hashing took seconds on millions of indices); the indices found
+    are sorted, or, when they are many, read back from the marks in order."""
     n0, n1, n2 = shape
-    mark = np.zeros(n0 * n1 * n2, np.uint8)
     n = 0
     for p in extra:
         if not mark[p]:
@@ -548,10 +547,13 @@ def around(points, shape, reach, extra, out):
                             n += 1
     if 16 * n < mark.shape[0]:
         out[:n] = np.sort(out[:n])
+        for t in range(n):
+            mark[out[t]] = 0
         return n
     n = 0
     for v in range(mark.shape[0]):
         if mark[v]:
+            mark[v] = 0
             out[n] = v
             n += 1
     return n
@@ -899,13 +901,13 @@ FACE_CORNERS = np.array([[0, 1, 2, 3], [0, 1, 4, 5], [0, 2, 4, 6]], np.int64)
 
 
 @njit(cache=True, nogil=True)
-def critical_voxels(ranks, origins, out):
+def critical_voxels(ranks, origins, out, mark):
     """The rank-1 voxels of the critical squares and cubes of J(p) for the origins ``p``
     (linear indices) of a two-rank image, each once, in increasing linear index; returns the
-    count written to ``out`` (room for ``8 * len(origins)``). The polish pool starts from them."""
+    count written to ``out`` (room for ``8 * len(origins)``). ``mark``: as for :func:`around`.
+    The polish pool starts from them."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
-    mark = np.zeros(n0 * n1 * n2, np.uint8)
     n = 0
     for p in origins:
         i = p // plane
@@ -942,4 +944,6 @@ def critical_voxels(ranks, origins, out):
                     out[n] = v
                     n += 1
     out[:n] = np.sort(out[:n])
+    for t in range(n):
+        mark[out[t]] = 0
     return n

@@ -155,9 +155,10 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
          topo=None, unsafe=None, lazy=False):
     """Repair ``ranks`` in place with ``method``; return the stats array and the changed mask.
 
-    ``lazy`` and method "paper": return ``(stats, None, log)`` instead, ``log`` the linear
-    indices of every voxel the run changed (repeats allowed), a superset of the changed mask,
-    for the caller to build the output and the mask in one pass over those voxels only.
+    ``lazy``: return ``(stats, None, log)`` instead, ``log`` the linear indices of every voxel
+    the run changed ("paper": repeats allowed, a superset of the changed mask; "greedy",
+    "minimal": exactly the changed voxels, increasing), for the caller to build the output and
+    the mask in one pass over those voxels only.
 
     ``frozen`` (uint8 per rank) marks locked ranks. "greedy" and "minimal" first run the descent
     phase of _descent_nb, then the paper's algorithm on what is left, then a prune pass;
@@ -180,10 +181,10 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     # keep_topology, "paper": the input ranks of the voxels that change (see the end)
     first = (ranks.reshape(-1).copy() if (topo.any() and method == "paper" and not lazy)
              else None)
-    origins = descended = None
+    origins = descended = mark = None
     if method != "paper":
         orig = ranks.copy()
-        queues, origins, descended = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
+        queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
                                        simple)
     # + the log of changed voxels + the log of keep_topology's unsafe steps
     buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)] * 2)
@@ -213,8 +214,11 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple, moved)
         stats = np.append(stats, 0)  # + POLISHED (see _make_stats)
         if method == "greedy" and n_ranks == 2 and not (simple or topo.any() or frozen.any()):
-            stats[-1], moved = _polish(ranks, orig, origins, moved, stats)
-        return stats, _changed_mask(ranks.shape, moved[flat[moved] != oflat[moved]])
+            stats[-1], moved = _polish(ranks, orig, origins, moved, stats, mark)
+        moved = moved[flat[moved] != oflat[moved]]
+        if lazy:
+            return stats, None, moved
+        return stats, _changed_mask(ranks.shape, moved)
     log = starts[keep]
     if lazy:
         return stats, None, buf[log + heads[keep]:log + tails[keep]]
@@ -226,7 +230,7 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     return stats, changed
 
 
-def _polish(ranks, orig, origins, moved, stats):
+def _polish(ranks, orig, origins, moved, stats, mark):
     """"greedy" on two ranks, after the prune: _descent_nb.polish's exact windows over the pool
     (the input-rank-1 voxels of the input's critical configurations, at the scan's
     ``origins``, and every voxel the run changed, off the grid's border), then a last prune.
@@ -234,7 +238,7 @@ def _polish(ranks, orig, origins, moved, stats):
     (increasing linear index)."""
     flat = orig.reshape(-1)
     crit = np.empty(8 * len(origins), np.int64)
-    crit = crit[:_descent_nb.critical_voxels(orig, origins, crit)]
+    crit = crit[:_descent_nb.critical_voxels(orig, origins, crit, mark)]
     pool = np.union1d(crit, moved)
     n0, n1, n2 = ranks.shape
     i, j, k = pool // (n1 * n2), (pool // n2) % n1, pool % n2
@@ -251,12 +255,14 @@ def _polish(ranks, orig, origins, moved, stats):
 
 def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simple):
     """The descent of "greedy"/"minimal" on ``ranks``; returns the queues for the paper phase,
-    the origins of the initial scan and the voxels the descent moved (repeats allowed)."""
+    the origins of the initial scan, the voxels the descent moved (repeats allowed) and a
+    zero scratch byte per voxel."""
     origins = np.concatenate(queues)
     # candidates: the voxels of the cubes whose J is critical
     cand = np.empty(8 * len(origins), np.int64)
     none = np.empty(0, np.int64)
-    cand = cand[:_descent_nb.around(origins, ranks.shape, np.arange(2), none, cand)]
+    mark = np.zeros(ranks.size, np.uint8)  # scratch of around / critical_voxels
+    cand = cand[:_descent_nb.around(origins, ranks.shape, np.arange(2), none, cand, mark)]
     mode = _descent_nb.GREEDY if method == "greedy" else _descent_nb.MINIMAL
     dstats = np.zeros(3, np.int64)
     moved, n_moved = _descent_nb.descent(ranks, orig, keep, mode, frozen, simple, cand,
@@ -269,10 +275,10 @@ def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simpl
     # those gives the queues of a full rescan without scanning the whole volume again
     todo = np.empty(8 * n_moved + len(origins), np.int64)
     todo = todo[:_descent_nb.around(moved[:n_moved], ranks.shape, np.arange(-1, 1), origins,
-                                    todo)]
+                                    todo, mark)]
     out = np.empty(len(todo) * keep, np.int64)
     return (_split_by_rank(out[:_repair_nb.rescan_origins(ranks, keep, todo, out)], keep),
-            origins, moved[:n_moved])
+            origins, moved[:n_moved], mark)
 
 
 def _pack_queues(queues):
@@ -574,25 +580,15 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
     keep_topology = _check_keep_topology(keep_topology, method)
     min_component = _check_min_component(min_component)
     vol, ndim, in_dtype = as_volume(mask)
-    if method == "paper":
+    if method != "exact":
         return _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology,
-                             topology, min_component, progress, t0)
-    # ranks: the set that grows is rank 0 (foreground, or background when shrinking)
+                             topology, min_component, progress, t0, method, preserve_topology)
+    # method "exact": ranks, the set that grows is rank 0 (foreground, or background when
+    # shrinking); the heuristics took _repair_paper above
     ranks = np.empty(vol.shape, np.bool_)
     (np.not_equal if direction == "shrink" else np.equal)(vol, 0, out=ranks)
     ranks = ranks.view(np.uint8)
-    solver = None
-    if method == "exact":
-        stats, changed, solver = _run_exact_binary(ranks, direction != "both", time_limit)
-    else:
-        # the foreground is rank 0, or rank 1 when shrinking
-        fg = 1 if direction == "shrink" else 0
-        simple = fg + 1 if (preserve_topology or keep_topology) else 0
-        topo = np.zeros(2, np.uint8)
-        topo[fg] = keep_topology
-        unsafe = []
-        stats, changed = _run(ranks, 2, 1, seed, progress, method=method, simple=simple,
-                              topo=topo, unsafe=unsafe)
+    stats, changed, solver = _run_exact_binary(ranks, direction != "both", time_limit)
     if direction == "shrink":
         np.bitwise_xor(ranks, 1, out=ranks)  # back to foreground = rank 0
     flat = native_c_contiguous(vol).reshape(-1)
@@ -615,19 +611,16 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         image, changed = image[0], changed[0]
     result_stats = _make_stats(stats, method, seed, None, changed, t0, post)
     result_stats.solver = solver
-    if method != "exact":
-        result_stats.topology_breaks = _topology_breaks(unsafe, 2, vol.shape, ndim,
-                                                        lambda r: 1)
     if topology:
         result_stats.topology = _topology_pair(np.asarray(mask) != 0, image != 0)
     return RepairResult(image, changed, result_stats)
 
 
 def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, topology,
-                  min_component, progress, t0):
-    """repair(method="paper") in few passes: the ranks and the fill value in one pass, the
-    output a copy of the input rewritten, with the changed mask and its count, only at the
-    voxels the run logged."""
+                  min_component, progress, t0, method="paper", preserve_topology=False):
+    """repair() with a heuristic method in few passes: the ranks and the fill value in one
+    pass, the output a copy of the input rewritten, with the changed mask and its count, only
+    at the voxels the run logged."""
     shrink = direction == "shrink"
     flat = native_c_contiguous(vol).reshape(-1)
     if flat.dtype == np.bool_:
@@ -641,9 +634,9 @@ def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, top
     topo = np.zeros(2, np.uint8)
     topo[fg] = keep_topology
     unsafe = []
-    stats, _, log = _run(ranks, 2, 1, seed, progress, method="paper",
-                         simple=fg + 1 if keep_topology else 0, topo=topo, unsafe=unsafe,
-                         lazy=True)
+    stats, _, log = _run(ranks, 2, 1, seed, progress, method=method,
+                         simple=fg + 1 if (keep_topology or preserve_topology) else 0,
+                         topo=topo, unsafe=unsafe, lazy=True)
     out = flat.copy()
     changed = np.zeros(vol.shape, np.bool_)
     n_changed = _repair_nb.finish_binary_at(ranks.reshape(-1), flat, fill, shrink, log, out,
@@ -658,7 +651,7 @@ def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, top
         n_changed = None
     if ndim == 2:
         image, changed = image[0], changed[0]
-    result_stats = _make_stats(stats, "paper", seed, None, changed, t0, post, n_changed)
+    result_stats = _make_stats(stats, method, seed, None, changed, t0, post, n_changed)
     result_stats.topology_breaks = _topology_breaks(unsafe, 2, vol.shape, ndim, lambda r: 1)
     if topology:
         result_stats.topology = _topology_pair(np.asarray(mask) != 0, image != 0)
@@ -770,8 +763,8 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         # two labels: rank 0's topology is rank 1's too (keep == 1 counts rank 0 only)
         topo = np.full(max(n, 1), 1 if keep_topology else 0, np.uint8)
         unsafe = []
-        # "paper": the output is a copy of the input rewritten at the logged voxels only
-        lazy = method == "paper" and vol.dtype.isnative
+        # the output is a copy of the input rewritten at the logged voxels only
+        lazy = vol.dtype.isnative
         stats, changed, *log = _run(ranks, n, 1 if n <= 2 else n, seed, progress, frozen,
                                     method, 1 if (preserve_topology or keep_topology) else 0,
                                     topo, unsafe, lazy=lazy)
