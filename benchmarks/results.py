@@ -400,6 +400,63 @@ def sec_table9(orders, res):
                  [":---", ":---"] + ["---:"] * 6)
 
 
+# ---- greedy against the grow-only optimum (issue 14) ---------------------------------------
+
+TARGETS = os.path.join(HERE, "exact_grow_targets.json")
+
+
+def image_spec(name, tname, sigma):
+    """The key of benchmarks/exact_grow_targets.json (benchmarks/exact_full.py --images)."""
+    return f"G2:{tname}" if sigma is None else f"G3:{tname}:{sigma}"
+
+
+def sec_grow_optimum(imgs, runs):
+    """greedy's mean voxels over this run's seeds against the grow-only optimum (or its bounds)
+    that ``benchmarks/exact_full.py --images`` solved, and greedy's median time over paper's."""
+    import json
+
+    if not os.path.exists(TARGETS):
+        return "(benchmarks/exact_grow_targets.json missing: run benchmarks/exact_full.py --images)"
+    with open(TARGETS) as f:
+        targets = json.load(f)
+    rows, met, open_, missed = [], 0, 0, []
+    for k, (name, tname, sigma, _) in enumerate(imgs):
+        e = targets.get(image_spec(name, tname, sigma))
+        if e is None:
+            continue
+        g = float(np.mean([x["pwcd"] for x in runs[k, "greedy"]]))
+        tr = (np.median([x["seconds"] for x in runs[k, "greedy"]])
+              / np.median([x["seconds"] for x in runs[k, "paper"]]))
+        lo = e["lower"]
+        hi = min(e["upper"], min(x["pwcd"] for x in runs[k, "greedy"]),
+                 min(x["pwcd"] for x in runs[k, "paper"]))
+        if e["optimal"]:
+            opt, rat = f"**{lo:,}** (proven)", f"{g / lo:.3f}"
+        else:
+            opt, rat = f"{lo:,} ≤ opt ≤ {hi:,}", f"{g / hi:.3f} – {g / lo:.3f}"
+        ok = "yes" if g <= 1.03 * lo else ("**no**" if g > 1.03 * hi else "open")
+        met += ok == "yes"
+        open_ += ok == "open"
+        if ok == "**no**":
+            missed.append(" ".join(label_of(imgs, k)))
+        rows.append([name, tname if sigma is None else f"σ={sigma}", f"{g:,.1f}", opt, rat, ok,
+                     f"{tr:.2f}", "yes" if tr <= 2 else "**no**"])
+    head = ["Image", "Noise", "greedy (mean)", "grow-only optimum", "greedy / opt", "≤ 1.03",
+            "time × paper", "≤ 2×"]
+    out = [("The target of issue 14: `greedy` within 3% of the grow-only optimum on every "
+            "image, at most 2× `paper`'s time. The optimum (or, where the solver ran out of "
+            "budget, a proven lower bound and the best grow-only image known) is from "
+            "`benchmarks/exact_full.py --images` (docs/exact_full.md, stored in "
+            "`benchmarks/exact_grow_targets.json`); greedy's voxels and both times are from this "
+            f"run. Within 3%: {met} of {len(rows)} images proven"
+            + (f", {open_} open (the lower bound is too weak to decide)" if open_ else "")
+            + (f"; missed: {', '.join(missed)}" if missed else "") + ".\n")]
+    out.append("| " + " | ".join(head) + " |")
+    out.append("|" + "|".join([":---", ":---"] + ["---:"] * (len(head) - 2)) + "|")
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
 # ---- exact on crops ------------------------------------------------------------------------
 
 def pick_crops(mask, n, k, rng):
@@ -1035,6 +1092,9 @@ def main(argv=None):
       "`paper`'s, against issue 6's targets; the last column is the largest Hausdorff distance "
       "of any method and seed on the clean masks.\n")
     w(ttab + "\n")
+
+    w("## Greedy against the grow-only optimum (issue 14)\n")
+    w(sec_grow_optimum(imgs, runs) + "\n")
 
     w("## Table 3 — PWCD per method\n")
     worst = max(mean_pwcd(k, "paper") / sum(configs[k]) for k in range(len(imgs)))
