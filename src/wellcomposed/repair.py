@@ -513,7 +513,9 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
     method : {"paper", "greedy", "minimal"}, keyword-only
         ``"paper"``: the randomized queue algorithm of §5 (grow-only). ``"greedy"`` (§8):
         first flip, best first, the background voxels that remove the most configurations while
-        creating none, then ``"paper"`` on the rest (grow-only). ``"minimal"``: voxels may flip
+        creating none, then ``"paper"`` on the rest, undo what is not needed and, on a binary
+        image, re-solve windows of 15 candidate voxels exactly (``stats.polished``; grow-only,
+        deterministic for a seed). ``"minimal"``: voxels may flip
         either way; first take, best first, every flip that lowers the number of configurations,
         then ``"paper"`` on the rest (so the output is not a superset of the input).
         ``"exact"``: the true minimum, an integer program solved by HiGHS (volumes up to 48³).
