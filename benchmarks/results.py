@@ -861,6 +861,46 @@ def sec_keep_topology(kt):
     return "\n".join(doc)
 
 
+GO_BEGIN = "<!-- grow-optimum: begin (benchmarks/results.py --only grow-optimum) -->"
+GO_END = "<!-- grow-optimum: end -->"
+
+
+def run_grow_optimum(imgs, quick, log):
+    """paper and greedy on every image, interleaved, seeds 0.. (at most 3): runs[k, method] =
+    [{"pwcd", "seconds"}] as run_binary gives them."""
+    runs = {}
+    for k, (name, tname, sigma, mask) in enumerate(imgs):
+        for m in ("paper", "greedy"):
+            runs[k, m] = []
+        for seed in range(min(3, seeds_for(sigma, quick))):
+            for m in ("paper", "greedy"):
+                t = time.perf_counter()
+                r = wc.repair(mask, seed=seed, method=m)
+                dt = time.perf_counter() - t
+                assert (r.image >= mask).all() and wc.count_critical(r.image).total == 0
+                runs[k, m].append({"pwcd": int(r.stats.changed), "seconds": dt})
+        g = np.mean([x["pwcd"] for x in runs[k, "greedy"]])
+        log(f"  {name} {tname if sigma is None else sigma}: greedy {g:.1f}, paper "
+            f"{np.mean([x['pwcd'] for x in runs[k, 'paper']]):.1f}")
+    return runs
+
+
+def splice_section(path, section, begin, end):
+    """Replace the section between ``begin`` and ``end`` of an existing file (or insert it
+    before the first "## " heading)."""
+    text = open(path).read() if os.path.exists(path) else ""
+    block = begin + "\n" + section + "\n" + end
+    if begin in text and end in text:
+        text = text[:text.index(begin)] + block + text[text.index(end) + len(end):]
+    elif "\n## " in text:
+        i = text.index("\n## ") + 1
+        text = text[:i] + block + "\n\n" + text[i:]
+    else:
+        text = text + "\n" + block + "\n"
+    with open(path, "w") as f:
+        f.write(text)
+
+
 def splice_keep_topology(path, section):
     """Replace the keep_topology section of an existing results.md (or append it)."""
     text = open(path).read() if os.path.exists(path) else ""
@@ -885,7 +925,7 @@ def main(argv=None):
                     help="seconds per exact solve (default 30)")
     ap.add_argument("--exact-budget", type=float, default=300.0,
                     help="stop starting exact solves after this many seconds (default 300)")
-    ap.add_argument("--only", choices=["keep-topology"],
+    ap.add_argument("--only", choices=["keep-topology", "grow-optimum"],
                     help="run only this section and replace it in the output file")
     args = ap.parse_args(argv)
     out = args.out or ("/tmp/wellcomposed-results-quick.md" if args.quick
@@ -911,6 +951,22 @@ def main(argv=None):
         wc.repair_labels(warm * 2 + (warm[::-1] != 0), seed=0, **kw)
 
     labels = data.load_tissue()
+    if args.only == "grow-optimum":
+        log("greedy against the grow-only optimum (issue 14)")
+        imgs = images(labels, args.quick)
+        runs = run_grow_optimum(imgs, args.quick, log)
+        section = (f"Section produced by `NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
+                   f"{_dt.date.today().isoformat()} ({machine()}; shared with four other jobs, "
+                   f"times indicative), in {time.perf_counter() - t0:.0f} s. It supersedes "
+                   "the `greedy` rows of the tables below where they are older (those predate "
+                   "greedy's polish pass when the header's date is before this one).\n\n"
+                   "## Greedy against the grow-only optimum (issue 14)\n\n"
+                   + sec_grow_optimum(imgs, runs) + "\n")
+        if args.quick and not args.out:
+            out = "/tmp/wellcomposed-results-quick.md"
+        splice_section(out, section, GO_BEGIN, GO_END)
+        print(f"wrote the grow-optimum section of {out}")
+        return
     if args.only == "keep-topology":
         log("keep_topology (issue 14)")
         kt = run_keep_topology(labels, args.quick, log)
