@@ -20,7 +20,6 @@ import numpy as np
 from numba import njit
 
 from ._descent_nb import _FACES6, _N26, _gain_keeps, _is_simple, _loss_keeps
-from ._detect_nb import gather_cube
 from ._tables import (
     C1_FACES,
     C2,
@@ -68,7 +67,7 @@ _U0 = np.uint64(0)
 # --- random numbers: splitmix64 -------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _next(rng):
     s = rng[0] + np.uint64(0x9E3779B97F4A7C15)
     rng[0] = s
@@ -77,7 +76,7 @@ def _next(rng):
     return z ^ (z >> np.uint64(31))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def below(rng, n):
     """Uniform integer in [0, n) (Lemire's multiply-shift on the high 32 bits)."""
     return np.int64(((_next(rng) >> np.uint64(32)) * np.uint64(n)) >> np.uint64(32))
@@ -87,126 +86,64 @@ def below(rng, n):
 
 
 @njit(cache=True, nogil=True)
-def _push(buf, starts, caps, heads, tails, r, value):
+def _reserve(buf, starts, caps, heads, tails, r, need):
+    """Room for ``need`` more items in segment r: move its items to the segment's start when
+    that frees enough (the popped half), else double it (until they fit) and lay every segment
+    out afresh in a new buffer, which is returned. Only the layout changes, never an item."""
     t = tails[r]
-    if t == caps[r]:
-        h = heads[r]
-        live = t - h
-        if h > 0 and h >= caps[r] // 2:
-            s = starts[r]
-            buf[s:s + live] = buf[s + h:s + t]  # no overlap: live <= cap/2 <= h
-            heads[r] = 0
-            tails[r] = live
-        else:
-            # double segment r; lay every segment out afresh in a new buffer
-            new_caps = caps.copy()
-            new_caps[r] = max(2 * caps[r], 16)
-            grown = np.empty(new_caps.sum(), np.int64)
-            pos = 0
-            for u in range(caps.shape[0]):
-                n = tails[u] - heads[u]
-                grown[pos:pos + n] = buf[starts[u] + heads[u]:starts[u] + tails[u]]
-                starts[u] = pos
-                heads[u] = 0
-                tails[u] = n
-                caps[u] = new_caps[u]
-                pos += new_caps[u]
-            buf = grown
-        t = tails[r]
-    buf[starts[r] + t] = value
-    tails[r] = t + 1
+    if t + need <= caps[r]:
+        return buf
+    h = heads[r]
+    live = t - h
+    if h > 0 and h >= caps[r] // 2 and live + need <= caps[r]:
+        s = starts[r]
+        for u in range(live):  # forward: the destination is below the source
+            buf[s + u] = buf[s + h + u]
+        heads[r] = 0
+        tails[r] = live
+        return buf
+    new_caps = caps.copy()
+    new_caps[r] = max(2 * caps[r], 16)
+    while new_caps[r] < live + need:
+        new_caps[r] *= 2
+    grown = np.empty(new_caps.sum(), np.int64)
+    pos = 0
+    for u in range(caps.shape[0]):
+        n = tails[u] - heads[u]
+        grown[pos:pos + n] = buf[starts[u] + heads[u]:starts[u] + tails[u]]
+        starts[u] = pos
+        heads[u] = 0
+        tails[u] = n
+        caps[u] = new_caps[u]
+        pos += new_caps[u]
+    return grown
+
+
+@njit(cache=True, nogil=True)
+def _push(buf, starts, caps, heads, tails, r, value):
+    if tails[r] == caps[r]:
+        buf = _reserve(buf, starts, caps, heads, tails, r, 1)
+    buf[starts[r] + tails[r]] = value
+    tails[r] += 1
     return buf
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _push_room(buf, starts, tails, r, value):
+    """_push into a segment known to have room (see _reserve): no growth, nothing returned."""
+    buf[starts[r] + tails[r]] = value
+    tails[r] += 1
 
 
 # --- initial scan -----------------------------------------------------------------------------
 
 
 @njit(cache=True, nogil=True)
-def scan_slab(ranks, n_ranks, keep, i0, i1, out, n, stats):
-    """Initial scan of slices [i0, i1): for every origin p (increasing linear index) and rank
-    r < keep with J(p) critical for X_r, write ``p * keep + r`` to ``out[n]``, n += 1; add the
-    configurations found to stats[FOUND].
-
-    Stops before a slice that might not fit in ``out``; returns (n, first slice not scanned).
-    The output is an array, not the queues themselves, because growing a buffer inside this hot
-    loop costs more than the scan (numba reference counting on the reassigned array).
-    """
-    n0, n1, n2 = ranks.shape
-    outside = n_ranks
-    zrow = np.full(n2, outside, ranks.dtype)
-    vals = np.empty(8, np.int64)
-    per_slice = min(keep, 8) * n1 * n2
-    for i in range(i0, i1):
-        if out.shape[0] - n < per_slice:
-            return n, i
-        for j in range(n1):
-            r00 = ranks[i, j]
-            r01 = ranks[i, j + 1] if j + 1 < n1 else zrow
-            r10 = ranks[i + 1, j] if i + 1 < n0 else zrow
-            r11 = ranks[i + 1, j + 1] if (i + 1 < n0 and j + 1 < n1) else zrow
-            base = (i * n1 + j) * n2
-            for k in range(n2):
-                if gather_cube(r00, r01, r10, r11, k, n2, outside, vals):
-                    continue
-                for r in range(keep):
-                    code = 0
-                    for u in range(8):
-                        if vals[u] == r:
-                            code |= 1 << u
-                    if _CRITICAL[code]:
-                        packed = _PACKED[code]
-                        stats[FOUND] += (packed & _LOW32) + (packed >> 32)
-                        out[n] = (base + k) * keep + r
-                        n += 1
-    return n, i1
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _column0(r00, r01, r10, r11, k):
-    # membership in X_0 (rank 0) of the 4-voxel column, bit a*2+b
-    return (
-        np.int64(r00[k] == 0)
-        | (np.int64(r01[k] == 0) << 1)
-        | (np.int64(r10[k] == 0) << 2)
-        | (np.int64(r11[k] == 0) << 3)
-    )
-
-
-@njit(cache=True, nogil=True)
-def scan_binary_slab(ranks, i0, i1, out, n, stats):
-    """scan_slab for a binary image (ranks 0/1, keep = 1, so ``out`` holds origins), with the
-    incremental cube code of the detection kernel: same output, about four times faster."""
-    n0, n1, n2 = ranks.shape
-    orow = np.ones(n2, ranks.dtype)  # outside: not rank 0
-    found = 0
-    for i in range(i0, i1):
-        if out.shape[0] - n < n1 * n2:
-            stats[FOUND] += found
-            return n, i
-        for j in range(n1):
-            r00 = ranks[i, j]
-            r01 = ranks[i, j + 1] if j + 1 < n1 else orow
-            r10 = ranks[i + 1, j] if i + 1 < n0 else orow
-            r11 = ranks[i + 1, j + 1] if (i + 1 < n0 and j + 1 < n1) else orow
-            base = (i * n1 + j) * n2
-            col = _column0(r00, r01, r10, r11, 0)
-            for k in range(n2):
-                nxt = _column0(r00, r01, r10, r11, k + 1) if k + 1 < n2 else 0
-                code = col | (nxt << 4)
-                if _CRITICAL[code]:
-                    packed = _PACKED[code]
-                    found += (packed & _LOW32) + (packed >> 32)
-                    out[n] = base + k
-                    n += 1
-                col = nxt
-    stats[FOUND] += found
-    return n, i1
-
-
-@njit(cache=True, nogil=True)
 def rescan_origins(ranks, keep, origins, out):
-    """scan_slab restricted to ``origins`` (sorted, distinct): the same output as a full scan
-    when they include every origin whose J is critical. Returns the count written."""
+    """The initial scan (``origin * keep + rank`` for every rank < keep whose configurations
+    J(origin) holds, see detection._repair_queue_ranks) restricted to ``origins`` (sorted,
+    distinct): the same output as a full scan when they include every origin whose J is
+    critical. Returns the count written."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
     n = 0
@@ -231,12 +168,29 @@ def rescan_origins(ranks, keep, origins, out):
 # --- helpers on the 4x4x4 block around q ------------------------------------------------------
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _cube_code(m, o):
-    code = 0
-    for t in range(8):
-        code |= np.int64((m >> _CUBE_BITS[o, t]) & _U1) << t
-    return code
+    """8-bit code (see _tables) of cube o of the block set ``m``: its voxels are the block bits
+    base + {0, 4, 16, 20} (low nibble) and base + {1, 5, 17, 21} (high nibble)."""
+    w = np.int64((m >> np.uint64((o // 9) * 16 + ((o // 3) % 3) * 4 + o % 3)) & np.uint64(0x3FFFFF))
+    return ((w & 33) | ((w >> 3) & 2) | ((w << 3) & 16) | ((w >> 14) & 132) | ((w >> 17) & 8)
+            | ((w >> 11) & 64))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _touching_in(m, s, o):
+    """Critical configurations of the block set ``m`` in cube o (its C2, its low faces' C1)
+    that contain a voxel of ``s``."""
+    if (_CUBE_MASKS[o] & s) == _U0:
+        return 0
+    code = _cube_code(m, o)
+    n = _C2[code]
+    f = _C1_FACES[code]
+    if f:
+        for d in range(3):
+            if (f >> d) & 1 and (_FACE_BLOCK[o, d] & s) != _U0:
+                n += 1
+    return n
 
 
 @njit(cache=True, nogil=True)
@@ -244,44 +198,11 @@ def _count_touching(m, s):
     """Critical configurations of the block set ``m`` that contain a voxel of ``s``."""
     n = 0
     for o in range(27):
-        if (_CUBE_MASKS[o] & s) == _U0:
-            continue
-        code = _cube_code(m, o)
-        n += _C2[code]
-        f = _C1_FACES[code]
-        if f:
-            for d in range(3):
-                if (f >> d) & 1 and (_FACE_BLOCK[o, d] & s) != _U0:
-                    n += 1
+        n += _touching_in(m, s, o)
     return n
 
 
-@njit(cache=True, nogil=True)
-def _enqueue_new(m, s, r, i, j, k, dims, buf, starts, caps, heads, tails):
-    """Push (once, increasing linear index) the origin of every configuration critical for the
-    block set ``m`` that contains a voxel of ``s``; return how many configurations."""
-    n0, n1, n2 = dims
-    created = 0
-    for o in range(27):
-        if (_CUBE_MASKS[o] & s) == _U0:
-            continue
-        code = _cube_code(m, o)
-        n = _C2[code]
-        f = _C1_FACES[code]
-        if f:
-            for d in range(3):
-                if (f >> d) & 1 and (_FACE_BLOCK[o, d] & s) != _U0:
-                    n += 1
-        if n:
-            created += n
-            gi = i - 1 + o // 9
-            gj = j - 1 + (o // 3) % 3
-            gk = k - 1 + o % 3
-            buf = _push(buf, starts, caps, heads, tails, r, (gi * n1 + gj) * n2 + gk)
-    return created, buf
-
-
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _block_mask(vals, r):
     m = _U0
     for b in range(64):
@@ -290,23 +211,39 @@ def _block_mask(vals, r):
     return m
 
 
-@njit(cache=True, nogil=True)
-def _update(vals_before, vals_after, t, s_all, i, j, k, dims, buf, starts, caps, heads, tails,
-            stats):
-    """Book-keeping for rank t after a change: eliminated, created, enqueue."""
+@njit(cache=True, nogil=True, inline="always")
+def _update_room(vals_before, vals_after, t, s_all, i, j, k, n1, n2, buf, starts, tails, stats):
+    """Book-keeping for rank t after a change: eliminated, created, and the origin of every
+    configuration created pushed (once, increasing linear index) to queue t, which has room
+    for 27 (see _reserve)."""
     before = _block_mask(vals_before, t)
     after = _block_mask(vals_after, t)
     s = (before ^ after) & s_all
     stats[ELIMINATED] += _count_touching(before, s)
-    created, buf = _enqueue_new(after, s, t, i, j, k, dims, buf, starts, caps, heads, tails)
+    created = 0
+    for o in range(27):
+        n = _touching_in(after, s, o)
+        if n:
+            created += n
+            _push_room(buf, starts, tails, t,
+                       ((i - 1 + o // 9) * n1 + (j - 1 + (o // 3) % 3)) * n2 + k - 1 + o % 3)
     stats[CREATED] += created
-    return buf
 
 
 @njit(cache=True, nogil=True)
-def _choose(m, choice_masks, n, removing, rng):
-    """Rule of choice over the block masks choice_masks[:n]; return the chosen index."""
-    cands = np.empty(6, np.int64)
+def _update(vals_before, vals_after, t, s_all, i, j, k, dims, buf, starts, caps, heads, tails,
+            stats):
+    """_update_room after making the room; returns ``buf``."""
+    buf = _reserve(buf, starts, caps, heads, tails, t, 27)
+    _update_room(vals_before, vals_after, t, s_all, i, j, k, dims[1], dims[2], buf, starts,
+                 tails, stats)
+    return buf
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _choose(m, choice_masks, n, removing, rng, cands):
+    """Rule of choice over the block masks choice_masks[:n]; return the chosen index
+    (``cands``: scratch for 6)."""
     n_c = 0
     best = 99
     for c in range(n):
@@ -359,7 +296,7 @@ def _fallback_rank(code, t, before, r, frozen):
     return best
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _note(changed_ranks, n, rank):
     """Add rank to the first n entries of changed_ranks unless there; return the new n."""
     for u in range(n):
@@ -377,6 +314,16 @@ def _set_voxel(ranks, vals, b, rank, i, j, k, buf, starts, caps, heads, tails, l
     ii, jj, kk = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
     ranks[ii, jj, kk] = rank
     return _push(buf, starts, caps, heads, tails, log, (ii * n1 + jj) * n2 + kk)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _set_voxel_room(ranks, vals, b, rank, i, j, k, buf, starts, tails, log):
+    """_set_voxel into a log with room (see _reserve)."""
+    n0, n1, n2 = ranks.shape
+    vals[b] = rank
+    ii, jj, kk = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
+    ranks[ii, jj, kk] = rank
+    _push_room(buf, starts, tails, log, (ii * n1 + jj) * n2 + kk)
 
 
 # --- keep_topology: simple-point tests inside the 4x4x4 block ---------------------------------
@@ -898,7 +845,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
     return status, buf, s
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _sort_small(a, n):
     """Insertion sort of a[:n] in place."""
     for u in range(1, n):
@@ -933,6 +880,7 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
     before = np.empty(64, np.int64)
     choice_masks = np.empty(6, np.uint64)
     changed_ranks = np.empty(8, np.int64)
+    cands = np.empty(6, np.int64)
     use_topo = False
     for t in range(topo.shape[0]):
         if topo[t]:
@@ -973,17 +921,23 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
         if not _CRITICAL[code]:
             continue
         # ranks of the 4x4x4 block, -1 outside the grid
-        for x in range(4):
-            ii = i - 1 + x
-            for y in range(4):
-                jj = j - 1 + y
-                for z in range(4):
-                    kk = k - 1 + z
-                    b = x * 16 + y * 4 + z
-                    if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
-                        vals[b] = ranks[ii, jj, kk]
-                    else:
-                        vals[b] = -1
+        if 0 < i and i + 2 < n0 and 0 < j and j + 2 < n1 and 0 < k and k + 2 < n2:
+            for x in range(4):
+                for y in range(4):
+                    for z in range(4):
+                        vals[x * 16 + y * 4 + z] = ranks[i - 1 + x, j - 1 + y, k - 1 + z]
+        else:
+            for x in range(4):
+                ii = i - 1 + x
+                for y in range(4):
+                    jj = j - 1 + y
+                    for z in range(4):
+                        kk = k - 1 + z
+                        b = x * 16 + y * 4 + z
+                        if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
+                            vals[b] = ranks[ii, jj, kk]
+                        else:
+                            vals[b] = -1
         if use_topo:
             for b in range(64):
                 before[b] = vals[b]
@@ -1025,16 +979,19 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                 n_allowed += 1
         for b in range(64):
             before[b] = vals[b]
+        # room for this pop's pushes made here, so that the hot helpers never grow ``buf``
+        # (a call that returns an array costs reference counting on every call)
+        if tails[keep] + 8 > caps[keep]:
+            buf = _reserve(buf, starts, caps, heads, tails, keep, 8)
         if n_allowed > 0:
             stats[_CASE[code]] += 1
-            s = choice_masks[_choose(m, choice_masks, n_allowed, False, rng)]
+            s = choice_masks[_choose(m, choice_masks, n_allowed, False, rng, cands)]
             n_changed = 1
             changed_ranks[0] = r
             for b in range(64):
                 if (s >> np.uint64(b)) & _U1:
                     n_changed = _note(changed_ranks, n_changed, vals[b])
-                    buf = _set_voxel(ranks, vals, b, r, i, j, k, buf, starts, caps, heads, tails,
-                                     keep)
+                    _set_voxel_room(ranks, vals, b, r, i, j, k, buf, starts, tails, keep)
         else:
             # fall-back removal: choices on the complement of X_r whose voxels all have a rank
             # to go to (always true without locks: every critical A holds a rank below r)
@@ -1055,7 +1012,7 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                 return True, buf
             stats[_CASE[comp]] += 1
             stats[REMOVALS] += 1
-            s = choice_masks[_choose(m, choice_masks, n_ch, True, rng)]
+            s = choice_masks[_choose(m, choice_masks, n_ch, True, rng, cands)]
             n_changed = 1
             changed_ranks[0] = r
             for t in range(8):
@@ -1064,15 +1021,15 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                     continue
                 best = _fallback_rank(code, t, before, r, frozen)
                 n_changed = _note(changed_ranks, n_changed, best)
-                buf = _set_voxel(ranks, vals, b, best, i, j, k, buf, starts, caps, heads, tails,
-                                 keep)
+                _set_voxel_room(ranks, vals, b, best, i, j, k, buf, starts, tails, keep)
         # ranks whose sets changed, in increasing order
         _sort_small(changed_ranks, n_changed)
         for u in range(n_changed):
             t = changed_ranks[u]
             if t < keep:
-                buf = _update(before, vals, t, s, i, j, k, dims, buf, starts, caps, heads, tails,
-                              stats)
+                if tails[t] + 27 > caps[t]:
+                    buf = _reserve(buf, starts, caps, heads, tails, t, 27)
+                _update_room(before, vals, t, s, i, j, k, n1, n2, buf, starts, tails, stats)
     return False, buf
 
 
