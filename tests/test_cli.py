@@ -319,7 +319,7 @@ def _bad_cases(tmp_path):
         "does not fit": (["big.npy", "o.npy", "--dtype", "uint8"], "do not fit"),
         "unknown order label": (["ok.npy", "o.npy", "--order", "1,2,999,0"],
                                 "--order lists label 999, not in ok.npy (its labels: 0, 1, 2); "
-                                "drop it."),
+                                "drop it: the order may be partial"),
         "intensities": (["t1.npy", "o.npy"], "looks like an intensity image"),
         "unknown lock label": (["ok.npy", "o.npy", "--lock", "7"], "--lock lists label 7, not"),
         "exact with lock": (["ok.npy", "o.npy", "--lock", "1", "--method", "exact"],
@@ -765,7 +765,8 @@ def test_unknown_order_labels_are_named(tmp_path, capsys):
     src = save_nifti(tmp_path / "atlas.nii.gz", lab, affine)
     assert main(["repair", src, str(tmp_path / "o.nii.gz"), "--order", "41,2,999,0,7"]) == 2
     line = one_error_line(capsys.readouterr().err)
-    assert "--order lists labels 999, 7, not in" in line and "drop them." in line
+    assert "--order lists labels 999, 7, not in" in line
+    assert line.endswith("drop them: the order may be partial.")
     assert len(line) - len(src) <= 200
     assert files(tmp_path) == ["atlas.nii.gz"]
 

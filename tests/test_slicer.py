@@ -417,10 +417,10 @@ def test_repair_volume_picks_one_layer(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, expected", [
-    (["--order", "liver,7"], "--order lists label 7, which no segment or voxel of the file "
-                             "has (its labels: 0, 1, 2); drop it"),
-    (["--order", "9,liver,7"], "--order lists labels 9, 7, which no segment"),
-    (["--lock", "7"], "--lock lists label 7, which no segment"),
+    (["--order", "liver,7"], "--order lists label 7, not in {src} (its labels: 0, 1, 2); drop "
+                             "it: the order may be partial"),
+    (["--order", "9,liver,7"], "--order lists labels 9, 7, not in {src} (its labels"),
+    (["--lock", "7"], "--lock lists label 7, not in {src} (its labels: 0, 1, 2); drop it."),
     (["--order", "spleen,liver"], "names segment 'spleen', which is not in the file"),
     (["--binary"], "--binary does not apply"),
     (["--threshold", "0.5"], "--threshold does not apply"),
@@ -430,8 +430,32 @@ def test_repair_refusals(tmp_path, capsys, argv, expected):
     src = tmp_path / "in.seg.nrrd"
     two_layers(src)
     assert main(["repair", str(src), str(tmp_path / "o.seg.nrrd")] + argv) == 2
-    assert expected in one_error_line(capsys.readouterr().err)
+    assert expected.format(src=src) in one_error_line(capsys.readouterr().err)
     assert not (tmp_path / "o.seg.nrrd").exists()
+
+
+def test_absent_label_message_is_one_wording(tmp_path, capsys):
+    """--order/--lock labels not in the input: the same sentence from the API, the CLI on a
+    plain file and the CLI on a .seg.nrrd (one helper, _labels.absent_labels_message)."""
+    seg = tmp_path / "in.seg.nrrd"
+    one_layer(seg)
+    data = read_volume(seg).data
+    npy = tmp_path / "in.npy"
+    np.save(npy, data)
+    with pytest.raises(ValueError) as api:
+        wc.repair_labels(data, order=[2, 7])
+    lines = {}
+    for src in (seg, npy):
+        for flag in ("--order", "--lock"):
+            out = tmp_path / ("o" + src.name)
+            assert main(["repair", str(src), str(out), flag, "2,7"]) == 2
+            lines[src, flag] = one_error_line(capsys.readouterr().err).split("error: ", 1)[1]
+            assert not out.exists()
+    for flag in ("--order", "--lock"):
+        assert lines[seg, flag].replace(str(seg), "X") == lines[npy, flag].replace(str(npy), "X")
+    assert lines[npy, "--order"] == "--" + str(api.value).replace("the image", str(npy))
+    assert lines[npy, "--lock"] == f"--lock lists label 7, not in {npy} (its labels: 0, 1, 2); " \
+                                   f"drop it."
 
 
 def test_names_in_order_need_seg_nrrd(tmp_path, capsys):
@@ -478,8 +502,8 @@ def test_resolve_order():
             [int(v) for v in order_values([0, 1, 2], listed, np.int64)]
     # an empty segment's value is known; a value no segment or voxel has is not
     assert resolve_order([2], segs, 0, [0, 1]) == [1, 0]
-    with pytest.raises(ValueError, match=r"^--order lists label 7, which no segment or voxel "
-                                         r"of the file has \(its labels: 0, 1, 2\); drop it"):
+    with pytest.raises(ValueError, match=r"^--order lists label 7, not in the file \(its labels: "
+                                         r"0, 1, 2\); drop it"):
         resolve_order([7, "a"], segs, 0, [0, 1, 2])
     with pytest.raises(ValueError, match="lists labels 7, 8,"):
         resolve_order([7, 8], segs, 0, [0, 1], known={0, 1, 2})

@@ -113,19 +113,39 @@ def order_values(present, order, dtype, *, absent="drop"):
 
 
 def _refuse_absent(order_list, present_list):
+    message = absent_labels_message(order_list, present_list)
+    if message is not None:
+        raise ValueError(message)
+
+
+def absent_labels_message(listed, present, *, what="order", where="the image"):
+    """The one message for labels of an order or lock list that the image does not hold.
+
+    Used by :func:`order_values` (``absent="error"``), the CLI (``--order``, ``--lock``) and
+    :func:`wellcomposed.io_slicer.resolve_order`; None when every listed label is present.
+
+    >>> absent_labels_message([3, 9], [0, 1, 3], what="--order", where="seg.nii.gz")
+    '--order lists label 9, not in seg.nii.gz (its labels: 0, 1, 3); drop it: the order may be partial.'
+    >>> absent_labels_message([7, 8], [0, 1], what="--lock")
+    '--lock lists labels 7, 8, not in the image (its labels: 0, 1); drop them.'
+    """
+    present_list = [_to_python(v) for v in present]
     known = set(present_list)
-    missing = [v for v in order_list if v not in known]
+    missing = [v for v in (_to_python(v) for v in listed) if v not in known]
     if not missing:
-        return
+        return None
     one = len(missing) == 1
-    raise ValueError(
-        f"order lists {'label' if one else 'labels'} {_some(missing, 5)}, not in the image (its "
-        f"labels: {_some(present_list, 8)}); drop {'it' if one else 'them'}: the order may be "
-        f"partial, the labels it leaves out follow in the default order."
-    )
+    note = ": the order may be partial" if what.endswith("order") else ""
+    return (f"{what} lists {'label' if one else 'labels'} {some(missing, 5)}, not in {where} "
+            f"(its labels: {some(present_list, 8)}); drop {'it' if one else 'them'}{note}.")
 
 
-def _some(items, n):
+def some(items, n=8):
+    """``items`` as text, at most ``n`` of them (a one-line error stays short).
+
+    >>> some(range(20), 4)
+    '0, 1, 2, ... (20 in all)'
+    """
     items = [str(v) for v in items]
     if len(items) <= n:
         return ", ".join(items)

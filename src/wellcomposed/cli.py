@@ -864,21 +864,13 @@ def _full_order(order, values, src):
 
 
 def _known(listed, values, src, flag):
-    """CliError naming the labels of ``listed`` (--order, --lock) that ``src`` does not hold."""
-    present = [_py(v) for v in values]
-    known = set(present)
-    unknown = [v for v in listed if v not in known]
-    if unknown:
-        names = ", ".join(map(str, unknown[:5])) + (", ..." if len(unknown) > 5 else "")
-        raise CliError(f"{flag} lists {'labels' if len(unknown) > 1 else 'label'} {names}, "
-                       f"not in {src} (its labels: {_labels_text(present)}); drop "
-                       f"{'them' if len(unknown) > 1 else 'it'}.")
+    """CliError naming the labels of ``listed`` (--order, --lock) that ``src`` does not hold
+    (the one message: :func:`wellcomposed._labels.absent_labels_message`)."""
+    from ._labels import absent_labels_message
 
-
-def _labels_text(present, n=8):
-    if len(present) <= n:
-        return ", ".join(map(str, present))
-    return ", ".join(map(str, present[:n - 2])) + f", ..., {present[-1]} ({len(present)} labels)"
+    message = absent_labels_message(listed, values, what=flag, where=src)
+    if message is not None:
+        raise CliError(message)
 
 
 def _mode_text(mode, counts, order):

@@ -536,7 +536,8 @@ def _check_segments(segments, nlayers, path):
 # --- importance order by label value or segment name -------------------------------------------
 
 
-def resolve_order(items, segments, layer, present, *, what="--order", known=None):
+def resolve_order(items, segments, layer, present, *, what="--order", known=None,
+                  where="the file"):
     """A layer's order (or locks) of label values from ``items`` (label values and/or names).
 
     The rule of :func:`wellcomposed._labels.order_values`, the one every order follows: the
@@ -547,8 +548,10 @@ def resolve_order(items, segments, layer, present, *, what="--order", known=None
 
     Raises ValueError (one line naming them) for a name that no segment has, a name two
     segments of the layer share, or a value in ``known`` nowhere (default: ``present`` and the
-    layer's segment label values; the CLI passes those of every layer). For ``what="--lock"``
-    the resolved values are returned as listed (absent ones dropped), not completed.
+    layer's segment label values; the CLI passes those of every layer), worded as everywhere
+    (:func:`wellcomposed._labels.absent_labels_message`; ``where`` names the file). For
+    ``what="--lock"`` the resolved values are returned as listed (absent ones dropped), not
+    completed.
 
     Examples
     --------
@@ -558,7 +561,8 @@ def resolve_order(items, segments, layer, present, *, what="--order", known=None
     >>> resolve_order([0, "liver"], segs, 0, [0, 1, 2, 3])
     [0, 1, 2, 3]
     """
-    from ._labels import order_values
+    from ._labels import absent_labels_message, order_values
+    from ._labels import some as _some
 
     by_name = {}
     for s in segments:
@@ -586,23 +590,12 @@ def resolve_order(items, segments, layer, present, *, what="--order", known=None
             if int(item) not in known:
                 unknown.append(int(item))
     if unknown:
-        labels = "labels" if len(unknown) > 1 else "label"
-        raise ValueError(f"{what} lists {labels} {_some(unknown, 5)}, which no segment or voxel "
-                         f"of the file has (its labels: {_some(sorted(known))}); drop "
-                         f"{'them' if len(unknown) > 1 else 'it'}, or give segment names.")
+        raise ValueError(absent_labels_message(unknown, sorted(known), what=what, where=where))
     seen, here = set(), set(present)
     values = [v for v in values if v in here and not (v in seen or seen.add(v))]
     if what == "--lock":
         return values
     return [int(v) for v in order_values(present, values, object)]
-
-
-def _some(items, n=8):
-    """``items`` as text, at most ``n`` of them (a one-line error stays short)."""
-    items = [str(v) for v in items]
-    if len(items) <= n:
-        return ", ".join(items)
-    return ", ".join(items[:n - 1]) + f", ... ({len(items)} in all)"
 
 
 def parse_order_items(items: Sequence):
@@ -856,9 +849,10 @@ def cli_repair_file(task, entry, t0):
     splits = []
     for k, layer in enumerate(layers):
         names, present = _names(vol.segments, k), presents[k]
-        order = resolve_order(order_items, vol.segments, k, present, known=known) \
+        order = resolve_order(order_items, vol.segments, k, present, known=known, where=src) \
             if order_items is not None else None
-        locked = resolve_order(lock_items, vol.segments, k, present, what="--lock", known=known)
+        locked = resolve_order(lock_items, vol.segments, k, present, what="--lock", known=known,
+                               where=src)
         before, n_before = _counts(layer, names)
         try:
             result = wc.repair_labels(layer, order=order, seed=seed, method=task["method"],
