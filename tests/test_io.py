@@ -379,3 +379,34 @@ def test_write_errors_name_the_target_not_the_temporary(tmp_path, monkeypatch):
         write_volume(tmp_path / "out.npy", LABELS)
     assert "No space left on device" in str(exc.value) and ".tmp-" not in str(exc.value)
     assert os.listdir(tmp_path) == []
+
+
+def test_staging_commits_all_or_nothing(tmp_path):
+    """io.Staging (the one stage/commit loop of cli, io_slicer and mesh): outputs appear only
+    when the block ends; an error or an interrupt inside it leaves no output, no temporary."""
+    from wellcomposed.io import Staging, stage_volume
+
+    a, b = tmp_path / "a.npy", tmp_path / "b.nii.gz"
+    with Staging() as out:
+        out.add(stage_volume(a, np.zeros((2, 3, 4), np.uint8)))
+        out.add(stage_volume(b, np.ones((2, 3, 4), np.uint8)))
+        assert not a.exists() and not b.exists()  # staged only
+        assert len(os.listdir(tmp_path)) == 2     # the two temporaries
+    assert sorted(os.listdir(tmp_path)) == ["a.npy", "b.nii.gz"]
+    np.testing.assert_array_equal(read_volume(b).data, 1)
+    for exc in (ValueError("boom"), KeyboardInterrupt()):  # KeyboardInterrupt: SIGTERM too
+        with pytest.raises(type(exc)):
+            with Staging() as out:
+                out.add(stage_volume(tmp_path / "c.npy", np.zeros((2, 2, 2), np.uint8)))
+                raise exc
+        assert sorted(os.listdir(tmp_path)) == ["a.npy", "b.nii.gz"]
+    # a commit that fails (b exists, no force) writes nothing after it and removes the rest
+    with pytest.raises(VolumeError, match="exists; pass --force"):
+        with Staging() as out:
+            out.add(stage_volume(tmp_path / "d.npy", np.zeros((2, 2, 2), np.uint8)))
+            late = stage_volume(tmp_path / "e.npy", np.zeros((2, 2, 2), np.uint8))
+            out.add(stage_volume(tmp_path / "f.npy", np.zeros((2, 2, 2), np.uint8)))
+            np.save(tmp_path / "f.npy", np.ones(1))  # appears while staging
+            out.add(late)
+    assert sorted(os.listdir(tmp_path)) == ["a.npy", "b.nii.gz", "d.npy", "f.npy"]
+    np.testing.assert_array_equal(np.load(tmp_path / "f.npy"), np.ones(1))

@@ -289,23 +289,16 @@ def run(args, out, err):
     geometry = ({"affine": affine} if affine is not None
                 else {"spacing": tuple(float(s) for s in vol.spacing[: data.ndim])})
     surfs = wc.surfaces(image, values, **geometry)
-    staged = []
-    try:
-        for v, path in zip(values, outputs):
-            staged.append(_stage_surface(path, surfs[v], force=args.force))
-        if args.repaired:
-            from .io import stage_volume
+    from .io import Staging, stage_volume
 
+    with Staging() as staged:
+        for v, path in zip(values, outputs):
+            staged.add(_stage_surface(path, surfs[v], force=args.force))
+        if args.repaired:
             img = image
             if loaded[2]:  # thresholded: write the mask as uint8
                 img = image.astype(np.uint8)
-            staged.append(stage_volume(args.repaired, img, like=vol, force=args.force))
-        for s in staged:
-            s.commit()
-        staged = []
-    finally:
-        for s in staged:
-            s.discard()
+            staged.add(stage_volume(args.repaired, img, like=vol, force=args.force))
     seconds = time.perf_counter() - t0
     for v, path in zip(values, outputs):
         s = surfs[v]

@@ -11,6 +11,7 @@ terminated (SIGTERM), 141 stdout closed early.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -997,11 +998,10 @@ def _repair_file(task):
     """
     import wellcomposed as wc
 
-    from .io import VolumeError, stage_volume
+    from .io import Staging, VolumeError, stage_volume
 
     src, dst, changed_path = task["input"], task["output"], task["changed"]
     entry = {"input": src, "output": dst, "changed_mask": changed_path}
-    staged = []
     try:
         t0 = time.perf_counter()
         if src.lower().endswith(".seg.nrrd") and dst.lower().endswith(".seg.nrrd"):
@@ -1055,13 +1055,11 @@ def _repair_file(task):
             image = _fit(image if image.dtype != np.bool_ else image.astype(np.uint8),
                          out_dtype, dst)
         after = Counts(result.image)
-        staged.append(stage_volume(dst, image, like=vol, force=task["force"]))
-        if changed_path is not None:
-            staged.append(stage_volume(changed_path, result.changed.astype(np.uint8), like=vol,
-                                       force=task["force"]))
-        for s in staged:
-            s.commit()
-        staged = []
+        with Staging() as outputs:
+            outputs.add(stage_volume(dst, image, like=vol, force=task["force"]))
+            if changed_path is not None:
+                outputs.add(stage_volume(changed_path, result.changed.astype(np.uint8),
+                                         like=vol, force=task["force"]))
         stats = result.stats
         seconds = time.perf_counter() - t0
         names = _label_names(src)  # label table beside the input (issue 10.5): names in reports
@@ -1131,9 +1129,6 @@ def _repair_file(task):
             message = f"{src}: {message}"
         entry.update({"status": "error", "error": message})
         return {"ok": False, "summary": None, "entry": entry, "error": message}
-    finally:
-        for s in staged:
-            s.discard()
 
 
 # --- chunked (dask) repair of zarr volumes ----------------------------------------------------
@@ -1341,7 +1336,7 @@ def _repair_file_chunked(task, entry, t0):
     import dask.array as da
 
     from . import chunked
-    from .io import Staged, _tmp_target
+    from .io import Staged, Staging, _tmp_target
 
     src, dst, changed_path = task["input"], task["output"], task["changed"]
     if task["method"] not in _CHUNKED_METHODS:
@@ -1433,43 +1428,29 @@ def _repair_file_chunked(task, entry, t0):
 
         _fit(np.asarray(written), out_dtype, dst)
 
-    staged = []
-    tmp = _tmp_target(dst, "zarr")
-    staged.append(Staged(tmp, dst, "zarr", task["force"]))
-    try:
+    with Staging() as outputs:
+        tmp = outputs.add(Staged(_tmp_target(dst, "zarr"), dst, "zarr", task["force"])).tmp
         z = _create_zarr_like(tmp, node, key, group_attrs, shape, store_chunks, out_dtype, ndim)
         kwargs = dict(chunks=grid, seed=task["seed"], method=task["method"], store=z,
                       return_info=True)
-        bar = (_ChunkProgress(os.path.basename(src.rstrip("/\\"))) if task.get("progress")
-               else None)
-        if bar is not None:
-            bar.__enter__()
-        try:
+        with (_ChunkProgress(os.path.basename(src.rstrip("/\\"))) if task.get("progress")
+              else contextlib.nullcontext()):
             if mode == "binary":
                 _, info = chunked.repair_chunked(x, value=value, **kwargs)
             else:
                 _, info = chunked.repair_labels_chunked(
                     x, order=order, locked=task["lock"] or (), **kwargs)
-        finally:
-            if bar is not None:
-                bar.__exit__(None, None, None)
         repair_seconds = info.seconds_phase1 + info.seconds_seams
         y = da.from_zarr(z)
         y3 = y if ndim == 3 else y[None]
         after = _merge_counts([c for _, _, c in _chunked_census(dask, y3, grid, False)])
         if changed_path is not None:
-            ctmp = _tmp_target(changed_path, "zarr")
-            staged.append(Staged(ctmp, changed_path, "zarr", task["force"]))
+            ctmp = outputs.add(Staged(_tmp_target(changed_path, "zarr"), changed_path, "zarr",
+                                      task["force"])).tmp
             diff = ((y != 0) != (x != 0)) if mode == "binary" else (y != x.astype(y.dtype))
             cz = _create_zarr_like(ctmp, node, key, group_attrs, shape, store_chunks,
                                    np.uint8, ndim)
             da.store(diff.astype(np.uint8).rechunk(store_chunks), cz, lock=False)
-        for s_ in staged:
-            s_.commit()
-        staged = []
-    finally:
-        for s_ in staged:
-            s_.discard()
     seconds = time.perf_counter() - t0
     changed = info.changed_phase1 + info.changed_seams
     chunk_info = {

@@ -47,6 +47,7 @@ __all__ = [
     "read_volume",
     "write_volume",
     "stage_volume",
+    "Staging",
     "voxel_to_ras",
 ]
 
@@ -810,6 +811,54 @@ class Staged:
             self.discard()
         except Exception:
             pass
+
+
+class Staging:
+    """Several outputs written together: stage each, then all are committed at once.
+
+    A context manager: :meth:`add` takes a :class:`Staged` (from :func:`stage_volume`,
+    ``mesh._stage_surface`` or built on a temporary path); when the block ends without error
+    every output is renamed into place, in the order added. On any error -- SIGTERM and Ctrl+C
+    included (the CLI raises them as KeyboardInterrupt) -- the temporaries are removed and no
+    output of the block is written (a failed commit removes the outputs not yet committed).
+
+    >>> import numpy as np, tempfile, os
+    >>> d = tempfile.mkdtemp()
+    >>> with Staging() as out:
+    ...     _ = out.add(stage_volume(os.path.join(d, "a.npy"), np.zeros((2, 2, 2), np.uint8)))
+    ...     _ = out.add(stage_volume(os.path.join(d, "b.npy"), np.ones((2, 2, 2), np.uint8)))
+    >>> sorted(os.listdir(d))
+    ['a.npy', 'b.npy']
+    """
+
+    def __init__(self):
+        self._staged = []
+
+    def add(self, staged):
+        """Keep ``staged`` (a :class:`Staged`) for the commit; return it."""
+        self._staged.append(staged)
+        return staged
+
+    def commit(self):
+        while self._staged:
+            self._staged[0].commit()
+            self._staged.pop(0)
+
+    def discard(self):
+        staged, self._staged = self._staged, []
+        for s in staged:
+            s.discard()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        try:
+            if kind is None:
+                self.commit()
+        finally:
+            self.discard()
+        return False
 
 
 def stage_volume(path, data, like: Optional[Volume] = None, *, force=False, dtype=None) -> Staged:

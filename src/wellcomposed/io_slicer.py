@@ -821,7 +821,7 @@ def cli_repair_file(task, entry, t0):
     import wellcomposed as wc
 
     from .cli import CliError
-    from .io import _fit, read_volume, stage_volume
+    from .io import Staging, _fit, read_volume, stage_volume
 
     src, dst, changed_path = task["input"], task["output"], task["changed"]
     for flag, key in (("--threshold", "threshold"), ("--direction", "direction")):
@@ -908,9 +908,8 @@ def cli_repair_file(task, entry, t0):
     mask = changed if vol.data.ndim == 4 else changed[0]
     if task["dtype"] is not None and image.dtype != task["dtype"]:
         image = _fit(image, task["dtype"], dst)
-    staged = []
-    try:
-        staged.append(stage_volume(dst, image, like=vol, force=task["force"]))
+    with Staging() as outputs:
+        outputs.add(stage_volume(dst, image, like=vol, force=task["force"]))
         if changed_path is not None:
             like = vol
             if is_seg_nrrd(changed_path):
@@ -918,14 +917,8 @@ def cli_repair_file(task, entry, t0):
                                  f"changed (layer {k})" if len(layers) > 1 else "changed",
                                  (1.0, 0.0, 0.0), 1, k) for k in range(len(layers))]
                 like = replace(vol, segments=tuple(marks))
-            staged.append(stage_volume(changed_path, mask.astype(np.uint8), like=like,
-                                       force=task["force"]))
-        for s in staged:
-            s.commit()
-        staged = []
-    finally:
-        for s in staged:
-            s.discard()
+            outputs.add(stage_volume(changed_path, mask.astype(np.uint8), like=like,
+                                     force=task["force"]))
     seconds = time.perf_counter() - t0
     n_changed = int(mask.sum())
     entry.update({
