@@ -312,15 +312,39 @@ def test_check_lists_layers_and_names(tmp_path, capsys):
     n = [critical(layer) for layer in seg["voxels"]]
     assert sum(n) > 0
     assert main(["check", str(src)]) == 1
+    out = capsys.readouterr().out.splitlines()  # one line, as for any other input
+    assert len(out) == 1 and out[0].startswith(f"{src}: NOT well-composed: {sum(n)} critical "
+                                               f"configurations (C1 ")
+    assert out[0].endswith(f" in 2 layers (layer 0: {n[0]}, layer 1: {n[1]})")
+    assert main(["check", "--verbose", str(src)]) == 1  # --verbose: every layer's labels
     out = capsys.readouterr().out
-    assert f"NOT well-composed ({sum(n)} critical configurations in 2 layers)" in out
+    assert len(out.splitlines()) > 4 and "per label" in out
     assert "label 1 (liver):" in out and "label 1 (liver tumour):" in out
     assert "label 2 (gall bladder):" in out
     assert main(["check", "--json", str(src)]) == 1
     doc = json.loads(capsys.readouterr().out)["files"][0]
     assert [layer["critical"] for layer in doc["layers"]] == n
+    assert doc["critical"]["total"] == sum(n) == doc["critical"]["c1"] + doc["critical"]["c2"]
     assert doc["layers"][1]["labels"]["1"]["name"] == "liver tumour"
     assert doc["segments"][0]["name"] == "liver"
+
+
+def test_check_one_layer_one_line(tmp_path, capsys):
+    src = tmp_path / "in.seg.nrrd"
+    seg = one_layer(src)
+    n = critical(seg["voxels"])
+    assert n > 0
+    assert main(["check", str(src)]) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 1 and out[0].startswith(f"{src}: NOT well-composed: {n} critical")
+    assert "label" not in out[0].split("(C1", 1)[0]
+    assert main(["check", "-v", str(src)]) == 1
+    out = capsys.readouterr().out
+    assert "label 1 (left kidney): C1" in out and "label 2 (renal cell carcinoma): C1" in out
+    fixed = tmp_path / "fixed.seg.nrrd"
+    assert main(["repair", "-q", str(src), str(fixed), "--seed", "0"]) == 0
+    assert main(["check", str(fixed)]) == 0
+    assert capsys.readouterr().out == f"{fixed}: well-composed (2 segments)\n"
 
 
 def test_info_lists_segments(tmp_path, capsys):

@@ -107,6 +107,15 @@ def _os_message(exc):
     return str(exc.strerror or exc)
 
 
+def _file_error(exc, path, err, results):
+    """A file that ``check`` / ``info`` could not handle: its one error line on ``err``, its
+    entry ``{"path", "error"}`` in ``results``; returns the exit status 2."""
+    message = _os_message(exc) if isinstance(exc, OSError) else str(exc)
+    print(_error_line(message), file=err)
+    results.append({"path": path, "error": message})
+    return 2
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, but a usage error is one line (``CliError``, exit 2), not a usage dump."""
 
@@ -119,23 +128,27 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _order(text):
-    if any(not v.strip().lstrip("-").isdigit() for v in text.split(",") if v.strip()):
-        from .io_slicer import order_with_names  # segment names: .seg.nrrd inputs only
+    """argparse type of --order / --lock: label values, or (.seg.nrrd inputs) segment names."""
+    items = [v for v in text.split(",") if v.strip()]
+    if any(not v.strip().lstrip("-").isdigit() for v in items):
+        from .io_slicer import parse_order_items  # segment names: .seg.nrrd inputs only
 
-        return order_with_names(text)
-    try:
-        values = tuple(int(v) for v in text.replace(" ", "").split(",") if v != "")
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"invalid label list {text!r}: expected comma-separated integer labels, e.g. 3,2,0"
-        ) from None
+        values = tuple(parse_order_items(items))
+    else:
+        try:
+            values = tuple(int(v) for v in items)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"invalid label list {text!r}: expected comma-separated integer labels, e.g. "
+                f"3,2,0") from None
     if not values:
         raise argparse.ArgumentTypeError("empty label list: list the labels, e.g. 3,2,0")
     seen = set()
     dupes = [v for v in values if v in seen or seen.add(v)]
     if dupes:
-        raise argparse.ArgumentTypeError(f"label {dupes[0]} is listed twice in {text!r}; give "
-                                         f"each label once")
+        what = f"label {dupes[0]}" if isinstance(dupes[0], int) else repr(dupes[0])
+        raise argparse.ArgumentTypeError(f"{what} is listed twice in {text!r}; give each label "
+                                         f"once")
     return values
 
 
@@ -485,12 +498,16 @@ class Counts:
         return f"{self.total} critical {word} (C1 {self.c1}, C2 {self.c2})"
 
 
-def _worst_text(counts, n=3):
-    """'; most affected labels (per-label C1+C2): 17: 812, 53: 640 (of 84)' or ''."""
+def _worst_text(counts, n=3, names=None):
+    """'; most affected labels (per-label C1+C2): 17: 812, 53: 640 (of 84)' or ''.
+
+    ``names`` ({value: name}): each label shown with its name, '17 (Left-Hippocampus): 812'.
+    """
     worst = counts.worst(n)
     if not worst or len(counts.labels) <= 2:
         return ""
-    shown = ", ".join(f"{k}: {m}" for k, m in worst)
+    names = names or {}
+    shown = ", ".join(f"{k} ({names[k]}): {m}" if k in names else f"{k}: {m}" for k, m in worst)
     return (f"; most affected labels (per-label C1+C2): {shown}"
             + (f" (of {len(counts.labels)} labels)" if len(counts.labels) > n else ""))
 
@@ -581,10 +598,7 @@ def _cmd_check(args, out, err):
             vol, data, _, value_counts = _load(path, args.volume, args.threshold, args.mode)
             counts = Counts(data, value_counts)
         except (CliError, ValueError, TypeError, OSError) as exc:
-            message = _os_message(exc) if isinstance(exc, OSError) else str(exc)
-            print(_error_line(message), file=err)
-            results.append({"path": path, "error": message})
-            status = 2
+            status = _file_error(exc, path, err, results)
             continue
         ok = counts.total == 0
         if not ok and status == 0:
@@ -633,10 +647,7 @@ def _cmd_info(args, out, err):
             else:
                 entry = _info_lazy(path)
         except (CliError, ValueError, TypeError, OSError) as exc:
-            message = _os_message(exc) if isinstance(exc, OSError) else str(exc)
-            print(_error_line(message), file=err)
-            results.append({"path": path, "error": message})
-            status = 2
+            status = _file_error(exc, path, err, results)
             continue
         results.append(entry)
         if not args.json and not args.quiet:

@@ -620,23 +620,14 @@ def parse_order_items(items: Sequence):
 
 
 def _counts(layer, names):
-    """({label: {"c1", "c2", "voxels"[, "name"]}}, distinct configurations) of one layer."""
-    import wellcomposed as wc
+    """One layer's counts: ({label: {"c1", "c2", "voxels"[, "name"]}}, its
+    :class:`wellcomposed.cli.Counts`: ``total`` the distinct configurations)."""
+    from .cli import Counts
 
-    crit = wc.count_critical_labels(layer)
-    values, voxels = np.unique(layer, return_counts=True)
-    voxels = {int(v): int(c) for v, c in zip(values, voxels)}
-    table = {}
-    for k, c in crit.items():
-        k = int(k)
-        row = {"c1": int(c.c1), "c2": int(c.c2), "voxels": voxels.get(k, 0)}
-        if k in names:
-            row["name"] = names[k]
-        table[k] = row
-    total = getattr(crit, "total", None)  # distinct configurations (LabelCounts), when known
-    if total is None:
-        total = sum(r["c1"] + r["c2"] for r in table.values())
-    return table, int(total)
+    counts = Counts(layer)
+    table = {int(k): dict(r, name=names[int(k)]) if int(k) in names else r
+             for k, r in counts.labels.items()}
+    return table, counts
 
 
 def _names(segments, layer):
@@ -651,40 +642,30 @@ def _label_text(value, names):
     return f"{value} ({names[value]})" if value in names else str(value)
 
 
-def order_with_names(text):
-    """argparse type of --order / --lock when they hold segment names (label values may mix)."""
-    import argparse
+def _read_for_cli(path, volume, threshold=None):
+    """A .seg.nrrd for ``check`` / ``info`` / ``repair``: the file, or its layer ``volume``."""
+    from .cli import CliError
+    from .io import read_volume
 
-    values = tuple(parse_order_items(v for v in text.split(",") if v.strip()))
-    if not values:
-        raise argparse.ArgumentTypeError("empty label list: list the labels, e.g. 3,2,0")
-    seen = set()
-    dupes = [v for v in values if v in seen or seen.add(v)]
-    if dupes:
-        raise argparse.ArgumentTypeError(f"{dupes[0]!r} is listed twice in {text!r}; give each "
-                                         f"segment once")
-    return values
-
-
-def _one_line_error(exc, path, err, results):
-    from .cli import _error_line
-
-    message = str(exc)
-    if isinstance(exc, OSError) and getattr(exc, "filename", None):
-        message = f"{exc.filename}: {exc.strerror}"
-    print(_error_line(message), file=err)
-    results.append({"path": path, "error": message})
-    return 2
+    if threshold is not None:
+        raise CliError(f"--threshold does not apply to {path}: a .seg.nrrd holds label values.")
+    vol = read_volume(path)
+    if volume is not None:
+        if vol.data.ndim != 4:
+            raise CliError(f"--volume applies to 4D data; {path} has one layer, shape "
+                           f"{vol.data.shape}.")
+        vol = vol.select(volume)
+    return vol
 
 
 def cli_check_file(path, args, out, err, results):
     """``check`` of one .seg.nrrd: print, append its result; return its status (0, 1, 2)."""
-    from .cli import CliError
+    from .cli import CliError, _file_error
 
     try:
         result, lines, status = cli_check(path, args)
     except (CliError, ValueError, TypeError, OSError) as exc:
-        return _one_line_error(exc, path, err, results)
+        return _file_error(exc, path, err, results)
     results.append(result)
     if not (args.json or args.quiet):
         print("\n".join(lines), file=out)
@@ -693,22 +674,13 @@ def cli_check_file(path, args, out, err, results):
 
 def cli_info_file(path, args, out, err, results):
     """``info`` of one .seg.nrrd: the usual entry plus segments and layers; status 0 or 2."""
-    from .cli import CliError, _info_entry, _print_info
-    from .io import read_volume
+    from .cli import CliError, _file_error, _info_entry, _print_info
 
     try:
-        if args.threshold is not None:
-            raise CliError(f"--threshold does not apply to {path}: a .seg.nrrd holds label "
-                           f"values.")
-        vol = read_volume(path)
-        if args.volume is not None:
-            if vol.data.ndim != 4:
-                raise CliError(f"--volume applies to 4D data; {path} has one layer, shape "
-                               f"{vol.data.shape}.")
-            vol = vol.select(args.volume)
+        vol = _read_for_cli(path, args.volume, args.threshold)
         entry = cli_info(_info_entry(path, vol, vol.data), vol)
     except (CliError, ValueError, TypeError, OSError) as exc:
-        return _one_line_error(exc, path, err, results)
+        return _file_error(exc, path, err, results)
     results.append(entry)
     if not (args.json or args.quiet):
         _print_info(entry, out, verbose=args.verbose)
@@ -734,42 +706,54 @@ def cli_order_check(args):
 
 
 def cli_check(path, args):
-    """``check`` of one .seg.nrrd: (JSON result, lines to print, status 0/1)."""
-    from .cli import CliError
-    from .io import read_volume
+    """``check`` of one .seg.nrrd: (JSON result, lines to print, status 0/1).
 
-    if args.threshold is not None:
-        raise CliError(f"--threshold does not apply to {path}: a .seg.nrrd holds label values.")
-    vol = read_volume(path)
-    if args.volume is not None:
-        if vol.data.ndim != 4:
-            raise CliError(f"--volume applies to 4D data; {path} has one layer, shape "
-                           f"{vol.data.shape}.")
-        vol = vol.select(args.volume)
-    layers, total, lines, json_layers = _layers(vol.data), 0, [], []
+    One line, as for any input: the verdict, the count (C1, C2; per layer when there are
+    several) and the most affected segments; ``--verbose`` adds every layer's labels.
+    """
+    from .cli import Counts, _worst_text
+
+    vol = _read_for_cli(path, args.volume, args.threshold)
+    layers, c1, c2, details, json_layers, per_layer = _layers(vol.data), 0, 0, [], [], []
+    several = len(layers) > 1
     for k, layer in enumerate(layers):
         names = _names(vol.segments, k)
-        table, n = _counts(layer, names)
-        total += n
-        json_layers.append({"layer": k, "critical": n, "labels": {str(v): r
-                                                                   for v, r in table.items()}})
+        table, counts = _counts(layer, names)
+        c1, c2 = c1 + counts.c1, c2 + counts.c2
+        json_layers.append({"layer": k, "critical": counts.total,
+                            "labels": {str(v): r for v, r in table.items()}})
+        per_layer.append(f"layer {k}: {counts.total}")
         indent = "  "
-        if len(layers) > 1:
-            lines.append(f"  layer {k}: " + ("well-composed" if n == 0 else f"{n} critical"))
+        if several:
+            details.append(f"  layer {k}: " + ("well-composed" if counts.total == 0 else
+                                               counts.text()))
             indent = "    "
         for v, r in table.items():
-            lines.append(f"{indent}label {_label_text(v, names)}: C1 {r['c1']}, C2 {r['c2']}, "
-                         f"voxels {r['voxels']}")
-    ok = total == 0
-    head = f"{path}: " + ("well-composed" if ok else
-                          f"NOT well-composed ({total} critical configurations"
-                          + (f" in {len(layers)} layers)" if len(layers) > 1 else ")"))
+            details.append(f"{indent}label {_label_text(v, names)}: C1 {r['c1']}, C2 {r['c2']}, "
+                           f"voxels {r['voxels']}")
+    total = Counts.from_parts(c1, c2, {})
+    ok = total.total == 0
+    nseg = len(vol.segments)
+    what = f"{nseg} segment{'s' if nseg != 1 else ''}" + (f" in {len(layers)} layers"
+                                                          if several else "")
+    if ok:
+        head = f"{path}: well-composed ({what})"
+    elif several:
+        head = (f"{path}: NOT well-composed: {total.text()} in {len(layers)} layers "
+                f"({', '.join(per_layer)})")
+    else:
+        head = (f"{path}: NOT well-composed: {total.text()}"
+                f"{_worst_text(counts, names=_names(vol.segments, 0))}")
     result = {"path": path, "well_composed": ok, "shape": list(vol.data.shape),
-              "dtype": str(vol.data.dtype), "segments": segments_json(vol),
-              "layers": json_layers}
-    if len(layers) == 1:
+              "dtype": str(vol.data.dtype), "volume": args.volume, "critical": total.json(),
+              "segments": segments_json(vol), "layers": json_layers}
+    if not several:
         result["labels"] = json_layers[0]["labels"]
-    return result, [head] + lines, 0 if ok else 1
+    lines = [head]
+    if args.verbose:
+        lines.append("  per label (a configuration can be critical for several labels):")
+        lines += details
+    return result, lines, 0 if ok else 1
 
 
 def cli_info(entry, vol):
@@ -820,8 +804,8 @@ def cli_repair_file(task, entry, t0):
 
     import wellcomposed as wc
 
-    from .cli import CliError
-    from .io import Staging, _fit, read_volume, stage_volume
+    from .cli import CliError, _changed_per_label
+    from .io import Staging, _fit, stage_volume
 
     src, dst, changed_path = task["input"], task["output"], task["changed"]
     for flag, key in (("--threshold", "threshold"), ("--direction", "direction")):
@@ -832,12 +816,7 @@ def cli_repair_file(task, entry, t0):
     if task.get("mode") == "binary":
         raise CliError(f"--binary does not apply to {src}: every layer of a .seg.nrrd is "
                        f"repaired as a multi-label image; drop --binary.")
-    vol = read_volume(src)
-    if task["volume"] is not None:
-        if vol.data.ndim != 4:
-            raise CliError(f"--volume applies to 4D data; {src} has one layer, shape "
-                           f"{vol.data.shape}.")
-        vol = vol.select(task["volume"])
+    vol = _read_for_cli(src, task["volume"])
     order_items = parse_order_items(task["order"]) if task["order"] is not None else None
     lock_items = parse_order_items(task["lock"]) if task["lock"] else []
     layers = _layers(vol.data)
@@ -853,7 +832,8 @@ def cli_repair_file(task, entry, t0):
             if order_items is not None else None
         locked = resolve_order(lock_items, vol.segments, k, present, what="--lock", known=known,
                                where=src)
-        before, n_before = _counts(layer, names)
+        before, counted = _counts(layer, names)
+        n_before = counted.total
         try:
             result = wc.repair_labels(layer, order=order, seed=seed, method=task["method"],
                                       locked=locked, preserve_topology=task["preserve_topology"],
@@ -864,14 +844,11 @@ def cli_repair_file(task, entry, t0):
             raise CliError(f"{src}, layer {k}: {exc}") from None
         seed = result.stats.seed  # every layer with the same seed: one seed reproduces all
         out[k], changed[k] = result.image, result.changed
-        after, n_after = _counts(result.image, names)
+        after, counted = _counts(result.image, names)
+        n_after = counted.total
         found, left = found + n_before, left + n_after
         stats = result.stats
         repair_seconds += stats.seconds
-        lost = np.unique(layer[result.changed], return_counts=True)
-        gained = np.unique(result.image[result.changed], return_counts=True)
-        lost = {int(v): int(c) for v, c in zip(*lost)}
-        gained = {int(v): int(c) for v, c in zip(*gained)}
         report = {
             "layer": k,
             "order": list(stats.order) if stats.order is not None else None,
@@ -883,8 +860,7 @@ def cli_repair_file(task, entry, t0):
             "input_counts": {str(v): r for v, r in before.items()},
             "output_counts": {str(v): r for v, r in after.items()},
             "changed": int(stats.changed),
-            "changed_per_label": {str(v): {"gained": gained.get(v, 0), "lost": lost.get(v, 0)}
-                                  for v in sorted(set(lost) | set(gained))},
+            "changed_per_label": _changed_per_label(layer, result.image, result.changed),
             "cases": dict(stats.cases), "found": stats.found, "created": stats.created,
             "eliminated": stats.eliminated, "pops": stats.pops, "removals": stats.removals,
             "moves": stats.moves, "pruned": stats.pruned,
