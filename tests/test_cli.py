@@ -1017,6 +1017,39 @@ def test_read_only_install_caches_in_the_user_cache_dir(tmp_path, monkeypatch):
     assert _cache.configure(str(pkg), env) is None and env["NUMBA_CACHE_DIR"] == "/somewhere"
 
 
+def test_cache_check_writes_nothing(tmp_path, monkeypatch):
+    """_cache.configure runs at every `import wellcomposed`: an access(2) check, no probe file
+    (nothing created, even briefly); a package dir access() calls read-only is still detected."""
+    import tempfile
+
+    from wellcomposed import _cache
+
+    pkg = tmp_path / "pkg"
+    (pkg / "__pycache__").mkdir(parents=True)
+    monkeypatch.setattr(sys, "platform", "linux")
+
+    def no_file(*a, **k):
+        raise AssertionError("configure() created a file")
+
+    monkeypatch.setattr(tempfile, "mkstemp", no_file)
+    monkeypatch.setattr(tempfile, "TemporaryFile", no_file)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+    assert _cache.configure(str(pkg), env) is None and "NUMBA_CACHE_DIR" not in env
+    assert sorted(os.listdir(pkg)) == ["__pycache__"] and not os.listdir(pkg / "__pycache__")
+    real = os.access
+    asked = []
+
+    def access(path, mode, **kw):  # a read-only mount / no permission: what access(2) says
+        asked.append(str(path))
+        return False if str(path).startswith(str(pkg)) else real(path, mode, **kw)
+
+    monkeypatch.setattr(os, "access", access)
+    got = _cache.configure(str(pkg), env)
+    assert got == env["NUMBA_CACHE_DIR"] == str(tmp_path / "cache" / "wellcomposed" / "numba")
+    assert asked[0] == str(pkg / "__pycache__")
+
+
 def test_uint64_labels_above_2_63_survive(tmp_path, capsys):
     base = labels(seed=9, n=3, shape=(8, 8, 8)).astype(np.uint64)
     data = np.uint64(2**63) + base * np.uint64(2**61 + 12345)  # 3 labels, all >= 2**63

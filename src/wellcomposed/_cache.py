@@ -9,7 +9,6 @@ compiles anything; ``wellcomposed/__init__.py`` calls it first. An explicit
 
 import os
 import sys
-import tempfile
 
 _APP = "wellcomposed"
 
@@ -32,17 +31,20 @@ def user_cache_dir():
 
 
 def _writable(directory):
-    """Whether a file can really be created in ``directory`` (root, ACLs, read-only mounts)."""
+    """Whether files can be created in ``directory``: one ``access(2)`` call, nothing written.
+
+    ``access`` answers for mode bits, ACLs and read-only mounts (``EROFS``) alike, and for root
+    (who may write anywhere but on a read-only mount); this runs at every ``import wellcomposed``,
+    so it must not create a file (a probe file cost a create + unlink on every import, worse on
+    network file systems). numba makes its own check before writing its cache.
+    """
+    flags = os.W_OK | os.X_OK
     try:
-        fd, probe = tempfile.mkstemp(prefix=".wellcomposed-probe-", dir=directory)
-    except OSError:
+        if os.access in os.supports_effective_ids:
+            return os.access(directory, flags, effective_ids=True)
+        return os.access(directory, flags)
+    except (OSError, ValueError):  # pragma: no cover - a path the OS cannot take
         return False
-    os.close(fd)
-    try:
-        os.remove(probe)
-    except OSError:
-        pass
-    return True
 
 
 def configure(package_dir=None, environ=None):
