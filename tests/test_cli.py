@@ -854,6 +854,40 @@ def test_4d_reads_one_volume_at_a_time(tmp_path, capsys, monkeypatch):
     assert "out of range" in one_error_line(capsys.readouterr().err)
 
 
+@pytest.mark.parametrize("name", ["l.nrrd", "l.raw.nrrd", "l.tif"])
+def test_4d_nrrd_and_tiff_read_one_volume_at_a_time(tmp_path, capsys, monkeypatch, name):
+    """NRRD (gzip: one pass through the stream; raw: memory-mapped) and TIFF (tifffile's zarr
+    store): --volume, info and the 4D refusal never read the whole file."""
+    nrrd = pytest.importorskip("nrrd")
+    tifffile = pytest.importorskip("tifffile")
+    lab4 = labels(seed=3, shape=(10, 11, 12, 5))
+    src = str(tmp_path / name)
+    if name.endswith(".nrrd"):
+        nrrd.write(src, lab4, {"encoding": "raw" if ".raw." in name else "gzip",
+                               "kinds": ["domain", "domain", "domain", "list"]})
+        volume = lab4[..., 3]
+    else:
+        tifffile.imwrite(src, np.moveaxis(lab4, 3, 0))
+        volume = lab4[..., 3]
+
+    def whole(*a, **k):
+        raise AssertionError("the whole 4D file was read")
+
+    monkeypatch.setattr(nrrd, "read", whole)
+    monkeypatch.setattr(tifffile.TiffFile, "asarray", whole)
+    out = str(tmp_path / "v.npy")
+    assert main(["repair", "-q", src, out, "--volume", "3", "--seed", "0"]) == 0
+    np.testing.assert_array_equal(np.load(out), wc.repair_labels(volume, seed=0).image)
+    assert main(["info", "--json", src]) == 0
+    (entry,) = json.loads(capsys.readouterr().out)["files"]
+    assert len(entry["volumes"]) == 5
+    for i, v in enumerate(entry["volumes"]):
+        assert v["nonzero"] == int(np.count_nonzero(lab4[..., i]))
+    assert main(["check", src]) == 2
+    assert "pick one with --volume N (0..4)" in one_error_line(capsys.readouterr().err)
+    assert main(["check", "-q", src, "--volume", "4"]) in (0, 1)
+
+
 def test_chunked_report_has_per_label_counts(tmp_path):
     pytest.importorskip("dask")
     lab = labels(seed=8, n=4, shape=(14, 13, 12))

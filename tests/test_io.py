@@ -255,6 +255,11 @@ def _write4(path, ext):
     if ext in (".nii", ".nii.gz"):
         nib.save(nib.Nifti1Image(DATA4, AFFINE), path)
         return DATA4, 3
+    if ext.endswith(".nrrd"):  # four.nrrd: gzip; four.raw.nrrd, four.bzip2.nrrd
+        encoding = ext.split(".")[1] if ext.count(".") > 1 else "gzip"
+        nrrd.write(str(path), DATA4, {"encoding": encoding, "spacings": [1.0, 2.0, 3.0, np.nan],
+                                      "kinds": ["domain", "domain", "domain", "list"]})
+        return DATA4, 3
     moved = np.moveaxis(DATA4, 3, 0)
     if ext == ".npy":
         np.save(path, moved)
@@ -266,7 +271,8 @@ def _write4(path, ext):
     return moved, 0
 
 
-@pytest.mark.parametrize("ext", [".nii", ".nii.gz", ".npy", ".zarr", ".tif"])
+@pytest.mark.parametrize("ext", [".nii", ".nii.gz", ".npy", ".zarr", ".tif", ".nrrd", ".raw.nrrd",
+                                 ".bzip2.nrrd"])
 def test_read_one_volume_and_stream_volumes(tmp_path, ext):
     from wellcomposed.io import open_volume
 
@@ -410,3 +416,88 @@ def test_staging_commits_all_or_nothing(tmp_path):
             out.add(late)
     assert sorted(os.listdir(tmp_path)) == ["a.npy", "b.nii.gz", "d.npy", "f.npy"]
     np.testing.assert_array_equal(np.load(tmp_path / "f.npy"), np.ones(1))
+
+
+@pytest.mark.parametrize("encoding", ["raw", "gzip", "bzip2", "ascii"])
+def test_nrrd_volume_along_any_axis(tmp_path, monkeypatch, encoding):
+    """--volume N of a 4D NRRD, the volume axis anywhere (kinds), big-endian, any decompressed
+    chunk size (both ways of picking a volume out of the stream): the same as reading whole."""
+    import wellcomposed.io as wio
+    from wellcomposed.io import open_volume
+
+    data = RNG.integers(0, 1000, (5, 6, 7, 4)).astype(">u2")
+    for axis in range(4):
+        moved = np.moveaxis(data, 3, axis)
+        kinds = ["domain"] * 4
+        kinds[axis] = "list"
+        path = tmp_path / f"a{axis}.nrrd"
+        nrrd.write(str(path), moved, {"encoding": encoding, "kinds": kinds, "endian": "big"})
+        whole = read_volume(path)
+        assert whole.volume_axis == axis
+        for chunk in (7, 64, 1 << 20):  # runs longer / shorter than a chunk
+            monkeypatch.setattr(wio, "_STREAM_CHUNK", chunk)
+            for i in range(4):
+                vol = read_volume(path, volume=i)
+                expected = whole.select(i)
+                np.testing.assert_array_equal(vol.data, expected.data)
+                assert vol.data.shape == expected.data.shape
+                assert vol.data.dtype == expected.data.dtype
+                assert vol.spacing == expected.spacing
+                assert {k: str(v) for k, v in vol.header.items()} == \
+                    {k: str(v) for k, v in expected.header.items()}
+            lazy = open_volume(path)
+            got = list(lazy.volumes())
+            lazy.close()
+            assert len(got) == 4
+            for i, v in enumerate(got):
+                np.testing.assert_array_equal(v, np.take(moved, i, axis=axis))
+
+
+def test_truncated_4d_nrrd_is_an_error(tmp_path):
+    from wellcomposed.io import open_volume
+
+    for encoding in ("gzip", "raw"):
+        path = tmp_path / f"cut-{encoding}.nrrd"
+        nrrd.write(str(path), DATA4, {"encoding": encoding,
+                                      "kinds": ["domain", "domain", "domain", "list"]})
+        raw = path.read_bytes()
+        path.write_bytes(raw[: len(raw) * 2 // 3])
+        with pytest.raises(VolumeError, match="truncated|cannot read"):
+            read_volume(path, volume=3)
+    with pytest.raises(VolumeError, match="truncated"):
+        list(open_volume(tmp_path / "cut-gzip.nrrd").volumes())
+
+
+@pytest.mark.parametrize("name, write", [
+    ("raw.nrrd", lambda p, d: nrrd.write(p, d, {"encoding": "raw"})),
+    ("gzip.nrrd", lambda p, d: nrrd.write(p, d, {"encoding": "gzip"})),
+    ("plain.tif", lambda p, d: tifffile.imwrite(p, np.moveaxis(d, 3, 0))),
+    ("zlib.tif", lambda p, d: tifffile.imwrite(p, np.moveaxis(d, 3, 0), compression="zlib")),
+])
+def test_one_volume_is_read_without_the_others(tmp_path, monkeypatch, name, write):
+    """Peak allocations (tracemalloc, numpy's buffers included) of reading one volume of a 4D
+    file stay near one volume; reading it whole, then slicing, needs the whole file."""
+    import tracemalloc
+
+    import wellcomposed.io as wio
+
+    monkeypatch.setattr(wio, "_STREAM_CHUNK", 1 << 16)
+    data = np.zeros((64, 64, 64, 16), np.uint16)
+    data[8:56, 8:56, 8:56] = RNG.integers(0, 3, (48, 48, 48, 16))
+    path = str(tmp_path / name)
+    write(path, data)
+    volume = data[..., 0].nbytes  # 512 KiB of 8 MiB
+
+    def peak(read):
+        tracemalloc.start()
+        try:
+            read()
+            return tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+
+    one = peak(lambda: read_volume(path, volume=9))
+    whole = peak(lambda: read_volume(path).select(9))
+    np.testing.assert_array_equal(read_volume(path, volume=9).data, data[..., 9])
+    assert whole > data.nbytes
+    assert one < 4 * volume, (one, volume)

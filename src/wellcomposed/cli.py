@@ -723,9 +723,11 @@ def _info_values(data):
 def _info_entry(path, vol, data):
     data = vol.data if data is None else data
     entry = _info_geometry(path, vol, data.shape, data.dtype)
-    if data.ndim == 4:  # formats read whole (NRRD, TIFF) after --volume-less reads
+    if data.ndim == 4:  # a 4D file read whole (e.g. ASCII NRRD, .seg.nrrd layers)
         entry["volume_axis"] = vol.volume_axis % 4
-        entry["volumes"] = [dict(_info_values(np.take(data, i, axis=vol.volume_axis)), volume=i)
+        from .io import take_volume
+
+        entry["volumes"] = [dict(_info_values(take_volume(data, i, vol.volume_axis)), volume=i)
                             for i in range(data.shape[vol.volume_axis])]
         kinds = sorted({v["looks_like"] for v in entry["volumes"]})
         entry["looks_like"] = kinds[0] if len(kinds) == 1 else "mixed (" + ", ".join(kinds) + ")"

@@ -117,7 +117,7 @@ class Volume:
             from .io_slicer import select_layer
 
             return select_layer(self, index)
-        data = np.take(self.data, index, axis=axis)
+        data = take_volume(self.data, index, axis)
         spacing = tuple(s for i, s in enumerate(self.spacing) if i != axis)
         header = self.header
         if self.format == "nrrd" and header is not None:
@@ -125,6 +125,16 @@ class Volume:
         elif self.format == "zarr" and header is not None:
             header = dict(header, chunks=None)
         return replace(self, data=data, spacing=spacing, header=header)
+
+
+def take_volume(data, index, axis):
+    """Volume ``index`` along ``axis`` of a 4D array, as a C-contiguous copy of that volume only.
+
+    ``np.take`` first copies a non-C-contiguous input whole (a Fortran-order NRRD, a memory map):
+    basic indexing reads only the volume.
+    """
+    view = data[(slice(None),) * (axis % data.ndim) + (index,)]
+    return np.array(view, order="C", subok=False)
 
 
 _TO_RAS = {  # NRRD ``space`` -> the sign flip taking its coordinates to RAS
@@ -266,18 +276,24 @@ def read_volume(path, *, volume=None) -> Volume:
     """Read ``path`` (format by extension) into a :class:`Volume`.
 
     ``volume``: the index of one volume of 4D data; only that volume is read where the format
-    allows it (NIfTI through nibabel's array proxy, ``.npy`` memory-mapped, zarr by slicing;
-    NRRD and TIFF are read whole, then sliced). VolumeError if the data are not 4D or the index
-    is out of range.
+    allows it: NIfTI through nibabel's array proxy (a ``.nii.gz`` is decompressed up to that
+    volume), ``.npy`` and raw NRRD memory-mapped, gzip / bzip2 NRRD in one pass through the
+    stream keeping only that volume, TIFF through tifffile's zarr store (only that volume's
+    pages), zarr by slicing. Read whole, then sliced: ASCII NRRD, NRRD with a detached data file
+    or a line skip, TIFF without zarr installed, and ``.seg.nrrd`` (slicerio). VolumeError if
+    the data are not 4D or the index is out of range.
 
     Raises VolumeError for a missing, unreadable or corrupt file or an unknown extension.
     """
     path, fmt = _check_path(path)
     if volume is not None and fmt in _LAZY:
         lazy = _reading(path, fmt, lambda: _LAZY[fmt](path))
-        lazy.path, lazy.format = path, fmt
-        index = lazy.check_index(volume)
-        vol = _reading(path, fmt, lambda: lazy.volume(index))
+        try:
+            lazy.path, lazy.format = path, fmt
+            index = lazy.check_index(volume)
+            vol = _reading(path, fmt, lambda: lazy.volume(index))
+        finally:
+            lazy.close()
         return _finish(vol, path, fmt)
     vol = _finish(_reading(path, fmt, lambda: _READERS[fmt](path)), path, fmt)
     if volume is not None:
@@ -351,7 +367,8 @@ class LazyVolume:
 
 
 def open_volume(path) -> LazyVolume:
-    """Open ``path`` without reading its data (NIfTI, ``.npy``, zarr; others are read whole).
+    """Open ``path`` without reading its data (NIfTI, NRRD, TIFF, ``.npy``, zarr; ``.seg.nrrd``
+    is read whole; see :func:`read_volume` for which encodings read one volume at a time).
 
     For :func:`wellcomposed.cli`'s ``info``: the geometry at once, then the volumes of 4D data
     one at a time (:meth:`LazyVolume.volumes`), so a 4D file is never held in memory at once.
@@ -365,7 +382,7 @@ def open_volume(path) -> LazyVolume:
         axis = vol.volume_axis
 
         def get(i):
-            return data if i is None else np.take(data, i, axis=axis)
+            return data if i is None else take_volume(data, i, axis)
 
         lazy = LazyVolume(data.shape, data.dtype, vol.spacing, get, affine=vol.affine,
                           header=vol.header, attrs=vol.attrs, volume_axis=axis)
@@ -468,9 +485,6 @@ def _lazy_zarr(path):
                       volume_axis=0, select_header=lambda h: dict(h, chunks=None))
 
 
-_LAZY = {"nifti": _lazy_nifti, "npy": _lazy_npy, "zarr": _lazy_zarr}
-
-
 def _read_nifti(path):
     import nibabel as nib
 
@@ -491,26 +505,229 @@ def _read_nrrd(path):
 
     data, header = nrrd.read(path)
     header = dict(header)
-    spacing = [1.0] * data.ndim
+    spacing, axis = _nrrd_geometry(header, data.ndim)
+    return Volume(data=data, spacing=spacing, header=header, volume_axis=axis)
+
+
+def _nrrd_geometry(header, ndim):
+    """(spacing, volume axis) of a NRRD header: ``spacings`` or the norms of ``space
+    directions``; the volume axis of 4D data is the first one whose kind is not spatial (or
+    whose direction is none), else the last."""
+    spacing = [1.0] * ndim
     if "spacings" in header:
         spacing = [s if np.isfinite(s) else 1.0 for s in np.asarray(header["spacings"], float)]
     elif "space directions" in header:
         dirs = header["space directions"]
-        spatial = [i for i in range(data.ndim) if not _nrrd_is_none(dirs, i)]
-        norms = [float(np.linalg.norm(dirs[i])) for i in spatial]
-        for i, s in zip(spatial, norms):
-            spacing[i] = s
+        spatial = [i for i in range(ndim) if not _nrrd_is_none(dirs, i)]
+        for i in spatial:
+            spacing[i] = float(np.linalg.norm(dirs[i]))
     axis = -1
     kinds = header.get("kinds")
-    if data.ndim == 4 and kinds is not None:
+    if ndim == 4 and kinds is not None:
         other = [i for i, k in enumerate(kinds) if str(k).lower() not in ("domain", "space")]
         if other:
             axis = other[0]
-    elif data.ndim == 4 and "space directions" in header:
+    elif ndim == 4 and "space directions" in header:
         nones = [i for i in range(4) if _nrrd_is_none(header["space directions"], i)]
         if nones:
             axis = nones[0]
-    return Volume(data=data, spacing=tuple(spacing), header=header, volume_axis=axis)
+    return tuple(spacing), axis
+
+
+#: NRRD encodings whose volumes are read one at a time (raw: memory-mapped; gzip, bzip2: one
+#: pass through the stream keeping only the volume asked); others (ASCII) are read whole
+_NRRD_STREAMED = ("raw", "gzip", "gz", "bzip2", "bz2")
+
+#: bytes decompressed at a time when a volume is picked out of a gzip / bzip2 NRRD
+_STREAM_CHUNK = 1 << 20
+
+
+def _lazy_nrrd(path):
+    """A NRRD's header, then one volume at a time where the encoding allows it.
+
+    Raw data (attached, any byte skip) are memory-mapped: a volume costs its own bytes. gzip and
+    bzip2 data are decompressed in one pass that keeps only that volume (``_STREAM_CHUNK`` bytes
+    at a time): memory is one volume, time is the decompression up to the volume's last byte.
+    ASCII data, a detached data file or a line skip: the file is read whole (pynrrd), then sliced.
+    """
+    import nrrd
+
+    with open(path, "rb") as fh:
+        header = nrrd.read_header(fh)
+        offset = fh.tell()
+    header = dict(header)
+    sizes = [int(n) for n in header["sizes"]]
+    ndim = len(sizes)
+    spacing, axis = _nrrd_geometry(header, ndim)
+    encoding = str(header.get("encoding", "raw")).lower()
+    line_skip = int(header.get("lineskip", header.get("line skip", 0)))
+    byte_skip = int(header.get("byteskip", header.get("byte skip", 0)))
+    attached = header.get("datafile", header.get("data file")) is None
+    try:
+        from nrrd.reader import _determine_datatype
+
+        dtype = _determine_datatype(header)
+    except Exception:  # an unknown type or a missing endian: pynrrd's read says so
+        dtype = None
+    whole = []
+
+    def read_whole():
+        if not whole:
+            whole.append(nrrd.read(path)[0])
+        return whole[0]
+
+    streamed = (dtype is not None and attached and line_skip == 0 and encoding in _NRRD_STREAMED
+                and (byte_skip == 0 or (encoding == "raw" and byte_skip >= -1)))
+    nbytes = int(np.prod(sizes, dtype=np.int64)) * (dtype.itemsize if dtype is not None else 0)
+    if streamed and encoding == "raw":
+        start = offset + byte_skip if byte_skip >= 0 else os.path.getsize(path) - nbytes
+
+        def volume(i):
+            mm = np.memmap(path, dtype=dtype, mode="r", offset=start, shape=tuple(sizes),
+                           order="F")
+            try:
+                return take_volume(mm, i, axis)
+            finally:
+                del mm
+    elif streamed:
+        def volume(i):
+            return _nrrd_stream_volume(path, offset, encoding, sizes, dtype, axis % ndim, i)
+    else:
+        def volume(i):
+            return take_volume(read_whole(), i, axis)
+
+    def get(i):
+        if i is None or ndim != 4:
+            return read_whole()
+        return volume(i)
+
+    iterate = None
+    if ndim == 4 and streamed and encoding != "raw" and axis % 4 == 3:
+        def iterate():  # the volumes follow each other in the file: one pass for all
+            yield from _nrrd_stream_volumes(path, offset, encoding, sizes, dtype)
+    elif ndim == 4 and not (streamed and encoding == "raw"):
+        def iterate():  # one decompression of the whole file, not one per volume
+            data = read_whole()
+            for i in range(data.shape[axis]):
+                yield take_volume(data, i, axis)
+
+    return LazyVolume(sizes, dtype if dtype is not None else np.uint8, spacing, get,
+                      header=header, volume_axis=axis, iterate=iterate,
+                      select_header=lambda h: _nrrd_drop_axis(h, axis % 4))
+
+
+def _decompressed(path, offset, encoding):
+    """The decompressed bytes of a gzip / bzip2 NRRD's data, at most _STREAM_CHUNK at a time."""
+    import bz2
+    import zlib
+
+    gz = encoding in ("gzip", "gz")
+    dec = zlib.decompressobj(zlib.MAX_WBITS | 32) if gz else bz2.BZ2Decompressor()
+    with open(path, "rb") as f:
+        f.seek(offset)
+        pending = b""
+        while True:
+            if gz:
+                data = dec.unconsumed_tail or f.read(1 << 18)
+                if not data:
+                    rest = dec.flush()
+                    if rest:
+                        yield rest
+                    return
+                out = dec.decompress(data, _STREAM_CHUNK)
+            else:
+                if dec.eof:
+                    return
+                data = f.read(1 << 18) if dec.needs_input else b""
+                if dec.needs_input and not data:
+                    return
+                out = dec.decompress(data, max_length=_STREAM_CHUNK)
+            if out:
+                yield out
+            if gz and dec.eof:
+                pending = dec.unused_data  # a further gzip member (concatenated streams)
+                if not pending:
+                    return
+                dec = zlib.decompressobj(zlib.MAX_WBITS | 32)
+                out = dec.decompress(pending, _STREAM_CHUNK)
+                if out:
+                    yield out
+
+
+def _truncated(path):
+    return VolumeError(f"{path!r} ends early (truncated NRRD data); is the file complete?")
+
+
+def _nrrd_stream_volume(path, offset, encoding, sizes, dtype, axis, index):
+    """Volume ``index`` along ``axis`` of compressed NRRD data, in one pass keeping only it.
+
+    In the file (Fortran order) the volume is ``b`` runs of ``a`` elements, run ``r`` starting
+    at element ``(r * n + index) * a`` (``a``: the axes before ``axis``, ``n`` its size, ``b``:
+    the axes after it). Runs of a few bytes are gathered whole slabs (``n * a`` elements) at a
+    time with numpy; long runs are copied straight out of each decompressed chunk.
+    """
+    a = int(np.prod(sizes[:axis], dtype=np.int64))
+    n = sizes[axis]
+    b = int(np.prod(sizes[axis + 1:], dtype=np.int64))
+    item = dtype.itemsize
+    out = np.empty(a * b, dtype)
+    raw = out.view(np.uint8)
+    slab = n * a * item
+    if slab <= _STREAM_CHUNK:  # short runs: whole slabs through numpy
+        buf, done = bytearray(), 0
+        for chunk in _decompressed(path, offset, encoding):
+            buf += chunk
+            m = min(len(buf) // slab, b - done)
+            if m:
+                block = np.frombuffer(buf, dtype, m * n * a).reshape(m, n, a)
+                out[done * a:(done + m) * a] = block[:, index, :].reshape(-1)
+                del block  # the view goes before the buffer shrinks
+                del buf[:m * slab]
+                done += m
+            if done == b:
+                break
+        if done < b:
+            raise _truncated(path)
+    else:  # long runs: copy the part of the current run each chunk holds
+        run, pos, run_bytes = 0, 0, a * item
+        for chunk in _decompressed(path, offset, encoding):
+            end = pos + len(chunk)
+            while run < b:
+                start = (run * n + index) * run_bytes
+                stop = start + run_bytes
+                if start >= end:
+                    break
+                lo, hi = max(start, pos), min(stop, end)
+                if hi > lo:
+                    dst = run * run_bytes + (lo - start)
+                    raw[dst:dst + hi - lo] = np.frombuffer(chunk, np.uint8, hi - lo, lo - pos)
+                if stop > end:
+                    break
+                run += 1
+            pos = end
+            if run == b:
+                break
+        if run < b:
+            raise _truncated(path)
+    return out.reshape([s for i, s in enumerate(sizes) if i != axis], order="F")
+
+
+def _nrrd_stream_volumes(path, offset, encoding, sizes, dtype):
+    """Every volume of compressed 4D NRRD data whose volume axis is the last (the slowest):
+    consecutive in the file, read in one pass, one volume in memory at a time."""
+    per = int(np.prod(sizes[:3], dtype=np.int64)) * dtype.itemsize
+    buf, count = bytearray(), 0
+    for chunk in _decompressed(path, offset, encoding):
+        buf += chunk
+        while len(buf) >= per and count < sizes[3]:
+            vol = np.frombuffer(buf, dtype, per // dtype.itemsize).copy()
+            del buf[:per]
+            count += 1
+            yield vol.reshape(sizes[:3], order="F")
+        if count == sizes[3]:
+            return
+    if count < sizes[3]:
+        raise _truncated(path)
 
 
 def _nrrd_is_none(dirs, i):
@@ -542,23 +759,66 @@ def _read_tiff(path):
 
     with tifffile.TiffFile(path) as tif:
         data = tif.asarray()
-        spacing = None
-        meta = tif.shaped_metadata
-        if meta and isinstance(meta[0], dict) and "voxel_spacing" in meta[0]:
-            spacing = list(meta[0]["voxel_spacing"])
-        if spacing is None or len(spacing) != data.ndim:
-            spacing = [1.0] * data.ndim
-            page = tif.pages[0]
-            for tag, axis in (("XResolution", -1), ("YResolution", -2)):
-                t = page.tags.get(tag)
-                if t is not None and data.ndim >= 2:
-                    num, den = t.value
-                    if num and den:
-                        spacing[axis] = den / num
-            ij = tif.imagej_metadata
-            if ij and "spacing" in ij and data.ndim >= 3:
-                spacing[-3] = float(ij["spacing"])
-    return Volume(data=data, spacing=tuple(spacing), volume_axis=0)
+        spacing = _tiff_spacing(tif, data.ndim)
+    return Volume(data=data, spacing=spacing, volume_axis=0)
+
+
+def _tiff_spacing(tif, ndim):
+    """Voxel spacing of a TIFF: our JSON description, else the resolution tags (and ImageJ's
+    ``spacing`` for the third axis from the end); 1 where unknown."""
+    spacing = None
+    meta = tif.shaped_metadata
+    if meta and isinstance(meta[0], dict) and "voxel_spacing" in meta[0]:
+        spacing = list(meta[0]["voxel_spacing"])
+    if spacing is None or len(spacing) != ndim:
+        spacing = [1.0] * ndim
+        page = tif.pages[0]
+        for tag, axis in (("XResolution", -1), ("YResolution", -2)):
+            t = page.tags.get(tag)
+            if t is not None and ndim >= 2:
+                num, den = t.value
+                if num and den:
+                    spacing[axis] = den / num
+        ij = tif.imagej_metadata
+        if ij and "spacing" in ij and ndim >= 3:
+            spacing[-3] = float(ij["spacing"])
+    return tuple(spacing)
+
+
+def _lazy_tiff(path):
+    """A TIFF's shape and spacing, then one volume (index along axis 0) at a time.
+
+    Through tifffile's zarr store of the first series: a volume reads only its own pages (or
+    tiles), compressed or not. Without zarr the file is read whole, then sliced.
+    """
+    import tifffile
+
+    tif = tifffile.TiffFile(path)
+    try:
+        series = tif.series[0]
+        shape, dtype = tuple(series.shape), series.dtype
+        spacing = _tiff_spacing(tif, len(shape))
+        store = None
+        if len(shape) == 4:
+            try:
+                import zarr
+
+                store = zarr.open(series.aszarr(), mode="r")
+                if tuple(store.shape) != shape:
+                    store = None
+            except Exception:  # no zarr, or a layout its store does not take: read whole
+                store = None
+    except BaseException:
+        tif.close()
+        raise
+
+    def get(i):
+        if i is not None and store is not None:
+            return np.asarray(store[i])
+        data = tif.asarray()
+        return data if i is None else data[i]
+
+    return LazyVolume(shape, dtype, spacing, get, volume_axis=0, close=tif.close)
 
 
 def _read_npy(path):
@@ -624,6 +884,10 @@ def _read_seg(path):
 
     return read_segmentation(path)
 
+
+#: formats whose header is read first and whose 4D volumes are read one at a time
+_LAZY = {"nifti": _lazy_nifti, "nrrd": _lazy_nrrd, "tiff": _lazy_tiff, "npy": _lazy_npy,
+         "zarr": _lazy_zarr}
 
 _READERS = {
     "seg.nrrd": _read_seg,
