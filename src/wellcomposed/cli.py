@@ -11,6 +11,7 @@ terminated (SIGTERM), 141 stdout closed early.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -106,6 +107,15 @@ def _os_message(exc):
     return str(exc.strerror or exc)
 
 
+def _file_error(exc, path, err, results):
+    """A file that ``check`` / ``info`` could not handle: its one error line on ``err``, its
+    entry ``{"path", "error"}`` in ``results``; returns the exit status 2."""
+    message = _os_message(exc) if isinstance(exc, OSError) else str(exc)
+    print(_error_line(message), file=err)
+    results.append({"path": path, "error": message})
+    return 2
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, but a usage error is one line (``CliError``, exit 2), not a usage dump."""
 
@@ -118,23 +128,27 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _order(text):
-    if any(not v.strip().lstrip("-").isdigit() for v in text.split(",") if v.strip()):
-        from .io_slicer import order_with_names  # segment names: .seg.nrrd inputs only
+    """argparse type of --order / --lock: label values, or (.seg.nrrd inputs) segment names."""
+    items = [v for v in text.split(",") if v.strip()]
+    if any(not v.strip().lstrip("-").isdigit() for v in items):
+        from .io_slicer import parse_order_items  # segment names: .seg.nrrd inputs only
 
-        return order_with_names(text)
-    try:
-        values = tuple(int(v) for v in text.replace(" ", "").split(",") if v != "")
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"invalid label list {text!r}: expected comma-separated integer labels, e.g. 3,2,0"
-        ) from None
+        values = tuple(parse_order_items(items))
+    else:
+        try:
+            values = tuple(int(v) for v in items)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"invalid label list {text!r}: expected comma-separated integer labels, e.g. "
+                f"3,2,0") from None
     if not values:
         raise argparse.ArgumentTypeError("empty label list: list the labels, e.g. 3,2,0")
     seen = set()
     dupes = [v for v in values if v in seen or seen.add(v)]
     if dupes:
-        raise argparse.ArgumentTypeError(f"label {dupes[0]} is listed twice in {text!r}; give "
-                                         f"each label once")
+        what = f"label {dupes[0]}" if isinstance(dupes[0], int) else repr(dupes[0])
+        raise argparse.ArgumentTypeError(f"{what} is listed twice in {text!r}; give each label "
+                                         f"once")
     return values
 
 
@@ -484,12 +498,16 @@ class Counts:
         return f"{self.total} critical {word} (C1 {self.c1}, C2 {self.c2})"
 
 
-def _worst_text(counts, n=3):
-    """'; most affected labels (per-label C1+C2): 17: 812, 53: 640 (of 84)' or ''."""
+def _worst_text(counts, n=3, names=None):
+    """'; most affected labels (per-label C1+C2): 17: 812, 53: 640 (of 84)' or ''.
+
+    ``names`` ({value: name}): each label shown with its name, '17 (Left-Hippocampus): 812'.
+    """
     worst = counts.worst(n)
     if not worst or len(counts.labels) <= 2:
         return ""
-    shown = ", ".join(f"{k}: {m}" for k, m in worst)
+    names = names or {}
+    shown = ", ".join(f"{k} ({names[k]}): {m}" if k in names else f"{k}: {m}" for k, m in worst)
     return (f"; most affected labels (per-label C1+C2): {shown}"
             + (f" (of {len(counts.labels)} labels)" if len(counts.labels) > n else ""))
 
@@ -580,10 +598,7 @@ def _cmd_check(args, out, err):
             vol, data, _, value_counts = _load(path, args.volume, args.threshold, args.mode)
             counts = Counts(data, value_counts)
         except (CliError, ValueError, TypeError, OSError) as exc:
-            message = _os_message(exc) if isinstance(exc, OSError) else str(exc)
-            print(_error_line(message), file=err)
-            results.append({"path": path, "error": message})
-            status = 2
+            status = _file_error(exc, path, err, results)
             continue
         ok = counts.total == 0
         if not ok and status == 0:
@@ -632,10 +647,7 @@ def _cmd_info(args, out, err):
             else:
                 entry = _info_lazy(path)
         except (CliError, ValueError, TypeError, OSError) as exc:
-            message = _os_message(exc) if isinstance(exc, OSError) else str(exc)
-            print(_error_line(message), file=err)
-            results.append({"path": path, "error": message})
-            status = 2
+            status = _file_error(exc, path, err, results)
             continue
         results.append(entry)
         if not args.json and not args.quiet:
@@ -711,9 +723,11 @@ def _info_values(data):
 def _info_entry(path, vol, data):
     data = vol.data if data is None else data
     entry = _info_geometry(path, vol, data.shape, data.dtype)
-    if data.ndim == 4:  # formats read whole (NRRD, TIFF) after --volume-less reads
+    if data.ndim == 4:  # a 4D file read whole (e.g. ASCII NRRD, .seg.nrrd layers)
         entry["volume_axis"] = vol.volume_axis % 4
-        entry["volumes"] = [dict(_info_values(np.take(data, i, axis=vol.volume_axis)), volume=i)
+        from .io import take_volume
+
+        entry["volumes"] = [dict(_info_values(take_volume(data, i, vol.volume_axis)), volume=i)
                             for i in range(data.shape[vol.volume_axis])]
         kinds = sorted({v["looks_like"] for v in entry["volumes"]})
         entry["looks_like"] = kinds[0] if len(kinds) == 1 else "mixed (" + ", ".join(kinds) + ")"
@@ -864,21 +878,13 @@ def _full_order(order, values, src):
 
 
 def _known(listed, values, src, flag):
-    """CliError naming the labels of ``listed`` (--order, --lock) that ``src`` does not hold."""
-    present = [_py(v) for v in values]
-    known = set(present)
-    unknown = [v for v in listed if v not in known]
-    if unknown:
-        names = ", ".join(map(str, unknown[:5])) + (", ..." if len(unknown) > 5 else "")
-        raise CliError(f"{flag} lists {'labels' if len(unknown) > 1 else 'label'} {names}, "
-                       f"not in {src} (its labels: {_labels_text(present)}); drop "
-                       f"{'them' if len(unknown) > 1 else 'it'}.")
+    """CliError naming the labels of ``listed`` (--order, --lock) that ``src`` does not hold
+    (the one message: :func:`wellcomposed._labels.absent_labels_message`)."""
+    from ._labels import absent_labels_message
 
-
-def _labels_text(present, n=8):
-    if len(present) <= n:
-        return ", ".join(map(str, present))
-    return ", ".join(map(str, present[:n - 2])) + f", ..., {present[-1]} ({len(present)} labels)"
+    message = absent_labels_message(listed, values, what=flag, where=src)
+    if message is not None:
+        raise CliError(message)
 
 
 def _mode_text(mode, counts, order):
@@ -1005,11 +1011,10 @@ def _repair_file(task):
     """
     import wellcomposed as wc
 
-    from .io import VolumeError, stage_volume
+    from .io import Staging, VolumeError, stage_volume
 
     src, dst, changed_path = task["input"], task["output"], task["changed"]
     entry = {"input": src, "output": dst, "changed_mask": changed_path}
-    staged = []
     try:
         t0 = time.perf_counter()
         if src.lower().endswith(".seg.nrrd") and dst.lower().endswith(".seg.nrrd"):
@@ -1063,13 +1068,11 @@ def _repair_file(task):
             image = _fit(image if image.dtype != np.bool_ else image.astype(np.uint8),
                          out_dtype, dst)
         after = Counts(result.image)
-        staged.append(stage_volume(dst, image, like=vol, force=task["force"]))
-        if changed_path is not None:
-            staged.append(stage_volume(changed_path, result.changed.astype(np.uint8), like=vol,
-                                       force=task["force"]))
-        for s in staged:
-            s.commit()
-        staged = []
+        with Staging() as outputs:
+            outputs.add(stage_volume(dst, image, like=vol, force=task["force"]))
+            if changed_path is not None:
+                outputs.add(stage_volume(changed_path, result.changed.astype(np.uint8),
+                                         like=vol, force=task["force"]))
         stats = result.stats
         seconds = time.perf_counter() - t0
         names = _label_names(src)  # label table beside the input (issue 10.5): names in reports
@@ -1139,9 +1142,6 @@ def _repair_file(task):
             message = f"{src}: {message}"
         entry.update({"status": "error", "error": message})
         return {"ok": False, "summary": None, "entry": entry, "error": message}
-    finally:
-        for s in staged:
-            s.discard()
 
 
 # --- chunked (dask) repair of zarr volumes ----------------------------------------------------
@@ -1349,7 +1349,7 @@ def _repair_file_chunked(task, entry, t0):
     import dask.array as da
 
     from . import chunked
-    from .io import Staged, _tmp_target
+    from .io import Staged, Staging, _tmp_target
 
     src, dst, changed_path = task["input"], task["output"], task["changed"]
     if task["method"] not in _CHUNKED_METHODS:
@@ -1441,43 +1441,29 @@ def _repair_file_chunked(task, entry, t0):
 
         _fit(np.asarray(written), out_dtype, dst)
 
-    staged = []
-    tmp = _tmp_target(dst, "zarr")
-    staged.append(Staged(tmp, dst, "zarr", task["force"]))
-    try:
+    with Staging() as outputs:
+        tmp = outputs.add(Staged(_tmp_target(dst, "zarr"), dst, "zarr", task["force"])).tmp
         z = _create_zarr_like(tmp, node, key, group_attrs, shape, store_chunks, out_dtype, ndim)
         kwargs = dict(chunks=grid, seed=task["seed"], method=task["method"], store=z,
                       return_info=True)
-        bar = (_ChunkProgress(os.path.basename(src.rstrip("/\\"))) if task.get("progress")
-               else None)
-        if bar is not None:
-            bar.__enter__()
-        try:
+        with (_ChunkProgress(os.path.basename(src.rstrip("/\\"))) if task.get("progress")
+              else contextlib.nullcontext()):
             if mode == "binary":
                 _, info = chunked.repair_chunked(x, value=value, **kwargs)
             else:
                 _, info = chunked.repair_labels_chunked(
                     x, order=order, locked=task["lock"] or (), **kwargs)
-        finally:
-            if bar is not None:
-                bar.__exit__(None, None, None)
         repair_seconds = info.seconds_phase1 + info.seconds_seams
         y = da.from_zarr(z)
         y3 = y if ndim == 3 else y[None]
         after = _merge_counts([c for _, _, c in _chunked_census(dask, y3, grid, False)])
         if changed_path is not None:
-            ctmp = _tmp_target(changed_path, "zarr")
-            staged.append(Staged(ctmp, changed_path, "zarr", task["force"]))
+            ctmp = outputs.add(Staged(_tmp_target(changed_path, "zarr"), changed_path, "zarr",
+                                      task["force"])).tmp
             diff = ((y != 0) != (x != 0)) if mode == "binary" else (y != x.astype(y.dtype))
             cz = _create_zarr_like(ctmp, node, key, group_attrs, shape, store_chunks,
                                    np.uint8, ndim)
             da.store(diff.astype(np.uint8).rechunk(store_chunks), cz, lock=False)
-        for s_ in staged:
-            s_.commit()
-        staged = []
-    finally:
-        for s_ in staged:
-            s_.discard()
     seconds = time.perf_counter() - t0
     changed = info.changed_phase1 + info.changed_seams
     chunk_info = {
