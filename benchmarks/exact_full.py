@@ -580,6 +580,13 @@ paper's); the ratio is then the range.
   `benchmarks/exact_grow_targets.json` between runs)
 * Budget per image: {budget:.0f} s (G2, σ=0.2), {budget_noisy:.0f} s (σ ≥ 0.3); one solve at a
   time on a 2-core machine shared with four other jobs, so the seconds are indicative.
+* The budget is checked between lazy rounds, and one round on a σ ≥ 0.3 image takes minutes
+  (hundreds of thousands of components, each solved on its own), hence solve times past it.
+* The σ = 0.5 images (1.2 million configurations each) are not in the table: the first lazy
+  round alone (hundreds of thousands of components, one solve each) did not finish within
+  the budget, so not even a lower bound was obtained for them.
+* The table at the top of this page is from the run of its date: its greedy column predates
+  greedy's polish pass (issue 14); the greedy column below is the current one.
 * greedy is the current `method="greedy"` at the time of the run (seed 0), paper the mean of
   seeds 0–2; the times are medians of three interleaved runs (seeds 0–2) of each, in the same
   process (numba compiled beforehand). With `--reuse` the solver columns come from an earlier
