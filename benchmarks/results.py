@@ -419,10 +419,11 @@ def sec_grow_optimum(imgs, runs):
         return "(benchmarks/exact_grow_targets.json missing: run benchmarks/exact_full.py --images)"
     with open(TARGETS) as f:
         targets = json.load(f)
-    rows, met, open_, missed = [], 0, 0, []
+    rows, met, open_, missed, absent = [], 0, 0, [], []
     for k, (name, tname, sigma, _) in enumerate(imgs):
         e = targets.get(image_spec(name, tname, sigma))
         if e is None:
+            absent.append(" ".join(label_of(imgs, k)))
             continue
         g = float(np.mean([x["pwcd"] for x in runs[k, "greedy"]]))
         tr = (np.median([x["seconds"] for x in runs[k, "greedy"]])
@@ -450,7 +451,9 @@ def sec_grow_optimum(imgs, runs):
             "`benchmarks/exact_grow_targets.json`); greedy's voxels and both times are from this "
             f"run. Within 3%: {met} of {len(rows)} images proven"
             + (f", {open_} open (the lower bound is too weak to decide)" if open_ else "")
-            + (f"; missed: {', '.join(missed)}" if missed else "") + ".\n")]
+            + (f"; missed: {', '.join(missed)}" if missed else "")
+            + (f". No bound at all for {', '.join(absent)} (not solved within the budget)"
+               if absent else "") + ".\n")]
     out.append("| " + " | ".join(head) + " |")
     out.append("|" + "|".join([":---", ":---"] + ["---:"] * (len(head) - 2)) + "|")
     out += ["| " + " | ".join(r) + " |" for r in rows]
