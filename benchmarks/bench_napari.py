@@ -11,8 +11,11 @@ calls are timed in the same run, interleaved with the widget's (medians of ``--r
 
 - Find (worker + points layer shown) against ``wc.count_critical_labels`` (target ≤ 2×);
 - Preview again after moving a label (worker + the changed-voxels layer updated) against
-  ``wc.repair_labels`` with the same order (≤ 1.5× + 0.3 s); the first Preview of a layer, which
-  adds that layer (napari builds its GL visual on the GUI thread), is reported on its own;
+  ``wc.repair_labels`` with the same parameters (order, seed, and ``keep_topology`` when "keep
+  every label in one piece" is ticked, the default) (≤ 1.5× + 0.3 s);
+- the first Find and the first Preview of a layer, which add the points / changed-voxels layer
+  (napari builds their visuals on the GUI thread; the widget adds them while the worker runs),
+  are reported on their own rows, with the longest event-loop block of that run;
 - the longest the event loop was blocked during Find and Preview: a 10 ms QTimer heartbeat, the
   largest gap between two ticks (target ≤ 100 ms);
 - cold start: a fresh process with an empty numba cache (``NUMBA_CACHE_DIR`` a new directory)
@@ -94,6 +97,18 @@ def cold_start(n_labels):
     return out
 
 
+class Frames:
+    """Time of the last frame the viewer's canvas drew (vispy ``draw`` event)."""
+
+    def __init__(self, viewer):
+        self.last = 0.0
+        canvas = viewer.window._qt_viewer.canvas._scene_canvas
+        canvas.events.draw.connect(self._drawn)
+
+    def _drawn(self, event=None):
+        self.last = time.perf_counter()
+
+
 def main(repeat=5, sizes=(84, 200), cold=True):
     import napari
     from qtpy.QtWidgets import QApplication
@@ -101,15 +116,21 @@ def main(repeat=5, sizes=(84, 200), cold=True):
     import wellcomposed as wc
     from wellcomposed.data import load_parcellation
 
-    viewer = napari.Viewer(show=False)
+    # a shown window (under Xvfb): the result is drawn, as a user sees it
+    viewer = napari.Viewer(show=True)
+    viewer.window._qt_window.resize(1280, 1000)
     _, widget = viewer.window.add_plugin_dock_widget("wellcomposed", "Well-composed repair")
     app = QApplication.instance()
     beat = Heartbeat()
+    frames = Frames(viewer)
+    draws = []  # (result shown in the layer -> next frame drawn) of the timed runs
     while not widget.ready:
         app.processEvents()
         time.sleep(0.01)
 
     def run(start):
+        """Click -> the result in its layer (the widget idle); the next frame drawn after it
+        is recorded in ``draws``."""
         beat.reset()
         t = time.perf_counter()
         start()
@@ -117,15 +138,25 @@ def main(repeat=5, sizes=(84, 200), cold=True):
             app.processEvents()
             time.sleep(0.001)
         app.processEvents()
-        return time.perf_counter() - t, beat.max_gap
+        shown = time.perf_counter()
+        gap = beat.max_gap
+        while frames.last < shown and time.perf_counter() - shown < 2.0:
+            app.processEvents()
+            time.sleep(0.001)
+        draws.append(frames.last - shown if frames.last >= shown else float("nan"))
+        return shown - t, gap
 
     rows = []
     for n in sizes:
         labels, affine, table = load_parcellation(n)
         layer = viewer.add_labels(labels, name=f"parcellation {n}")
         widget.layer_combo.value = layer
-        run(widget.find)  # first call: layers created, caches warm
+        first_find, first_find_gap = run(widget.find)  # adds the points layer
         first_prev, first_gap = run(widget.preview)  # adds the changed-voxels layer
+        # the core call with the widget's parameters (keep every label in one piece: ticked)
+        core_kw = {}
+        if widget.session.multilabel_option and widget.keep_labels.value:
+            core_kw[widget.session.multilabel_option] = True
         t_count, t_find, t_core, t_prev, gap_find, gap_prev = [], [], [], [], [], []
         for _ in range(repeat):  # interleaved: core, widget, core, widget
             t = time.perf_counter()
@@ -138,7 +169,7 @@ def main(repeat=5, sizes=(84, 200), cold=True):
             order = widget.order()
             widget.session.to_bottom(order[0])
             t = time.perf_counter()
-            wc.repair_labels(labels, order=widget.order(), seed=0)
+            wc.repair_labels(labels, order=widget.order(), seed=0, **core_kw)
             t_core.append(time.perf_counter() - t)
             dt, gap = run(widget.preview)
             t_prev.append(dt)
@@ -152,11 +183,15 @@ def main(repeat=5, sizes=(84, 200), cold=True):
                      f"{med['find'] / med['count']:.2f}×", "≤ 2×",
                      "yes" if med["find"] <= 2 * med["count"] else "**no**"))
         budget = 1.5 * med["core"] + 0.3
+        kw = ", keep_topology" if core_kw else ""
         rows.append((f"{n} labels: Preview (worker + changed voxels shown)",
-                     f"{med['prev']:.2f} s", f"repair_labels {med['core']:.2f} s",
+                     f"{med['prev']:.2f} s", f"repair_labels{kw} {med['core']:.2f} s",
                      f"{med['prev'] / med['core']:.2f}×",
                      f"≤ 1.5× + 0.3 s = {budget:.2f} s",
                      "yes" if med["prev"] <= budget else "**no**"))
+        rows.append((f"{n} labels: first Find on a layer (adds the points layer)",
+                     f"{first_find:.2f} s", "", "", "—",
+                     f"block {1000 * first_find_gap:.0f} ms"))
         rows.append((f"{n} labels: first Preview of a layer (adds the changed-voxels layer)",
                      f"{first_prev:.2f} s", "", "", "—",
                      f"block {1000 * first_gap:.0f} ms"))
@@ -178,6 +213,10 @@ def main(repeat=5, sizes=(84, 200), cold=True):
                              f"{r['find_only']:.2f} s", "", "—", ""))
     widget.close_session()
     viewer.close()
+    if draws:
+        rows.append(("next frame drawn after a result is shown (Xvfb, software GL; all runs)",
+                     f"median {1000 * float(np.nanmedian(draws)):.0f} ms, max "
+                     f"{1000 * float(np.nanmax(draws)):.0f} ms", "", "", "—", ""))
     print(f"{time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores (shared), "
           f"napari {napari.__version__}, display {os.environ.get('DISPLAY', 'none')}; "
           f"medians of {repeat}, interleaved\n")

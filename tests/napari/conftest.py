@@ -21,7 +21,10 @@ def warm_kernels():
 
     warm_up()
     try:
+        from wellcomposed.napari._layers import warm_display
         from wellcomposed.napari._workers import Warmer
+
+        warm_display()  # napari's own kernel for the changed-voxels layer
 
         Warmer._done.set()  # the widget's own background warm-up has nothing left to do
     except ImportError:  # pragma: no cover - no Qt

@@ -144,6 +144,87 @@ def test_points_and_preview_share_the_affine(viewer, widget, qtbot, tmp_path):
     np.testing.assert_allclose(pl.data_to_world([1, 2, 3]), layer.data_to_world([1, 2, 3]))
 
 
+def _permuting(kind):
+    """Affines whose voxel axes are permuted against RAS: FreeSurfer's LIA (conformed mgz ->
+    NIfTI), and an oblique ASR with anisotropic voxels."""
+    if kind == "LIA":
+        return np.array([[-1.0, 0, 0, 128.0], [0, 0, 1.0, -128.0], [0, -1.0, 0, 128.0],
+                         [0, 0, 0, 1]])
+    c, s = np.cos(np.deg2rad(15)), np.sin(np.deg2rad(15))
+    return np.array([[0.0, 0.1, -1.2, 10.3], [1.1 * c, -0.9 * s, 0, -12.7],
+                     [1.1 * s, 0.9 * c, 0.05, 14.1], [0, 0, 0, 1]])
+
+
+@pytest.mark.parametrize("kind", ["LIA", "ASR-oblique"])
+def test_axis_permuting_affine_slices_and_round_trips(viewer, tmp_path, kind):
+    """Issue 10.8: an affine that permutes the voxel axes (napari's 2D slicing raised
+    "Singular matrix") is shown in RAS mm, sliced along each axis, and written back with the
+    file's affine and voxel order exactly."""
+    from wellcomposed.napari._io import display_axes, file_affine, layer_affine
+
+    aff = _permuting(kind)
+    rng = np.random.default_rng(1)
+    data = rng.integers(0, 3, (9, 10, 11)).astype(np.uint8)
+    src = tmp_path / f"{kind}.nii.gz"
+    nib.save(nib.Nifti1Image(data, aff), src)
+    file_aff = nib.load(src).affine  # float32-rounded as stored
+    [layer] = viewer.open(str(src), plugin="wellcomposed")
+    axes = display_axes(file_aff)
+    assert axes != (0, 1, 2)
+    assert layer.metadata[META]["axes"] == list(axes)
+    assert layer.data.shape == tuple(data.shape[a] for a in axes)
+    # every voxel where the file puts it, in RAS mm
+    for ijk in ([0, 0, 0], [3, 4, 5], [8, 9, 10]):
+        lidx = [ijk[a] for a in axes]
+        assert layer.data[tuple(lidx)] == data[tuple(ijk)]
+        np.testing.assert_allclose(layer.data_to_world(lidx), (file_aff @ [*ijk, 1])[:3],
+                                   atol=1e-6)
+    # the file's exact affine for the layer's axes (surface export "file" coordinates)
+    np.testing.assert_allclose(file_affine(layer), layer_affine(layer), atol=1e-6)
+    # 2D slicing along each axis, 3D too (napari raised LinAlgError before)
+    viewer.dims.ndisplay = 2
+    for sliced in range(3):
+        viewer.dims.order = (sliced,) + tuple(a for a in range(3) if a != sliced)
+        viewer.dims.set_point(sliced, float(np.mean(viewer.dims.range[sliced][:2])))
+        assert layer._slice.image.view.ndim == 2
+    viewer.dims.ndisplay = 3
+    viewer.dims.ndisplay = 2
+    out = tmp_path / "back.nii.gz"
+    viewer.layers.save(str(out), selected=False, plugin="wellcomposed")
+    back = nib.load(out)
+    np.testing.assert_array_equal(back.affine, file_aff)  # bit for bit
+    np.testing.assert_array_equal(np.asarray(back.dataobj), data)  # the file's voxel order
+
+
+def test_permuted_layer_points_and_preview_share_the_affine(viewer, widget, qtbot, tmp_path):
+    aff = _permuting("LIA")
+    data = (np.random.default_rng(2).random((12, 13, 14)) < 0.3).astype(np.uint8)
+    src = tmp_path / "lia.nii.gz"
+    nib.save(nib.Nifti1Image(data, aff), src)
+    [layer] = viewer.open(str(src), plugin="wellcomposed")
+    widget.layer_combo.value = layer
+    widget.find()
+    qtbot.waitUntil(lambda: not widget.busy, timeout=60000)
+    pts = widget._points_layer
+    import wellcomposed as wc
+
+    assert len(pts.data) == wc.count_critical(data.astype(bool)).total
+    first = wc.find_critical(np.asarray(layer.data, bool)).c1[0]
+    np.testing.assert_allclose(pts.data_to_world(first), layer.data_to_world(first), atol=1e-9)
+    widget.preview()
+    qtbot.waitUntil(lambda: not widget.busy, timeout=60000)
+    pl = widget._preview_layer
+    np.testing.assert_allclose(pl.data_to_world([1, 2, 3]), layer.data_to_world([1, 2, 3]))
+    assert widget.accept()
+    out = tmp_path / "repaired.nii.gz"
+    viewer.layers.selection.active = layer
+    viewer.layers.save(str(out), selected=True, plugin="wellcomposed")
+    back = nib.load(out)
+    np.testing.assert_array_equal(back.affine, nib.load(src).affine)
+    repaired = np.asarray(back.dataobj)
+    assert repaired.shape == data.shape and wc.count_critical(repaired.astype(bool)).total == 0
+
+
 TSV = "index\tname\tcolor\n0\tbackground\t#000000\n1\tLeft-Hippocampus\t#dcd814\n" \
       "2\tRight-Hippocampus\t#dcd816\n"
 FS = "# FreeSurfer colour LUT\n0  Unknown  0 0 0 0\n1  Left-Hippocampus  220 216 20 0\n" \

@@ -39,8 +39,73 @@ def napari_get_reader(path):
     return read_nifti if _is_nifti(path) else None
 
 
-def layer_affine(affine, spacing, ndim):
-    """(scale, affine) of a napari layer whose data-to-world map is the 4x4 ``affine``:
+def display_axes(affine):
+    """The order of the 3 voxel axes of a file that napari can slice: ``order[w]`` is the
+    file's voxel axis that runs closest to world axis ``w`` (x = R, y = A, z = S).
+
+    napari slices a layer along its own axes, taking layer axis ``d`` for world axis ``d``: an
+    affine that permutes axes (FreeSurfer's LIA, an ASR scan...) leaves a singular block for
+    the displayed axes ("Singular matrix" in 2D). The reader transposes the voxels into this
+    order and permutes the affine's columns alike (exact: no arithmetic), so the layer's
+    affine is near-diagonal; flips and obliquity stay in it. nibabel's ``io_orientation``
+    without the flips (greedy on the normalised columns, largest component first).
+
+    >>> import numpy as np
+    >>> display_axes(np.array([[-1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1.]]))
+    (0, 2, 1)
+    """
+    lin = np.abs(np.asarray(affine, float)[:3, :3])
+    norms = np.linalg.norm(lin, axis=0)
+    lin = lin / np.where(norms > 0, norms, 1.0)
+    order = [0, 1, 2]
+    free = np.ones((3, 3), bool)  # (world row, file column) still available
+    for _ in range(3):
+        w, i = np.unravel_index(np.argmax(np.where(free, lin, -1.0)), lin.shape)
+        order[int(w)] = int(i)
+        free[w, :] = False
+        free[:, i] = False
+    return tuple(order)
+
+
+def axes_of(meta, ndim):
+    """The layer-to-file axis order kept by the reader (``meta["axes"]``), over ``ndim`` axes
+    (identity when absent: the layer's axes are the file's)."""
+    axes = list((meta or {}).get("axes") or range(min(3, ndim)))
+    return tuple(axes + list(range(len(axes), ndim)))
+
+
+def file_affine(layer_or_meta, ndim=3):
+    """The exact affine of the file a layer was read from, for the layer's voxel axes (the
+    file's affine with its columns in the layer's axis order), or None if not known."""
+    meta = layer_or_meta
+    if hasattr(meta, "metadata"):
+        meta = meta.metadata
+    meta = (meta or {}).get(META) if isinstance(meta, dict) and META in meta else meta
+    if not isinstance(meta, dict) or meta.get("affine") is None:
+        return None
+    affine = np.asarray(meta["affine"], np.float64).copy()
+    axes = axes_of(meta, 3)
+    affine[:3, :3] = affine[:3, list(axes)]
+    return affine
+
+
+def layer_affine(layer):
+    """The 4x4 data-to-world matrix of a 3D napari layer (its scale, translate, rotate, shear
+    and affine composed as napari does): ``matrix @ (i, j, k, 1)`` = world."""
+    if layer.ndim != 3:
+        raise ValueError(f"layer {layer.name!r} has {layer.ndim} dimensions; a surface needs a 3D "
+                         f"Labels layer (for a time series, make one 3D layer first).")
+    return data_to_world_matrix(layer_attributes(layer), 3)
+
+
+def layer_attributes(layer):
+    """The transform attributes of a layer, as napari hands them to a writer."""
+    return dict(scale=layer.scale, translate=layer.translate, rotate=layer.rotate,
+                shear=layer.shear, affine=layer.affine.affine_matrix)
+
+
+def napari_transform(affine, spacing, ndim):
+    """(scale, affine) layer keywords whose data-to-world map is the 4x4 ``affine``:
     ``affine @ index = world`` for the first 3 axes, other axes (time) unscaled."""
     affine = np.asarray(affine, float)
     n = min(3, ndim)
@@ -53,6 +118,22 @@ def layer_affine(affine, spacing, ndim):
     m[:n, :n] = lin[:n, :n]
     m[:n, ndim] = affine[:n, 3]
     return scale, m
+
+
+def reoriented(data, affine, spacing):
+    """(data, affine, spacing, axes) in the order of :func:`display_axes` (data transposed,
+    a contiguous copy only when the order is not the file's)."""
+    if data.ndim < 3:
+        return data, affine, spacing, None
+    axes = display_axes(affine)
+    if axes == (0, 1, 2):
+        return data, affine, spacing, None
+    full = axes + tuple(range(3, data.ndim))
+    data = np.ascontiguousarray(np.transpose(data, full))
+    affine = np.asarray(affine, float).copy()
+    affine[:3, :3] = affine[:3, list(axes)]
+    spacing = tuple(spacing[a] for a in axes) + tuple(spacing[3:])
+    return data, affine, spacing, axes
 
 
 def data_to_world_matrix(attributes, ndim):
@@ -104,7 +185,11 @@ def _layer_for(vol, name):
         data = data.astype(np.int32)
     kwargs = {"name": name, "metadata": {META: meta}}
     if ndim >= 3:
-        scale, m = layer_affine(affine, spacing, ndim)
+        # voxel axes in the order napari can slice (see display_axes); meta keeps the file's
+        data, shown_affine, shown_spacing, axes = reoriented(data, affine, spacing)
+        if axes is not None:
+            meta["axes"] = list(axes)
+        scale, m = napari_transform(shown_affine, shown_spacing, ndim)
         kwargs.update(scale=scale, affine=m)
         meta["world"] = "RAS mm"
     else:  # 2D: spacing and origin only
@@ -163,6 +248,12 @@ def write_nifti(path, data, attributes):
     current = np.eye(4)
     current[:n, :n] = m[:n, :n]
     current[:n, 3] = m[:n, ndim]
+    axes = axes_of(meta, ndim)
+    if axes != tuple(range(ndim)):  # the reader transposed the voxels: back to the file's
+        inverse = tuple(int(a) for a in np.argsort(axes))
+        data = np.transpose(data, inverse)
+        current[:3, :3] = current[:3, list(inverse[:3])]
+        scale = [scale[a] for a in inverse]
     stored = meta.get("affine")
     if stored is not None and np.allclose(np.asarray(stored, float), current, rtol=1e-9,
                                           atol=1e-6):
@@ -192,7 +283,7 @@ def sample_tissue():
     features = {"index": list(TISSUE_NAMES), "name": list(TISSUE_NAMES.values())}
     meta = {"affine": np.asarray(affine, float).copy(), "header": None, "dtype": "uint8",
             "spacing": tuple(float(s) for s in spacing), "path": None, "world": "RAS mm"}
-    scale, m = layer_affine(affine, spacing, 3)
+    scale, m = napari_transform(affine, spacing, 3)
     return [(labels, {"name": "tissue (ICBM152)", "scale": scale, "affine": m,
                       "features": features, "metadata": {META: meta}}, "labels")]
 
@@ -207,7 +298,7 @@ def sample_parcellation(n_labels=200):
     meta = {"affine": np.asarray(affine, float).copy(), "header": None,
             "dtype": str(labels.dtype), "spacing": tuple(float(s) for s in spacing),
             "path": None, "world": "RAS mm"}
-    scale, m = layer_affine(affine, spacing, 3)
+    scale, m = napari_transform(affine, spacing, 3)
     return [(labels, {"name": f"parcellation ({n_labels} labels)", "scale": scale,
                       "affine": m, "features": table.features(),
                       "colormap": table.colormap(), "metadata": {META: meta}}, "labels")]

@@ -12,8 +12,12 @@ from napari.layers import Labels, Points
 from napari.utils.colormaps import DirectLabelColormap
 
 ROLE = "wellcomposed_role"  # metadata key marking the layers this widget creates
-YELLOW = (1.0, 0.9, 0.0, 1.0)  # the paper's changed voxels
-from ._sites import KIND_COLORS, site_colors  # noqa: E402,F401  (KIND_COLORS re-exported)
+from ._sites import (  # noqa: E402,F401  (re-exported)
+    KIND_COLORS,
+    YELLOW,
+    preview_codes,
+    site_colors,
+)
 MIN_POINT_PX = 7  # points never drawn smaller than this on screen (visible at any zoom)
 CURRENT_PX = 22
 
@@ -60,11 +64,13 @@ def points_layer(viewer, layer, coords, features, *, colors=None, existing=None)
 
     ``colors``: the (P, 4) face colours (default: from ``features["kind"]``; the widget makes
     them in the worker). An existing layer is updated in one go: data, features and colours
-    are set with the layer's events held, then the layer is refreshed once."""
+    are set with the layer's events held, then the layer is refreshed once. ``coords`` empty
+    and ``features`` None: an empty layer (the widget adds it while Find runs, so that showing
+    the result only sets data)."""
     n = len(coords)
     ndim = layer.ndim
     coords = np.asarray(coords, float).reshape(n, ndim)
-    if colors is None:
+    if colors is None and n:
         colors = site_colors(np.asarray(features["kind"]))
     size = _voxel_size(layer) * (1.0 if n < 20000 else 0.7)
     name = f"critical configurations [{layer.name}]"
@@ -73,7 +79,7 @@ def points_layer(viewer, layer, coords, features, *, colors=None, existing=None)
         if pts is not None and pts in viewer.layers:
             viewer.layers.remove(pts)
         pts = Points(
-            coords, ndim=ndim, name=name, features=features,
+            coords, ndim=ndim, name=name, features=features if features is not None else {},
             face_color=colors if n else "magenta",  # no points: napari wants one colour
             border_width=0, size=size, symbol="disc", projection_mode="none",
             canvas_size_limits=(MIN_POINT_PX, 10000), blending="translucent_no_depth",
@@ -93,10 +99,18 @@ def _set_points(pts, coords, features, colors, size):
     Each of napari's setters re-slices the layer, redraws its thumbnail, updates the viewer's
     dims and the GL visual; with ~20,000 points that was most of the GUI thread's share of
     Find. Here the setters run with the layer's events and refresh held, then the layer is
-    refreshed once (extent -> viewer dims, slice, GL data, thumbnail)."""
+    refreshed once (extent, slice, GL data, thumbnail).
+
+    No ``events.data`` is emitted: its listeners are the viewer's dims (the sites lie inside
+    the labels layer they were found in, whose extent the viewer already spans) and the layer
+    list's ndim check (unchanged: :func:`points_layer` replaces a layer of another ndim), and
+    its payload is a tuple of every point's index, built even when the event is blocked
+    (``Points.data``'s setter builds four of them; ``_set_data`` is the same without events).
+    """
     from contextlib import ExitStack
 
     hold = hasattr(pts, "_refresh_blocked")
+    set_data = getattr(pts, "_set_data", None)
     with ExitStack() as stack:
         # the layer's and its colour managers' events (napari's own _set_data does the same)
         for owner in (pts, getattr(pts, "_face", None), getattr(pts, "_border", None)):
@@ -105,8 +119,12 @@ def _set_points(pts, coords, features, colors, size):
         if hold:
             pts._refresh_blocked = True
         try:
-            pts.data = coords
-            pts.features = features
+            if callable(set_data):
+                set_data(coords)
+            else:  # pragma: no cover - a napari without Points._set_data
+                pts.data = coords
+            if features is not None:
+                pts.features = features
             if colors is not None:
                 pts.face_color = colors
             if size is not None and not np.allclose(pts.size, size):
@@ -115,14 +133,6 @@ def _set_points(pts, coords, features, colors, size):
             if hold:
                 pts._refresh_blocked = False
     pts.refresh()
-    try:
-        from napari.layers.base._base_constants import ActionType
-
-        changed = ActionType.CHANGED
-    except ImportError:  # pragma: no cover - another napari
-        changed = "changed"
-    pts.events.data(value=pts.data, action=changed, data_indices=tuple(range(len(coords))),
-                    vertex_indices=((),))
     pts.events.features()
 
 
@@ -146,27 +156,6 @@ def current_layer(viewer, layer, point, *, existing=None):
         _set_transform(cur, layer)
         cur.data = data
     return cur
-
-
-def preview_codes(shape, changed_index, new_values, values, colors, *, by_label=False):
-    """(uint8 codes, {code: RGBA}) of the changed-voxels layer.
-
-    Default: every changed voxel is code 1, the paper's yellow, whatever label it joins (so it
-    shows against the label colours). ``by_label``: code = the label it became, in its colour.
-    """
-    codes = np.zeros(shape, np.uint8)
-    cmap = {None: (0, 0, 0, 0), 0: (0, 0, 0, 0)}
-    if not by_label or len(values) > 254:
-        codes[changed_index] = 1
-        cmap[1] = YELLOW
-        return codes, cmap
-    values = np.asarray(sorted(values))
-    pos = np.searchsorted(values, new_values)
-    codes[changed_index] = (pos + 1).astype(np.uint8)
-    for k, v in enumerate(values.tolist()):
-        c = colors.get(v)
-        cmap[k + 1] = tuple(c[:3]) + (1.0,) if c is not None else (0.85, 0.85, 0.85, 1.0)
-    return codes, cmap
 
 
 def preview_layer(viewer, layer, codes, cmap, name, *, existing=None):
@@ -219,3 +208,19 @@ def label_names(layer):
         except (TypeError, ValueError):
             continue
     return out
+
+
+def warm_display():
+    """Compile napari's own numba kernel that maps a changed-voxels layer (uint8 codes with a
+    direct colormap) to its texture, on a tiny array.
+
+    napari compiles it on the first such layer of a process, on the GUI thread: the first
+    Preview blocked the event loop 1-2.8 s for it. The widget calls this in its warm-up
+    thread. A napari without that kernel (no numba, another backend) makes it a no-op."""
+    try:
+        from napari.utils.colormaps import _accelerated_cmap as accel
+    except ImportError:  # pragma: no cover - another napari
+        return False
+    cmap = DirectLabelColormap(color_dict={None: (0, 0, 0, 0), 0: (0, 0, 0, 0), 1: YELLOW})
+    accel.labels_raw_to_texture_direct(np.zeros((2, 2, 2), np.uint8), cmap)
+    return True

@@ -35,7 +35,14 @@ from psygnal.containers import EventedList
 
 import wellcomposed as wc
 
-from ._sites import LabelSites, label_sites, label_values, site_colors, site_features
+from ._sites import (
+    LabelSites,
+    label_sites,
+    label_values,
+    preview_codes,
+    site_colors,
+    site_features,
+)
 
 __all__ = ["LabelEntry", "Settings", "RunParams", "Session", "FindJob", "PreviewJob",
            "Preview", "is_binary", "default_order", "STALE_HINT", "warm_up"]
@@ -127,7 +134,9 @@ class _Job:
 
     def __init__(self, session, volume, lead, token, data_ref):
         self.layer = session.layer
-        self.volume = volume  # a private copy of the 2D / 3D volume worked on
+        # the 2D / 3D volume worked on: a private copy (Preview), or a view of the layer's data
+        # (Find: its result is only shown, and any edit during the run drops it)
+        self.volume = volume
         self.lead = tuple(lead)
         self.token = token
         self.data_ref = data_ref  # keeps ``layer.data`` alive: its id cannot be reused
@@ -188,6 +197,9 @@ class PreviewResult:
     lost: dict
     seconds: float
     critical: int = 0  # distinct critical configurations of the input (the one count)
+    codes: Any = None  # the changed-voxels layer's uint8 codes (made in the worker) ...
+    cmap: Any = None  # ... its {code: RGBA}
+    by_label: Optional[bool] = None  # ... and which colouring they are (None: not made)
 
 
 class PreviewJob(_Job):
@@ -199,6 +211,9 @@ class PreviewJob(_Job):
         super().__init__(session, volume, lead, token, data_ref)
         self.params = params
         self.multilabel_topology = multilabel_topology
+        # (by_label, {value: RGBA}): the changed-voxels layer's codes are made in the worker
+        # too (set by the widget before the job starts; None: not made)
+        self.display = None
 
     def _run(self, report):
         t0 = time.perf_counter()
@@ -217,14 +232,21 @@ class PreviewJob(_Job):
         idx = np.nonzero(result.changed)
         new = result.image[idx]
         old = self.volume[idx]
-        gained = {_py(v): int(c) for v, c in zip(*np.unique(new, return_counts=True))}
+        new_values, new_counts = np.unique(new, return_counts=True)
+        gained = {_py(v): int(c) for v, c in zip(new_values, new_counts)}
         lost = {_py(v): int(c) for v, c in zip(*np.unique(old, return_counts=True))}
         # the one count (squares / cubes critical for at least one label, each once); the
         # repair's own `found` is a per-label queue statistic
         critical = (wc.count_critical(self.volume) if p.binary
                     else wc.count_critical_labels(self.volume)).total
-        return PreviewResult(result, idx, new, gained, lost, time.perf_counter() - t0,
-                             critical)
+        out = PreviewResult(result, idx, new, gained, lost, time.perf_counter() - t0, critical)
+        if self.display is not None:
+            by_label = bool(self.display[0]) and not p.binary
+            values = sorted(set(p.order) | set(new_values.tolist()))
+            out.codes, out.cmap = preview_codes(self.volume.shape, idx, new, values,
+                                                self.display[1], by_label=by_label)
+            out.by_label = by_label
+        return out
 
 
 def _py(v):
@@ -574,17 +596,21 @@ class Session:
     def busy(self):
         return self.job is not None
 
-    def _volume(self, lead):
+    def _volume(self, lead, copy=True):
         data = self.layer.data
         vol = np.asarray(data[tuple(lead)] if lead else data)
-        return np.array(vol, copy=True)
+        return np.array(vol, copy=True) if copy else vol
 
     def start_find(self, lead=()):
-        """A :class:`FindJob` over a copy of the current volume (None while busy)."""
+        """A :class:`FindJob` over the current volume (None while busy).
+
+        No copy (a copy of a 200-label atlas took ~6 ms of the GUI thread): the sites are
+        only shown, and an edit during the run (``data_changed``, the data replaced) drops
+        the result, as for Preview."""
         if self.layer is None or self.job is not None:
             return None
         self._lead = tuple(lead)
-        vol = self._volume(lead)
+        vol = self._volume(lead, copy=False)
         job = FindJob(self, vol, lead, self.token(lead), self.layer.data)
         self.job = job
         self.changed.emit("busy")

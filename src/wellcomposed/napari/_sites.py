@@ -16,9 +16,11 @@ import wellcomposed as wc
 
 __all__ = ["LabelSites", "label_values", "label_sites", "is_lazy", "as_dask", "region_sites",
            "block_boxes", "lazy_values", "lazy_sites", "KIND_COLORS", "site_features",
-           "site_colors"]
+           "site_colors", "preview_codes", "YELLOW"]
 
 KIND_COLORS = {"C1": (1.0, 0.0, 1.0, 1.0), "C2": (0.0, 1.0, 1.0, 1.0)}  # magenta / cyan
+YELLOW = (1.0, 0.9, 0.0, 1.0)  # the paper's changed voxels
+TRANSPARENT = (0.0, 0.0, 0.0, 0.0)
 
 
 def label_values(data):
@@ -182,6 +184,27 @@ def site_colors(kind):
     colors[is_c1] = KIND_COLORS["C1"]
     colors[~is_c1] = KIND_COLORS["C2"]
     return colors
+
+
+def preview_codes(shape, changed_index, new_values, values, colors, *, by_label=False):
+    """(uint8 codes, {code: RGBA}) of the changed-voxels layer (numpy only: made in the worker).
+
+    Default: every changed voxel is code 1, the paper's yellow, whatever label it joins (so it
+    shows against the label colours). ``by_label``: code = the label it became, in its colour.
+    """
+    codes = np.zeros(shape, np.uint8)
+    cmap = {None: TRANSPARENT, 0: TRANSPARENT}
+    if not by_label or len(values) > 254:
+        codes[changed_index] = 1
+        cmap[1] = YELLOW
+        return codes, cmap
+    values = np.asarray(sorted(values))
+    pos = np.searchsorted(values, new_values)
+    codes[changed_index] = (pos + 1).astype(np.uint8)
+    for k, v in enumerate(values.tolist()):
+        c = colors.get(v)
+        cmap[k + 1] = tuple(c[:3]) + (1.0,) if c is not None else (0.85, 0.85, 0.85, 1.0)
+    return codes, cmap
 
 
 def _from_core(found, origin_lo=None, origin_hi=None):

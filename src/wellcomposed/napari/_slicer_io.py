@@ -9,7 +9,7 @@ Reading: one Labels layer per layer of the file (``<name>`` for a one-layer file
 - ``colormap``: the segment colours (a ``{value: rgba}`` dict, napari makes it a
   DirectLabelColormap; 0 transparent);
 - ``scale`` / ``affine``: voxel size and the rest of the voxel -> RAS matrix (orientation,
-  origin), exactly as the NIfTI reader does (``_io.layer_affine``);
+  origin), exactly as the NIfTI reader does (``_io.napari_transform``);
 - ``metadata["wellcomposed"]``: format ``"seg.nrrd"``, the file's geometry (``header``,
   ``affine`` voxel -> RAS), the layer's :class:`~wellcomposed.io_slicer.Segment` list,
   ``layer``, ``dtype``, ``path``.
@@ -27,7 +27,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ._io import META, data_to_world_matrix, layer_affine
+from ._io import META, data_to_world_matrix, napari_transform
 
 _TRANSPARENT = (0.0, 0.0, 0.0, 0.0)
 _OTHER = (0.5, 0.5, 0.5, 1.0)  # a label without a segment
@@ -53,7 +53,7 @@ def read_seg_nrrd(path):
         vol = read_volume(p)
         layers = vol.data if vol.data.ndim == 4 else vol.data[None]
         spacing = [float(s) for s in vol.spacing[-3:]]
-        scale, affine = layer_affine(vol.affine, spacing, 3)
+        scale, affine = napari_transform(vol.affine, spacing, 3)
         for k, data in enumerate(layers):
             segments = [s for s in vol.segments if s.layer == k]
             values = [0] + [int(s.label_value) for s in segments]

@@ -9,8 +9,9 @@ on the repaired layer and its selected label):
   the labels exactly;
 * :func:`export_surface` - the surface written to STL / PLY / OBJ / OFF / VTK / VTU, by default
   in the coordinates of the file the layer came from (the NIfTI affine the reader keeps in
-  ``layer.metadata["wellcomposed"]["affine"]``, which may hold a rotation or a mirror napari's
-  scale/translate do not show), else in the layer's world coordinates.
+  ``layer.metadata["wellcomposed"]["affine"]``, bit for bit; its columns in the layer's axis
+  order when the reader transposed the voxels, see ``_io.display_axes``), else in the layer's
+  world coordinates.
 
 Both raise :class:`wellcomposed.NotWellComposedError` (a ValueError with a one-line message)
 when the label has critical configurations: repair (Accept) first.
@@ -20,24 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._io import META
+from ._io import META, file_affine, layer_affine
 
 __all__ = ["layer_affine", "label_surface", "add_surface_layer", "export_surface"]
-
-
-def layer_affine(layer):
-    """The 4x4 data-to-world matrix of a 3D napari layer (from ``layer.data_to_world``)."""
-    if layer.ndim != 3:
-        raise ValueError(f"layer {layer.name!r} has {layer.ndim} dimensions; a surface needs a 3D "
-                         f"Labels layer (for a time series, make one 3D layer first).")
-    origin = np.asarray(layer.data_to_world(np.zeros(3)), np.float64)
-    a = np.eye(4)
-    for i in range(3):
-        e = np.zeros(3)
-        e[i] = 1.0
-        a[:3, i] = np.asarray(layer.data_to_world(e), np.float64) - origin
-    a[:3, 3] = origin
-    return a
 
 
 def _data(layer):
@@ -73,11 +59,7 @@ def label_surface(layer, label=None, *, coordinates="layer"):
 
     if coordinates not in ("layer", "file"):
         raise ValueError(f"coordinates must be 'layer' or 'file'; received {coordinates!r}.")
-    affine = None
-    if coordinates == "file":
-        meta = (layer.metadata or {}).get(META) or {}
-        if meta.get("affine") is not None:
-            affine = np.asarray(meta["affine"], np.float64)
+    affine = file_affine(layer) if coordinates == "file" else None
     if affine is None:
         affine = layer_affine(layer)
     return wc.surface(_data(layer), _label(layer, label), affine=affine)
@@ -152,9 +134,7 @@ class SurfaceJob:
         # read on the GUI thread: the worker touches only arrays
         self.data = np.array(_data(layer))  # a snapshot: painting meanwhile cannot tear it
         self.world = layer_affine(layer)
-        meta = (layer.metadata or {}).get(META) or {}
-        file = meta.get("affine")
-        self.file = None if file is None else np.asarray(file, np.float64)
+        self.file = file_affine(layer)  # the file's exact affine, in the layer's voxel axes
 
     def run(self, progress=None):
         import wellcomposed as wc

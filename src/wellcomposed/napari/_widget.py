@@ -627,12 +627,53 @@ class RepairWidget(BigLayers, QWidget):
     def _preview(self):
         return self.session.preview
 
-    def _start(self, job, text, line):
+    def _start(self, job, text, line, placeholder=None):
+        """Run ``job`` in the worker; then, while it runs, ``placeholder()`` may add the layer
+        its result goes to (empty), so that showing the result only sets that layer's data
+        (adding a napari layer costs ~70-100 ms of the GUI thread; at the end of a job that
+        came on top of showing the result)."""
         self.progress.value = 0
         line.setText(text)
         self._update_buttons()
         self.runner.start(job, self._on_job_done, self._on_job_progress)
+        job.placeholder = placeholder() if placeholder is not None else None
         return job
+
+    def _placeholder_points(self, layer):
+        """An empty "critical configurations" layer for the running Find (None if the layer
+        of the last Find is there: its points stay shown until the new ones come)."""
+        pts = self._points_layer
+        if pts is not None and pts in self.viewer.layers and pts.ndim == layer.ndim:
+            return None
+        self._points_layer = points_layer(self.viewer, layer, np.empty((0, layer.ndim)), None,
+                                          existing=pts)
+        self.viewer.layers.selection.active = layer  # keep the picker's layer selected
+        return self._points_layer
+
+    def _placeholder_preview(self, layer, job):
+        """An empty changed-voxels layer for the running Preview (None if one is there)."""
+        pl = self._preview_layer
+        if pl is not None and pl in self.viewer.layers and pl.ndim == job.volume.ndim:
+            return None
+        nothing = tuple(np.empty(0, np.intp) for _ in job.volume.shape)
+        codes, cmap = preview_codes(job.volume.shape, nothing, np.empty(0, np.uint8), [], {})
+        self._preview_layer = preview_layer(
+            self.viewer, layer, codes, cmap, f"{self._preview_name(layer)} (repairing…)",
+            existing=pl)
+        self.viewer.layers.selection.active = layer
+        return self._preview_layer
+
+    def _drop_placeholder(self, job):
+        """A job that gave nothing: remove the empty layer added for it."""
+        ly = getattr(job, "placeholder", None)
+        job.placeholder = None
+        if ly is None:
+            return
+        for attr in ("_points_layer", "_preview_layer"):
+            if getattr(self, attr) is ly:
+                setattr(self, attr, None)
+        if ly in self.viewer.layers:
+            self.viewer.layers.remove(ly)
 
     def _on_job_progress(self, job, done, total):
         if self.session.job is job:
@@ -664,7 +705,7 @@ class RepairWidget(BigLayers, QWidget):
             return None
         n = len(self.session.labels)
         return self._start(job, f"Finding the critical configurations of {n} labels…",
-                           self.find_summary)
+                           self.find_summary, lambda: self._placeholder_points(layer))
 
     def preview(self):
         """Start the repair of the current layer in the worker; returns the job."""
@@ -684,7 +725,9 @@ class RepairWidget(BigLayers, QWidget):
             return None
         if job is None:
             return None
-        return self._start(job, "Repairing…", self.summary)
+        job.display = (bool(self.by_label.value), self._colors_now())
+        return self._start(job, "Repairing…", self.summary,
+                           lambda: self._placeholder_preview(layer, job))
 
     def _on_job_done(self, job, result, error):
         if self._closed:
@@ -704,6 +747,7 @@ class RepairWidget(BigLayers, QWidget):
                 self._show_lazy_repair(job, detail)
             self.progress.value = 1000
         else:
+            self._drop_placeholder(job)
             if job.kind == "lazy-repair":
                 job.remove_store()
             tail = (" nothing was kept (the partial store is removed)"

@@ -8,7 +8,8 @@ callbacks dropped and the threads joined (each stops at its next bounded batch),
 ever reaches a deleted widget ("wrapped C/C++ object has been deleted").
 
 :class:`Warmer` runs :func:`._model.warm_up` (compile / load the numba kernels on tiny inputs)
-in a thread as soon as the widget opens.
+and :func:`._layers.warm_display` (napari's own kernel for the changed-voxels layer) in a
+thread as soon as the widget opens.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 
 from qtpy.QtCore import QObject, Signal
 
+from ._layers import warm_display
 from ._model import warm_up
 
 __all__ = ["JobRunner", "Warmer"]
@@ -129,6 +131,7 @@ class Warmer(QObject):
                 if not cls._done.is_set():
                     try:
                         warm_up()
+                        warm_display()
                     except Exception as exc:  # pragma: no cover - reported, not raised
                         err = str(exc)
                     cls._seconds = time.perf_counter() - t0
