@@ -39,11 +39,12 @@ t0 = time.perf_counter()
 import napari
 from qtpy.QtWidgets import QApplication
 from wellcomposed.data import load_parcellation
-labels, affine, table = load_parcellation(int(sys.argv[1]))
 viewer = napari.Viewer(show=False)
 _, w = viewer.window.add_plugin_dock_widget("wellcomposed", "Well-composed repair")
 t_open = time.perf_counter() - t0
 app = QApplication.instance()
+labels, affine, table = load_parcellation(int(sys.argv[1]))
+t_loaded = time.perf_counter() - t0
 layer = viewer.add_labels(labels)
 w.layer_combo.value = layer
 t_click = time.perf_counter() - t0
@@ -54,7 +55,7 @@ app.processEvents()
 t_find = time.perf_counter() - t0
 while not w.ready:
     app.processEvents(); time.sleep(0.01)
-print(json.dumps(dict(open=t_open, click=t_click, first_find=t_find,
+print(json.dumps(dict(open=t_open, loaded=t_loaded, click=t_click, first_find=t_find,
                       find_only=t_find - t_click, points=len(w._points_layer.data))))
 w.close_session()
 viewer.close()
@@ -81,7 +82,8 @@ class Heartbeat:
         self.last = now
 
     def reset(self):
-        self.last = None
+        """Start a measurement now: a block that starts at the click counts from the click."""
+        self.last = time.perf_counter()
         self.max_gap = 0.0
 
 
@@ -97,18 +99,6 @@ def cold_start(n_labels):
     return out
 
 
-class Frames:
-    """Time of the last frame the viewer's canvas drew (vispy ``draw`` event)."""
-
-    def __init__(self, viewer):
-        self.last = 0.0
-        canvas = viewer.window._qt_viewer.canvas._scene_canvas
-        canvas.events.draw.connect(self._drawn)
-
-    def _drawn(self, event=None):
-        self.last = time.perf_counter()
-
-
 def main(repeat=5, sizes=(84, 200), cold=True):
     import napari
     from qtpy.QtWidgets import QApplication
@@ -116,21 +106,18 @@ def main(repeat=5, sizes=(84, 200), cold=True):
     import wellcomposed as wc
     from wellcomposed.data import load_parcellation
 
-    # a shown window (under Xvfb): the result is drawn, as a user sees it
-    viewer = napari.Viewer(show=True)
-    viewer.window._qt_window.resize(1280, 1000)
+    # a hidden window: under Xvfb a shown one crashed in mesa's glDrawArrays (software GL)
+    # during the first Find, with or without this session's changes; GL drawing is not timed
+    viewer = napari.Viewer(show=False)
     _, widget = viewer.window.add_plugin_dock_widget("wellcomposed", "Well-composed repair")
     app = QApplication.instance()
     beat = Heartbeat()
-    frames = Frames(viewer)
-    draws = []  # (result shown in the layer -> next frame drawn) of the timed runs
     while not widget.ready:
         app.processEvents()
         time.sleep(0.01)
 
     def run(start):
-        """Click -> the result in its layer (the widget idle); the next frame drawn after it
-        is recorded in ``draws``."""
+        """Click -> the result in its layer (the widget idle, the layer refreshed)."""
         beat.reset()
         t = time.perf_counter()
         start()
@@ -138,13 +125,8 @@ def main(repeat=5, sizes=(84, 200), cold=True):
             app.processEvents()
             time.sleep(0.001)
         app.processEvents()
-        shown = time.perf_counter()
-        gap = beat.max_gap
-        while frames.last < shown and time.perf_counter() - shown < 2.0:
-            app.processEvents()
-            time.sleep(0.001)
-        draws.append(frames.last - shown if frames.last >= shown else float("nan"))
-        return shown - t, gap
+        beat._tick()  # a block at the very end counts too
+        return time.perf_counter() - t, beat.max_gap
 
     rows = []
     for n in sizes:
@@ -209,14 +191,11 @@ def main(repeat=5, sizes=(84, 200), cold=True):
                 r = c[what]
                 rows.append((f"{n} labels, fresh process, {what} numba cache: first Find",
                              f"{r['first_find']:.1f} s from `import napari`",
-                             f"widget open {r['open']:.1f} s; Find click → points "
-                             f"{r['find_only']:.2f} s", "", "—", ""))
+                             f"widget open {r['open']:.1f} s, volume made "
+                             f"{r['loaded']:.1f} s, layer added {r['click']:.1f} s; Find click → "
+                             f"points {r['find_only']:.2f} s", "", "—", ""))
     widget.close_session()
     viewer.close()
-    if draws:
-        rows.append(("next frame drawn after a result is shown (Xvfb, software GL; all runs)",
-                     f"median {1000 * float(np.nanmedian(draws)):.0f} ms, max "
-                     f"{1000 * float(np.nanmax(draws)):.0f} ms", "", "", "—", ""))
     print(f"{time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores (shared), "
           f"napari {napari.__version__}, display {os.environ.get('DISPLAY', 'none')}; "
           f"medians of {repeat}, interleaved\n")

@@ -122,17 +122,21 @@ def test_world_coordinates_are_ras_mm_oblique_and_flipped(viewer, tmp_path):
                                atol=1e-9)
 
 
-def test_points_and_preview_share_the_affine(viewer, widget, qtbot, tmp_path):
-    aff = _oblique()
-    rng = np.random.default_rng(0)
-    data = (rng.random((16, 16, 16)) < 0.3).astype(np.uint8)
-    src = tmp_path / "noise.nii.gz"
+def _open_and_find(viewer, widget, qtbot, src, data, aff):
+    """Save ``data`` with ``aff`` to ``src``, open it with the reader, Find: (layer, points)."""
     nib.save(nib.Nifti1Image(data, aff), src)
     [layer] = viewer.open(str(src), plugin="wellcomposed")
     widget.layer_combo.value = layer
     widget.find()
     qtbot.waitUntil(lambda: not widget.busy, timeout=60000)
-    pts = widget._points_layer
+    return layer, widget._points_layer
+
+
+def test_points_and_preview_share_the_affine(viewer, widget, qtbot, tmp_path):
+    aff = _oblique()
+    rng = np.random.default_rng(0)
+    data = (rng.random((16, 16, 16)) < 0.3).astype(np.uint8)
+    layer, pts = _open_and_find(viewer, widget, qtbot, tmp_path / "noise.nii.gz", data, aff)
     import wellcomposed as wc
 
     first = wc.find_critical(data).c1[0]
@@ -200,12 +204,7 @@ def test_permuted_layer_points_and_preview_share_the_affine(viewer, widget, qtbo
     aff = _permuting("LIA")
     data = (np.random.default_rng(2).random((12, 13, 14)) < 0.3).astype(np.uint8)
     src = tmp_path / "lia.nii.gz"
-    nib.save(nib.Nifti1Image(data, aff), src)
-    [layer] = viewer.open(str(src), plugin="wellcomposed")
-    widget.layer_combo.value = layer
-    widget.find()
-    qtbot.waitUntil(lambda: not widget.busy, timeout=60000)
-    pts = widget._points_layer
+    layer, pts = _open_and_find(viewer, widget, qtbot, src, data, aff)
     import wellcomposed as wc
 
     assert len(pts.data) == wc.count_critical(data.astype(bool)).total

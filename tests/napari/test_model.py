@@ -234,3 +234,37 @@ def test_preview_counts_distinct_configurations_and_keep_labels_follows_the_meth
     assert s.run_params(values=[0, 1, 2, 3]).keep_labels is None
     s.set_settings(method="greedy")
     assert s.run_params(values=[0, 1, 2, 3]).keep_labels is True
+
+
+@pytest.mark.parametrize("by_label", [False, True])
+def test_preview_codes_are_made_in_the_worker(labels, by_label):
+    """The changed-voxels layer's codes come with the result (the GUI thread only sets them):
+    yellow code 1 at every changed voxel, or the code of the label each voxel became."""
+    s, layer = _session(labels)
+    job = s.start_preview()
+    colors = {1: (1.0, 0.0, 0.0, 1.0), 2: (0.0, 1.0, 0.0, 1.0)}
+    job.display = (by_label, colors)
+    status, p = _run(s, job)
+    out = p.outcome
+    assert status == "ok" and out.by_label is by_label
+    changed = out.result.image != labels
+    assert changed.any()
+    np.testing.assert_array_equal(out.codes != 0, changed)
+    if not by_label:
+        assert set(np.unique(out.codes)) == {0, 1} and out.cmap[1] == (1.0, 0.9, 0.0, 1.0)
+    else:
+        values = sorted(set(s.order()))  # every new value is a label of the order
+        np.testing.assert_array_equal(
+            out.codes[changed], np.searchsorted(values, out.result.image[changed]) + 1)
+        assert out.cmap[values.index(1) + 1] == (1.0, 0.0, 0.0, 1.0)
+
+
+def test_find_works_on_the_layer_data_and_drops_an_edited_result(labels):
+    """Find reads the layer's data without a copy; an edit during the run drops the result."""
+    s, layer = _session(labels)
+    job = s.start_find()
+    assert np.shares_memory(job.volume, layer.data)
+    result = job.run()
+    s.data_changed("painted")
+    status, reason = s.finish(job, result)
+    assert status == "dropped" and "painted" in reason

@@ -27,7 +27,7 @@ from qtpy.QtWidgets import (
     QWidget,
 )
 
-__all__ = ["LabelTableModel", "LabelTableView", "LabelTable", "COLUMNS"]
+__all__ = ["LabelTableModel", "LabelTableView", "LabelTableWidget", "COLUMNS"]
 
 COLUMNS = ("#", "label", "name", "C1", "C2", "gained", "lost", "lock")
 RANK, VALUE, NAME, C1, C2, GAINED, LOST, LOCK = range(len(COLUMNS))
@@ -302,8 +302,9 @@ class LabelTableView(QTableView):
         self.viewport().update()
 
 
-class LabelTable(QWidget):
-    """Filter box, the table, the move buttons and the note on sorting."""
+class LabelTableWidget(QWidget):
+    """Filter box, the table, the move buttons and the note on sorting (the dock widget's
+    label table; :class:`wellcomposed.labeltable.LabelTable` is the core's label-table file)."""
 
     def __init__(self, session, parent=None):
         super().__init__(parent)

@@ -170,7 +170,8 @@ def preview_layer(viewer, layer, codes, cmap, name, *, existing=None):
             pl.colormap = colormap
         if pl.name != name:
             pl.name = name
-        pl.visible = True
+        if not pl.visible:  # napari's setter refreshes the layer even when it was visible
+            pl.visible = True
         return pl
     if pl is not None and pl in viewer.layers:
         viewer.layers.remove(pl)

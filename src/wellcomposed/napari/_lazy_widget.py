@@ -86,11 +86,8 @@ class BigLayers:
     def repair_to_zarr(self, path):
         """Repair the big layer block by block into a new zarr store at ``path`` (in the
         worker), then add it as a new Labels layer. The layer itself is never written."""
-        layer = self.layer
+        layer = self._ready_layer()
         if layer is None:
-            show_warning("wellcomposed: pick a Labels layer first.")
-            return None
-        if self.session.busy:
             return None
         method = self.method_combo.value
         if method not in LAZY_METHODS:

@@ -35,8 +35,11 @@ from psygnal.containers import EventedList
 
 import wellcomposed as wc
 
+from wellcomposed._labels import order_values
+
 from ._sites import (
     LabelSites,
+    is_binary,
     label_sites,
     label_values,
     preview_codes,
@@ -55,14 +58,10 @@ STALE_HINT = "out of date: Preview again"
 MULTILABEL_TOPOLOGY_OPTIONS = ("keep_topology",)
 
 
-def is_binary(values):
-    """As the CLI: bool, or values {0, v} (or a single value)."""
-    return len(values) <= 1 or (len(values) == 2 and values[0] == 0)
-
-
 def default_order(values):
-    """The core's default order: non-zero labels ascending, then 0."""
-    return [v for v in values if v != 0] + [v for v in values if v == 0]
+    """The core's default order (non-zero labels ascending, then 0) of the sorted ``values``,
+    from the core's own rule (:func:`wellcomposed._labels.order_values`)."""
+    return order_values(list(values), (), object).tolist()
 
 
 def _core_accepts(name):
@@ -211,12 +210,16 @@ class PreviewJob(_Job):
         super().__init__(session, volume, lead, token, data_ref)
         self.params = params
         self.multilabel_topology = multilabel_topology
+        self.volume_is_copy = False  # ``volume`` is a view of the layer's data until ``run``
         # (by_label, {value: RGBA}): the changed-voxels layer's codes are made in the worker
         # too (set by the widget before the job starts; None: not made)
         self.display = None
 
     def _run(self, report):
         t0 = time.perf_counter()
+        if not self.volume_is_copy:  # the private copy, made here rather than on the GUI
+            self.volume = np.array(self.volume, copy=True)  # thread (an edit since the click
+            self.volume_is_copy = True  # bumps the token: the result is dropped)
         p = self.params
         kwargs = {"preserve_topology": True} if p.preserve_topology else {}
         if p.binary:
@@ -621,7 +624,7 @@ class Session:
         if self.layer is None or self.job is not None:
             return None
         self._lead = tuple(lead)
-        vol = self._volume(lead)
+        vol = self._volume(lead, copy=False)  # copied in the worker (PreviewJob.run)
         # the values listed (kept current by data_changed / set_values): no scan on the caller's
         # thread; if they were wrong the core says so, and Accept compares the voxels anyway
         values = sorted(self.order())

@@ -3,7 +3,8 @@
 A 2x2 square or 2x2x2 cube can be critical for several labels at once (in a binary image, for
 the foreground and the background alike); the paper (§7) counts it once. :func:`label_sites`
 takes them from :func:`wellcomposed.find_critical_labels`: one pass over the volume for every
-label, one row per distinct configuration with the labels it is critical for.
+label, one row per distinct configuration with the labels it is critical for (the former
+one-pass-per-label merge is the slow reference of ``tests/napari/test_sites.py``).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import wellcomposed as wc
 
 __all__ = ["LabelSites", "label_values", "label_sites", "is_lazy", "as_dask", "region_sites",
            "block_boxes", "lazy_values", "lazy_sites", "KIND_COLORS", "site_features",
-           "site_colors", "preview_codes", "YELLOW"]
+           "site_colors", "preview_codes", "YELLOW", "is_binary"]
 
 KIND_COLORS = {"C1": (1.0, 0.0, 1.0, 1.0), "C2": (0.0, 1.0, 1.0, 1.0)}  # magenta / cyan
 YELLOW = (1.0, 0.9, 0.0, 1.0)  # the paper's changed voxels
@@ -69,50 +70,6 @@ class LabelSites:
     @property
     def n_c2(self):
         return int((self.kind == "C2").sum())
-
-
-def _keys(points, shape, extra=None, n_extra=1):
-    """One int64 key per point: 2 * coordinates linearized, optionally with ``extra``."""
-    twice = np.rint(points * 2).astype(np.int64)
-    key = np.zeros(len(points), np.int64)
-    for d, n in enumerate(shape):
-        key = key * (2 * n + 1) + twice[:, d]
-    if extra is not None:
-        key = key * n_extra + extra
-    return key
-
-
-def _merge(points_per_label, axes_per_label, values, shape, ndim):
-    """Merge the points of several labels; return coords, axis, bitmask of labels."""
-    if not points_per_label:
-        return np.empty((0, ndim)), np.empty(0, np.int64), np.empty(0, object)
-    pts = np.concatenate(points_per_label) if points_per_label else np.empty((0, ndim))
-    owner = np.concatenate([np.full(len(p), i, np.int64) for i, p in enumerate(points_per_label)])
-    if axes_per_label is not None:
-        axes = np.concatenate(axes_per_label).astype(np.int64)
-        key = _keys(pts, shape, axes, ndim)
-    else:
-        axes = np.full(len(pts), -1, np.int64)
-        key = _keys(pts, shape)
-    if len(pts) == 0:
-        return pts.reshape(0, ndim), axes, np.empty(0, object)
-    uniq, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    # which labels each distinct configuration belongs to: a sorted tuple of label indices
-    if len(values) <= 63:
-        bits = np.zeros(len(uniq), np.int64)
-        np.bitwise_or.at(bits, inverse, np.left_shift(np.int64(1), owner))
-        combos, combo_of = np.unique(bits, return_inverse=True)
-        names = []
-        for c in combos:
-            names.append(",".join(str(values[i]) for i in range(len(values)) if (int(c) >> i) & 1))
-        labels = np.asarray(names, object)[combo_of.reshape(-1)]
-    else:  # many labels: slower but general
-        groups = [[] for _ in range(len(uniq))]
-        for j, i in zip(inverse.tolist(), owner.tolist()):
-            groups[j].append(values[i])
-        labels = np.asarray([",".join(str(v) for v in sorted(set(g))) for g in groups], object)
-    return pts[first], axes[first], labels
 
 
 def _origin_mask(points, lo, hi):
@@ -231,12 +188,10 @@ def _from_core(found, origin_lo=None, origin_hi=None):
 
 
 def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None, progress=None):
-    """Distinct critical configurations of ``data`` (2D or 3D integer or bool array).
-
-    With :func:`wellcomposed.find_critical_labels` (one pass over the volume for every label)
-    when the core has it; else one :func:`wellcomposed.find_critical` pass per label, merged.
-    A binary image (``binary``: bool, or values {0, v}) has its configurations listed for ``0``
-    and the foreground alike (the same squares and cubes).
+    """Distinct critical configurations of ``data`` (2D or 3D integer or bool array), from one
+    :func:`wellcomposed.find_critical_labels` pass over the volume for every label (a binary
+    image's configurations are listed for ``0`` and the foreground alike: the same squares and
+    cubes). ``values`` and ``binary`` are accepted for older callers and not needed.
 
     ``origin_lo`` / ``origin_hi`` (one int or None per axis): keep only the configurations
     whose origin (the lowest corner of the square or cube) lies in [lo, hi) -- used to count
@@ -247,67 +202,10 @@ def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None, 
     with :class:`wellcomposed.RepairCancelled`.
     """
     data = np.asarray(data)
-    find_all = getattr(wc, "find_critical_labels", None)
-    if find_all is not None:
-        if data.size == 0:
-            return LabelSites(np.empty((0, data.ndim)), np.empty(0, "<U2"),
-                              np.empty(0, np.int64), np.empty(0, object), {})
-        return _from_core(find_all(data, progress=progress), origin_lo, origin_hi)
-    return _label_sites_per_label(data, values, binary, origin_lo, origin_hi, progress)
-
-
-def _label_sites_per_label(data, values=None, binary=None, origin_lo=None, origin_hi=None,
-                           progress=None):
-    """The former path: one binary pass per label (kept for cores without
-    ``find_critical_labels``)."""
-    data = np.asarray(data)
-    if values is None:
-        values = label_values(data)
-    ndim = data.ndim
-    if binary is None:
-        binary = data.dtype == np.bool_ or (len(values) == 2 and values[0] == 0)
-    filtered = origin_lo is not None or origin_hi is not None
-    per_label = {}
-    if binary and len(values) >= 1:
-        sites = wc.find_critical(data)
-        p1 = np.asarray(sites.c1, float).reshape(-1, ndim)
-        ax1 = np.asarray(sites.c1_axis, np.int64).reshape(-1)
-        p2 = np.asarray(sites.c2, float).reshape(-1, ndim)
-        if filtered:
-            k1, k2 = _origin_mask(p1, origin_lo, origin_hi), _origin_mask(p2, origin_lo, origin_hi)
-            p1, ax1, p2 = p1[k1], ax1[k1], p2[k2]
-        counts = (len(p1), len(p2))
-        names = ",".join(str(v) for v in sorted(set(values) | {0}))
-        for v in values:
-            per_label[v] = counts
-        n1, n2 = counts
-        coords = np.concatenate([p1, p2]).reshape(-1, ndim)
-        kind = np.array(["C1"] * n1 + ["C2"] * n2, dtype="<U2")
-        axis = np.concatenate([ax1, np.full(n2, -1, np.int64)])
-        labels = np.full(n1 + n2, names, dtype=object)
-        return LabelSites(coords, kind, axis, labels, per_label)
-    c1, a1, c2 = [], [], []
-    for k, v in enumerate(values):
-        if progress is not None and progress(k, len(values)) is False:
-            raise wc.RepairCancelled("cancelled")
-        s = wc.find_critical(data == v)
-        p1 = np.asarray(s.c1, float).reshape(-1, ndim)
-        ax1 = np.asarray(s.c1_axis, np.int64).reshape(-1)
-        p2 = np.asarray(s.c2, float).reshape(-1, ndim)
-        if filtered:
-            k1, k2 = _origin_mask(p1, origin_lo, origin_hi), _origin_mask(p2, origin_lo, origin_hi)
-            p1, ax1, p2 = p1[k1], ax1[k1], p2[k2]
-        per_label[v] = (len(p1), len(p2))
-        c1.append(p1)
-        a1.append(ax1)
-        c2.append(p2)
-    p1, ax1, l1 = _merge(c1, a1, values, data.shape, ndim)
-    p2, ax2, l2 = _merge(c2, None, values, data.shape, ndim)
-    coords = np.concatenate([p1.reshape(-1, ndim), p2.reshape(-1, ndim)])
-    kind = np.array(["C1"] * len(p1) + ["C2"] * len(p2), dtype="<U2")
-    axis = np.concatenate([ax1, ax2]).astype(np.int64)
-    labels = np.concatenate([l1, l2]).astype(object)
-    return LabelSites(coords, kind, axis, labels, per_label)
+    if data.size == 0:
+        return LabelSites(np.empty((0, data.ndim)), np.empty(0, "<U2"),
+                          np.empty(0, np.int64), np.empty(0, object), {})
+    return _from_core(wc.find_critical_labels(data, progress=progress), origin_lo, origin_hi)
 
 
 # --- big (dask / zarr) volumes: regions and blocks ------------------------------------------
@@ -335,7 +233,9 @@ def as_dask(data):
     return da.from_array(data, chunks=chunks if isinstance(chunks, tuple) else "auto")
 
 
-def _is_binary(values):
+def is_binary(values):
+    """Sorted label ``values`` of a binary image, as the CLI reads one: one value, or {0, v}
+    (the core repairs it with ``repair``; one definition for the widget and the big layers)."""
     return len(values) <= 1 or (len(values) == 2 and values[0] == 0)
 
 
@@ -353,7 +253,7 @@ def _box_task(vol, lo, olo, ohi, cap):
     points kept (counts are of all of them)."""
     vol = np.asarray(vol)
     values = label_values(vol)
-    s = label_sites(vol, values, binary=_is_binary(values), origin_lo=olo, origin_hi=ohi)
+    s = label_sites(vol, values, binary=is_binary(values), origin_lo=olo, origin_hi=ohi)
     n1, n2 = s.n_c1, s.n_c2
     keep = slice(0, max(0, int(cap))) if cap is not None else slice(None)
     coords = s.coords[keep] + np.asarray(lo, float)
@@ -469,7 +369,7 @@ def lazy_sites(x, *, cap=200_000, batch=None, cancelled=None, progress=None,
 
     first = lazy_values(x, batch=batch, cancelled=cancelled,
                         progress=lambda i, n: report(0.1 * i / max(n, 1)), **compute_kwargs)
-    binary = _is_binary(first)
+    binary = is_binary(first)
     if binary:
         from wellcomposed import chunked
 

@@ -29,7 +29,7 @@ from superqt import QElidingLabel
 import wellcomposed as wc
 
 from ._io import META
-from ._label_table import VALUE_ROLE, LabelTable
+from ._label_table import VALUE_ROLE, LabelTableWidget
 from ._layers import (
     ROLE,
     current_layer,
@@ -205,7 +205,7 @@ class RepairWidget(BigLayers, QWidget):
         self.point_label = _Line("")
         self.point_label.setMinimumWidth(120)
 
-        self.table = LabelTable(self.session, self)
+        self.table = LabelTableWidget(self.session, self)
         self.order_view = self.table.view
 
         self.preview_button = PushButton(text="Preview repair")
@@ -686,48 +686,50 @@ class RepairWidget(BigLayers, QWidget):
             job.cancel.set()
             (self.find_summary if "find" in job.kind else self.summary).setText("Cancelling…")
 
-    def find(self):
-        """Start Find on the current layer in the worker; returns the job (None if not)."""
+    def _ready_layer(self):
+        """The layer a run may start on: None (and a warning) if none is picked, None while a
+        run goes."""
         layer = self.layer
         if layer is None:
             show_warning("wellcomposed: pick a Labels layer first.")
             return None
-        if self.session.busy:
+        return None if self.session.busy else layer
+
+    def _begin(self, start, lazy):
+        """What Find and Preview share: the layer picked, not busy, big layers to ``lazy``;
+        else ``start(lead)`` makes the session's job. Returns the job (None if not)."""
+        layer = self._ready_layer()
+        if layer is None:
             return None
         if _is_lazy_layer(layer):
-            return self._find_lazy(layer)
+            return lazy(layer)
         try:
-            job = self.session.start_find(self._lead_index(layer))
+            return start(self._lead_index(layer))
         except Exception as exc:
             show_error(f"wellcomposed: cannot read {layer.name!r}: {exc}")
             return None
-        if job is None:
-            return None
+
+    def find(self):
+        """Start Find on the current layer in the worker; returns the job (None if not)."""
+        job = self._begin(self.session.start_find, self._find_lazy)
+        if job is None or job.kind != "find":
+            return job
         n = len(self.session.labels)
         return self._start(job, f"Finding the critical configurations of {n} labels…",
-                           self.find_summary, lambda: self._placeholder_points(layer))
+                           self.find_summary, lambda: self._placeholder_points(job.layer))
+
+    def _preview_lazy(self, layer):
+        path = self._ask_store_path(layer)
+        return self.repair_to_zarr(path) if path else None
 
     def preview(self):
         """Start the repair of the current layer in the worker; returns the job."""
-        layer = self.layer
-        if layer is None:
-            show_warning("wellcomposed: pick a Labels layer first.")
-            return None
-        if self.session.busy:
-            return None
-        if _is_lazy_layer(layer):
-            path = self._ask_store_path(layer)
-            return self.repair_to_zarr(path) if path else None
-        try:
-            job = self.session.start_preview(self._lead_index(layer))
-        except Exception as exc:
-            show_error(f"wellcomposed: cannot read {layer.name!r}: {exc}")
-            return None
-        if job is None:
-            return None
+        job = self._begin(self.session.start_preview, self._preview_lazy)
+        if job is None or job.kind != "preview":
+            return job
         job.display = (bool(self.by_label.value), self._colors_now())
         return self._start(job, "Repairing…", self.summary,
-                           lambda: self._placeholder_preview(layer, job))
+                           lambda: self._placeholder_preview(job.layer, job))
 
     def _on_job_done(self, job, result, error):
         if self._closed:
