@@ -17,9 +17,9 @@ WIDGET = ("wellcomposed", "Well-composed repair")
 def warm_kernels():
     """Compile / load every kernel the widget uses ONCE, outside any wall-clock wait: the GUI
     tests' timeouts then only cover the work itself, never numba compilation (issue 10)."""
-    from wellcomposed.napari._model import warm_up
+    from wellcomposed.napari._model import COMMON_DTYPES, warm_up
 
-    warm_up()
+    warm_up(dtypes=COMMON_DTYPES)
     try:
         from wellcomposed.napari._layers import warm_display
         from wellcomposed.napari._workers import Warmer

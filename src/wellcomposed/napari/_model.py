@@ -816,33 +816,70 @@ class Session:
         return ", ".join(self.title(v) for v in values)
 
 
-def warm_up():
-    """Compile / load every kernel the widget calls, on tiny inputs (seconds on a cold cache,
-    milliseconds on a warm one). Safe to call from any thread."""
+def _tolerant(fn):
+    """``fn`` with a method this core does not have (ValueError / TypeError) ignored."""
+    def run():
+        try:
+            fn()
+        except Exception:  # a method / option this core does not have: nothing to warm
+            pass
+    return run
+
+
+COMMON_DTYPES = ("uint8", "uint16", "int16", "int32")  # label maps as files store them
+
+
+def _for_dtype(dtype):
+    """Find, the one count and the default Preview in ``dtype`` (numba compiles the scan
+    kernels for each dtype of the volume)."""
+    labels = np.zeros((3, 3, 3), dtype)
+    labels[0, 0, 0] = labels[1, 1, 1] = 1
+    labels[2, 2, 2] = 2
+    return [
+        (f"find {dtype}", lambda: (wc.find_critical_labels(labels), label_values(labels))),
+        (f"count {dtype}", lambda: wc.count_critical_labels(labels)),
+        (f"preview {dtype}",
+         _tolerant(lambda: wc.repair_labels(labels, seed=0, keep_topology=True))),
+    ]
+
+
+def warm_up_steps(dtypes=()):
+    """The warm-up as ``(what, call)`` steps, most needed first: Find, the one count and the
+    default Preview (paper, multi-label, keep every label in one piece) for ``dtypes`` (those
+    of the layers open), then for the other common label dtypes (a uint16 atlas compiled its
+    own scan kernels at the first Find: ~10 s on a cold cache), then binary images and the
+    other methods and options."""
     labels = np.zeros((3, 3, 3), np.uint8)
     labels[0, 0, 0] = labels[1, 1, 1] = 1
     labels[2, 2, 2] = 2
     mask = labels == 1
-    wc.count_critical(mask)
-    wc.find_critical(mask)
-    wc.count_critical_labels(labels)
-    values = label_values(labels)
-    label_sites(labels, values, binary=False)
-    find_all = getattr(wc, "find_critical_labels", None)
-    if find_all is not None:
-        find_all(labels)
-    wc.repair(mask, seed=0)
-    wc.repair_labels(labels, seed=0)
+    first = [str(np.dtype(d)) for d in dtypes if np.dtype(d).kind in "biu"]
+    first = list(dict.fromkeys(d if d != "bool" else "uint8" for d in first)) or ["uint8"]
+    steps = [step for d in first for step in _for_dtype(d)]
+    steps += [step for d in COMMON_DTYPES if d not in first for step in _for_dtype(d)]
+    steps += [
+        ("find bool", lambda: wc.find_critical_labels(mask)),
+        ("preview-binary", lambda: (wc.repair(mask, seed=0), wc.count_critical(mask))),
+        ("paper", lambda: wc.repair_labels(labels, seed=0)),
+        ("find-binary", lambda: wc.find_critical(mask)),
+    ]
     for method in ("greedy", "minimal"):
-        try:
-            wc.repair(mask, seed=0, method=method)
-            wc.repair_labels(labels, seed=0, method=method)
-            wc.repair(mask, seed=0, method=method, preserve_topology=True)
-            wc.repair_labels(labels, seed=0, method=method, preserve_topology=True)
-        except Exception:  # a method this core does not have: nothing to warm
-            pass
-    for method in KEEP_LABELS_METHODS:  # the widget's multi-label default (issue 14)
-        try:
-            wc.repair_labels(labels, seed=0, method=method, keep_topology=True)
-        except Exception:  # a method this core does not have: nothing to warm
-            pass
+        for kw in ({}, {"preserve_topology": True}):
+            steps.append((f"{method} {kw}", _tolerant(
+                lambda m=method, k=kw: (wc.repair(mask, seed=0, method=m, **k),
+                                        wc.repair_labels(labels, seed=0, method=m, **k)))))
+        steps.append((f"{method} keep_topology", _tolerant(
+            lambda m=method: wc.repair_labels(labels, seed=0, method=m, keep_topology=True))))
+    return steps
+
+
+def warm_up(pause=None, dtypes=()):
+    """Compile / load every kernel the widget calls, on tiny inputs (seconds on a cold cache,
+    milliseconds on a warm one), those for the label ``dtypes`` given first. Safe to call from
+    any thread. ``pause()``, if given, is called between steps (the widget's warm-up thread
+    waits there while a Find or Preview runs, so that a first click is not slowed by
+    compiling what it does not need)."""
+    for _, step in warm_up_steps(dtypes):
+        if pause is not None:
+            pause()
+        step()

@@ -140,7 +140,8 @@ class RepairWidget(BigLayers, QWidget):
 
         self.warmer = Warmer(self)
         self.warmer.ready.connect(self._on_ready)
-        if self.warmer.start():
+        dtypes = [real(ly).data.dtype for ly in self.viewer.layers if is_candidate(real(ly))]
+        if self.warmer.start(dtypes):
             self.status.setText("preparing… loading / compiling the kernels in the background "
                                 "(the first time takes a few seconds)")
         else:

@@ -25,6 +25,18 @@ from ._model import warm_up
 __all__ = ["JobRunner", "Warmer"]
 
 
+_IDLE = threading.Event()  # no job of any widget is running (the warm-up waits for it)
+_IDLE.set()
+_RUNNING = set()
+_RUNNING_LOCK = threading.Lock()
+
+
+def _running(job, on):
+    with _RUNNING_LOCK:
+        (_RUNNING.add if on else _RUNNING.discard)(job)
+        (_IDLE.clear if _RUNNING else _IDLE.set)()
+
+
 class JobRunner(QObject):
     """Runs jobs in threads; see the module docstring."""
 
@@ -56,10 +68,13 @@ class JobRunner(QObject):
 
         def target():
             result = error = None
+            _running(job, True)
             try:
                 result = job.run(progress)
             except BaseException as exc:  # handed to the GUI thread
                 error = exc
+            finally:
+                _running(job, False)
             self._emit(self._finished, job, result, error)
 
         thread = threading.Thread(target=target, name=f"wellcomposed-{job.kind}", daemon=True)
@@ -119,7 +134,9 @@ class Warmer(QObject):
     _done = threading.Event()  # once per process: later widgets are ready at once
     _seconds = 0.0
 
-    def start(self):
+    def start(self, dtypes=()):
+        """Warm up in a thread (the kernels for the label ``dtypes`` first); False if done
+        already in this process."""
         cls = type(self)
         if cls._done.is_set():
             return False
@@ -130,7 +147,9 @@ class Warmer(QObject):
             with cls._lock:
                 if not cls._done.is_set():
                     try:
-                        warm_up()
+                        # between steps, wait while a Find / Preview runs (its own kernels
+                        # come first; compiling the others would only slow it down)
+                        warm_up(pause=lambda: _IDLE.wait(60.0), dtypes=dtypes)
                         warm_display()
                     except Exception as exc:  # pragma: no cover - reported, not raised
                         err = str(exc)
