@@ -629,15 +629,22 @@ class RepairWidget(BigLayers, QWidget):
         return self.session.preview
 
     def _start(self, job, text, line, placeholder=None):
-        """Run ``job`` in the worker; then, while it runs, ``placeholder()`` may add the layer
-        its result goes to (empty), so that showing the result only sets that layer's data
-        (adding a napari layer costs ~70-100 ms of the GUI thread; at the end of a job that
-        came on top of showing the result)."""
+        """Run ``job`` in the worker. First ``placeholder()`` may add the layer its result
+        goes to (empty), so that showing the result only sets that layer's data: adding a
+        napari layer costs ~70-150 ms of the GUI thread, which at the end of a job came on
+        top of showing the result. It is added before the worker starts: while the worker
+        runs, the same work took 3-5× longer (the worker's threads hold the cores and, between
+        kernels, the GIL)."""
         self.progress.value = 0
         line.setText(text)
         self._update_buttons()
+        job.placeholder = None
+        if placeholder is not None:
+            try:
+                job.placeholder = placeholder()
+            except Exception:  # pragma: no cover - the result adds its layer anyway
+                pass
         self.runner.start(job, self._on_job_done, self._on_job_progress)
-        job.placeholder = placeholder() if placeholder is not None else None
         return job
 
     def _placeholder_points(self, layer):
