@@ -89,7 +89,11 @@ def main():
     pts = widget._points_layer
     zs = np.rint(pts.data[:, 2]).astype(int)
     target = int(np.bincount(zs).argmax())
-    i = int(np.flatnonzero(zs == target)[len(np.flatnonzero(zs == target)) // 3])
+    # in the axial slice with the most configurations, the one nearest their middle (the
+    # view centred on it shows brain all around, not the black outside)
+    here = np.flatnonzero(zs == target)
+    middle = np.median(pts.data[here, :2], axis=0)
+    i = int(here[np.argmin(np.linalg.norm(pts.data[here, :2] - middle, axis=1))])
     widget._site_index = i - 1
     widget.step(+1)
     zoom_mm(viewer, widget, 70)

@@ -268,3 +268,24 @@ def test_find_works_on_the_layer_data_and_drops_an_edited_result(labels):
     s.data_changed("painted")
     status, reason = s.finish(job, result)
     assert status == "dropped" and "painted" in reason
+
+
+def test_warm_up_order_follows_the_layers(monkeypatch):
+    """The warm-up compiles the open layers' dtypes first, then napari's display kernels, and
+    moves a dtype asked for meanwhile (a layer picked) to the front; pause() between steps."""
+    from wellcomposed.napari import _model
+
+    ran, paused = [], []
+    real = _model.warm_up_steps
+
+    def spy(dtypes=(), display=()):
+        return [(what, lambda what=what: ran.append(what)) for what, _ in real(dtypes, display)]
+
+    monkeypatch.setattr(_model, "warm_up_steps", spy)
+    asked = iter([[], [], ["int32"]])
+    _model.warm_up(pause=lambda: paused.append(1), dtypes=[np.uint16],
+                   wanted=lambda: next(asked, ["int32"]), display=[print, print])
+    assert ran[:2] == ["find uint16", "count uint16"]
+    assert ran[2:5] == ["find int32", "count int32", "preview int32"]  # asked for: next
+    assert ran[5:8] == ["preview uint16", "display 0", "display 1"]
+    assert ran.count("find int32") == 1 and "find uint8" in ran and len(paused) == len(ran)

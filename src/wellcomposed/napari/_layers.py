@@ -211,17 +211,32 @@ def label_names(layer):
     return out
 
 
-def warm_display():
-    """Compile napari's own numba kernel that maps a changed-voxels layer (uint8 codes with a
-    direct colormap) to its texture, on a tiny array.
-
-    napari compiles it on the first such layer of a process, on the GUI thread: the first
-    Preview blocked the event loop 1-2.8 s for it. The widget calls this in its warm-up
-    thread. A napari without that kernel (no numba, another backend) makes it a no-op."""
+def display_steps(dtypes=("uint8", "uint16", "int16", "int32")):
+    """napari's own numba kernels that map labels to textures, as warm-up steps (callables) on
+    tiny arrays: the changed-voxels layer's (uint8 codes, direct colormap; napari compiles it,
+    uncached, on the first such layer of a process: the first Preview blocked the event loop
+    1-2.8 s for it), then the default cyclic colours of images of each of ``dtypes`` (cached,
+    ~1 s each on a cold cache). 2D slices and the 3D view are separate compilations. Empty
+    with a napari without those kernels."""
     try:
         from napari.utils.colormaps import _accelerated_cmap as accel
     except ImportError:  # pragma: no cover - another napari
-        return False
+        return []
     cmap = DirectLabelColormap(color_dict={None: (0, 0, 0, 0), 0: (0, 0, 0, 0), 1: YELLOW})
-    accel.labels_raw_to_texture_direct(np.zeros((2, 2, 2), np.uint8), cmap)
-    return True
+    steps = [lambda shape=shape: accel.labels_raw_to_texture_direct(np.zeros(shape, np.uint8),
+                                                                    cmap)
+             for shape in ((2, 2), (2, 2, 2))]
+    steps += [lambda shape=shape, d=d: accel.zero_preserving_modulo(np.zeros(shape, d), 49,
+                                                                     np.uint8)
+              for d in dtypes for shape in ((2, 2), (2, 2, 2))]
+    return steps
+
+
+def warm_display(dtypes=("uint8", "uint16", "int16", "int32"), pause=None):
+    """Run :func:`display_steps` (``pause()`` between them); False if there are none."""
+    steps = display_steps(dtypes)
+    for step in steps:
+        if pause is not None:
+            pause()
+        step()
+    return bool(steps)

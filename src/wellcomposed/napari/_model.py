@@ -829,6 +829,17 @@ def _tolerant(fn):
 COMMON_DTYPES = ("uint8", "uint16", "int16", "int32")  # label maps as files store them
 
 
+def _label_dtype(dtype):
+    """The dtype name whose kernels a label volume of ``dtype`` uses (bool: uint8), or None."""
+    try:
+        dt = np.dtype(dtype)
+    except TypeError:
+        return None
+    if dt.kind not in "biu":
+        return None
+    return "uint8" if dt == np.bool_ else str(dt)
+
+
 def _for_dtype(dtype):
     """Find, the one count and the default Preview in ``dtype`` (numba compiles the scan
     kernels for each dtype of the volume)."""
@@ -843,19 +854,21 @@ def _for_dtype(dtype):
     ]
 
 
-def warm_up_steps(dtypes=()):
+def warm_up_steps(dtypes=(), display=()):
     """The warm-up as ``(what, call)`` steps, most needed first: Find, the one count and the
     default Preview (paper, multi-label, keep every label in one piece) for ``dtypes`` (those
-    of the layers open), then for the other common label dtypes (a uint16 atlas compiled its
+    of the layers open), then the ``display`` callables (napari's own kernels, see
+    ``_layers.display_steps``), then for the other common label dtypes (a uint16 atlas compiled its
     own scan kernels at the first Find: ~10 s on a cold cache), then binary images and the
     other methods and options."""
     labels = np.zeros((3, 3, 3), np.uint8)
     labels[0, 0, 0] = labels[1, 1, 1] = 1
     labels[2, 2, 2] = 2
     mask = labels == 1
-    first = [str(np.dtype(d)) for d in dtypes if np.dtype(d).kind in "biu"]
-    first = list(dict.fromkeys(d if d != "bool" else "uint8" for d in first)) or ["uint8"]
+    first = [d for d in map(_label_dtype, dtypes) if d is not None]
+    first = list(dict.fromkeys(first)) or ["uint8"]
     steps = [step for d in first for step in _for_dtype(d)]
+    steps += [(f"display {k}", call) for k, call in enumerate(display)]
     steps += [step for d in COMMON_DTYPES if d not in first for step in _for_dtype(d)]
     steps += [
         ("find bool", lambda: wc.find_critical_labels(mask)),
@@ -873,13 +886,22 @@ def warm_up_steps(dtypes=()):
     return steps
 
 
-def warm_up(pause=None, dtypes=()):
+def warm_up(pause=None, dtypes=(), wanted=None, display=()):
     """Compile / load every kernel the widget calls, on tiny inputs (seconds on a cold cache,
     milliseconds on a warm one), those for the label ``dtypes`` given first. Safe to call from
     any thread. ``pause()``, if given, is called between steps (the widget's warm-up thread
     waits there while a Find or Preview runs, so that a first click is not slowed by
-    compiling what it does not need)."""
-    for _, step in warm_up_steps(dtypes):
+    compiling what it does not need); ``wanted()``, if given, lists dtypes whose steps go
+    next (the layer picked while the warm-up runs)."""
+    steps = warm_up_steps(dtypes, display)
+    moved = set()
+    while steps:
         if pause is not None:
             pause()
-        step()
+        for d in (wanted() if wanted is not None else ()):  # a layer picked meanwhile
+            d = _label_dtype(d)
+            if d is not None and d not in moved:
+                moved.add(d)
+                mine = [st for st in steps if st[0].endswith(f" {d}")]
+                steps = mine + [st for st in steps if not st[0].endswith(f" {d}")]
+        steps.pop(0)[1]()

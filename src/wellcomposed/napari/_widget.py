@@ -464,6 +464,7 @@ class RepairWidget(BigLayers, QWidget):
             self._layer_obj = usable
             if usable is not None:
                 self._follow(usable, True)
+                Warmer.want(usable.data.dtype)  # its kernels next, if still warming up
             self._remove_derived()
             self._find_counts = None
             self.find_summary.setText("")

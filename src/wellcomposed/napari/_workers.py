@@ -7,9 +7,10 @@ widget goes (:meth:`JobRunner.shutdown`, also on ``destroyed``) every job is can
 callbacks dropped and the threads joined (each stops at its next bounded batch), so no signal
 ever reaches a deleted widget ("wrapped C/C++ object has been deleted").
 
-:class:`Warmer` runs :func:`._model.warm_up` (compile / load the numba kernels on tiny inputs)
-and :func:`._layers.warm_display` (napari's own kernel for the changed-voxels layer) in a
-thread as soon as the widget opens.
+:class:`Warmer` runs :func:`._model.warm_up` (compile / load the numba kernels on tiny inputs,
+with :func:`._layers.display_steps`: napari's own kernels for the changed-voxels layer and
+label colours) in a thread as soon as the widget opens, pausing between steps while a job
+runs; the dtypes of the layers open, and of a layer picked meanwhile, go first.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import time
 
 from qtpy.QtCore import QObject, Signal
 
-from ._layers import warm_display
+from ._layers import display_steps
 from ._model import warm_up
 
 __all__ = ["JobRunner", "Warmer"]
@@ -130,6 +131,7 @@ class Warmer(QObject):
     """Runs :func:`warm_up` once in a daemon thread; ``ready`` is emitted on the GUI thread."""
 
     ready = Signal(float, str)  # seconds, error ("" if none)
+    _wanted = []  # label dtypes of layers picked while the warm-up runs: warmed next
     _lock = threading.Lock()
     _done = threading.Event()  # once per process: later widgets are ready at once
     _seconds = 0.0
@@ -149,8 +151,9 @@ class Warmer(QObject):
                     try:
                         # between steps, wait while a Find / Preview runs (its own kernels
                         # come first; compiling the others would only slow it down)
-                        warm_up(pause=lambda: _IDLE.wait(60.0), dtypes=dtypes)
-                        warm_display()
+                        pause = lambda: _IDLE.wait(60.0)  # noqa: E731
+                        warm_up(pause=pause, dtypes=dtypes, wanted=lambda: list(cls._wanted),
+                                display=display_steps())
                     except Exception as exc:  # pragma: no cover - reported, not raised
                         err = str(exc)
                     cls._seconds = time.perf_counter() - t0
@@ -166,3 +169,9 @@ class Warmer(QObject):
     @classmethod
     def is_ready(cls):
         return cls._done.is_set()
+
+    @classmethod
+    def want(cls, dtype):
+        """Warm the kernels for label ``dtype`` next (a layer was picked)."""
+        if not cls._done.is_set() and dtype not in cls._wanted:
+            cls._wanted.append(dtype)
