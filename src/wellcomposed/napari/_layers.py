@@ -19,6 +19,7 @@ from ._sites import (  # noqa: E402,F401  (re-exported)
     site_colors,
 )
 MIN_POINT_PX = 7  # points never drawn smaller than this on screen (visible at any zoom)
+BORDER = "#0d0d0d"  # the points' rim (a hex string: napari reads a tuple as per-point colours)
 CURRENT_PX = 22
 
 
@@ -81,7 +82,10 @@ def points_layer(viewer, layer, coords, features, *, colors=None, existing=None)
         pts = Points(
             coords, ndim=ndim, name=name, features=features if features is not None else {},
             face_color=colors if n else "magenta",  # no points: napari wants one colour
-            border_width=0, size=size, symbol="disc", projection_mode="none",
+            # a thin dark rim: a magenta C1 stays visible on a magenta label (the CSF of the
+            # parcellation's colours), a cyan C2 on a cyan one
+            border_width=0.2, border_width_is_relative=True, border_color=BORDER,
+            size=size, symbol="disc", projection_mode="none",
             canvas_size_limits=(MIN_POINT_PX, 10000), blending="translucent_no_depth",
             metadata={ROLE: "sites", "source": layer.name}, **transform_kwargs(layer))
         pts = real(viewer.add_layer(pts))
