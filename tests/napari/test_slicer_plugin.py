@@ -7,9 +7,9 @@ slicerio = pytest.importorskip("slicerio")
 
 
 def _oblique():
-    """ijk -> LPS: 1.25 x 0.75 x 2.5 mm, rotated 20 degrees about z (the layer now carries the
-    orientation, as a NIfTI layer does; napari's vispy cannot draw a 2D slice of an affine that
-    swaps array axes -- a singular displayed sub-matrix -- for NIfTI and .seg.nrrd alike)."""
+    """ijk -> LPS: 1.25 x 0.75 x 2.5 mm, rotated 20 degrees about z (the layer carries the
+    orientation, as a NIfTI layer does; for an affine that swaps array axes see
+    test_axis_permuting_seg_nrrd_round_trips)."""
     a = np.deg2rad(20.0)
     rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
     m = np.eye(4)
@@ -44,6 +44,43 @@ def test_viewer_opens_and_saves_seg_nrrd(viewer, tmp_path):
             for s in back["segments"]] == [("s2", "cyst", [0.1, 0.3, 0.9], 1, 0)]
     np.testing.assert_array_equal(back["voxels"], seg["voxels"][1])
     np.testing.assert_array_equal(back["ijkToLPS"], ijk_to_lps)
+
+
+def test_axis_permuting_seg_nrrd_round_trips(viewer, tmp_path):
+    """A sagittal-style direction matrix (array axes permuted against LPS) opens in a voxel
+    order napari can slice (it raised "Singular matrix" in 2D), and saving the file's layers
+    back gives the file's voxels and ijkToLPS exactly."""
+    ijk_to_lps = np.array([[0.0, 0.0, -1.1, 12.0], [0.9, 0.0, 0.0, -3.5],
+                           [0.0, -1.3, 0.0, 7.25], [0, 0, 0, 1]])
+    seg = slicerio.create_segmentation((6, 7, 8), ijk_to_lps)
+    a = np.zeros((6, 7, 8), bool)
+    a[1:4, 1:5, 2:6] = True
+    b = np.zeros_like(a)
+    b[3:6, 4:7, 5:8] = True
+    slicerio.add_segment(seg, a, {"id": "s1", "name": "liver", "color": [0.8, 0.2, 0.1]})
+    slicerio.add_segment(seg, b, {"id": "s2", "name": "lesion", "color": [0.1, 0.3, 0.9]})
+    src = tmp_path / "sagittal.seg.nrrd"
+    slicerio.write_segmentation(str(src), seg)
+    layers = viewer.open(str(src), plugin="wellcomposed")
+    first = layers[0]
+    axes = first.metadata["wellcomposed"]["axes"]
+    assert axes != [0, 1, 2] and first.data.shape == tuple((6, 7, 8)[k] for k in axes)
+    ijk = [2, 3, 4]  # a voxel of segment s1, at the same world point in the layer
+    assert first.data[tuple(ijk[k] for k in axes)] == 1
+    viewer.dims.ndisplay = 2
+    for sliced in range(3):
+        viewer.dims.order = (sliced,) + tuple(d for d in range(3) if d != sliced)
+        assert first._slice.image.view.ndim == 2
+    viewer.layers.selection = set(layers)
+    out = tmp_path / "back.seg.nrrd"
+    viewer.layers.save(str(out), selected=True, plugin="wellcomposed")
+    back = slicerio.read_segmentation(str(out))
+    np.testing.assert_array_equal(back["voxels"], seg["voxels"])
+    np.testing.assert_array_equal(back["ijkToLPS"], ijk_to_lps)
+    viewer.layers.selection = {first}
+    one = tmp_path / "one.seg.nrrd"
+    viewer.layers.save(str(one), selected=True, plugin="wellcomposed")
+    np.testing.assert_array_equal(slicerio.read_segmentation(str(one))["ijkToLPS"], ijk_to_lps)
 
 
 def test_viewer_saves_several_layers_as_one_file(viewer, tmp_path):

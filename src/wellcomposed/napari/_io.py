@@ -74,6 +74,22 @@ def axes_of(meta, ndim):
     return tuple(axes + list(range(len(axes), ndim)))
 
 
+def to_file_order(data, meta, matrix=None):
+    """A layer's ``data`` (and its 4x4 data-to-world ``matrix``) back in the voxel order of
+    the file it was read from (``meta["axes"]``, see :func:`display_axes`); as they are when
+    the reader kept the file's order."""
+    data = np.asarray(data)
+    axes = axes_of(meta, data.ndim)
+    if axes == tuple(range(data.ndim)):
+        return data, matrix
+    inverse = tuple(int(a) for a in np.argsort(axes))
+    data = np.transpose(data, inverse)
+    if matrix is not None:
+        matrix = np.asarray(matrix, float).copy()
+        matrix[:3, :3] = matrix[:3, list(inverse[:3])]
+    return data, matrix
+
+
 def file_affine(layer_or_meta, ndim=3):
     """The exact affine of the file a layer was read from, for the layer's voxel axes (the
     file's affine with its columns in the layer's axis order), or None if not known."""
@@ -250,10 +266,8 @@ def write_nifti(path, data, attributes):
     current[:n, 3] = m[:n, ndim]
     axes = axes_of(meta, ndim)
     if axes != tuple(range(ndim)):  # the reader transposed the voxels: back to the file's
-        inverse = tuple(int(a) for a in np.argsort(axes))
-        data = np.transpose(data, inverse)
-        current[:3, :3] = current[:3, list(inverse[:3])]
-        scale = [scale[a] for a in inverse]
+        data, current = to_file_order(data, meta, current)
+        scale = [scale[a] for a in np.argsort(axes)]
     stored = meta.get("affine")
     if stored is not None and np.allclose(np.asarray(stored, float), current, rtol=1e-9,
                                           atol=1e-6):

@@ -27,7 +27,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ._io import META, data_to_world_matrix, napari_transform
+from ._io import META, data_to_world_matrix, napari_transform, reoriented, to_file_order
 
 _TRANSPARENT = (0.0, 0.0, 0.0, 0.0)
 _OTHER = (0.5, 0.5, 0.5, 1.0)  # a label without a segment
@@ -53,8 +53,15 @@ def read_seg_nrrd(path):
         vol = read_volume(p)
         layers = vol.data if vol.data.ndim == 4 else vol.data[None]
         spacing = [float(s) for s in vol.spacing[-3:]]
-        scale, affine = napari_transform(vol.affine, spacing, 3)
+        # voxels in an order napari can slice (an axis-permuting direction matrix, e.g. a
+        # sagittal acquisition, made napari's 2D slicing raise "Singular matrix"); the
+        # writers put the file's order back (see _io.display_axes)
+        _, shown_affine, shown_spacing, axes = reoriented(layers[0], vol.affine, spacing)
+        scale, affine = napari_transform(shown_affine, shown_spacing, 3)
         for k, data in enumerate(layers):
+            file_shape = tuple(data.shape)
+            if axes is not None:
+                data = np.transpose(data, axes)
             segments = [s for s in vol.segments if s.layer == k]
             values = [0] + [int(s.label_value) for s in segments]
             features = {
@@ -73,11 +80,13 @@ def read_seg_nrrd(path):
                 "segment_order": [s.id for s in vol.segments],  # the file's, all layers
                 "layer": k,
                 "layers": len(layers),
-                "shape": tuple(data.shape),
+                "shape": file_shape,
                 "dtype": str(data.dtype),
                 "spacing": tuple(spacing),
                 "path": vol.path,
             }
+            if axes is not None:
+                meta["axes"] = list(axes)
             kwargs = {"name": _layer_name(p, k, len(layers)), "scale": scale,
                       "affine": affine, "features": features, "colormap": colormap,
                       "metadata": {META: meta}}
@@ -126,7 +135,7 @@ def _layer_segments(data, attributes, layer):
 
     meta = (attributes.get("metadata") or {}).get(META) or {}
     if meta.get("format") != FORMAT:
-        meta = {k: meta[k] for k in ("affine", "spacing", "dtype") if k in meta}
+        meta = {k: meta[k] for k in ("affine", "spacing", "dtype", "axes") if k in meta}
     names = _features_table(attributes.get("features"))
     present = [int(v) for v in np.unique(data) if v != 0]
     old = list(meta.get("segments") or [])
@@ -166,8 +175,9 @@ def _like(data_shape, attributes, meta, segments):
     translate = [float(t) for t in (attributes.get("translate")
                                     if attributes.get("translate") is not None else [0.0] * 3)]
     affine = meta.get("affine") if header is not None else None
-    if affine is None and len(scale) == 3:
-        affine = data_to_world_matrix(attributes, 3)  # the layer's whole transform
+    if affine is None and len(scale) == 3:  # the layer's whole transform, in the file's order
+        affine = to_file_order(np.empty((0, 0, 0)), meta,
+                               data_to_world_matrix(attributes, 3))[1]
     if affine is None:
         affine = np.eye(4)
         affine[range(3), range(3)] = scale[-3:]
@@ -200,6 +210,7 @@ def write_seg_nrrd(path, data, attributes):
     data = np.asarray(data)
     _check_3d(data)
     segments, meta = _layer_segments(data, attributes, 0)
+    data = to_file_order(data, meta)[0]
     like = _like(data.shape, attributes, meta, segments)
     write_volume(path, data, like=like, force=True, dtype=_dtype_for(data, meta))
     return [os.fspath(path)]
@@ -213,7 +224,8 @@ def write_seg_nrrd_layers(path, layer_data):
     """
     from wellcomposed.io import VolumeError, write_volume
 
-    items = [(np.asarray(d), a) for d, a, *_ in layer_data]
+    items = [(to_file_order(d, (a.get("metadata") or {}).get(META) or {})[0], a)
+             for d, a, *_ in layer_data]
     for d, _ in items:
         _check_3d(d)
     shapes = {d.shape for d, _ in items}
