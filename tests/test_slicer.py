@@ -552,12 +552,16 @@ def test_napari_reader_layers_names_colours(tmp_path):  # the reader needs no na
     assert [kw["name"] for _, kw, _ in got] == ["abdomen layer 0", "abdomen layer 1"]
     for k, (data, kw, kind) in enumerate(got):
         assert kind == "labels"
-        np.testing.assert_array_equal(data, seg["voxels"][k])
-        np.testing.assert_allclose(kw["scale"], [1.25, 0.75, 2.5])
+        # IJK_TO_LPS swaps i and j: the layer holds the voxels in the order napari can slice
+        # (layer axis d = file axis axes[d]; the writers put the file's order back)
+        axes = kw["metadata"][META]["axes"]
+        assert axes == [1, 0, 2]
+        np.testing.assert_array_equal(data, np.transpose(seg["voxels"][k], axes))
+        np.testing.assert_allclose(kw["scale"], [0.75, 1.25, 2.5])
         # voxel -> RAS, orientation included: affine @ diag(scale) is the file's ijk -> RAS
         lin = np.asarray(kw["affine"])[:3, :3] @ np.diag(kw["scale"])
         ras = np.diag([-1, -1, 1, 1]) @ IJK_TO_LPS
-        np.testing.assert_allclose(lin, ras[:3, :3], atol=1e-12)
+        np.testing.assert_allclose(lin, ras[:3, axes], atol=1e-12)
         np.testing.assert_allclose(np.asarray(kw["affine"])[:3, 3], ras[:3, 3])
         assert kw["metadata"][META]["format"] == "seg.nrrd"
     data, kw, _ = got[0]
@@ -574,7 +578,7 @@ def test_napari_writer_keeps_names_colours_geometry(tmp_path):
     pd = pytest.importorskip("pandas")
     import napari
 
-    from wellcomposed.napari._io import napari_get_reader, write_seg_nrrd
+    from wellcomposed.napari._io import META, napari_get_reader, to_file_order, write_seg_nrrd
 
     src = tmp_path / "in.seg.nrrd"
     one_layer(src)
@@ -602,7 +606,8 @@ def test_napari_writer_keeps_names_colours_geometry(tmp_path):
     assert got[1][:2] == ("Segment_2", "tumour (edited)")
     np.testing.assert_allclose(got[1][2], (0.0, 1.0, 0.0))
     assert got[2][1:] == ("new cyst", (0.0, 0.0, 1.0), 5, 0)
-    np.testing.assert_array_equal(seg["voxels"], painted)
+    # the layer holds the voxels in napari's order (IJK_TO_LPS swaps i and j): the file, in its own
+    np.testing.assert_array_equal(seg["voxels"], to_file_order(painted, kw["metadata"][META])[0])
     assert seg["voxels"].dtype == seg_in["voxels"].dtype
     same_geometry(src, out)
     assert seg_in["segments"][0]["terminology"] == seg["segments"][0]["terminology"]
