@@ -59,6 +59,9 @@ _CUBE_BITS = CUBE_BLOCK_BITS.astype(np.uint64)
 _CUBE_MASKS = CUBE_BLOCK_MASKS
 _FACE_BLOCK = FACE_BLOCK_MASKS
 _CENTRE_TO_BLOCK = CENTRE_TO_BLOCK
+# block bit (x * 16 + y * 4 + z) of cube bit u of the centre cube N(q)
+_CENTRE_BITS = np.array([(o[0] + 1) * 16 + (o[1] + 1) * 4 + (o[2] + 1) for o in CUBE_OFFSETS],
+                        np.int64)
 _LOW32 = (1 << 32) - 1
 _U1 = np.uint64(1)
 _U0 = np.uint64(0)
@@ -270,29 +273,32 @@ def _choose(m, choice_masks, n, removing, rng, cands):
     return cands[below(rng, n_c)]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _holding(code, t):
+    """8-bit set of the voxels of the critical configurations of J(q) (pattern ``code``) that
+    hold cube bit t: the C1 faces through t, or the whole cube if it is a C2."""
+    if _C2[code]:
+        return 0xFF
+    faces = _C1_FACES[code]
+    held = 0
+    for d in range(3):
+        if (faces >> d) & 1 and (_FACE_MASKS[d] >> t) & 1:
+            held |= _FACE_MASKS[d]
+    return held
+
+
 @njit(cache=True, nogil=True)
 def _fallback_rank(code, t, before, r, frozen):
     """l(v) of §6 for the voxel of cube bit t: over the critical configurations A of J(q) for
     the pattern ``code`` that hold it, the largest rank below r present in A (locked ranks
     excluded); -1 if there is none."""
-    faces = _C1_FACES[code]
+    held = _holding(code, t)
     best = -1
-    for a_idx in range(4):
-        if a_idx < 3:
-            if not (faces >> a_idx) & 1:
-                continue
-            a_mask = _FACE_MASKS[a_idx]
-        else:
-            if not _C2[code]:
-                continue
-            a_mask = 0xFF
-        if not (a_mask >> t) & 1:
-            continue
-        for u in range(8):
-            if (a_mask >> u) & 1:
-                ru = before[(_OFF[u, 0] + 1) * 16 + (_OFF[u, 1] + 1) * 4 + (_OFF[u, 2] + 1)]
-                if ru < r and ru > best and not frozen[ru]:
-                    best = ru
+    for u in range(8):
+        if (held >> u) & 1:
+            ru = before[_CENTRE_BITS[u]]
+            if ru < r and ru > best and not frozen[ru]:
+                best = ru
     return best
 
 
@@ -582,31 +588,20 @@ def _popcount(x):
 def _config_ranks(code, t, before, out):
     """The distinct ranks of the voxels of the critical configurations of J(q) (pattern
     ``code``) that contain cube bit t, ascending, in out[:n]; returns n (at most 8)."""
-    faces = _C1_FACES[code]
+    held = _holding(code, t)
     n = 0
-    for a_idx in range(4):
-        if a_idx < 3:
-            if not (faces >> a_idx) & 1:
+    for u in range(8):
+        if (held >> u) & 1:
+            ru = before[_CENTRE_BITS[u]]
+            if ru < 0:
                 continue
-            a_mask = _FACE_MASKS[a_idx]
-        else:
-            if not _C2[code]:
-                continue
-            a_mask = 0xFF
-        if not (a_mask >> t) & 1:
-            continue
-        for u in range(8):
-            if (a_mask >> u) & 1:
-                ru = before[(_OFF[u, 0] + 1) * 16 + (_OFF[u, 1] + 1) * 4 + (_OFF[u, 2] + 1)]
-                if ru < 0:
-                    continue
-                seen = False
-                for w in range(n):
-                    if out[w] == ru:
-                        seen = True
-                if not seen:
-                    out[n] = ru
-                    n += 1
+            seen = False
+            for w in range(n):
+                if out[w] == ru:
+                    seen = True
+            if not seen:
+                out[n] = ru
+                n += 1
     _sort_small(out, n)
     return n
 
@@ -1016,7 +1011,7 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
             n_changed = 1
             changed_ranks[0] = r
             for t in range(8):
-                b = (_OFF[t, 0] + 1) * 16 + (_OFF[t, 1] + 1) * 4 + (_OFF[t, 2] + 1)
+                b = _CENTRE_BITS[t]
                 if not (s >> np.uint64(b)) & _U1:
                     continue
                 best = _fallback_rank(code, t, before, r, frozen)
@@ -1034,16 +1029,38 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
 
 
 @njit(cache=True, nogil=True)
+def _first_nonzero(flat):
+    zero = flat.dtype.type(0)
+    n = flat.shape[0]
+    first = 0
+    while first < n and flat[first] == zero:
+        first += 1
+    return first
+
+
+@njit(cache=True, nogil=True)
+def _holds_other(flat, fill):
+    """True if a value other than 0 and ``fill`` is in ``flat`` (a bool reduction over the
+    whole array, which the compiler vectorizes; an early exit or a uint8 accumulator would
+    not)."""
+    zero = flat.dtype.type(0)
+    other = False
+    for t in range(flat.shape[0]):
+        x = flat[t]
+        other |= (x != zero) & (x != fill)
+    return other
+
+
+@njit(cache=True, nogil=True)
 def foreground_fill(flat):
     """Value for new foreground voxels: the mask's only nonzero value, else 1."""
-    fill = flat.dtype.type(0)
-    for x in flat:
-        if x != 0:
-            if fill == 0:
-                fill = x
-            elif x != fill:
-                return flat.dtype.type(1)
-    return fill if fill != 0 else flat.dtype.type(1)
+    first = _first_nonzero(flat)
+    if first == flat.shape[0]:
+        return flat.dtype.type(1)
+    fill = flat[first]
+    if _holds_other(flat, fill):
+        return flat.dtype.type(1)
+    return fill
 
 
 @njit(cache=True, nogil=True)
@@ -1058,53 +1075,6 @@ def finish_binary(ranks_flat, mask_flat, fill, out_flat):
             out_flat[n] = x if x != 0 else f
         else:
             out_flat[n] = 0
-
-
-@njit(cache=True, nogil=True)
-def binary_ranks(flat, shrink, out):
-    """One pass over a binary repair's input: ``out[n] = flat[n] == 0`` (``shrink``: ``!= 0``),
-    the run's ranks, and the value :func:`foreground_fill` returns, in 64-voxel blocks (a block
-    of zeros costs one vectorized loop)."""
-    n = flat.shape[0]
-    zero = flat.dtype.type(0)
-    fill = zero
-    multi = False
-    s = np.uint8(1) if shrink else np.uint8(0)
-    nb = n // 64
-    for blk in range(nb):
-        a = blk * 64
-        acc = zero
-        for t in range(64):
-            x = flat[a + t]
-            acc |= x
-            out[a + t] = np.uint8(x == zero) ^ s
-        if acc != zero and not multi:
-            if fill == zero:
-                for t in range(a, a + 64):
-                    x = flat[t]
-                    if x != zero:
-                        if fill == zero:
-                            fill = x
-                        elif x != fill:
-                            multi = True
-                            break
-            else:
-                bad = np.uint8(0)
-                for t in range(64):
-                    x = flat[a + t]
-                    bad |= np.uint8(x != zero) & np.uint8(x != fill)
-                multi = bad != 0
-    for t in range(nb * 64, n):
-        x = flat[t]
-        out[t] = np.uint8(x == zero) ^ s
-        if x != zero:
-            if fill == zero:
-                fill = x
-            elif x != fill:
-                multi = True
-    if multi or fill == zero:
-        return flat.dtype.type(1)
-    return fill
 
 
 @njit(cache=True, nogil=True)

@@ -91,10 +91,11 @@ def _packed_planes(vol, i0, i1):
     return padded.view("<u8").astype(np.uint64, copy=False)
 
 
-def _scan_binary(vol, *, sites=False, stop=False, progress=None, threads=None):
+def _scan_binary(vol, *, sites=False, stop=False, progress=None, threads=None, once=False):
     """Counts (c1, c2) of the nonzero set of a 3D array and, with ``sites``, the per-slab
-    (origins, kinds) in scan order. Each slab is bit-packed (with one plane of overlap) and
-    scanned 64 voxels per word."""
+    (origins, kinds) in scan order; with ``once`` too (the repair's queue), the per-slab origins
+    only, each origin with a configuration once. Each slab is bit-packed (with one plane of
+    overlap) and scanned 64 voxels per word."""
     n0, n1, n2 = vol.shape
     slabs = list(_slabs(vol.shape)) if vol.size else []
     nw = (n2 + 63) // 64
@@ -107,11 +108,11 @@ def _scan_binary(vol, *, sites=False, stop=False, progress=None, threads=None):
         cap = max(1024, 8 * 64 * nw, (i1 - i0) * n1 * n2 // 256) if sites else 0
         while pos[0] < i1 - i0:
             origin = np.empty(cap, np.int64)
-            kind = np.empty(cap, np.int8)
+            kind = _NO_KIND if once else np.empty(cap, np.int8)
             m = _detect_nb.scan_packed_slab(packed, i1 - i0, i0, n2, pos, counts, stop, sites,
-                                            origin, kind)
+                                            origin, kind, once)
             if sites:
-                parts.append((origin[:m], kind[:m]))
+                parts.append(origin[:m] if once else (origin[:m], kind[:m]))
             cap *= 2
         return counts, parts
 
@@ -122,31 +123,13 @@ def _scan_binary(vol, *, sites=False, stop=False, progress=None, threads=None):
     return CriticalCounts(int(counts[0]), int(counts[1])), parts
 
 
-def _repair_queue_binary(ranks, threads=None):
-    """The repair's initial queue of a binary rank image (0/1): every origin whose J holds a
-    critical configuration, in increasing linear index, and the number of configurations."""
-    n0, n1, n2 = ranks.shape
-    slabs = list(_slabs(ranks.shape)) if ranks.size else []
-    nw = (n2 + 63) // 64
-
-    def work(s, i0, i1):
-        packed = _packed_planes(ranks, i0, i1)
-        counts = np.zeros(2, np.int64)
-        pos = np.array([0, 0], np.int64)
-        parts = []
-        cap = max(1024, 8 * 64 * nw, (i1 - i0) * n1 * n2 // 256)
-        while pos[0] < i1 - i0:
-            origin = np.empty(cap, np.int64)
-            m = _detect_nb.scan_packed_slab(packed, i1 - i0, i0, n2, pos, counts, False, True,
-                                            origin, _NO_KIND, True)
-            parts.append(origin[:m])
-            cap *= 2
-        return int(counts.sum()), parts
-
-    results = _map_slabs(work, slabs, threads=threads, progress=None)
-    parts = [p for r in results for p in r[1]]
+def _repair_queue_binary(mask, threads=None):
+    """The repair's initial queue of a binary image (the nonzero set, or its complement: the
+    same configurations): every origin whose J holds a critical configuration, in increasing
+    linear index, and the number of configurations."""
+    counts, parts = _scan_binary(mask, sites=True, threads=threads, once=True)
     origins = np.concatenate(parts) if parts else np.empty(0, np.int64)
-    return origins, sum(r[0] for r in results)
+    return origins, counts.total
 
 
 def _repair_queue_ranks(ranks, n_ranks, keep, threads=None):

@@ -588,18 +588,17 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
 
 def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, topology,
                   min_component, progress, t0):
-    """repair(method="paper") in few passes: the ranks and the fill value in one pass, the
-    output a copy of the input rewritten, with the changed mask and its count, only at the
-    voxels the run logged."""
+    """repair(method="paper") in few passes: the ranks, the fill value (only if the run changed
+    something), the output a copy of the input rewritten, with the changed mask and its count,
+    only at the voxels the run logged."""
     shrink = direction == "shrink"
     flat = native_c_contiguous(vol).reshape(-1)
     if flat.dtype == np.bool_:
         flat = flat.view(np.uint8)
-    # ranks: the set that grows is rank 0 (foreground, or background when shrinking)
+    # ranks: the set that grows is rank 0 (foreground, or background when shrinking); numpy's
+    # comparison is the fastest pass that writes them
     ranks = np.empty(vol.shape, np.uint8)
-    fill = np.ones(1, flat.dtype)
-    if flat.size:
-        fill[0] = _repair_nb.binary_ranks(flat, shrink, ranks.reshape(-1))
+    (np.not_equal if shrink else np.equal)(flat, 0, out=ranks.reshape(-1).view(np.bool_))
     fg = 1 if shrink else 0
     topo = np.zeros(2, np.uint8)
     topo[fg] = keep_topology
@@ -607,6 +606,9 @@ def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, top
     stats, _, log = _run(ranks, 2, 1, seed, progress, method="paper",
                          simple=fg + 1 if keep_topology else 0, topo=topo, unsafe=unsafe,
                          lazy=True)
+    fill = np.ones(1, flat.dtype)
+    if len(log) and vol.dtype != np.bool_:
+        fill[0] = _repair_nb.foreground_fill(flat)
     out = flat.copy()
     changed = np.zeros(vol.shape, np.bool_)
     n_changed = _repair_nb.finish_binary_at(ranks.reshape(-1), flat, fill, shrink, log, out,
