@@ -54,69 +54,6 @@ def gather_cube(r00, r01, r10, r11, k, n2, outside, vals):
     return False
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _emit(crit_slot, crit_code, n_crit, c1, c2, dist, write, site, m, origin, kind, labs,
-          face_labs, face_n, cube_labs):
-    """Book-keeping of one cube origin whose critical patterns are ``crit_code[:n_crit]``, of
-    the labels (ranks, slots) ``crit_slot[:n_crit]``, ascending: each label's squares / cube to
-    c1 / c2, each distinct configuration to dist and, with ``write`` and while ``m`` is below
-    ``len(origin)``, written at row m as ``site`` (its origin), kind (0, 1, 2: square of that
-    normal axis; 3: cube) and labs (the labels it is critical for, ascending, -1 padded).
-    Returns the new m (one more per distinct configuration, written or not)."""
-    cap = origin.shape[0]
-    face_n[0] = 0
-    face_n[1] = 0
-    face_n[2] = 0
-    n_cube = 0
-    for q in range(n_crit):
-        r = crit_slot[q]
-        code = crit_code[q]
-        faces = _C1_FACES[code]
-        if faces:
-            for d in range(3):
-                if faces >> d & 1:
-                    c1[r] += 1
-                    face_labs[d, face_n[d]] = r
-                    face_n[d] += 1
-        elif _C2[code]:
-            c2[r] += 1
-            cube_labs[n_cube] = r
-            n_cube += 1
-    for d in range(3):
-        nl = face_n[d]
-        if nl == 0:
-            continue
-        dist[0] += 1
-        if write and m < cap:
-            origin[m] = site
-            kind[m] = d
-            a = face_labs[d, 0]
-            b = face_labs[d, 1] if nl == 2 else -1
-            if nl == 2 and b < a:
-                a, b = b, a
-            labs[m, 0] = a
-            labs[m, 1] = b
-            labs[m, 2] = -1
-            labs[m, 3] = -1
-        m += 1
-    if n_cube:
-        dist[1] += 1
-        if write and m < cap:
-            origin[m] = site
-            kind[m] = 3
-            for t in range(n_cube):  # insertion sort of at most 4 labels
-                x = cube_labs[t]
-                u = t
-                while u > 0 and labs[m, u - 1] > x:
-                    labs[m, u] = labs[m, u - 1]
-                    u -= 1
-                labs[m, u] = x
-            for t in range(n_cube, 4):
-                labs[m, t] = -1
-        m += 1
-    return m
-
-
 @njit(cache=True, nogil=True)
 def scan_labels_slab(ranks, n_ranks, i0, i1, c1, c2, dist, stop, origin, kind, labs):
     """One pass over the cube origins of slab [i0, i1) for every rank at once.
@@ -133,11 +70,10 @@ def scan_labels_slab(ranks, n_ranks, i0, i1, c1, c2, dist, stop, origin, kind, l
     outside = n_ranks  # a value that is no rank
     zrow = np.full(n2, outside, ranks.dtype)
     vals = np.empty(8, np.int64)
-    crit_slot = np.empty(8, np.int64)
-    crit_code = np.empty(8, np.int64)
     face_labs = np.empty((3, 2), np.int64)
     face_n = np.zeros(3, np.int64)
     cube_labs = np.empty(4, np.int64)
+    cap = origin.shape[0]
     m = 0
     for i in range(i0, i1):
         for j in range(n1):
@@ -149,8 +85,11 @@ def scan_labels_slab(ranks, n_ranks, i0, i1, c1, c2, dist, stop, origin, kind, l
             for k in range(n2):
                 if gather_cube(r00, r01, r10, r11, k, n2, outside, vals):
                     continue
-                n_crit = 0
-                for t in range(8):  # every rank of the cube, in order of its first voxel
+                face_n[0] = 0
+                face_n[1] = 0
+                face_n[2] = 0
+                n_cube = 0
+                for t in range(8):
                     r = vals[t]
                     if r == outside:
                         continue
@@ -165,14 +104,49 @@ def scan_labels_slab(ranks, n_ranks, i0, i1, c1, c2, dist, stop, origin, kind, l
                     for u in range(t, 8):
                         if vals[u] == r:
                             code |= 1 << u
-                    if _C1_FACES[code] | _C2[code]:
-                        crit_slot[n_crit] = r
-                        crit_code[n_crit] = code
-                        n_crit += 1
-                if n_crit == 0:
-                    continue
-                m = _emit(crit_slot, crit_code, n_crit, c1, c2, dist, True, base + k, m,
-                          origin, kind, labs, face_labs, face_n, cube_labs)
+                    faces = _C1_FACES[code]
+                    if faces:
+                        for d in range(3):
+                            if faces >> d & 1:
+                                c1[r] += 1
+                                face_labs[d, face_n[d]] = r
+                                face_n[d] += 1
+                    elif _C2[code]:
+                        c2[r] += 1
+                        cube_labs[n_cube] = r
+                        n_cube += 1
+                for d in range(3):
+                    nl = face_n[d]
+                    if nl == 0:
+                        continue
+                    dist[0] += 1
+                    if m < cap:
+                        origin[m] = base + k
+                        kind[m] = d
+                        a = face_labs[d, 0]
+                        b = face_labs[d, 1] if nl == 2 else -1
+                        if nl == 2 and b < a:
+                            a, b = b, a
+                        labs[m, 0] = a
+                        labs[m, 1] = b
+                        labs[m, 2] = -1
+                        labs[m, 3] = -1
+                    m += 1
+                if n_cube:
+                    dist[1] += 1
+                    if m < cap:
+                        origin[m] = base + k
+                        kind[m] = 3
+                        for t in range(n_cube):  # insertion sort of at most 4 ranks
+                            x = cube_labs[t]
+                            u = t
+                            while u > 0 and labs[m, u - 1] > x:
+                                labs[m, u] = labs[m, u - 1]
+                                u -= 1
+                            labs[m, u] = x
+                        for t in range(n_cube, 4):
+                            labs[m, t] = -1
+                    m += 1
                 if stop and m:
                     return m
     return m
@@ -393,8 +367,56 @@ def scan_values_slab(vol, lo, i0, i1, pos, seen, c1, c2, dist, stop, sites,
                             n_crit += 1
                     if n_crit == 0:
                         continue
-                m = _emit(crit_slot, crit_code, n_crit, c1, c2, dist, sites, base_index + k,
-                          m, origin, kind, labs, face_labs, face_n, cube_labs)
+                face_n[0] = 0
+                face_n[1] = 0
+                face_n[2] = 0
+                n_cube = 0
+                for q in range(n_crit):
+                    r = crit_slot[q]
+                    code = crit_code[q]
+                    faces = _C1_FACES[code]
+                    if faces:
+                        for d in range(3):
+                            if faces >> d & 1:
+                                c1[r] += 1
+                                face_labs[d, face_n[d]] = r
+                                face_n[d] += 1
+                    elif _C2[code]:
+                        c2[r] += 1
+                        cube_labs[n_cube] = r
+                        n_cube += 1
+                for d in range(3):
+                    nl = face_n[d]
+                    if nl == 0:
+                        continue
+                    dist[0] += 1
+                    if sites:
+                        origin[m] = base_index + k
+                        kind[m] = d
+                        a = face_labs[d, 0]
+                        b = face_labs[d, 1] if nl == 2 else -1
+                        if nl == 2 and b < a:
+                            a, b = b, a
+                        labs[m, 0] = a
+                        labs[m, 1] = b
+                        labs[m, 2] = -1
+                        labs[m, 3] = -1
+                    m += 1
+                if n_cube:
+                    dist[1] += 1
+                    if sites:
+                        origin[m] = base_index + k
+                        kind[m] = 3
+                        for t in range(n_cube):  # insertion sort of at most 4 slots
+                            x = cube_labs[t]
+                            u = t
+                            while u > 0 and labs[m, u - 1] > x:
+                                labs[m, u] = labs[m, u - 1]
+                                u -= 1
+                            labs[m, u] = x
+                        for t in range(n_cube, 4):
+                            labs[m, t] = -1
+                    m += 1
                 if stop and m:
                     pos[0] = i1
                     return m

@@ -1052,15 +1052,22 @@ def _holds_other(flat, fill):
 
 
 @njit(cache=True, nogil=True)
-def foreground_fill(flat):
-    """Value for new foreground voxels: the mask's only nonzero value, else 1."""
+def foreground_value(flat):
+    """(fill, single): the value for new foreground voxels, the mask's only nonzero value, else
+    1; ``single`` when the mask holds no nonzero value other than ``fill``."""
     first = _first_nonzero(flat)
     if first == flat.shape[0]:
-        return flat.dtype.type(1)
+        return flat.dtype.type(1), True
     fill = flat[first]
     if _holds_other(flat, fill):
-        return flat.dtype.type(1)
-    return fill
+        return flat.dtype.type(1), False
+    return fill, True
+
+
+@njit(cache=True, nogil=True)
+def foreground_fill(flat):
+    """Value for new foreground voxels: the mask's only nonzero value, else 1."""
+    return foreground_value(flat)[0]
 
 
 @njit(cache=True, nogil=True)
@@ -1078,12 +1085,12 @@ def finish_binary(ranks_flat, mask_flat, fill, out_flat):
 
 
 @njit(cache=True, nogil=True)
-def finish_binary_at(ranks_flat, mask_flat, fill, shrink, where, out_flat, changed_flat):
+def finish_binary_at(ranks_flat, mask_flat, fill, shrink, where, out_flat, changed_flat, write):
     """The binary repair's output where it can differ from the input: ``out_flat`` holds a copy
     of ``mask_flat``; at the voxels ``where`` (the log of changes, repeats allowed) write what
-    :func:`finish_binary` writes and mark ``changed_flat`` where the rank is not the input's.
-    Ranks as the run left them (``shrink``: rank 0 is the background). Returns the number of
-    changed voxels."""
+    :func:`finish_binary` writes (only with ``write``) and mark ``changed_flat`` where the rank
+    is not the input's. Ranks as the run left them (``shrink``: rank 0 is the background).
+    Returns the number of changed voxels."""
     f = fill[0]
     zero = mask_flat.dtype.type(0)
     s = 1 if shrink else 0
@@ -1095,6 +1102,8 @@ def finish_binary_at(ranks_flat, mask_flat, fill, shrink, where, out_flat, chang
         if r != r0 and not changed_flat[p]:
             changed_flat[p] = True
             count += 1
+        if not write:
+            continue
         if (r ^ s) == 0:
             out_flat[p] = x if x != zero else f
         else:

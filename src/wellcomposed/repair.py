@@ -589,8 +589,9 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
 def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, topology,
                   min_component, progress, t0):
     """repair(method="paper") in few passes: the ranks, the fill value (only if the run changed
-    something), the output a copy of the input rewritten, with the changed mask and its count,
-    only at the voxels the run logged."""
+    something), the changed mask and its count at the voxels the run logged only, and the
+    output: for a one-byte mask of one foreground value, the rank buffer turned into it in
+    place; else a copy of the input rewritten at the logged voxels."""
     shrink = direction == "shrink"
     flat = native_c_contiguous(vol).reshape(-1)
     if flat.dtype == np.bool_:
@@ -607,13 +608,27 @@ def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, top
                          simple=fg + 1 if keep_topology else 0, topo=topo, unsafe=unsafe,
                          lazy=True)
     fill = np.ones(1, flat.dtype)
-    if len(log) and vol.dtype != np.bool_:
-        fill[0] = _repair_nb.foreground_fill(flat)
-    out = flat.copy()
+    single = vol.dtype == np.bool_
+    if len(log) and not single:
+        fill[0], single = _repair_nb.foreground_value(flat)
     changed = np.zeros(vol.shape, np.bool_)
-    n_changed = _repair_nb.finish_binary_at(ranks.reshape(-1), flat, fill, shrink, log, out,
-                                            changed.reshape(-1))
-    del ranks
+    ranks_flat = ranks.reshape(-1)
+    if len(log) and single and flat.dtype.itemsize == 1:
+        # every input foreground voxel holds ``fill``: the output is ``fill`` on the foreground
+        # ranks, made in place in the rank buffer (no new volume, no copy of the input)
+        n_changed = _repair_nb.finish_binary_at(ranks_flat, flat, fill, shrink, log, flat,
+                                                changed.reshape(-1), False)
+        out = ranks_flat
+        if not shrink:  # the foreground is rank 0
+            np.equal(out, 0, out=out.view(np.bool_))
+        if fill.view(np.uint8)[0] != 1:
+            np.multiply(out, fill.view(np.uint8)[0], out=out)
+        out = out.view(flat.dtype)
+    else:
+        out = flat.copy()
+        n_changed = _repair_nb.finish_binary_at(ranks_flat, flat, fill, shrink, log, out,
+                                                changed.reshape(-1), True)
+    del ranks, ranks_flat
     image = out.reshape(vol.shape)
     if vol.dtype == np.bool_:
         image = image.view(np.bool_)
