@@ -319,7 +319,7 @@ def _bad_cases(tmp_path):
         "does not fit": (["big.npy", "o.npy", "--dtype", "uint8"], "do not fit"),
         "unknown order label": (["ok.npy", "o.npy", "--order", "1,2,999,0"],
                                 "--order lists label 999, not in ok.npy (its labels: 0, 1, 2); "
-                                "drop it."),
+                                "drop it: the order may be partial"),
         "intensities": (["t1.npy", "o.npy"], "looks like an intensity image"),
         "unknown lock label": (["ok.npy", "o.npy", "--lock", "7"], "--lock lists label 7, not"),
         "exact with lock": (["ok.npy", "o.npy", "--lock", "1", "--method", "exact"],
@@ -765,7 +765,8 @@ def test_unknown_order_labels_are_named(tmp_path, capsys):
     src = save_nifti(tmp_path / "atlas.nii.gz", lab, affine)
     assert main(["repair", src, str(tmp_path / "o.nii.gz"), "--order", "41,2,999,0,7"]) == 2
     line = one_error_line(capsys.readouterr().err)
-    assert "--order lists labels 999, 7, not in" in line and "drop them." in line
+    assert "--order lists labels 999, 7, not in" in line
+    assert line.endswith("drop them: the order may be partial.")
     assert len(line) - len(src) <= 200
     assert files(tmp_path) == ["atlas.nii.gz"]
 
@@ -851,6 +852,40 @@ def test_4d_reads_one_volume_at_a_time(tmp_path, capsys, monkeypatch):
     assert "pick one with --volume N (0..5)" in one_error_line(capsys.readouterr().err)
     assert main(["check", src, "--volume", "6"]) == 2
     assert "out of range" in one_error_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("name", ["l.nrrd", "l.raw.nrrd", "l.tif"])
+def test_4d_nrrd_and_tiff_read_one_volume_at_a_time(tmp_path, capsys, monkeypatch, name):
+    """NRRD (gzip: one pass through the stream; raw: memory-mapped) and TIFF (tifffile's zarr
+    store): --volume, info and the 4D refusal never read the whole file."""
+    nrrd = pytest.importorskip("nrrd")
+    tifffile = pytest.importorskip("tifffile")
+    lab4 = labels(seed=3, shape=(10, 11, 12, 5))
+    src = str(tmp_path / name)
+    if name.endswith(".nrrd"):
+        nrrd.write(src, lab4, {"encoding": "raw" if ".raw." in name else "gzip",
+                               "kinds": ["domain", "domain", "domain", "list"]})
+        volume = lab4[..., 3]
+    else:
+        tifffile.imwrite(src, np.moveaxis(lab4, 3, 0))
+        volume = lab4[..., 3]
+
+    def whole(*a, **k):
+        raise AssertionError("the whole 4D file was read")
+
+    monkeypatch.setattr(nrrd, "read", whole)
+    monkeypatch.setattr(tifffile.TiffFile, "asarray", whole)
+    out = str(tmp_path / "v.npy")
+    assert main(["repair", "-q", src, out, "--volume", "3", "--seed", "0"]) == 0
+    np.testing.assert_array_equal(np.load(out), wc.repair_labels(volume, seed=0).image)
+    assert main(["info", "--json", src]) == 0
+    (entry,) = json.loads(capsys.readouterr().out)["files"]
+    assert len(entry["volumes"]) == 5
+    for i, v in enumerate(entry["volumes"]):
+        assert v["nonzero"] == int(np.count_nonzero(lab4[..., i]))
+    assert main(["check", src]) == 2
+    assert "pick one with --volume N (0..4)" in one_error_line(capsys.readouterr().err)
+    assert main(["check", "-q", src, "--volume", "4"]) in (0, 1)
 
 
 def test_chunked_report_has_per_label_counts(tmp_path):
@@ -1014,6 +1049,39 @@ def test_read_only_install_caches_in_the_user_cache_dir(tmp_path, monkeypatch):
     assert os.path.isdir(got)
     env = {"NUMBA_CACHE_DIR": "/somewhere"}  # an explicit choice is kept
     assert _cache.configure(str(pkg), env) is None and env["NUMBA_CACHE_DIR"] == "/somewhere"
+
+
+def test_cache_check_writes_nothing(tmp_path, monkeypatch):
+    """_cache.configure runs at every `import wellcomposed`: an access(2) check, no probe file
+    (nothing created, even briefly); a package dir access() calls read-only is still detected."""
+    import tempfile
+
+    from wellcomposed import _cache
+
+    pkg = tmp_path / "pkg"
+    (pkg / "__pycache__").mkdir(parents=True)
+    monkeypatch.setattr(sys, "platform", "linux")
+
+    def no_file(*a, **k):
+        raise AssertionError("configure() created a file")
+
+    monkeypatch.setattr(tempfile, "mkstemp", no_file)
+    monkeypatch.setattr(tempfile, "TemporaryFile", no_file)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+    assert _cache.configure(str(pkg), env) is None and "NUMBA_CACHE_DIR" not in env
+    assert sorted(os.listdir(pkg)) == ["__pycache__"] and not os.listdir(pkg / "__pycache__")
+    real = os.access
+    asked = []
+
+    def access(path, mode, **kw):  # a read-only mount / no permission: what access(2) says
+        asked.append(str(path))
+        return False if str(path).startswith(str(pkg)) else real(path, mode, **kw)
+
+    monkeypatch.setattr(os, "access", access)
+    got = _cache.configure(str(pkg), env)
+    assert got == env["NUMBA_CACHE_DIR"] == str(tmp_path / "cache" / "wellcomposed" / "numba")
+    assert asked[0] == str(pkg / "__pycache__")
 
 
 def test_uint64_labels_above_2_63_survive(tmp_path, capsys):
