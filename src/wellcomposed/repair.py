@@ -616,9 +616,10 @@ def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, top
     if len(log) and single and flat.dtype.itemsize == 1:
         # every input foreground voxel holds ``fill``: the output is ``fill`` on the foreground
         # ranks, made in place in the rank buffer (no new volume, no copy of the input)
-        n_changed = _repair_nb.finish_binary_at(ranks_flat, flat, fill, shrink, log, flat,
-                                                changed.reshape(-1), False)
         out = ranks_flat
+        # (write=False: the output argument is not written; it only has to be writable)
+        n_changed = _repair_nb.finish_binary_at(ranks_flat, flat, fill, shrink, log,
+                                                out.view(flat.dtype), changed.reshape(-1), False)
         if not shrink:  # the foreground is rank 0
             np.equal(out, 0, out=out.view(np.bool_))
         if fill.view(np.uint8)[0] != 1:

@@ -1,0 +1,45 @@
+"""The lean paths of ``repair(method="paper")`` give what the general path gives."""
+
+import numpy as np
+import pytest
+
+import wellcomposed as wc
+
+
+def _mask(seed=0, shape=(14, 15, 16)):
+    return np.random.default_rng(seed).random(shape) < 0.35
+
+
+@pytest.mark.parametrize("direction", ["grow", "shrink"])
+@pytest.mark.parametrize(
+    "dtype,values",
+    [(np.uint8, [1]), (np.uint8, [255]), (np.int8, [-3]), (np.bool_, [True]),
+     (np.uint8, [1, 2, 7])],  # the last: several foreground values, the copy path
+)
+def test_one_byte_output_matches_a_wide_dtype(dtype, values, direction):
+    # a one-byte mask of one foreground value gets its output in place in the rank buffer;
+    # the same mask as int32 takes the copy-and-rewrite path: same ranks, same run, same output
+    mask = _mask()
+    fg = np.random.default_rng(1).choice(np.array(values, np.int64), size=mask.shape)
+    small = np.where(mask, fg, 0).astype(dtype)
+    small.setflags(write=False)
+    before = small.copy()
+    wide = np.where(mask, fg, 0).astype(np.int32)
+    a = wc.repair(small, seed=3, direction=direction)
+    b = wc.repair(wide, seed=3, direction=direction)
+    assert a.image.dtype == small.dtype and a.image.shape == small.shape
+    np.testing.assert_array_equal(a.image.astype(np.int32), b.image)
+    np.testing.assert_array_equal(a.changed, b.changed)
+    np.testing.assert_array_equal(a.changed, a.image != small)
+    assert a.stats.changed == b.stats.changed == int(a.changed.sum()) > 0
+    assert wc.count_critical(a.image).total == 0
+    np.testing.assert_array_equal(small, before)  # the input is never modified
+
+
+def test_clean_mask_is_returned_unchanged_and_not_shared():
+    mask = np.zeros((6, 7, 8), np.uint8)
+    mask[1:4, 2:5, 3:6] = 9
+    result = wc.repair(mask, seed=0)
+    assert result.stats.changed == 0 and not result.changed.any()
+    np.testing.assert_array_equal(result.image, mask)
+    assert not np.shares_memory(result.image, mask)
