@@ -27,7 +27,13 @@ def label_values(vol):
         return np.empty(0, vol.dtype), flat
     lo, hi = _labels_nb.min_max(flat)
     span = int(hi) - int(lo) + 1
-    if span <= _LUT_RANGE:
+    if span <= _labels_nb._FEW:
+        # lo .. lo + 7 in flat's dtype (wrap-around past hi is harmless: no value is there)
+        keys = np.full(_labels_nb._FEW, lo, flat.dtype) + np.arange(_labels_nb._FEW).astype(
+            flat.dtype)
+        seen = _labels_nb.present_few(flat, keys)[:span]
+        values = keys[:span][seen != 0]
+    elif span <= _LUT_RANGE:
         # lo travels as a 1-element array of flat's own dtype: numba never converts an array
         # argument, so a uint64 lo >= 2**63 cannot meet an int64 specialization of an earlier
         # call, and the offsets stay in flat's dtype (wrap-around arithmetic, exact)
@@ -69,7 +75,12 @@ def to_ranks(vol, order=None, *, absent="drop", present=None):
     lo_arr = keys.min(keepdims=True)
     span = int(keys.max()) - int(lo_arr[0]) + 1
     out = ranks.reshape(-1)
-    if span <= _LUT_RANGE:
+    if len(keys) <= _labels_nb._FEW:
+        few = np.concatenate([keys, np.repeat(keys[:1], _labels_nb._FEW - len(keys))])
+        rank_of = np.concatenate([np.arange(len(keys)), np.zeros(_labels_nb._FEW - len(keys),
+                                                                  np.int64)]).astype(dtype)
+        _labels_nb.apply_few(flat, few, rank_of, out)
+    elif span <= _LUT_RANGE:
         lut = np.zeros(span, dtype)
         # offsets in the keys' own dtype (exact: they are below span), then as indices
         offsets = keys - lo_arr  # modulo 2**bits; read unsigned, they are exact (< span)

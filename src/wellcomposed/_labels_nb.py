@@ -88,3 +88,50 @@ def take(values, ranks_flat, out):
                 out[t] = values[ranks_flat[t]]
     for t in range(whole, n):
         out[t] = values[ranks_flat[t]]
+
+
+# --- few labels: branch-free selects over a fixed number of keys -------------------------------
+#
+# A per-voxel table lookup is a gather the compiler does not vectorize (~1 ns a voxel); with at
+# most _FEW keys, eight compares and selects per voxel are, and cost about a copy.
+
+_FEW = 8
+
+
+@njit(cache=True, nogil=True)
+def present_few(flat, keys):
+    """seen[e] = 1 if keys[e] is in flat (``keys`` exactly _FEW values of flat's dtype)."""
+    k0, k1, k2, k3, k4, k5, k6, k7 = (keys[0], keys[1], keys[2], keys[3], keys[4], keys[5],
+                                      keys[6], keys[7])
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = False
+    for t in range(flat.shape[0]):
+        x = flat[t]
+        s0 |= x == k0
+        s1 |= x == k1
+        s2 |= x == k2
+        s3 |= x == k3
+        s4 |= x == k4
+        s5 |= x == k5
+        s6 |= x == k6
+        s7 |= x == k7
+    return np.array([s0, s1, s2, s3, s4, s5, s6, s7], np.uint8)
+
+
+@njit(cache=True, nogil=True)
+def apply_few(flat, keys, ranks, out):
+    """out[t] = ranks[e] where flat[t] == keys[e]: ``keys`` and ``ranks`` exactly _FEW entries
+    (pad with copies of the first pair), every value of flat one of the keys."""
+    k1, k2, k3, k4, k5, k6, k7 = keys[1], keys[2], keys[3], keys[4], keys[5], keys[6], keys[7]
+    q0, q1, q2, q3, q4, q5, q6, q7 = (ranks[0], ranks[1], ranks[2], ranks[3], ranks[4],
+                                      ranks[5], ranks[6], ranks[7])
+    for t in range(flat.shape[0]):
+        x = flat[t]
+        r = q0
+        r = q1 if x == k1 else r
+        r = q2 if x == k2 else r
+        r = q3 if x == k3 else r
+        r = q4 if x == k4 else r
+        r = q5 if x == k5 else r
+        r = q6 if x == k6 else r
+        r = q7 if x == k7 else r
+        out[t] = r
