@@ -43,3 +43,26 @@ def test_clean_mask_is_returned_unchanged_and_not_shared():
     assert result.stats.changed == 0 and not result.changed.any()
     np.testing.assert_array_equal(result.image, mask)
     assert not np.shares_memory(result.image, mask)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.int8, np.int16, np.uint32, np.int64, np.uint64])
+@pytest.mark.parametrize("n_labels,step", [(1, 1), (2, 1), (3, 3), (4, 1), (8, 1), (8, 2),
+                                           (9, 1)])
+@pytest.mark.parametrize("at", ["low", "high"])
+def test_label_values_and_ranks_few_and_many(dtype, n_labels, step, at):
+    # labels within a span of 8 are found, and up to 8 labels ranked, by branch-free kernels;
+    # more by lookup tables. The labels sit at either end of the dtype's range (so lo + 7 wraps)
+    from wellcomposed._labels import label_values, to_ranks
+
+    info = np.iinfo(dtype)
+    first = int(info.min) if at == "low" else int(info.max) - step * (n_labels - 1)
+    labels = np.array([first + step * q for q in range(n_labels)], dtype)
+    if n_labels > 3:
+        labels = np.delete(labels, n_labels // 2)  # one missing between lo and hi
+    vol = np.random.default_rng(n_labels).choice(labels, size=(6, 7, 8))
+    values, _ = label_values(vol)
+    np.testing.assert_array_equal(values, np.unique(vol))
+    order = list(np.unique(vol))[::-1]
+    ranks, kept = to_ranks(vol, order)
+    np.testing.assert_array_equal(kept, np.array(order, dtype))
+    np.testing.assert_array_equal(kept[ranks], vol)
