@@ -558,7 +558,7 @@ def scan_packed_slab(packed, n_planes, i_global, n2, pos, counts, stop, sites, o
 
 @njit(cache=True, nogil=True)
 def repair_scan_ranks_slab(ranks, n_ranks, keep, i0, i1, out, n, found):
-    """The repair's initial scan of slices [i0, i1) (the output of _repair_nb.scan_slab): for
+    """The repair's initial scan of slices [i0, i1) (``rescan_origins`` on every origin): for
     every origin p in increasing linear index and rank r < keep, ascending, with J(p) critical
     for X_r, write ``p * keep + r`` to ``out[n]``; add the configurations to ``found[0]``.
 

@@ -133,7 +133,7 @@ def _repair_queue_binary(mask, threads=None):
 
 
 def _repair_queue_ranks(ranks, n_ranks, keep, threads=None):
-    """The repair's initial scan of a rank image (``_repair_nb.scan_slab``'s output):
+    """The repair's initial scan of a rank image (``_repair_nb.rescan_origins`` on every origin):
     ``origin * keep + rank`` for every rank < keep whose configurations J(origin) has, in
     increasing origin then rank, and the number of configurations."""
     n0, n1, n2 = ranks.shape

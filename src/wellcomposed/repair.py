@@ -262,7 +262,7 @@ def _split_by_rank(found, keep):
 def _initial_queues(ranks, n_ranks, keep, stats):
     """The paper's initial scan, in bounded slabs (on threads): one array of origins per kept
     rank. The scans live in detection (bit-packed for a binary image); same output as
-    _repair_nb.scan_slab."""
+    _repair_nb.rescan_origins on every origin."""
     from .detection import _repair_queue_binary, _repair_queue_ranks
 
     if n_ranks == 2:
