@@ -7,8 +7,10 @@ widget goes (:meth:`JobRunner.shutdown`, also on ``destroyed``) every job is can
 callbacks dropped and the threads joined (each stops at its next bounded batch), so no signal
 ever reaches a deleted widget ("wrapped C/C++ object has been deleted").
 
-:class:`Warmer` runs :func:`._model.warm_up` (compile / load the numba kernels on tiny inputs)
-in a thread as soon as the widget opens.
+:class:`Warmer` runs :func:`._model.warm_up` (compile / load the numba kernels on tiny inputs,
+with :func:`._layers.display_steps`: napari's own kernels for the changed-voxels layer and
+label colours) in a thread as soon as the widget opens, pausing between steps while a job
+runs; the dtypes of the layers open, and of a layer picked meanwhile, go first.
 """
 
 from __future__ import annotations
@@ -18,9 +20,22 @@ import time
 
 from qtpy.QtCore import QObject, Signal
 
+from ._layers import display_steps
 from ._model import warm_up
 
 __all__ = ["JobRunner", "Warmer"]
+
+
+_IDLE = threading.Event()  # no job of any widget is running (the warm-up waits for it)
+_IDLE.set()
+_RUNNING = set()
+_RUNNING_LOCK = threading.Lock()
+
+
+def _running(job, on):
+    with _RUNNING_LOCK:
+        (_RUNNING.add if on else _RUNNING.discard)(job)
+        (_IDLE.clear if _RUNNING else _IDLE.set)()
 
 
 class JobRunner(QObject):
@@ -54,10 +69,13 @@ class JobRunner(QObject):
 
         def target():
             result = error = None
+            _running(job, True)
             try:
                 result = job.run(progress)
             except BaseException as exc:  # handed to the GUI thread
                 error = exc
+            finally:
+                _running(job, False)
             self._emit(self._finished, job, result, error)
 
         thread = threading.Thread(target=target, name=f"wellcomposed-{job.kind}", daemon=True)
@@ -113,11 +131,14 @@ class Warmer(QObject):
     """Runs :func:`warm_up` once in a daemon thread; ``ready`` is emitted on the GUI thread."""
 
     ready = Signal(float, str)  # seconds, error ("" if none)
+    _wanted = []  # label dtypes of layers picked while the warm-up runs: warmed next
     _lock = threading.Lock()
     _done = threading.Event()  # once per process: later widgets are ready at once
     _seconds = 0.0
 
-    def start(self):
+    def start(self, dtypes=()):
+        """Warm up in a thread (the kernels for the label ``dtypes`` first); False if done
+        already in this process."""
         cls = type(self)
         if cls._done.is_set():
             return False
@@ -128,7 +149,11 @@ class Warmer(QObject):
             with cls._lock:
                 if not cls._done.is_set():
                     try:
-                        warm_up()
+                        # between steps, wait while a Find / Preview runs (its own kernels
+                        # come first; compiling the others would only slow it down)
+                        pause = lambda: _IDLE.wait(60.0)  # noqa: E731
+                        warm_up(pause=pause, dtypes=dtypes, wanted=lambda: list(cls._wanted),
+                                display=display_steps())
                     except Exception as exc:  # pragma: no cover - reported, not raised
                         err = str(exc)
                     cls._seconds = time.perf_counter() - t0
@@ -144,3 +169,9 @@ class Warmer(QObject):
     @classmethod
     def is_ready(cls):
         return cls._done.is_set()
+
+    @classmethod
+    def want(cls, dtype):
+        """Warm the kernels for label ``dtype`` next (a layer was picked)."""
+        if not cls._done.is_set() and dtype not in cls._wanted:
+            cls._wanted.append(dtype)
