@@ -17,7 +17,11 @@ time and peak RSS (``ru_maxrss`` of the child, from ``os.wait4``): ``repair --vo
 and against loading the whole 4D file; ``info`` on the 4D file; ``check`` / ``repair`` on the
 atlas. Repetitions are interleaved, medians reported.
 
-Run: ``.venv/bin/python benchmarks/bench_cli.py [--dir DIR] [--repeat 3]``.
+``--formats``: instead, ``repair --volume 5 --threshold 25`` of the same 4D atlas stored as
+NRRD (gzip and raw) and TIFF (uncompressed and zlib), with ``--compare-src`` the same commands
+with an older package (which read NRRD and TIFF whole).
+
+Run: ``.venv/bin/python benchmarks/bench_cli.py [--dir DIR] [--repeat 3] [--formats]``.
 """
 
 import argparse
@@ -111,6 +115,29 @@ def build(directory, n_labels=110, n_volumes=100):
     return paths
 
 
+def build_formats(directory, paths):
+    """The 4D atlas as NRRD (gzip, raw; volumes along the last axis, kinds ``list``) and TIFF
+    (volumes along axis 0: uncompressed, zlib)."""
+    import nibabel as nib
+    import nrrd
+    import tifffile
+
+    out = {k: os.path.join(directory, f) for k, f in (
+        ("nrrd gzip", "prob4d.nrrd"), ("nrrd raw", "prob4d_raw.nrrd"),
+        ("tiff", "prob4d.tif"), ("tiff zlib", "prob4d_zlib.tif"))}
+    if all(os.path.exists(p) for p in out.values()):
+        return out
+    prob = np.asarray(nib.load(paths["prob4d"]).dataobj)
+    kinds = ["domain", "domain", "domain", "list"]
+    nrrd.write(out["nrrd gzip"], prob, {"encoding": "gzip", "kinds": kinds})
+    nrrd.write(out["nrrd raw"], prob, {"encoding": "raw", "kinds": kinds})
+    moved = np.ascontiguousarray(np.moveaxis(prob, 3, 0))
+    del prob
+    tifffile.imwrite(out["tiff"], moved)
+    tifffile.imwrite(out["tiff zlib"], moved, compression="zlib")
+    return out
+
+
 _LOAD_ALL = ("import sys, numpy as np, nibabel as nib; "
              "d = np.asarray(nib.load(sys.argv[1]).dataobj); print(d.shape)")
 
@@ -148,6 +175,8 @@ def main():
     p.add_argument("--compare-src", metavar="DIR",
                    help="also run --volume and info with the package found in DIR (e.g. the "
                    "src/ of an older commit: git archive REV src | tar -x -C /tmp/old)")
+    p.add_argument("--formats", action="store_true",
+                   help="only --volume on the 4D file as NRRD (gzip, raw) and TIFF (plain, zlib)")
     args = p.parse_args()
     directory = args.dir or os.path.join(tempfile.gettempdir(), "wellcomposed-bench-cli")
     os.makedirs(directory, exist_ok=True)
@@ -174,7 +203,21 @@ def main():
          wc + ["repair", paths["atlas"], os.path.join(out, "atlas.nii.gz"), "--seed", "0",
                "--force", "-q"], True),
     ]
-    if args.compare_src:
+    if args.formats:
+        fmts = build_formats(directory, paths)
+        cases = [cases[0], cases[2]]
+        for what, path in fmts.items():
+            ext = ".nrrd" if path.endswith(".nrrd") else ".tif"
+            cases.append((f"repair 4D {what} --volume 5",
+                          wc + ["repair", path, os.path.join(out, "v5" + ext), "--volume", "5",
+                                "--threshold", "25", "--seed", "0", "--force", "-q"]))
+            if args.compare_src:
+                cases.append((f"  same, {os.path.basename(args.compare_src.rstrip('/'))}: "
+                              f"{what}", cases[-1][1], False, args.compare_src))
+        if args.compare_src:
+            run(wc + ["check", paths["vol"], "--threshold", "25", "-q"],
+                pythonpath=args.compare_src)
+    elif args.compare_src:
         old = args.compare_src
         cases += [
             (f"  same, {os.path.basename(old.rstrip('/'))}: repair 4D --volume 5",
