@@ -33,9 +33,8 @@ _REPAIR_ONLY = {"order": "--order", "lock": "--lock", "direction": "--direction"
 
 
 def add_parser(sub, common):
-    """Add the ``mesh`` subcommand to the subparsers ``sub`` (``common``: shared options)."""
-    import wellcomposed as wc
-
+    """Add the ``mesh`` subcommand to the subparsers ``sub`` (``common``: shared options; the
+    repair options are :func:`wellcomposed.cli._add_repair_options`, as for ``repair``)."""
     from . import cli
 
     p = sub.add_parser(
@@ -64,27 +63,7 @@ def add_parser(sub, common):
                    "well-composed")
     r.add_argument("--repaired", metavar="IMAGE",
                    help="also write the repaired image (same geometry and dtype as IN)")
-    r.add_argument("--order", type=cli._order, metavar="L1,L2,...",
-                   help="label importance, most important first (see `repair --help`)")
-    r.add_argument("--lock", type=cli._order, metavar="L1,L2,...",
-                   help="labels that must not change (multi-label repair)")
-    r.add_argument("--method", choices=wc.METHODS, default=None,
-                   help=f"repair method (default: {wc.METHODS[0]})")
-    r.add_argument("--direction", choices=("grow", "shrink", "both"),
-                   help="binary repair: grow, shrink or both")
-    r.add_argument("--preserve-topology", action="store_true", default=None,
-                   help="greedy/minimal: keep every component, tunnel and cavity")
-    r.add_argument("--keep-topology", action="store_true", default=None,
-                   help="multi-label: prefer changes that split no label (see `repair --help`)")
-    r.add_argument("--min-component", type=cli._positive, metavar="N",
-                   help="undo new components smaller than N voxels when possible")
-    r.add_argument("--seed", type=cli._non_negative, metavar="N",
-                   help="seed of the random tie-breaks")
-    kind = r.add_mutually_exclusive_group()
-    kind.add_argument("--labels", action="store_const", const="labels", dest="mode",
-                      help="force the multi-label repair")
-    kind.add_argument("--binary", action="store_const", const="binary", dest="mode",
-                      help="force the binary repair (nonzero = foreground)")
+    cli._add_repair_options(r, unset=True)
     return p
 
 

@@ -223,6 +223,48 @@ def _size_arg(text):
     return int(value)
 
 
+def _add_repair_options(p, *, unset=False):
+    """The options of the repair itself, one definition for ``repair`` and ``mesh --repair``.
+
+    ``unset``: every default None (``--method`` included), so that ``mesh`` can tell which were
+    given without ``--repair``.
+    """
+    import wellcomposed as wc
+
+    p.add_argument("--order", type=_order, metavar="L1,L2,...",
+                   help="label importance, most important first (the first only grows, the "
+                   "last only shrinks); default: non-zero labels ascending, then 0")
+    p.add_argument("--lock", type=_order, metavar="L1,L2,...",
+                   help="labels that must not change at all (multi-label repair); an error "
+                   "says where a configuration cannot be repaired without touching them")
+    p.add_argument("--method", choices=wc.METHODS, default=None if unset else wc.METHODS[0],
+                   help=f"repair method (default: {wc.METHODS[0]})")
+    p.add_argument("--direction", choices=("grow", "shrink", "both"),
+                   help="binary repair: grow (only add foreground; default of paper and "
+                   "greedy), shrink (only remove it), both (minimal and exact)")
+    flag = dict(action="store_true", default=None if unset else False)
+    p.add_argument("--preserve-topology", **flag,
+                   help="greedy/minimal: flip only voxels whose change keeps every "
+                   "component, tunnel and cavity, next to the input (fewer savings, no "
+                   "cut or peeled thin structures)")
+    p.add_argument("--keep-topology", **flag,
+                   help="multi-label paper/greedy/minimal: prefer the changes that split no "
+                   "label and add no component or cavity; where none can, the report says "
+                   "which labels split and where (in memory only)")
+    p.add_argument("--min-component", type=_positive, metavar="N",
+                   help="afterwards undo new components (made only of changed voxels, "
+                   "touching none of the input's) smaller than N voxels when that keeps "
+                   "the image well-composed")
+    p.add_argument("--seed", type=_non_negative, metavar="N",
+                   help="seed of the random tie-breaks (default: a fresh one, recorded in "
+                   "the report); the same seed gives the same output")
+    kind = p.add_mutually_exclusive_group()
+    kind.add_argument("--labels", action="store_const", const="labels", dest="mode",
+                      help="force the multi-label repair")
+    kind.add_argument("--binary", action="store_const", const="binary", dest="mode",
+                      help="force the binary repair (nonzero = foreground)")
+
+
 def _get_parser():
     import wellcomposed as wc
 
@@ -287,32 +329,7 @@ def _get_parser():
     )
     repair.add_argument("paths", nargs="+", metavar="IN... OUT",
                         help="input volume(s), then the output file (one input) or directory")
-    repair.add_argument("--order", type=_order, metavar="L1,L2,...",
-                        help="label importance, most important first (the first only grows, the "
-                        "last only shrinks); default: non-zero labels ascending, then 0")
-    repair.add_argument("--lock", type=_order, metavar="L1,L2,...",
-                        help="labels that must not change at all (multi-label repair); an error "
-                        "says where a configuration cannot be repaired without touching them")
-    repair.add_argument("--method", choices=wc.METHODS, default=wc.METHODS[0],
-                        help="repair method (default: %(default)s)")
-    repair.add_argument("--direction", choices=("grow", "shrink", "both"),
-                        help="binary repair: grow (only add foreground; default of paper and "
-                        "greedy), shrink (only remove it), both (minimal and exact)")
-    repair.add_argument("--preserve-topology", action="store_true",
-                        help="greedy/minimal: flip only voxels whose change keeps every "
-                        "component, tunnel and cavity, next to the input (fewer savings, no "
-                        "cut or peeled thin structures)")
-    repair.add_argument("--keep-topology", action="store_true",
-                        help="multi-label paper/greedy/minimal: prefer the changes that split no "
-                        "label and add no component or cavity; where none can, the report says "
-                        "which labels split and where (in memory only)")
-    repair.add_argument("--min-component", type=_positive, metavar="N",
-                        help="afterwards undo new components (made only of changed voxels, "
-                        "touching none of the input's) smaller than N voxels when that keeps "
-                        "the image well-composed")
-    repair.add_argument("--seed", type=_non_negative, metavar="N",
-                        help="seed of the random tie-breaks (default: a fresh one, recorded in "
-                        "the report); the same seed gives the same output")
+    _add_repair_options(repair)
     repair.add_argument("--report", metavar="R.json", help="write a JSON report")
     repair.add_argument("--topology", action="store_true",
                         help="add each label's topology before and after to the report "
@@ -334,11 +351,6 @@ def _get_parser():
                         "(estimated: %d bytes per voxel plus the input) is repaired block by "
                         "block, as with --chunks; default: half the available RAM"
                         % _BYTES_PER_VOXEL)
-    kind = repair.add_mutually_exclusive_group()
-    kind.add_argument("--labels", action="store_const", const="labels", dest="mode",
-                      help="force the multi-label repair")
-    kind.add_argument("--binary", action="store_const", const="binary", dest="mode",
-                      help="force the binary repair (nonzero = foreground)")
     from ._cli_mesh import add_parser as _add_mesh_parser  # `mesh` lives in its own module
 
     _add_mesh_parser(sub, common)

@@ -601,15 +601,19 @@ def _lazy_nrrd(path):
             return read_whole()
         return volume(i)
 
-    iterate = None
+    def one_pass():  # the volumes follow each other in the file: one pass for all
+        yield from _nrrd_stream_volumes(path, offset, encoding, sizes, dtype)
+
+    def whole_pass():  # one decompression of the whole file, not one per volume
+        data = read_whole()
+        for i in range(data.shape[axis]):
+            yield take_volume(data, i, axis)
+
+    iterate = None  # raw: each volume memory-mapped in turn
     if ndim == 4 and streamed and encoding != "raw" and axis % 4 == 3:
-        def iterate():  # the volumes follow each other in the file: one pass for all
-            yield from _nrrd_stream_volumes(path, offset, encoding, sizes, dtype)
+        iterate = one_pass
     elif ndim == 4 and not (streamed and encoding == "raw"):
-        def iterate():  # one decompression of the whole file, not one per volume
-            data = read_whole()
-            for i in range(data.shape[axis]):
-                yield take_volume(data, i, axis)
+        iterate = whole_pass
 
     return LazyVolume(sizes, dtype if dtype is not None else np.uint8, spacing, get,
                       header=header, volume_axis=axis, iterate=iterate,
