@@ -42,3 +42,17 @@ def test_bad_tables_give_one_clear_error(tmp_path):
     p.write_text("1 name 1 2\n")
     with pytest.raises(ValueError, match="FreeSurfer LUT line"):
         read_label_table(p)
+    p = tmp_path / "y.txt"
+    p.write_text('# ITK-SNAP\n0 0 0 0 0 0 0 "Clear Label"\n1 255 0 x 1 1 1 "bad colour"\n')
+    with pytest.raises(ValueError, match=r"y\.txt, line 3: expected an ITK-SNAP label line "
+                                         r"'IDX R G B A VIS MSH \"LABEL\"', got '1 255 0 x"):
+        read_label_table(p)
+    p.write_text('0 Unknown 0 0 0 0\n17 Left-Hippocampus 220 216 20 0\nx y 1 2 3 0\n')
+    with pytest.raises(ValueError, match=r"line 3: expected a FreeSurfer LUT line 'index name "
+                                         r"R G B A', got 'x y 1 2 3 0'"):
+        read_label_table(p)
+    p.write_text('0 Unknown 0 0 0 0\n17 Left-Hippocampus 220 216 20 0\n1 0 0 255 1 1 1 "a b"\n')
+    t = read_label_table(p)  # line kinds may mix; the first decides the format's name
+    assert t.format == "freesurfer" and t.names == {0: "Unknown", 17: "Left-Hippocampus",
+                                                    1: "a b"}
+    assert t.colors[1] == (0.0, 0.0, 1.0, 1.0)

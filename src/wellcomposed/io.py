@@ -444,12 +444,14 @@ def _lazy_nifti(path):
                       iterate=iterate if len(shape) == 4 and proxy.order == "F" else None)
 
 
-def _lazy_npy(path):
+def _load_npy(path, mmap_mode=None):
+    """``np.load`` of a ``.npy`` with one clear error for a bad magic, pickled objects or
+    anything but a single array (the one check of :func:`_read_npy` and :func:`_lazy_npy`)."""
     with open(path, "rb") as f:
         if f.read(6) != b"\x93NUMPY":
             raise VolumeError(f"{path!r} is not a .npy file (bad magic); is it complete?")
     try:
-        data = np.load(path, mmap_mode="r", allow_pickle=False)
+        data = np.load(path, mmap_mode=mmap_mode, allow_pickle=False)
     except ValueError as exc:
         if "pickle" in str(exc).lower() or "object" in str(exc).lower():
             raise VolumeError(
@@ -459,6 +461,11 @@ def _lazy_npy(path):
         raise
     if not isinstance(data, np.ndarray):
         raise VolumeError(f"{path!r} does not hold a single array.")
+    return data
+
+
+def _lazy_npy(path):
+    data = _load_npy(path, mmap_mode="r")
 
     def get(i):
         return np.array(data if i is None else data[i])
@@ -826,20 +833,7 @@ def _lazy_tiff(path):
 
 
 def _read_npy(path):
-    with open(path, "rb") as f:
-        if f.read(6) != b"\x93NUMPY":
-            raise VolumeError(f"{path!r} is not a .npy file (bad magic); is it complete?")
-    try:
-        data = np.load(path, allow_pickle=False)
-    except ValueError as exc:
-        if "pickle" in str(exc).lower():
-            raise VolumeError(
-                f"{path!r} holds Python objects (pickled data), which are not read for safety; "
-                f"save a numeric array instead."
-            ) from None
-        raise
-    if not isinstance(data, np.ndarray):
-        raise VolumeError(f"{path!r} does not hold a single array.")
+    data = _load_npy(path)
     return Volume(data=data, spacing=(1.0,) * data.ndim, volume_axis=0)
 
 
@@ -866,21 +860,7 @@ def zarr_array(node, path):
 
 
 def _read_zarr(path):
-    import zarr
-
-    node, key, group_attrs = zarr_array(zarr.open(path, mode="r"), path)
-    data = node[...]
-    attrs = dict(node.attrs)
-    spacing = attrs.get("spacing")
-    if not (isinstance(spacing, (list, tuple)) and len(spacing) == data.ndim):
-        spacing = (1.0,) * data.ndim
-    header = {
-        "key": key,
-        "group_attrs": group_attrs,
-        "chunks": tuple(node.chunks),
-        "zarr_format": node.metadata.zarr_format,
-    }
-    return Volume(data=data, spacing=tuple(spacing), header=header, attrs=attrs, volume_axis=0)
+    return _lazy_zarr(path).read()
 
 
 def _read_seg(path):

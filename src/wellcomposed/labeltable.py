@@ -102,6 +102,30 @@ def _read_tsv(lines, path):
     return LabelTable(names, colors, os.fspath(path), "tsv")
 
 
+def _itk_snap_line(text):
+    parts = shlex.split(text)
+    v = int(parts[0])
+    r, g, b = (int(x) for x in parts[1:4])
+    a = float(parts[4])
+    name = parts[7] if len(parts) > 7 else parts[-1]
+    return v, name, (r / 255, g / 255, b / 255, 1.0 if a > 0 else 0.0)
+
+
+def _freesurfer_line(text):
+    parts = text.split()
+    v = int(parts[0])
+    name = parts[1]
+    r, g, b = (int(x) for x in parts[2:5])
+    return v, name, (r / 255, g / 255, b / 255, 1.0)
+
+
+#: line formats of the column tables: format -> (parser, what a line must look like)
+_LINE_FORMATS = {
+    "itk-snap": (_itk_snap_line, "an ITK-SNAP label line 'IDX R G B A VIS MSH \"LABEL\"'"),
+    "freesurfer": (_freesurfer_line, "a FreeSurfer LUT line 'index name R G B A'"),
+}
+
+
 def _read_columns(lines, path):
     names, colors = {}, {}
     fmt = None
@@ -109,33 +133,15 @@ def _read_columns(lines, path):
         text = line.strip()
         if not text or text.startswith("#"):
             continue
-        if '"' in text:  # ITK-SNAP: IDX R G B A VIS MSH "LABEL"
-            try:
-                parts = shlex.split(text)
-                v = int(parts[0])
-                r, g, b = (int(x) for x in parts[1:4])
-                a = float(parts[4])
-                name = parts[7] if len(parts) > 7 else parts[-1]
-            except (ValueError, IndexError):
-                raise ValueError(
-                    f"{path}, line {n}: expected an ITK-SNAP label line 'IDX R G B A VIS MSH "
-                    f"\"LABEL\"', got {text!r}") from None
-            fmt = fmt or "itk-snap"
-            names[v] = name
-            colors[v] = (r / 255, g / 255, b / 255, 1.0 if a > 0 else 0.0)
-        else:  # FreeSurfer LUT: index name R G B A
-            parts = text.split()
-            try:
-                v = int(parts[0])
-                name = parts[1]
-                r, g, b = (int(x) for x in parts[2:5])
-            except (ValueError, IndexError):
-                raise ValueError(
-                    f"{path}, line {n}: expected a FreeSurfer LUT line 'index name R G B A', "
-                    f"got {text!r}") from None
-            fmt = fmt or "freesurfer"
-            names[v] = name
-            colors[v] = (r / 255, g / 255, b / 255, 1.0)
+        kind = "itk-snap" if '"' in text else "freesurfer"  # ITK-SNAP quotes its names
+        parse, expected = _LINE_FORMATS[kind]
+        try:
+            v, name, color = parse(text)
+        except (ValueError, IndexError):
+            raise ValueError(f"{path}, line {n}: expected {expected}, got {text!r}") from None
+        fmt = fmt or kind
+        names[v] = name
+        colors[v] = color
     if not names:
         raise ValueError(f"{path}: no label found (expected a FreeSurfer LUT, an ITK-SNAP "
                          "label description or a TSV with index and name columns)")
