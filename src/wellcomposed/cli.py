@@ -598,29 +598,47 @@ def _json_counts(counts, names=None):
 # --- check ------------------------------------------------------------------------------------
 
 
-def _cmd_check(args, out, err):
+def _for_each_file(args, out, err, one, one_seg):
+    """``check`` / ``info``: ``one(path, args)`` -> (JSON entry, status 0 or 1, show(out)) for
+    every path (``one_seg``, a function of :mod:`wellcomposed.io_slicer`, for a .seg.nrrd). A file
+    that fails gets its one error line and status 2, the others go on; ``--json`` prints every
+    entry at the end. Returns the worst status."""
     results, status = [], 0
     for path in args.paths:
         if path.lower().endswith(".seg.nrrd"):  # 3D Slicer segmentation: every layer, names
-            from .io_slicer import cli_check_file
+            from . import io_slicer
 
-            status = max(status, cli_check_file(path, args, out, err, results))
-            continue
+            handle = getattr(io_slicer, one_seg)
+        else:
+            handle = one
         try:
-            vol, data, _, value_counts = _load(path, args.volume, args.threshold, args.mode)
-            counts = Counts(data, value_counts)
+            entry, code, show = handle(path, args)
         except (CliError, ValueError, TypeError, OSError) as exc:
-            status = _file_error(exc, path, err, results)
+            status = max(status, _file_error(exc, path, err, results))
             continue
-        ok = counts.total == 0
-        if not ok and status == 0:
-            status = 1
-        results.append({"path": path, "well_composed": ok, "shape": list(data.shape),
-                        "dtype": str(vol.data.dtype), "volume": args.volume,
-                        "critical": counts.json(),
-                        "labels": _json_counts(counts.labels, _label_names(path))})
-        if args.json or args.quiet:
-            continue
+        results.append(entry)
+        status = max(status, code)
+        if not (args.json or args.quiet):
+            show(out)
+    if args.json:
+        json.dump({"files": results}, out, indent=2)
+        out.write("\n")
+    return status
+
+
+def _cmd_check(args, out, err):
+    return _for_each_file(args, out, err, _check_file, "cli_check")
+
+
+def _check_file(path, args):
+    vol, data, _, value_counts = _load(path, args.volume, args.threshold, args.mode)
+    counts = Counts(data, value_counts)
+    ok = counts.total == 0
+    entry = {"path": path, "well_composed": ok, "shape": list(data.shape),
+             "dtype": str(vol.data.dtype), "volume": args.volume, "critical": counts.json(),
+             "labels": _json_counts(counts.labels, _label_names(path))}
+
+    def show(out):
         n = len(counts.labels)
         what = f"{n} label{'s' if n != 1 else ''}"
         verdict = (f"well-composed ({what})" if ok else
@@ -631,43 +649,28 @@ def _cmd_check(args, out, err):
             for label, c in counts.labels.items():
                 print(f"  label {label}: C1 {c['c1']}, C2 {c['c2']}, voxels {c['voxels']}",
                       file=out)
-    if args.json:
-        json.dump({"files": results}, out, indent=2)
-        out.write("\n")
-    return status
+
+    return entry, 0 if ok else 1, show
 
 
 # --- info -------------------------------------------------------------------------------------
 
 
 def _cmd_info(args, out, err):
-    results, status = [], 0
-    for path in args.paths:
-        if path.lower().endswith(".seg.nrrd"):  # 3D Slicer segmentation: segments, layers
-            from .io_slicer import cli_info_file
+    return _for_each_file(args, out, err, _info_file, "cli_info_file")
 
-            status = max(status, cli_info_file(path, args, out, err, results))
-            continue
-        try:
-            if args.volume is not None or args.threshold is not None:
-                vol = _read(path, args.volume)
-                data = vol.data
-                if data.ndim == 4:
-                    _need_volume(path, data.shape, vol.volume_axis)
-                entry = _info_entry(path, vol, data > args.threshold
-                                    if args.threshold is not None else data)
-            else:
-                entry = _info_lazy(path)
-        except (CliError, ValueError, TypeError, OSError) as exc:
-            status = _file_error(exc, path, err, results)
-            continue
-        results.append(entry)
-        if not args.json and not args.quiet:
-            _print_info(entry, out, verbose=args.verbose)
-    if args.json:
-        json.dump({"files": results}, out, indent=2)
-        out.write("\n")
-    return status
+
+def _info_file(path, args):
+    if args.volume is not None or args.threshold is not None:
+        vol = _read(path, args.volume)
+        data = vol.data
+        if data.ndim == 4:
+            _need_volume(path, data.shape, vol.volume_axis)
+        entry = _info_entry(path, vol, data > args.threshold
+                            if args.threshold is not None else data)
+    else:
+        entry = _info_lazy(path)
+    return entry, 0, lambda out: _print_info(entry, out, verbose=args.verbose)
 
 
 def _info_lazy(path):

@@ -658,34 +658,19 @@ def _read_for_cli(path, volume, threshold=None):
     return vol
 
 
-def cli_check_file(path, args, out, err, results):
-    """``check`` of one .seg.nrrd: print, append its result; return its status (0, 1, 2)."""
-    from .cli import CliError, _file_error
+def cli_info_file(path, args):
+    """``info`` of one .seg.nrrd for :func:`wellcomposed.cli._for_each_file`: the usual entry
+    plus segments and layers, status 0, and how to print it."""
+    from .cli import _info_entry, _print_info
 
-    try:
-        result, lines, status = cli_check(path, args)
-    except (CliError, ValueError, TypeError, OSError) as exc:
-        return _file_error(exc, path, err, results)
-    results.append(result)
-    if not (args.json or args.quiet):
-        print("\n".join(lines), file=out)
-    return status
+    vol = _read_for_cli(path, args.volume, args.threshold)
+    entry = cli_info(_info_entry(path, vol, vol.data), vol)
 
-
-def cli_info_file(path, args, out, err, results):
-    """``info`` of one .seg.nrrd: the usual entry plus segments and layers; status 0 or 2."""
-    from .cli import CliError, _file_error, _info_entry, _print_info
-
-    try:
-        vol = _read_for_cli(path, args.volume, args.threshold)
-        entry = cli_info(_info_entry(path, vol, vol.data), vol)
-    except (CliError, ValueError, TypeError, OSError) as exc:
-        return _file_error(exc, path, err, results)
-    results.append(entry)
-    if not (args.json or args.quiet):
+    def show(out):
         _print_info(entry, out, verbose=args.verbose)
         cli_print_info(entry, out)
-    return 0
+
+    return entry, 0, show
 
 
 def cli_order_check(args):
@@ -706,7 +691,8 @@ def cli_order_check(args):
 
 
 def cli_check(path, args):
-    """``check`` of one .seg.nrrd: (JSON result, lines to print, status 0/1).
+    """``check`` of one .seg.nrrd for :func:`wellcomposed.cli._for_each_file`: (JSON result,
+    status 0/1, show(out)).
 
     One line, as for any input: the verdict, the count (C1, C2; per layer when there are
     several) and the most affected segments; ``--verbose`` adds every layer's labels.
@@ -753,7 +739,7 @@ def cli_check(path, args):
     if args.verbose:
         lines.append("  per label (a configuration can be critical for several labels):")
         lines += details
-    return result, lines, 0 if ok else 1
+    return result, 0 if ok else 1, lambda out: print("\n".join(lines), file=out)
 
 
 def cli_info(entry, vol):
