@@ -727,6 +727,17 @@ def test_compact_output_on_an_atlas_and_verbose_detail(tmp_path, capsys):
     assert main(["check", "-v", src]) == 1
     out = capsys.readouterr().out
     assert len(out.splitlines()) == 2 + n_labels
+    # a label table beside the input: the most affected labels are shown with their names
+    from wellcomposed.labeltable import LabelTable, write_label_table
+    table = {int(k): f"name{int(k)}" for k, _ in worst}
+    write_label_table(LabelTable(names=table), str(tmp_path / "atlas.tsv"))
+    assert main(["check", src]) == 1
+    named = ", ".join(f"{k} (name{k}): {c.c1 + c.c2}" for k, c in worst)
+    assert f"most affected labels (per-label C1+C2): {named} (of {n_labels}" in \
+        capsys.readouterr().out
+    assert main(["repair", src, str(tmp_path / "named.nii.gz"), "--seed", "1"]) == 0
+    assert f"most affected labels (per-label C1+C2): {named}" in capsys.readouterr().out
+    os.remove(tmp_path / "atlas.tsv")
     dst = str(tmp_path / "o.nii.gz")
     assert main(["repair", src, dst, "--seed", "1"]) == 0
     out = capsys.readouterr().out

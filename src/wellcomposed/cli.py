@@ -634,15 +634,16 @@ def _check_file(path, args):
     vol, data, _, value_counts = _load(path, args.volume, args.threshold, args.mode)
     counts = Counts(data, value_counts)
     ok = counts.total == 0
+    names = _label_names(path)  # a label table beside the input: names in JSON and text
     entry = {"path": path, "well_composed": ok, "shape": list(data.shape),
              "dtype": str(vol.data.dtype), "volume": args.volume, "critical": counts.json(),
-             "labels": _json_counts(counts.labels, _label_names(path))}
+             "labels": _json_counts(counts.labels, names)}
 
     def show(out):
         n = len(counts.labels)
         what = f"{n} label{'s' if n != 1 else ''}"
         verdict = (f"well-composed ({what})" if ok else
-                   f"NOT well-composed: {counts.text()}{_worst_text(counts)}")
+                   f"NOT well-composed: {counts.text()}{_worst_text(counts, names=names)}")
         print(f"{path}: {verdict}", file=out)
         if args.verbose:
             print("  per label (a configuration can be critical for several labels):", file=out)
@@ -1140,7 +1141,7 @@ def _repair_file(task):
                                  for when, table in stats.topology.items()}
         summary = (f"{src} -> {dst}: {_mode_text(mode, before, task['order'])}, "
                    f"{before.total} critical -> {after.total}, {stats.changed} voxels changed, "
-                   f"seed {stats.seed}, {seconds:.2f} s{split}{_worst_text(before)}")
+                   f"seed {stats.seed}, {seconds:.2f} s{split}{_worst_text(before, names=names)}")
         if task["verbose"]:
             cases = ", ".join(f"{k} {v}" for k, v in stats.cases.items())
             summary += (f"\n  {before.text()} -> {after.text()}"
