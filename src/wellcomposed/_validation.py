@@ -2,7 +2,7 @@
 
 import numpy as np
 
-__all__ = ["as_volume", "check_float_values", "native_c_contiguous"]
+__all__ = ["as_volume", "check_float_values", "float_problem", "native_c_contiguous"]
 
 
 def as_volume(array, *, name="mask"):
@@ -62,25 +62,45 @@ def native_c_contiguous(array):
     return np.ascontiguousarray(array)
 
 
+def float_problem(array):
+    """The first value of a float array that is not a finite integer: ``("non-finite", value)``
+    or ``("non-integral", value)``; None when every value is one (empty arrays included).
+
+    The one test of float data behind :func:`check_float_values` and the CLI's refusals.
+
+    >>> kind, value = float_problem(np.array([2.0, 0.5]))
+    >>> kind, float(value)
+    ('non-integral', 0.5)
+    >>> float_problem(np.array([1.0, np.inf]))[0]
+    'non-finite'
+    >>> float_problem(np.array([3.0, -1.0])) is None
+    True
+    """
+    finite = np.isfinite(array)
+    if not finite.all():
+        return "non-finite", array[~finite].flat[0]
+    frac = array != np.round(array)
+    if frac.any():
+        return "non-integral", array[frac].flat[0]
+    return None
+
+
 def check_float_values(array, *, name="mask"):
     """Refuse float values that are not finite integers inside the int64 range.
 
     The one check of float input for every path (:func:`as_volume`, and each block of the
     chunked repair): NaN and inf get the same "non-finite" error everywhere.
     """
-    finite = np.isfinite(array)
-    if not finite.all():
-        bad = array[~finite].flat[0]
+    problem = float_problem(array)
+    if problem is not None and problem[0] == "non-finite":
         raise ValueError(
-            f"{name} contains non-finite values (found {bad}); expected booleans or integer "
-            f"labels. Replace them first, e.g. `np.nan_to_num({name})`."
+            f"{name} contains non-finite values (found {problem[1]}); expected booleans or "
+            f"integer labels. Replace them first, e.g. `np.nan_to_num({name})`."
         )
-    frac = array != np.round(array)
-    if frac.any():
-        bad = array[frac].flat[0]
+    if problem is not None:
         raise ValueError(
-            f"{name} has non-integral float values (found {bad}); expected a mask or integer "
-            f"labels. Threshold probabilities first, e.g. `{name} > 0.5`."
+            f"{name} has non-integral float values (found {problem[1]}); expected a mask or "
+            f"integer labels. Threshold probabilities first, e.g. `{name} > 0.5`."
         )
     if array.size and (array.min() < -(2.0**63) or array.max() >= 2.0**63):
         raise ValueError(

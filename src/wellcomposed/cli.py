@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from ._validation import float_problem
+
 __all__ = ["main"]
 
 PROG = "wellcomposed"
@@ -398,19 +400,14 @@ def _load(path, volume=None, threshold=None, mode=None):
         raise CliError(f"{path} has dtype {data.dtype}; expected booleans, integers or floats.")
     if threshold is not None:
         return vol, data > threshold, True, None
-    if data.dtype.kind == "f":
-        finite = np.isfinite(data)
-        if not finite.all():
-            raise CliError(
-                f"{path} contains non-finite values ({data[~finite].flat[0]}); binarize it with "
-                f"--threshold T (foreground: value > T)."
-            )
-        frac = data != np.round(data)
-        if frac.any():
-            raise CliError(
-                f"{path} has non-integral float values (e.g. {data[frac].flat[0]:g}), not labels;"
-                f" binarize it with --threshold T (foreground: value > T), e.g. --threshold 0.5."
-            )
+    problem = float_problem(data) if data.dtype.kind == "f" else None
+    if problem is not None and problem[0] == "non-finite":
+        raise CliError(f"{path} contains non-finite values ({problem[1]}); binarize it with "
+                       f"--threshold T (foreground: value > T).")
+    if problem is not None:
+        raise CliError(f"{path} has non-integral float values (e.g. {problem[1]:g}), not labels; "
+                       f"binarize it with --threshold T (foreground: value > T), e.g. "
+                       f"--threshold 0.5.")
     value_counts = _value_counts(data)
     if mode is None:
         looks = _classify(data, value_counts)
@@ -541,10 +538,8 @@ def _classify(data, values=None):
     """
     if data.dtype == np.bool_:
         return {"kind": "binary", "values": int(len(np.unique(data)))}
-    if data.dtype.kind == "f":
-        finite = np.isfinite(data)
-        if not finite.all() or not bool((data[finite] == np.round(data[finite])).all()):
-            return {"kind": "non-integral", "values": None}
+    if data.dtype.kind == "f" and float_problem(data) is not None:
+        return {"kind": "non-integral", "values": None}
     values, freq = _value_counts(data) if values is None else values
     n = len(values)
     if n <= 1 or (n == 2 and values[0] == 0):
@@ -716,8 +711,7 @@ _LOOKS = {"binary": "binary mask", "labels": "label map", "intensities": "intens
 def _info_values(data):
     """What one 2D/3D array holds: looks_like, its values (or range) and voxel counts."""
     entry = {}
-    integral = data.dtype.kind != "f" or bool(np.isfinite(data).all() and
-                                               (data == np.round(data)).all())
+    integral = data.dtype.kind != "f" or float_problem(data) is None
     value_counts = _value_counts(data) if integral and data.size else None
     looks = (_classify(data, value_counts) if data.size else {"kind": "labels", "values": 0})
     entry["looks_like"] = _LOOKS[looks["kind"]]
@@ -1231,17 +1225,13 @@ def _use_chunked(task):
 def _block_values(block, check_float):
     """Distinct values of one block (and whether a float block is finite and integral)."""
     block = np.asarray(block)
-    ok = True
-    if check_float and block.dtype.kind == "f":
-        finite = np.isfinite(block)
-        ok = bool(finite.all()) and bool((block == np.round(block)).all())
-        if not ok:
-            return np.empty(0, block.dtype), False
+    if check_float and block.dtype.kind == "f" and float_problem(block) is not None:
+        return np.empty(0, block.dtype), False
     if block.dtype.kind in "iu" and block.dtype.itemsize == 1:
         counts = np.bincount(block.reshape(-1).view(np.uint8), minlength=256)
         vals = np.flatnonzero(counts).astype(np.uint8).view(block.dtype)
-        return np.sort(vals), ok
-    return np.unique(block), ok
+        return np.sort(vals), True
+    return np.unique(block), True
 
 
 def _block_census(vol, ext, check_float):
