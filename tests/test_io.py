@@ -496,6 +496,7 @@ def test_one_volume_is_read_without_the_others(tmp_path, monkeypatch, name, writ
         finally:
             tracemalloc.stop()
 
+    read_volume(path, volume=0)  # imports (tifffile's zarr store) before measuring
     one = peak(lambda: read_volume(path, volume=9))
     whole = peak(lambda: read_volume(path).select(9))
     np.testing.assert_array_equal(read_volume(path, volume=9).data, data[..., 9])
