@@ -17,7 +17,9 @@ extension                 library      geometry kept on write
 When the output format differs from the input's, only the voxel spacing is carried over.
 
 Writes are atomic: data go to a temporary file (or directory) next to the target, which is then
-renamed over it, so an interrupted write never leaves a partial file.
+renamed over it, so an interrupted write never leaves a partial file. Several outputs of one
+command (an image, its changed mask, surfaces) are staged first and committed together by
+:class:`Staging`; an error or a signal before the commit leaves none of them.
 
 >>> import numpy as np, tempfile, os
 >>> from wellcomposed.io import read_volume, write_volume
