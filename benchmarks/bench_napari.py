@@ -11,8 +11,11 @@ calls are timed in the same run, interleaved with the widget's (medians of ``--r
 
 - Find (worker + points layer shown) against ``wc.count_critical_labels`` (target ≤ 2×);
 - Preview again after moving a label (worker + the changed-voxels layer updated) against
-  ``wc.repair_labels`` with the same order (≤ 1.5× + 0.3 s); the first Preview of a layer, which
-  adds that layer (napari builds its GL visual on the GUI thread), is reported on its own;
+  ``wc.repair_labels`` with the same parameters (order, seed, and ``keep_topology`` when "keep
+  every label in one piece" is ticked, the default) (≤ 1.5× + 0.3 s);
+- the first Find and the first Preview of a layer, which add the points / changed-voxels layer
+  (napari builds their visuals on the GUI thread; the widget adds them while the worker runs),
+  are reported on their own rows, with the longest event-loop block of that run;
 - the longest the event loop was blocked during Find and Preview: a 10 ms QTimer heartbeat, the
   largest gap between two ticks (target ≤ 100 ms);
 - cold start: a fresh process with an empty numba cache (``NUMBA_CACHE_DIR`` a new directory)
@@ -36,11 +39,12 @@ t0 = time.perf_counter()
 import napari
 from qtpy.QtWidgets import QApplication
 from wellcomposed.data import load_parcellation
-labels, affine, table = load_parcellation(int(sys.argv[1]))
 viewer = napari.Viewer(show=False)
 _, w = viewer.window.add_plugin_dock_widget("wellcomposed", "Well-composed repair")
 t_open = time.perf_counter() - t0
 app = QApplication.instance()
+labels, affine, table = load_parcellation(int(sys.argv[1]))
+t_loaded = time.perf_counter() - t0
 layer = viewer.add_labels(labels)
 w.layer_combo.value = layer
 t_click = time.perf_counter() - t0
@@ -51,7 +55,7 @@ app.processEvents()
 t_find = time.perf_counter() - t0
 while not w.ready:
     app.processEvents(); time.sleep(0.01)
-print(json.dumps(dict(open=t_open, click=t_click, first_find=t_find,
+print(json.dumps(dict(open=t_open, loaded=t_loaded, click=t_click, first_find=t_find,
                       find_only=t_find - t_click, points=len(w._points_layer.data))))
 w.close_session()
 viewer.close()
@@ -78,7 +82,8 @@ class Heartbeat:
         self.last = now
 
     def reset(self):
-        self.last = None
+        """Start a measurement now: a block that starts at the click counts from the click."""
+        self.last = time.perf_counter()
         self.max_gap = 0.0
 
 
@@ -101,6 +106,8 @@ def main(repeat=5, sizes=(84, 200), cold=True):
     import wellcomposed as wc
     from wellcomposed.data import load_parcellation
 
+    # a hidden window: under Xvfb a shown one crashed in mesa's glDrawArrays (software GL)
+    # during the first Find, with or without this session's changes; GL drawing is not timed
     viewer = napari.Viewer(show=False)
     _, widget = viewer.window.add_plugin_dock_widget("wellcomposed", "Well-composed repair")
     app = QApplication.instance()
@@ -110,6 +117,7 @@ def main(repeat=5, sizes=(84, 200), cold=True):
         time.sleep(0.01)
 
     def run(start):
+        """Click -> the result in its layer (the widget idle, the layer refreshed)."""
         beat.reset()
         t = time.perf_counter()
         start()
@@ -117,6 +125,7 @@ def main(repeat=5, sizes=(84, 200), cold=True):
             app.processEvents()
             time.sleep(0.001)
         app.processEvents()
+        beat._tick()  # a block at the very end counts too
         return time.perf_counter() - t, beat.max_gap
 
     rows = []
@@ -124,8 +133,12 @@ def main(repeat=5, sizes=(84, 200), cold=True):
         labels, affine, table = load_parcellation(n)
         layer = viewer.add_labels(labels, name=f"parcellation {n}")
         widget.layer_combo.value = layer
-        run(widget.find)  # first call: layers created, caches warm
+        first_find, first_find_gap = run(widget.find)  # adds the points layer
         first_prev, first_gap = run(widget.preview)  # adds the changed-voxels layer
+        # the core call with the widget's parameters (keep every label in one piece: ticked)
+        core_kw = {}
+        if widget.session.multilabel_option and widget.keep_labels.value:
+            core_kw[widget.session.multilabel_option] = True
         t_count, t_find, t_core, t_prev, gap_find, gap_prev = [], [], [], [], [], []
         for _ in range(repeat):  # interleaved: core, widget, core, widget
             t = time.perf_counter()
@@ -138,7 +151,7 @@ def main(repeat=5, sizes=(84, 200), cold=True):
             order = widget.order()
             widget.session.to_bottom(order[0])
             t = time.perf_counter()
-            wc.repair_labels(labels, order=widget.order(), seed=0)
+            wc.repair_labels(labels, order=widget.order(), seed=0, **core_kw)
             t_core.append(time.perf_counter() - t)
             dt, gap = run(widget.preview)
             t_prev.append(dt)
@@ -152,11 +165,15 @@ def main(repeat=5, sizes=(84, 200), cold=True):
                      f"{med['find'] / med['count']:.2f}×", "≤ 2×",
                      "yes" if med["find"] <= 2 * med["count"] else "**no**"))
         budget = 1.5 * med["core"] + 0.3
+        kw = ", keep_topology" if core_kw else ""
         rows.append((f"{n} labels: Preview (worker + changed voxels shown)",
-                     f"{med['prev']:.2f} s", f"repair_labels {med['core']:.2f} s",
+                     f"{med['prev']:.2f} s", f"repair_labels{kw} {med['core']:.2f} s",
                      f"{med['prev'] / med['core']:.2f}×",
                      f"≤ 1.5× + 0.3 s = {budget:.2f} s",
                      "yes" if med["prev"] <= budget else "**no**"))
+        rows.append((f"{n} labels: first Find on a layer (adds the points layer)",
+                     f"{first_find:.2f} s", "", "", "—",
+                     f"block {1000 * first_find_gap:.0f} ms"))
         rows.append((f"{n} labels: first Preview of a layer (adds the changed-voxels layer)",
                      f"{first_prev:.2f} s", "", "", "—",
                      f"block {1000 * first_gap:.0f} ms"))
@@ -174,8 +191,9 @@ def main(repeat=5, sizes=(84, 200), cold=True):
                 r = c[what]
                 rows.append((f"{n} labels, fresh process, {what} numba cache: first Find",
                              f"{r['first_find']:.1f} s from `import napari`",
-                             f"widget open {r['open']:.1f} s; Find click → points "
-                             f"{r['find_only']:.2f} s", "", "—", ""))
+                             f"widget open {r['open']:.1f} s, volume made "
+                             f"{r['loaded']:.1f} s, layer added {r['click']:.1f} s; Find click → "
+                             f"points {r['find_only']:.2f} s", "", "—", ""))
     widget.close_session()
     viewer.close()
     print(f"{time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores (shared), "
