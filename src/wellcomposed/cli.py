@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from ._validation import float_problem
+
 __all__ = ["main"]
 
 PROG = "wellcomposed"
@@ -223,6 +225,48 @@ def _size_arg(text):
     return int(value)
 
 
+def _add_repair_options(p, *, unset=False):
+    """The options of the repair itself, one definition for ``repair`` and ``mesh --repair``.
+
+    ``unset``: every default None (``--method`` included), so that ``mesh`` can tell which were
+    given without ``--repair``.
+    """
+    import wellcomposed as wc
+
+    p.add_argument("--order", type=_order, metavar="L1,L2,...",
+                   help="label importance, most important first (the first only grows, the "
+                   "last only shrinks); default: non-zero labels ascending, then 0")
+    p.add_argument("--lock", type=_order, metavar="L1,L2,...",
+                   help="labels that must not change at all (multi-label repair); an error "
+                   "says where a configuration cannot be repaired without touching them")
+    p.add_argument("--method", choices=wc.METHODS, default=None if unset else wc.METHODS[0],
+                   help=f"repair method (default: {wc.METHODS[0]})")
+    p.add_argument("--direction", choices=("grow", "shrink", "both"),
+                   help="binary repair: grow (only add foreground; default of paper and "
+                   "greedy), shrink (only remove it), both (minimal and exact)")
+    flag = dict(action="store_true", default=None if unset else False)
+    p.add_argument("--preserve-topology", **flag,
+                   help="greedy/minimal: flip only voxels whose change keeps every "
+                   "component, tunnel and cavity, next to the input (fewer savings, no "
+                   "cut or peeled thin structures)")
+    p.add_argument("--keep-topology", **flag,
+                   help="multi-label paper/greedy/minimal: prefer the changes that split no "
+                   "label and add no component or cavity; where none can, the report says "
+                   "which labels split and where (in memory only)")
+    p.add_argument("--min-component", type=_positive, metavar="N",
+                   help="afterwards undo new components (made only of changed voxels, "
+                   "touching none of the input's) smaller than N voxels when that keeps "
+                   "the image well-composed")
+    p.add_argument("--seed", type=_non_negative, metavar="N",
+                   help="seed of the random tie-breaks (default: a fresh one, recorded in "
+                   "the report); the same seed gives the same output")
+    kind = p.add_mutually_exclusive_group()
+    kind.add_argument("--labels", action="store_const", const="labels", dest="mode",
+                      help="force the multi-label repair")
+    kind.add_argument("--binary", action="store_const", const="binary", dest="mode",
+                      help="force the binary repair (nonzero = foreground)")
+
+
 def _get_parser():
     import wellcomposed as wc
 
@@ -287,32 +331,7 @@ def _get_parser():
     )
     repair.add_argument("paths", nargs="+", metavar="IN... OUT",
                         help="input volume(s), then the output file (one input) or directory")
-    repair.add_argument("--order", type=_order, metavar="L1,L2,...",
-                        help="label importance, most important first (the first only grows, the "
-                        "last only shrinks); default: non-zero labels ascending, then 0")
-    repair.add_argument("--lock", type=_order, metavar="L1,L2,...",
-                        help="labels that must not change at all (multi-label repair); an error "
-                        "says where a configuration cannot be repaired without touching them")
-    repair.add_argument("--method", choices=wc.METHODS, default=wc.METHODS[0],
-                        help="repair method (default: %(default)s)")
-    repair.add_argument("--direction", choices=("grow", "shrink", "both"),
-                        help="binary repair: grow (only add foreground; default of paper and "
-                        "greedy), shrink (only remove it), both (minimal and exact)")
-    repair.add_argument("--preserve-topology", action="store_true",
-                        help="greedy/minimal: flip only voxels whose change keeps every "
-                        "component, tunnel and cavity, next to the input (fewer savings, no "
-                        "cut or peeled thin structures)")
-    repair.add_argument("--keep-topology", action="store_true",
-                        help="multi-label paper/greedy/minimal: prefer the changes that split no "
-                        "label and add no component or cavity; where none can, the report says "
-                        "which labels split and where (in memory only)")
-    repair.add_argument("--min-component", type=_positive, metavar="N",
-                        help="afterwards undo new components (made only of changed voxels, "
-                        "touching none of the input's) smaller than N voxels when that keeps "
-                        "the image well-composed")
-    repair.add_argument("--seed", type=_non_negative, metavar="N",
-                        help="seed of the random tie-breaks (default: a fresh one, recorded in "
-                        "the report); the same seed gives the same output")
+    _add_repair_options(repair)
     repair.add_argument("--report", metavar="R.json", help="write a JSON report")
     repair.add_argument("--topology", action="store_true",
                         help="add each label's topology before and after to the report "
@@ -334,11 +353,6 @@ def _get_parser():
                         "(estimated: %d bytes per voxel plus the input) is repaired block by "
                         "block, as with --chunks; default: half the available RAM"
                         % _BYTES_PER_VOXEL)
-    kind = repair.add_mutually_exclusive_group()
-    kind.add_argument("--labels", action="store_const", const="labels", dest="mode",
-                      help="force the multi-label repair")
-    kind.add_argument("--binary", action="store_const", const="binary", dest="mode",
-                      help="force the binary repair (nonzero = foreground)")
     from ._cli_mesh import add_parser as _add_mesh_parser  # `mesh` lives in its own module
 
     _add_mesh_parser(sub, common)
@@ -386,19 +400,14 @@ def _load(path, volume=None, threshold=None, mode=None):
         raise CliError(f"{path} has dtype {data.dtype}; expected booleans, integers or floats.")
     if threshold is not None:
         return vol, data > threshold, True, None
-    if data.dtype.kind == "f":
-        finite = np.isfinite(data)
-        if not finite.all():
-            raise CliError(
-                f"{path} contains non-finite values ({data[~finite].flat[0]}); binarize it with "
-                f"--threshold T (foreground: value > T)."
-            )
-        frac = data != np.round(data)
-        if frac.any():
-            raise CliError(
-                f"{path} has non-integral float values (e.g. {data[frac].flat[0]:g}), not labels;"
-                f" binarize it with --threshold T (foreground: value > T), e.g. --threshold 0.5."
-            )
+    problem = float_problem(data) if data.dtype.kind == "f" else None
+    if problem is not None and problem[0] == "non-finite":
+        raise CliError(f"{path} contains non-finite values ({problem[1]}); binarize it with "
+                       f"--threshold T (foreground: value > T).")
+    if problem is not None:
+        raise CliError(f"{path} has non-integral float values (e.g. {problem[1]:g}), not labels; "
+                       f"binarize it with --threshold T (foreground: value > T), e.g. "
+                       f"--threshold 0.5.")
     value_counts = _value_counts(data)
     if mode is None:
         looks = _classify(data, value_counts)
@@ -529,10 +538,8 @@ def _classify(data, values=None):
     """
     if data.dtype == np.bool_:
         return {"kind": "binary", "values": int(len(np.unique(data)))}
-    if data.dtype.kind == "f":
-        finite = np.isfinite(data)
-        if not finite.all() or not bool((data[finite] == np.round(data[finite])).all()):
-            return {"kind": "non-integral", "values": None}
+    if data.dtype.kind == "f" and float_problem(data) is not None:
+        return {"kind": "non-integral", "values": None}
     values, freq = _value_counts(data) if values is None else values
     n = len(values)
     if n <= 1 or (n == 2 and values[0] == 0):
@@ -586,76 +593,80 @@ def _json_counts(counts, names=None):
 # --- check ------------------------------------------------------------------------------------
 
 
-def _cmd_check(args, out, err):
+def _for_each_file(args, out, err, one, one_seg):
+    """``check`` / ``info``: ``one(path, args)`` -> (JSON entry, status 0 or 1, show(out)) for
+    every path (``one_seg``, a function of :mod:`wellcomposed.io_slicer`, for a .seg.nrrd). A file
+    that fails gets its one error line and status 2, the others go on; ``--json`` prints every
+    entry at the end. Returns the worst status."""
     results, status = [], 0
     for path in args.paths:
         if path.lower().endswith(".seg.nrrd"):  # 3D Slicer segmentation: every layer, names
-            from .io_slicer import cli_check_file
+            from . import io_slicer
 
-            status = max(status, cli_check_file(path, args, out, err, results))
-            continue
+            handle = getattr(io_slicer, one_seg)
+        else:
+            handle = one
         try:
-            vol, data, _, value_counts = _load(path, args.volume, args.threshold, args.mode)
-            counts = Counts(data, value_counts)
+            entry, code, show = handle(path, args)
         except (CliError, ValueError, TypeError, OSError) as exc:
-            status = _file_error(exc, path, err, results)
+            status = max(status, _file_error(exc, path, err, results))
             continue
-        ok = counts.total == 0
-        if not ok and status == 0:
-            status = 1
-        results.append({"path": path, "well_composed": ok, "shape": list(data.shape),
-                        "dtype": str(vol.data.dtype), "volume": args.volume,
-                        "critical": counts.json(),
-                        "labels": _json_counts(counts.labels, _label_names(path))})
-        if args.json or args.quiet:
-            continue
+        results.append(entry)
+        status = max(status, code)
+        if not (args.json or args.quiet):
+            show(out)
+    if args.json:
+        json.dump({"files": results}, out, indent=2)
+        out.write("\n")
+    return status
+
+
+def _cmd_check(args, out, err):
+    return _for_each_file(args, out, err, _check_file, "cli_check")
+
+
+def _check_file(path, args):
+    vol, data, _, value_counts = _load(path, args.volume, args.threshold, args.mode)
+    counts = Counts(data, value_counts)
+    ok = counts.total == 0
+    names = _label_names(path)  # a label table beside the input: names in JSON and text
+    entry = {"path": path, "well_composed": ok, "shape": list(data.shape),
+             "dtype": str(vol.data.dtype), "volume": args.volume, "critical": counts.json(),
+             "labels": _json_counts(counts.labels, names)}
+
+    def show(out):
         n = len(counts.labels)
         what = f"{n} label{'s' if n != 1 else ''}"
         verdict = (f"well-composed ({what})" if ok else
-                   f"NOT well-composed: {counts.text()}{_worst_text(counts)}")
+                   f"NOT well-composed: {counts.text()}{_worst_text(counts, names=names)}")
         print(f"{path}: {verdict}", file=out)
         if args.verbose:
             print("  per label (a configuration can be critical for several labels):", file=out)
             for label, c in counts.labels.items():
                 print(f"  label {label}: C1 {c['c1']}, C2 {c['c2']}, voxels {c['voxels']}",
                       file=out)
-    if args.json:
-        json.dump({"files": results}, out, indent=2)
-        out.write("\n")
-    return status
+
+    return entry, 0 if ok else 1, show
 
 
 # --- info -------------------------------------------------------------------------------------
 
 
 def _cmd_info(args, out, err):
-    results, status = [], 0
-    for path in args.paths:
-        if path.lower().endswith(".seg.nrrd"):  # 3D Slicer segmentation: segments, layers
-            from .io_slicer import cli_info_file
+    return _for_each_file(args, out, err, _info_file, "cli_info_file")
 
-            status = max(status, cli_info_file(path, args, out, err, results))
-            continue
-        try:
-            if args.volume is not None or args.threshold is not None:
-                vol = _read(path, args.volume)
-                data = vol.data
-                if data.ndim == 4:
-                    _need_volume(path, data.shape, vol.volume_axis)
-                entry = _info_entry(path, vol, data > args.threshold
-                                    if args.threshold is not None else data)
-            else:
-                entry = _info_lazy(path)
-        except (CliError, ValueError, TypeError, OSError) as exc:
-            status = _file_error(exc, path, err, results)
-            continue
-        results.append(entry)
-        if not args.json and not args.quiet:
-            _print_info(entry, out, verbose=args.verbose)
-    if args.json:
-        json.dump({"files": results}, out, indent=2)
-        out.write("\n")
-    return status
+
+def _info_file(path, args):
+    if args.volume is not None or args.threshold is not None:
+        vol = _read(path, args.volume)
+        data = vol.data
+        if data.ndim == 4:
+            _need_volume(path, data.shape, vol.volume_axis)
+        entry = _info_entry(path, vol, data > args.threshold
+                            if args.threshold is not None else data)
+    else:
+        entry = _info_lazy(path)
+    return entry, 0, lambda out: _print_info(entry, out, verbose=args.verbose)
 
 
 def _info_lazy(path):
@@ -700,8 +711,7 @@ _LOOKS = {"binary": "binary mask", "labels": "label map", "intensities": "intens
 def _info_values(data):
     """What one 2D/3D array holds: looks_like, its values (or range) and voxel counts."""
     entry = {}
-    integral = data.dtype.kind != "f" or bool(np.isfinite(data).all() and
-                                               (data == np.round(data)).all())
+    integral = data.dtype.kind != "f" or float_problem(data) is None
     value_counts = _value_counts(data) if integral and data.size else None
     looks = (_classify(data, value_counts) if data.size else {"kind": "labels", "values": 0})
     entry["looks_like"] = _LOOKS[looks["kind"]]
@@ -1125,7 +1135,7 @@ def _repair_file(task):
                                  for when, table in stats.topology.items()}
         summary = (f"{src} -> {dst}: {_mode_text(mode, before, task['order'])}, "
                    f"{before.total} critical -> {after.total}, {stats.changed} voxels changed, "
-                   f"seed {stats.seed}, {seconds:.2f} s{split}{_worst_text(before)}")
+                   f"seed {stats.seed}, {seconds:.2f} s{split}{_worst_text(before, names=names)}")
         if task["verbose"]:
             cases = ", ".join(f"{k} {v}" for k, v in stats.cases.items())
             summary += (f"\n  {before.text()} -> {after.text()}"
@@ -1215,17 +1225,13 @@ def _use_chunked(task):
 def _block_values(block, check_float):
     """Distinct values of one block (and whether a float block is finite and integral)."""
     block = np.asarray(block)
-    ok = True
-    if check_float and block.dtype.kind == "f":
-        finite = np.isfinite(block)
-        ok = bool(finite.all()) and bool((block == np.round(block)).all())
-        if not ok:
-            return np.empty(0, block.dtype), False
+    if check_float and block.dtype.kind == "f" and float_problem(block) is not None:
+        return np.empty(0, block.dtype), False
     if block.dtype.kind in "iu" and block.dtype.itemsize == 1:
         counts = np.bincount(block.reshape(-1).view(np.uint8), minlength=256)
         vals = np.flatnonzero(counts).astype(np.uint8).view(block.dtype)
-        return np.sort(vals), ok
-    return np.unique(block), ok
+        return np.sort(vals), True
+    return np.unique(block), True
 
 
 def _block_census(vol, ext, check_float):

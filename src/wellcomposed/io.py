@@ -17,7 +17,9 @@ extension                 library      geometry kept on write
 When the output format differs from the input's, only the voxel spacing is carried over.
 
 Writes are atomic: data go to a temporary file (or directory) next to the target, which is then
-renamed over it, so an interrupted write never leaves a partial file.
+renamed over it, so an interrupted write never leaves a partial file. Several outputs of one
+command (an image, its changed mask, surfaces) are staged first and committed together by
+:class:`Staging`; an error or a signal before the commit leaves none of them.
 
 >>> import numpy as np, tempfile, os
 >>> from wellcomposed.io import read_volume, write_volume
@@ -444,12 +446,14 @@ def _lazy_nifti(path):
                       iterate=iterate if len(shape) == 4 and proxy.order == "F" else None)
 
 
-def _lazy_npy(path):
+def _load_npy(path, mmap_mode=None):
+    """``np.load`` of a ``.npy`` with one clear error for a bad magic, pickled objects or
+    anything but a single array (the one check of :func:`_read_npy` and :func:`_lazy_npy`)."""
     with open(path, "rb") as f:
         if f.read(6) != b"\x93NUMPY":
             raise VolumeError(f"{path!r} is not a .npy file (bad magic); is it complete?")
     try:
-        data = np.load(path, mmap_mode="r", allow_pickle=False)
+        data = np.load(path, mmap_mode=mmap_mode, allow_pickle=False)
     except ValueError as exc:
         if "pickle" in str(exc).lower() or "object" in str(exc).lower():
             raise VolumeError(
@@ -459,6 +463,11 @@ def _lazy_npy(path):
         raise
     if not isinstance(data, np.ndarray):
         raise VolumeError(f"{path!r} does not hold a single array.")
+    return data
+
+
+def _lazy_npy(path):
+    data = _load_npy(path, mmap_mode="r")
 
     def get(i):
         return np.array(data if i is None else data[i])
@@ -601,15 +610,19 @@ def _lazy_nrrd(path):
             return read_whole()
         return volume(i)
 
-    iterate = None
+    def one_pass():  # the volumes follow each other in the file: one pass for all
+        yield from _nrrd_stream_volumes(path, offset, encoding, sizes, dtype)
+
+    def whole_pass():  # one decompression of the whole file, not one per volume
+        data = read_whole()
+        for i in range(data.shape[axis]):
+            yield take_volume(data, i, axis)
+
+    iterate = None  # raw: each volume memory-mapped in turn
     if ndim == 4 and streamed and encoding != "raw" and axis % 4 == 3:
-        def iterate():  # the volumes follow each other in the file: one pass for all
-            yield from _nrrd_stream_volumes(path, offset, encoding, sizes, dtype)
+        iterate = one_pass
     elif ndim == 4 and not (streamed and encoding == "raw"):
-        def iterate():  # one decompression of the whole file, not one per volume
-            data = read_whole()
-            for i in range(data.shape[axis]):
-                yield take_volume(data, i, axis)
+        iterate = whole_pass
 
     return LazyVolume(sizes, dtype if dtype is not None else np.uint8, spacing, get,
                       header=header, volume_axis=axis, iterate=iterate,
@@ -822,20 +835,7 @@ def _lazy_tiff(path):
 
 
 def _read_npy(path):
-    with open(path, "rb") as f:
-        if f.read(6) != b"\x93NUMPY":
-            raise VolumeError(f"{path!r} is not a .npy file (bad magic); is it complete?")
-    try:
-        data = np.load(path, allow_pickle=False)
-    except ValueError as exc:
-        if "pickle" in str(exc).lower():
-            raise VolumeError(
-                f"{path!r} holds Python objects (pickled data), which are not read for safety; "
-                f"save a numeric array instead."
-            ) from None
-        raise
-    if not isinstance(data, np.ndarray):
-        raise VolumeError(f"{path!r} does not hold a single array.")
+    data = _load_npy(path)
     return Volume(data=data, spacing=(1.0,) * data.ndim, volume_axis=0)
 
 
@@ -862,21 +862,7 @@ def zarr_array(node, path):
 
 
 def _read_zarr(path):
-    import zarr
-
-    node, key, group_attrs = zarr_array(zarr.open(path, mode="r"), path)
-    data = node[...]
-    attrs = dict(node.attrs)
-    spacing = attrs.get("spacing")
-    if not (isinstance(spacing, (list, tuple)) and len(spacing) == data.ndim):
-        spacing = (1.0,) * data.ndim
-    header = {
-        "key": key,
-        "group_attrs": group_attrs,
-        "chunks": tuple(node.chunks),
-        "zarr_format": node.metadata.zarr_format,
-    }
-    return Volume(data=data, spacing=tuple(spacing), header=header, attrs=attrs, volume_axis=0)
+    return _lazy_zarr(path).read()
 
 
 def _read_seg(path):
