@@ -19,7 +19,7 @@ Nothing here validates its input.
 import numpy as np
 from numba import njit
 
-from ._descent_nb import _FACES6, _N26, _gain_keeps, _is_simple, _loss_keeps
+from ._descent_nb import _FACES6, _N18, _N26
 from ._detect_nb import gather_cube
 from ._tables import (
     C1_FACES,
@@ -388,6 +388,89 @@ def _set_voxel(ranks, vals, b, rank, i, j, k, buf, starts, caps, heads, tails, l
 # simple for both labels involved (a sequence of simple deformations).
 
 
+# The tests of _descent_nb (_is_simple, _loss_keeps, _gain_keeps), with the floods done on all
+# 27 bits at once (a dilation is six shifts, each masked so that no bit wraps to the next row):
+# the same answers, several times faster (tests/test_keep_topology.py compares them).
+def _bits27(f):
+    return sum(1 << (x * 9 + y * 3 + z) for x in range(3) for y in range(3) for z in range(3)
+               if f(x, y, z))
+
+
+_ALL27 = (1 << 27) - 1
+_NZ2 = _ALL27 & ~_bits27(lambda x, y, z: z == 2)
+_NZ0 = _ALL27 & ~_bits27(lambda x, y, z: z == 0)
+_NY2 = _ALL27 & ~_bits27(lambda x, y, z: y == 2)
+_NY0 = _ALL27 & ~_bits27(lambda x, y, z: y == 0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dilate26(m):
+    a = m | ((m & _NZ2) << 1) | ((m & _NZ0) >> 1)
+    b = a | ((a & _NY2) << 3) | ((a & _NY0) >> 3)
+    return b | ((b << 9) & _ALL27) | (b >> 9)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dilate6(m):
+    return (m | ((m & _NZ2) << 1) | ((m & _NZ0) >> 1) | ((m & _NY2) << 3) | ((m & _NY0) >> 3)
+            | ((m << 9) & _ALL27) | (m >> 9))
+
+
+@njit(cache=True, nogil=True)
+def _flood26(seed, within):
+    comp = seed
+    while True:
+        grown = _dilate26(comp) & within
+        if grown == comp:
+            return comp
+        comp = grown
+
+
+@njit(cache=True, nogil=True)
+def _flood6(seed, within):
+    comp = seed
+    while True:
+        grown = _dilate6(comp) & within
+        if grown == comp:
+            return comp
+        comp = grown
+
+
+@njit(cache=True, nogil=True)
+def _is_simple(mask):
+    """_descent_nb._is_simple, bit-parallel."""
+    x = mask & _N26
+    if x == 0 or _flood26(x & -x, x) != x:
+        return False
+    y = ~mask & _N18
+    faces = y & _FACES6
+    if faces == 0:
+        return False
+    return (faces & ~_flood6(faces & -faces, y)) == 0
+
+
+@njit(cache=True, nogil=True)
+def _loss_keeps(mask):
+    """_descent_nb._loss_keeps, bit-parallel."""
+    x = mask & _N26
+    if x == 0 or _flood26(x & -x, x) != x:
+        return False
+    return (~mask & _FACES6) != 0
+
+
+@njit(cache=True, nogil=True)
+def _gain_keeps(mask):
+    """_descent_nb._gain_keeps, bit-parallel."""
+    if (mask & _N26) == 0:
+        return False
+    y = ~mask & _N18
+    faces = y & _FACES6
+    if faces == 0:
+        return True
+    return (faces & ~_flood6(faces & -faces, y)) == 0
+
+
+
 @njit(cache=True, nogil=True)
 def _mask27_at(vals, b, rank):
     """27-bit set (bit dx*9 + dy*3 + dz) of the voxels of ``rank`` around block voxel b."""
@@ -423,12 +506,85 @@ def _wide_value(ranks, tmp, i, j, k, g0, g1, g2):
 
 @njit(cache=True, nogil=True)
 def _wide_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, big):
-    """_window_connected in the small window, then (``big``) in the large one."""
-    if _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _WR1):
+    """_window_connected in the small window (bit-parallel, _window7_connected), then
+    (``big``) in the large one."""
+    if _window7_connected(ranks, tmp, i, j, k, b, rank, inside, six, stack):
         return True
     if not big:
         return False
     return _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _WR2)
+
+
+_ALL49 = (1 << 49) - 1
+_W7_NZ6 = _ALL49 & ~sum(1 << (y * 7 + 6) for y in range(7))
+_W7_NZ0 = _ALL49 & ~sum(1 << (y * 7) for y in range(7))
+
+
+@njit(cache=True, nogil=True)
+def _window7_connected(ranks, tmp, i, j, k, b, rank, inside, six, planes):
+    """_window_connected(..., _WR1 = 3) with the 7^3 window held as 7 planes of 49 bits
+    (bit y * 7 + z of plane x) and flooded all at once: a dilation is a few shifts per plane.
+    ``planes``: int64 work space of at least 21."""
+    n0, n1, n2 = ranks.shape
+    v0, v1, v2 = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
+    # planes[0:7] the set S in the window (v left out), planes[7:14] the flood, [14:21] seeds
+    for x in range(7):
+        g0 = v0 - 3 + x
+        row = 0
+        for y in range(7):
+            g1 = v1 - 3 + y
+            for z in range(7):
+                g2 = v2 - 3 + z
+                bx, by, bz = g0 - i + 1, g1 - j + 1, g2 - k + 1
+                if 0 <= bx < 4 and 0 <= by < 4 and 0 <= bz < 4:
+                    val = tmp[bx * 16 + by * 4 + bz]
+                elif 0 <= g0 < n0 and 0 <= g1 < n1 and 0 <= g2 < n2:
+                    val = np.int64(ranks[g0, g1, g2])
+                else:
+                    val = -1
+                if (val == rank) == inside:
+                    row |= np.int64(1) << (y * 7 + z)
+        planes[x] = row
+        planes[7 + x] = 0
+        planes[14 + x] = 0
+    planes[3] &= ~(np.int64(1) << 24)  # v itself
+    n_seeds = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                if (dx == 0 and dy == 0 and dz == 0) or (
+                        six and abs(dx) + abs(dy) + abs(dz) != 1):
+                    continue
+                bit = np.int64(1) << ((3 + dy) * 7 + 3 + dz)
+                if planes[3 + dx] & bit:
+                    if n_seeds == 0:
+                        planes[10 + dx] = bit
+                    planes[17 + dx] |= bit
+                    n_seeds += 1
+    if n_seeds <= 1:
+        return True
+    while True:
+        grew = False
+        for x in range(7):
+            c = planes[7 + x]
+            lo = planes[6 + x] if x > 0 else 0
+            hi = planes[8 + x] if x < 6 else 0
+            if six:
+                d = (c | ((c & _W7_NZ6) << 1) | ((c & _W7_NZ0) >> 1) | ((c << 7) & _ALL49)
+                     | (c >> 7) | lo | hi)
+            else:
+                a = c | lo | hi
+                a = a | ((a & _W7_NZ6) << 1) | ((a & _W7_NZ0) >> 1)
+                d = a | ((a << 7) & _ALL49) | (a >> 7)
+            d &= planes[x]
+            if d != c:
+                planes[7 + x] = d
+                grew = True
+        if (planes[9] & planes[16]) == planes[16] and (planes[10] & planes[17]) == planes[17] \
+                and (planes[11] & planes[18]) == planes[18]:
+            return True
+        if not grew:
+            return False
 
 
 @njit(cache=True, nogil=True)
