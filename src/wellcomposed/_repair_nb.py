@@ -1066,6 +1066,321 @@ def _sort_small(a, n):
         a[w + 1] = x
 
 
+# --- keep_topology: the fix-up pass after the run ----------------------------------------------
+#
+# Where the run had to make an unsafe step (a label L loses voxel v and its neighbours fall
+# apart), the piece cut off is often a few voxels hanging on by one edge. fix_splits looks at
+# each such step in the repaired image: a closed component F of L next to v of at most
+# ``budget`` voxels that was, in the input, connected to another voxel of L next to v (so F is
+# a piece cut off, not a component of its own) is reconnected by giving one voxel next to F and
+# to the rest of L to L, or else dissolved: its voxels given, one at a time, to neighbouring
+# labels. Every move keeps the image well-composed (no critical configuration in the 8 cubes
+# around the voxel, for any label) and the topology of the other label involved (the local
+# tests and windows of the run), never shrinks rank 0, never grows the last rank, never touches
+# a locked rank; a piece that cannot be fixed whole is put back as it was.
+
+
+@njit(cache=True, nogil=True)
+def _fix_block(ranks, v0, v1, v2, vals):
+    """The 4x4x4 block of the run around the cube with origin v (v at block voxel 21)."""
+    n0, n1, n2 = ranks.shape
+    for x in range(4):
+        ii = v0 - 1 + x
+        for y in range(4):
+            jj = v1 - 1 + y
+            for z in range(4):
+                kk = v2 - 1 + z
+                if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
+                    vals[x * 16 + y * 4 + z] = ranks[ii, jj, kk]
+                else:
+                    vals[x * 16 + y * 4 + z] = -1
+
+
+@njit(cache=True, nogil=True)
+def _fix_move(ranks, lin, t, frozen, topo, n_ranks, dissolve, vals, mark, stack):
+    """Whether giving voxel ``lin`` rank t is allowed (see above): no new critical
+    configuration, t keeps its topology, and its old rank too unless ``dissolve`` (then the old
+    rank may only lose a voxel without splitting, or its last voxel there). Does not move."""
+    n0, n1, n2 = ranks.shape
+    v0 = lin // (n1 * n2)
+    v1 = (lin // n2) % n1
+    v2 = lin % n2
+    old = np.int64(ranks[v0, v1, v2])
+    if t == old or t < 0 or frozen[t] or frozen[old] or old == 0 or t == n_ranks - 1:
+        return False
+    _fix_block(ranks, v0, v1, v2, vals)
+    bad = _step_breaks(vals, 21, t, topo, ranks, v0, v1, v2, mark, stack, True)
+    if bad & 2:
+        return False
+    if bad & 1:
+        if not dissolve or (_mask27_at(vals, 21, old) & _N26) != 0:
+            return False
+    vals[21] = t
+    seen = np.empty(27, np.int64)
+    n_seen = 0
+    for x in range(3):
+        for y in range(3):
+            for z in range(3):
+                u = vals[x * 16 + y * 4 + z]
+                if u < 0:
+                    continue
+                dup = False
+                for w in range(n_seen):
+                    if seen[w] == u:
+                        dup = True
+                if dup:
+                    continue
+                seen[n_seen] = u
+                n_seen += 1
+                if _count_touching(_block_mask(vals, u), _U1 << np.uint64(21)) > 0:
+                    return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _fix_flood(arr, value, dims, seed, budget, visited, out):
+    """The 26-component of ``seed`` in {arr == value} (``arr`` flat): its voxels in out[:n],
+    flagged in ``visited``; stops past ``budget`` voxels (returns budget + 1). The caller
+    clears ``visited`` at out[:n]."""
+    n0, n1, n2 = dims
+    plane = n1 * n2
+    n = 0
+    out[n] = seed
+    n += 1
+    visited[seed] = 1
+    head = 0
+    while head < n:
+        p = out[head]
+        head += 1
+        i = p // plane
+        j = (p // n2) % n1
+        k = p % n2
+        for dx in range(-1, 2):
+            ii = i + dx
+            if not 0 <= ii < n0:
+                continue
+            for dy in range(-1, 2):
+                jj = j + dy
+                if not 0 <= jj < n1:
+                    continue
+                for dz in range(-1, 2):
+                    kk = k + dz
+                    if not 0 <= kk < n2:
+                        continue
+                    q = (ii * n1 + jj) * n2 + kk
+                    if visited[q] or arr[q] != value:
+                        continue
+                    if n > budget:
+                        return budget + 1
+                    visited[q] = 1
+                    out[n] = q
+                    n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _neighbours_of(arr, value, dims, lin, radius, out):
+    """The voxels with arr == value within ``radius`` (Chebyshev) of ``lin``, itself left out,
+    in out[:n]; returns n."""
+    n0, n1, n2 = dims
+    plane = n1 * n2
+    i = lin // plane
+    j = (lin // n2) % n1
+    k = lin % n2
+    n = 0
+    for dx in range(-radius, radius + 1):
+        for dy in range(-radius, radius + 1):
+            for dz in range(-radius, radius + 1):
+                if dx == 0 and dy == 0 and dz == 0:
+                    continue
+                ii, jj, kk = i + dx, j + dy, k + dz
+                if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
+                    q = (ii * n1 + jj) * n2 + kk
+                    if arr[q] == value:
+                        out[n] = q
+                        n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _input_partner(vol_flat, value, flat, rank, dims, seed, budget, visited, out):
+    """Breadth-first over the input's {vol_flat == value} from ``seed``, at most ``budget``
+    voxels: whether it reaches a voxel of ``rank`` in ``flat`` not flagged (bit 1) in
+    ``visited`` (the piece). Uses and clears bit 2 of ``visited``."""
+    n0, n1, n2 = dims
+    plane = n1 * n2
+    n = 1
+    out[0] = seed
+    visited[seed] |= 2
+    head = 0
+    found = False
+    while head < n and not found:
+        p = out[head]
+        head += 1
+        i = p // plane
+        j = (p // n2) % n1
+        k = p % n2
+        for dx in range(-1, 2):
+            ii = i + dx
+            if not 0 <= ii < n0:
+                continue
+            for dy in range(-1, 2):
+                jj = j + dy
+                if not 0 <= jj < n1:
+                    continue
+                for dz in range(-1, 2):
+                    kk = k + dz
+                    if not 0 <= kk < n2:
+                        continue
+                    q = (ii * n1 + jj) * n2 + kk
+                    if visited[q] & 2 or vol_flat[q] != value:
+                        continue
+                    if flat[q] == rank and not visited[q] & 1:
+                        found = True
+                    if n < budget:
+                        visited[q] |= 2
+                        out[n] = q
+                        n += 1
+    for u in range(n):
+        visited[out[u]] &= 1
+    return found
+
+
+@njit(cache=True, nogil=True)
+def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, moved, visited):
+    """The fix-up pass (see above) for the unsafe steps ``codes`` (``linear index * n_ranks +
+    rank``, the run's log). ``vol_flat``: the input labels, ``values[rank]`` their value;
+    ``visited``: uint8 zeros, one per voxel (left zero). Writes the linear index of every voxel
+    moved to ``moved`` (at most len(moved)); returns (voxels moved, pieces reconnected,
+    pieces dissolved)."""
+    n0, n1, n2 = ranks.shape
+    dims = (n0, n1, n2)
+    flat = ranks.reshape(-1)
+    vals = np.empty(64, np.int64)
+    mark = np.zeros(_WMAX + 1, np.int64)
+    stack = np.empty(_WMAX, np.int64)
+    comp = np.empty(budget + 2, np.int64)
+    other = np.empty(8 * budget + 8, np.int64)
+    seeds = np.empty(124, np.int64)
+    around = np.empty(26, np.int64)
+    undo_at = np.empty(budget + 1, np.int64)
+    undo_rank = np.empty(budget + 1, np.int64)
+    n_moved = 0
+    n_bridged = 0
+    n_dissolved = 0
+    for code in codes:
+        lin = code // n_ranks
+        L = code % n_ranks
+        if flat[lin] == L or L == 0:
+            continue
+        n_s = _neighbours_of(flat, L, dims, lin, 2, seeds)
+        for a in range(n_s):
+            s = seeds[a]
+            if flat[s] != L:
+                continue  # dissolved already
+            size = _fix_flood(flat, L, dims, s, budget, visited, comp)
+            if size > budget:
+                for u in range(budget + 1):
+                    visited[comp[u]] = 0
+                continue
+            # F = comp[:size] (flagged in visited) is a piece cut off when, in the input, it
+            # was connected to voxels that are still of L and not in F
+            if not _input_partner(vol_flat, values[L], flat, L, dims, s, 8 * budget, visited,
+                                  other):
+                for u in range(size):
+                    visited[comp[u]] = 0
+                continue
+            # reconnect it: a voxel next to F and to L outside F
+            bridge = -1
+            for u in range(size):
+                i = comp[u] // (n1 * n2)
+                j = (comp[u] // n2) % n1
+                k = comp[u] % n2
+                for dx in range(-1, 2):
+                    for dy in range(-1, 2):
+                        for dz in range(-1, 2):
+                            ii, jj, kk = i + dx, j + dy, k + dz
+                            if bridge >= 0 or not (0 <= ii < n0 and 0 <= jj < n1
+                                                   and 0 <= kk < n2):
+                                continue
+                            w = (ii * n1 + jj) * n2 + kk
+                            if flat[w] == L:
+                                continue
+                            # w must touch L outside F
+                            n_w = _neighbours_of(flat, L, dims, w, 1, around)
+                            touches = False
+                            for c in range(n_w):
+                                if not visited[around[c]]:
+                                    touches = True
+                            if touches and moved.shape[0] - n_moved > 0 and _fix_move(
+                                    ranks, w, L, frozen, topo, n_ranks, False, vals, mark,
+                                    stack):
+                                bridge = w
+            if bridge >= 0:
+                flat[bridge] = L
+                moved[n_moved] = bridge
+                n_moved += 1
+                n_bridged += 1
+                for u in range(size):
+                    visited[comp[u]] = 0
+                continue
+            # dissolve F: peel a voxel that can go, until none is left
+            left = size
+            n_undo = 0
+            progress = True
+            while left > 0 and progress:
+                progress = False
+                for u in range(size):
+                    p = comp[u]
+                    if flat[p] != L:
+                        continue
+                    # targets: the labels around p, most important first
+                    best = -1
+                    i = p // (n1 * n2)
+                    j = (p // n2) % n1
+                    k = p % n2
+                    cand_n = 0
+                    for dx in range(-1, 2):
+                        for dy in range(-1, 2):
+                            for dz in range(-1, 2):
+                                ii, jj, kk = i + dx, j + dy, k + dz
+                                if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
+                                    t = np.int64(ranks[ii, jj, kk])
+                                    if t != L:
+                                        dup = False
+                                        for c in range(cand_n):
+                                            if around[c] == t:
+                                                dup = True
+                                        if not dup:
+                                            around[cand_n] = t
+                                            cand_n += 1
+                    _sort_small(around, cand_n)
+                    for c in range(cand_n):
+                        if _fix_move(ranks, p, around[c], frozen, topo, n_ranks, True, vals,
+                                     mark, stack):
+                            best = around[c]
+                            break
+                    if best < 0:
+                        continue
+                    undo_at[n_undo] = p
+                    undo_rank[n_undo] = L
+                    n_undo += 1
+                    flat[p] = best
+                    left -= 1
+                    progress = True
+            for u in range(size):
+                visited[comp[u]] = 0
+            if left > 0 or moved.shape[0] - n_moved < n_undo:
+                for u in range(n_undo - 1, -1, -1):
+                    flat[undo_at[u]] = undo_rank[u]
+                continue
+            for u in range(n_undo):
+                moved[n_moved] = undo_at[u]
+                n_moved += 1
+            n_dissolved += 1
+    return n_moved, n_bridged, n_dissolved
+
+
 # --- the main loop ----------------------------------------------------------------------------
 
 

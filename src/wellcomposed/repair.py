@@ -64,6 +64,9 @@ class RepairStats:
     unsafe : the number of such changes (pops), 0 without ``keep_topology``.
     demotions : ``keep_topology`` only: removals that gave voxels to a less important label
         because that kept both labels' topology (see :func:`repair_labels`).
+    reconnected, dissolved : ``keep_topology`` only (:func:`repair_labels`): pieces of a label
+        cut off by an unsafe change that the fix-up pass joined back to the label by one voxel,
+        or dissolved into their neighbours (at most 64 voxels each), staying well-composed.
     undone_components, restored_voxels : what the ``min_component`` post-pass gave back.
     changed : voxels changed.
     seconds : wall time.
@@ -85,6 +88,8 @@ class RepairStats:
     topology_breaks: dict = field(default_factory=dict)
     unsafe: int = 0
     demotions: int = 0
+    reconnected: int = 0
+    dissolved: int = 0
     undone_components: int = 0
     restored_voxels: int = 0
     changed: int = 0
@@ -387,6 +392,57 @@ def _topology_breaks(unsafe, n_ranks, shape, ndim, label_of):
     for r, w in zip(rank.tolist(), where.tolist()):
         out.setdefault(label_of(r), []).append(tuple(w))
     return out
+
+
+#: keep_topology's fix-up pass: the largest piece cut off it reconnects or dissolves (voxels)
+_FIX_BUDGET = 128
+#: a reported label is checked against the input as a whole (and dropped from the report when
+#: its components and cavities are the input's) when its bounding box is at most this big
+_VERIFY_MAX = 1 << 21
+
+
+def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values):
+    """keep_topology's fix-up pass (_repair_nb.fix_splits) on ``ranks`` in place, after the run:
+    returns (linear indices of the voxels it moved, pieces reconnected, pieces dissolved)."""
+    codes = np.asarray(unsafe, np.int64)
+    vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
+    moved = np.empty(2 * _FIX_BUDGET * (len(codes) + 1), np.int64)
+    visited = np.zeros(ranks.size, np.uint8)
+    n_moved, bridged, dissolved = _repair_nb.fix_splits(ranks, n, frozen, topo, codes, flat,
+                                                        vals, _FIX_BUDGET, moved, visited)
+    return moved[:n_moved], int(bridged), int(dissolved)
+
+
+def _label_intact(before, after, label):
+    """Whether ``label``'s components and cavities in ``after`` are those of ``before``, as a
+    whole: every input component's voxels left lie in one output component, no more
+    components, no more complement components (6-connected, outside the grid included). None
+    when the label's bounding box is too big to check cheaply (_VERIFY_MAX)."""
+    from scipy import ndimage
+
+    a, b = before == label, after == label
+    where = np.nonzero(a | b)
+    if not where[0].size:
+        return True
+    lo = [int(w.min()) for w in where]
+    hi = [int(w.max()) + 1 for w in where]
+    if np.prod([h - l_ for l_, h in zip(lo, hi)]) > _VERIFY_MAX:
+        return None
+    box = tuple(slice(max(l_ - 1, 0), h + 1) for l_, h in zip(lo, hi))
+    a, b = a[box], b[box]
+    full = np.ones((3,) * a.ndim, bool)
+    ca, na = ndimage.label(a, full)
+    cb, nb = ndimage.label(b, full)
+    if nb > na:
+        return False
+    both = (ca > 0) & b
+    pairs = np.unique(np.stack([ca[both], cb[both]]), axis=1)
+    if pairs.shape[1] and np.unique(pairs[0]).size != pairs.shape[1]:
+        return False  # an input component in two output components
+    face = ndimage.generate_binary_structure(a.ndim, 1)
+    pa = ndimage.label(np.pad(~a, 1, constant_values=True), face)[1]
+    pb = ndimage.label(np.pad(~b, 1, constant_values=True), face)[1]
+    return pb <= pa
 
 
 def _check_time_limit(time_limit, method):
@@ -747,6 +803,15 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
             f"without changing a locked label (locked: {sorted(_py_list(locked))}); unlock a "
             f"label that touches it, or change the order."
         )
+    fixes = (0, 0)
+    if method != "exact" and keep_topology and unsafe and n > 2:
+        moved, *fixes = _fix_splits(ranks, n, frozen, topo, unsafe, flat, values)
+        if lazy:
+            log[0] = np.concatenate([log[0], moved])
+        elif moved.size:
+            vals = (values.view(np.uint8) if values.dtype == np.bool_ else values)
+            changed.reshape(-1)[moved] = (vals.astype(flat.dtype)[ranks.reshape(-1)[moved]]
+                                          != flat[moved])
     n_changed = None
     if method != "exact" and lazy:
         out = flat.copy()
@@ -770,8 +835,15 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     result_stats = _make_stats(stats, method, seed, used, changed, t0, post, n_changed)
     result_stats.solver = solver
     if method != "exact":
-        result_stats.topology_breaks = _topology_breaks(unsafe, n, vol.shape, ndim,
-                                                        lambda r: used[r])
+        breaks = _topology_breaks(unsafe, n, vol.shape, ndim, lambda r: used[r])
+        if keep_topology:
+            # an unsafe step need not break its label, and the fix-up may have mended one:
+            # check each reported label against the input as a whole where that is cheap
+            for label in list(breaks):
+                if _label_intact(vol if ndim == 3 else vol[0], image, label):
+                    del breaks[label]
+        result_stats.topology_breaks = breaks
+        result_stats.reconnected, result_stats.dissolved = fixes
     if topology:
         result_stats.topology = _topology_pair(np.asarray(labels), image)
     return RepairResult(image, changed, result_stats)
