@@ -91,13 +91,15 @@ def _check_guarantees(a, res, order, locked=(), one_sided=True):
         assert not ((out == last) & (a != last)).any()
     for lab in locked:
         np.testing.assert_array_equal(out == lab, a == lab)
-    # every label outside topology_breaks keeps its components and cavities
+    # every label outside topology_breaks keeps its components and cavities (an unsafe step
+    # need not be reported: the fix-up pass may mend it, checked here on the whole image)
     breaks = res.stats.topology_breaks
-    assert res.stats.unsafe == 0 or breaks
     for label in np.unique(a).tolist():
         if label not in breaks:
             assert split_or_new(a, out, label) is None, (label, breaks)
     for label, where in breaks.items():
+        # the report is exact on images this small: a reported label did break
+        assert split_or_new(a, out, label) is not None, (label, where)
         assert where and all(len(v) == a.ndim for v in where)
         for v in where:
             assert all(0 <= x < n for x, n in zip(v, a.shape))

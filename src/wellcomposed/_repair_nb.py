@@ -1097,10 +1097,11 @@ def _fix_block(ranks, v0, v1, v2, vals):
 
 
 @njit(cache=True, nogil=True)
-def _fix_move(ranks, lin, t, frozen, topo, n_ranks, dissolve, vals, mark, stack):
+def _fix_move(ranks, lin, t, frozen, topo, n_ranks, dissolve, vals, mark, stack, wc=True):
     """Whether giving voxel ``lin`` rank t is allowed (see above): no new critical
-    configuration, t keeps its topology, and its old rank too unless ``dissolve`` (then the old
-    rank may only lose a voxel without splitting, or its last voxel there). Does not move."""
+    configuration (not checked unless ``wc``), t keeps its topology, and its old rank too unless
+    ``dissolve`` (then the old rank may only lose a voxel without splitting, or its last voxel
+    there). Does not move."""
     n0, n1, n2 = ranks.shape
     v0 = lin // (n1 * n2)
     v1 = (lin // n2) % n1
@@ -1115,6 +1116,8 @@ def _fix_move(ranks, lin, t, frozen, topo, n_ranks, dissolve, vals, mark, stack)
     if bad & 1:
         if not dissolve or (_mask27_at(vals, 21, old) & _N26) != 0:
             return False
+    if not wc:
+        return True
     vals[21] = t
     seen = np.empty(27, np.int64)
     n_seen = 0
@@ -1247,12 +1250,14 @@ def _input_partner(vol_flat, value, flat, rank, dims, seed, budget, visited, out
 
 
 @njit(cache=True, nogil=True)
-def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, moved, visited):
+def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, moved, visited,
+               left_out):
     """The fix-up pass (see above) for the unsafe steps ``codes`` (``linear index * n_ranks +
     rank``, the run's log). ``vol_flat``: the input labels, ``values[rank]`` their value;
     ``visited``: uint8 zeros, one per voxel (left zero). Writes the linear index of every voxel
-    moved to ``moved`` (at most len(moved)); returns (voxels moved, pieces reconnected,
-    pieces dissolved)."""
+    moved to ``moved`` (at most len(moved)) and ``voxel * n_ranks + rank`` of a voxel of each
+    piece it could not fix to ``left`` (at most len(left)); returns (voxels moved, pieces
+    reconnected, pieces dissolved, pieces left)."""
     n0, n1, n2 = ranks.shape
     dims = (n0, n1, n2)
     flat = ranks.reshape(-1)
@@ -1268,6 +1273,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
     n_moved = 0
     n_bridged = 0
     n_dissolved = 0
+    n_left = 0
     for code in codes:
         lin = code // n_ranks
         L = code % n_ranks
@@ -1373,12 +1379,116 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
             if left > 0 or moved.shape[0] - n_moved < n_undo:
                 for u in range(n_undo - 1, -1, -1):
                     flat[undo_at[u]] = undo_rank[u]
+                if n_left < left_out.shape[0]:
+                    left_out[n_left] = s * n_ranks + L
+                    n_left += 1
                 continue
             for u in range(n_undo):
                 moved[n_moved] = undo_at[u]
                 n_moved += 1
             n_dissolved += 1
-    return n_moved, n_bridged, n_dissolved
+    return n_moved, n_bridged, n_dissolved, n_left
+
+
+@njit(cache=True, nogil=True)
+def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, out):
+    """For the piece of rank L holding voxel ``seed`` (at most ``budget`` voxels): the voxels
+    next to it and to L outside it whose move to L keeps the topology of both labels (critical
+    configurations not checked), in out[:n]; returns n (0 if the piece is not small)."""
+    n0, n1, n2 = ranks.shape
+    dims = (n0, n1, n2)
+    flat = ranks.reshape(-1)
+    vals = np.empty(64, np.int64)
+    mark = np.zeros(_WMAX + 1, np.int64)
+    stack = np.empty(_WMAX, np.int64)
+    comp = np.empty(budget + 2, np.int64)
+    around = np.empty(26, np.int64)
+    size = _fix_flood(flat, L, dims, seed, budget, visited, comp)
+    n = 0
+    if size <= budget:
+        for u in range(size):
+            i = comp[u] // (n1 * n2)
+            j = (comp[u] // n2) % n1
+            k = comp[u] % n2
+            for dx in range(-1, 2):
+                for dy in range(-1, 2):
+                    for dz in range(-1, 2):
+                        ii, jj, kk = i + dx, j + dy, k + dz
+                        if not (0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2):
+                            continue
+                        w = (ii * n1 + jj) * n2 + kk
+                        if flat[w] == L or visited[w] & 4 or n >= out.shape[0]:
+                            continue
+                        n_w = _neighbours_of(flat, L, dims, w, 1, around)
+                        touches = False
+                        for c in range(n_w):
+                            if not visited[around[c]] & 1:
+                                touches = True
+                        if touches and _fix_move(ranks, w, L, frozen, topo, n_ranks, False,
+                                                 vals, mark, stack, False):
+                            visited[w] |= 4
+                            out[n] = w
+                            n += 1
+    for u in range(n):
+        visited[out[u]] = 0
+    for u in range(min(size, budget + 1)):
+        visited[comp[u]] = 0
+    return n
+
+
+@njit(cache=True, nogil=True)
+def piece_size(ranks, L, seed, budget, visited, comp):
+    """Voxels of the 26-component of rank L holding ``seed``, up to budget + 1."""
+    n0, n1, n2 = ranks.shape
+    size = _fix_flood(ranks.reshape(-1), L, (n0, n1, n2), seed, budget, visited, comp)
+    for u in range(min(size, budget + 1)):
+        visited[comp[u]] = 0
+    return size
+
+
+@njit(cache=True, nogil=True)
+def _grow_box(boxes, t, i, j, k):
+    if i < boxes[t, 0]:
+        boxes[t, 0] = i
+    if j < boxes[t, 1]:
+        boxes[t, 1] = j
+    if k < boxes[t, 2]:
+        boxes[t, 2] = k
+    if i + 1 > boxes[t, 3]:
+        boxes[t, 3] = i + 1
+    if j + 1 > boxes[t, 4]:
+        boxes[t, 4] = j + 1
+    if k + 1 > boxes[t, 5]:
+        boxes[t, 5] = k + 1
+
+
+@njit(cache=True, nogil=True)
+def label_boxes(ranks, slot, vol_flat, target_values, where, boxes):
+    """Bounding boxes of some ranks in the output and the input together: ``slot[rank]`` the
+    row of ``boxes`` of each (-1: none), ``target_values[row]`` its value in the input
+    ``vol_flat``; ``where``: every voxel whose rank changed (repeats allowed), the only places
+    the input's boxes can reach past the output's. boxes[t] = (lo0, lo1, lo2, hi0, hi1, hi2),
+    hi exclusive."""
+    n0, n1, n2 = ranks.shape
+    for t in range(boxes.shape[0]):
+        boxes[t, 0] = n0
+        boxes[t, 1] = n1
+        boxes[t, 2] = n2
+        boxes[t, 3] = 0
+        boxes[t, 4] = 0
+        boxes[t, 5] = 0
+    for i in range(n0):
+        for j in range(n1):
+            row = ranks[i, j]
+            for k in range(n2):
+                t = slot[row[k]]
+                if t >= 0:
+                    _grow_box(boxes, t, i, j, k)
+    for p in where:
+        v = vol_flat[p]
+        for t in range(boxes.shape[0]):
+            if v == target_values[t]:
+                _grow_box(boxes, t, p // (n1 * n2), (p // n2) % n1, p % n2)
 
 
 # --- the main loop ----------------------------------------------------------------------------

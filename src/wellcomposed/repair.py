@@ -401,48 +401,135 @@ _FIX_BUDGET = 128
 _VERIFY_MAX = 1 << 21
 
 
+#: keep_topology's fix-up: bridges tried per piece with a repair run after them, and the pops
+#: such a run may take
+_RERUN_TRIES = 12
+_RERUN_POPS = 20000
+
+
 def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values):
-    """keep_topology's fix-up pass (_repair_nb.fix_splits) on ``ranks`` in place, after the run:
-    returns (linear indices of the voxels it moved, pieces reconnected, pieces dissolved)."""
+    """keep_topology's fix-up pass on ``ranks`` in place, after the run: returns (linear
+    indices of the voxels it moved, pieces reconnected, pieces dissolved).
+
+    First _repair_nb.fix_splits (one-voxel bridges and dissolutions that stay well-composed);
+    then, for each piece still cut off, a bridge voxel that keeps both labels' topology but
+    creates critical configurations, followed by a keep_topology run of the paper's loop from
+    those configurations: kept when that run makes no unsafe step and the piece is joined,
+    undone otherwise (_RERUN_TRIES bridges per piece)."""
     codes = np.asarray(unsafe, np.int64)
     vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
     moved = np.empty(2 * _FIX_BUDGET * (len(codes) + 1), np.int64)
     visited = np.zeros(ranks.size, np.uint8)
-    n_moved, bridged, dissolved = _repair_nb.fix_splits(ranks, n, frozen, topo, codes, flat,
-                                                        vals, _FIX_BUDGET, moved, visited)
-    return moved[:n_moved], int(bridged), int(dissolved)
+    left = np.empty(len(codes) * 4 + 4, np.int64)
+    n_moved, bridged, dissolved, n_left = _repair_nb.fix_splits(
+        ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left)
+    moved = [moved[:n_moved]]
+    snap = None
+    keep = 1 if n <= 2 else n
+    shape = ranks.shape
+    comp = np.empty(_FIX_BUDGET + 2, np.int64)
+    cands = np.empty(26 * _FIX_BUDGET, np.int64)
+    flat_ranks = ranks.reshape(-1)
+    for code in left[:n_left].tolist():
+        seed, L = divmod(code, n)
+        if flat_ranks[seed] != L:
+            continue
+        size = _repair_nb.piece_size(ranks, L, seed, _FIX_BUDGET, visited, comp)
+        if size > _FIX_BUDGET:
+            continue  # joined by an earlier bridge
+        nc = _repair_nb.bridge_candidates(ranks, n, frozen, topo, seed, L, _FIX_BUDGET, visited,
+                                          cands)
+        for w in cands[:min(nc, _RERUN_TRIES)].tolist():
+            if snap is None:
+                snap = ranks.copy().reshape(-1)
+            flat_ranks[w] = L
+            ok, log = _rerun_from(ranks, n, keep, frozen, topo, w)
+            where = np.concatenate([[w], log]).astype(np.int64)
+            if ok and _repair_nb.piece_size(ranks, L, seed, size, visited, comp) > size:
+                snap[where] = flat_ranks[where]
+                moved.append(where)
+                bridged += 1
+                break
+            flat_ranks[where] = snap[where]
+    return np.concatenate(moved), int(bridged), int(dissolved)
+
+
+def _rerun_from(ranks, n, keep, frozen, topo, w):
+    """The paper's loop with keep_topology from the critical configurations of the cubes
+    around voxel w: (True when it finished without an unsafe step within _RERUN_POPS pops,
+    the linear indices of the voxels it changed)."""
+    n0, n1, n2 = ranks.shape
+    i, j, k = np.unravel_index(w, ranks.shape)
+    origins = sorted((a * n1 + b) * n2 + c for a in (i - 1, i) for b in (j - 1, j)
+                     for c in (k - 1, k) if a >= 0 and b >= 0 and c >= 0)
+    out = np.empty(8 * keep, np.int64)
+    found = out[:_repair_nb.rescan_origins(ranks, keep, np.array(origins, np.int64), out)]
+    buf, starts, caps, heads, tails = _pack_queues(_split_by_rank(found, keep)
+                                                   + [np.empty(0, np.int64)] * 2)
+    stats = _new_stats()
+    current = np.full(1, -1, np.int64)
+    rng = np.array([w], np.uint64)
+    demoted = np.zeros(ranks.size, np.uint8)
+    done = False
+    while not done and stats[_repair_nb.POPS] < _RERUN_POPS:
+        done, buf = _repair_nb.run(ranks, n, keep, frozen, buf, starts, caps, heads, tails,
+                                   current, rng, stats, _RERUN_POPS - stats[_repair_nb.POPS],
+                                   topo, demoted)
+    seg = starts[keep]
+    log = buf[seg + heads[keep]:seg + tails[keep]].copy()
+    ok = done and not stats[_repair_nb.UNSAFE] and stats[_repair_nb.STUCK_ORIGIN] < 0
+    return bool(ok), log
 
 
 def _label_intact(before, after, label):
-    """Whether ``label``'s components and cavities in ``after`` are those of ``before``, as a
-    whole: every input component's voxels left lie in one output component, no more
-    components, no more complement components (6-connected, outside the grid included). None
-    when the label's bounding box is too big to check cheaply (_VERIFY_MAX)."""
+    """Whether ``label``'s components and cavities in ``after`` are those of ``before`` (crops
+    holding the label with a margin of one voxel where the grid allows): every input
+    component's voxels left lie in one output component, no more components, no more
+    complement components (6-connected, outside the grid included)."""
     from scipy import ndimage
 
     a, b = before == label, after == label
-    where = np.nonzero(a | b)
-    if not where[0].size:
-        return True
-    lo = [int(w.min()) for w in where]
-    hi = [int(w.max()) + 1 for w in where]
-    if np.prod([h - l_ for l_, h in zip(lo, hi)]) > _VERIFY_MAX:
-        return None
-    box = tuple(slice(max(l_ - 1, 0), h + 1) for l_, h in zip(lo, hi))
-    a, b = a[box], b[box]
     full = np.ones((3,) * a.ndim, bool)
     ca, na = ndimage.label(a, full)
     cb, nb = ndimage.label(b, full)
     if nb > na:
         return False
     both = (ca > 0) & b
-    pairs = np.unique(np.stack([ca[both], cb[both]]), axis=1)
-    if pairs.shape[1] and np.unique(pairs[0]).size != pairs.shape[1]:
+    pairs = np.unique(ca[both].astype(np.int64) * (nb + 1) + cb[both])
+    if np.unique(pairs // (nb + 1)).size != pairs.size:
         return False  # an input component in two output components
     face = ndimage.generate_binary_structure(a.ndim, 1)
     pa = ndimage.label(np.pad(~a, 1, constant_values=True), face)[1]
     pb = ndimage.label(np.pad(~b, 1, constant_values=True), face)[1]
     return pb <= pa
+
+
+def _verify_breaks(breaks, vol, image, ranks, flat, values, used, where):
+    """Drop from ``breaks`` the labels whose components and cavities are, as a whole, the
+    input's (an unsafe step need not break its label; the fix-up may have mended it). Only
+    labels whose bounding box is at most _VERIFY_MAX voxels are checked; the others stay.
+    ``image`` the output, ``ranks`` the run's, ``flat`` the input, flat, ``where`` every voxel
+    the run changed (repeats allowed)."""
+    if not breaks:
+        return breaks
+    rank_of = {v: r for r, v in enumerate(used)}
+    slot = np.full(len(used), -1, np.int64)
+    for t, label in enumerate(breaks):
+        slot[rank_of[label]] = t
+    vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
+    targets = vals[[rank_of[label] for label in breaks]]
+    boxes = np.empty((len(breaks), 6), np.int64)
+    _repair_nb.label_boxes(ranks, slot, flat, targets, where, boxes)
+    out = dict(breaks)
+    for label, box in zip(list(breaks), boxes.tolist()):
+        lo, hi = box[:3], box[3:]
+        if np.prod([max(h - l_, 0) for l_, h in zip(lo, hi)]) > _VERIFY_MAX:
+            continue
+        # one voxel of margin: where the crop stops inside the grid, the label does not reach
+        crop = tuple(slice(max(l_ - 1, 0), h + 1) for l_, h in zip(lo, hi))
+        if _label_intact(vol[crop], image[crop], label):
+            del out[label]
+    return out
 
 
 def _check_time_limit(time_limit, method):
@@ -825,23 +912,21 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         image = image.astype(in_dtype, copy=False)
     else:
         image = from_ranks(ranks, values, vol.dtype).astype(in_dtype, copy=False)
-    del ranks, flat
     post = _post_pass(image, vol, changed, min_component)
     if post != (0, 0):
         n_changed = None
+    used = tuple(_py_list(values))
+    if method != "exact":
+        breaks = _topology_breaks(unsafe, n, vol.shape, ndim, lambda r: used[r])
+        if keep_topology and breaks:
+            where = log[0] if lazy else np.flatnonzero(changed)
+            breaks = _verify_breaks(breaks, vol, image, ranks, flat, values, used, where)
+    del ranks, flat
     if ndim == 2:
         image, changed = image[0], changed[0]
-    used = tuple(_py_list(values))
     result_stats = _make_stats(stats, method, seed, used, changed, t0, post, n_changed)
     result_stats.solver = solver
     if method != "exact":
-        breaks = _topology_breaks(unsafe, n, vol.shape, ndim, lambda r: used[r])
-        if keep_topology:
-            # an unsafe step need not break its label, and the fix-up may have mended one:
-            # check each reported label against the input as a whole where that is cheap
-            for label in list(breaks):
-                if _label_intact(vol if ndim == 3 else vol[0], image, label):
-                    del breaks[label]
         result_stats.topology_breaks = breaks
         result_stats.reconnected, result_stats.dissolved = fixes
     if topology:
