@@ -215,3 +215,113 @@ def test_bit_parallel_window_matches_the_flood():
                     assert got == want
                     seen.add(want)
     assert seen == {True, False}
+
+
+def _line_cut():
+    """Label 2 a straight line inside label 1, label 3 a block in a corner; the "repair" gave
+    one voxel of the line to label 1, cutting off a piece of two voxels at one end."""
+    a = np.ones((9, 9, 12), np.uint8)
+    a[4, 4, 1:11] = 2
+    a[:3, :3, :3] = 3
+    out = a.copy()
+    out[4, 4, 8] = 1  # pieces 1..7 and 9..10
+    return a, out
+
+
+def test_fix_up_dissolves_a_small_piece_cut_off():
+    import importlib
+
+    rp = importlib.import_module("wellcomposed.repair")
+    a, out = _line_cut()
+    order = [1, 2, 3]
+    ranks = np.zeros(out.shape, np.uint8)
+    for r, v in enumerate(order):
+        ranks[out == v] = r
+    flat = np.ascontiguousarray(a).reshape(-1)
+    values = np.array(order, np.uint8)
+    cut = np.ravel_multi_index((4, 4, 8), a.shape)
+    moved, bridged, dissolved = rp._fix_splits(ranks, 3, np.zeros(3, np.uint8),
+                                               np.ones(3, np.uint8), [cut * 3 + 1], flat,
+                                               values)
+    fixed = values[ranks]
+    assert split_or_new(a, out, 2) is not None  # the case: label 2 was split
+    assert dissolved == 1 and bridged == 0
+    assert sorted(moved.tolist()) == sorted(np.ravel_multi_index(
+        ([4, 4], [4, 4], [9, 10]), a.shape).tolist())
+    assert (fixed[4, 4, 9:11] == 1).all()  # given to the label around them
+    for label in (1, 2, 3):
+        assert split_or_new(a, fixed, label) is None, label
+    assert all(c == (0, 0) for c in ref_count_critical_labels(fixed).values())
+
+
+def test_fix_up_reconnects_when_a_voxel_can_bridge():
+    """The cut voxel went to label 3 (not the most important label): giving it back to 2
+    keeps 3 whole and well-composed, so the piece is joined instead of dissolved."""
+    import importlib
+
+    rp = importlib.import_module("wellcomposed.repair")
+    a, out = _line_cut()
+    a[3:6, 3:6, 8] = 3  # label 3: a 3x3 plate the line goes through
+    a[4, 4, 8] = 2
+    a[:3, :3, :3] = 1
+    out = a.copy()
+    out[4, 4, 8] = 3  # the plate took the line's voxel
+    order = [1, 2, 3]
+    ranks = np.zeros(out.shape, np.uint8)
+    for r, v in enumerate(order):
+        ranks[out == v] = r
+    flat = np.ascontiguousarray(a).reshape(-1)
+    values = np.array(order, np.uint8)
+    cut = np.ravel_multi_index((4, 4, 8), a.shape)
+    assert split_or_new(a, out, 2) is not None
+    moved, bridged, dissolved = rp._fix_splits(ranks, 3, np.zeros(3, np.uint8),
+                                               np.ones(3, np.uint8), [cut * 3 + 1], flat,
+                                               values)
+    fixed = values[ranks]
+    assert bridged == 1 and dissolved == 0 and moved.tolist() == [cut]
+    np.testing.assert_array_equal(fixed, a)
+
+
+def test_fix_up_never_takes_from_the_first_label_or_gives_to_the_last():
+    """The same cut with the line as the most important label: nothing may take its voxels,
+    so the piece stays, and the run's report keeps it."""
+    import importlib
+
+    rp = importlib.import_module("wellcomposed.repair")
+    a, out = _line_cut()
+    order = [2, 3, 1]  # 2 first (only grows), 1 last (only shrinks)
+    ranks = np.zeros(out.shape, np.uint8)
+    for r, v in enumerate(order):
+        ranks[out == v] = r
+    before = ranks.copy()
+    flat = np.ascontiguousarray(a).reshape(-1)
+    values = np.array(order, np.uint8)
+    cut = np.ravel_multi_index((4, 4, 8), a.shape)
+    moved, bridged, dissolved = rp._fix_splits(ranks, 3, np.zeros(3, np.uint8),
+                                               np.ones(3, np.uint8), [cut * 3 + 0], flat,
+                                               values)
+    assert (bridged, dissolved, moved.size) == (0, 0, 0)
+    np.testing.assert_array_equal(ranks, before)
+
+
+@pytest.mark.parametrize("case", range(30))
+def test_label_intact_matches_the_reference(case):
+    """_repair_nb.label_intact (the check that drops a label from topology_breaks) agrees with
+    split_or_new (scipy labelling) on random label pairs."""
+    from wellcomposed import _repair_nb as r
+
+    rng = np.random.default_rng(900 + case)
+    shape = tuple(int(x) for x in rng.integers(5, 12, 3))
+    a = _blocky(rng, shape, 3).astype(np.uint8)
+    b = a.copy()
+    flip = rng.random(shape) < rng.uniform(0.01, 0.2)
+    b[flip] = rng.integers(0, 3, size=int(flip.sum()))
+    for label in (0, 1, 2):
+        where = np.argwhere((a == label) | (b == label))
+        if not len(where):
+            continue
+        lo = np.maximum(where.min(0) - 1, 0).astype(np.int64)
+        hi = np.minimum(where.max(0) + 2, shape).astype(np.int64)
+        got = r.label_intact(a.reshape(-1), np.uint8(label), b.reshape(-1), np.uint8(label),
+                             shape, lo, hi)
+        assert got == (split_or_new(a, b, label) is None), (case, label)

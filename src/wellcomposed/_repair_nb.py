@@ -1250,6 +1250,22 @@ def _input_partner(vol_flat, value, flat, rank, dims, seed, budget, visited, out
 
 
 @njit(cache=True, nogil=True)
+def _sort_pieces(size, seed, n, big):
+    """Move piece ``big`` to the end of size[:n], seed[:n] and sort the others by size."""
+    size[big], size[n - 1] = size[n - 1], size[big]
+    seed[big], seed[n - 1] = seed[n - 1], seed[big]
+    for u in range(1, n - 1):
+        x, y = size[u], seed[u]
+        w = u - 1
+        while w >= 0 and size[w] > x:
+            size[w + 1] = size[w]
+            seed[w + 1] = seed[w]
+            w -= 1
+        size[w + 1] = x
+        seed[w + 1] = y
+
+
+@njit(cache=True, nogil=True)
 def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, moved, visited,
                left_out):
     """The fix-up pass (see above) for the unsafe steps ``codes`` (``linear index * n_ranks +
@@ -1267,6 +1283,8 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
     comp = np.empty(budget + 2, np.int64)
     other = np.empty(8 * budget + 8, np.int64)
     seeds = np.empty(124, np.int64)
+    g_seed = np.empty(124, np.int64)
+    g_size = np.empty(124, np.int64)
     around = np.empty(26, np.int64)
     undo_at = np.empty(budget + 1, np.int64)
     undo_rank = np.empty(budget + 1, np.int64)
@@ -1280,8 +1298,37 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
         if flat[lin] == L or L == 0:
             continue
         n_s = _neighbours_of(flat, L, dims, lin, 2, seeds)
+        # the pieces of L around lin: one seed and the size (up to budget + 1) of each
+        n_g = 0
         for a in range(n_s):
             s = seeds[a]
+            if visited[s]:
+                continue
+            size = _fix_flood(flat, L, dims, s, budget, visited, comp)
+            g_seed[n_g] = s
+            g_size[n_g] = size
+            n_g += 1
+            if size <= budget:
+                for u in range(size):
+                    visited[comp[u]] = 8  # still flagged: the seeds of this piece are skipped
+            else:
+                for u in range(budget + 1):
+                    visited[comp[u]] = 0
+        for a in range(n_s):
+            visited[seeds[a]] = 0
+        for a in range(n_g):
+            if g_size[a] <= budget:
+                _fix_flood(flat, L, dims, g_seed[a], budget, visited, comp)
+                for u in range(g_size[a]):
+                    visited[comp[u]] = 0
+        # keep the largest piece; the others, smallest first, are the ones cut off
+        big = 0
+        for a in range(1, n_g):
+            if g_size[a] > g_size[big]:
+                big = a
+        _sort_pieces(g_size, g_seed, n_g, big)
+        for a in range(n_g - 1):
+            s = g_seed[a]
             if flat[s] != L:
                 continue  # dissolved already
             size = _fix_flood(flat, L, dims, s, budget, visited, comp)
@@ -1489,6 +1536,92 @@ def label_boxes(ranks, slot, vol_flat, target_values, where, boxes):
         for t in range(boxes.shape[0]):
             if v == target_values[t]:
                 _grow_box(boxes, t, p // (n1 * n2), (p // n2) % n1, p % n2)
+
+
+@njit(cache=True, nogil=True)
+def _box_components(arr, value, dims, lo, hi, inside, six, comp, queue):
+    """Components of {arr == value} (``inside``) or of its complement in the box [lo, hi) of
+    the flat grid ``arr`` (26- or, ``six``, 6-adjacency). ``comp``: int32 work space of the
+    box padded by one voxel (afterwards: component 1.. of each voxel, -2 not in the set, -1 the
+    padding); returns (count, count of those touching the box's faces)."""
+    n0, n1, n2 = dims
+    b0, b1, b2 = hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]
+    p1, p2 = b1 + 2, b2 + 2
+    comp[:(b0 + 2) * p1 * p2] = -1
+    for x in range(b0):
+        for y in range(b1):
+            g = ((lo[0] + x) * n1 + lo[1] + y) * n2 + lo[2]
+            u = ((x + 1) * p1 + y + 1) * p2 + 1
+            for z in range(b2):
+                comp[u + z] = 0 if (arr[g + z] == value) == inside else -2
+    offs = np.empty(26, np.int64)
+    n_off = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                d = abs(dx) + abs(dy) + abs(dz)
+                if d == 0 or (six and d != 1):
+                    continue
+                offs[n_off] = (dx * p1 + dy) * p2 + dz
+                n_off += 1
+    n = 0
+    touching = 0
+    for x in range(b0):
+        for y in range(b1):
+            u0 = ((x + 1) * p1 + y + 1) * p2 + 1
+            for z in range(b2):
+                start = u0 + z
+                if comp[start] != 0:
+                    continue
+                n += 1
+                comp[start] = n
+                queue[0] = start
+                head, tail = 0, 1
+                border = False
+                while head < tail:
+                    u = queue[head]
+                    head += 1
+                    for t in range(n_off):
+                        w = u + offs[t]
+                        c = comp[w]
+                        if c == 0:
+                            comp[w] = n
+                            queue[tail] = w
+                            tail += 1
+                        elif c == -1:
+                            border = True
+                if border:
+                    touching += 1
+    return n, touching
+
+
+@njit(cache=True, nogil=True)
+def label_intact(a_flat, a_value, b_flat, b_value, dims, lo, hi):
+    """Whether the label (``a_value`` in the input ``a_flat``, ``b_value`` in the output) keeps
+    its components and cavities: every input component's voxels left lie in one output
+    component, no more components, no more cavities (complement components, 6-adjacent, that
+    do not reach the outside). [lo, hi): a box holding the label with one voxel of margin
+    where the grid allows, so that its faces belong to the outside."""
+    size = (hi[0] - lo[0] + 2) * (hi[1] - lo[1] + 2) * (hi[2] - lo[2] + 2)
+    ca = np.empty(size, np.int32)
+    cb = np.empty(size, np.int32)
+    queue = np.empty(size, np.int64)
+    na, _ = _box_components(a_flat, a_value, dims, lo, hi, True, False, ca, queue)
+    nb, _ = _box_components(b_flat, b_value, dims, lo, hi, True, False, cb, queue)
+    if nb > na:
+        return False
+    first = np.zeros(na + 1, np.int32)
+    for u in range(size):
+        if ca[u] > 0 and cb[u] > 0:
+            if first[ca[u]] == 0:
+                first[ca[u]] = cb[u]
+            elif first[ca[u]] != cb[u]:
+                return False
+    mb, tb = _box_components(b_flat, b_value, dims, lo, hi, False, True, cb, queue)
+    if mb == tb:
+        return True  # no cavity at all
+    ma, ta = _box_components(a_flat, a_value, dims, lo, hi, False, True, ca, queue)
+    return mb - tb <= ma - ta
 
 
 # --- the main loop ----------------------------------------------------------------------------

@@ -481,32 +481,10 @@ def _rerun_from(ranks, n, keep, frozen, topo, w):
     return bool(ok), log
 
 
-def _label_intact(before, after, label):
-    """Whether ``label``'s components and cavities in ``after`` are those of ``before`` (crops
-    holding the label with a margin of one voxel where the grid allows): every input
-    component's voxels left lie in one output component, no more components, no more
-    complement components (6-connected, outside the grid included)."""
-    from scipy import ndimage
-
-    a, b = before == label, after == label
-    full = np.ones((3,) * a.ndim, bool)
-    ca, na = ndimage.label(a, full)
-    cb, nb = ndimage.label(b, full)
-    if nb > na:
-        return False
-    both = (ca > 0) & b
-    pairs = np.unique(ca[both].astype(np.int64) * (nb + 1) + cb[both])
-    if np.unique(pairs // (nb + 1)).size != pairs.size:
-        return False  # an input component in two output components
-    face = ndimage.generate_binary_structure(a.ndim, 1)
-    pa = ndimage.label(np.pad(~a, 1, constant_values=True), face)[1]
-    pb = ndimage.label(np.pad(~b, 1, constant_values=True), face)[1]
-    return pb <= pa
-
-
 def _verify_breaks(breaks, vol, image, ranks, flat, values, used, where):
     """Drop from ``breaks`` the labels whose components and cavities are, as a whole, the
-    input's (an unsafe step need not break its label; the fix-up may have mended it). Only
+    input's (_repair_nb.label_intact; an unsafe step need not break its label, and the fix-up
+    may have mended it). Only
     labels whose bounding box is at most _VERIFY_MAX voxels are checked; the others stay.
     ``image`` the output, ``ranks`` the run's, ``flat`` the input, flat, ``where`` every voxel
     the run changed (repeats allowed)."""
@@ -520,14 +498,20 @@ def _verify_breaks(breaks, vol, image, ranks, flat, values, used, where):
     targets = vals[[rank_of[label] for label in breaks]]
     boxes = np.empty((len(breaks), 6), np.int64)
     _repair_nb.label_boxes(ranks, slot, flat, targets, where, boxes)
+    out_flat = np.ascontiguousarray(image).reshape(-1)
+    if out_flat.dtype == np.bool_:
+        out_flat = out_flat.view(np.uint8)
     out = dict(breaks)
     for label, box in zip(list(breaks), boxes.tolist()):
         lo, hi = box[:3], box[3:]
         if np.prod([max(h - l_, 0) for l_, h in zip(lo, hi)]) > _VERIFY_MAX:
             continue
-        # one voxel of margin: where the crop stops inside the grid, the label does not reach
-        crop = tuple(slice(max(l_ - 1, 0), h + 1) for l_, h in zip(lo, hi))
-        if _label_intact(vol[crop], image[crop], label):
+        # one voxel of margin: where the box stops inside the grid, the label does not reach
+        box_lo = np.array([max(l_ - 1, 0) for l_ in lo], np.int64)
+        box_hi = np.array([min(h + 1, d) for h, d in zip(hi, ranks.shape)], np.int64)
+        value = vals[rank_of[label]]
+        if _repair_nb.label_intact(flat, value, out_flat, out_flat.dtype.type(value),
+                                   ranks.shape, box_lo, box_hi):
             del out[label]
     return out
 
