@@ -1250,11 +1250,9 @@ def _input_partner(vol_flat, value, flat, rank, dims, seed, budget, visited, out
 
 
 @njit(cache=True, nogil=True)
-def _sort_pieces(size, seed, n, big):
-    """Move piece ``big`` to the end of size[:n], seed[:n] and sort the others by size."""
-    size[big], size[n - 1] = size[n - 1], size[big]
-    seed[big], seed[n - 1] = seed[n - 1], seed[big]
-    for u in range(1, n - 1):
+def _sort_pieces(size, seed, n):
+    """Sort size[:n] (and seed[:n] with it) in increasing order."""
+    for u in range(1, n):
         x, y = size[u], seed[u]
         w = u - 1
         while w >= 0 and size[w] > x:
@@ -1285,6 +1283,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
     seeds = np.empty(124, np.int64)
     g_seed = np.empty(124, np.int64)
     g_size = np.empty(124, np.int64)
+    flagged = np.empty(124 * (budget + 2), np.int64)
     around = np.empty(26, np.int64)
     undo_at = np.empty(budget + 1, np.int64)
     undo_rank = np.empty(budget + 1, np.int64)
@@ -1300,6 +1299,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
         n_s = _neighbours_of(flat, L, dims, lin, 2, seeds)
         # the pieces of L around lin: one seed and the size (up to budget + 1) of each
         n_g = 0
+        n_f = 0
         for a in range(n_s):
             s = seeds[a]
             if visited[s]:
@@ -1308,26 +1308,17 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
             g_seed[n_g] = s
             g_size[n_g] = size
             n_g += 1
-            if size <= budget:
-                for u in range(size):
-                    visited[comp[u]] = 8  # still flagged: the seeds of this piece are skipped
-            else:
-                for u in range(budget + 1):
-                    visited[comp[u]] = 0
-        for a in range(n_s):
-            visited[seeds[a]] = 0
+            # left flagged (so that the other seeds of this piece are skipped) until all are seen
+            for u in range(min(size, budget + 1)):
+                flagged[n_f] = comp[u]
+                n_f += 1
+        for u in range(n_f):
+            visited[flagged[u]] = 0
+        n_f = 0
+        # smallest first: a piece is cut off while some voxel of L outside it was connected to
+        # it in the input (so the last of two pieces, once the other is dissolved, stays)
+        _sort_pieces(g_size, g_seed, n_g)
         for a in range(n_g):
-            if g_size[a] <= budget:
-                _fix_flood(flat, L, dims, g_seed[a], budget, visited, comp)
-                for u in range(g_size[a]):
-                    visited[comp[u]] = 0
-        # keep the largest piece; the others, smallest first, are the ones cut off
-        big = 0
-        for a in range(1, n_g):
-            if g_size[a] > g_size[big]:
-                big = a
-        _sort_pieces(g_size, g_seed, n_g, big)
-        for a in range(n_g - 1):
             s = g_seed[a]
             if flat[s] != L:
                 continue  # dissolved already
