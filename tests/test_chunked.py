@@ -291,3 +291,66 @@ def test_non_finite_rejected_like_in_memory(bad, kind):
 def test_labels_chunked_rejects_string_locks():
     with pytest.raises(TypeError, match="locked must"):
         chunked.repair_labels_chunked(np.zeros((4, 4, 4), np.uint8), chunks=2, locked="3")
+
+
+# ------------------------------------------------------------------------ keep_topology
+
+
+def test_keep_topology_one_block_is_the_in_memory_repair():
+    from test_keep_topology import _blocky
+
+    a = _blocky(np.random.default_rng(3), (12, 11, 10), 4).astype(np.uint8)
+    order = (2, 1, 3, 0)
+    y, info = chunked.repair_labels_chunked(da.from_array(a, chunks=a.shape), order=order,
+                                            seed=3, keep_topology=True, return_info=True)
+    from wellcomposed.repair import _BlockOrder  # how the blocks are repaired: monotone
+
+    mem = wc.repair_labels(a, order=_BlockOrder(order), seed=chunked._derive_seed(3, 0, 0, 0, 0),
+                           keep_topology=True)
+    np.testing.assert_array_equal(y.compute(), mem.image)
+    assert info.keep_topology and info.topology_unchecked == {}  # one block: no inner face
+    assert info.topology_breaks == mem.stats.topology_breaks
+    assert info.unsafe == mem.stats.unsafe
+
+
+@pytest.mark.parametrize("case", range(8))
+def test_keep_topology_chunked_reports_every_label_it_may_break(case):
+    """Blocks and windows are repaired as images of their own: every label whose components
+    or cavities changed is in topology_breaks or topology_unchecked (the changes on inner
+    faces), with voxels inside the array; the other guarantees of the chunked repair hold."""
+    from test_keep_topology import _blocky, split_or_new
+
+    rng = np.random.default_rng(50 + case)
+    shape = (14, 13, 12) if case % 2 else (1, 17, 19)
+    a = _blocky(rng, shape, int(rng.integers(3, 6))).astype(np.uint8)
+    if case % 2 == 0:
+        a = a[0]  # 2D
+    order = tuple(int(v) for v in rng.permutation(np.unique(a)))
+    chunks = (5, 4, 6) if a.ndim == 3 else (6, 7)
+    y, info = chunked.repair_labels_chunked(da.from_array(a, chunks=chunks), order=order,
+                                            seed=case, keep_topology=True, halo=3,
+                                            return_info=True)
+    r = y.compute()
+    assert wc.is_well_composed(r)
+    rank = {v: i for i, v in enumerate(order)}
+    assert (np.vectorize(rank.get)(r) <= np.vectorize(rank.get)(a)).all()
+    reported = set(info.topology_breaks) | set(info.topology_unchecked)
+    for label in order:
+        if label not in reported:
+            assert split_or_new(a, r, label) is None, (label, info.topology_unchecked)
+    for where in list(info.topology_breaks.values()) + list(info.topology_unchecked.values()):
+        for v in where:
+            assert len(v) == a.ndim and all(0 <= c < n for c, n in zip(v, a.shape))
+            assert r[v] != a[v] or where is info.topology_breaks.get(r[v])
+
+
+def test_keep_topology_chunked_binary_and_errors():
+    a = noise((12, 12, 12), 0.45, 11)
+    y, info = chunked.repair_chunked(da.from_array(a, chunks=6), seed=1, keep_topology=True,
+                                     return_info=True)
+    r = y.compute()
+    assert wc.is_well_composed(r) and (r >= a).all() and info.keep_topology
+    assert set(info.topology_breaks) | set(info.topology_unchecked) <= {1}
+    with pytest.raises(TypeError, match="keep_topology must be True or False"):
+        chunked.repair_labels_chunked(da.from_array(a.astype(np.uint8), chunks=6),
+                                      keep_topology="yes")

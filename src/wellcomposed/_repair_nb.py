@@ -1097,17 +1097,19 @@ def _fix_block(ranks, v0, v1, v2, vals):
 
 
 @njit(cache=True, nogil=True)
-def _fix_move(ranks, lin, t, frozen, topo, n_ranks, dissolve, vals, mark, stack, wc=True):
+def _fix_move(ranks, lin, t, frozen, topo, n_ranks, dissolve, vals, mark, stack, wc=True,
+              monotone=False):
     """Whether giving voxel ``lin`` rank t is allowed (see above): no new critical
     configuration (not checked unless ``wc``), t keeps its topology, and its old rank too unless
     ``dissolve`` (then the old rank may only lose a voxel without splitting, or its last voxel
-    there). Does not move."""
+    there). ``monotone``: only to a more important rank. Does not move."""
     n0, n1, n2 = ranks.shape
     v0 = lin // (n1 * n2)
     v1 = (lin // n2) % n1
     v2 = lin % n2
     old = np.int64(ranks[v0, v1, v2])
-    if t == old or t < 0 or frozen[t] or frozen[old] or old == 0 or t == n_ranks - 1:
+    if t == old or t < 0 or frozen[t] or frozen[old] or old == 0 or t == n_ranks - 1 or (
+            monotone and t > old):
         return False
     _fix_block(ranks, v0, v1, v2, vals)
     bad = _step_breaks(vals, 21, t, topo, ranks, v0, v1, v2, mark, stack, True)
@@ -1265,7 +1267,7 @@ def _sort_pieces(size, seed, n):
 
 @njit(cache=True, nogil=True)
 def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, moved, visited,
-               left_out):
+               left_out, monotone):
     """The fix-up pass (see above) for the unsafe steps ``codes`` (``linear index * n_ranks +
     rank``, the run's log). ``vol_flat``: the input labels, ``values[rank]`` their value;
     ``visited``: uint8 zeros, one per voxel (left zero). Writes the linear index of every voxel
@@ -1358,7 +1360,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
                                     touches = True
                             if touches and moved.shape[0] - n_moved > 0 and _fix_move(
                                     ranks, w, L, frozen, topo, n_ranks, False, vals, mark,
-                                    stack):
+                                    stack, True, monotone):
                                 bridge = w
             if bridge >= 0:
                 flat[bridge] = L
@@ -1401,7 +1403,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
                     _sort_small(around, cand_n)
                     for c in range(cand_n):
                         if _fix_move(ranks, p, around[c], frozen, topo, n_ranks, True, vals,
-                                     mark, stack):
+                                     mark, stack, True, monotone):
                             best = around[c]
                             break
                     if best < 0:
@@ -1429,7 +1431,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
 
 
 @njit(cache=True, nogil=True)
-def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, out):
+def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, out, monotone):
     """For the piece of rank L holding voxel ``seed`` (at most ``budget`` voxels): the voxels
     next to it and to L outside it whose move to L keeps the topology of both labels (critical
     configurations not checked), in out[:n]; returns n (0 if the piece is not small)."""
@@ -1463,7 +1465,7 @@ def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, ou
                             if not visited[around[c]] & 1:
                                 touches = True
                         if touches and _fix_move(ranks, w, L, frozen, topo, n_ranks, False,
-                                                 vals, mark, stack, False):
+                                                 vals, mark, stack, False, monotone):
                             visited[w] |= 4
                             out[n] = w
                             n += 1

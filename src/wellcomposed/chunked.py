@@ -352,6 +352,17 @@ class ChunkedRepairInfo:
     changed_phase1, changed_seams : voxels changed by phase 1 and by the seam loop.
     max_window_voxels : largest region any task read (phase 1, seams or census).
     seconds : wall time of phase 1 and of the seam loop.
+    keep_topology : whether the blocks and windows were repaired with ``keep_topology=True``.
+    topology_breaks : with keep_topology, ``{label: [voxel, ...]}`` (index tuples of the whole
+        array): the union of the reports of every block and window repair (each judged as an
+        image of its own, see ``wc.repair_labels``).
+    topology_unchecked : with keep_topology, ``{label: [voxel, ...]}``: voxels changed on a
+        face of the block or window repaired that lies inside the array (their neighbours
+        across that face were not seen by the topology tests), under the label they left and
+        the one they joined. A split through the next block can only happen at such a voxel;
+        these changes are not verified, so a label listed here may be split or have a new
+        cavity there. Labels in neither mapping keep their components and cavities.
+    unsafe : with keep_topology, the unsafe steps of all the repairs (see ``RepairStats``).
     """
 
     seed: int
@@ -365,6 +376,10 @@ class ChunkedRepairInfo:
     max_window_voxels: int = 0
     seconds_phase1: float = 0.0
     seconds_seams: float = 0.0
+    keep_topology: bool = False
+    topology_breaks: dict = field(default_factory=dict)
+    topology_unchecked: dict = field(default_factory=dict)
+    unsafe: int = 0
 
 
 class _View3D:
@@ -426,20 +441,55 @@ def _derive_seed(seed, *path):
 
 
 def _fix(vol, kind, seed, value, options):
-    """Repair one window in memory: (new window, changed mask, n changed)."""
+    """Repair one window in memory: (new window, changed mask, n changed, keep_topology
+    report or None)."""
+    keep = bool(options.get("keep_topology", False))
     if kind == "binary":
         mask = vol if vol.dtype == np.bool_ else vol != 0
-        res = repair(mask, seed=seed, method=options["method"])
+        res = repair(mask, seed=seed, method=options["method"], keep_topology=keep)
         n = int(res.stats.changed)
+        new = vol
         if n:
-            vol = vol.copy()
-            vol[res.changed] = value
-        return vol, res.changed, n
-    from .repair import _BlockOrder  # the whole file's order: labels absent here are dropped
+            new = vol.copy()
+            new[res.changed] = value
+    else:
+        from .repair import _BlockOrder  # the whole file's order: labels absent here dropped
 
-    res = repair_labels(vol, order=_BlockOrder(options["order"]), seed=seed,
-                        method=options["method"], locked=options["locked"])
-    return res.image, res.changed, int(res.stats.changed)
+        res = repair_labels(vol, order=_BlockOrder(options["order"]), seed=seed,
+                            method=options["method"], locked=options["locked"],
+                            keep_topology=keep)
+        new, n = res.image, int(res.stats.changed)
+    report = None
+    if keep:
+        report = (res.stats.topology_breaks, int(res.stats.unsafe))
+    return new, res.changed, n, report
+
+
+def _topology_report(report, vol, new, changed, lo, hi, shape, kind):
+    """keep_topology's report of one block or window [lo, hi) in whole-array coordinates:
+    (breaks, unchecked, unsafe) -- ``unchecked``: the changes on the box's faces that lie
+    inside the array, under the label left and the label joined (binary: 1)."""
+    if report is None:
+        return None
+    breaks, unsafe = report
+    off = np.array(lo)
+    out_breaks = {k: [tuple(int(c) for c in np.array(v) + off) for v in where]
+                  for k, where in breaks.items()}
+    face = np.zeros(changed.shape, bool)
+    for d in range(3):
+        if lo[d] > 0:
+            face[(slice(None),) * d + (0,)] = True
+        if hi[d] < shape[d]:
+            face[(slice(None),) * d + (-1,)] = True
+    unchecked = {}
+    pts = np.argwhere(changed & face)
+    for p in pts:
+        g = tuple(int(c) for c in p + off)
+        labels = ((1,) if kind == "binary" else
+                  tuple(dict.fromkeys((vol[tuple(p)].item(), new[tuple(p)].item()))))
+        for lab in labels:
+            unchecked.setdefault(lab, []).append(g)
+    return out_breaks, unchecked, unsafe
 
 
 def _faces_of(vol, lo, hi, shape):
@@ -487,10 +537,11 @@ def _phase1_task(block, out, lo, hi, shape, seed, kind, value, options):
     if kind == "binary" and value is None:
         rng = _nonzero_range(block)
         value = rng[0] if rng is not None and rng[0] == rng[1] else 1
-    new, changed, n = _fix(block, kind, seed, value, options)
+    new, changed, n, report = _fix(block, kind, seed, value, options)
+    report = _topology_report(report, block, new, changed, lo, hi, shape, kind)
     new = new.astype(out.dtype, copy=False)
     out.write(_slices(lo, hi), new, absent=True)
-    return n, _faces_of(new, lo, hi, shape), rng
+    return n, _faces_of(new, lo, hi, shape), rng, report
 
 
 def _refill_task(block, out, lo, hi, shape, value):
@@ -548,9 +599,10 @@ def _window_task(out, lo, hi, plo, phi, regions, overlay, seed, kind, value, opt
     wlo = [a - b for a, b in zip(lo, plo)]
     whi = [a - b for a, b in zip(hi, plo)]
     win = vol[_slices(wlo, whi)]
-    new, changed, n = _fix(win, kind, seed, value, options)
+    new, changed, n, report = _fix(win, kind, seed, value, options)
     if not n:
         return None
+    report = _topology_report(report, win, new, changed, lo, hi, out.shape, kind)
     idx = np.flatnonzero(changed)  # C order, as boolean indexing
     vals = new.reshape(-1)[idx].astype(vol.dtype, copy=False)
     where = np.unravel_index(idx, win.shape)
@@ -566,7 +618,7 @@ def _window_task(out, lo, hi, plo, phi, regions, overlay, seed, kind, value, opt
     before = census()
     win[where] = vals  # a view: updates vol for the census after
     after = census()
-    return n, idx, vals, [a - b for a, b in zip(after, before)]
+    return n, idx, vals, [a - b for a, b in zip(after, before)], report
 
 
 def _flush_task(out, lo, hi, idx, vals):
@@ -792,7 +844,21 @@ def _run_chunked(array, *, chunks, seed, store, halo, kind, options, value, comp
             parts[b], w, lo, hi, shape, _derive_seed(seed, 0, *b), kind, value, options))
     faces = {(d, side): {} for d in range(3) for side in (0, 1)}
     ranges = {}
-    for b, (n, fb, rng) in zip(blocks, dask.compute(*tasks, **compute_kwargs)):
+    info.keep_topology = bool(options.get("keep_topology", False))
+
+    def add_report(report):
+        if report is None:
+            return
+        breaks, unchecked, unsafe = report
+        info.unsafe += unsafe
+        for mine, theirs in ((info.topology_breaks, breaks),
+                             (info.topology_unchecked, unchecked)):
+            for lab, where in theirs.items():
+                mine.setdefault(lab, []).extend(where if ndim == 3 else
+                                                [v[1:] for v in where])
+
+    for b, (n, fb, rng, report) in zip(blocks, dask.compute(*tasks, **compute_kwargs)):
+        add_report(report)
         info.changed_phase1 += int(n)
         ranges[b] = (int(n), rng)
         for key, f in fb.items():
@@ -901,7 +967,8 @@ def _run_chunked(array, *, chunks, seed, store, halo, kind, options, value, comp
             for b, (lo, hi, plo, phi, owned, regions), r in zip(todo, plans, res):
                 if r is None:  # pragma: no cover
                     raise RuntimeError(f"seam window of block {b}, class {cls} changed nothing")
-                n, idx, vals, deltas = r
+                n, idx, vals, deltas, report = r
+                add_report(report)
                 info.changed_seams += n
                 coords = np.stack(np.unravel_index(idx, [h - l for l, h in zip(lo, hi)]),
                                   axis=1) + np.array(lo)
@@ -932,7 +999,7 @@ def _run_chunked(array, *, chunks, seed, store, halo, kind, options, value, comp
 
 
 def repair_chunked(array, *, chunks=None, seed=0, method="paper", store=None, halo=DEFAULT_HALO,
-                   value=None, return_info=False, **compute_kwargs):
+                   value=None, keep_topology=False, return_info=False, **compute_kwargs):
     """Repair a binary image block by block so that it becomes well-composed (grow-only).
 
     Parameters
@@ -953,6 +1020,10 @@ def repair_chunked(array, *, chunks=None, seed=0, method="paper", store=None, ha
     value : scalar, optional
         Value of new foreground voxels; default: the input's only nonzero value, else 1 (no
         extra read: phase 1 finds it; bool input: True).
+    keep_topology : bool
+        Repair every block and window with ``keep_topology=True`` (``wc.repair``). Each is
+        judged as an image of its own: see ``ChunkedRepairInfo.topology_breaks`` and
+        ``topology_unchecked`` (docs/chunked.md, "keep_topology") for what is reported.
     return_info : bool
         Also return a :class:`ChunkedRepairInfo`.
     **compute_kwargs : passed to every ``dask.compute`` (e.g. ``scheduler="processes"``);
@@ -964,7 +1035,7 @@ def repair_chunked(array, *, chunks=None, seed=0, method="paper", store=None, ha
     dask array or zarr array (and ChunkedRepairInfo if ``return_info``)
         Same shape and dtype; a superset of the input; well-composed.
     """
-    options = {"method": method}
+    options = {"method": method, "keep_topology": _check_keep(keep_topology)}
     return _run_chunked(array, chunks=chunks, seed=seed, store=store, halo=halo, kind="binary",
                         options=options, value=value, compute_kwargs=compute_kwargs,
                         return_info=return_info)
@@ -977,22 +1048,32 @@ def _default_order(x, dask):
     return tuple(sorted(nonzero)) + tuple(zero)
 
 
+def _check_keep(keep_topology):
+    if not isinstance(keep_topology, (bool, np.bool_)):
+        raise TypeError(f"keep_topology must be True or False; received {keep_topology!r}.")
+    return bool(keep_topology)
+
+
 def repair_labels_chunked(array, *, order=None, chunks=None, seed=0, method="paper", locked=(),
-                          store=None, halo=DEFAULT_HALO, return_info=False, **compute_kwargs):
+                          store=None, halo=DEFAULT_HALO, keep_topology=False, return_info=False,
+                          **compute_kwargs):
     """Multi-label repair (§6) block by block; see :func:`repair_chunked` and
     ``wc.repair_labels``.
 
     ``order`` lists the label values, most important first; default: the non-zero labels
     present, ascending, then 0 (found with one extra read of the input). The most important
     label only grows, the least important only shrinks, every change moves a voxel to a more
-    important label, and ``locked`` labels never change.
+    important label, and ``locked`` labels never change. ``keep_topology``: as in
+    :func:`repair_chunked` (every block and window repaired with ``keep_topology=True``).
     """
     dask, _ = _dask()
+    keep_topology = _check_keep(keep_topology)
     locked = tuple(check_locked(locked))
     if order is None:
         x, _ = _as_dask(array)
         order = _default_order(x, dask)
-    options = {"method": method, "order": tuple(order), "locked": locked}
+    options = {"method": method, "order": tuple(order), "locked": locked,
+               "keep_topology": keep_topology}
     return _run_chunked(array, chunks=chunks, seed=seed, store=store, halo=halo, kind="labels",
                         options=options, value=None, compute_kwargs=compute_kwargs,
                         return_info=return_info)

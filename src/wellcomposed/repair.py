@@ -154,7 +154,7 @@ def _new_stats():
 
 
 def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simple=0,
-         topo=None, unsafe=None, lazy=False):
+         topo=None, unsafe=None, lazy=False, monotone=False):
     """Repair ``ranks`` in place with ``method``; return the stats array and the changed mask.
 
     ``lazy`` and method "paper": return ``(stats, None, log)`` instead, ``log`` the linear
@@ -190,7 +190,9 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)] * 2)
     current = np.full(1, -1, np.int64)
     rng = np.array([seed], np.uint64)
-    demoted = np.zeros(ranks.size if topo.any() else 1, np.uint8)
+    # keep_topology: one flag per voxel, set once it was demoted (all set: ``monotone``, no
+    # demotion at all, every change moves a voxel to a more important rank)
+    demoted = (np.ones if monotone else np.zeros)(ranks.size if topo.any() else 1, np.uint8)
     done = False
     while not done:
         done, buf = _repair_nb.run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads,
@@ -407,7 +409,7 @@ _RERUN_TRIES = 12
 _RERUN_POPS = 20000
 
 
-def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values):
+def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
     """keep_topology's fix-up pass on ``ranks`` in place, after the run: returns (linear
     indices of the voxels it moved, pieces reconnected, pieces dissolved).
 
@@ -415,14 +417,15 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values):
     then, for each piece still cut off, a bridge voxel that keeps both labels' topology but
     creates critical configurations, followed by a keep_topology run of the paper's loop from
     those configurations: kept when that run makes no unsafe step and the piece is joined,
-    undone otherwise (_RERUN_TRIES bridges per piece)."""
+    undone otherwise (_RERUN_TRIES bridges per piece). ``monotone``: every move gives a voxel
+    to a more important rank (the chunked repair needs that to terminate)."""
     codes = np.asarray(unsafe, np.int64)
     vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
     moved = np.empty(2 * _FIX_BUDGET * (len(codes) + 1), np.int64)
     visited = np.zeros(ranks.size, np.uint8)
     left = np.empty(len(codes) * 4 + 4, np.int64)
     n_moved, bridged, dissolved, n_left = _repair_nb.fix_splits(
-        ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left)
+        ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left, monotone)
     moved = [moved[:n_moved]]
     snap = None
     keep = 1 if n <= 2 else n
@@ -438,12 +441,12 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values):
         if size > _FIX_BUDGET:
             continue  # joined by an earlier bridge
         nc = _repair_nb.bridge_candidates(ranks, n, frozen, topo, seed, L, _FIX_BUDGET, visited,
-                                          cands)
+                                          cands, monotone)
         for w in cands[:min(nc, _RERUN_TRIES)].tolist():
             if snap is None:
                 snap = ranks.copy().reshape(-1)
             flat_ranks[w] = L
-            ok, log = _rerun_from(ranks, n, keep, frozen, topo, w)
+            ok, log = _rerun_from(ranks, n, keep, frozen, topo, w, monotone)
             where = np.concatenate([[w], log]).astype(np.int64)
             if ok and _repair_nb.piece_size(ranks, L, seed, size, visited, comp) > size:
                 snap[where] = flat_ranks[where]
@@ -454,7 +457,7 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values):
     return np.concatenate(moved), int(bridged), int(dissolved)
 
 
-def _rerun_from(ranks, n, keep, frozen, topo, w):
+def _rerun_from(ranks, n, keep, frozen, topo, w, monotone=False):
     """The paper's loop with keep_topology from the critical configurations of the cubes
     around voxel w: (True when it finished without an unsafe step within _RERUN_POPS pops,
     the linear indices of the voxels it changed)."""
@@ -469,7 +472,7 @@ def _rerun_from(ranks, n, keep, frozen, topo, w):
     stats = _new_stats()
     current = np.full(1, -1, np.int64)
     rng = np.array([w], np.uint64)
-    demoted = np.zeros(ranks.size, np.uint8)
+    demoted = (np.ones if monotone else np.zeros)(ranks.size, np.uint8)
     done = False
     while not done and stats[_repair_nb.POPS] < _RERUN_POPS:
         done, buf = _repair_nb.run(ranks, n, keep, frozen, buf, starts, caps, heads, tails,
@@ -862,9 +865,11 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         unsafe = []
         # "paper": the output is a copy of the input rewritten at the logged voxels only
         lazy = method == "paper" and vol.dtype.isnative
+        # the chunked repair's blocks (_BlockOrder) need monotone changes: no demotion
+        monotone = isinstance(order, _BlockOrder)
         stats, changed, *log = _run(ranks, n, 1 if n <= 2 else n, seed, progress, frozen,
                                     method, 1 if (preserve_topology or keep_topology) else 0,
-                                    topo, unsafe, lazy=lazy)
+                                    topo, unsafe, lazy=lazy, monotone=monotone)
     if stats[_repair_nb.STUCK_ORIGIN] >= 0:
         where = np.unravel_index(int(stats[_repair_nb.STUCK_ORIGIN]), vol.shape)
         where = tuple(int(x) for x in (where if ndim == 3 else where[1:]))
@@ -876,7 +881,7 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         )
     fixes = (0, 0)
     if method != "exact" and keep_topology and unsafe and n > 2:
-        moved, *fixes = _fix_splits(ranks, n, frozen, topo, unsafe, flat, values)
+        moved, *fixes = _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone)
         if lazy:
             log[0] = np.concatenate([log[0], moved])
         elif moved.size:
