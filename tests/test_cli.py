@@ -643,8 +643,6 @@ def test_chunked_binary_and_labels(tmp_path, capsys):
      "--preserve-topology needs the whole volume"),
     (["in.zarr", "o.zarr", "--chunks", "5", "--min-component", "3"], "--min-component needs"),
     (["in.zarr", "o.zarr", "--chunks", "5", "--direction", "shrink"], "--direction needs"),
-    (["in.zarr", "o.zarr", "--chunks", "5", "--keep-topology"],
-     "--keep-topology needs the whole volume"),
 ])
 def test_chunked_refusals(tmp_path, capsys, monkeypatch, argv, expected):
     pytest.importorskip("dask")
@@ -656,6 +654,28 @@ def test_chunked_refusals(tmp_path, capsys, monkeypatch, argv, expected):
     assert main(["repair", *argv]) == 2
     assert expected in one_error_line(capsys.readouterr().err)
     assert files(tmp_path) == before
+
+
+def test_chunked_keep_topology(tmp_path, capsys):
+    """--keep-topology reaches the chunked repair (topo): its report and the library's agree."""
+    pytest.importorskip("dask")
+    import zarr
+
+    from wellcomposed import chunked
+
+    data = labels(n=4, shape=(14, 13, 12))
+    src = _zarr_in(tmp_path / "in.zarr", data)
+    dst, report = str(tmp_path / "out.zarr"), str(tmp_path / "r.json")
+    assert main(["repair", src, dst, "--chunks", "6", "--seed", "1", "--keep-topology",
+                 "--report", report]) == 0
+    assert "unchecked" in capsys.readouterr().out
+    entry = json.loads(open(report).read())["files"][0]
+    ref, info = chunked.repair_labels_chunked(zarr.open_array(src, mode="r"), chunks=(6, 6, 6),
+                                              order=tuple(entry["order"]), seed=1,
+                                              keep_topology=True, return_info=True)
+    np.testing.assert_array_equal(zarr.open_array(dst, mode="r")[...], np.asarray(ref))
+    assert entry["keep_topology"] is True and entry["unsafe"] == info.unsafe
+    assert {int(k) for k in entry["topology_unchecked"]} == set(info.topology_unchecked)
 
 
 def test_chunks_and_size_arguments(capsys):

@@ -1359,7 +1359,6 @@ def _repair_file_chunked(task, entry, t0):
             f"repair in memory with a larger --max-memory.")
     for flag, key in (("--topology", "topology"), ("--direction", "direction"),
                       ("--preserve-topology", "preserve_topology"),
-                      ("--keep-topology", "keep_topology"),
                       ("--min-component", "min_component")):
         if task[key] not in (None, False):
             raise CliError(f"{flag} needs the whole volume in memory; it is not available with "
@@ -1447,7 +1446,7 @@ def _repair_file_chunked(task, entry, t0):
     try:
         z = _create_zarr_like(tmp, node, key, group_attrs, shape, store_chunks, out_dtype, ndim)
         kwargs = dict(chunks=grid, seed=task["seed"], method=task["method"], store=z,
-                      return_info=True)
+                      keep_topology=bool(task["keep_topology"]), return_info=True)
         bar = (_ChunkProgress(os.path.basename(src.rstrip("/\\"))) if task.get("progress")
                else None)
         if bar is not None:
@@ -1513,10 +1512,17 @@ def _repair_file_chunked(task, entry, t0):
         "output_counts": _json_counts(after.labels),
         "chunked": chunk_info,
     })
+    split = ""
+    if task["keep_topology"]:  # (topo) the chunked keep_topology report
+        entry.update({"keep_topology": True, "unsafe": info.unsafe,
+                      "topology_breaks": _breaks_json(info.topology_breaks, {}),
+                      "topology_unchecked": _breaks_json(info.topology_unchecked, {})})
+        split = (", " + _breaks_text(info.topology_breaks, {})
+                 + f", {len(info.topology_unchecked)} label(s) changed on block faces unchecked")
     summary = (f"{src} -> {dst}: {_mode_text(mode, before, task['order'])}, chunked "
                f"{'x'.join(map(str, chunk_info['chunks']))} ({chunk_info['blocks']} blocks), "
                f"{before.total} critical -> {after.total}, {changed} voxels changed, seed "
-               f"{info.seed}, {seconds:.2f} s{_worst_text(before)}")
+               f"{info.seed}, {seconds:.2f} s{split}{_worst_text(before)}")
     if task["verbose"]:
         summary += (f"\n  {before.text()} -> {after.text()}"
                     f"\n  phase 1 {info.seconds_phase1:.2f} s ({info.changed_phase1} changed), "
