@@ -642,6 +642,27 @@ KT_METHODS = (
     ("minimal+topo", dict(method="minimal", preserve_topology=True)),
     ("minimal+keep", dict(method="minimal", keep_topology=True)),
 )
+#: the tunnel (b1) guards tried, measured by hand (seed 0, 2026-12-16, this machine, shared)
+KT_TUNNELS = """### Tunnels (b1)
+
+keep_topology protects components and cavities, not tunnels: a step whose neighbours are
+connected only through the 7³ / 17³ window is taken (it only opens or closes a tunnel), and the
+key prefers steps that are simple points (tunnels kept) only after "creates no new
+configuration". On `data.load_parcellation(84)` that lets the CSF (label 24) gain +1019 tunnels,
+almost all through demotions (growth of CSF into a more important label). Two cheap guards were
+measured (seed 0, `paper+keep`, with the fix-up pass) and rejected:
+
+| Guard | parcellation(84): split (+comp), voxels × paper, largest b1 increase | tissue: largest b1 increase | Voronoi: split (+comp) |
+|:---|:---|:---|:---|
+| none (this release) | 0 (+0), 0.85, +1019 (label 24) | +34 (label 3) | 0 (+0) |
+| demotions only at strict simple points | 3 (+3), 0.95, +9 (label 1008) | +180 (label 3) | 1 (+1) |
+| "strict" before "no new configuration" in the key | 0 (+0), **1.06**, +25 (label 24) | +199 (label 3) | 1 (+1) |
+
+The first brings labels apart again (the demotions are what keeps thin strands whole); the
+second changes more voxels than `paper`. Neither is on by default: tunnels stay unprotected,
+and `wc.topology` before/after (`topology=True`) shows their change per label.
+"""
+
 KT_BEGIN = "<!-- keep_topology: begin (benchmarks/results.py --only keep-topology) -->"
 KT_END = "<!-- keep_topology: end -->"
 
@@ -683,7 +704,7 @@ def run_keep_topology(labels, quick, log):
     """Per data set and method: voxels and time over seeds (interleaved, medians), and for
     seed 0 the per-label b0/b1/b2 before and after, split labels, components and cavities
     added, and whether every split label is in stats.topology_breaks."""
-    nrep = 1 if quick else 3
+    nrep = 1 if quick else 5
     out = []
     for name, a, order in kt_datasets(labels, quick):
         values = [v for v in np.unique(a).tolist() if v != 0]
@@ -710,6 +731,9 @@ def run_keep_topology(labels, quick, log):
             breaks = r.stats.topology_breaks
             rows[m] = dict(
                 seconds=float(np.median(times[m])), changed=float(np.mean(changed[m])),
+                # the median over repetitions of the time ratio to "paper" in the same one
+                ratio=float(np.median(np.array(times[m]) / np.array(times["paper"]))),
+                reconnected=r.stats.reconnected, dissolved=r.stats.dissolved,
                 split=split, added=sum(after[v][0] - before[v][0] for v in split),
                 cav=cav, cav_added=sum(after[v][2] - before[v][2] for v in cav),
                 after=after, unsafe=r.stats.unsafe, demotions=r.stats.demotions,
@@ -733,12 +757,20 @@ def sec_keep_topology(kt):
       "removal to a less important one, each voxel at most once, never rank 0 shrinking or the "
       "last label growing), one whose every voxel step splits no label, adds no component and "
       "opens no cavity (a local test, widened to a 7³ then 17³ window when the 26-neighbourhood "
-      "is not enough), then §5's rule; where none exists it makes the paper's choice and "
-      "reports the label and voxel in `stats.topology_breaks`. b0/b1/b2 are `wc.topology` "
-      "(26-connected labels, 6-connected complements) of every non-zero label; *split* = "
-      "labels whose b0 grew, *+comp* the components added, *cav* labels whose b2 grew. "
-      "Voxels: mean over seeds; time: median of interleaved runs (seeds 0, 1, …), relative to "
-      "`paper` in the same run.\n")
+      "is not enough; bit-parallel), then §5's rule; where none exists it makes the paper's "
+      "choice (an *unsafe step*). After the run a fix-up pass looks at each unsafe step: a "
+      "piece of the label cut off there (at most 128 voxels, connected to the rest in the "
+      "input) is joined back by one voxel, or by one voxel followed by a keep_topology run "
+      "from the configurations it creates (kept only if that run is safe and joins it), or "
+      "else dissolved into its neighbours, every move staying well-composed (*fixed*: joined / "
+      "dissolved pieces). `stats.topology_breaks` then lists the labels of the unsafe steps "
+      "left, except those a check of the whole label (bounding box up to 2²¹ voxels) finds "
+      "intact; *reported* = labels in it / labels actually split or with a new cavity. "
+      "b0/b1/b2 are `wc.topology` (26-connected labels, 6-connected complements) of every "
+      "non-zero label; *split* = labels whose b0 grew, *+comp* the components added, *cav* "
+      "labels whose b2 grew. Voxels: mean over seeds; s: median; × paper time: median over the "
+      "interleaved repetitions (seeds 0, 1, …) of the ratio to `paper` in the same "
+      "repetition.\n")
     summary = []
     for d in kt:
         rows = d["rows"]
@@ -747,15 +779,18 @@ def sec_keep_topology(kt):
         body = []
         for m, _ in KT_METHODS:
             r = rows[m]
+            keep = "keep" in m
             rep = "" if r["reported"] is None else yes(r["reported"])
+            broken = len(set(r["split"] + r["cav"]))
             body.append([m, fi(r["changed"]), f"{r['changed'] / p['changed']:.3f}",
-                         f"{r['seconds']:.2f}", f"{r['seconds'] / p['seconds']:.2f}",
+                         f"{r['seconds']:.2f}", f"{r['ratio']:.2f}",
                          f"{len(r['split'])} of {d['n_labels']}", fi(r["added"]),
-                         str(len(r["cav"])), fi(r["unsafe"]) if "keep" in m else "",
-                         rep])
+                         str(len(r["cav"])), fi(r["unsafe"]) if keep else "",
+                         f"{r['reconnected']} / {r['dissolved']}" if keep else "",
+                         f"{len(r['breaks'])} / {broken}" if keep else "", rep])
         w(table(["Method", "Voxels", "× paper", "s", "× paper time", "Labels split", "+comp",
-                 "cav", "unsafe steps", "all splits reported"], body,
-                [":---"] + ["---:"] * 9) + "\n")
+                 "cav", "unsafe steps", "fixed", "reported", "all splits reported"], body,
+                [":---"] + ["---:"] * 11) + "\n")
         # per label b0/b1/b2 for the labels whose b0 or b2 changed under any method
         moved = [v for v in d["values"] if any(
             rows[m]["after"][v][0] != d["before"][v][0] or rows[m]["after"][v][2] !=
@@ -792,15 +827,16 @@ def sec_keep_topology(kt):
                      f"{len(k['split'])} (+{k['added']})",
                      f"{len(g['split'])} (+{g['added']}) / {len(mk['split'])} (+{mk['added']})",
                      yes(k["reported"]), f"{k['changed'] / p['changed']:.3f}",
-                     yes(k["changed"] <= p["changed"]), f"{k['seconds'] / p['seconds']:.2f}",
-                     yes(k["seconds"] <= 2 * p["seconds"])])
+                     yes(k["changed"] <= p["changed"]), f"{k['ratio']:.2f}",
+                     yes(k["ratio"] <= 2)])
     w(table(["Data", "paper: split (+comp)", "paper+keep: split (+comp)",
              "greedy+keep / minimal+keep", "every split reported", "voxels × paper",
              "≤ 1.0×", "time × paper", "≤ 2×"], body, [":---"] + ["---:"] * 8) + "\n")
-    w("A split is unavoidable under the allowed moves where `paper+keep` reports it: every "
-      "change there moved a voxel to a more important label, or demoted one at most once, and "
-      "no such change at that configuration kept both labels; whether some non-local repair "
-      "could keep them is not decided.\n")
+    w("Where `paper+keep` still reports a label, no change allowed at that configuration "
+      "kept it and the fix-up found no well-composed way to join or dissolve the piece cut off "
+      "(or the label was too big to check as a whole: the tissue's grey and white matter, "
+      "reported although intact); whether some other repair could keep it is not decided.\n")
+    w(KT_TUNNELS)
     return "\n".join(doc)
 
 

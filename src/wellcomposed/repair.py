@@ -58,9 +58,10 @@ class RepairStats:
     solver : for "exact", the solver's report: status, optimal, objective, bound, gap, seconds.
     topology : with ``topology=True``, :func:`wellcomposed.topology` before and after.
     topology_breaks : with ``keep_topology=True``, ``{label: [voxel, ...]}``: where a change was
-        made although no allowed choice kept every label simple-point consistent, so that
-        label's components, tunnels or cavities may differ from the input's there (each voxel
-        an index tuple). Empty: every label's topology is exactly the input's.
+        made although no allowed choice kept the label's components and cavities, and the
+        fix-up pass did not mend it (each voxel an index tuple; labels checked whole and
+        found intact are left out, see :func:`repair_labels`). Empty: every label keeps its
+        components and cavities (tunnels may differ).
     unsafe : the number of such changes (pops), 0 without ``keep_topology``.
     demotions : ``keep_topology`` only: removals that gave voxels to a less important label
         because that kept both labels' topology (see :func:`repair_labels`).
@@ -801,10 +802,14 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         growth before removal before demotion, then at random). The order's guarantees hold
         (the first label only grows, the last only shrinks, locks). "greedy" and "minimal"
         also get ``preserve_topology`` for their descent and undo pass. Where no change keeps
-        the topology, the paper's choice is made and recorded: ``stats.topology_breaks`` maps
-        each label that may be split (or gain a component or cavity) to the voxel positions,
-        ``stats.unsafe`` counts those pops; both empty means no label was split, gained a
-        component or a cavity. Not for "exact".
+        the topology, the paper's choice is made (``stats.unsafe`` counts those pops); a
+        fix-up pass then joins back (one voxel, possibly followed by a local keep_topology
+        run) or dissolves into its neighbours each piece of at most 128 voxels cut off there,
+        staying well-composed (``stats.reconnected``, ``stats.dissolved``).
+        ``stats.topology_breaks`` maps each label still possibly split (or with a new component
+        or cavity) to the voxel positions of its unsafe steps; a label whose bounding box is
+        at most 2**21 voxels is listed only if a check of the whole label finds it broken.
+        Empty: no label was split, gained a component or a cavity. Not for "exact".
     seed, method, time_limit, topology, progress
         As in :func:`repair` (``topology`` reports every non-zero label). ``"exact"`` minimizes
         the number of voxels whose label changes (a one-hot integer program; the order plays no
