@@ -642,6 +642,22 @@ KT_METHODS = (
     ("minimal+topo", dict(method="minimal", preserve_topology=True)),
     ("minimal+keep", dict(method="minimal", keep_topology=True)),
 )
+#: where the time goes, measured by hand (tissue, seeds 0-6, min of 7; 2026-12-16, shared)
+KT_TIME = """### Time
+
+The ≤ 2× target is missed since `paper` itself got faster (issue 16's lean repair, on main
+the same day): before that merge `paper+keep` took 0.185 s for 0.134 s of `paper` on the tissue
+(1.39×, min of 7 interleaved runs), after it 0.147 s for 0.048 s (2.4×). keep_topology's own
+cost went down meanwhile (the simple-point tests and the 7³ window are now bit-parallel:
+1.8-2.1× → 1.3× of the old `paper` before the fix-up pass was added), but what is left is a
+per-configuration cost the lean path does not pay: every allowed growth and removal is weighed
+with the step tests of both labels, and about a third of the configurations need the removals
+and demotions too; the fix-up pass and the report's check of each reported label (one pass over
+the volume for their bounding boxes, then a flood of each box) add a few ms. Cutting that per-
+configuration cost (evaluating removals lazily, sharing block masks between the tests) is the
+next step; it is not done.
+"""
+
 #: the tunnel (b1) guards tried, measured by hand (seed 0, 2026-12-16, this machine, shared)
 KT_TUNNELS = """### Tunnels (b1)
 
@@ -836,6 +852,7 @@ def sec_keep_topology(kt):
       "kept it and the fix-up found no well-composed way to join or dissolve the piece cut off "
       "(or the label was too big to check as a whole: the tissue's grey and white matter, "
       "reported although intact); whether some other repair could keep it is not decided.\n")
+    w(KT_TIME)
     w(KT_TUNNELS)
     return "\n".join(doc)
 
