@@ -12,9 +12,14 @@ from napari.layers import Labels, Points
 from napari.utils.colormaps import DirectLabelColormap
 
 ROLE = "wellcomposed_role"  # metadata key marking the layers this widget creates
-YELLOW = (1.0, 0.9, 0.0, 1.0)  # the paper's changed voxels
-from ._sites import KIND_COLORS, site_colors  # noqa: E402,F401  (KIND_COLORS re-exported)
+from ._sites import (  # noqa: E402,F401  (re-exported)
+    KIND_COLORS,
+    YELLOW,
+    preview_codes,
+    site_colors,
+)
 MIN_POINT_PX = 7  # points never drawn smaller than this on screen (visible at any zoom)
+BORDER = "#0d0d0d"  # the points' rim (a hex string: napari reads a tuple as per-point colours)
 CURRENT_PX = 22
 
 
@@ -60,11 +65,13 @@ def points_layer(viewer, layer, coords, features, *, colors=None, existing=None)
 
     ``colors``: the (P, 4) face colours (default: from ``features["kind"]``; the widget makes
     them in the worker). An existing layer is updated in one go: data, features and colours
-    are set with the layer's events held, then the layer is refreshed once."""
+    are set with the layer's events held, then the layer is refreshed once. ``coords`` empty
+    and ``features`` None: an empty layer (the widget adds it while Find runs, so that showing
+    the result only sets data)."""
     n = len(coords)
     ndim = layer.ndim
     coords = np.asarray(coords, float).reshape(n, ndim)
-    if colors is None:
+    if colors is None and n:
         colors = site_colors(np.asarray(features["kind"]))
     size = _voxel_size(layer) * (1.0 if n < 20000 else 0.7)
     name = f"critical configurations [{layer.name}]"
@@ -73,9 +80,12 @@ def points_layer(viewer, layer, coords, features, *, colors=None, existing=None)
         if pts is not None and pts in viewer.layers:
             viewer.layers.remove(pts)
         pts = Points(
-            coords, ndim=ndim, name=name, features=features,
+            coords, ndim=ndim, name=name, features=features if features is not None else {},
             face_color=colors if n else "magenta",  # no points: napari wants one colour
-            border_width=0, size=size, symbol="disc", projection_mode="none",
+            # a thin dark rim: a magenta C1 stays visible on a magenta label (the CSF of the
+            # parcellation's colours), a cyan C2 on a cyan one
+            border_width=0.2, border_width_is_relative=True, border_color=BORDER,
+            size=size, symbol="disc", projection_mode="none",
             canvas_size_limits=(MIN_POINT_PX, 10000), blending="translucent_no_depth",
             metadata={ROLE: "sites", "source": layer.name}, **transform_kwargs(layer))
         pts = real(viewer.add_layer(pts))
@@ -93,10 +103,18 @@ def _set_points(pts, coords, features, colors, size):
     Each of napari's setters re-slices the layer, redraws its thumbnail, updates the viewer's
     dims and the GL visual; with ~20,000 points that was most of the GUI thread's share of
     Find. Here the setters run with the layer's events and refresh held, then the layer is
-    refreshed once (extent -> viewer dims, slice, GL data, thumbnail)."""
+    refreshed once (extent, slice, GL data, thumbnail).
+
+    No ``events.data`` is emitted: its listeners are the viewer's dims (the sites lie inside
+    the labels layer they were found in, whose extent the viewer already spans) and the layer
+    list's ndim check (unchanged: :func:`points_layer` replaces a layer of another ndim), and
+    its payload is a tuple of every point's index, built even when the event is blocked
+    (``Points.data``'s setter builds four of them; ``_set_data`` is the same without events).
+    """
     from contextlib import ExitStack
 
     hold = hasattr(pts, "_refresh_blocked")
+    set_data = getattr(pts, "_set_data", None)
     with ExitStack() as stack:
         # the layer's and its colour managers' events (napari's own _set_data does the same)
         for owner in (pts, getattr(pts, "_face", None), getattr(pts, "_border", None)):
@@ -105,8 +123,12 @@ def _set_points(pts, coords, features, colors, size):
         if hold:
             pts._refresh_blocked = True
         try:
-            pts.data = coords
-            pts.features = features
+            if callable(set_data):
+                set_data(coords)
+            else:  # pragma: no cover - a napari without Points._set_data
+                pts.data = coords
+            if features is not None:
+                pts.features = features
             if colors is not None:
                 pts.face_color = colors
             if size is not None and not np.allclose(pts.size, size):
@@ -115,14 +137,6 @@ def _set_points(pts, coords, features, colors, size):
             if hold:
                 pts._refresh_blocked = False
     pts.refresh()
-    try:
-        from napari.layers.base._base_constants import ActionType
-
-        changed = ActionType.CHANGED
-    except ImportError:  # pragma: no cover - another napari
-        changed = "changed"
-    pts.events.data(value=pts.data, action=changed, data_indices=tuple(range(len(coords))),
-                    vertex_indices=((),))
     pts.events.features()
 
 
@@ -148,27 +162,6 @@ def current_layer(viewer, layer, point, *, existing=None):
     return cur
 
 
-def preview_codes(shape, changed_index, new_values, values, colors, *, by_label=False):
-    """(uint8 codes, {code: RGBA}) of the changed-voxels layer.
-
-    Default: every changed voxel is code 1, the paper's yellow, whatever label it joins (so it
-    shows against the label colours). ``by_label``: code = the label it became, in its colour.
-    """
-    codes = np.zeros(shape, np.uint8)
-    cmap = {None: (0, 0, 0, 0), 0: (0, 0, 0, 0)}
-    if not by_label or len(values) > 254:
-        codes[changed_index] = 1
-        cmap[1] = YELLOW
-        return codes, cmap
-    values = np.asarray(sorted(values))
-    pos = np.searchsorted(values, new_values)
-    codes[changed_index] = (pos + 1).astype(np.uint8)
-    for k, v in enumerate(values.tolist()):
-        c = colors.get(v)
-        cmap[k + 1] = tuple(c[:3]) + (1.0,) if c is not None else (0.85, 0.85, 0.85, 1.0)
-    return codes, cmap
-
-
 def preview_layer(viewer, layer, codes, cmap, name, *, existing=None):
     colormap = DirectLabelColormap(color_dict=cmap)
     pl = existing
@@ -181,7 +174,8 @@ def preview_layer(viewer, layer, codes, cmap, name, *, existing=None):
             pl.colormap = colormap
         if pl.name != name:
             pl.name = name
-        pl.visible = True
+        if not pl.visible:  # napari's setter refreshes the layer even when it was visible
+            pl.visible = True
         return pl
     if pl is not None and pl in viewer.layers:
         viewer.layers.remove(pl)
@@ -219,3 +213,34 @@ def label_names(layer):
         except (TypeError, ValueError):
             continue
     return out
+
+
+def display_steps(dtypes=("uint8", "uint16", "int16", "int32")):
+    """napari's own numba kernels that map labels to textures, as warm-up steps (callables) on
+    tiny arrays: the changed-voxels layer's (uint8 codes, direct colormap; napari compiles it,
+    uncached, on the first such layer of a process: the first Preview blocked the event loop
+    1-2.8 s for it), then the default cyclic colours of images of each of ``dtypes`` (cached,
+    ~1 s each on a cold cache). 2D slices and the 3D view are separate compilations. Empty
+    with a napari without those kernels."""
+    try:
+        from napari.utils.colormaps import _accelerated_cmap as accel
+    except ImportError:  # pragma: no cover - another napari
+        return []
+    cmap = DirectLabelColormap(color_dict={None: (0, 0, 0, 0), 0: (0, 0, 0, 0), 1: YELLOW})
+    steps = [lambda shape=shape: accel.labels_raw_to_texture_direct(np.zeros(shape, np.uint8),
+                                                                    cmap)
+             for shape in ((2, 2), (2, 2, 2))]
+    steps += [lambda shape=shape, d=d: accel.zero_preserving_modulo(np.zeros(shape, d), 49,
+                                                                     np.uint8)
+              for d in dtypes for shape in ((2, 2), (2, 2, 2))]
+    return steps
+
+
+def warm_display(dtypes=("uint8", "uint16", "int16", "int32"), pause=None):
+    """Run :func:`display_steps` (``pause()`` between them); False if there are none."""
+    steps = display_steps(dtypes)
+    for step in steps:
+        if pause is not None:
+            pause()
+        step()
+    return bool(steps)

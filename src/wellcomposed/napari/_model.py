@@ -35,7 +35,17 @@ from psygnal.containers import EventedList
 
 import wellcomposed as wc
 
-from ._sites import LabelSites, label_sites, label_values, site_colors, site_features
+from wellcomposed._labels import order_values
+
+from ._sites import (
+    LabelSites,
+    is_binary,
+    label_sites,
+    label_values,
+    preview_codes,
+    site_colors,
+    site_features,
+)
 
 __all__ = ["LabelEntry", "Settings", "RunParams", "Session", "FindJob", "PreviewJob",
            "Preview", "is_binary", "default_order", "STALE_HINT", "warm_up"]
@@ -48,14 +58,10 @@ STALE_HINT = "out of date: Preview again"
 MULTILABEL_TOPOLOGY_OPTIONS = ("keep_topology",)
 
 
-def is_binary(values):
-    """As the CLI: bool, or values {0, v} (or a single value)."""
-    return len(values) <= 1 or (len(values) == 2 and values[0] == 0)
-
-
 def default_order(values):
-    """The core's default order: non-zero labels ascending, then 0."""
-    return [v for v in values if v != 0] + [v for v in values if v == 0]
+    """The core's default order (non-zero labels ascending, then 0) of the sorted ``values``,
+    from the core's own rule (:func:`wellcomposed._labels.order_values`)."""
+    return order_values(list(values), (), object).tolist()
 
 
 def _core_accepts(name):
@@ -127,7 +133,9 @@ class _Job:
 
     def __init__(self, session, volume, lead, token, data_ref):
         self.layer = session.layer
-        self.volume = volume  # a private copy of the 2D / 3D volume worked on
+        # the 2D / 3D volume worked on: a private copy (Preview), or a view of the layer's data
+        # (Find: its result is only shown, and any edit during the run drops it)
+        self.volume = volume
         self.lead = tuple(lead)
         self.token = token
         self.data_ref = data_ref  # keeps ``layer.data`` alive: its id cannot be reused
@@ -188,6 +196,9 @@ class PreviewResult:
     lost: dict
     seconds: float
     critical: int = 0  # distinct critical configurations of the input (the one count)
+    codes: Any = None  # the changed-voxels layer's uint8 codes (made in the worker) ...
+    cmap: Any = None  # ... its {code: RGBA}
+    by_label: Optional[bool] = None  # ... and which colouring they are (None: not made)
 
 
 class PreviewJob(_Job):
@@ -199,9 +210,16 @@ class PreviewJob(_Job):
         super().__init__(session, volume, lead, token, data_ref)
         self.params = params
         self.multilabel_topology = multilabel_topology
+        self.volume_is_copy = False  # ``volume`` is a view of the layer's data until ``run``
+        # (by_label, {value: RGBA}): the changed-voxels layer's codes are made in the worker
+        # too (set by the widget before the job starts; None: not made)
+        self.display = None
 
     def _run(self, report):
         t0 = time.perf_counter()
+        if not self.volume_is_copy:  # the private copy, made here rather than on the GUI
+            self.volume = np.array(self.volume, copy=True)  # thread (an edit since the click
+            self.volume_is_copy = True  # bumps the token: the result is dropped)
         p = self.params
         kwargs = {"preserve_topology": True} if p.preserve_topology else {}
         if p.binary:
@@ -217,14 +235,21 @@ class PreviewJob(_Job):
         idx = np.nonzero(result.changed)
         new = result.image[idx]
         old = self.volume[idx]
-        gained = {_py(v): int(c) for v, c in zip(*np.unique(new, return_counts=True))}
+        new_values, new_counts = np.unique(new, return_counts=True)
+        gained = {_py(v): int(c) for v, c in zip(new_values, new_counts)}
         lost = {_py(v): int(c) for v, c in zip(*np.unique(old, return_counts=True))}
         # the one count (squares / cubes critical for at least one label, each once); the
         # repair's own `found` is a per-label queue statistic
         critical = (wc.count_critical(self.volume) if p.binary
                     else wc.count_critical_labels(self.volume)).total
-        return PreviewResult(result, idx, new, gained, lost, time.perf_counter() - t0,
-                             critical)
+        out = PreviewResult(result, idx, new, gained, lost, time.perf_counter() - t0, critical)
+        if self.display is not None:
+            by_label = bool(self.display[0]) and not p.binary
+            values = sorted(set(p.order) | set(new_values.tolist()))
+            out.codes, out.cmap = preview_codes(self.volume.shape, idx, new, values,
+                                                self.display[1], by_label=by_label)
+            out.by_label = by_label
+        return out
 
 
 def _py(v):
@@ -574,17 +599,21 @@ class Session:
     def busy(self):
         return self.job is not None
 
-    def _volume(self, lead):
+    def _volume(self, lead, copy=True):
         data = self.layer.data
         vol = np.asarray(data[tuple(lead)] if lead else data)
-        return np.array(vol, copy=True)
+        return np.array(vol, copy=True) if copy else vol
 
     def start_find(self, lead=()):
-        """A :class:`FindJob` over a copy of the current volume (None while busy)."""
+        """A :class:`FindJob` over the current volume (None while busy).
+
+        No copy (a copy of a 200-label atlas took ~6 ms of the GUI thread): the sites are
+        only shown, and an edit during the run (``data_changed``, the data replaced) drops
+        the result, as for Preview."""
         if self.layer is None or self.job is not None:
             return None
         self._lead = tuple(lead)
-        vol = self._volume(lead)
+        vol = self._volume(lead, copy=False)
         job = FindJob(self, vol, lead, self.token(lead), self.layer.data)
         self.job = job
         self.changed.emit("busy")
@@ -595,7 +624,7 @@ class Session:
         if self.layer is None or self.job is not None:
             return None
         self._lead = tuple(lead)
-        vol = self._volume(lead)
+        vol = self._volume(lead, copy=False)  # copied in the worker (PreviewJob.run)
         # the values listed (kept current by data_changed / set_values): no scan on the caller's
         # thread; if they were wrong the core says so, and Accept compares the voxels anyway
         values = sorted(self.order())
@@ -787,33 +816,92 @@ class Session:
         return ", ".join(self.title(v) for v in values)
 
 
-def warm_up():
-    """Compile / load every kernel the widget calls, on tiny inputs (seconds on a cold cache,
-    milliseconds on a warm one). Safe to call from any thread."""
+def _tolerant(fn):
+    """``fn`` with a method this core does not have (ValueError / TypeError) ignored."""
+    def run():
+        try:
+            fn()
+        except Exception:  # a method / option this core does not have: nothing to warm
+            pass
+    return run
+
+
+COMMON_DTYPES = ("uint8", "uint16", "int16", "int32")  # label maps as files store them
+
+
+def _label_dtype(dtype):
+    """The dtype name whose kernels a label volume of ``dtype`` uses (bool: uint8), or None."""
+    try:
+        dt = np.dtype(dtype)
+    except TypeError:
+        return None
+    if dt.kind not in "biu":
+        return None
+    return "uint8" if dt == np.bool_ else str(dt)
+
+
+def _for_dtype(dtype):
+    """Find, the one count and the default Preview in ``dtype`` (numba compiles the scan
+    kernels for each dtype of the volume)."""
+    labels = np.zeros((3, 3, 3), dtype)
+    labels[0, 0, 0] = labels[1, 1, 1] = 1
+    labels[2, 2, 2] = 2
+    return [
+        (f"find {dtype}", lambda: (wc.find_critical_labels(labels), label_values(labels))),
+        (f"count {dtype}", lambda: wc.count_critical_labels(labels)),
+        (f"preview {dtype}",
+         _tolerant(lambda: wc.repair_labels(labels, seed=0, keep_topology=True))),
+    ]
+
+
+def warm_up_steps(dtypes=(), display=()):
+    """The warm-up as ``(what, call)`` steps, most needed first: Find, the one count and the
+    default Preview (paper, multi-label, keep every label in one piece) for ``dtypes`` (those
+    of the layers open), then the ``display`` callables (napari's own kernels, see
+    ``_layers.display_steps``), then for the other common label dtypes (a uint16 atlas compiled its
+    own scan kernels at the first Find: ~10 s on a cold cache), then binary images and the
+    other methods and options."""
     labels = np.zeros((3, 3, 3), np.uint8)
     labels[0, 0, 0] = labels[1, 1, 1] = 1
     labels[2, 2, 2] = 2
     mask = labels == 1
-    wc.count_critical(mask)
-    wc.find_critical(mask)
-    wc.count_critical_labels(labels)
-    values = label_values(labels)
-    label_sites(labels, values, binary=False)
-    find_all = getattr(wc, "find_critical_labels", None)
-    if find_all is not None:
-        find_all(labels)
-    wc.repair(mask, seed=0)
-    wc.repair_labels(labels, seed=0)
+    first = [d for d in map(_label_dtype, dtypes) if d is not None]
+    first = list(dict.fromkeys(first)) or ["uint8"]
+    steps = [step for d in first for step in _for_dtype(d)]
+    steps += [(f"display {k}", call) for k, call in enumerate(display)]
+    steps += [step for d in COMMON_DTYPES if d not in first for step in _for_dtype(d)]
+    steps += [
+        ("find bool", lambda: wc.find_critical_labels(mask)),
+        ("preview-binary", lambda: (wc.repair(mask, seed=0), wc.count_critical(mask))),
+        ("paper", lambda: wc.repair_labels(labels, seed=0)),
+        ("find-binary", lambda: wc.find_critical(mask)),
+    ]
     for method in ("greedy", "minimal"):
-        try:
-            wc.repair(mask, seed=0, method=method)
-            wc.repair_labels(labels, seed=0, method=method)
-            wc.repair(mask, seed=0, method=method, preserve_topology=True)
-            wc.repair_labels(labels, seed=0, method=method, preserve_topology=True)
-        except Exception:  # a method this core does not have: nothing to warm
-            pass
-    for method in KEEP_LABELS_METHODS:  # the widget's multi-label default (issue 14)
-        try:
-            wc.repair_labels(labels, seed=0, method=method, keep_topology=True)
-        except Exception:  # a method this core does not have: nothing to warm
-            pass
+        for kw in ({}, {"preserve_topology": True}):
+            steps.append((f"{method} {kw}", _tolerant(
+                lambda m=method, k=kw: (wc.repair(mask, seed=0, method=m, **k),
+                                        wc.repair_labels(labels, seed=0, method=m, **k)))))
+        steps.append((f"{method} keep_topology", _tolerant(
+            lambda m=method: wc.repair_labels(labels, seed=0, method=m, keep_topology=True))))
+    return steps
+
+
+def warm_up(pause=None, dtypes=(), wanted=None, display=()):
+    """Compile / load every kernel the widget calls, on tiny inputs (seconds on a cold cache,
+    milliseconds on a warm one), those for the label ``dtypes`` given first. Safe to call from
+    any thread. ``pause()``, if given, is called between steps (the widget's warm-up thread
+    waits there while a Find or Preview runs, so that a first click is not slowed by
+    compiling what it does not need); ``wanted()``, if given, lists dtypes whose steps go
+    next (the layer picked while the warm-up runs)."""
+    steps = warm_up_steps(dtypes, display)
+    moved = set()
+    while steps:
+        if pause is not None:
+            pause()
+        for d in (wanted() if wanted is not None else ()):  # a layer picked meanwhile
+            d = _label_dtype(d)
+            if d is not None and d not in moved:
+                moved.add(d)
+                mine = [st for st in steps if st[0].endswith(f" {d}")]
+                steps = mine + [st for st in steps if not st[0].endswith(f" {d}")]
+        steps.pop(0)[1]()

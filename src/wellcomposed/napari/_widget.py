@@ -29,7 +29,7 @@ from superqt import QElidingLabel
 import wellcomposed as wc
 
 from ._io import META
-from ._label_table import VALUE_ROLE, LabelTable
+from ._label_table import VALUE_ROLE, LabelTableWidget
 from ._layers import (
     ROLE,
     current_layer,
@@ -140,7 +140,8 @@ class RepairWidget(BigLayers, QWidget):
 
         self.warmer = Warmer(self)
         self.warmer.ready.connect(self._on_ready)
-        if self.warmer.start():
+        dtypes = [real(ly).data.dtype for ly in self.viewer.layers if is_candidate(real(ly))]
+        if self.warmer.start(dtypes):
             self.status.setText("preparing… loading / compiling the kernels in the background "
                                 "(the first time takes a few seconds)")
         else:
@@ -205,7 +206,7 @@ class RepairWidget(BigLayers, QWidget):
         self.point_label = _Line("")
         self.point_label.setMinimumWidth(120)
 
-        self.table = LabelTable(self.session, self)
+        self.table = LabelTableWidget(self.session, self)
         self.order_view = self.table.view
 
         self.preview_button = PushButton(text="Preview repair")
@@ -463,6 +464,7 @@ class RepairWidget(BigLayers, QWidget):
             self._layer_obj = usable
             if usable is not None:
                 self._follow(usable, True)
+                Warmer.want(usable.data.dtype)  # its kernels next, if still warming up
             self._remove_derived()
             self._find_counts = None
             self.find_summary.setText("")
@@ -627,12 +629,60 @@ class RepairWidget(BigLayers, QWidget):
     def _preview(self):
         return self.session.preview
 
-    def _start(self, job, text, line):
+    def _start(self, job, text, line, placeholder=None):
+        """Run ``job`` in the worker. First ``placeholder()`` may add the layer its result
+        goes to (empty), so that showing the result only sets that layer's data: adding a
+        napari layer costs ~70-150 ms of the GUI thread, which at the end of a job came on
+        top of showing the result. It is added before the worker starts: while the worker
+        runs, the same work took 3-5× longer (the worker's threads hold the cores and, between
+        kernels, the GIL)."""
         self.progress.value = 0
         line.setText(text)
         self._update_buttons()
+        job.placeholder = None
+        if placeholder is not None:
+            try:
+                job.placeholder = placeholder()
+            except Exception:  # pragma: no cover - the result adds its layer anyway
+                pass
         self.runner.start(job, self._on_job_done, self._on_job_progress)
         return job
+
+    def _placeholder_points(self, layer):
+        """An empty "critical configurations" layer for the running Find (None if the layer
+        of the last Find is there: its points stay shown until the new ones come)."""
+        pts = self._points_layer
+        if pts is not None and pts in self.viewer.layers and pts.ndim == layer.ndim:
+            return None
+        self._points_layer = points_layer(self.viewer, layer, np.empty((0, layer.ndim)), None,
+                                          existing=pts)
+        self.viewer.layers.selection.active = layer  # keep the picker's layer selected
+        return self._points_layer
+
+    def _placeholder_preview(self, layer, job):
+        """An empty changed-voxels layer for the running Preview (None if one is there)."""
+        pl = self._preview_layer
+        if pl is not None and pl in self.viewer.layers and pl.ndim == job.volume.ndim:
+            return None
+        nothing = tuple(np.empty(0, np.intp) for _ in job.volume.shape)
+        codes, cmap = preview_codes(job.volume.shape, nothing, np.empty(0, np.uint8), [], {})
+        self._preview_layer = preview_layer(
+            self.viewer, layer, codes, cmap, f"{self._preview_name(layer)} (repairing…)",
+            existing=pl)
+        self.viewer.layers.selection.active = layer
+        return self._preview_layer
+
+    def _drop_placeholder(self, job):
+        """A job that gave nothing: remove the empty layer added for it."""
+        ly = getattr(job, "placeholder", None)
+        job.placeholder = None
+        if ly is None:
+            return
+        for attr in ("_points_layer", "_preview_layer"):
+            if getattr(self, attr) is ly:
+                setattr(self, attr, None)
+        if ly in self.viewer.layers:
+            self.viewer.layers.remove(ly)
 
     def _on_job_progress(self, job, done, total):
         if self.session.job is job:
@@ -645,46 +695,50 @@ class RepairWidget(BigLayers, QWidget):
             job.cancel.set()
             (self.find_summary if "find" in job.kind else self.summary).setText("Cancelling…")
 
-    def find(self):
-        """Start Find on the current layer in the worker; returns the job (None if not)."""
+    def _ready_layer(self):
+        """The layer a run may start on: None (and a warning) if none is picked, None while a
+        run goes."""
         layer = self.layer
         if layer is None:
             show_warning("wellcomposed: pick a Labels layer first.")
             return None
-        if self.session.busy:
+        return None if self.session.busy else layer
+
+    def _begin(self, start, lazy):
+        """What Find and Preview share: the layer picked, not busy, big layers to ``lazy``;
+        else ``start(lead)`` makes the session's job. Returns the job (None if not)."""
+        layer = self._ready_layer()
+        if layer is None:
             return None
         if _is_lazy_layer(layer):
-            return self._find_lazy(layer)
+            return lazy(layer)
         try:
-            job = self.session.start_find(self._lead_index(layer))
+            return start(self._lead_index(layer))
         except Exception as exc:
             show_error(f"wellcomposed: cannot read {layer.name!r}: {exc}")
             return None
-        if job is None:
-            return None
+
+    def find(self):
+        """Start Find on the current layer in the worker; returns the job (None if not)."""
+        job = self._begin(self.session.start_find, self._find_lazy)
+        if job is None or job.kind != "find":
+            return job
         n = len(self.session.labels)
         return self._start(job, f"Finding the critical configurations of {n} labels…",
-                           self.find_summary)
+                           self.find_summary, lambda: self._placeholder_points(job.layer))
+
+    def _preview_lazy(self, layer):
+        path = self._ask_store_path(layer)
+        return self.repair_to_zarr(path) if path else None
 
     def preview(self):
         """Start the repair of the current layer in the worker; returns the job."""
-        layer = self.layer
-        if layer is None:
-            show_warning("wellcomposed: pick a Labels layer first.")
-            return None
-        if self.session.busy:
-            return None
-        if _is_lazy_layer(layer):
-            path = self._ask_store_path(layer)
-            return self.repair_to_zarr(path) if path else None
-        try:
-            job = self.session.start_preview(self._lead_index(layer))
-        except Exception as exc:
-            show_error(f"wellcomposed: cannot read {layer.name!r}: {exc}")
-            return None
-        if job is None:
-            return None
-        return self._start(job, "Repairing…", self.summary)
+        job = self._begin(self.session.start_preview, self._preview_lazy)
+        if job is None or job.kind != "preview":
+            return job
+        job.display = (bool(self.by_label.value), self._colors_now())
+        return self._start(job, "Repairing…", self.summary,
+                           lambda: self._placeholder_preview(job.layer, job))
 
     def _on_job_done(self, job, result, error):
         if self._closed:
@@ -704,6 +758,7 @@ class RepairWidget(BigLayers, QWidget):
                 self._show_lazy_repair(job, detail)
             self.progress.value = 1000
         else:
+            self._drop_placeholder(job)
             if job.kind == "lazy-repair":
                 job.remove_store()
             tail = (" nothing was kept (the partial store is removed)"
