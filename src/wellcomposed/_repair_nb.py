@@ -705,7 +705,8 @@ def _change_simple(vals, tmp, s, targets, topo):
 def _log_breaks(vals, tmp, s, targets, topo, n_ranks, i, j, k, dims, buf, starts, caps, heads,
                 tails, seg, ranks, mark, stack):
     """Log ``linear index * n_ranks + rank`` for every step of the change that is not simple for
-    a label (see _change_ok); return (steps logged, buf)."""
+    a label (see _change_ok) to segment ``seg``, which has room for 16 (see _reserve); return
+    the steps logged."""
     n0, n1, n2 = dims
     for b in range(64):
         tmp[b] = vals[b]
@@ -716,13 +717,12 @@ def _log_breaks(vals, tmp, s, targets, topo, n_ranks, i, j, k, dims, buf, starts
             if bad:
                 lin = ((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2 + (k - 1 + b % 4)
                 if bad & 1:
-                    buf = _push(buf, starts, caps, heads, tails, seg, lin * n_ranks + tmp[b])
+                    _push_room(buf, starts, tails, seg, lin * n_ranks + tmp[b])
                 if bad & 2:
-                    buf = _push(buf, starts, caps, heads, tails, seg,
-                                lin * n_ranks + targets[b])
+                    _push_room(buf, starts, tails, seg, lin * n_ranks + targets[b])
                 n += 1
             tmp[b] = targets[b]
-    return n, buf
+    return n
 
 
 @njit(cache=True, nogil=True)
@@ -836,7 +836,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
     (every change still moves a voxel to a more important rank, so the run terminates as the
     paper's does). Rule: first the candidates after which every label stays simple-point
     consistent (_change_ok), then §5's rule (no new configuration of rank r, then the smallest),
-    growth before removal, then at random. Nothing is changed here: returns (status, buf, s)
+    growth before removal, then at random. Nothing is changed here: returns (status, s)
     and the new rank of each block voxel of ``s`` in ``out``; status 0 no candidate at all
     (stuck on locks), 1 keeps the topology, 2 a change logged as unsafe (segment keep + 1).
     ``scratch`` (5, 66), ``cand_s`` (24,), ``cand_t`` (18, 64): work space (``cand_s[12:]``
@@ -965,7 +965,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
         if any_good:
             break
     if n == 0:
-        return 0, buf, _U0
+        return 0, _U0
     best = cand_key[0]
     for c in range(1, n):
         if cand_key[c] < best:
@@ -987,8 +987,8 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                         + (k - 1 + b % 4)] = 1
         stats[DEMOTIONS] += 1
     if (best >> 13) & 1:
-        _, buf = _log_breaks(vals, tmp, s, cand_t[c], topo, n_ranks, i, j, k, dims, buf, starts,
-                             caps, heads, tails, keep + 1, ranks, mark, stack)
+        _log_breaks(vals, tmp, s, cand_t[c], topo, n_ranks, i, j, k, dims, buf, starts, caps,
+                    heads, tails, keep + 1, ranks, mark, stack)
         stats[UNSAFE] += 1
         status = 2
     if removing:
@@ -998,7 +998,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
         stats[_CASE[code]] += 1
     for b in range(64):
         out[b] = cand_t[c, b]
-    return status, buf, s
+    return status, s
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -1648,28 +1648,33 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
         if use_topo:
             for b in range(64):
                 before[b] = vals[b]
-            status, buf, s = _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code,
-                                          i, j, k, dims, vals, before, buf, starts, caps, heads,
-                                          tails, rng, stats, scratch, cand_s, cand_t, new_rank,
-                                          wmark, wstack)
+            if tails[keep + 1] + 16 > caps[keep + 1]:  # (topo) room for _log_breaks
+                buf = _reserve(buf, starts, caps, heads, tails, keep + 1, 16)
+            status, s = _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j,
+                                     k, dims, vals, before, buf, starts, caps, heads, tails,
+                                     rng, stats, scratch, cand_s, cand_t, new_rank, wmark,
+                                     wstack)
             if status == 0:
                 stats[STUCK_ORIGIN] = q
                 stats[STUCK_RANK] = r
                 return True, buf
             n_changed = 1
             changed_ranks[0] = r
+            if tails[keep] + 8 > caps[keep]:  # (topo) room made once, as below
+                buf = _reserve(buf, starts, caps, heads, tails, keep, 8)
             for b in range(64):
                 if (s >> np.uint64(b)) & _U1:
                     n_changed = _note(changed_ranks, n_changed, vals[b])
                     n_changed = _note(changed_ranks, n_changed, new_rank[b])
-                    buf = _set_voxel(ranks, vals, b, new_rank[b], i, j, k, buf, starts, caps,
-                                     heads, tails, keep)
+                    _set_voxel_room(ranks, vals, b, new_rank[b], i, j, k, buf, starts, tails,
+                                    keep)
             _sort_small(changed_ranks, n_changed)
             for u in range(n_changed):
                 t = changed_ranks[u]
                 if t < keep:
-                    buf = _update(before, vals, t, s, i, j, k, dims, buf, starts, caps, heads,
-                                  tails, stats)
+                    if tails[t] + 27 > caps[t]:
+                        buf = _reserve(buf, starts, caps, heads, tails, t, 27)
+                    _update_room(before, vals, t, s, i, j, k, n1, n2, buf, starts, tails, stats)
             continue
         m = _block_mask(vals, r)
         # growth: B'(q) = choices whose voxels all have a less important rank than r
