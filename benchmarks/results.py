@@ -645,17 +645,16 @@ KT_METHODS = (
 #: where the time goes, measured by hand (tissue, seeds 0-6, min of 7; 2026-12-16, shared)
 KT_TIME = """### Time
 
-The ≤ 2× target is missed since `paper` itself got faster (issue 16's lean repair, on main
-the same day): before that merge `paper+keep` took 0.185 s for 0.134 s of `paper` on the tissue
-(1.39×, min of 7 interleaved runs), after it 0.147 s for 0.048 s (2.4×). keep_topology's own
-cost went down meanwhile (the simple-point tests and the 7³ window are now bit-parallel:
-1.8-2.1× → 1.3× of the old `paper` before the fix-up pass was added), but what is left is a
-per-configuration cost the lean path does not pay: every allowed growth and removal is weighed
-with the step tests of both labels, and about a third of the configurations need the removals
-and demotions too; the fix-up pass and the report's check of each reported label (one pass over
-the volume for their bounding boxes, then a flood of each box) add a few ms. Cutting that per-
-configuration cost (evaluating removals lazily, sharing block masks between the tests) is the
-next step; it is not done.
+Where keep_topology's time went, measured on the tissue (the `run` kernel alone, min of 11
+interleaved runs, shared machine): issue 16's lean `paper` kernel takes about 10 ms. The
+keep_topology kernel took 65-100 ms right after that was merged, because every pop returned the
+queue buffer from two to four helper calls (the reference counting of an array return, which
+issue 16 removed from the lean path); reserving the room once per pop as the lean path does
+brought it to about 30 ms. Before that the simple-point tests and the 7³ window were made
+bit-parallel (same answers, tested): 1.8-2.1× → 1.3× of the `paper` of that time. What is left
+over `paper`: the step tests of the candidate changes, the fix-up pass (a flag per voxel; where a
+bridge is tried, a copy of the ranks) and the report's check (one pass over the volume for the
+reported labels' bounding boxes, then a flood of each box).
 """
 
 #: the tunnel (b1) guards tried, measured by hand (seed 0, 2026-12-16, this machine, shared)
