@@ -19,7 +19,7 @@ Nothing here validates its input.
 import numpy as np
 from numba import njit
 
-from ._descent_nb import _FACES6, _N26, _gain_keeps, _is_simple, _loss_keeps
+from ._descent_nb import _FACES6, _N18, _N26
 from ._tables import (
     C1_FACES,
     C2,
@@ -341,6 +341,89 @@ def _set_voxel_room(ranks, vals, b, rank, i, j, k, buf, starts, tails, log):
 # simple for both labels involved (a sequence of simple deformations).
 
 
+# The tests of _descent_nb (_is_simple, _loss_keeps, _gain_keeps), with the floods done on all
+# 27 bits at once (a dilation is six shifts, each masked so that no bit wraps to the next row):
+# the same answers, several times faster (tests/test_keep_topology.py compares them).
+def _bits27(f):
+    return sum(1 << (x * 9 + y * 3 + z) for x in range(3) for y in range(3) for z in range(3)
+               if f(x, y, z))
+
+
+_ALL27 = (1 << 27) - 1
+_NZ2 = _ALL27 & ~_bits27(lambda x, y, z: z == 2)
+_NZ0 = _ALL27 & ~_bits27(lambda x, y, z: z == 0)
+_NY2 = _ALL27 & ~_bits27(lambda x, y, z: y == 2)
+_NY0 = _ALL27 & ~_bits27(lambda x, y, z: y == 0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dilate26(m):
+    a = m | ((m & _NZ2) << 1) | ((m & _NZ0) >> 1)
+    b = a | ((a & _NY2) << 3) | ((a & _NY0) >> 3)
+    return b | ((b << 9) & _ALL27) | (b >> 9)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dilate6(m):
+    return (m | ((m & _NZ2) << 1) | ((m & _NZ0) >> 1) | ((m & _NY2) << 3) | ((m & _NY0) >> 3)
+            | ((m << 9) & _ALL27) | (m >> 9))
+
+
+@njit(cache=True, nogil=True)
+def _flood26(seed, within):
+    comp = seed
+    while True:
+        grown = _dilate26(comp) & within
+        if grown == comp:
+            return comp
+        comp = grown
+
+
+@njit(cache=True, nogil=True)
+def _flood6(seed, within):
+    comp = seed
+    while True:
+        grown = _dilate6(comp) & within
+        if grown == comp:
+            return comp
+        comp = grown
+
+
+@njit(cache=True, nogil=True)
+def _is_simple(mask):
+    """_descent_nb._is_simple, bit-parallel."""
+    x = mask & _N26
+    if x == 0 or _flood26(x & -x, x) != x:
+        return False
+    y = ~mask & _N18
+    faces = y & _FACES6
+    if faces == 0:
+        return False
+    return (faces & ~_flood6(faces & -faces, y)) == 0
+
+
+@njit(cache=True, nogil=True)
+def _loss_keeps(mask):
+    """_descent_nb._loss_keeps, bit-parallel."""
+    x = mask & _N26
+    if x == 0 or _flood26(x & -x, x) != x:
+        return False
+    return (~mask & _FACES6) != 0
+
+
+@njit(cache=True, nogil=True)
+def _gain_keeps(mask):
+    """_descent_nb._gain_keeps, bit-parallel."""
+    if (mask & _N26) == 0:
+        return False
+    y = ~mask & _N18
+    faces = y & _FACES6
+    if faces == 0:
+        return True
+    return (faces & ~_flood6(faces & -faces, y)) == 0
+
+
+
 @njit(cache=True, nogil=True)
 def _mask27_at(vals, b, rank):
     """27-bit set (bit dx*9 + dy*3 + dz) of the voxels of ``rank`` around block voxel b."""
@@ -376,12 +459,85 @@ def _wide_value(ranks, tmp, i, j, k, g0, g1, g2):
 
 @njit(cache=True, nogil=True)
 def _wide_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, big):
-    """_window_connected in the small window, then (``big``) in the large one."""
-    if _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _WR1):
+    """_window_connected in the small window (bit-parallel, _window7_connected), then
+    (``big``) in the large one."""
+    if _window7_connected(ranks, tmp, i, j, k, b, rank, inside, six, stack):
         return True
     if not big:
         return False
     return _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _WR2)
+
+
+_ALL49 = (1 << 49) - 1
+_W7_NZ6 = _ALL49 & ~sum(1 << (y * 7 + 6) for y in range(7))
+_W7_NZ0 = _ALL49 & ~sum(1 << (y * 7) for y in range(7))
+
+
+@njit(cache=True, nogil=True)
+def _window7_connected(ranks, tmp, i, j, k, b, rank, inside, six, planes):
+    """_window_connected(..., _WR1 = 3) with the 7^3 window held as 7 planes of 49 bits
+    (bit y * 7 + z of plane x) and flooded all at once: a dilation is a few shifts per plane.
+    ``planes``: int64 work space of at least 21."""
+    n0, n1, n2 = ranks.shape
+    v0, v1, v2 = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
+    # planes[0:7] the set S in the window (v left out), planes[7:14] the flood, [14:21] seeds
+    for x in range(7):
+        g0 = v0 - 3 + x
+        row = 0
+        for y in range(7):
+            g1 = v1 - 3 + y
+            for z in range(7):
+                g2 = v2 - 3 + z
+                bx, by, bz = g0 - i + 1, g1 - j + 1, g2 - k + 1
+                if 0 <= bx < 4 and 0 <= by < 4 and 0 <= bz < 4:
+                    val = tmp[bx * 16 + by * 4 + bz]
+                elif 0 <= g0 < n0 and 0 <= g1 < n1 and 0 <= g2 < n2:
+                    val = np.int64(ranks[g0, g1, g2])
+                else:
+                    val = -1
+                if (val == rank) == inside:
+                    row |= np.int64(1) << (y * 7 + z)
+        planes[x] = row
+        planes[7 + x] = 0
+        planes[14 + x] = 0
+    planes[3] &= ~(np.int64(1) << 24)  # v itself
+    n_seeds = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                if (dx == 0 and dy == 0 and dz == 0) or (
+                        six and abs(dx) + abs(dy) + abs(dz) != 1):
+                    continue
+                bit = np.int64(1) << ((3 + dy) * 7 + 3 + dz)
+                if planes[3 + dx] & bit:
+                    if n_seeds == 0:
+                        planes[10 + dx] = bit
+                    planes[17 + dx] |= bit
+                    n_seeds += 1
+    if n_seeds <= 1:
+        return True
+    while True:
+        grew = False
+        for x in range(7):
+            c = planes[7 + x]
+            lo = planes[6 + x] if x > 0 else 0
+            hi = planes[8 + x] if x < 6 else 0
+            if six:
+                d = (c | ((c & _W7_NZ6) << 1) | ((c & _W7_NZ0) >> 1) | ((c << 7) & _ALL49)
+                     | (c >> 7) | lo | hi)
+            else:
+                a = c | lo | hi
+                a = a | ((a & _W7_NZ6) << 1) | ((a & _W7_NZ0) >> 1)
+                d = a | ((a << 7) & _ALL49) | (a >> 7)
+            d &= planes[x]
+            if d != c:
+                planes[7 + x] = d
+                grew = True
+        if (planes[9] & planes[16]) == planes[16] and (planes[10] & planes[17]) == planes[17] \
+                and (planes[11] & planes[18]) == planes[18]:
+            return True
+        if not grew:
+            return False
 
 
 @njit(cache=True, nogil=True)
@@ -555,7 +711,8 @@ def _change_simple(vals, tmp, s, targets, topo):
 def _log_breaks(vals, tmp, s, targets, topo, n_ranks, i, j, k, dims, buf, starts, caps, heads,
                 tails, seg, ranks, mark, stack):
     """Log ``linear index * n_ranks + rank`` for every step of the change that is not simple for
-    a label (see _change_ok); return (steps logged, buf)."""
+    a label (see _change_ok) to segment ``seg``, which has room for 16 (see _reserve); return
+    the steps logged."""
     n0, n1, n2 = dims
     for b in range(64):
         tmp[b] = vals[b]
@@ -566,13 +723,12 @@ def _log_breaks(vals, tmp, s, targets, topo, n_ranks, i, j, k, dims, buf, starts
             if bad:
                 lin = ((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2 + (k - 1 + b % 4)
                 if bad & 1:
-                    buf = _push(buf, starts, caps, heads, tails, seg, lin * n_ranks + tmp[b])
+                    _push_room(buf, starts, tails, seg, lin * n_ranks + tmp[b])
                 if bad & 2:
-                    buf = _push(buf, starts, caps, heads, tails, seg,
-                                lin * n_ranks + targets[b])
+                    _push_room(buf, starts, tails, seg, lin * n_ranks + targets[b])
                 n += 1
             tmp[b] = targets[b]
-    return n, buf
+    return n
 
 
 @njit(cache=True, nogil=True)
@@ -675,7 +831,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
     (every change still moves a voxel to a more important rank, so the run terminates as the
     paper's does). Rule: first the candidates after which every label stays simple-point
     consistent (_change_ok), then §5's rule (no new configuration of rank r, then the smallest),
-    growth before removal, then at random. Nothing is changed here: returns (status, buf, s)
+    growth before removal, then at random. Nothing is changed here: returns (status, s)
     and the new rank of each block voxel of ``s`` in ``out``; status 0 no candidate at all
     (stuck on locks), 1 keeps the topology, 2 a change logged as unsafe (segment keep + 1).
     ``scratch`` (5, 66), ``cand_s`` (24,), ``cand_t`` (18, 64): work space (``cand_s[12:]``
@@ -804,7 +960,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
         if any_good:
             break
     if n == 0:
-        return 0, buf, _U0
+        return 0, _U0
     best = cand_key[0]
     for c in range(1, n):
         if cand_key[c] < best:
@@ -826,8 +982,8 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                         + (k - 1 + b % 4)] = 1
         stats[DEMOTIONS] += 1
     if (best >> 13) & 1:
-        _, buf = _log_breaks(vals, tmp, s, cand_t[c], topo, n_ranks, i, j, k, dims, buf, starts,
-                             caps, heads, tails, keep + 1, ranks, mark, stack)
+        _log_breaks(vals, tmp, s, cand_t[c], topo, n_ranks, i, j, k, dims, buf, starts, caps,
+                    heads, tails, keep + 1, ranks, mark, stack)
         stats[UNSAFE] += 1
         status = 2
     if removing:
@@ -837,7 +993,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
         stats[_CASE[code]] += 1
     for b in range(64):
         out[b] = cand_t[c, b]
-    return status, buf, s
+    return status, s
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -850,6 +1006,557 @@ def _sort_small(a, n):
             a[w + 1] = a[w]
             w -= 1
         a[w + 1] = x
+
+
+# --- keep_topology: the fix-up pass after the run ----------------------------------------------
+#
+# Where the run had to make an unsafe step (a label L loses voxel v and its neighbours fall
+# apart), the piece cut off is often a few voxels hanging on by one edge. fix_splits looks at
+# each such step in the repaired image: a closed component F of L next to v of at most
+# ``budget`` voxels that was, in the input, connected to another voxel of L next to v (so F is
+# a piece cut off, not a component of its own) is reconnected by giving one voxel next to F and
+# to the rest of L to L, or else dissolved: its voxels given, one at a time, to neighbouring
+# labels. Every move keeps the image well-composed (no critical configuration in the 8 cubes
+# around the voxel, for any label) and the topology of the other label involved (the local
+# tests and windows of the run), never shrinks rank 0, never grows the last rank, never touches
+# a locked rank; a piece that cannot be fixed whole is put back as it was.
+
+
+@njit(cache=True, nogil=True)
+def _fix_block(ranks, v0, v1, v2, vals):
+    """The 4x4x4 block of the run around the cube with origin v (v at block voxel 21)."""
+    n0, n1, n2 = ranks.shape
+    for x in range(4):
+        ii = v0 - 1 + x
+        for y in range(4):
+            jj = v1 - 1 + y
+            for z in range(4):
+                kk = v2 - 1 + z
+                if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
+                    vals[x * 16 + y * 4 + z] = ranks[ii, jj, kk]
+                else:
+                    vals[x * 16 + y * 4 + z] = -1
+
+
+@njit(cache=True, nogil=True)
+def _fix_move(ranks, lin, t, frozen, topo, n_ranks, dissolve, vals, mark, stack, wc=True,
+              monotone=False):
+    """Whether giving voxel ``lin`` rank t is allowed (see above): no new critical
+    configuration (not checked unless ``wc``), t keeps its topology, and its old rank too unless
+    ``dissolve`` (then the old rank may only lose a voxel without splitting, or its last voxel
+    there). ``monotone``: only to a more important rank. Does not move."""
+    n0, n1, n2 = ranks.shape
+    v0 = lin // (n1 * n2)
+    v1 = (lin // n2) % n1
+    v2 = lin % n2
+    old = np.int64(ranks[v0, v1, v2])
+    if t == old or t < 0 or frozen[t] or frozen[old] or old == 0 or t == n_ranks - 1 or (
+            monotone and t > old):
+        return False
+    _fix_block(ranks, v0, v1, v2, vals)
+    bad = _step_breaks(vals, 21, t, topo, ranks, v0, v1, v2, mark, stack, True)
+    if bad & 2:
+        return False
+    if bad & 1:
+        if not dissolve or (_mask27_at(vals, 21, old) & _N26) != 0:
+            return False
+    if not wc:
+        return True
+    vals[21] = t
+    seen = np.empty(27, np.int64)
+    n_seen = 0
+    for x in range(3):
+        for y in range(3):
+            for z in range(3):
+                u = vals[x * 16 + y * 4 + z]
+                if u < 0:
+                    continue
+                dup = False
+                for w in range(n_seen):
+                    if seen[w] == u:
+                        dup = True
+                if dup:
+                    continue
+                seen[n_seen] = u
+                n_seen += 1
+                if _count_touching(_block_mask(vals, u), _U1 << np.uint64(21)) > 0:
+                    return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _fix_flood(arr, value, dims, seed, budget, visited, out):
+    """The 26-component of ``seed`` in {arr == value} (``arr`` flat): its voxels in out[:n],
+    flagged in ``visited``; stops past ``budget`` voxels (returns budget + 1). The caller
+    clears ``visited`` at out[:n]."""
+    n0, n1, n2 = dims
+    plane = n1 * n2
+    n = 0
+    out[n] = seed
+    n += 1
+    visited[seed] = 1
+    head = 0
+    while head < n:
+        p = out[head]
+        head += 1
+        i = p // plane
+        j = (p // n2) % n1
+        k = p % n2
+        for dx in range(-1, 2):
+            ii = i + dx
+            if not 0 <= ii < n0:
+                continue
+            for dy in range(-1, 2):
+                jj = j + dy
+                if not 0 <= jj < n1:
+                    continue
+                for dz in range(-1, 2):
+                    kk = k + dz
+                    if not 0 <= kk < n2:
+                        continue
+                    q = (ii * n1 + jj) * n2 + kk
+                    if visited[q] or arr[q] != value:
+                        continue
+                    if n > budget:
+                        return budget + 1
+                    visited[q] = 1
+                    out[n] = q
+                    n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _neighbours_of(arr, value, dims, lin, radius, out):
+    """The voxels with arr == value within ``radius`` (Chebyshev) of ``lin``, itself left out,
+    in out[:n]; returns n."""
+    n0, n1, n2 = dims
+    plane = n1 * n2
+    i = lin // plane
+    j = (lin // n2) % n1
+    k = lin % n2
+    n = 0
+    for dx in range(-radius, radius + 1):
+        for dy in range(-radius, radius + 1):
+            for dz in range(-radius, radius + 1):
+                if dx == 0 and dy == 0 and dz == 0:
+                    continue
+                ii, jj, kk = i + dx, j + dy, k + dz
+                if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
+                    q = (ii * n1 + jj) * n2 + kk
+                    if arr[q] == value:
+                        out[n] = q
+                        n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _input_partner(vol_flat, value, flat, rank, dims, seed, budget, visited, out):
+    """Breadth-first over the input's {vol_flat == value} from ``seed``, at most ``budget``
+    voxels: whether it reaches a voxel of ``rank`` in ``flat`` not flagged (bit 1) in
+    ``visited`` (the piece). Uses and clears bit 2 of ``visited``."""
+    n0, n1, n2 = dims
+    plane = n1 * n2
+    n = 1
+    out[0] = seed
+    visited[seed] |= 2
+    head = 0
+    found = False
+    while head < n and not found:
+        p = out[head]
+        head += 1
+        i = p // plane
+        j = (p // n2) % n1
+        k = p % n2
+        for dx in range(-1, 2):
+            ii = i + dx
+            if not 0 <= ii < n0:
+                continue
+            for dy in range(-1, 2):
+                jj = j + dy
+                if not 0 <= jj < n1:
+                    continue
+                for dz in range(-1, 2):
+                    kk = k + dz
+                    if not 0 <= kk < n2:
+                        continue
+                    q = (ii * n1 + jj) * n2 + kk
+                    if visited[q] & 2 or vol_flat[q] != value:
+                        continue
+                    if flat[q] == rank and not visited[q] & 1:
+                        found = True
+                    if n < budget:
+                        visited[q] |= 2
+                        out[n] = q
+                        n += 1
+    for u in range(n):
+        visited[out[u]] &= 1
+    return found
+
+
+@njit(cache=True, nogil=True)
+def _sort_pieces(size, seed, n):
+    """Sort size[:n] (and seed[:n] with it) in increasing order."""
+    for u in range(1, n):
+        x, y = size[u], seed[u]
+        w = u - 1
+        while w >= 0 and size[w] > x:
+            size[w + 1] = size[w]
+            seed[w + 1] = seed[w]
+            w -= 1
+        size[w + 1] = x
+        seed[w + 1] = y
+
+
+@njit(cache=True, nogil=True)
+def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, moved, visited,
+               left_out, monotone):
+    """The fix-up pass (see above) for the unsafe steps ``codes`` (``linear index * n_ranks +
+    rank``, the run's log). ``vol_flat``: the input labels, ``values[rank]`` their value;
+    ``visited``: uint8 zeros, one per voxel (left zero). Writes the linear index of every voxel
+    moved to ``moved`` (at most len(moved)) and ``voxel * n_ranks + rank`` of a voxel of each
+    piece it could not fix to ``left`` (at most len(left)); returns (voxels moved, pieces
+    reconnected, pieces dissolved, pieces left)."""
+    n0, n1, n2 = ranks.shape
+    dims = (n0, n1, n2)
+    flat = ranks.reshape(-1)
+    vals = np.empty(64, np.int64)
+    mark = np.zeros(_WMAX + 1, np.int64)
+    stack = np.empty(_WMAX, np.int64)
+    comp = np.empty(budget + 2, np.int64)
+    other = np.empty(8 * budget + 8, np.int64)
+    seeds = np.empty(124, np.int64)
+    g_seed = np.empty(124, np.int64)
+    g_size = np.empty(124, np.int64)
+    flagged = np.empty(124 * (budget + 2), np.int64)
+    around = np.empty(26, np.int64)
+    undo_at = np.empty(budget + 1, np.int64)
+    undo_rank = np.empty(budget + 1, np.int64)
+    n_moved = 0
+    n_bridged = 0
+    n_dissolved = 0
+    n_left = 0
+    for code in codes:
+        lin = code // n_ranks
+        L = code % n_ranks
+        if flat[lin] == L or L == 0:
+            continue
+        n_s = _neighbours_of(flat, L, dims, lin, 2, seeds)
+        # the pieces of L around lin: one seed and the size (up to budget + 1) of each
+        n_g = 0
+        n_f = 0
+        for a in range(n_s):
+            s = seeds[a]
+            if visited[s]:
+                continue
+            size = _fix_flood(flat, L, dims, s, budget, visited, comp)
+            g_seed[n_g] = s
+            g_size[n_g] = size
+            n_g += 1
+            # left flagged (so that the other seeds of this piece are skipped) until all are seen
+            for u in range(min(size, budget + 1)):
+                flagged[n_f] = comp[u]
+                n_f += 1
+        for u in range(n_f):
+            visited[flagged[u]] = 0
+        n_f = 0
+        # smallest first: a piece is cut off while some voxel of L outside it was connected to
+        # it in the input (so the last of two pieces, once the other is dissolved, stays)
+        _sort_pieces(g_size, g_seed, n_g)
+        for a in range(n_g):
+            s = g_seed[a]
+            if flat[s] != L:
+                continue  # dissolved already
+            size = _fix_flood(flat, L, dims, s, budget, visited, comp)
+            if size > budget:
+                for u in range(budget + 1):
+                    visited[comp[u]] = 0
+                continue
+            # F = comp[:size] (flagged in visited) is a piece cut off when, in the input, it
+            # was connected to voxels that are still of L and not in F
+            if not _input_partner(vol_flat, values[L], flat, L, dims, s, 8 * budget, visited,
+                                  other):
+                for u in range(size):
+                    visited[comp[u]] = 0
+                continue
+            # reconnect it: a voxel next to F and to L outside F
+            bridge = -1
+            for u in range(size):
+                i = comp[u] // (n1 * n2)
+                j = (comp[u] // n2) % n1
+                k = comp[u] % n2
+                for dx in range(-1, 2):
+                    for dy in range(-1, 2):
+                        for dz in range(-1, 2):
+                            ii, jj, kk = i + dx, j + dy, k + dz
+                            if bridge >= 0 or not (0 <= ii < n0 and 0 <= jj < n1
+                                                   and 0 <= kk < n2):
+                                continue
+                            w = (ii * n1 + jj) * n2 + kk
+                            if flat[w] == L:
+                                continue
+                            # w must touch L outside F
+                            n_w = _neighbours_of(flat, L, dims, w, 1, around)
+                            touches = False
+                            for c in range(n_w):
+                                if not visited[around[c]]:
+                                    touches = True
+                            if touches and moved.shape[0] - n_moved > 0 and _fix_move(
+                                    ranks, w, L, frozen, topo, n_ranks, False, vals, mark,
+                                    stack, True, monotone):
+                                bridge = w
+            if bridge >= 0:
+                flat[bridge] = L
+                moved[n_moved] = bridge
+                n_moved += 1
+                n_bridged += 1
+                for u in range(size):
+                    visited[comp[u]] = 0
+                continue
+            # dissolve F: peel a voxel that can go, until none is left
+            left = size
+            n_undo = 0
+            progress = True
+            while left > 0 and progress:
+                progress = False
+                for u in range(size):
+                    p = comp[u]
+                    if flat[p] != L:
+                        continue
+                    # targets: the labels around p, most important first
+                    best = -1
+                    i = p // (n1 * n2)
+                    j = (p // n2) % n1
+                    k = p % n2
+                    cand_n = 0
+                    for dx in range(-1, 2):
+                        for dy in range(-1, 2):
+                            for dz in range(-1, 2):
+                                ii, jj, kk = i + dx, j + dy, k + dz
+                                if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
+                                    t = np.int64(ranks[ii, jj, kk])
+                                    if t != L:
+                                        dup = False
+                                        for c in range(cand_n):
+                                            if around[c] == t:
+                                                dup = True
+                                        if not dup:
+                                            around[cand_n] = t
+                                            cand_n += 1
+                    _sort_small(around, cand_n)
+                    for c in range(cand_n):
+                        if _fix_move(ranks, p, around[c], frozen, topo, n_ranks, True, vals,
+                                     mark, stack, True, monotone):
+                            best = around[c]
+                            break
+                    if best < 0:
+                        continue
+                    undo_at[n_undo] = p
+                    undo_rank[n_undo] = L
+                    n_undo += 1
+                    flat[p] = best
+                    left -= 1
+                    progress = True
+            for u in range(size):
+                visited[comp[u]] = 0
+            if left > 0 or moved.shape[0] - n_moved < n_undo:
+                for u in range(n_undo - 1, -1, -1):
+                    flat[undo_at[u]] = undo_rank[u]
+                if n_left < left_out.shape[0]:
+                    left_out[n_left] = s * n_ranks + L
+                    n_left += 1
+                continue
+            for u in range(n_undo):
+                moved[n_moved] = undo_at[u]
+                n_moved += 1
+            n_dissolved += 1
+    return n_moved, n_bridged, n_dissolved, n_left
+
+
+@njit(cache=True, nogil=True)
+def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, out, monotone):
+    """For the piece of rank L holding voxel ``seed`` (at most ``budget`` voxels): the voxels
+    next to it and to L outside it whose move to L keeps the topology of both labels (critical
+    configurations not checked), in out[:n]; returns n (0 if the piece is not small)."""
+    n0, n1, n2 = ranks.shape
+    dims = (n0, n1, n2)
+    flat = ranks.reshape(-1)
+    vals = np.empty(64, np.int64)
+    mark = np.zeros(_WMAX + 1, np.int64)
+    stack = np.empty(_WMAX, np.int64)
+    comp = np.empty(budget + 2, np.int64)
+    around = np.empty(26, np.int64)
+    size = _fix_flood(flat, L, dims, seed, budget, visited, comp)
+    n = 0
+    if size <= budget:
+        for u in range(size):
+            i = comp[u] // (n1 * n2)
+            j = (comp[u] // n2) % n1
+            k = comp[u] % n2
+            for dx in range(-1, 2):
+                for dy in range(-1, 2):
+                    for dz in range(-1, 2):
+                        ii, jj, kk = i + dx, j + dy, k + dz
+                        if not (0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2):
+                            continue
+                        w = (ii * n1 + jj) * n2 + kk
+                        if flat[w] == L or visited[w] & 4 or n >= out.shape[0]:
+                            continue
+                        n_w = _neighbours_of(flat, L, dims, w, 1, around)
+                        touches = False
+                        for c in range(n_w):
+                            if not visited[around[c]] & 1:
+                                touches = True
+                        if touches and _fix_move(ranks, w, L, frozen, topo, n_ranks, False,
+                                                 vals, mark, stack, False, monotone):
+                            visited[w] |= 4
+                            out[n] = w
+                            n += 1
+    for u in range(n):
+        visited[out[u]] = 0
+    for u in range(min(size, budget + 1)):
+        visited[comp[u]] = 0
+    return n
+
+
+@njit(cache=True, nogil=True)
+def piece_size(ranks, L, seed, budget, visited, comp):
+    """Voxels of the 26-component of rank L holding ``seed``, up to budget + 1."""
+    n0, n1, n2 = ranks.shape
+    size = _fix_flood(ranks.reshape(-1), L, (n0, n1, n2), seed, budget, visited, comp)
+    for u in range(min(size, budget + 1)):
+        visited[comp[u]] = 0
+    return size
+
+
+@njit(cache=True, nogil=True)
+def _grow_box(boxes, t, i, j, k):
+    if i < boxes[t, 0]:
+        boxes[t, 0] = i
+    if j < boxes[t, 1]:
+        boxes[t, 1] = j
+    if k < boxes[t, 2]:
+        boxes[t, 2] = k
+    if i + 1 > boxes[t, 3]:
+        boxes[t, 3] = i + 1
+    if j + 1 > boxes[t, 4]:
+        boxes[t, 4] = j + 1
+    if k + 1 > boxes[t, 5]:
+        boxes[t, 5] = k + 1
+
+
+@njit(cache=True, nogil=True)
+def label_boxes(ranks, slot, vol_flat, target_values, where, boxes):
+    """Bounding boxes of some ranks in the output and the input together: ``slot[rank]`` the
+    row of ``boxes`` of each (-1: none), ``target_values[row]`` its value in the input
+    ``vol_flat``; ``where``: every voxel whose rank changed (repeats allowed), the only places
+    the input's boxes can reach past the output's. boxes[t] = (lo0, lo1, lo2, hi0, hi1, hi2),
+    hi exclusive."""
+    n0, n1, n2 = ranks.shape
+    for t in range(boxes.shape[0]):
+        boxes[t, 0] = n0
+        boxes[t, 1] = n1
+        boxes[t, 2] = n2
+        boxes[t, 3] = 0
+        boxes[t, 4] = 0
+        boxes[t, 5] = 0
+    for i in range(n0):
+        for j in range(n1):
+            row = ranks[i, j]
+            for k in range(n2):
+                t = slot[row[k]]
+                if t >= 0:
+                    _grow_box(boxes, t, i, j, k)
+    for p in where:
+        v = vol_flat[p]
+        for t in range(boxes.shape[0]):
+            if v == target_values[t]:
+                _grow_box(boxes, t, p // (n1 * n2), (p // n2) % n1, p % n2)
+
+
+@njit(cache=True, nogil=True)
+def _box_components(arr, value, dims, lo, hi, inside, six, comp, queue):
+    """Components of {arr == value} (``inside``) or of its complement in the box [lo, hi) of
+    the flat grid ``arr`` (26- or, ``six``, 6-adjacency). ``comp``: int32 work space of the
+    box padded by one voxel (afterwards: component 1.. of each voxel, -2 not in the set, -1 the
+    padding); returns (count, count of those touching the box's faces)."""
+    n0, n1, n2 = dims
+    b0, b1, b2 = hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]
+    p1, p2 = b1 + 2, b2 + 2
+    comp[:(b0 + 2) * p1 * p2] = -1
+    for x in range(b0):
+        for y in range(b1):
+            g = ((lo[0] + x) * n1 + lo[1] + y) * n2 + lo[2]
+            u = ((x + 1) * p1 + y + 1) * p2 + 1
+            for z in range(b2):
+                comp[u + z] = 0 if (arr[g + z] == value) == inside else -2
+    offs = np.empty(26, np.int64)
+    n_off = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                d = abs(dx) + abs(dy) + abs(dz)
+                if d == 0 or (six and d != 1):
+                    continue
+                offs[n_off] = (dx * p1 + dy) * p2 + dz
+                n_off += 1
+    n = 0
+    touching = 0
+    for x in range(b0):
+        for y in range(b1):
+            u0 = ((x + 1) * p1 + y + 1) * p2 + 1
+            for z in range(b2):
+                start = u0 + z
+                if comp[start] != 0:
+                    continue
+                n += 1
+                comp[start] = n
+                queue[0] = start
+                head, tail = 0, 1
+                border = False
+                while head < tail:
+                    u = queue[head]
+                    head += 1
+                    for t in range(n_off):
+                        w = u + offs[t]
+                        c = comp[w]
+                        if c == 0:
+                            comp[w] = n
+                            queue[tail] = w
+                            tail += 1
+                        elif c == -1:
+                            border = True
+                if border:
+                    touching += 1
+    return n, touching
+
+
+@njit(cache=True, nogil=True)
+def label_intact(a_flat, a_value, b_flat, b_value, dims, lo, hi):
+    """Whether the label (``a_value`` in the input ``a_flat``, ``b_value`` in the output) keeps
+    its components and cavities: every input component's voxels left lie in one output
+    component, no more components, no more cavities (complement components, 6-adjacent, that
+    do not reach the outside). [lo, hi): a box holding the label with one voxel of margin
+    where the grid allows, so that its faces belong to the outside."""
+    size = (hi[0] - lo[0] + 2) * (hi[1] - lo[1] + 2) * (hi[2] - lo[2] + 2)
+    ca = np.empty(size, np.int32)
+    cb = np.empty(size, np.int32)
+    queue = np.empty(size, np.int64)
+    na, _ = _box_components(a_flat, a_value, dims, lo, hi, True, False, ca, queue)
+    nb, _ = _box_components(b_flat, b_value, dims, lo, hi, True, False, cb, queue)
+    if nb > na:
+        return False
+    first = np.zeros(na + 1, np.int32)
+    for u in range(size):
+        if ca[u] > 0 and cb[u] > 0:
+            if first[ca[u]] == 0:
+                first[ca[u]] = cb[u]
+            elif first[ca[u]] != cb[u]:
+                return False
+    mb, tb = _box_components(b_flat, b_value, dims, lo, hi, False, True, cb, queue)
+    if mb == tb:
+        return True  # no cavity at all
+    ma, ta = _box_components(a_flat, a_value, dims, lo, hi, False, True, ca, queue)
+    return mb - tb <= ma - ta
 
 
 # --- the main loop ----------------------------------------------------------------------------
@@ -936,28 +1643,33 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
         if use_topo:
             for b in range(64):
                 before[b] = vals[b]
-            status, buf, s = _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code,
-                                          i, j, k, dims, vals, before, buf, starts, caps, heads,
-                                          tails, rng, stats, scratch, cand_s, cand_t, new_rank,
-                                          wmark, wstack)
+            if tails[keep + 1] + 16 > caps[keep + 1]:  # (topo) room for _log_breaks
+                buf = _reserve(buf, starts, caps, heads, tails, keep + 1, 16)
+            status, s = _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j,
+                                     k, dims, vals, before, buf, starts, caps, heads, tails,
+                                     rng, stats, scratch, cand_s, cand_t, new_rank, wmark,
+                                     wstack)
             if status == 0:
                 stats[STUCK_ORIGIN] = q
                 stats[STUCK_RANK] = r
                 return True, buf
             n_changed = 1
             changed_ranks[0] = r
+            if tails[keep] + 8 > caps[keep]:  # (topo) room made once, as below
+                buf = _reserve(buf, starts, caps, heads, tails, keep, 8)
             for b in range(64):
                 if (s >> np.uint64(b)) & _U1:
                     n_changed = _note(changed_ranks, n_changed, vals[b])
                     n_changed = _note(changed_ranks, n_changed, new_rank[b])
-                    buf = _set_voxel(ranks, vals, b, new_rank[b], i, j, k, buf, starts, caps,
-                                     heads, tails, keep)
+                    _set_voxel_room(ranks, vals, b, new_rank[b], i, j, k, buf, starts, tails,
+                                    keep)
             _sort_small(changed_ranks, n_changed)
             for u in range(n_changed):
                 t = changed_ranks[u]
                 if t < keep:
-                    buf = _update(before, vals, t, s, i, j, k, dims, buf, starts, caps, heads,
-                                  tails, stats)
+                    if tails[t] + 27 > caps[t]:
+                        buf = _reserve(buf, starts, caps, heads, tails, t, 27)
+                    _update_room(before, vals, t, s, i, j, k, n1, n2, buf, starts, tails, stats)
             continue
         m = _block_mask(vals, r)
         # growth: B'(q) = choices whose voxels all have a less important rank than r
