@@ -325,3 +325,34 @@ def test_label_intact_matches_the_reference(case):
         got = r.label_intact(a.reshape(-1), np.uint8(label), b.reshape(-1), np.uint8(label),
                              shape, lo, hi)
         assert got == (split_or_new(a, b, label) is None), (case, label)
+
+
+@pytest.mark.parametrize("case", range(30))
+def test_change_box_check_matches_the_reference(case):
+    """The report's check on the box of _repair_nb.change_box (grown from the changed voxels
+    only, not the label's whole bounding box) agrees with split_or_new (scipy labelling) when
+    the changes sit in one corner of a larger image."""
+    from wellcomposed import _repair_nb as r
+
+    rng = np.random.default_rng(1900 + case)
+    shape = tuple(int(x) for x in rng.integers(10, 18, 3))
+    a = _blocky(rng, shape, 3).astype(np.uint8)
+    b = a.copy()
+    c = tuple(int(x) for x in rng.integers(0, 6, 3))
+    sub = tuple(slice(x, x + 5) for x in c)
+    flip = np.zeros(shape, bool)
+    flip[sub] = rng.random(flip[sub].shape) < rng.uniform(0.02, 0.3)
+    b[flip] = rng.integers(0, 3, size=int(flip.sum()))
+    where = np.flatnonzero(a != b).astype(np.int64)
+    lo, hi = np.empty(3, np.int64), np.empty(3, np.int64)
+    for label in (0, 1, 2):
+        found = r.change_box(a.reshape(-1), np.uint8(label), b.reshape(-1), np.uint8(label),
+                             shape, where, 1 << 30, lo, hi)
+        ref = split_or_new(a, b, label) is None
+        if found == 0:
+            assert ref, (case, label)
+            continue
+        assert found == 1
+        got = r.label_intact(a.reshape(-1), np.uint8(label), b.reshape(-1), np.uint8(label),
+                             shape, lo, hi)
+        assert got == ref, (case, label)

@@ -1429,51 +1429,6 @@ def piece_size(ranks, L, seed, budget, visited, comp):
 
 
 @njit(cache=True, nogil=True)
-def _grow_box(boxes, t, i, j, k):
-    if i < boxes[t, 0]:
-        boxes[t, 0] = i
-    if j < boxes[t, 1]:
-        boxes[t, 1] = j
-    if k < boxes[t, 2]:
-        boxes[t, 2] = k
-    if i + 1 > boxes[t, 3]:
-        boxes[t, 3] = i + 1
-    if j + 1 > boxes[t, 4]:
-        boxes[t, 4] = j + 1
-    if k + 1 > boxes[t, 5]:
-        boxes[t, 5] = k + 1
-
-
-@njit(cache=True, nogil=True)
-def label_boxes(ranks, slot, vol_flat, target_values, where, boxes):
-    """Bounding boxes of some ranks in the output and the input together: ``slot[rank]`` the
-    row of ``boxes`` of each (-1: none), ``target_values[row]`` its value in the input
-    ``vol_flat``; ``where``: every voxel whose rank changed (repeats allowed), the only places
-    the input's boxes can reach past the output's. boxes[t] = (lo0, lo1, lo2, hi0, hi1, hi2),
-    hi exclusive."""
-    n0, n1, n2 = ranks.shape
-    for t in range(boxes.shape[0]):
-        boxes[t, 0] = n0
-        boxes[t, 1] = n1
-        boxes[t, 2] = n2
-        boxes[t, 3] = 0
-        boxes[t, 4] = 0
-        boxes[t, 5] = 0
-    for i in range(n0):
-        for j in range(n1):
-            row = ranks[i, j]
-            for k in range(n2):
-                t = slot[row[k]]
-                if t >= 0:
-                    _grow_box(boxes, t, i, j, k)
-    for p in where:
-        v = vol_flat[p]
-        for t in range(boxes.shape[0]):
-            if v == target_values[t]:
-                _grow_box(boxes, t, p // (n1 * n2), (p // n2) % n1, p % n2)
-
-
-@njit(cache=True, nogil=True)
 def _box_components(arr, value, dims, lo, hi, inside, six, comp, queue):
     """Components of {arr == value} (``inside``) or of its complement in the box [lo, hi) of
     the flat grid ``arr`` (26- or, ``six``, 6-adjacency). ``comp``: int32 work space of the
@@ -1528,6 +1483,80 @@ def _box_components(arr, value, dims, lo, hi, inside, six, comp, queue):
                 if border:
                     touching += 1
     return n, touching
+
+
+@njit(cache=True, nogil=True)
+def _slab_holds(a_flat, a_value, b_flat, b_value, dims, lo, hi, axis, at):
+    """Whether the slab ``at`` of axis ``axis`` of the box [lo, hi) holds the label in the input
+    ``a_flat`` (``a_value``) or the output ``b_flat`` (``b_value``)."""
+    n0, n1, n2 = dims
+    l0, l1, l2 = lo[0], lo[1], lo[2]
+    h0, h1, h2 = hi[0], hi[1], hi[2]
+    if axis == 0:
+        l0, h0 = at, at + 1
+    elif axis == 1:
+        l1, h1 = at, at + 1
+    else:
+        l2, h2 = at, at + 1
+    for x in range(l0, h0):
+        for y in range(l1, h1):
+            g = (x * n1 + y) * n2
+            for z in range(l2, h2):
+                if a_flat[g + z] == a_value or b_flat[g + z] == b_value:
+                    return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def change_box(a_flat, a_value, b_flat, b_value, dims, where, max_size, lo, hi):
+    """A box [lo, hi) for label_intact around the changes of one label, without a pass over the
+    volume: the bounding box of the voxels of ``where`` (every voxel the repair changed) that
+    hold the label in the input or the output, with one voxel of margin, grown a slab at a time
+    until no face inside the grid holds the label (input or output). Every component of the
+    label that meets the box then lies in it, and every one outside it is unchanged, so
+    label_intact on the box answers for the whole label. Returns 0 when no changed voxel holds
+    the label (nothing of it changed), -1 when the box grew past ``max_size`` voxels, else 1."""
+    n0, n1, n2 = dims
+    m = 0
+    for t in range(3):
+        lo[t] = dims[t]
+        hi[t] = 0
+    for p in where:
+        if a_flat[p] == a_value or b_flat[p] == b_value:
+            m += 1
+            c0, c1, c2 = p // (n1 * n2), (p // n2) % n1, p % n2
+            if c0 < lo[0]:
+                lo[0] = c0
+            if c1 < lo[1]:
+                lo[1] = c1
+            if c2 < lo[2]:
+                lo[2] = c2
+            if c0 + 1 > hi[0]:
+                hi[0] = c0 + 1
+            if c1 + 1 > hi[1]:
+                hi[1] = c1 + 1
+            if c2 + 1 > hi[2]:
+                hi[2] = c2 + 1
+    if m == 0:
+        return 0
+    for t in range(3):
+        lo[t] = max(lo[t] - 1, 0)
+        hi[t] = min(hi[t] + 1, dims[t])
+    grown = True
+    while grown:
+        grown = False
+        for t in range(3):
+            if lo[t] > 0 and _slab_holds(a_flat, a_value, b_flat, b_value, dims, lo, hi, t,
+                                         lo[t]):
+                lo[t] -= 1
+                grown = True
+            if hi[t] < dims[t] and _slab_holds(a_flat, a_value, b_flat, b_value, dims, lo, hi,
+                                               t, hi[t] - 1):
+                hi[t] += 1
+                grown = True
+        if (hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2]) > max_size:
+            return -1
+    return 1
 
 
 @njit(cache=True, nogil=True)

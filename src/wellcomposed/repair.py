@@ -527,37 +527,32 @@ def _rerun_from(ranks, n, keep, frozen, topo, w, monotone=False):
     return bool(ok), log
 
 
-def _verify_breaks(breaks, vol, image, ranks, flat, values, used, where):
+def _verify_breaks(breaks, image, ranks, flat, values, used, where):
     """Drop from ``breaks`` the labels whose components and cavities are, as a whole, the
     input's (_repair_nb.label_intact; an unsafe step need not break its label, and the fix-up
-    may have mended it). Only
-    labels whose bounding box is at most _VERIFY_MAX voxels are checked; the others stay.
-    ``image`` the output, ``ranks`` the run's, ``flat`` the input, flat, ``where`` every voxel
-    the run changed (repeats allowed)."""
+    may have mended it). Each label is checked in the box of _repair_nb.change_box around its
+    changed voxels (grown until no face holds it), not by a pass over the volume; a label whose
+    box grows past _VERIFY_MAX voxels stays. ``image`` the output, ``ranks`` the run's (for
+    the shape), ``flat`` the input, flat, ``where`` every voxel that differs from the input
+    (repeats and unchanged voxels allowed)."""
     if not breaks:
         return breaks
     rank_of = {v: r for r, v in enumerate(used)}
-    slot = np.full(len(used), -1, np.int64)
-    for t, label in enumerate(breaks):
-        slot[rank_of[label]] = t
     vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
-    targets = vals[[rank_of[label] for label in breaks]]
-    boxes = np.empty((len(breaks), 6), np.int64)
-    _repair_nb.label_boxes(ranks, slot, flat, targets, where, boxes)
     out_flat = np.ascontiguousarray(image).reshape(-1)
     if out_flat.dtype == np.bool_:
         out_flat = out_flat.view(np.uint8)
+    where = np.asarray(where, np.int64)
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
     out = dict(breaks)
-    for label, box in zip(list(breaks), boxes.tolist()):
-        lo, hi = box[:3], box[3:]
-        if np.prod([max(h - l_, 0) for l_, h in zip(lo, hi)]) > _VERIFY_MAX:
-            continue
-        # one voxel of margin: where the box stops inside the grid, the label does not reach
-        box_lo = np.array([max(l_ - 1, 0) for l_ in lo], np.int64)
-        box_hi = np.array([min(h + 1, d) for h, d in zip(hi, ranks.shape)], np.int64)
+    for label in list(breaks):
         value = vals[rank_of[label]]
-        if _repair_nb.label_intact(flat, value, out_flat, out_flat.dtype.type(value),
-                                   ranks.shape, box_lo, box_hi):
+        b_value = out_flat.dtype.type(value)
+        found = _repair_nb.change_box(flat, value, out_flat, b_value, ranks.shape, where,
+                                      _VERIFY_MAX, lo, hi)
+        if found == 0 or (found == 1 and _repair_nb.label_intact(
+                flat, value, out_flat, b_value, ranks.shape, lo, hi)):
             del out[label]
     return out
 
@@ -964,8 +959,9 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     if method != "exact":
         breaks = _topology_breaks(unsafe, n, vol.shape, ndim, lambda r: used[r])
         if keep_topology and breaks:
-            where = log[0] if lazy else np.flatnonzero(changed)
-            breaks = _verify_breaks(breaks, vol, image, ranks, flat, values, used, where)
+            # the post pass (min_component) may undo voxels the log does not hold
+            where = log[0] if lazy and post == (0, 0) else np.flatnonzero(changed)
+            breaks = _verify_breaks(breaks, image, ranks, flat, values, used, where)
     del ranks, flat
     if ndim == 2:
         image, changed = image[0], changed[0]
