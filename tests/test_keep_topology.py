@@ -336,7 +336,13 @@ def test_change_box_check_matches_the_reference(case):
 
     rng = np.random.default_rng(1900 + case)
     shape = tuple(int(x) for x in rng.integers(10, 18, 3))
-    a = _blocky(rng, shape, 3).astype(np.uint8)
+    # labels 1 and 2: scattered blobs on 0, so that a box around one corner's changes need
+    # not hold every component of the label
+    a = np.zeros(shape, np.uint8)
+    for _ in range(int(rng.integers(4, 12))):
+        p = [int(rng.integers(0, n - 3)) for n in shape]
+        blob = tuple(slice(x, x + int(rng.integers(2, 5))) for x in p)
+        a[blob] = np.where(rng.random(a[blob].shape) < 0.8, rng.integers(1, 3), 0)
     b = a.copy()
     c = tuple(int(x) for x in rng.integers(0, 6, 3))
     sub = tuple(slice(x, x + 5) for x in c)
@@ -345,6 +351,7 @@ def test_change_box_check_matches_the_reference(case):
     b[flip] = rng.integers(0, 3, size=int(flip.sum()))
     where = np.flatnonzero(a != b).astype(np.int64)
     lo, hi = np.empty(3, np.int64), np.empty(3, np.int64)
+    boxed = 0
     for label in (0, 1, 2):
         found = r.change_box(a.reshape(-1), np.uint8(label), b.reshape(-1), np.uint8(label),
                              shape, where, 1 << 30, lo, hi)
@@ -356,3 +363,5 @@ def test_change_box_check_matches_the_reference(case):
         got = r.label_intact(a.reshape(-1), np.uint8(label), b.reshape(-1), np.uint8(label),
                              shape, lo, hi)
         assert got == ref, (case, label)
+        boxed += label > 0 and np.prod(hi - lo) < a.size
+    assert boxed  # the case this test is for: a box smaller than the image
