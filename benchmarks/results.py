@@ -713,8 +713,13 @@ issue 16 removed from the lean path); reserving the room once per pop as the lea
 brought it to about 30 ms. Before that the simple-point tests and the 7³ window were made
 bit-parallel (same answers, tested): 1.8-2.1× → 1.3× of the `paper` of that time. What is left
 over `paper`: the step tests of the candidate changes, the fix-up pass (a flag per voxel; where a
-bridge is tried, a copy of the ranks) and the report's check (one pass over the volume for the
-reported labels' bounding boxes, then a flood of each box).
+bridge is tried, a copy of the ranks) and the report's check. That check first found the
+reported labels' bounding boxes in one pass over the volume (about 13 ms on the 84-label
+parcellation); it now grows a box from each reported label's changed voxels until no face holds
+the label (`_repair_nb.change_box`, about 1 ms), then floods that box (`label_intact`, 10-16 ms
+there). Profile of one repair of the 84-label parcellation (median of 9 interleaved runs,
+shared machine): `paper` 107-121 ms in all, its kernel 30-36 ms; `paper+keep` 220-230 ms, its
+kernel 117-120 ms — the kernel (step tests of the candidate changes) is most of what is left.
 """
 
 #: the tunnel (b1) guards tried, measured by hand (seed 0, 2026-12-16, this machine, shared)
