@@ -718,8 +718,13 @@ reported labels' bounding boxes in one pass over the volume (about 13 ms on the 
 parcellation); it now grows a box from each reported label's changed voxels until no face holds
 the label (`_repair_nb.change_box`, about 1 ms), then floods that box (`label_intact`, 10-16 ms
 there). Profile of one repair of the 84-label parcellation (median of 9 interleaved runs,
-shared machine): `paper` 107-121 ms in all, its kernel 30-36 ms; `paper+keep` 220-230 ms, its
-kernel 117-120 ms — the kernel (step tests of the candidate changes) is most of what is left.
+heavily shared machine): `paper` 107-121 ms in all, its kernel 30-36 ms; `paper+keep` 220-230
+ms, its kernel 117-120 ms. On a quieter machine: parcellation `paper` 52 ms (kernel 15),
+`paper+keep` 96 ms (kernel 51, fix-up 2, check 9); tissue `paper` 36 ms (kernel 13),
+`paper+keep` 58 ms (kernel 33, fix-up 2, check 2). The keep_topology kernel (the step tests of
+the candidate changes) is now nearly all of what is left over `paper`, and the less loaded the
+machine the higher the ratio (the shared scan and conversion weigh less): the 2× target is not
+met with margin.
 """
 
 #: the tunnel (b1) guards tried, measured by hand (seed 0, 2026-12-16, this machine, shared)
