@@ -442,7 +442,8 @@ def _topology_breaks(unsafe, n_ranks, shape, ndim, label_of):
 #: keep_topology's fix-up pass: the largest piece cut off it reconnects or dissolves (voxels)
 _FIX_BUDGET = 128
 #: a reported label is checked against the input as a whole (and dropped from the report when
-#: its components and cavities are the input's) when its bounding box is at most this big
+#: its components and cavities are the input's) when the box around its changes
+#: (_repair_nb.change_box) is at most this big
 _VERIFY_MAX = 1 << 21
 
 
@@ -853,8 +854,9 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         run) or dissolves into its neighbours each piece of at most 128 voxels cut off there,
         staying well-composed (``stats.reconnected``, ``stats.dissolved``).
         ``stats.topology_breaks`` maps each label still possibly split (or with a new component
-        or cavity) to the voxel positions of its unsafe steps; a label whose bounding box is
-        at most 2**21 voxels is listed only if a check of the whole label finds it broken.
+        or cavity) to the voxel positions of its unsafe steps; a label is listed only if a check
+        of every component its changes touch (in a box of at most 2**21 voxels around them,
+        else it stays listed) finds it broken.
         Empty: no label was split, gained a component or a cavity. Not for "exact".
     seed, method, time_limit, topology, progress
         As in :func:`repair` (``topology`` reports every non-zero label). ``"exact"`` minimizes
