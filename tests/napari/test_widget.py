@@ -277,8 +277,9 @@ def test_layer_removed_during_run(viewer, widget, qtbot, wait_idle, notes, monke
     assert job.cancel.is_set() and not widget.busy  # cancelled at once, the worker winds down
     assert job.done.wait(30)
     wait_idle(qtbot, widget)
+    # the worker's end is handed to the GUI thread after ``done``: wait for it, not a time
+    qtbot.waitUntil(lambda: any("removed" in m for _, m in notes), timeout=30000)
     assert widget._preview is None and len(viewer.layers) == 0
-    assert any("removed" in m for _, m in notes)
 
 
 def test_core_errors_become_notifications(viewer, widget, qtbot, wait_idle, notes, monkeypatch,

@@ -29,6 +29,24 @@ def real(obj):
     return getattr(obj, "__wrapped__", obj)
 
 
+def add_layer(viewer, layer):
+    """Add ``layer`` without making it the active (selected) layer.
+
+    napari selects a layer it inserts, and the selection change alone (layer controls
+    swapped, the viewer's buttons restyled, keymaps) was ~30-80 ms of the GUI thread; the
+    widget then selected the picker's labels layer again, as much once more. The result
+    layers are shown, never selected: the labels layer the user works on stays active."""
+    layers = real(real(viewer).layers)  # not the plugin proxy (it warns on private names)
+    flag = getattr(layers, "_activate_on_insert", None)
+    if flag is None:  # pragma: no cover - a napari without the switch
+        return real(viewer.add_layer(layer))
+    layers._activate_on_insert = False
+    try:
+        return real(viewer.add_layer(layer))
+    finally:
+        layers._activate_on_insert = flag
+
+
 def transform_kwargs(layer, ndim=None):
     """The transform of ``layer`` restricted to its last ``ndim`` axes, as layer keywords."""
     n = layer.ndim
@@ -60,14 +78,15 @@ def _set_transform(target, layer):
             setattr(target, key, value)
 
 
-def points_layer(viewer, layer, coords, features, *, colors=None, existing=None):
+def points_layer(viewer, layer, coords, features, *, colors=None, existing=None, add=True):
     """Add (or update) the Points layer of the critical configurations of ``layer``.
 
     ``colors``: the (P, 4) face colours (default: from ``features["kind"]``; the widget makes
     them in the worker). An existing layer is updated in one go: data, features and colours
     are set with the layer's events held, then the layer is refreshed once. ``coords`` empty
     and ``features`` None: an empty layer (the widget adds it while Find runs, so that showing
-    the result only sets data)."""
+    the result only sets data). ``add=False``: a new layer is made but not added (the caller
+    adds it with :func:`add_layer`, in another event-loop turn)."""
     n = len(coords)
     ndim = layer.ndim
     coords = np.asarray(coords, float).reshape(n, ndim)
@@ -88,7 +107,8 @@ def points_layer(viewer, layer, coords, features, *, colors=None, existing=None)
             size=size, symbol="disc", projection_mode="none",
             canvas_size_limits=(MIN_POINT_PX, 10000), blending="translucent_no_depth",
             metadata={ROLE: "sites", "source": layer.name}, **transform_kwargs(layer))
-        pts = real(viewer.add_layer(pts))
+        if add:
+            pts = add_layer(viewer, pts)
     else:  # update in place, touching only what changed (each setter re-slices)
         if pts.name != name:
             pts.name = name
@@ -149,7 +169,7 @@ def current_layer(viewer, layer, point, *, existing=None):
     if cur is None or cur not in viewer.layers or cur.ndim != ndim:
         if cur is not None and cur in viewer.layers:
             viewer.layers.remove(cur)
-        cur = real(viewer.add_points(
+        cur = add_layer(viewer, Points(
             data, ndim=ndim, name=name, symbol="disc", face_color="transparent",
             border_color="white", border_width=0.18, border_width_is_relative=True,
             size=_voxel_size(layer) * 4, projection_mode="none",
@@ -162,7 +182,9 @@ def current_layer(viewer, layer, point, *, existing=None):
     return cur
 
 
-def preview_layer(viewer, layer, codes, cmap, name, *, existing=None):
+def preview_layer(viewer, layer, codes, cmap, name, *, existing=None, add=True):
+    """Add (or update) the changed-voxels Labels layer; ``add=False``: a new layer is made
+    but not added (as :func:`points_layer`)."""
     colormap = DirectLabelColormap(color_dict=cmap)
     pl = existing
     if pl is not None and pl in viewer.layers and pl.ndim == codes.ndim:
@@ -179,9 +201,10 @@ def preview_layer(viewer, layer, codes, cmap, name, *, existing=None):
         return pl
     if pl is not None and pl in viewer.layers:
         viewer.layers.remove(pl)
-    return real(viewer.add_labels(codes, name=name, colormap=colormap, opacity=1.0,
-                                  metadata={ROLE: "preview", "source": layer.name},
-                                  **transform_kwargs(layer, codes.ndim)))
+    made = Labels(codes, name=name, colormap=colormap, opacity=1.0,
+                  metadata={ROLE: "preview", "source": layer.name},
+                  **transform_kwargs(layer, codes.ndim))
+    return add_layer(viewer, made) if add else made
 
 
 def label_color(layer, value):
@@ -220,7 +243,10 @@ def display_steps(dtypes=("uint8", "uint16", "int16", "int32")):
     tiny arrays: the changed-voxels layer's (uint8 codes, direct colormap; napari compiles it,
     uncached, on the first such layer of a process: the first Preview blocked the event loop
     1-2.8 s for it), then the default cyclic colours of images of each of ``dtypes`` (cached,
-    ~1 s each on a cold cache). 2D slices and the 3D view are separate compilations. Empty
+    ~1 s each on a cold cache). 2D slices, the 3D view and the 1D arrays of the thumbnail's
+    colour lookup (``Colormap.map``; warmed only in 2D/3D, the first Preview of a process
+    compiled it on the GUI thread, 3-4 s, or loaded it from the numba cache, ~0.3 s) are
+    separate compilations. Empty
     with a napari without those kernels."""
     try:
         from napari.utils.colormaps import _accelerated_cmap as accel
@@ -229,10 +255,10 @@ def display_steps(dtypes=("uint8", "uint16", "int16", "int32")):
     cmap = DirectLabelColormap(color_dict={None: (0, 0, 0, 0), 0: (0, 0, 0, 0), 1: YELLOW})
     steps = [lambda shape=shape: accel.labels_raw_to_texture_direct(np.zeros(shape, np.uint8),
                                                                     cmap)
-             for shape in ((2, 2), (2, 2, 2))]
+             for shape in ((2,), (2, 2), (2, 2, 2))]
     steps += [lambda shape=shape, d=d: accel.zero_preserving_modulo(np.zeros(shape, d), 49,
                                                                      np.uint8)
-              for d in dtypes for shape in ((2, 2), (2, 2, 2))]
+              for d in dtypes for shape in ((2,), (2, 2), (2, 2, 2))]
     return steps
 
 

@@ -32,6 +32,7 @@ from ._io import META
 from ._label_table import VALUE_ROLE, LabelTableWidget
 from ._layers import (
     ROLE,
+    add_layer,
     current_layer,
     label_color,
     label_names,
@@ -119,6 +120,7 @@ class RepairWidget(BigLayers, QWidget):
         self.session = Session()
         self.runner = JobRunner(self)
         self._closed = False
+        self._pending = None  # a job whose placeholder layer is being added (not started yet)
         self._layer_obj = None  # layer whose events we follow
         self._points_layer = None
         self._current_layer = None
@@ -322,6 +324,10 @@ class RepairWidget(BigLayers, QWidget):
         if self._closed:
             return
         self._closed = True
+        job, self._pending = self._pending, None
+        if job is not None:  # never started: nothing will set it done
+            job.cancel.set()
+            job.done.set()
         job = self.session.job
         if job is not None and job.stale is None:
             job.stale = "the widget was closed"
@@ -416,6 +422,7 @@ class RepairWidget(BigLayers, QWidget):
         job = self.session.job
         if job is not None and job.layer is layer:
             self.session.drop_job(f"layer {layer.name!r} was removed")
+            self._start_pending()
         if layer is self.session.layer or layer is self._layer_obj:
             self._follow(layer, False)
             self._layer_obj = None
@@ -635,41 +642,84 @@ class RepairWidget(BigLayers, QWidget):
         napari layer costs ~70-150 ms of the GUI thread, which at the end of a job came on
         top of showing the result. It is added before the worker starts: while the worker
         runs, the same work took 3-5× longer (the worker's threads hold the cores and, between
-        kernels, the GIL)."""
+        kernels, the GIL).
+
+        ``placeholder()`` gives the steps of that (a generator): the layer is made in one
+        event-loop turn and added to the viewer in the next one, then the worker starts, so
+        that no single turn holds the event loop for all of it (the first Find / Preview of a
+        layer blocked it 120-270 ms in one go)."""
         self.progress.value = 0
         line.setText(text)
         self._update_buttons()
         job.placeholder = None
+        steps = None
         if placeholder is not None:
             try:
-                job.placeholder = placeholder()
+                steps = placeholder()
             except Exception:  # pragma: no cover - the result adds its layer anyway
-                pass
-        self.runner.start(job, self._on_job_done, self._on_job_progress)
+                steps = None
+        self._step_placeholder(job, steps)
         return job
 
+    def _step_placeholder(self, job, steps):
+        """One step of the placeholder layer's steps per event-loop turn, then the worker."""
+        if self._closed:  # closed between two turns: the job never runs
+            job.cancel.set()
+            job.done.set()
+            return
+        if steps is not None and self.session.job is job and not job.cancel.is_set():
+            try:
+                next(steps)
+            except StopIteration as done:
+                job.placeholder = done.value
+            except Exception:  # pragma: no cover - the result adds its layer anyway
+                pass
+            else:
+                self._pending = job
+                QTimer.singleShot(0, lambda: self._pending is job
+                                  and self._step_placeholder(job, steps))
+                return
+        self._pending = None
+        # a job cancelled meanwhile (its layer removed...) runs too: it stops at once and its
+        # end goes the usual way (the session drops it, the placeholder goes)
+        self.runner.start(job, self._on_job_done, self._on_job_progress)
+
+    def _start_pending(self):
+        """Start at once a job still adding its placeholder (it was cancelled or dropped)."""
+        job, self._pending = self._pending, None
+        if job is not None and not self._closed:
+            self.runner.start(job, self._on_job_done, self._on_job_progress)
+
     def _placeholder_points(self, layer):
-        """An empty "critical configurations" layer for the running Find (None if the layer
-        of the last Find is there: its points stay shown until the new ones come)."""
+        """Steps (a generator) adding an empty "critical configurations" layer for the
+        running Find; it gives the layer (None if the layer of the last Find is there: its
+        points stay shown until the new ones come)."""
         pts = self._points_layer
         if pts is not None and pts in self.viewer.layers and pts.ndim == layer.ndim:
             return None
-        self._points_layer = points_layer(self.viewer, layer, np.empty((0, layer.ndim)), None,
-                                          existing=pts)
-        self.viewer.layers.selection.active = layer  # keep the picker's layer selected
+        made = points_layer(self.viewer, layer, np.empty((0, layer.ndim)), None,
+                            existing=pts, add=False)
+        yield  # the layer is made; it is added in the next turn
+        if layer not in self.viewer.layers:
+            return None
+        self._points_layer = add_layer(self.viewer, made)
         return self._points_layer
 
     def _placeholder_preview(self, layer, job):
-        """An empty changed-voxels layer for the running Preview (None if one is there)."""
+        """Steps (a generator) adding an empty changed-voxels layer for the running Preview;
+        it gives the layer (None if one is there)."""
         pl = self._preview_layer
         if pl is not None and pl in self.viewer.layers and pl.ndim == job.volume.ndim:
             return None
         nothing = tuple(np.empty(0, np.intp) for _ in job.volume.shape)
         codes, cmap = preview_codes(job.volume.shape, nothing, np.empty(0, np.uint8), [], {})
-        self._preview_layer = preview_layer(
-            self.viewer, layer, codes, cmap, f"{self._preview_name(layer)} (repairing…)",
-            existing=pl)
-        self.viewer.layers.selection.active = layer
+        made = preview_layer(self.viewer, layer, codes, cmap,
+                             f"{self._preview_name(layer)} (repairing…)", existing=pl,
+                             add=False)
+        yield  # the layer is made; it is added in the next turn
+        if layer not in self.viewer.layers:
+            return None
+        self._preview_layer = add_layer(self.viewer, made)
         return self._preview_layer
 
     def _drop_placeholder(self, job):
@@ -693,6 +743,7 @@ class RepairWidget(BigLayers, QWidget):
         job = self.session.job
         if job is not None:
             job.cancel.set()
+            self._start_pending()
             (self.find_summary if "find" in job.kind else self.summary).setText("Cancelling…")
 
     def _ready_layer(self):
