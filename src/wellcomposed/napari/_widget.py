@@ -712,7 +712,10 @@ class RepairWidget(BigLayers, QWidget):
         if pl is not None and pl in self.viewer.layers and pl.ndim == job.volume.ndim:
             return None
         nothing = tuple(np.empty(0, np.intp) for _ in job.volume.shape)
-        codes, cmap = preview_codes(job.volume.shape, nothing, np.empty(0, np.uint8), [], {})
+        # one voxel: napari slices, uploads and thumbnails a tiny array for the empty layer
+        # (the volume-sized codes come with the result, and are sliced then anyway)
+        codes, cmap = preview_codes((1,) * job.volume.ndim, nothing, np.empty(0, np.uint8),
+                                    [], {})
         made = preview_layer(self.viewer, layer, codes, cmap,
                              f"{self._preview_name(layer)} (repairing…)", existing=pl,
                              add=False)
