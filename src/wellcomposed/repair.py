@@ -58,12 +58,16 @@ class RepairStats:
     solver : for "exact", the solver's report: status, optimal, objective, bound, gap, seconds.
     topology : with ``topology=True``, :func:`wellcomposed.topology` before and after.
     topology_breaks : with ``keep_topology=True``, ``{label: [voxel, ...]}``: where a change was
-        made although no allowed choice kept every label simple-point consistent, so that
-        label's components, tunnels or cavities may differ from the input's there (each voxel
-        an index tuple). Empty: every label's topology is exactly the input's.
+        made although no allowed choice kept the label's components and cavities, and the
+        fix-up pass did not mend it (each voxel an index tuple; labels checked whole and
+        found intact are left out, see :func:`repair_labels`). Empty: every label keeps its
+        components and cavities (tunnels may differ).
     unsafe : the number of such changes (pops), 0 without ``keep_topology``.
     demotions : ``keep_topology`` only: removals that gave voxels to a less important label
         because that kept both labels' topology (see :func:`repair_labels`).
+    reconnected, dissolved : ``keep_topology`` only (:func:`repair_labels`): pieces of a label
+        cut off by an unsafe change that the fix-up pass joined back to the label by one voxel,
+        or dissolved into their neighbours (at most 64 voxels each), staying well-composed.
     undone_components, restored_voxels : what the ``min_component`` post-pass gave back.
     changed : voxels changed.
     seconds : wall time.
@@ -85,6 +89,8 @@ class RepairStats:
     topology_breaks: dict = field(default_factory=dict)
     unsafe: int = 0
     demotions: int = 0
+    reconnected: int = 0
+    dissolved: int = 0
     undone_components: int = 0
     restored_voxels: int = 0
     changed: int = 0
@@ -149,7 +155,7 @@ def _new_stats():
 
 
 def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simple=0,
-         topo=None, unsafe=None, lazy=False):
+         topo=None, unsafe=None, lazy=False, monotone=False):
     """Repair ``ranks`` in place with ``method``; return the stats array and the changed mask.
 
     ``lazy`` and method "paper": return ``(stats, None, log)`` instead, ``log`` the linear
@@ -185,7 +191,9 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)] * 2)
     current = np.full(1, -1, np.int64)
     rng = np.array([seed], np.uint64)
-    demoted = np.zeros(ranks.size if topo.any() else 1, np.uint8)
+    # keep_topology: one flag per voxel, set once it was demoted (all set: ``monotone``, no
+    # demotion at all, every change moves a voxel to a more important rank)
+    demoted = (np.ones if monotone else np.zeros)(ranks.size if topo.any() else 1, np.uint8)
     done = False
     while not done:
         done, buf = _repair_nb.run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads,
@@ -262,7 +270,7 @@ def _split_by_rank(found, keep):
 def _initial_queues(ranks, n_ranks, keep, stats):
     """The paper's initial scan, in bounded slabs (on threads): one array of origins per kept
     rank. The scans live in detection (bit-packed for a binary image); same output as
-    _repair_nb.scan_slab."""
+    _repair_nb.rescan_origins on every origin."""
     from .detection import _repair_queue_binary, _repair_queue_ranks
 
     if n_ranks == 2:
@@ -386,6 +394,129 @@ def _topology_breaks(unsafe, n_ranks, shape, ndim, label_of):
         where = where[:, 1:]
     for r, w in zip(rank.tolist(), where.tolist()):
         out.setdefault(label_of(r), []).append(tuple(w))
+    return out
+
+
+#: keep_topology's fix-up pass: the largest piece cut off it reconnects or dissolves (voxels)
+_FIX_BUDGET = 128
+#: a reported label is checked against the input as a whole (and dropped from the report when
+#: its components and cavities are the input's) when its bounding box is at most this big
+_VERIFY_MAX = 1 << 21
+
+
+#: keep_topology's fix-up: bridges tried per piece with a repair run after them, and the pops
+#: such a run may take
+_RERUN_TRIES = 12
+_RERUN_POPS = 20000
+
+
+def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
+    """keep_topology's fix-up pass on ``ranks`` in place, after the run: returns (linear
+    indices of the voxels it moved, pieces reconnected, pieces dissolved).
+
+    First _repair_nb.fix_splits (one-voxel bridges and dissolutions that stay well-composed);
+    then, for each piece still cut off, a bridge voxel that keeps both labels' topology but
+    creates critical configurations, followed by a keep_topology run of the paper's loop from
+    those configurations: kept when that run makes no unsafe step and the piece is joined,
+    undone otherwise (_RERUN_TRIES bridges per piece). ``monotone``: every move gives a voxel
+    to a more important rank (the chunked repair needs that to terminate)."""
+    codes = np.asarray(unsafe, np.int64)
+    vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
+    moved = np.empty(2 * _FIX_BUDGET * (len(codes) + 1), np.int64)
+    visited = np.zeros(ranks.size, np.uint8)
+    left = np.empty(len(codes) * 4 + 4, np.int64)
+    n_moved, bridged, dissolved, n_left = _repair_nb.fix_splits(
+        ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left, monotone)
+    moved = [moved[:n_moved]]
+    snap = None
+    keep = 1 if n <= 2 else n
+    shape = ranks.shape
+    comp = np.empty(_FIX_BUDGET + 2, np.int64)
+    cands = np.empty(26 * _FIX_BUDGET, np.int64)
+    flat_ranks = ranks.reshape(-1)
+    for code in left[:n_left].tolist():
+        seed, L = divmod(code, n)
+        if flat_ranks[seed] != L:
+            continue
+        size = _repair_nb.piece_size(ranks, L, seed, _FIX_BUDGET, visited, comp)
+        if size > _FIX_BUDGET:
+            continue  # joined by an earlier bridge
+        nc = _repair_nb.bridge_candidates(ranks, n, frozen, topo, seed, L, _FIX_BUDGET, visited,
+                                          cands, monotone)
+        for w in cands[:min(nc, _RERUN_TRIES)].tolist():
+            if snap is None:
+                snap = ranks.copy().reshape(-1)
+            flat_ranks[w] = L
+            ok, log = _rerun_from(ranks, n, keep, frozen, topo, w, monotone)
+            where = np.concatenate([[w], log]).astype(np.int64)
+            if ok and _repair_nb.piece_size(ranks, L, seed, size, visited, comp) > size:
+                snap[where] = flat_ranks[where]
+                moved.append(where)
+                bridged += 1
+                break
+            flat_ranks[where] = snap[where]
+    return np.concatenate(moved), int(bridged), int(dissolved)
+
+
+def _rerun_from(ranks, n, keep, frozen, topo, w, monotone=False):
+    """The paper's loop with keep_topology from the critical configurations of the cubes
+    around voxel w: (True when it finished without an unsafe step within _RERUN_POPS pops,
+    the linear indices of the voxels it changed)."""
+    n0, n1, n2 = ranks.shape
+    i, j, k = np.unravel_index(w, ranks.shape)
+    origins = sorted((a * n1 + b) * n2 + c for a in (i - 1, i) for b in (j - 1, j)
+                     for c in (k - 1, k) if a >= 0 and b >= 0 and c >= 0)
+    out = np.empty(8 * keep, np.int64)
+    found = out[:_repair_nb.rescan_origins(ranks, keep, np.array(origins, np.int64), out)]
+    buf, starts, caps, heads, tails = _pack_queues(_split_by_rank(found, keep)
+                                                   + [np.empty(0, np.int64)] * 2)
+    stats = _new_stats()
+    current = np.full(1, -1, np.int64)
+    rng = np.array([w], np.uint64)
+    demoted = (np.ones if monotone else np.zeros)(ranks.size, np.uint8)
+    done = False
+    while not done and stats[_repair_nb.POPS] < _RERUN_POPS:
+        done, buf = _repair_nb.run(ranks, n, keep, frozen, buf, starts, caps, heads, tails,
+                                   current, rng, stats, _RERUN_POPS - stats[_repair_nb.POPS],
+                                   topo, demoted)
+    seg = starts[keep]
+    log = buf[seg + heads[keep]:seg + tails[keep]].copy()
+    ok = done and not stats[_repair_nb.UNSAFE] and stats[_repair_nb.STUCK_ORIGIN] < 0
+    return bool(ok), log
+
+
+def _verify_breaks(breaks, vol, image, ranks, flat, values, used, where):
+    """Drop from ``breaks`` the labels whose components and cavities are, as a whole, the
+    input's (_repair_nb.label_intact; an unsafe step need not break its label, and the fix-up
+    may have mended it). Only
+    labels whose bounding box is at most _VERIFY_MAX voxels are checked; the others stay.
+    ``image`` the output, ``ranks`` the run's, ``flat`` the input, flat, ``where`` every voxel
+    the run changed (repeats allowed)."""
+    if not breaks:
+        return breaks
+    rank_of = {v: r for r, v in enumerate(used)}
+    slot = np.full(len(used), -1, np.int64)
+    for t, label in enumerate(breaks):
+        slot[rank_of[label]] = t
+    vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
+    targets = vals[[rank_of[label] for label in breaks]]
+    boxes = np.empty((len(breaks), 6), np.int64)
+    _repair_nb.label_boxes(ranks, slot, flat, targets, where, boxes)
+    out_flat = np.ascontiguousarray(image).reshape(-1)
+    if out_flat.dtype == np.bool_:
+        out_flat = out_flat.view(np.uint8)
+    out = dict(breaks)
+    for label, box in zip(list(breaks), boxes.tolist()):
+        lo, hi = box[:3], box[3:]
+        if np.prod([max(h - l_, 0) for l_, h in zip(lo, hi)]) > _VERIFY_MAX:
+            continue
+        # one voxel of margin: where the box stops inside the grid, the label does not reach
+        box_lo = np.array([max(l_ - 1, 0) for l_ in lo], np.int64)
+        box_hi = np.array([min(h + 1, d) for h, d in zip(hi, ranks.shape)], np.int64)
+        value = vals[rank_of[label]]
+        if _repair_nb.label_intact(flat, value, out_flat, out_flat.dtype.type(value),
+                                   ranks.shape, box_lo, box_hi):
+            del out[label]
     return out
 
 
@@ -588,18 +719,18 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
 
 def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, topology,
                   min_component, progress, t0):
-    """repair(method="paper") in few passes: the ranks and the fill value in one pass, the
-    output a copy of the input rewritten, with the changed mask and its count, only at the
-    voxels the run logged."""
+    """repair(method="paper") in few passes: the ranks, the fill value (only if the run changed
+    something), the changed mask and its count at the voxels the run logged only, and the
+    output: for a one-byte mask of one foreground value, the rank buffer turned into it in
+    place; else a copy of the input rewritten at the logged voxels."""
     shrink = direction == "shrink"
     flat = native_c_contiguous(vol).reshape(-1)
     if flat.dtype == np.bool_:
         flat = flat.view(np.uint8)
-    # ranks: the set that grows is rank 0 (foreground, or background when shrinking)
+    # ranks: the set that grows is rank 0 (foreground, or background when shrinking); numpy's
+    # comparison is the fastest pass that writes them
     ranks = np.empty(vol.shape, np.uint8)
-    fill = np.ones(1, flat.dtype)
-    if flat.size:
-        fill[0] = _repair_nb.binary_ranks(flat, shrink, ranks.reshape(-1))
+    (np.not_equal if shrink else np.equal)(flat, 0, out=ranks.reshape(-1).view(np.bool_))
     fg = 1 if shrink else 0
     topo = np.zeros(2, np.uint8)
     topo[fg] = keep_topology
@@ -607,11 +738,29 @@ def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, top
     stats, _, log = _run(ranks, 2, 1, seed, progress, method="paper",
                          simple=fg + 1 if keep_topology else 0, topo=topo, unsafe=unsafe,
                          lazy=True)
-    out = flat.copy()
+    fill = np.ones(1, flat.dtype)
+    single = vol.dtype == np.bool_
+    if len(log) and not single:
+        fill[0], single = _repair_nb.foreground_value(flat)
     changed = np.zeros(vol.shape, np.bool_)
-    n_changed = _repair_nb.finish_binary_at(ranks.reshape(-1), flat, fill, shrink, log, out,
-                                            changed.reshape(-1))
-    del ranks
+    ranks_flat = ranks.reshape(-1)
+    if len(log) and single and flat.dtype.itemsize == 1:
+        # every input foreground voxel holds ``fill``: the output is ``fill`` on the foreground
+        # ranks, made in place in the rank buffer (no new volume, no copy of the input)
+        out = ranks_flat
+        # (write=False: the output argument is not written; it only has to be writable)
+        n_changed = _repair_nb.finish_binary_at(ranks_flat, flat, fill, shrink, log,
+                                                out.view(flat.dtype), changed.reshape(-1), False)
+        if not shrink:  # the foreground is rank 0
+            np.equal(out, 0, out=out.view(np.bool_))
+        if fill.view(np.uint8)[0] != 1:
+            np.multiply(out, fill.view(np.uint8)[0], out=out)
+        out = out.view(flat.dtype)
+    else:
+        out = flat.copy()
+        n_changed = _repair_nb.finish_binary_at(ranks_flat, flat, fill, shrink, log, out,
+                                                changed.reshape(-1), True)
+    del ranks, ranks_flat
     image = out.reshape(vol.shape)
     if vol.dtype == np.bool_:
         image = image.view(np.bool_)
@@ -671,10 +820,14 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         growth before removal before demotion, then at random). The order's guarantees hold
         (the first label only grows, the last only shrinks, locks). "greedy" and "minimal"
         also get ``preserve_topology`` for their descent and undo pass. Where no change keeps
-        the topology, the paper's choice is made and recorded: ``stats.topology_breaks`` maps
-        each label that may be split (or gain a component or cavity) to the voxel positions,
-        ``stats.unsafe`` counts those pops; both empty means no label was split, gained a
-        component or a cavity. Not for "exact".
+        the topology, the paper's choice is made (``stats.unsafe`` counts those pops); a
+        fix-up pass then joins back (one voxel, possibly followed by a local keep_topology
+        run) or dissolves into its neighbours each piece of at most 128 voxels cut off there,
+        staying well-composed (``stats.reconnected``, ``stats.dissolved``).
+        ``stats.topology_breaks`` maps each label still possibly split (or with a new component
+        or cavity) to the voxel positions of its unsafe steps; a label whose bounding box is
+        at most 2**21 voxels is listed only if a check of the whole label finds it broken.
+        Empty: no label was split, gained a component or a cavity. Not for "exact".
     seed, method, time_limit, topology, progress
         As in :func:`repair` (``topology`` reports every non-zero label). ``"exact"`` minimizes
         the number of voxels whose label changes (a one-hot integer program; the order plays no
@@ -735,9 +888,11 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         unsafe = []
         # "paper": the output is a copy of the input rewritten at the logged voxels only
         lazy = method == "paper" and vol.dtype.isnative
+        # the chunked repair's blocks (_BlockOrder) need monotone changes: no demotion
+        monotone = isinstance(order, _BlockOrder)
         stats, changed, *log = _run(ranks, n, 1 if n <= 2 else n, seed, progress, frozen,
                                     method, 1 if (preserve_topology or keep_topology) else 0,
-                                    topo, unsafe, lazy=lazy)
+                                    topo, unsafe, lazy=lazy, monotone=monotone)
     if stats[_repair_nb.STUCK_ORIGIN] >= 0:
         where = np.unravel_index(int(stats[_repair_nb.STUCK_ORIGIN]), vol.shape)
         where = tuple(int(x) for x in (where if ndim == 3 else where[1:]))
@@ -747,6 +902,15 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
             f"without changing a locked label (locked: {sorted(_py_list(locked))}); unlock a "
             f"label that touches it, or change the order."
         )
+    fixes = (0, 0)
+    if method != "exact" and keep_topology and unsafe and n > 2:
+        moved, *fixes = _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone)
+        if lazy:
+            log[0] = np.concatenate([log[0], moved])
+        elif moved.size:
+            vals = (values.view(np.uint8) if values.dtype == np.bool_ else values)
+            changed.reshape(-1)[moved] = (vals.astype(flat.dtype)[ranks.reshape(-1)[moved]]
+                                          != flat[moved])
     n_changed = None
     if method != "exact" and lazy:
         out = flat.copy()
@@ -760,18 +924,23 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         image = image.astype(in_dtype, copy=False)
     else:
         image = from_ranks(ranks, values, vol.dtype).astype(in_dtype, copy=False)
-    del ranks, flat
     post = _post_pass(image, vol, changed, min_component)
     if post != (0, 0):
         n_changed = None
+    used = tuple(_py_list(values))
+    if method != "exact":
+        breaks = _topology_breaks(unsafe, n, vol.shape, ndim, lambda r: used[r])
+        if keep_topology and breaks:
+            where = log[0] if lazy else np.flatnonzero(changed)
+            breaks = _verify_breaks(breaks, vol, image, ranks, flat, values, used, where)
+    del ranks, flat
     if ndim == 2:
         image, changed = image[0], changed[0]
-    used = tuple(_py_list(values))
     result_stats = _make_stats(stats, method, seed, used, changed, t0, post, n_changed)
     result_stats.solver = solver
     if method != "exact":
-        result_stats.topology_breaks = _topology_breaks(unsafe, n, vol.shape, ndim,
-                                                        lambda r: used[r])
+        result_stats.topology_breaks = breaks
+        result_stats.reconnected, result_stats.dissolved = fixes
     if topology:
         result_stats.topology = _topology_pair(np.asarray(labels), image)
     return RepairResult(image, changed, result_stats)
