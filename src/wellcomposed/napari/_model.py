@@ -846,11 +846,19 @@ def _for_dtype(dtype):
     labels = np.zeros((3, 3, 3), dtype)
     labels[0, 0, 0] = labels[1, 1, 1] = 1
     labels[2, 2, 2] = 2
+    # random 8³ volumes of spread-out values (4: labels get split and bridged; 10: more values
+    # than the few-values path takes), so the kernels an atlas reaches are compiled too (the
+    # 3³ one reached none of them: the first Preview of a parcellation compiled seven kernels
+    # in the worker, ~25 s on a cold cache, blocking the event loop up to 0.9 s)
+    rng = np.random.default_rng(0)
+    mixed = [np.asarray([0, 3, 9, 20], dtype)[rng.integers(0, 4, (8,) * 3)],
+             (3 * rng.integers(0, 10, (8,) * 3)).astype(dtype)]
     return [
         (f"find {dtype}", lambda: (wc.find_critical_labels(labels), label_values(labels))),
         (f"count {dtype}", lambda: wc.count_critical_labels(labels)),
         (f"preview {dtype}",
-         _tolerant(lambda: wc.repair_labels(labels, seed=0, keep_topology=True))),
+         _tolerant(lambda: (wc.repair_labels(labels, seed=0, keep_topology=True),
+                            [wc.repair_labels(m, seed=0, keep_topology=True) for m in mixed]))),
     ]
 
 
