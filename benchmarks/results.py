@@ -400,6 +400,66 @@ def sec_table9(orders, res):
                  [":---", ":---"] + ["---:"] * 6)
 
 
+# ---- greedy against the grow-only optimum (issue 14) ---------------------------------------
+
+TARGETS = os.path.join(HERE, "exact_grow_targets.json")
+
+
+def image_spec(name, tname, sigma):
+    """The key of benchmarks/exact_grow_targets.json (benchmarks/exact_full.py --images)."""
+    return f"G2:{tname}" if sigma is None else f"G3:{tname}:{sigma}"
+
+
+def sec_grow_optimum(imgs, runs):
+    """greedy's mean voxels over this run's seeds against the grow-only optimum (or its bounds)
+    that ``benchmarks/exact_full.py --images`` solved, and greedy's median time over paper's."""
+    import json
+
+    if not os.path.exists(TARGETS):
+        return "(benchmarks/exact_grow_targets.json missing: run benchmarks/exact_full.py --images)"
+    with open(TARGETS) as f:
+        targets = json.load(f)
+    rows, met, open_, missed, absent = [], 0, 0, [], []
+    for k, (name, tname, sigma, _) in enumerate(imgs):
+        e = targets.get(image_spec(name, tname, sigma))
+        if e is None:
+            absent.append(" ".join(label_of(imgs, k)))
+            continue
+        g = float(np.mean([x["pwcd"] for x in runs[k, "greedy"]]))
+        tr = (np.median([x["seconds"] for x in runs[k, "greedy"]])
+              / np.median([x["seconds"] for x in runs[k, "paper"]]))
+        lo = e["lower"]
+        hi = min(e["upper"], min(x["pwcd"] for x in runs[k, "greedy"]),
+                 min(x["pwcd"] for x in runs[k, "paper"]))
+        if e["optimal"]:
+            opt, rat = f"**{lo:,}** (proven)", f"{g / lo:.3f}"
+        else:
+            opt, rat = f"{lo:,} ≤ opt ≤ {hi:,}", f"{g / hi:.3f} – {g / lo:.3f}"
+        ok = "yes" if g <= 1.03 * lo else ("**no**" if g > 1.03 * hi else "open")
+        met += ok == "yes"
+        open_ += ok == "open"
+        if ok == "**no**":
+            missed.append(" ".join(label_of(imgs, k)))
+        rows.append([name, tname if sigma is None else f"σ={sigma}", f"{g:,.1f}", opt, rat, ok,
+                     f"{tr:.2f}", "yes" if tr <= 2 else "**no**"])
+    head = ["Image", "Noise", "greedy (mean)", "grow-only optimum", "greedy / opt", "≤ 1.03",
+            "time × paper", "≤ 2×"]
+    out = [("The target of issue 14: `greedy` within 3% of the grow-only optimum on every "
+            "image, at most 2× `paper`'s time. The optimum (or, where the solver ran out of "
+            "budget, a proven lower bound and the best grow-only image known) is from "
+            "`benchmarks/exact_full.py --images` (docs/exact_full.md, stored in "
+            "`benchmarks/exact_grow_targets.json`); greedy's voxels and both times are from this "
+            f"run. Within 3%: {met} of {len(rows)} images proven"
+            + (f", {open_} open (the lower bound is too weak to decide)" if open_ else "")
+            + (f"; missed: {', '.join(missed)}" if missed else "")
+            + (f". No bound at all for {', '.join(absent)} (not solved within the budget)"
+               if absent else "") + ".\n")]
+    out.append("| " + " | ".join(head) + " |")
+    out.append("|" + "|".join([":---", ":---"] + ["---:"] * (len(head) - 2)) + "|")
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
 # ---- exact on crops ------------------------------------------------------------------------
 
 def pick_crops(mask, n, k, rng):
@@ -856,6 +916,46 @@ def sec_keep_topology(kt):
     return "\n".join(doc)
 
 
+GO_BEGIN = "<!-- grow-optimum: begin (benchmarks/results.py --only grow-optimum) -->"
+GO_END = "<!-- grow-optimum: end -->"
+
+
+def run_grow_optimum(imgs, quick, log):
+    """paper and greedy on every image, interleaved, seeds 0.. (at most 3): runs[k, method] =
+    [{"pwcd", "seconds"}] as run_binary gives them."""
+    runs = {}
+    for k, (name, tname, sigma, mask) in enumerate(imgs):
+        for m in ("paper", "greedy"):
+            runs[k, m] = []
+        for seed in range(min(3, seeds_for(sigma, quick))):
+            for m in ("paper", "greedy"):
+                t = time.perf_counter()
+                r = wc.repair(mask, seed=seed, method=m)
+                dt = time.perf_counter() - t
+                assert (r.image >= mask).all() and wc.count_critical(r.image).total == 0
+                runs[k, m].append({"pwcd": int(r.stats.changed), "seconds": dt})
+        g = np.mean([x["pwcd"] for x in runs[k, "greedy"]])
+        log(f"  {name} {tname if sigma is None else sigma}: greedy {g:.1f}, paper "
+            f"{np.mean([x['pwcd'] for x in runs[k, 'paper']]):.1f}")
+    return runs
+
+
+def splice_section(path, section, begin, end):
+    """Replace the section between ``begin`` and ``end`` of an existing file (or insert it
+    before the first "## " heading)."""
+    text = open(path).read() if os.path.exists(path) else ""
+    block = begin + "\n" + section + "\n" + end
+    if begin in text and end in text:
+        text = text[:text.index(begin)] + block + text[text.index(end) + len(end):]
+    elif "\n## " in text:
+        i = text.index("\n## ") + 1
+        text = text[:i] + block + "\n\n" + text[i:]
+    else:
+        text = text + "\n" + block + "\n"
+    with open(path, "w") as f:
+        f.write(text)
+
+
 def splice_keep_topology(path, section):
     """Replace the keep_topology section of an existing results.md (or append it)."""
     text = open(path).read() if os.path.exists(path) else ""
@@ -880,7 +980,7 @@ def main(argv=None):
                     help="seconds per exact solve (default 30)")
     ap.add_argument("--exact-budget", type=float, default=300.0,
                     help="stop starting exact solves after this many seconds (default 300)")
-    ap.add_argument("--only", choices=["keep-topology"],
+    ap.add_argument("--only", choices=["keep-topology", "grow-optimum"],
                     help="run only this section and replace it in the output file")
     args = ap.parse_args(argv)
     out = args.out or ("/tmp/wellcomposed-results-quick.md" if args.quick
@@ -906,6 +1006,22 @@ def main(argv=None):
         wc.repair_labels(warm * 2 + (warm[::-1] != 0), seed=0, **kw)
 
     labels = data.load_tissue()
+    if args.only == "grow-optimum":
+        log("greedy against the grow-only optimum (issue 14)")
+        imgs = images(labels, args.quick)
+        runs = run_grow_optimum(imgs, args.quick, log)
+        section = (f"Section produced by `NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
+                   f"{_dt.date.today().isoformat()} ({machine()}; shared with four other jobs, "
+                   f"times indicative), in {time.perf_counter() - t0:.0f} s. It supersedes "
+                   "the `greedy` rows of the tables below where they are older (those predate "
+                   "greedy's polish pass when the header's date is before this one).\n\n"
+                   "## Greedy against the grow-only optimum (issue 14)\n\n"
+                   + sec_grow_optimum(imgs, runs) + "\n")
+        if args.quick and not args.out:
+            out = "/tmp/wellcomposed-results-quick.md"
+        splice_section(out, section, GO_BEGIN, GO_END)
+        print(f"wrote the grow-optimum section of {out}")
+        return
     if args.only == "keep-topology":
         log("keep_topology (issue 14)")
         kt = run_keep_topology(labels, args.quick, log)
@@ -1087,6 +1203,9 @@ def main(argv=None):
       "`paper`'s, against issue 6's targets; the last column is the largest Hausdorff distance "
       "of any method and seed on the clean masks.\n")
     w(ttab + "\n")
+
+    w("## Greedy against the grow-only optimum (issue 14)\n")
+    w(sec_grow_optimum(imgs, runs) + "\n")
 
     w("## Table 3 — PWCD per method\n")
     worst = max(mean_pwcd(k, "paper") / sum(configs[k]) for k in range(len(imgs)))

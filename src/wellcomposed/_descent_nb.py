@@ -517,15 +517,20 @@ def descent(ranks, orig, keep, mode, frozen, simple, candidates, seed, log, stat
 
 
 @njit(cache=True, nogil=True)
-def around(points, shape, reach, extra, out):
+def around(points, shape, reach, extra, out, mark):
     """Distinct linear indices of the in-grid voxels p + (a, b, c), a, b, c in ``reach``, for
     the points (linear indices), together with the ``extra`` indices, in increasing order.
-    Returns the count written to ``out``. (A mark array: np.union1d's hashing took seconds on
-    millions of indices.)"""
+    Returns the count written to ``out`` (which must hold ``len(extra) + len(points) *
+    len(reach) ** 3`` entries). ``mark``: one zero byte per voxel, a scratch array zero again
+    on return (np.union1d's hashing took seconds on millions of indices); the indices found
+    are sorted, or, when they are many, read back from the marks in order."""
     n0, n1, n2 = shape
-    mark = np.zeros(n0 * n1 * n2, np.uint8)
+    n = 0
     for p in extra:
-        mark[p] = 1
+        if not mark[p]:
+            mark[p] = 1
+            out[n] = p
+            n += 1
     for p in points:
         i = p // (n1 * n2)
         j = (p // n2) % n1
@@ -535,10 +540,20 @@ def around(points, shape, reach, extra, out):
                 for c in reach:
                     ii, jj, kk = i + a, j + b, k + c
                     if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
-                        mark[(ii * n1 + jj) * n2 + kk] = 1
+                        v = (ii * n1 + jj) * n2 + kk
+                        if not mark[v]:
+                            mark[v] = 1
+                            out[n] = v
+                            n += 1
+    if 16 * n < mark.shape[0]:
+        out[:n] = np.sort(out[:n])
+        for t in range(n):
+            mark[out[t]] = 0
+        return n
     n = 0
     for v in range(mark.shape[0]):
         if mark[v]:
+            mark[v] = 0
             out[n] = v
             n += 1
     return n
@@ -586,3 +601,349 @@ def prune(ranks, orig, keep, frozen, simple, candidates):
                 reverts += 1
                 again = True
     return reverts
+
+
+# --- polish: exact re-optimisation of small windows ("greedy", two ranks) ----------------------
+#
+# After the repair, every window W of at most WINDOW pool voxels around a changed voxel is solved
+# exactly with the rest of the image fixed: the fewest voxels of W in rank 0 such that no square
+# or cube holding a voxel of W is critical (those are the only elements W touches; pool voxels
+# are off the grid's border, so the 3x3x3 block of each is in the grid). The current
+# assignment is feasible, so the image stays well-composed; only pool voxels change, all of
+# input rank 1, so rank 0 still only grows. While the window is solved the flag bits of
+# ``ranks`` (above the rank bit) mark the pool, the voxels to revisit and the window itself.
+
+def _elements20():
+    """The 8 cubes and 12 squares through the centre of a 3x3x3 block (bit x*9+y*3+z for the
+    offset (x-1, y-1, z-1)): ELEMENTS20[e] the 27-bit mask of element e's voxels,
+    CRITICAL20[e] the patterns (subsets of it) that make it critical, -1 padded: a cube with
+    two opposite corners in the set, or all but two opposite corners (C2); a square with one
+    diagonal in and the other out (C1)."""
+    def bit(x, y, z):
+        return (x + 1) * 9 + (y + 1) * 3 + (z + 1)
+
+    masks, crit = [], []
+    for oa in (-1, 0):
+        for ob in (-1, 0):
+            for oc in (-1, 0):
+                corners = [bit(oa + a, ob + b, oc + c) for a in (0, 1) for b in (0, 1)
+                           for c in (0, 1)]
+                full = sum(1 << c for c in corners)
+                pats = []
+                for t in range(4):  # corner t and its opposite 7 - t
+                    two = (1 << corners[t]) | (1 << corners[7 - t])
+                    pats += [two, full & ~two]
+                masks.append(full)
+                crit.append(pats)
+    for d in range(3):
+        ax = [e for e in range(3) if e != d]
+        for p in (-1, 0):
+            for q in (-1, 0):
+                corners = []
+                for a in (0, 1):
+                    for b in (0, 1):
+                        off = [0, 0, 0]
+                        off[ax[0]], off[ax[1]] = p + a, q + b
+                        corners.append(bit(*off))
+                masks.append(sum(1 << c for c in corners))
+                crit.append([(1 << corners[0]) | (1 << corners[3]),
+                             (1 << corners[1]) | (1 << corners[2])] + [-1] * 6)
+    corners20 = [[b for b in range(27) if (m >> b) & 1] for m in masks]
+    corners20 = [c + [-1] * (8 - len(c)) for c in corners20]
+    return np.array(masks, np.int64), np.array(crit, np.int64), np.array(corners20, np.int64)
+
+
+ELEMENTS20, CRITICAL20, CORNERS20 = _elements20()
+OFFSETS27 = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)],
+                     np.int64)
+WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
+POLISH_PASSES = 3
+_POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index << _LOC
+
+
+@njit(cache=True, nogil=True)
+def _critical20(e, pat):
+    """Whether the pattern ``pat`` (27-bit, within ELEMENTS20[e]) makes element e critical."""
+    for c in range(8):
+        if CRITICAL20[e, c] == pat:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _solve_window(n, best, allowed, forced, e_forbid, e_n, e_loc, start, order, x, best_x):
+    """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
+    assignment, in that order, of fewer than ``best`` ones allowed by every constraint.
+    ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one window
+    voxel). Constraint e (an element with several window voxels ``e_loc[e, :e_n[e]]``) forbids
+    the assignments a = sum x[e_loc[e, r]] << r with bit a of ``e_forbid[e]`` set; it is tested
+    once its last window voxel is set (``order[start[d]:start[d + 1]]``: those completed at
+    depth d). ``forced[d]``: how many of x[d..n-1] may only be 1 (a bound on what is left).
+    Returns the cost found (the assignment in ``best_x``), or ``best`` if none."""
+    d = 0
+    x[0] = -1
+    cost = 0
+    found = best
+    while d >= 0:
+        if x[d] == 1:
+            cost -= 1
+        x[d] += 1
+        if x[d] > 1:
+            d -= 1
+            continue
+        if x[d] == 1:
+            cost += 1
+        if cost + forced[d + 1] >= found or ((allowed[d] >> x[d]) & 1) == 0:
+            continue
+        good = True
+        for q in range(start[d], start[d + 1]):
+            e = order[q]
+            a = 0
+            for r in range(e_n[e]):
+                a |= x[e_loc[e, r]] << r
+            if (e_forbid[e] >> a) & 1:
+                good = False
+                break
+        if not good:
+            continue
+        if d == n - 1:
+            found = cost
+            best_x[:n] = x[:n]
+            continue
+        d += 1
+        x[d] = -1
+    return found
+
+
+@njit(cache=True, nogil=True)
+def polish(ranks, pool, window, passes, stats):
+    """Re-solve windows of the well-composed two-rank image ``ranks`` (uint8 0/1) exactly.
+
+    ``pool``: increasing linear indices of the voxels that may take either rank, all of input
+    rank 1 and none on the grid's border (so every square and cube through one is in the
+    grid); the changed voxels among them. In pool order, every changed voxel not in a window
+    solved without gain since it last changed seeds a window: itself, then pool voxels by
+    breadth-first search over 26-neighbours (in increasing offset order), up to ``window``
+    voxels. Windows holding one changed voxel are skipped (``prune`` covers them), and so are
+    windows with an element holding more than 6 window voxels. The voxels an improvement
+    changed seed again; at most ``passes`` passes, stopping after one without gain.
+    ``stats``: windows solved, passes, voxels saved. Returns the voxels saved.
+    """
+    n0, n1, n2 = ranks.shape
+    flat = ranks.reshape(-1)
+    plane = n1 * n2
+    offs = np.empty(27, np.int64)
+    for b in range(27):
+        offs[b] = OFFSETS27[b, 0] * plane + OFFSETS27[b, 1] * n2 + OFFSETS27[b, 2]
+    W = np.empty(window, np.int64)
+    me = 20 * window
+    e_forbid = np.empty(me, np.int64)
+    e_n = np.empty(me, np.int64)
+    e_loc = np.empty((me, 8), np.int64)
+    e_done = np.empty(me, np.int64)
+    order = np.empty(me, np.int64)
+    start = np.zeros(window + 2, np.int64)
+    fill = np.zeros(window + 2, np.int64)
+    allowed = np.empty(window, np.int64)
+    forced = np.zeros(window + 1, np.int64)
+    x = np.zeros(window, np.int64)
+    best_x = np.zeros(window, np.int64)
+    locb = np.empty(27, np.int64)
+    wbit = np.empty(8, np.int64)
+    for s in pool:
+        flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0)
+    saved = 0
+    for _ in range(passes):
+        gain = 0
+        for s in pool:
+            f = flat[s]
+            if (f & 1) != 0 or (f & _DIRTY) == 0:
+                continue
+            flat[s] = f & ~_DIRTY
+            if (f & _COVERED) != 0:  # in a window solved without gain since it changed
+                continue
+            # the window: breadth-first over pool voxels
+            flat[s] |= 1 << _LOC
+            W[0] = s
+            n = 1
+            head = 0
+            c0 = 1
+            while head < n and n < window:
+                v = W[head]
+                head += 1
+                for b in range(27):
+                    u = v + offs[b]
+                    g = flat[u]
+                    if (g >> _LOC) != 0 or (g & _POOL) == 0 or n == window:
+                        continue
+                    n += 1
+                    flat[u] = g | (n << _LOC)
+                    W[n - 1] = u
+                    if (g & 1) == 0:
+                        c0 += 1
+            if c0 <= 1:
+                for p in range(n):
+                    flat[W[p]] &= 15
+                continue
+            # window voxels in increasing linear index
+            for p in range(1, n):
+                key = W[p]
+                q = p - 1
+                while q >= 0 and W[q] > key:
+                    W[q + 1] = W[q]
+                    q -= 1
+                W[q + 1] = key
+            for p in range(n):
+                flat[W[p]] = (flat[W[p]] & 15) | ((p + 1) << _LOC)
+            # the elements through window voxels, each listed by its first window voxel, as
+            # the assignments of its window voxels that make it critical
+            ne = 0
+            allowed[:n] = 3
+            wide = False
+            for p in range(n):
+                v = W[p]
+                fixed = 0
+                wm = 0
+                earlier = 0
+                for b in range(27):
+                    g = flat[v + offs[b]]
+                    loc = (g >> _LOC) - 1
+                    if loc >= 0:
+                        wm |= 1 << b
+                        locb[b] = loc
+                        if loc < p:
+                            earlier |= 1 << b
+                    elif (g & 1) == 0:
+                        fixed |= 1 << b
+                for e in range(20):
+                    if ELEMENTS20[e] & earlier:
+                        continue
+                    k = 0
+                    last = p
+                    for c in range(8):
+                        b = CORNERS20[e, c]
+                        if b < 0:
+                            break
+                        if (wm >> b) & 1:
+                            e_loc[ne, k] = locb[b]
+                            wbit[k] = b
+                            k += 1
+                            last = max(last, locb[b])
+                    if k > 6:  # 2^k assignments do not fit the mask: leave the window
+                        wide = True
+                        break
+                    base = fixed & ELEMENTS20[e]
+                    forbid = 0
+                    for a in range(1 << k):
+                        pat = base
+                        for r in range(k):
+                            if (a >> r) & 1:
+                                pat |= 1 << wbit[r]
+                        if _critical20(e, pat):
+                            forbid |= 1 << a
+                    if forbid == 0:
+                        continue
+                    if k == 1:
+                        allowed[e_loc[ne, 0]] &= ~forbid
+                        continue
+                    e_forbid[ne] = forbid
+                    e_n[ne] = k
+                    e_done[ne] = last
+                    ne += 1
+                if wide:
+                    break
+            if wide:
+                for p in range(n):
+                    flat[W[p]] &= 15
+                continue
+            # elements grouped by the window voxel that completes them
+            start[:n + 2] = 0
+            for e in range(ne):
+                start[e_done[e] + 1] += 1
+            for d in range(n):
+                start[d + 1] += start[d]
+            fill[:n + 1] = start[:n + 1]
+            for e in range(ne):
+                order[fill[e_done[e]]] = e
+                fill[e_done[e]] += 1
+            forced[n] = 0
+            for d in range(n - 1, -1, -1):
+                forced[d] = forced[d + 1] + (1 if allowed[d] == 2 else 0)
+            best = _solve_window(n, c0, allowed, forced, e_forbid, e_n, e_loc, start, order,
+                                 x, best_x)
+            stats[0] += 1
+            for p in range(n):
+                flat[W[p]] &= 15
+            if best < c0:
+                for p in range(n):
+                    g = flat[W[p]]
+                    if (g & 1) == best_x[p]:  # changed: seeds again
+                        flat[W[p]] = (g & (14 & ~_COVERED)) | (1 - best_x[p]) | _DIRTY
+                gain += c0 - best
+            else:
+                for p in range(n):
+                    flat[W[p]] |= _COVERED
+        for s in pool:
+            flat[s] &= ~_COVERED
+        saved += gain
+        stats[1] += 1
+        if gain == 0:
+            break
+    for s in pool:
+        flat[s] &= 1
+    stats[2] += saved
+    return saved
+
+
+# the corners (bit a*4+b*2+c) of the square of N(p) with normal axis d, in increasing bit: the
+# diagonals are (0, 3) and (1, 2)
+FACE_CORNERS = np.array([[0, 1, 2, 3], [0, 1, 4, 5], [0, 2, 4, 6]], np.int64)
+
+
+@njit(cache=True, nogil=True)
+def critical_voxels(ranks, origins, out, mark):
+    """The rank-1 voxels of the critical squares and cubes of J(p) for the origins ``p``
+    (linear indices) of a two-rank image, each once, in increasing linear index; returns the
+    count written to ``out`` (room for ``8 * len(origins)``). ``mark``: as for :func:`around`.
+    The polish pool starts from them."""
+    n0, n1, n2 = ranks.shape
+    plane = n1 * n2
+    n = 0
+    for p in origins:
+        i = p // plane
+        j = (p // n2) % n1
+        k = p % n2
+        code = 0  # N(p): bit a*4+b*2+c set for the voxel p + (a, b, c) of rank 0
+        inside = 0
+        for t in range(8):
+            a, b, c = (t >> 2) & 1, (t >> 1) & 1, t & 1
+            if i + a < n0 and j + b < n1 and k + c < n2:
+                inside |= 1 << t
+                if ranks[i + a, j + b, k + c] == 0:
+                    code |= 1 << t
+        hit = 0  # cube corners (bit a*4+b*2+c) of the critical elements
+        if inside == 255:
+            for t in range(4):
+                two = (1 << t) | (1 << (7 - t))
+                if code == two or code == 255 - two:
+                    hit |= 255
+        for d in range(3):  # the square of J(p) with normal axis d
+            c0, c1, c2, c3 = FACE_CORNERS[d, 0], FACE_CORNERS[d, 1], FACE_CORNERS[d, 2], \
+                FACE_CORNERS[d, 3]
+            face = (1 << c0) | (1 << c1) | (1 << c2) | (1 << c3)
+            if (inside & face) != face:
+                continue
+            sq = code & face
+            if sq == (1 << c0) | (1 << c3) or sq == (1 << c1) | (1 << c2):  # one diagonal
+                hit |= face
+        for t in range(8):
+            if (hit >> t) & 1 and ((code >> t) & 1) == 0:
+                v = p + ((t >> 2) & 1) * plane + ((t >> 1) & 1) * n2 + (t & 1)
+                if not mark[v]:
+                    mark[v] = 1
+                    out[n] = v
+                    n += 1
+    out[:n] = np.sort(out[:n])
+    for t in range(n):
+        mark[out[t]] = 0
+    return n

@@ -55,6 +55,8 @@ class RepairStats:
     removals : pops that used §6's fall-back removal (multi-label only).
     moves : voxel changes of the descent phase ("greedy" and "minimal" only).
     pruned : changes undone at the end because they were not needed ("greedy", "minimal").
+    polished : voxels saved by "greedy"'s exact re-solve of small windows (binary images; see
+        docs/algorithm.md).
     solver : for "exact", the solver's report: status, optimal, objective, bound, gap, seconds.
     topology : with ``topology=True``, :func:`wellcomposed.topology` before and after.
     topology_breaks : with ``keep_topology=True``, ``{label: [voxel, ...]}``: where a change was
@@ -84,6 +86,7 @@ class RepairStats:
     removals: int = 0
     moves: int = 0
     pruned: int = 0
+    polished: int = 0
     solver: Optional[dict] = None
     topology: Optional[dict] = None
     topology_breaks: dict = field(default_factory=dict)
@@ -158,9 +161,10 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
          topo=None, unsafe=None, lazy=False, monotone=False):
     """Repair ``ranks`` in place with ``method``; return the stats array and the changed mask.
 
-    ``lazy`` and method "paper": return ``(stats, None, log)`` instead, ``log`` the linear
-    indices of every voxel the run changed (repeats allowed), a superset of the changed mask,
-    for the caller to build the output and the mask in one pass over those voxels only.
+    ``lazy``: return ``(stats, None, log)`` instead, ``log`` the linear indices of every voxel
+    the run changed ("paper": repeats allowed, a superset of the changed mask; "greedy",
+    "minimal": exactly the changed voxels, increasing), for the caller to build the output and
+    the mask in one pass over those voxels only.
 
     ``frozen`` (uint8 per rank) marks locked ranks. "greedy" and "minimal" first run the descent
     phase of _descent_nb, then the paper's algorithm on what is left, then a prune pass;
@@ -183,10 +187,11 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     # keep_topology, "paper": the input ranks of the voxels that change (see the end)
     first = (ranks.reshape(-1).copy() if (topo.any() and method == "paper" and not lazy)
              else None)
+    origins = descended = mark = None
     if method != "paper":
         orig = ranks.copy()
-        queues = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
-                                 simple)
+        queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
+                                       simple)
     # + the log of changed voxels + the log of keep_topology's unsafe steps
     buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)] * 2)
     current = np.full(1, -1, np.int64)
@@ -207,11 +212,21 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         seg = starts[keep + 1]
         unsafe.extend(buf[seg + heads[keep + 1]:seg + tails[keep + 1]].tolist())
     if orig is not None:
-        # undo every change that is not needed any more (see _descent_nb.prune)
-        changed = np.not_equal(ranks, orig)
-        stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple,
-                                                     np.flatnonzero(changed))
-        return stats, np.not_equal(ranks, orig, out=changed)
+        # undo every change that is not needed any more (see _descent_nb.prune); the voxels
+        # that differ from the input, in increasing linear index, from the two logs (the
+        # descent's and the paper phase's) rather than from a pass over the whole volume
+        seg = starts[keep]
+        moved = np.union1d(descended, buf[seg + heads[keep]:seg + tails[keep]])
+        flat, oflat = ranks.reshape(-1), orig.reshape(-1)
+        moved = moved[flat[moved] != oflat[moved]]
+        stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple, moved)
+        stats = np.append(stats, 0)  # + POLISHED (see _make_stats)
+        if method == "greedy" and n_ranks == 2 and not (simple or topo.any() or frozen.any()):
+            stats[-1], moved = _polish(ranks, orig, origins, moved, stats, mark)
+        moved = moved[flat[moved] != oflat[moved]]
+        if lazy:
+            return stats, None, moved
+        return stats, _changed_mask(ranks.shape, moved)
     log = starts[keep]
     if lazy:
         return stats, None, buf[log + heads[keep]:log + tails[keep]]
@@ -223,13 +238,39 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     return stats, changed
 
 
+def _polish(ranks, orig, origins, moved, stats, mark):
+    """"greedy" on two ranks, after the prune: _descent_nb.polish's exact windows over the pool
+    (the input-rank-1 voxels of the input's critical configurations, at the scan's
+    ``origins``, and every voxel the run changed, off the grid's border), then a last prune.
+    Returns the voxels saved by the windows and the voxels that may differ from the input
+    (increasing linear index)."""
+    flat = orig.reshape(-1)
+    crit = np.empty(8 * len(origins), np.int64)
+    crit = crit[:_descent_nb.critical_voxels(orig, origins, crit, mark)]
+    pool = np.union1d(crit, moved)
+    n0, n1, n2 = ranks.shape
+    i, j, k = pool // (n1 * n2), (pool // n2) % n1, pool % n2
+    pool = pool[(i > 0) & (i < n0 - 1) & (j > 0) & (j < n1 - 1) & (k > 0) & (k < n2 - 1)]
+    pstats = np.zeros(3, np.int64)
+    saved = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
+                               pstats)
+    still = np.union1d(moved, pool)  # moved: border voxels too
+    still = still[ranks.reshape(-1)[still] != flat[still]]
+    stats[_repair_nb.PRUNED] += _descent_nb.prune(ranks, orig, 1, np.zeros(2, np.uint8), 0,
+                                                  still)
+    return saved, still
+
+
 def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simple):
-    """The descent of "greedy"/"minimal" on ``ranks``; returns the queues for the paper phase."""
+    """The descent of "greedy"/"minimal" on ``ranks``; returns the queues for the paper phase,
+    the origins of the initial scan, the voxels the descent moved (repeats allowed) and a
+    zero scratch byte per voxel."""
     origins = np.concatenate(queues)
     # candidates: the voxels of the cubes whose J is critical
     cand = np.empty(8 * len(origins), np.int64)
     none = np.empty(0, np.int64)
-    cand = cand[:_descent_nb.around(origins, ranks.shape, np.arange(2), none, cand)]
+    mark = np.zeros(ranks.size, np.uint8)  # scratch of around / critical_voxels
+    cand = cand[:_descent_nb.around(origins, ranks.shape, np.arange(2), none, cand, mark)]
     mode = _descent_nb.GREEDY if method == "greedy" else _descent_nb.MINIMAL
     dstats = np.zeros(3, np.int64)
     moved, n_moved = _descent_nb.descent(ranks, orig, keep, mode, frozen, simple, cand,
@@ -242,9 +283,10 @@ def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simpl
     # those gives the queues of a full rescan without scanning the whole volume again
     todo = np.empty(8 * n_moved + len(origins), np.int64)
     todo = todo[:_descent_nb.around(moved[:n_moved], ranks.shape, np.arange(-1, 1), origins,
-                                    todo)]
+                                    todo, mark)]
     out = np.empty(len(todo) * keep, np.int64)
-    return _split_by_rank(out[:_repair_nb.rescan_origins(ranks, keep, todo, out)], keep)
+    return (_split_by_rank(out[:_repair_nb.rescan_origins(ranks, keep, todo, out)], keep),
+            origins, moved[:n_moved], mark)
 
 
 def _pack_queues(queues):
@@ -576,6 +618,7 @@ def _make_stats(stats, method, seed, order, changed, t0, post=(0, 0), n_changed=
         removals=int(stats[_repair_nb.REMOVALS]),
         moves=int(stats[_repair_nb.MOVES]),
         pruned=int(stats[_repair_nb.PRUNED]),
+        polished=int(stats[_repair_nb.N_STATS]) if len(stats) > _repair_nb.N_STATS else 0,
         unsafe=int(stats[_repair_nb.UNSAFE]),
         demotions=int(stats[_repair_nb.DEMOTIONS]),
         undone_components=int(post[0]),
@@ -601,7 +644,9 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
     method : {"paper", "greedy", "minimal"}, keyword-only
         ``"paper"``: the randomized queue algorithm of §5 (grow-only). ``"greedy"`` (§8):
         first flip, best first, the background voxels that remove the most configurations while
-        creating none, then ``"paper"`` on the rest (grow-only). ``"minimal"``: voxels may flip
+        creating none, then ``"paper"`` on the rest, undo what is not needed and, on a binary
+        image, re-solve windows of 15 candidate voxels exactly (``stats.polished``; grow-only,
+        deterministic for a seed). ``"minimal"``: voxels may flip
         either way; first take, best first, every flip that lowers the number of configurations,
         then ``"paper"`` on the rest (so the output is not a superset of the input).
         ``"exact"``: the true minimum, an integer program solved by HiGHS (volumes up to 48³).
@@ -668,25 +713,15 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
     keep_topology = _check_keep_topology(keep_topology, method)
     min_component = _check_min_component(min_component)
     vol, ndim, in_dtype = as_volume(mask)
-    if method == "paper":
+    if method != "exact":
         return _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology,
-                             topology, min_component, progress, t0)
-    # ranks: the set that grows is rank 0 (foreground, or background when shrinking)
+                             topology, min_component, progress, t0, method, preserve_topology)
+    # method "exact": ranks, the set that grows is rank 0 (foreground, or background when
+    # shrinking); the heuristics took _repair_paper above
     ranks = np.empty(vol.shape, np.bool_)
     (np.not_equal if direction == "shrink" else np.equal)(vol, 0, out=ranks)
     ranks = ranks.view(np.uint8)
-    solver = None
-    if method == "exact":
-        stats, changed, solver = _run_exact_binary(ranks, direction != "both", time_limit)
-    else:
-        # the foreground is rank 0, or rank 1 when shrinking
-        fg = 1 if direction == "shrink" else 0
-        simple = fg + 1 if (preserve_topology or keep_topology) else 0
-        topo = np.zeros(2, np.uint8)
-        topo[fg] = keep_topology
-        unsafe = []
-        stats, changed = _run(ranks, 2, 1, seed, progress, method=method, simple=simple,
-                              topo=topo, unsafe=unsafe)
+    stats, changed, solver = _run_exact_binary(ranks, direction != "both", time_limit)
     if direction == "shrink":
         np.bitwise_xor(ranks, 1, out=ranks)  # back to foreground = rank 0
     flat = native_c_contiguous(vol).reshape(-1)
@@ -709,20 +744,18 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         image, changed = image[0], changed[0]
     result_stats = _make_stats(stats, method, seed, None, changed, t0, post)
     result_stats.solver = solver
-    if method != "exact":
-        result_stats.topology_breaks = _topology_breaks(unsafe, 2, vol.shape, ndim,
-                                                        lambda r: 1)
     if topology:
         result_stats.topology = _topology_pair(np.asarray(mask) != 0, image != 0)
     return RepairResult(image, changed, result_stats)
 
 
 def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, topology,
-                  min_component, progress, t0):
-    """repair(method="paper") in few passes: the ranks, the fill value (only if the run changed
-    something), the changed mask and its count at the voxels the run logged only, and the
-    output: for a one-byte mask of one foreground value, the rank buffer turned into it in
-    place; else a copy of the input rewritten at the logged voxels."""
+                  min_component, progress, t0, method="paper", preserve_topology=False):
+    """repair() with a heuristic method ("paper", "greedy", "minimal") in few passes: the
+    ranks, the fill value (only if the run changed something), the changed mask and its count
+    at the voxels the run logged only, and the output: for a one-byte mask of one foreground
+    value, the rank buffer turned into it in place; else a copy of the input rewritten at the
+    logged voxels."""
     shrink = direction == "shrink"
     flat = native_c_contiguous(vol).reshape(-1)
     if flat.dtype == np.bool_:
@@ -735,9 +768,9 @@ def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, top
     topo = np.zeros(2, np.uint8)
     topo[fg] = keep_topology
     unsafe = []
-    stats, _, log = _run(ranks, 2, 1, seed, progress, method="paper",
-                         simple=fg + 1 if keep_topology else 0, topo=topo, unsafe=unsafe,
-                         lazy=True)
+    stats, _, log = _run(ranks, 2, 1, seed, progress, method=method,
+                         simple=fg + 1 if (keep_topology or preserve_topology) else 0,
+                         topo=topo, unsafe=unsafe, lazy=True)
     fill = np.ones(1, flat.dtype)
     single = vol.dtype == np.bool_
     if len(log) and not single:
@@ -770,7 +803,7 @@ def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, top
         n_changed = None
     if ndim == 2:
         image, changed = image[0], changed[0]
-    result_stats = _make_stats(stats, "paper", seed, None, changed, t0, post, n_changed)
+    result_stats = _make_stats(stats, method, seed, None, changed, t0, post, n_changed)
     result_stats.topology_breaks = _topology_breaks(unsafe, 2, vol.shape, ndim, lambda r: 1)
     if topology:
         result_stats.topology = _topology_pair(np.asarray(mask) != 0, image != 0)
