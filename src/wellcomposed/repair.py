@@ -216,7 +216,7 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         # that differ from the input, in increasing linear index, from the two logs (the
         # descent's and the paper phase's) rather than from a pass over the whole volume
         seg = starts[keep]
-        moved = np.union1d(descended, buf[seg + heads[keep]:seg + tails[keep]])
+        moved = _union(descended, buf[seg + heads[keep]:seg + tails[keep]])
         flat, oflat = ranks.reshape(-1), orig.reshape(-1)
         moved = moved[flat[moved] != oflat[moved]]
         stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple, moved)
@@ -238,6 +238,19 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     return stats, changed
 
 
+def _union(a, b):
+    """np.union1d(a, b) of int64 indices (sorted, distinct) by one sort: numpy's union1d
+    hashes first, several times slower on the descent's long logs of noisy images."""
+    c = np.concatenate((a, b)).astype(np.int64, copy=False)
+    c.sort()
+    if len(c) == 0:
+        return c
+    keep = np.empty(len(c), bool)
+    keep[0] = True
+    np.not_equal(c[1:], c[:-1], out=keep[1:])
+    return c[keep]
+
+
 def _polish(ranks, orig, origins, moved, stats, mark):
     """"greedy" on two ranks, after the prune: _descent_nb.polish's exact windows over the pool
     (the input-rank-1 voxels of the input's critical configurations, at the scan's
@@ -247,14 +260,14 @@ def _polish(ranks, orig, origins, moved, stats, mark):
     flat = orig.reshape(-1)
     crit = np.empty(8 * len(origins), np.int64)
     crit = crit[:_descent_nb.critical_voxels(orig, origins, crit, mark)]
-    pool = np.union1d(crit, moved)
+    pool = _union(crit, moved)
     n0, n1, n2 = ranks.shape
     i, j, k = pool // (n1 * n2), (pool // n2) % n1, pool % n2
     pool = pool[(i > 0) & (i < n0 - 1) & (j > 0) & (j < n1 - 1) & (k > 0) & (k < n2 - 1)]
     pstats = np.zeros(3, np.int64)
     saved = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
                                pstats)
-    still = np.union1d(moved, pool)  # moved: border voxels too
+    still = _union(moved, pool)  # moved: border voxels too
     still = still[ranks.reshape(-1)[still] != flat[still]]
     stats[_repair_nb.PRUNED] += _descent_nb.prune(ranks, orig, 1, np.zeros(2, np.uint8), 0,
                                                   still)
