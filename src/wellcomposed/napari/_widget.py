@@ -940,8 +940,8 @@ class RepairWidget(BigLayers, QWidget):
         top = "; ".join(f"{self.session.title(v)} +{g.get(v, 0)}/−{lo.get(v, 0)}" for v in most)
         return (f"Preview ({mode}): {p.outcome.critical} critical configurations repaired, "
                 f"{s.changed} voxels changed"
-                + (f" (most: {top})" if top and not params.binary else "")
-                + self._splits_text(s, params)
+                + self._splits_text(s, params)  # first: the summary line may be cut off
+                + (f"; most changed: {top}" if top and not params.binary else "")
                 + f"; method {s.method}{kept}, seed {s.seed}{order}{lock}; "
                 f"{s.seconds:.2f} s.{when} Accept writes it into {job.layer.name!r}.")
 
