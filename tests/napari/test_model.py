@@ -273,7 +273,7 @@ def test_find_works_on_the_layer_data_and_drops_an_edited_result(labels):
 def test_warm_up_order_follows_the_layers(monkeypatch):
     """The warm-up compiles the open layers' dtypes first, then napari's display kernels, and
     moves a dtype asked for meanwhile (a layer picked) to the front; pause() between steps."""
-    from wellcomposed.napari import _model
+    from wellcomposed.napari import _warmup as _model
 
     ran, paused = [], []
     real = _model.warm_up_steps

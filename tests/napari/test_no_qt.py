@@ -25,4 +25,5 @@ def test_reader_module_does_not_import_qt():
 def test_model_and_jobs_do_not_import_qt():
     """The session model, the label tables and the big-layer jobs are Qt- and napari-free."""
     assert _loaded_after("import wellcomposed.napari._model, wellcomposed.labeltable, "
-                         "wellcomposed.napari._lazy") == []
+                         "wellcomposed.napari._lazy, wellcomposed.napari._jobs, "
+                         "wellcomposed.napari._warmup") == []

@@ -509,7 +509,7 @@ def test_accept_refuses_a_stale_preview(viewer, widget, qtbot, wait_idle, notes,
 
 
 def test_find_runs_in_the_worker_with_cancel(viewer, widget, qtbot, wait_idle, notes):
-    from wellcomposed.napari import _model
+    from wellcomposed.napari import _jobs as _model  # FindJob calls _jobs.label_sites
 
     labels = np.random.default_rng(2).integers(0, 40, (30, 30, 30)).astype(np.uint8)
     layer = viewer.add_labels(labels)

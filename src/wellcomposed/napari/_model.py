@@ -24,8 +24,6 @@ batches. Everything here can be driven from a script or a test without a window.
 
 from __future__ import annotations
 
-import threading
-import time
 from dataclasses import dataclass, replace
 from typing import Any, Optional
 
@@ -37,15 +35,10 @@ import wellcomposed as wc
 
 from wellcomposed._labels import order_values
 
-from ._sites import (
-    LabelSites,
-    is_binary,
-    label_sites,
-    label_values,
-    preview_codes,
-    site_colors,
-    site_features,
-)
+from ._jobs import FindJob, FindResult, PreviewJob, PreviewResult, _Job, _py  # noqa: F401
+from ._sites import is_binary, label_values  # noqa: F401
+# kept importable from here (the warm-up moved to ._warmup)
+from ._warmup import COMMON_DTYPES, warm_up, warm_up_steps  # noqa: F401
 
 __all__ = ["LabelEntry", "Settings", "RunParams", "Session", "FindJob", "PreviewJob",
            "Preview", "is_binary", "default_order", "STALE_HINT", "warm_up"]
@@ -126,134 +119,6 @@ class DataToken:
     data_id: int
     version: int
     lead: tuple = ()
-
-
-class _Job:
-    kind = "job"
-
-    def __init__(self, session, volume, lead, token, data_ref):
-        self.layer = session.layer
-        # the 2D / 3D volume worked on: a private copy (Preview), or a view of the layer's data
-        # (Find: its result is only shown, and any edit during the run drops it)
-        self.volume = volume
-        self.lead = tuple(lead)
-        self.token = token
-        self.data_ref = data_ref  # keeps ``layer.data`` alive: its id cannot be reused
-        self.cancel = threading.Event()
-        self.done = threading.Event()  # set when ``run`` returns or raises
-        self.stale: Optional[str] = None  # why the result must be dropped (set by the session)
-        self.t0 = time.perf_counter()
-
-    def _progress(self, progress):
-        def report(done, total):
-            if progress is not None:
-                progress(int(done), int(max(total, 1)))
-            return not self.cancel.is_set()
-
-        return report
-
-    def run(self, progress=None):
-        try:
-            return self._run(self._progress(progress))
-        finally:
-            self.done.set()
-
-
-@dataclass
-class FindResult:
-    sites: LabelSites
-    values: list
-    binary: bool
-    seconds: float
-    features: Any = None  # the Points layer's features table (made in the worker)
-    colors: Any = None  # (P, 4) float32 face colours (made in the worker)
-
-
-class FindJob(_Job):
-    """Critical configurations of the volume, every label in one job (runs in a worker)."""
-
-    kind = "find"
-
-    def _run(self, report):
-        t0 = time.perf_counter()
-        # one pass: the sites know every label present (per_label lists them all)
-        sites = label_sites(self.volume, progress=report)
-        values = sorted(sites.per_label) if sites.per_label else label_values(self.volume)
-        binary = is_binary(values)
-        if self.cancel.is_set():
-            raise wc.RepairCancelled("cancelled")
-        # what the GUI thread would otherwise build: it only hands these to napari
-        features, colors = site_features(sites), site_colors(sites.kind)
-        return FindResult(sites, values, binary, time.perf_counter() - t0, features, colors)
-
-
-@dataclass
-class PreviewResult:
-    result: Any  # wc.RepairResult
-    changed_index: tuple  # np.nonzero(result.changed)
-    new_values: np.ndarray  # result.image at those voxels
-    gained: dict
-    lost: dict
-    seconds: float
-    critical: int = 0  # distinct critical configurations of the input (the one count)
-    codes: Any = None  # the changed-voxels layer's uint8 codes (made in the worker) ...
-    cmap: Any = None  # ... its {code: RGBA}
-    by_label: Optional[bool] = None  # ... and which colouring they are (None: not made)
-
-
-class PreviewJob(_Job):
-    """The repair of the volume with frozen parameters (runs in a worker)."""
-
-    kind = "preview"
-
-    def __init__(self, session, volume, lead, token, data_ref, params, multilabel_topology=None):
-        super().__init__(session, volume, lead, token, data_ref)
-        self.params = params
-        self.multilabel_topology = multilabel_topology
-        self.volume_is_copy = False  # ``volume`` is a view of the layer's data until ``run``
-        # (by_label, {value: RGBA}): the changed-voxels layer's codes are made in the worker
-        # too (set by the widget before the job starts; None: not made)
-        self.display = None
-
-    def _run(self, report):
-        t0 = time.perf_counter()
-        if not self.volume_is_copy:  # the private copy, made here rather than on the GUI
-            self.volume = np.array(self.volume, copy=True)  # thread (an edit since the click
-            self.volume_is_copy = True  # bumps the token: the result is dropped)
-        p = self.params
-        kwargs = {"preserve_topology": True} if p.preserve_topology else {}
-        if p.binary:
-            result = wc.repair(self.volume, seed=p.seed, method=p.method, progress=report,
-                               **kwargs)
-        else:
-            if p.locked:
-                kwargs["locked"] = list(p.locked)
-            if self.multilabel_topology is not None:
-                kwargs.update(self.multilabel_topology)
-            result = wc.repair_labels(self.volume, order=list(p.order), seed=p.seed,
-                                      method=p.method, progress=report, **kwargs)
-        idx = np.nonzero(result.changed)
-        new = result.image[idx]
-        old = self.volume[idx]
-        new_values, new_counts = np.unique(new, return_counts=True)
-        gained = {_py(v): int(c) for v, c in zip(new_values, new_counts)}
-        lost = {_py(v): int(c) for v, c in zip(*np.unique(old, return_counts=True))}
-        # the one count (squares / cubes critical for at least one label, each once); the
-        # repair's own `found` is a per-label queue statistic
-        critical = (wc.count_critical(self.volume) if p.binary
-                    else wc.count_critical_labels(self.volume)).total
-        out = PreviewResult(result, idx, new, gained, lost, time.perf_counter() - t0, critical)
-        if self.display is not None:
-            by_label = bool(self.display[0]) and not p.binary
-            values = sorted(set(p.order) | set(new_values.tolist()))
-            out.codes, out.cmap = preview_codes(self.volume.shape, idx, new, values,
-                                                self.display[1], by_label=by_label)
-            out.by_label = by_label
-        return out
-
-
-def _py(v):
-    return v.item() if hasattr(v, "item") else v
 
 
 def _quiet(entry, **values):
@@ -814,102 +679,3 @@ class Session:
     def describe_labels(self, values):
         """``"2 Left-WM, 41 Right-WM"`` for label values (names where known)."""
         return ", ".join(self.title(v) for v in values)
-
-
-def _tolerant(fn):
-    """``fn`` with a method this core does not have (ValueError / TypeError) ignored."""
-    def run():
-        try:
-            fn()
-        except Exception:  # a method / option this core does not have: nothing to warm
-            pass
-    return run
-
-
-COMMON_DTYPES = ("uint8", "uint16", "int16", "int32")  # label maps as files store them
-
-
-def _label_dtype(dtype):
-    """The dtype name whose kernels a label volume of ``dtype`` uses (bool: uint8), or None."""
-    try:
-        dt = np.dtype(dtype)
-    except TypeError:
-        return None
-    if dt.kind not in "biu":
-        return None
-    return "uint8" if dt == np.bool_ else str(dt)
-
-
-def _for_dtype(dtype):
-    """Find, the one count and the default Preview in ``dtype`` (numba compiles the scan
-    kernels for each dtype of the volume)."""
-    labels = np.zeros((3, 3, 3), dtype)
-    labels[0, 0, 0] = labels[1, 1, 1] = 1
-    labels[2, 2, 2] = 2
-    # random 8³ volumes of spread-out values (4: labels get split and bridged; 10: more values
-    # than the few-values path takes), so the kernels an atlas reaches are compiled too (the
-    # 3³ one reached none of them: the first Preview of a parcellation compiled seven kernels
-    # in the worker, ~25 s on a cold cache, blocking the event loop up to 0.9 s)
-    rng = np.random.default_rng(0)
-    mixed = [np.asarray([0, 3, 9, 20], dtype)[rng.integers(0, 4, (8,) * 3)],
-             (3 * rng.integers(0, 10, (8,) * 3)).astype(dtype)]
-    return [
-        (f"find {dtype}", lambda: (wc.find_critical_labels(labels), label_values(labels))),
-        (f"count {dtype}", lambda: wc.count_critical_labels(labels)),
-        (f"preview {dtype}",
-         _tolerant(lambda: (wc.repair_labels(labels, seed=0, keep_topology=True),
-                            [wc.repair_labels(m, seed=0, keep_topology=True) for m in mixed]))),
-    ]
-
-
-def warm_up_steps(dtypes=(), display=()):
-    """The warm-up as ``(what, call)`` steps, most needed first: Find, the one count and the
-    default Preview (paper, multi-label, keep every label in one piece) for ``dtypes`` (those
-    of the layers open), then the ``display`` callables (napari's own kernels, see
-    ``_layers.display_steps``), then for the other common label dtypes (a uint16 atlas compiled its
-    own scan kernels at the first Find: ~10 s on a cold cache), then binary images and the
-    other methods and options."""
-    labels = np.zeros((3, 3, 3), np.uint8)
-    labels[0, 0, 0] = labels[1, 1, 1] = 1
-    labels[2, 2, 2] = 2
-    mask = labels == 1
-    first = [d for d in map(_label_dtype, dtypes) if d is not None]
-    first = list(dict.fromkeys(first)) or ["uint8"]
-    steps = [step for d in first for step in _for_dtype(d)]
-    steps += [(f"display {k}", call) for k, call in enumerate(display)]
-    steps += [step for d in COMMON_DTYPES if d not in first for step in _for_dtype(d)]
-    steps += [
-        ("find bool", lambda: wc.find_critical_labels(mask)),
-        ("preview-binary", lambda: (wc.repair(mask, seed=0), wc.count_critical(mask))),
-        ("paper", lambda: wc.repair_labels(labels, seed=0)),
-        ("find-binary", lambda: wc.find_critical(mask)),
-    ]
-    for method in ("greedy", "minimal"):
-        for kw in ({}, {"preserve_topology": True}):
-            steps.append((f"{method} {kw}", _tolerant(
-                lambda m=method, k=kw: (wc.repair(mask, seed=0, method=m, **k),
-                                        wc.repair_labels(labels, seed=0, method=m, **k)))))
-        steps.append((f"{method} keep_topology", _tolerant(
-            lambda m=method: wc.repair_labels(labels, seed=0, method=m, keep_topology=True))))
-    return steps
-
-
-def warm_up(pause=None, dtypes=(), wanted=None, display=()):
-    """Compile / load every kernel the widget calls, on tiny inputs (seconds on a cold cache,
-    milliseconds on a warm one), those for the label ``dtypes`` given first. Safe to call from
-    any thread. ``pause()``, if given, is called between steps (the widget's warm-up thread
-    waits there while a Find or Preview runs, so that a first click is not slowed by
-    compiling what it does not need); ``wanted()``, if given, lists dtypes whose steps go
-    next (the layer picked while the warm-up runs)."""
-    steps = warm_up_steps(dtypes, display)
-    moved = set()
-    while steps:
-        if pause is not None:
-            pause()
-        for d in (wanted() if wanted is not None else ()):  # a layer picked meanwhile
-            d = _label_dtype(d)
-            if d is not None and d not in moved:
-                moved.add(d)
-                mine = [st for st in steps if st[0].endswith(f" {d}")]
-                steps = mine + [st for st in steps if not st[0].endswith(f" {d}")]
-        steps.pop(0)[1]()
