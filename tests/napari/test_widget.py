@@ -713,7 +713,7 @@ def test_export_surface_after_accept(viewer, widget, qtbot, wait_idle, small_lab
     assert out.read_bytes() == before
     # the dialog path is injectable: the widget asks it only when no path is given
     asked = []
-    widget._ask_surface_path = lambda ly, v: asked.append(v) or str(tmp_path / "asked.ply")
+    widget.surfaces.ask_path = lambda ly, v: asked.append(v) or str(tmp_path / "asked.ply")
     widget.export_surface()
     _wait_surface(qtbot, widget)
     assert asked == [label] and (tmp_path / "asked.ply").exists()

@@ -48,11 +48,8 @@ class BigLayers:
         return axis, max(0, i - m), min(shape[axis], i + m + 1), i
 
     def _add_known_values(self, layer, values):
-        known = self._known_values.setdefault(id(layer), set())
-        before = len(known)
-        known.update(values)
-        if len(known) != before and layer is self.layer:
-            vals = sorted(known)
+        if self.session.add_known_values(layer, values) and layer is self.layer:
+            vals = sorted(self.session.known_values[id(layer)])
             self.session.set_values(vals, names=self._names(layer),
                                     colors=self._colors(layer, vals))
 
@@ -142,6 +139,7 @@ class BigLayers:
             coords = np.concatenate([np.tile(np.asarray(job.lead, float), (len(coords), 1)),
                                      coords], axis=1)
         self._show_points(layer, coords, sites)
+        self.session.points_shown(n1, n2)
         self._add_known_values(layer, values)
         per = sites.per_label or getattr(result, "per_label", {}) or {}
         for e in self.session.labels:
@@ -152,8 +150,6 @@ class BigLayers:
         self.find_summary.setText(
             f"{n1 + n2} critical configurations {where}{when}: {n1} C1, {n2} C2 (magenta C1, "
             f"cyan C2). [{time.perf_counter() - job.t0:.2f} s]")
-        self.find_summary.setToolTip(self.find_summary.text())
-        self._find_counts = (n1, n2)
 
     def _show_lazy_repair(self, job, result):
         import zarr
@@ -183,4 +179,3 @@ class BigLayers:
             f"{job.method}, seed {info.seed}, chunks {tuple(info.chunks)}{order}{lock}; "
             f"{result['seconds']:.2f} s.{when} Added as layer {name!r}; {layer.name!r} is "
             "untouched.")
-        self.summary.setToolTip(self.summary.text())

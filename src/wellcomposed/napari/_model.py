@@ -174,6 +174,11 @@ class Session:
         self.preview: Optional[Preview] = None
         self.job: Optional[_Job] = None
         self.last_seed: Optional[int] = None
+        # what the points shown say: (C1, C2) of the last Find, the point Previous / Next is
+        # on (-1: none yet), and for big layers the label values seen so far (id(layer) -> set)
+        self.find_counts: Optional[tuple] = None
+        self.site_index = -1
+        self.known_values: dict = {}
         self._undo: Optional[_Undo] = None
         self._version = 0
         self._lead: tuple = ()
@@ -201,6 +206,7 @@ class Session:
         if not same:
             self._version += 1
             self._invalidate_sites("another layer was picked")
+            self.find_counts, self.site_index = None, -1
             self.preview = None
             self.changed.emit("preview")
         self.set_values(values, names=names, colors=colors, keep=same)
@@ -642,6 +648,7 @@ class Session:
         self._version += 1
         self.preview = None
         self.sites = None
+        self.find_counts, self.site_index = None, -1
         for e in self.labels:
             _quiet(e, gained=None, lost=None, c1=None, c2=None)
         self.changed.emit("accepted")
@@ -667,6 +674,29 @@ class Session:
         self._version += 1
         self.changed.emit("undone")
         return u.layer
+
+    # --- the points shown (Previous / Next) -------------------------------------------------
+
+    def points_shown(self, n_c1, n_c2):
+        """New points are shown (``n_c1 + n_c2`` found): no current point yet."""
+        self.find_counts = (int(n_c1), int(n_c2))
+        self.site_index = -1
+
+    def step_site(self, delta, n):
+        """The index of the point ``delta`` steps on from the current one among ``n`` (wraps
+        around; from none, +1 is the first and -1 the last); it becomes the current one."""
+        if n <= 0:
+            return None
+        start = self.site_index if self.site_index >= 0 else (-1 if delta > 0 else 0)
+        self.site_index = (start + delta) % n
+        return self.site_index
+
+    def add_known_values(self, layer, values):
+        """Big layer: label values seen so far (Find reads only part of it); True if new."""
+        known = self.known_values.setdefault(id(layer), set())
+        before = len(known)
+        known.update(values)
+        return len(known) != before
 
     # --- text --------------------------------------------------------------------------------
 

@@ -1,101 +1,61 @@
 """The dock widget "Well-composed repair": layout, and wiring between napari and the session.
 
 The state and every action live in :class:`._model.Session` (no Qt); this module only builds the
-form, wires buttons to session methods and session events to widgets, and adds the napari
-layers (:mod:`._layers`). Find and Preview run in a thread (:mod:`._workers`) with progress and
-Cancel; big (dask / zarr) layers are handled by the mixin :mod:`._lazy_widget` with the jobs of
-:mod:`._lazy`. The label table is :mod:`._label_table`.
+form, wires buttons to session methods and session events to widgets. The pieces:
+
+- :mod:`._model` the session (layer, data token, parameters, label order, sites, preview, the
+  current point), :mod:`._jobs` its Find / Preview jobs, :mod:`._warmup` the kernel warm-up;
+- :mod:`._label_table` the label table; :mod:`._text` every summary line (pure functions);
+- :mod:`._layer_picker` which layers can be used and what is read from them;
+- :mod:`._result_layers` the points / current point / changed-voxels layers, with the
+  placeholders; :mod:`._launcher` starts a job after its placeholder; :mod:`._workers` the
+  threads; :mod:`._navigation` Previous / Next;
+- :mod:`._surface_ui` the surface / topology button; :mod:`._lazy_widget` (a mixin) and
+  :mod:`._lazy` big (dask / zarr) layers.
+
+Where the results are shown (``_show_find``, ``_show_points``, ``_show_preview``) and where a job
+starts (``_start``) stay here, in the "jobs" and "find" / "preview" sections below.
 """
 
 from __future__ import annotations
 
+import os
 import time
+
 import numpy as np
-from magicgui.widgets import (
-    CheckBox,
-    ComboBox,
-    Container,
-    FloatSpinBox,
-    ProgressBar,
-    PushButton,
-    SpinBox,
-)
-from napari.layers import Image, Labels
 from napari.utils.notifications import show_error, show_info, show_warning
 from qtpy.QtCore import QEvent, QObject, QTimer
-from qtpy.QtWidgets import QHBoxLayout, QLabel, QVBoxLayout, QWidget
-from superqt import QElidingLabel
 
-import wellcomposed as wc
 
 from ._io import META
-from ._label_table import VALUE_ROLE, LabelTableWidget
-from ._layers import (
-    ROLE,
-    add_layer,
-    current_layer,
-    label_color,
-    label_names,
-    points_layer,
-    preview_codes,
-    preview_layer,
-    real,
-    transform_kwargs,
+from ._label_table import VALUE_ROLE
+from ._launcher import JobLauncher
+from ._layout import NEXT_KEY, PREV_KEY, RepairLayout
+from ._layer_picker import (
+    colors_of,
+    float_reason,
+    follow,
+    is_candidate,
+    is_lazy_layer,
+    layer_choices,
+    lead_index,
+    names_of,
+    threshold_guess,
 )
-from ._lazy import LAZY_METHODS, POINTS_CAP
+from ._layers import preview_codes, real, transform_kwargs
+from ._lazy import POINTS_CAP
 from ._lazy_widget import BigLayers
 from ._model import KEEP_LABELS_METHODS, STALE_HINT, TOPOLOGY_METHODS, Session
-from ._sites import is_lazy, label_values, site_features
-from ._surface_export import SURFACE_FILTERS, SurfaceJob, add_surface_layer
+from ._navigation import camera, describe_point, go_to_point, plane_order
+from ._result_layers import ResultLayers
+from ._sites import label_values, site_features
+from ._surface_ui import SurfaceController
+from ._text import accepted_text, find_text, job_end, preview_name, preview_text, stale_text
 from ._workers import JobRunner, Warmer
-
-EXPORT_TEXT = "Export surface of the selected label…"
-TOPOLOGY_TEXT = "Topology and surfaces of the selected label (before / after)"
-EXPORT_TIP = ("The selected label's surface (closed, outward-oriented; marching cubes in the "
-              "background) as a Surface layer in the image's world coordinates, then a file "
-              "(STL / PLY / OBJ / VTK / VTU). The label must be well-composed: Preview + Accept "
-              "first.")
-TOPOLOGY_TIP = ("Components, tunnels and cavities before and after the previewed repair, and the "
-                "label's surface before and after as two Surface layers. Accept, then this "
-                "button exports the repaired label's surface to a file.")
 
 __all__ = ["RepairWidget", "is_candidate", "float_reason", "VALUE_ROLE"]
 
-NEXT_KEY, PREV_KEY = "Alt-Right", "Alt-Left"
-
-
-def float_reason(layer):
-    """Why an Image layer of floats cannot be repaired as is (None for other layers)."""
-    if isinstance(layer, Image) and not layer.metadata.get(ROLE) and \
-            not getattr(layer, "rgb", False) and not getattr(layer, "multiscale", False) and \
-            np.dtype(layer.data.dtype).kind == "f":
-        return "float values: threshold it into a Labels layer first"
-    return None
-
-
-def is_candidate(layer):
-    """Labels layers, and Image layers holding integer/bool values (not our own outputs)."""
-    if layer.metadata.get(ROLE):
-        return False
-    if getattr(layer, "multiscale", False) or getattr(layer, "rgb", False):
-        return False
-    if isinstance(layer, Labels):
-        return True
-    if isinstance(layer, Image):
-        return np.dtype(layer.data.dtype).kind in "biu"
-    return False
-
-
-def _is_lazy_layer(layer):
-    return layer is not None and is_lazy(layer.data)
-
-
-class _Line(QElidingLabel):
-    """An elided summary line whose tooltip always holds the full text."""
-
-    def setText(self, text):
-        super().setText(text)
-        self.setToolTip(text)
+_is_lazy_layer = is_lazy_layer  # the old name
 
 
 class _CloseWatcher(QObject):
@@ -111,27 +71,44 @@ class _CloseWatcher(QObject):
         return False
 
 
-class RepairWidget(BigLayers, QWidget):
+def _holder(obj, attr, doc):
+    """A property of the widget forwarding to ``getattr(self, obj).attr`` (the old names)."""
+    def get(self):
+        return getattr(getattr(self, obj), attr)
+
+    def put(self, value):
+        setattr(getattr(self, obj), attr, value)
+
+    return property(get, put, doc=doc)
+
+
+class RepairWidget(BigLayers, RepairLayout):
     """Find critical configurations, preview the repair, reorder label importance, accept."""
+
+    # the state lives in the session and the helpers; these names are kept for scripts / tests
+    _points_layer = _holder("results", "points", "the critical configurations layer")
+    _current_layer = _holder("results", "current", "the current configuration layer")
+    _preview_layer = _holder("results", "preview", "the changed-voxels layer")
+    _site_index = _holder("session", "site_index", "the point Previous / Next is on")
+    _find_counts = _holder("session", "find_counts", "(C1, C2) of the last Find")
+    _known_values = _holder("session", "known_values", "big layers: label values seen")
+    _surface_job = _holder("surfaces", "job", "the surface job running")
+    _surface_layer = _holder("surfaces", "layer", "the last Surface layer added")
+    _topology = _holder("surfaces", "topology", "(label, before, after) last shown")
+    _pending = _holder("launcher", "pending", "a job still adding its placeholder")
 
     def __init__(self, napari_viewer, parent=None):
         super().__init__(parent)
         self.viewer = napari_viewer
         self.session = Session()
         self.runner = JobRunner(self)
+        self.launcher = JobLauncher(self.runner, self._on_job_done, self._on_job_progress,
+                                    lambda job: self.session.job is job)
+        self.results = ResultLayers(napari_viewer)
+        self.surfaces = SurfaceController(self)
         self._closed = False
-        self._pending = None  # a job whose placeholder layer is being added (not started yet)
         self._layer_obj = None  # layer whose events we follow
-        self._points_layer = None
-        self._current_layer = None
-        self._preview_layer = None
-        self._site_index = -1
-        self._topology = None  # (label, before, after) last shown by show_topology
-        self._surface_job = None  # SurfaceJob running in the worker
-        self._surface_layer = None  # the last Surface layer export_surface added
         self._repaired_layer = None  # last layer added by a repair to zarr
-        self._find_counts = None  # (C1, C2) of the last Find
-        self._known_values = {}  # big layers: id(layer) -> label values seen so far
         self.points_cap = POINTS_CAP
         self._connections = []  # (emitter, callback) to disconnect on close
 
@@ -149,126 +126,6 @@ class RepairWidget(BigLayers, QWidget):
         else:
             self.status.setText("ready")
 
-    # --- layout -----------------------------------------------------------------------------
-
-    def _build(self):
-        self.layer_combo = ComboBox(label="Layer", choices=self._layer_choices)
-        self.method_combo = ComboBox(label="Method", choices=list(wc.METHODS))
-        self.seed_spin = SpinBox(label="Seed", min=0, max=2**31 - 1, value=0)
-        self.random_seed = CheckBox(text="new random seed each run", value=False)
-        self.preserve_topology = CheckBox(text="preserve topology", value=False)
-        self.preserve_topology.tooltip = (
-            "greedy / minimal: flip only voxels whose change keeps every component, tunnel and "
-            "cavity, next to the input, so thin structures are not cut (costs some savings)")
-        self.keep_labels = CheckBox(text="keep every label in one piece", value=True)
-        self.keep_labels.tooltip = ("Multi-label: the core's topology-keeping repair (no label "
-                                    "split, no new cavity, where some repair achieves it)")
-        self.keep_labels.visible = self.session.multilabel_option is not None
-        self.form = Container(widgets=[self.layer_combo, self.method_combo, self.seed_spin,
-                                       self.random_seed, self.preserve_topology,
-                                       self.keep_labels])
-        # float Image layers: why not usable, and a threshold
-        self.float_note = QLabel("")
-        self.float_note.setWordWrap(True)
-        self.threshold_spin = FloatSpinBox(label="Threshold (>)", value=0.5, step=0.1,
-                                           min=-1e12, max=1e12)
-        self.threshold_button = PushButton(text="Make a Labels layer (values > threshold)")
-        self.float_form = Container(widgets=[self.threshold_spin, self.threshold_button])
-        # big (dask / zarr) layers only: what Find searches
-        self.whole_volume = CheckBox(text="whole volume (block by block)", value=False)
-        self.whole_volume.tooltip = (
-            "Big layer: search every chunk in the worker (exact counts; at most "
-            f"{POINTS_CAP:,} points shown). Unticked: only the slab around the current slice.")
-        self.slab_spin = SpinBox(label="Slab ± (voxels)", min=0, max=100_000, value=8)
-        self.slab_spin.tooltip = ("Big layer: Find reads the current slice ± this many voxels "
-                                  "along the sliced axis (whole extent along the others).")
-        self.big_form = Container(widgets=[self.whole_volume, self.slab_spin])
-
-        # RAS layers (NIfTI): clinical planes
-        self.axial_button = PushButton(text="Axial")
-        self.coronal_button = PushButton(text="Coronal")
-        self.sagittal_button = PushButton(text="Sagittal")
-        for b in (self.axial_button, self.coronal_button, self.sagittal_button):
-            b.tooltip = ("Show this plane of the scanner's RAS space, superior / anterior up, "
-                         "the patient's right on the right (neurological convention)")
-        self.view_row = Container(widgets=[self.axial_button, self.coronal_button,
-                                           self.sagittal_button], layout="horizontal",
-                                  labels=False)
-        self.view_row.native.layout().setContentsMargins(0, 0, 0, 0)
-        self.status = _Line("")
-        self.find_button = PushButton(text="Find critical configurations")
-        self.setMinimumWidth(520)
-        self.cancel_button = PushButton(text="Cancel")
-        self.progress = ProgressBar(min=0, max=1000, value=0, label="")
-        self.find_summary = _Line("")
-        self.prev_button = PushButton(text="◀ Previous")
-        self.next_button = PushButton(text="Next ▶")
-        self.prev_button.tooltip = f"Previous configuration ({PREV_KEY.replace('-', '+')})"
-        self.next_button.tooltip = f"Next configuration ({NEXT_KEY.replace('-', '+')})"
-        self.point_label = _Line("")
-        self.point_label.setMinimumWidth(120)
-
-        self.table = LabelTableWidget(self.session, self)
-        self.order_view = self.table.view
-
-        self.preview_button = PushButton(text="Preview repair")
-        self.accept_button = PushButton(text="Accept")
-        self.discard_button = PushButton(text="Discard")
-        self.undo_button = PushButton(text="Undo accept")
-        self.by_label = CheckBox(text="colour changed voxels by their new label", value=False)
-        self.by_label.tooltip = ("Unticked: every changed voxel is yellow (the paper's colour), "
-                                 "visible against any label colour.")
-        self.summary = _Line("")
-        # one button, two jobs: with a preview, topology and surfaces before / after; without
-        # (after Accept, or on a layer as it is), the label's surface shown and saved to a file
-        self.surface_button = PushButton(text=EXPORT_TEXT)
-        self.topology_summary = _Line("")
-
-        from qtpy.QtWidgets import QSizePolicy
-
-        for lab in (self.status, self.find_summary, self.point_label, self.summary,
-                    self.topology_summary):
-            # elided lines: never widen the dock (full text in the tooltip)
-            lab.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Fixed)
-            lab.setMinimumWidth(40)
-        for lab in (self.find_summary, self.summary, self.topology_summary):
-            lab.setWordWrap(True)  # two lines, the end elided
-            lab.setFixedHeight(2 * lab.fontMetrics().lineSpacing() + 4)
-        self.float_note.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
-        title = QLabel("<b>Label importance</b> (1 = most important; drag or Ctrl+↑/↓)")
-        title.setWordWrap(True)
-        title.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
-        layout = QVBoxLayout(self)
-        layout.setSpacing(3)
-        layout.addWidget(self.form.native)
-        layout.addWidget(self.float_note)
-        layout.addWidget(self.float_form.native)
-        layout.addWidget(self.big_form.native)
-        layout.addWidget(self.view_row.native)
-        layout.addWidget(self.status)
-        row = QHBoxLayout()
-        row.addWidget(self.find_button.native, 1)
-        row.addWidget(self.cancel_button.native)
-        layout.addLayout(row)
-        layout.addWidget(self.progress.native)
-        layout.addWidget(self.find_summary)
-        row = QHBoxLayout()
-        row.addWidget(self.prev_button.native)
-        row.addWidget(self.next_button.native)
-        row.addWidget(self.point_label, 1)
-        layout.addLayout(row)
-        layout.addWidget(title)
-        layout.addWidget(self.table, 1)
-        row = QHBoxLayout()
-        for b in (self.preview_button, self.accept_button, self.discard_button,
-                  self.undo_button):
-            row.addWidget(b.native)
-        layout.addLayout(row)
-        layout.addWidget(self.by_label.native)
-        layout.addWidget(self.summary)
-        layout.addWidget(self.surface_button.native)
-        layout.addWidget(self.topology_summary)
-
     def _wire(self):
         self.find_button.changed.connect(self.find)
         self.prev_button.changed.connect(lambda: self.step(-1))
@@ -278,7 +135,7 @@ class RepairWidget(BigLayers, QWidget):
         self.accept_button.changed.connect(self.accept)
         self.discard_button.changed.connect(self.discard)
         self.undo_button.changed.connect(self.undo)
-        self.surface_button.changed.connect(self._on_surface_button)
+        self.surface_button.changed.connect(self.surfaces.on_button)
         self.threshold_button.changed.connect(self.threshold)
         self.axial_button.changed.connect(lambda: self.orient("axial"))
         self.coronal_button.changed.connect(lambda: self.orient("coronal"))
@@ -324,10 +181,7 @@ class RepairWidget(BigLayers, QWidget):
         if self._closed:
             return
         self._closed = True
-        job, self._pending = self._pending, None
-        if job is not None:  # never started: nothing will set it done
-            job.cancel.set()
-            job.done.set()
+        self.launcher.close()
         job = self.session.job
         if job is not None and job.stale is None:
             job.stale = "the widget was closed"
@@ -373,8 +227,6 @@ class RepairWidget(BigLayers, QWidget):
             self.status.setText(f"kernels not prepared ({error}); they load on first use")
         else:
             self.status.setText(f"ready (kernels prepared in {seconds:.1f} s)")
-        import os
-
         where = os.environ.get("NUMBA_CACHE_DIR") or "__pycache__ next to the package"
         self.status.setToolTip(f"{self.status.text()}; numba cache: {where}")
 
@@ -385,14 +237,7 @@ class RepairWidget(BigLayers, QWidget):
     # --- layer picker -------------------------------------------------------------------------
 
     def _layer_choices(self, _widget=None):
-        out = []
-        for layer in self.viewer.layers:
-            layer = real(layer)
-            if is_candidate(layer):
-                out.append((layer.name, layer))
-            elif float_reason(layer):
-                out.append((f"{layer.name}  (float: threshold first)", layer))
-        return out
+        return layer_choices(self.viewer.layers)
 
     def _refresh_choices(self, event=None):
         self.layer_combo.reset_choices()
@@ -411,18 +256,12 @@ class RepairWidget(BigLayers, QWidget):
             layer.events.name.disconnect(self._refresh_choices)
         except (TypeError, ValueError, RuntimeError):
             pass
-        if layer is self._points_layer:
-            self._points_layer = None
-        if layer is self._current_layer:
-            self._current_layer = None
-        if layer is self._preview_layer:
-            self._preview_layer = None
-            if self.session.discard():
-                self.summary.setText("Preview removed.")
+        if self.results.forget(layer) == "preview" and self.session.discard():
+            self.summary.setText("Preview removed.")
         job = self.session.job
         if job is not None and job.layer is layer:
             self.session.drop_job(f"layer {layer.name!r} was removed")
-            self._start_pending()
+            self.launcher.start_pending()
         if layer is self.session.layer or layer is self._layer_obj:
             self._follow(layer, False)
             self._layer_obj = None
@@ -440,17 +279,7 @@ class RepairWidget(BigLayers, QWidget):
         return layer if layer is not None and is_candidate(layer) else None
 
     def _follow(self, layer, on):
-        # "data": replaced; "paint": painted / data_setitem (NOT "set_data": that is slicing)
-        for name in ("data", "paint", "features", "colormap"):
-            emitter = getattr(layer.events, name, None)
-            if emitter is None:
-                continue
-            cb = (self._on_layer_edited if name in ("data", "paint")
-                  else self._on_names_changed)
-            try:
-                emitter.connect(cb) if on else emitter.disconnect(cb)
-            except (TypeError, ValueError, RuntimeError):
-                pass
+        follow(layer, on, self._on_layer_edited, self._on_names_changed)
 
     def _on_layer_changed(self, layer=None):
         if self._closed:
@@ -473,7 +302,7 @@ class RepairWidget(BigLayers, QWidget):
                 self._follow(usable, True)
                 Warmer.want(usable.data.dtype)  # its kernels next, if still warming up
             self._remove_derived()
-            self._find_counts = None
+            self.session.find_counts = None
             self.find_summary.setText("")
             self.summary.setText("")
             self.point_label.setText("")
@@ -487,20 +316,10 @@ class RepairWidget(BigLayers, QWidget):
         self._update_buttons()
 
     def _names(self, layer):
-        if layer is None:
-            return {}
-        names = label_names(layer)
-        return names
+        return names_of(layer)
 
     def _colors(self, layer, values):
-        if layer is None:
-            return {}
-        out = {}
-        for v in values:
-            c = label_color(layer, v)
-            if c is not None:
-                out[v] = c
-        return out
+        return colors_of(layer, values)
 
     def _on_names_changed(self, event=None):
         layer = self._layer_obj
@@ -515,7 +334,7 @@ class RepairWidget(BigLayers, QWidget):
         if layer is None:
             return
         self.session.data_changed(f"the data of {layer.name!r} changed")
-        self._known_values.pop(id(layer), None)
+        self.session.known_values.pop(id(layer), None)
         self._values_timer.start()  # new labels painted: refresh the list (debounced)
 
     def _refresh_values(self):
@@ -535,7 +354,7 @@ class RepairWidget(BigLayers, QWidget):
             lo, hi = float(np.nanmin(data)), float(np.nanmax(data))
         except Exception:
             return
-        self.threshold_spin.value = 0.5 if 0.0 <= lo and hi <= 1.0 else (lo + hi) / 2
+        self.threshold_spin.value = threshold_guess(lo, hi)
 
     def threshold(self):
         """Add ``layer > threshold`` of the selected float Image layer as a Labels layer."""
@@ -553,27 +372,20 @@ class RepairWidget(BigLayers, QWidget):
     # --- clinical planes -----------------------------------------------------------------------
 
     def _camera(self):
-        scene = getattr(self.viewer, "scene", None)  # napari >= 0.9: viewer.scene.camera
-        return scene.camera if scene is not None and hasattr(scene, "camera") \
-            else self.viewer.camera
+        return camera(self.viewer)
 
     def orient(self, plane):
         """Show the axial / coronal / sagittal plane of RAS world coordinates (world axes
         x = R, y = A, z = S are the last three viewer axes), superior / anterior up."""
         dims = self.viewer.dims
-        n = dims.ndim
-        if n < 3:
+        order = plane_order(plane, dims.ndim)
+        if order is None:
             return None
-        off = n - 3
-        x, y, z = off, off + 1, off + 2
-        sliced, rows, cols = {"axial": (z, y, x), "coronal": (y, z, x),
-                              "sagittal": (x, z, y)}[plane]
-        dims.order = tuple(range(off)) + (sliced, rows, cols)
+        dims.order = order
         if dims.ndisplay != 2:
             dims.ndisplay = 2
-        cam = self._camera()
         try:
-            cam.orientation2d = ("up", "right")
+            self._camera().orientation2d = ("up", "right")
         except Exception:  # older napari: no orientation
             pass
         self.viewer.reset_view()
@@ -583,29 +395,20 @@ class RepairWidget(BigLayers, QWidget):
 
     def _lead_index(self, layer):
         """Indices of the leading axes (time...) at the current dims point, for >3D layers."""
-        n_lead = layer.ndim - 3
-        if n_lead <= 0:
-            return ()
-        world = np.asarray(self.viewer.dims.point, float)[-layer.ndim:]
-        data = np.asarray(layer.world_to_data(world), float)
-        idx = []
-        for d in range(n_lead):
-            i = int(np.round(data[d]))
-            idx.append(int(np.clip(i, 0, layer.data.shape[d] - 1)))
-        return tuple(idx)
+        return lead_index(layer, self.viewer.dims.point)
 
     def _layer_values(self, layer):
         """Label values of the layer: all (numpy), or those seen so far (big layer)."""
         if not _is_lazy_layer(layer):
             lead = self._lead_index(layer)
             return label_values(np.asarray(layer.data[lead] if lead else layer.data))
-        known = self._known_values.get(id(layer))
+        known = self.session.known_values.get(id(layer))
         if known is None:
             x, _ = self._lazy_volume(layer)
             axis, lo, hi, _ = self._slab(layer, x.shape, margin=0)
             key = tuple(slice(lo, hi) if d == axis else slice(None) for d in range(x.ndim))
             known = set(label_values(np.asarray(x[key])))
-            self._known_values[id(layer)] = known
+            self.session.known_values[id(layer)] = known
         return sorted(known)
 
     # --- label order (kept for scripts and tests) ---------------------------------------------
@@ -637,105 +440,21 @@ class RepairWidget(BigLayers, QWidget):
         return self.session.preview
 
     def _start(self, job, text, line, placeholder=None):
-        """Run ``job`` in the worker. First ``placeholder()`` may add the layer its result
-        goes to (empty), so that showing the result only sets that layer's data: adding a
-        napari layer costs ~70-150 ms of the GUI thread, which at the end of a job came on
-        top of showing the result. It is added before the worker starts: while the worker
-        runs, the same work took 3-5× longer (the worker's threads hold the cores and, between
-        kernels, the GIL).
-
-        ``placeholder()`` gives the steps of that (a generator): the layer is made in one
-        event-loop turn and added to the viewer in the next one, then the worker starts, so
-        that no single turn holds the event loop for all of it (the first Find / Preview of a
-        layer blocked it 120-270 ms in one go)."""
+        """Run ``job`` in the worker, after ``placeholder()``'s steps (if given) added the
+        empty layer its result goes to (:class:`._launcher.JobLauncher`)."""
         self.progress.value = 0
         line.setText(text)
         self._update_buttons()
-        job.placeholder = None
-        steps = None
-        if placeholder is not None:
-            try:
-                steps = placeholder()
-            except Exception:  # pragma: no cover - the result adds its layer anyway
-                steps = None
-        self._step_placeholder(job, steps)
-        return job
-
-    def _step_placeholder(self, job, steps):
-        """One step of the placeholder layer's steps per event-loop turn, then the worker."""
-        if self._closed:  # closed between two turns: the job never runs
-            job.cancel.set()
-            job.done.set()
-            return
-        if steps is not None and self.session.job is job and not job.cancel.is_set():
-            try:
-                next(steps)
-            except StopIteration as done:
-                job.placeholder = done.value
-            except Exception:  # pragma: no cover - the result adds its layer anyway
-                pass
-            else:
-                self._pending = job
-                QTimer.singleShot(0, lambda: self._pending is job
-                                  and self._step_placeholder(job, steps))
-                return
-        self._pending = None
-        # a job cancelled meanwhile (its layer removed...) runs too: it stops at once and its
-        # end goes the usual way (the session drops it, the placeholder goes)
-        self.runner.start(job, self._on_job_done, self._on_job_progress)
+        return self.launcher.launch(job, placeholder)
 
     def _start_pending(self):
-        """Start at once a job still adding its placeholder (it was cancelled or dropped)."""
-        job, self._pending = self._pending, None
-        if job is not None and not self._closed:
-            self.runner.start(job, self._on_job_done, self._on_job_progress)
-
-    def _placeholder_points(self, layer):
-        """Steps (a generator) adding an empty "critical configurations" layer for the
-        running Find; it gives the layer (None if the layer of the last Find is there: its
-        points stay shown until the new ones come)."""
-        pts = self._points_layer
-        if pts is not None and pts in self.viewer.layers and pts.ndim == layer.ndim:
-            return None
-        made = points_layer(self.viewer, layer, np.empty((0, layer.ndim)), None,
-                            existing=pts, add=False)
-        yield  # the layer is made; it is added in the next turn
-        if layer not in self.viewer.layers:
-            return None
-        self._points_layer = add_layer(self.viewer, made)
-        return self._points_layer
-
-    def _placeholder_preview(self, layer, job):
-        """Steps (a generator) adding an empty changed-voxels layer for the running Preview;
-        it gives the layer (None if one is there)."""
-        pl = self._preview_layer
-        if pl is not None and pl in self.viewer.layers and pl.ndim == job.volume.ndim:
-            return None
-        nothing = tuple(np.empty(0, np.intp) for _ in job.volume.shape)
-        # one voxel: napari slices, uploads and thumbnails a tiny array for the empty layer
-        # (the volume-sized codes come with the result, and are sliced then anyway)
-        codes, cmap = preview_codes((1,) * job.volume.ndim, nothing, np.empty(0, np.uint8),
-                                    [], {})
-        made = preview_layer(self.viewer, layer, codes, cmap,
-                             f"{self._preview_name(layer)} (repairing…)", existing=pl,
-                             add=False)
-        yield  # the layer is made; it is added in the next turn
-        if layer not in self.viewer.layers:
-            return None
-        self._preview_layer = add_layer(self.viewer, made)
-        return self._preview_layer
+        self.launcher.start_pending()
 
     def _drop_placeholder(self, job):
         """A job that gave nothing: remove the empty layer added for it."""
         ly = getattr(job, "placeholder", None)
         job.placeholder = None
-        if ly is None:
-            return
-        for attr in ("_points_layer", "_preview_layer"):
-            if getattr(self, attr) is ly:
-                setattr(self, attr, None)
-        if ly in self.viewer.layers:
-            self.viewer.layers.remove(ly)
+        self.results.drop(ly)
 
     def _on_job_progress(self, job, done, total):
         if self.session.job is job:
@@ -746,7 +465,7 @@ class RepairWidget(BigLayers, QWidget):
         job = self.session.job
         if job is not None:
             job.cancel.set()
-            self._start_pending()
+            self.launcher.start_pending()
             (self.find_summary if "find" in job.kind else self.summary).setText("Cancelling…")
 
     def _ready_layer(self):
@@ -779,7 +498,7 @@ class RepairWidget(BigLayers, QWidget):
             return job
         n = len(self.session.labels)
         return self._start(job, f"Finding the critical configurations of {n} labels…",
-                           self.find_summary, lambda: self._placeholder_points(job.layer))
+                           self.find_summary, lambda: self.results.placeholder_points(job.layer))
 
     def _preview_lazy(self, layer):
         path = self._ask_store_path(layer)
@@ -791,16 +510,14 @@ class RepairWidget(BigLayers, QWidget):
         if job is None or job.kind != "preview":
             return job
         job.display = (bool(self.by_label.value), self._colors_now())
-        return self._start(job, "Repairing…", self.summary,
-                           lambda: self._placeholder_preview(job.layer, job))
+        name = f"{preview_name(job.layer.name)} (repairing…)"
+        return self._start(job, "Repairing…", self.summary, lambda: self.results.placeholder_preview(
+            job.layer, job.volume.shape, name))
 
     def _on_job_done(self, job, result, error):
         if self._closed:
             return
         status, detail = self.session.finish(job, result, error)
-        what = {"find": "Find", "preview": "repair", "lazy-find": "Find",
-                "lazy-repair": "repair to zarr"}[job.kind]
-        line = self.find_summary if "find" in job.kind else self.summary
         if status == "ok":
             if job.kind == "find":
                 self._show_find(job, detail)
@@ -815,18 +532,9 @@ class RepairWidget(BigLayers, QWidget):
             self._drop_placeholder(job)
             if job.kind == "lazy-repair":
                 job.remove_store()
-            tail = (" nothing was kept (the partial store is removed)"
-                    if job.kind == "lazy-repair" else "")
-            if status == "dropped":
-                show_warning(f"wellcomposed: {what} result dropped: {detail};{tail}.")
-                line.setText(f"Result dropped: {detail}.")
-            elif status == "cancelled":
-                show_info(f"wellcomposed: {what} cancelled;"
-                          f"{tail or ' the layer is unchanged'}.")
-                line.setText(f"{what[0].upper() + what[1:]} cancelled; the layer is unchanged.")
-            else:
-                show_error(f"wellcomposed: {what} failed: {detail}")
-                line.setText(f"{what} failed: {detail}")
+            level, note, text = job_end(job.kind, status, detail)
+            {"warning": show_warning, "info": show_info, "error": show_error}[level](note)
+            (self.find_summary if "find" in job.kind else self.summary).setText(text)
             self.progress.value = 0
         self._update_buttons()
 
@@ -838,13 +546,8 @@ class RepairWidget(BigLayers, QWidget):
     def _show_points(self, layer, coords, sites, features=None, colors=None):
         if features is None:
             features = self._features(sites)
-        self._points_layer = points_layer(self.viewer, layer, coords, features, colors=colors,
-                                          existing=self._points_layer)
-        self._site_index = -1
+        self.results.show_points(layer, coords, features, colors)
         self.point_label.setText("")
-        if self._current_layer is not None and self._current_layer in self.viewer.layers:
-            self.viewer.layers.remove(self._current_layer)
-        self._current_layer = None
         self.viewer.layers.selection.active = layer  # keep the picker's layer selected
 
     def _show_find(self, job, sites_record):
@@ -855,46 +558,24 @@ class RepairWidget(BigLayers, QWidget):
             coords = np.concatenate([np.tile(np.asarray(job.lead, float), (len(coords), 1)),
                                      coords], axis=1)
         self._show_points(job.layer, coords, sites, r.features, r.colors)
-        self._find_counts = (sites.n_c1, sites.n_c2)
+        self.session.points_shown(sites.n_c1, sites.n_c2)
         with_sites = sum(1 for c in sites.per_label.values() if c[0] + c[1])
-        when = f" (time point {job.lead})" if job.lead else ""
-        self.find_summary.setText(
-            f"{len(sites)} critical configurations{when}: {sites.n_c1} C1, {sites.n_c2} C2 "
-            f"(magenta C1, cyan C2); {with_sites} of {len(r.values)} labels have some "
-            f"(per label: C1 / C2 columns). [{time.perf_counter() - job.t0:.2f} s]")
+        self.find_summary.setText(find_text(sites.n_c1, sites.n_c2, with_sites, len(r.values),
+                                            time.perf_counter() - job.t0, job.lead))
 
     def step(self, delta):
         """Centre the view on the next (+1) / previous (-1) configuration, moving the slice."""
-        pts = self._points_layer
-        if pts is None or pts not in self.viewer.layers or not len(pts.data):
+        n = self.results.n_points
+        if not n:
             return None
-        self._site_index = (self._site_index + delta) % len(pts.data)
-        i = self._site_index
-        world = np.asarray(pts.data_to_world(pts.data[i]), float)
-        dims = self.viewer.dims
-        point = list(dims.point)
-        offset = len(point) - len(world)
-        for d, w in enumerate(world):
-            point[offset + d] = float(w)
-        dims.point = point
-        camera = self._camera()
-        camera.center = tuple(point[d] for d in dims.displayed)
-        pts.selected_data = {i}
+        i = self.session.step_site(delta, n)
+        pts = self.results.points
+        world = go_to_point(self.viewer, pts, i)
         layer = self.session.layer or self.layer
         if layer is not None:
-            self._current_layer = current_layer(self.viewer, layer, pts.data[i],
-                                                existing=self._current_layer)
+            self.results.show_current(layer, i)
             self.viewer.layers.selection.active = layer
-        f = pts.features.iloc[i]
-        labels = [v for v in str(f["labels"]).split(",") if v != ""]
-        names = self.session.describe_labels([_parse(v) for v in labels])
-        index = tuple(int(x) if float(x).is_integer() else float(x) for x in pts.data[i])
-        where = ", ".join(f"{w:.1f}" for w in world[-3:])
-        text = (f"#{i + 1}/{len(pts.data)} {f['kind']}"
-                + (f" (axis {int(f['axis'])})" if f["kind"] == "C1" else "")
-                + f" of {names} at voxel {index}, world ({where})")
-        self.point_label.setText(text)
-        self.point_label.setToolTip(text)
+        self.point_label.setText(describe_point(pts, i, world, self.session.describe_labels))
         return world
 
     # --- preview ------------------------------------------------------------------------------
@@ -903,8 +584,7 @@ class RepairWidget(BigLayers, QWidget):
         return {e.value: e.color for e in self.session.labels if e.color is not None}
 
     def _preview_name(self, layer, stale=None):
-        name = f"changed voxels [{layer.name}]"
-        return f"{name} ({STALE_HINT})" if stale else name
+        return preview_name(layer.name, stale)
 
     def _redraw_preview(self, *args):
         if self.session.preview is not None:
@@ -918,44 +598,17 @@ class RepairWidget(BigLayers, QWidget):
         codes, cmap = preview_codes(job.volume.shape, out.changed_index, out.new_values,
                                     values, self._colors_now(),
                                     by_label=bool(self.by_label.value) and not p.params.binary)
-        self._preview_layer = preview_layer(self.viewer, layer, codes, cmap,
-                                            self._preview_name(layer, self.session.preview_stale),
-                                            existing=self._preview_layer)
+        self.results.show_preview(layer, codes, cmap,
+                                  self._preview_name(layer, self.session.preview_stale))
         self.viewer.layers.selection.active = layer
         if summary:
             self.summary.setText(self._preview_text())
-            self.summary.setToolTip(self.summary.text())
 
     def _preview_text(self):
         p = self.session.preview
-        s, params, job = p.outcome.result.stats, p.params, p.job
-        mode = (("binary (foreground grows)" if s.method in LAZY_METHODS else "binary")
-                if params.binary else "multi-label")
-        kept = ", topology preserved" if params.preserve_topology else ""
-        order = "" if params.binary else f", order {list(s.order or params.order)}"
-        lock = f", locked {list(params.locked)}" if params.locked else ""
-        when = f" Time point {job.lead} only (4D layer)." if job.lead else ""
-        g, lo = p.outcome.gained, p.outcome.lost
-        most = sorted(set(g) | set(lo), key=lambda v: -(g.get(v, 0) + lo.get(v, 0)))[:3]
-        top = "; ".join(f"{self.session.title(v)} +{g.get(v, 0)}/−{lo.get(v, 0)}" for v in most)
-        return (f"Preview ({mode}): {p.outcome.critical} critical configurations repaired, "
-                f"{s.changed} voxels changed"
-                + self._splits_text(s, params)  # first: the summary line may be cut off
-                + (f"; most changed: {top}" if top and not params.binary else "")
-                + f"; method {s.method}{kept}, seed {s.seed}{order}{lock}; "
-                f"{s.seconds:.2f} s.{when} Accept writes it into {job.layer.name!r}.")
-
-    def _splits_text(self, stats, params):
-        """Where the topology-keeping repair could not keep a label whole (issue 14)."""
-        if not params.keep_labels:
-            return ""
-        breaks = getattr(stats, "topology_breaks", None) or {}
-        if not breaks:
-            return "; every label kept in one piece"
-        names = [self.session.title(v) for v in sorted(breaks, key=lambda v: -len(breaks[v]))]
-        more = f", {len(names) - 3} more" if len(names) > 3 else ""
-        return (f"; {len(names)} label{'s' if len(names) != 1 else ''} may be split: "
-                + ", ".join(names[:3]) + more)
+        return preview_text(p.outcome.result.stats, p.params, p.outcome.critical,
+                            p.outcome.gained, p.outcome.lost, p.job.layer.name, p.job.lead,
+                            self.session.title)
 
     # --- session events -----------------------------------------------------------------------
 
@@ -977,205 +630,25 @@ class RepairWidget(BigLayers, QWidget):
         if p is None:
             return
         reason = self.session.preview_stale
-        pl = self._preview_layer
-        if pl is not None and pl in self.viewer.layers:
-            pl.name = self._preview_name(p.job.layer, reason)
-        if reason:
-            self.summary.setText(f"{STALE_HINT[0].upper()}{STALE_HINT[1:]} ({reason}); Accept "
-                                 "is disabled.")
-        else:
-            self.summary.setText(self._preview_text())
-        self.summary.setToolTip(self.summary.text())
+        self.results.rename_preview(self._preview_name(p.job.layer, reason))
+        self.summary.setText(stale_text(reason) if reason else self._preview_text())
         self._update_buttons()
 
-    # --- topology before / after --------------------------------------------------------------
-
-    def _selected_label(self, p):
-        """The label picked in the table; for a binary layer, the foreground."""
-        if p.params.binary:
-            return None
-        value = self.table.selected_value()
-        order = list(p.params.order)
-        return value if value in order else order[0]
+    # --- the surface button (:mod:`._surface_ui`) ------------------------------------------
 
     def show_topology(self):
-        """Topology of one label before / after the preview, and its two surfaces."""
-        p = self.session.preview
-        if p is None:
-            show_warning("wellcomposed: preview a repair first.")
-            return None
-        from wellcomposed.topology import label_surface
-
-        label = self._selected_label(p)
-        vol, image = p.job.volume, p.outcome.result.image
-        before = vol != 0 if label is None else vol == label
-        after = image != 0 if label is None else image == label
-        t_before = wc.topology(before)[True]
-        t_after = wc.topology(after)[True]
-        layer = p.job.layer
-        kw = transform_kwargs(layer, before.ndim)
-        name = "foreground" if label is None else f"label {self.session.title(label)}"
-        added = []
-        for when, mask, colour in (("before", before, "gray"), ("after", after, "yellow")):
-            verts, faces = label_surface(mask)
-            if len(faces) == 0:
-                continue
-            title = f"surface {when} [{name} of {layer.name}]"
-            for old in [ly for ly in self.viewer.layers if ly.name == title]:
-                self.viewer.layers.remove(old)
-            added.append(self.viewer.add_surface(
-                (verts, faces), name=title, colormap=colour, opacity=0.6, visible=True,
-                metadata={ROLE: "surface", "source": layer.name}, **kw))
-
-        def describe(t):
-            return (f"{t.b0} components, {t.b1} tunnels, {t.b2} cavities, Euler {t.euler}; "
-                    f"surface {'a closed 2-manifold' if t.closed_manifold else 'NOT a manifold'}"
-                    f" of genus {t.genus}")
-
-        self.topology_summary.setText(
-            f"Topology of {name}: before — {describe(t_before)}. After — {describe(t_after)}. "
-            "Surfaces added as layers (3D view: Ctrl+Y).")
-        self.topology_summary.setToolTip(self.topology_summary.text())
-        self._topology = (label, t_before, t_after)
-        return added
-
-    # --- surface export (after Accept, or of the layer as it is) ------------------------------
-
-    def _on_surface_button(self):
-        if self.session.preview is not None:
-            return self.show_topology()
-        return self.export_surface()
-
-    def _surface_layer_ok(self):
-        layer = self.layer
-        return isinstance(layer, Labels) and layer.ndim == 3
-
-    def _export_label(self, layer):
-        """The label picked in the table, else the most important one."""
-        value = self.table.selected_value()
-        order = self.order()
-        if value in order:
-            return value
-        return order[0] if order else None
+        """Topology of the selected label before / after the preview, and its two surfaces."""
+        return self.surfaces.show_topology()
 
     def export_surface(self, path=None, *, overwrite=None):
-        """Make the selected label's surface in the worker, show it, then save it.
-
-        ``path``: where to save (default: ask with a save dialog once the surface is made;
-        ``False``: only show it). ``overwrite``: whether to replace an existing file (default:
-        ask). Returns the job (None if not started).
-        """
-        layer = self.layer
-        if layer is None or self._surface_job is not None or self.session.busy:
-            return None
-        if not self._surface_layer_ok():
-            show_warning(f"wellcomposed: a surface needs a 3D Labels layer; {layer.name!r} is "
-                         "not one.")
-            return None
-        label = self._export_label(layer)
-        if label is None:
-            show_warning(f"wellcomposed: {layer.name!r} has no label to make a surface of.")
-            return None
-        try:
-            job = SurfaceJob(layer, label)
-        except Exception as exc:
-            show_error(f"wellcomposed: cannot read {layer.name!r}: {exc}")
-            return None
-        job.path, job.overwrite = path, overwrite
-        self._surface_job = job
-        self.topology_summary.setText(f"Making the surface of {self.session.title(label)}…")
-        self._update_buttons()
-        self.runner.start(job, self._on_surface_done)
-        return job
-
-    def _ask_surface_path(self, layer, label):
-        from qtpy.QtWidgets import QFileDialog
-
-        src = (layer.metadata.get(META) or {}).get("path") if isinstance(
-            layer.metadata.get(META), dict) else None
-        stem = f"{layer.name}_label{label}.stl"
-        if src:
-            import os
-
-            stem = os.path.join(os.path.dirname(str(src)), stem)
-        path, _ = QFileDialog.getSaveFileName(
-            self, "Save the surface", stem, SURFACE_FILTERS,
-            options=QFileDialog.Option.DontConfirmOverwrite)  # asked below, with the reason
-        return path or None
-
-    def _confirm_overwrite(self, path):
-        from qtpy.QtWidgets import QMessageBox
-
-        answer = QMessageBox.question(
-            self, "Replace the file?", f"{path} exists. Replace it?",
-            QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
-            QMessageBox.StandardButton.No)
-        return answer == QMessageBox.StandardButton.Yes
-
-    def _on_surface_done(self, job, result, error):
-        self._surface_job = None
-        if self._closed:
-            return
-        layer, label = job.layer, job.label
-        title = self.session.title(label)
-        line = self.topology_summary
-        self._update_buttons()
-        if error is not None:
-            if isinstance(error, wc.NotWellComposedError):
-                text = (f"No surface: label {title} of {layer.name!r} is not well-composed "
-                        f"(critical configurations: its surface would not be a closed manifold)."
-                        " Preview repair + Accept first, then export.")
-                show_warning(f"wellcomposed: {text}")
-            else:
-                text = f"Surface failed: {error}"
-                show_error(f"wellcomposed: {text}")
-            line.setText(text)
-            line.setToolTip(f"{text}\n{error}")
-            return
-        shown, saved = result
-        if layer not in self.viewer.layers:
-            line.setText(f"Surface dropped: {layer.name!r} was removed.")
-            return
-        self._surface_layer = None
-        for old in [ly for ly in self.viewer.layers
-                    if ly.metadata.get(META, {}) == {"label": label, "source": layer.name}]:
-            self.viewer.layers.remove(old)
-        self._surface_layer = add_surface_layer(self.viewer, layer, label, surface=shown)
-        self.viewer.layers.selection.active = layer
-        text = (f"Surface of {title}: {len(shown.faces):,} triangles, shown as "
-                f"{self._surface_layer.name!r} (3D view: Ctrl+Y)")
-        path = job.path if job.path is not None else self._ask_surface_path(layer, label)
-        if path:
-            import os
-
-            path = str(path)
-            force = False
-            if os.path.exists(path):
-                force = job.overwrite if job.overwrite is not None \
-                    else self._confirm_overwrite(path)
-            if os.path.exists(path) and not force:
-                text += f"; not saved: {path} exists (not replaced)."
-            else:
-                try:
-                    wc.write_surface(path, saved, force=force)
-                    text += f"; saved to {path}."
-                except Exception as exc:
-                    show_error(f"wellcomposed: cannot save the surface: {exc}")
-                    text += f"; not saved: {exc}"
-        else:
-            text += "; not saved."
-        line.setText(text)
-        line.setToolTip(text)
+        """Make the selected label's surface in the worker, show it, then save it (see
+        :meth:`._surface_ui.SurfaceController.export_surface`)."""
+        return self.surfaces.export_surface(path, overwrite=overwrite)
 
     # --- accept / discard / undo --------------------------------------------------------------
 
     def _remove_derived(self, points=True):
-        for attr in (("_preview_layer", "_points_layer", "_current_layer") if points
-                     else ("_preview_layer",)):
-            ly = getattr(self, attr)
-            setattr(self, attr, None)
-            if ly is not None and ly in self.viewer.layers:
-                self.viewer.layers.remove(ly)
+        self.results.remove(points)
 
     def discard(self):
         """Drop the preview; the layer is untouched."""
@@ -1204,12 +677,9 @@ class RepairWidget(BigLayers, QWidget):
             show_error(f"wellcomposed: cannot write into {layer.name!r}: {exc}")
             return False
         self._remove_derived()
-        self.summary.setText(
-            f"Accepted: {n} voxels written into {layer.name!r} (seed {p.params.seed}). Ctrl+Z "
-            "on the layer or 'Undo accept' restores it.")
+        self.summary.setText(accepted_text(n, layer.name, p.params.seed))
         self.find_summary.setText("")
         self.point_label.setText("")
-        self._find_counts = None
         self._update_buttons()
         return True
 
@@ -1229,8 +699,7 @@ class RepairWidget(BigLayers, QWidget):
         s = self.session
         busy = s.busy
         has_layer = self.layer is not None
-        has_pts = self._points_layer is not None and self._points_layer in self.viewer.layers \
-            and len(self._points_layer.data) > 0
+        has_pts = self.results.n_points > 0
         lazy = _is_lazy_layer(self.layer)
         self.find_button.enabled = has_layer and not busy
         self.preview_button.enabled = has_layer and not busy
@@ -1262,21 +731,11 @@ class RepairWidget(BigLayers, QWidget):
                                       "Write the preview into the layer (one undoable step)")
         self.discard_button.enabled = has_preview and not busy
         self.undo_button.enabled = s.can_undo and not busy
-        surfacing = self._surface_job is not None
-        self.surface_button.text = TOPOLOGY_TEXT if has_preview else EXPORT_TEXT
-        self.surface_button.tooltip = TOPOLOGY_TIP if has_preview else EXPORT_TIP
-        self.surface_button.enabled = (has_preview or (has_layer and not lazy
-                                                       and self._surface_layer_ok())) \
-            and not busy and not surfacing
+        (self.surface_button.text, self.surface_button.tooltip,
+         self.surface_button.enabled) = self.surfaces.button_state(has_preview, has_layer, lazy,
+                                                                   busy)
         self.by_label.enabled = has_preview and not s.preview.params.binary if has_preview \
             else True
-
-def _parse(text):
-    try:
-        return int(text)
-    except ValueError:
-        return text
-
 
 def _teardown(runner, connections):
     """Disconnect the widget from the viewer's events and stop its jobs (safe to repeat)."""
