@@ -26,4 +26,5 @@ def test_model_and_jobs_do_not_import_qt():
     """The session model, the label tables and the big-layer jobs are Qt- and napari-free."""
     assert _loaded_after("import wellcomposed.napari._model, wellcomposed.labeltable, "
                          "wellcomposed.napari._lazy, wellcomposed.napari._jobs, "
-                         "wellcomposed.napari._warmup") == []
+                         "wellcomposed.napari._warmup, wellcomposed.napari._state, "
+                         "wellcomposed.napari._text") == []
