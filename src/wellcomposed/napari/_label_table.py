@@ -8,7 +8,9 @@ Ctrl+Up / Ctrl+Down / Ctrl+Home / Ctrl+End; every move goes to the session
 (:meth:`Session.move`), which invalidates the preview in one place. A filter box hides rows
 (value or name). Clicking a header sorts the *view* only: the importance order (the ``#``
 column) does not change, and the note under the table says so; click ``#`` to get back to the
-importance order (drag and drop works in that view only).
+importance order (drag and drop works in that view only). The count columns sort largest
+first on the first click (the labels with the most configurations on top). A click anywhere in
+a lock cell (or Space on the row) toggles the lock; the box is drawn centred.
 """
 
 from __future__ import annotations
@@ -17,6 +19,11 @@ from qtpy.QtCore import QAbstractTableModel, QModelIndex, QSortFilterProxyModel,
 from qtpy.QtGui import QColor
 from qtpy.QtWidgets import (
     QAbstractItemView,
+    QApplication,
+    QStyle,
+    QStyledItemDelegate,
+    QStyleOptionButton,
+    QStyleOptionViewItem,
     QHBoxLayout,
     QHeaderView,
     QLabel,
@@ -127,6 +134,9 @@ class LabelTableModel(QAbstractTableModel):
                 return COLUMNS[section]
             if role == Qt.ItemDataRole.ToolTipRole:
                 return TIPS[section]
+            if role == Qt.ItemDataRole.InitialSortOrderRole:  # counts: largest first
+                return (Qt.SortOrder.DescendingOrder if section in (C1, C2, GAINED, LOST)
+                        else Qt.SortOrder.AscendingOrder)
         return None
 
     def entry(self, row):
@@ -219,6 +229,48 @@ class LabelTableModel(QAbstractTableModel):
         return True
 
 
+class _LockDelegate(QStyledItemDelegate):
+    """The lock column: the box drawn in the middle of the cell, toggled by a click anywhere
+    in the cell (Qt's own toggles only on the small box at the cell's left edge)."""
+
+    def paint(self, painter, option, index):
+        opt = QStyleOptionViewItem(option)
+        self.initStyleOption(opt, index)
+        state = index.data(Qt.ItemDataRole.CheckStateRole)
+        style = opt.widget.style() if opt.widget is not None else QApplication.style()
+        opt.features &= ~QStyleOptionViewItem.ViewItemFeature.HasCheckIndicator
+        style.drawControl(QStyle.ControlElement.CE_ItemViewItem, opt, painter, opt.widget)
+        if state is None:
+            return
+        box = QStyleOptionButton()
+        size = style.subElementRect(QStyle.SubElement.SE_CheckBoxIndicator, box, opt.widget)
+        box.rect = size
+        box.rect.moveCenter(option.rect.center())
+        checked = state in (Qt.CheckState.Checked, Qt.CheckState.Checked.value)
+        box.state = (QStyle.StateFlag.State_Enabled if option.state & QStyle.StateFlag.State_Enabled
+                     else QStyle.StateFlag.State_None)
+        box.state |= QStyle.StateFlag.State_On if checked else QStyle.StateFlag.State_Off
+        style.drawPrimitive(QStyle.PrimitiveElement.PE_IndicatorCheckBox, box, painter,
+                            opt.widget)
+
+    def editorEvent(self, event, model, option, index):
+        if not (index.flags() & Qt.ItemFlag.ItemIsUserCheckable):
+            return False
+        t = event.type()
+        if t == event.Type.MouseButtonRelease and event.button() == Qt.MouseButton.LeftButton:
+            pass
+        elif t == event.Type.KeyPress and event.key() in (Qt.Key.Key_Space, Qt.Key.Key_Select):
+            pass
+        elif t in (event.Type.MouseButtonPress, event.Type.MouseButtonDblClick):
+            return event.button() == Qt.MouseButton.LeftButton  # no edit, no drag start here
+        else:
+            return False
+        state = index.data(Qt.ItemDataRole.CheckStateRole)
+        checked = state in (Qt.CheckState.Checked, Qt.CheckState.Checked.value)
+        return model.setData(index, Qt.CheckState.Unchecked if checked else Qt.CheckState.Checked,
+                             Qt.ItemDataRole.CheckStateRole)
+
+
 class _Proxy(QSortFilterProxyModel):
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -252,6 +304,17 @@ class LabelTableView(QTableView):
             self.move_requested.emit(where)
             event.accept()
             return
+        cur = self.currentIndex()
+        if event.key() == Qt.Key.Key_Space and cur.isValid() and cur.column() != LOCK and \
+                not event.modifiers() & ~Qt.KeyboardModifier.KeypadModifier:
+            lock = cur.sibling(cur.row(), LOCK)  # Space: lock / unlock the current row
+            if lock.flags() & Qt.ItemFlag.ItemIsUserCheckable:
+                state = lock.data(Qt.ItemDataRole.CheckStateRole)
+                checked = state in (Qt.CheckState.Checked, Qt.CheckState.Checked.value)
+                self.model().setData(lock, Qt.CheckState.Unchecked if checked
+                                     else Qt.CheckState.Checked, Qt.ItemDataRole.CheckStateRole)
+                event.accept()
+                return
         super().keyPressEvent(event)
 
     def __init__(self, parent=None):
@@ -314,6 +377,8 @@ class LabelTableWidget(QWidget):
         self.proxy.setSourceModel(self.model)
         self.view = LabelTableView(self)
         self.view.setModel(self.proxy)
+        self._lock_delegate = _LockDelegate(self.view)
+        self.view.setItemDelegateForColumn(LOCK, self._lock_delegate)
         self.view.sortByColumn(RANK, Qt.SortOrder.AscendingOrder)
         header = self.view.horizontalHeader()
         header.setSectionResizeMode(QHeaderView.ResizeMode.Interactive)

@@ -124,11 +124,11 @@ class RepairLayout(QWidget):
             # elided lines: never widen the dock (full text in the tooltip)
             lab.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Fixed)
             lab.setMinimumWidth(40)
-        for lab in (self.find_summary, self.summary, self.topology_summary):
+        for lab in (self.find_summary, self.point_label, self.summary, self.topology_summary):
             lab.setWordWrap(True)  # two lines, the end elided
             lab.setFixedHeight(2 * lab.fontMetrics().lineSpacing() + 4)
         self.float_note.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
-        title = QLabel("<b>Label importance</b> (1 = most important; drag or Ctrl+↑/↓)")
+        title = QLabel("<b>Label importance</b> (1 = most important; drag or Ctrl+↑/↓; Space: lock)")
         title.setWordWrap(True)
         title.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         layout = QVBoxLayout(self)

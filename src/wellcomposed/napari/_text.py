@@ -51,17 +51,40 @@ def point_labels(text):
 
 
 def point_text(i, n, kind, axis, names, index, world):
-    """The line beside Previous / Next: which point, what, of which labels, where.
+    """The lines beside Previous / Next: which point, what, where, then of which labels (with
+    long names the line wraps and the end is elided: where it is stays in view; the tooltip
+    has it all).
 
     Examples
     --------
     >>> point_text(0, 12, "C1", 2, "2 Left-WM, 41 Right-WM", (3, 4, 5.5), (1.0, -2.25, 30.0))
-    '#1/12 C1 (axis 2) of 2 Left-WM, 41 Right-WM at voxel (3, 4, 5.5), world (1.0, -2.2, 30.0)'
+    '#1/12 C1 (axis 2) at voxel (3, 4, 5.5), world (1.0, -2.2, 30.0): 2 Left-WM, 41 Right-WM'
     """
     idx = tuple(int(x) if float(x).is_integer() else float(x) for x in index)
     where = ", ".join(f"{w:.1f}" for w in list(world)[-3:])
     return (f"#{i + 1}/{n} {kind}" + (f" (axis {int(axis)})" if kind == "C1" else "")
-            + f" of {names} at voxel {idx}, world ({where})")
+            + f" at voxel {idx}, world ({where}): {names}")
+
+
+#: at most this many label values listed in a summary's order (the table shows them all)
+ORDER_SHOWN = 12
+
+
+def order_text(order, n=ORDER_SHOWN):
+    """The importance order in a summary: every value for a few labels, else the first ones
+    and how many there are (the table lists them all).
+
+    Examples
+    --------
+    >>> order_text([3, 1, 2, 0])
+    '[3, 1, 2, 0]'
+    >>> order_text(range(1, 201), n=4)
+    '[1, 2, 3, 4, … 200 labels: see the table]'
+    """
+    order = list(order)
+    if len(order) <= n:
+        return str(order)
+    return "[" + ", ".join(map(str, order[:n])) + f", … {len(order)} labels: see the table]"
 
 
 def preview_name(layer_name, stale=None):
@@ -112,8 +135,8 @@ def preview_text(stats, params, critical, gained, lost, layer_name, lead=(), tit
     mode = (("binary (foreground grows)" if s.method in LAZY_METHODS else "binary")
             if params.binary else "multi-label")
     kept = ", topology preserved" if params.preserve_topology else ""
-    order = "" if params.binary else f", order {list(s.order or params.order)}"
-    lock = f", locked {list(params.locked)}" if params.locked else ""
+    order = "" if params.binary else f", order {order_text(s.order or params.order)}"
+    lock = f", locked {order_text(params.locked)}" if params.locked else ""
     when = f" Time point {lead} only (4D layer)." if lead else ""
     top = most_changed(gained, lost, title)
     return (f"Preview ({mode}): {critical} critical configurations repaired, "

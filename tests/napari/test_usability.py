@@ -1,0 +1,136 @@
+"""What a user driving the dock widget with many labels in a 1280×1024 window ran into, one
+test per fix: the current point's line cut before where it is, a preview summary whose tooltip
+listed 200 label values, count columns sorting smallest first, lock boxes that took a click only
+on their left edge."""
+
+import numpy as np
+import pandas as pd
+from qtpy.QtCore import QPoint, Qt
+from qtpy.QtTest import QTest
+from qtpy.QtWidgets import QLabel
+
+from wellcomposed.napari._label_table import C1, LOCK, NAME
+from wellcomposed.napari._text import order_text
+
+LONG = {0: "Unknown", 1: "Left-Cerebral-Cortex-Superior-Frontal", 2: "Left-Cerebral-White-Matter",
+        3: "Right-Lateral-Ventricle-Temporal-Horn"}
+
+
+def _labels_with_long_names(viewer, data):
+    layer = viewer.add_labels(data)
+    layer.features = pd.DataFrame({"index": list(LONG), "name": list(LONG.values())})
+    return layer
+
+
+def _dock(viewer, widget, qtbot):
+    viewer.window._qt_window.resize(1280, 1024)
+    viewer.window._qt_window.show()
+    qtbot.waitExposed(viewer.window._qt_window)
+    qtbot.wait(50)
+
+
+def test_point_line_shows_where_the_point_is(viewer, widget, qtbot, wait_idle, small_labels):
+    """With long label names the line beside Previous / Next wraps onto a second line, so
+    the voxel and world coordinates are shown, not elided away."""
+    layer = _labels_with_long_names(viewer, small_labels)
+    widget.layer_combo.value = layer
+    _dock(viewer, widget, qtbot)
+    widget.find()
+    wait_idle(qtbot, widget)
+    pts = widget._points_layer
+    two = [i for i in range(len(pts.data)) if "," in str(pts.features["labels"].iloc[i])]
+    widget.session.site_index = two[0] - 1  # a configuration between two named labels
+    widget.step(+1)
+    qtbot.wait(20)
+    full = widget.point_label.text()
+    assert "Left-" in full and "world (" in full
+    shown = QLabel.text(widget.point_label)  # what the label draws (elided to its size)
+    assert widget.point_label.width() < widget.point_label.fontMetrics().horizontalAdvance(full)
+    assert "world (" in shown and "…" not in shown.split("world (")[0], shown
+
+
+def test_previous_from_no_point_goes_to_the_last(viewer, widget, qtbot, wait_idle, phantom):
+    layer = viewer.add_labels(phantom)
+    widget.layer_combo.value = layer
+    widget.find()
+    wait_idle(qtbot, widget)
+    n = len(widget._points_layer.data)
+    widget.step(-1)
+    assert widget._site_index == n - 1
+    assert widget.point_label.text().startswith(f"#{n}/{n} ")
+
+
+def test_summary_order_is_short_with_many_labels():
+    many = list(range(1001, 1201)) + [0]
+    text = order_text(many)
+    assert text.startswith("[1001, 1002,") and text.endswith("201 labels: see the table]")
+    assert len(text) < 120
+    assert order_text([3, 1, 2, 0]) == "[3, 1, 2, 0]"
+
+
+def test_count_columns_sort_largest_first(viewer, widget, qtbot, wait_idle, small_labels):
+    """One click on C1 puts the label with the most C1 configurations on top (and the note
+    says the importance order is unchanged)."""
+    layer = viewer.add_labels(small_labels)
+    widget.layer_combo.value = layer
+    _dock(viewer, widget, qtbot)
+    widget.find()
+    wait_idle(qtbot, widget)
+    order = widget.order()
+    table = widget.table
+    header = table.view.horizontalHeader()
+    x = header.sectionViewportPosition(C1) + header.sectionSize(C1) // 2
+    QTest.mouseClick(header.viewport(), Qt.MouseButton.LeftButton, Qt.KeyboardModifier(0),
+                     QPoint(x, header.height() // 2))
+    qtbot.wait(20)
+    shown = [table.proxy.index(r, C1).data() for r in range(table.proxy.rowCount())]
+    counts = [e.c1 for e in widget.session.labels]
+    assert int(shown[0]) == max(counts) and header.sortIndicatorSection() == C1
+    assert header.sortIndicatorOrder() == Qt.SortOrder.DescendingOrder
+    assert widget.order() == order and "importance order (#) is unchanged" in table.note.text()
+    x = header.sectionViewportPosition(NAME) + 5  # text columns: A to Z first
+    QTest.mouseClick(header.viewport(), Qt.MouseButton.LeftButton, Qt.KeyboardModifier(0),
+                     QPoint(x, header.height() // 2))
+    assert header.sortIndicatorOrder() == Qt.SortOrder.AscendingOrder
+
+
+def test_lock_cell_toggles_on_a_click_anywhere_and_space(viewer, widget, qtbot, small_labels):
+    layer = viewer.add_labels(small_labels)
+    widget.layer_combo.value = layer
+    _dock(viewer, widget, qtbot)
+    table = widget.table
+    view = table.view
+    value = table.proxy.index(1, 0).data(Qt.ItemDataRole.UserRole)
+    rect = view.visualRect(table.proxy.index(1, LOCK))
+    for where in (rect.center(), QPoint(rect.right() - 3, rect.center().y())):
+        QTest.mouseClick(view.viewport(), Qt.MouseButton.LeftButton, Qt.KeyboardModifier(0),
+                         where)
+        qtbot.wait(10)
+        assert widget.locked() == [value]
+        QTest.mouseClick(view.viewport(), Qt.MouseButton.LeftButton, Qt.KeyboardModifier(0),
+                         where)
+        qtbot.wait(10)
+        assert widget.locked() == []
+    table.select_value(value)
+    view.setFocus()
+    QTest.keyClick(view, Qt.Key.Key_Space)
+    assert widget.locked() == [value]
+    QTest.keyClick(view, Qt.Key.Key_Space)
+    assert widget.locked() == []
+    assert widget.order()[1] == value  # locking never moved the row
+
+
+def test_preview_summary_with_200_labels_is_readable(viewer, widget, qtbot, wait_idle):
+    """The preview summary (and its tooltip) of a 200-label parcellation names the order's
+    first labels and how many there are, instead of 200 values."""
+    from wellcomposed.data import load_parcellation
+
+    labels, _, table = load_parcellation(200)
+    crop = np.ascontiguousarray(labels[60:100, 60:120, 60:100])
+    layer = viewer.add_labels(crop)
+    widget.layer_combo.value = layer
+    assert len(widget.order()) > 20
+    widget.preview()
+    wait_idle(qtbot, widget)
+    text = widget.summary.toolTip()
+    assert "labels: see the table]" in text and len(text) < 700, text
