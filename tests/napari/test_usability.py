@@ -134,3 +134,21 @@ def test_preview_summary_with_200_labels_is_readable(viewer, widget, qtbot, wait
     wait_idle(qtbot, widget)
     text = widget.summary.toolTip()
     assert "labels: see the table]" in text and len(text) < 700, text
+
+
+def test_locking_a_label_with_its_own_configurations_warns(viewer, widget, qtbot, wait_idle,
+                                                           small_labels):
+    """After Find, a lock ticked on a label with critical configurations of its own says at
+    once that Preview will fail (the core refuses such a lock), instead of only after it."""
+    layer = viewer.add_labels(small_labels)
+    widget.layer_combo.value = layer
+    widget.find()
+    wait_idle(qtbot, widget)
+    worst = max(widget.session.labels, key=lambda e: e.c1 + e.c2)
+    assert worst.c1 + worst.c2 > 0
+    widget.session.set_locked(worst.value, True)
+    note = widget.table.note
+    assert not note.isHidden() and "Preview will fail" in note.text()
+    assert f"Locked {worst.title} (C1 {worst.c1:,}" in note.text()
+    widget.session.set_locked(worst.value, False)
+    assert "Preview will fail" not in note.text() and note.isHidden()

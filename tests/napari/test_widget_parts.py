@@ -88,7 +88,7 @@ def test_job_end_texts():
     level, note, line = _text.job_end("preview", "failed", "boom")
     assert (level, line) == ("error", "repair failed: boom") and note.endswith("boom")
     assert _text.stale_text("x") == f"O{STALE_HINT[1:]} (x); Accept is disabled."
-    assert _text.preview_name("seg", "x").endswith(f"({STALE_HINT})")
+    assert _text.preview_name("seg", "x").startswith(f"({STALE_HINT})")
 
 
 def test_topology_text(tissue):

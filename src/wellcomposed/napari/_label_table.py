@@ -34,6 +34,8 @@ from qtpy.QtWidgets import (
     QWidget,
 )
 
+from ._text import lock_warning
+
 __all__ = ["LabelTableModel", "LabelTableView", "LabelTableWidget", "COLUMNS"]
 
 COLUMNS = ("#", "label", "name", "C1", "C2", "gained", "lost", "lock")
@@ -114,6 +116,8 @@ class LabelTableModel(QAbstractTableModel):
             self._reset()
         elif what in ("sites", "preview", "accepted", "undone", "stale"):
             self._changed_all(C1, LOST)
+        elif what == "locks":
+            self._changed_all(LOCK, LOCK)
 
     def _changed_all(self, c0, c1):
         n = self.rowCount()
@@ -429,6 +433,8 @@ class LabelTableWidget(QWidget):
         layout.addWidget(self.note)
         self.view.moved_by_drop.connect(lambda value, row: self.select_value(value))
         self.view.selectionModel().currentRowChanged.connect(lambda *a: self._update_buttons())
+        self.model.dataChanged.connect(lambda *a: self._update_buttons())  # locks, counts
+        self.model.modelReset.connect(self._update_buttons)
         self._update_buttons()
 
     # --- selection -------------------------------------------------------------------------
@@ -495,5 +501,8 @@ class LabelTableWidget(QWidget):
             shown = self.proxy.rowCount()
             notes.append(f"Filter: {shown} of {self.model.rowCount()} labels shown; "
                          "the hidden ones keep their place.")
+        warn = lock_warning(self.session.labels)
+        if warn:
+            notes.append(warn)
         self.note.setText(" ".join(notes))
         self.note.setVisible(bool(notes))

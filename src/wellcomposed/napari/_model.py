@@ -66,7 +66,7 @@ class Session:
 
     Signals (psygnal): ``changed(str)`` with what changed: ``"layer"``, ``"labels"``,
     ``"settings"``, ``"sites"``, ``"preview"``, ``"stale"``, ``"busy"``, ``"accepted"``,
-    ``"undone"``.
+    ``"undone"``, ``"locks"``.
     """
 
     changed = Signal(str)
@@ -148,7 +148,7 @@ class Session:
             self.labels.clear()
             self.labels.extend(entries)
         for e in entries:
-            e.events.locked.connect(self._on_labels_edited)
+            e.events.locked.connect(self._on_lock_changed)
         self._store_order()
         self._invalidate_preview("the labels changed")
         self.changed.emit("labels")
@@ -258,12 +258,16 @@ class Session:
         self.entry(value).locked = bool(locked)
 
     def _on_label_inserted(self, index, entry):
-        entry.events.locked.connect(self._on_labels_edited)
+        entry.events.locked.connect(self._on_lock_changed)
         self._on_labels_edited()
 
     def _on_labels_edited(self, *args):
         self._store_order()
         self._refresh_stale()
+
+    def _on_lock_changed(self, *args):
+        self._on_labels_edited()
+        self.changed.emit("locks")  # the table redraws its lock boxes (set from a script too)
 
     def _meta(self, create=True):
         layer = self.layer

@@ -88,15 +88,32 @@ def order_text(order, n=ORDER_SHOWN):
 
 
 def preview_name(layer_name, stale=None):
-    """The changed-voxels layer's name (says when the preview is out of date).
+    """The changed-voxels layer's name; out of date, it says so first (the layer list elides
+    long names in the middle: the start and the end stay readable).
 
     Examples
     --------
     >>> preview_name("atlas"), preview_name("atlas", "the order changed")
-    ('changed voxels [atlas]', 'changed voxels [atlas] (out of date: Preview again)')
+    ('changed voxels [atlas]', '(out of date: Preview again) changed voxels [atlas]')
     """
     name = f"changed voxels [{layer_name}]"
-    return f"{name} ({STALE_HINT})" if stale else name
+    return f"({STALE_HINT}) {name}" if stale else name
+
+
+def lock_warning(entries):
+    """The label table's note on locked labels that have critical configurations of their own
+    (a lock cannot hold there: the repair refuses it); "" if none.
+
+    ``entries``: :class:`._state.LabelEntry` records (``locked``, ``c1``, ``c2``, ``title``).
+    """
+    bad = [e for e in entries if e.locked and (e.c1 or 0) + (e.c2 or 0) > 0]
+    if not bad:
+        return ""
+    first = bad[0]
+    more = f" and {len(bad) - 1} more" if len(bad) > 1 else ""
+    return (f"Locked {first.title} (C1 {first.c1:,}, C2 {first.c2:,}){more} "
+            f"{'have' if more else 'has'} critical configurations of {'their' if more else 'its'}"
+            " own: Preview will fail. A lock holds on labels with 0 in C1 and C2.")
 
 
 def stale_text(reason):
