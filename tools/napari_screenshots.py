@@ -112,8 +112,17 @@ def main():
     settle(1.0)
     save_window(viewer, OUT / "napari-preview.png")
 
-    # 3. the label table after the preview (gained / lost), sorted by C1 for viewing
+    # 3. the label table after the preview (gained / lost), sorted by C1 for viewing (largest
+    # first, as one click on the C1 header does; the note says the order is unchanged)
+    from qtpy.QtCore import Qt
+
+    from wellcomposed.napari._label_table import C1, RANK
+
+    widget.table.view.sortByColumn(C1, Qt.SortOrder.DescendingOrder)
+    settle(0.3)
     save_widget(widget, OUT / "napari-importance.png")
+    widget.table.view.sortByColumn(RANK, Qt.SortOrder.AscendingOrder)
+    settle(0.3)
 
     # 4. a label moved after the preview: out of date, Accept disabled
     second = widget.order()[5]

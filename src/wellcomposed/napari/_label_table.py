@@ -390,7 +390,7 @@ class LabelTableWidget(QWidget):
         header.setMinimumSectionSize(24)
         fm = self.view.fontMetrics()
         digits = fm.horizontalAdvance("0")
-        for col, n in ((RANK, 3.2), (VALUE, 8.6), (C1, 4.6), (C2, 4.6), (GAINED, 5.8),
+        for col, n in ((RANK, 3.2), (VALUE, 7.6), (C1, 4.6), (C2, 4.6), (GAINED, 5.8),
                        (LOST, 5.4), (LOCK, 4.0)):
             self.view.setColumnWidth(col, int(n * digits + 8))
         header.sortIndicatorChanged.connect(self._on_sort)

@@ -92,7 +92,7 @@ class RepairLayout(QWidget):
         self.view_row.native.layout().setContentsMargins(0, 0, 0, 0)
         self.status = _Line("")
         self.find_button = PushButton(text="Find critical configurations")
-        self.setMinimumWidth(460)  # the canvas keeps ~450 px of a 1280 px window
+        self.setMinimumWidth(500)  # names readable in the table; the canvas keeps ~430 px of 1280
         self.cancel_button = PushButton(text="Cancel")
         self.progress = ProgressBar(min=0, max=1000, value=0, label="")
         self.find_summary = _Line("")
