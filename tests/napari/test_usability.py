@@ -5,7 +5,7 @@ on their left edge."""
 
 import numpy as np
 import pandas as pd
-from qtpy.QtCore import QPoint, Qt
+from qtpy.QtCore import QPoint, QRect, Qt
 from qtpy.QtTest import QTest
 from qtpy.QtWidgets import QLabel
 
@@ -47,6 +47,13 @@ def test_point_line_shows_where_the_point_is(viewer, widget, qtbot, wait_idle, s
     shown = QLabel.text(widget.point_label)  # what the label draws (elided to its size)
     assert widget.point_label.width() < widget.point_label.fontMetrics().horizontalAdvance(full)
     assert "world (" in shown and "…" not in shown.split("world (")[0], shown
+    # what is drawn fits the label's two lines, and ends in "…" when cut (it wrapped onto a
+    # third line, cut off with no "…" in view, when the elided line broke at a hyphen)
+    assert shown != full and shown.endswith("…")
+    fm = widget.point_label.fontMetrics()
+    box = fm.boundingRect(QRect(0, 0, widget.point_label.contentsRect().width(), 10_000),
+                          int(Qt.TextFlag.TextWordWrap), shown)
+    assert box.height() < 3 * fm.lineSpacing(), (shown, box.height(), fm.lineSpacing())
 
 
 def test_previous_from_no_point_goes_to_the_last(viewer, widget, qtbot, wait_idle, phantom):
@@ -152,3 +159,28 @@ def test_locking_a_label_with_its_own_configurations_warns(viewer, widget, qtbot
     assert f"Locked {worst.title} (C1 {worst.c1:,}" in note.text()
     widget.session.set_locked(worst.value, False)
     assert "Preview will fail" not in note.text() and note.isHidden()
+
+
+def test_elided_two_line_text_never_spills_onto_a_third_line(qtbot):
+    """At any width, a summary line's elided text fits its two lines and ends in "…" (without
+    slack for the ellipsis the elided line could wrap again at a hyphen and lose its end)."""
+    from wellcomposed.napari._layout import _Line
+
+    text = ("#7250/18555 C1 (axis 2) at voxel (105.5, 122.5, 122), world (7.5, -11.5, 50.0): "
+            "2062 ctx-rh-parcel062, 2063 ctx-rh-parcel063, 2064 ctx-rh-parcel064")
+    lab = _Line("")
+    qtbot.addWidget(lab)
+    lab.setWordWrap(True)
+    lab.setEllipsesWidth(3 * lab.fontMetrics().horizontalAdvance("…"))  # as _layout does
+    lab.setFixedHeight(2 * lab.fontMetrics().lineSpacing() + 4)
+    fm = lab.fontMetrics()
+    bad = []
+    for width in range(200, 460, 3):
+        lab.setFixedWidth(width)
+        lab.setText(text)
+        shown = QLabel.text(lab)
+        box = fm.boundingRect(QRect(0, 0, lab.contentsRect().width(), 10_000),
+                              int(Qt.TextFlag.TextWordWrap), shown)
+        if box.height() >= 3 * fm.lineSpacing() or (shown != text and not shown.endswith("…")):
+            bad.append((width, shown))
+    assert not bad, bad[:3]

@@ -126,6 +126,9 @@ class RepairLayout(QWidget):
             lab.setMinimumWidth(40)
         for lab in (self.find_summary, self.point_label, self.summary, self.topology_summary):
             lab.setWordWrap(True)  # two lines, the end elided
+            # slack for the ellipsis: else the elided last line can wrap again (at a hyphen of
+            # "ctx-rh-parcel062") onto a third line that is cut off, with no "…" in view
+            lab.setEllipsesWidth(3 * lab.fontMetrics().horizontalAdvance("…"))
             lab.setFixedHeight(2 * lab.fontMetrics().lineSpacing() + 4)
         self.float_note.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         title = QLabel("<b>Label importance</b> (1 = most important; drag or Ctrl+↑/↓; Space: lock)")
