@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 from qtpy.QtCore import QPoint, QRect, Qt
 from qtpy.QtTest import QTest
-from qtpy.QtWidgets import QLabel
+from qtpy.QtWidgets import QApplication, QLabel
 
 from wellcomposed.napari._label_table import C1, LOCK, NAME
 from wellcomposed.napari._text import order_text
@@ -184,3 +184,24 @@ def test_elided_two_line_text_never_spills_onto_a_third_line(qtbot):
         if box.height() >= 3 * fm.lineSpacing() or (shown != text and not shown.endswith("…")):
             bad.append((width, shown))
     assert not bad, bad[:3]
+
+
+def test_previous_next_keys_work_from_the_dock(viewer, widget, qtbot, wait_idle, phantom):
+    """Alt+→ / Alt+← step through the configurations with the focus in the dock widget too
+    (e.g. right after clicking a row of the table), not only on the canvas."""
+    layer = viewer.add_labels(phantom)
+    widget.layer_combo.value = layer
+    _dock(viewer, widget, qtbot)
+    widget.find()
+    wait_idle(qtbot, widget)
+    view = widget.table.view
+    win = viewer.window._qt_window
+    win.activateWindow()
+    view.setFocus()
+    qtbot.waitUntil(lambda: QApplication.focusWidget() is view, timeout=5000)
+    QTest.keyClick(view, Qt.Key.Key_Right, Qt.KeyboardModifier.AltModifier)
+    QTest.keyClick(view, Qt.Key.Key_Right, Qt.KeyboardModifier.AltModifier)
+    assert widget._site_index == 1
+    QTest.keyClick(view, Qt.Key.Key_Left, Qt.KeyboardModifier.AltModifier)
+    assert widget._site_index == 0
+    assert widget.point_label.text().startswith("#1/")

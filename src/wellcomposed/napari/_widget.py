@@ -24,7 +24,13 @@ import time
 
 import numpy as np
 from napari.utils.notifications import show_error, show_info, show_warning
-from qtpy.QtCore import QEvent, QObject, QTimer
+from qtpy.QtCore import QEvent, QObject, Qt, QTimer
+from qtpy.QtGui import QKeySequence
+
+try:
+    from qtpy.QtGui import QShortcut
+except ImportError:  # pragma: no cover - Qt5
+    from qtpy.QtWidgets import QShortcut
 
 
 from ._io import META
@@ -148,6 +154,14 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
             self._connect(layer.events.name, self._refresh_choices)
         self.viewer.bind_key(NEXT_KEY, lambda v: self.step(+1), overwrite=True)
         self.viewer.bind_key(PREV_KEY, lambda v: self.step(-1), overwrite=True)
+        # the same keys with the focus in the dock (the table, a button): napari's bindings
+        # act only when the canvas or the layer list has it
+        self._shortcuts = []
+        for key, delta in ((NEXT_KEY, +1), (PREV_KEY, -1)):
+            sc = QShortcut(QKeySequence(key.replace("-", "+")), self)
+            sc.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
+            sc.activated.connect(lambda d=delta: self.step(d))
+            self._shortcuts.append(sc)
         self._values_timer = QTimer(self)
         self._values_timer.setSingleShot(True)
         self._values_timer.setInterval(150)
@@ -402,7 +416,7 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
     def step(self, delta):
         """Centre the view on the next (+1) / previous (-1) configuration, moving the slice."""
         n = self.results.n_points
-        if not n:
+        if not n or self._closed:
             return None
         i = self.session.step_site(delta, n)
         pts = self.results.points
