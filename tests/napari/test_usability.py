@@ -205,3 +205,16 @@ def test_previous_next_keys_work_from_the_dock(viewer, widget, qtbot, wait_idle,
     QTest.keyClick(view, Qt.Key.Key_Left, Qt.KeyboardModifier.AltModifier)
     assert widget._site_index == 0
     assert widget.point_label.text().startswith("#1/")
+
+
+def test_after_accept_the_find_line_says_what_to_do(viewer, widget, qtbot, wait_idle, phantom):
+    """After Accept the points are removed; the Find line says so instead of going blank."""
+    layer = viewer.add_labels(phantom)
+    widget.layer_combo.value = layer
+    widget.find()
+    wait_idle(qtbot, widget)
+    widget.preview()
+    wait_idle(qtbot, widget)
+    assert widget.accept()
+    assert widget._points_layer is None
+    assert "Find again" in widget.find_summary.text()

@@ -528,7 +528,8 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
             return False
         self._remove_derived()
         self.summary.setText(accepted_text(n, layer.name, p.params.seed))
-        self.find_summary.setText("")
+        self.find_summary.setText("The points went with the Accept: Find again to see what is "
+                                  "left.")
         self.point_label.setText("")
         self._update_buttons()
         return True
