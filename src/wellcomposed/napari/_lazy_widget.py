@@ -11,7 +11,7 @@ import os
 import time
 
 import numpy as np
-from napari.utils.notifications import show_error, show_warning
+from napari.utils.notifications import show_error
 from qtpy.QtWidgets import QFileDialog
 
 from ._io import META
