@@ -197,6 +197,7 @@ def default_segments(data, names=None, colors=None):
 
 
 def _unique_ids(segments):
+    """``segments`` with repeated IDs made unique (``id``, ``id_2``, ``id_3``...), in order."""
     seen, out = set(), []
     for s in segments:
         sid, n = s.id, 1

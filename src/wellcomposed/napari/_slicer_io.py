@@ -223,6 +223,7 @@ def write_seg_nrrd_layers(path, layer_data):
     geometry); others in the order given. All must have the same shape.
     """
     from wellcomposed.io import VolumeError, write_volume
+    from wellcomposed.io_slicer import _unique_ids
 
     items = [(to_file_order(d, (a.get("metadata") or {}).get(META) or {})[0], a)
              for d, a, *_ in layer_data]
@@ -246,14 +247,7 @@ def write_seg_nrrd_layers(path, layer_data):
     if same_file:  # the file's segment order (Slicer lists them so); new segments last
         order = {sid: i for i, sid in enumerate(metas[0].get("segment_order") or [])}
         segments.sort(key=lambda s: order.get(s.id, len(order)))
-    ids, unique = set(), []
-    for s in segments:  # IDs must be unique across layers
-        sid, n = s.id, 1
-        while sid in ids:
-            n += 1
-            sid = f"{s.id}_{n}"
-        ids.add(sid)
-        unique.append(s if sid == s.id else replace(s, id=sid))
+    unique = _unique_ids(segments)  # IDs must be unique across layers
     data = np.stack([d for d, _ in items])
     like = _like(data.shape[1:], items[0][1], first_meta, unique)
     dtypes = [np.dtype(_dtype_for(d, (a.get("metadata") or {}).get(META) or {}))
