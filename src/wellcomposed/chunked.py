@@ -26,6 +26,7 @@ import numpy as np
 
 from . import _chunked_nb
 from .detection import CriticalCounts
+from .io import take_volume
 from ._validation import check_float_values
 from .repair import _resolve_seed, check_locked, repair, repair_labels
 
@@ -235,7 +236,7 @@ def _label_census_block(vol, ext):
     c1, c2 = int(crit.distinct.c1), int(crit.distinct.c2)
     for d in range(vol.ndim):
         if vol.shape[d] == ext[d] + 1:
-            plane = np.take(vol, ext[d], axis=d)
+            plane = take_volume(vol, ext[d], d)
             pc = _count(plane)
             c1 -= int(pc.distinct.c1)
             for k, c in pc.items():
@@ -502,9 +503,9 @@ def _faces_of(vol, lo, hi, shape):
     out = {}
     for d in range(3):
         if lo[d] > 0:
-            out[(d, 0)] = np.ascontiguousarray(np.take(vol, 0, axis=d))
+            out[(d, 0)] = take_volume(vol, 0, d)
         if hi[d] < shape[d]:
-            out[(d, 1)] = np.ascontiguousarray(np.take(vol, vol.shape[d] - 1, axis=d))
+            out[(d, 1)] = take_volume(vol, vol.shape[d] - 1, d)
     return out
 
 

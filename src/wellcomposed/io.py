@@ -130,10 +130,11 @@ class Volume:
 
 
 def take_volume(data, index, axis):
-    """Volume ``index`` along ``axis`` of a 4D array, as a C-contiguous copy of that volume only.
+    """Volume ``index`` along ``axis`` of a 4D array (or plane of a 3D one), as a C-contiguous
+    copy of that part only.
 
-    ``np.take`` first copies a non-C-contiguous input whole (a Fortran-order NRRD, a memory map):
-    basic indexing reads only the volume.
+    ``np.take`` first copies a non-C-contiguous input whole (a Fortran-order NRRD, a memory map,
+    a block of a Fortran-order array): basic indexing reads only the part.
     """
     view = data[(slice(None),) * (axis % data.ndim) + (index,)]
     return np.array(view, order="C", subok=False)
