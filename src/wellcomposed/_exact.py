@@ -250,6 +250,29 @@ def _finish_info(res, const, objective, n_vars, n_cons, rounds, t0, feasible_fro
     }
 
 
+def _settle(inp, solution, last, rounds, best_bound, is_critical_all, paper, t0):
+    """The final solution of :func:`_lazy_solve`'s result and its info dict.
+
+    ``last`` None: the input is already well-composed. An incumbent that is missing or not yet
+    well-composed (time limit) is replaced by the better (fewer changes) of ``paper(incumbent)``
+    and ``paper(inp)``: ``paper`` is the paper's repair, always feasible.
+    """
+    feasible_from_milp = True
+    if last is None:
+        solution = inp.copy()
+        res, const, n_vars, n_cons = None, 0.0, 0, 0
+    else:
+        res, const, n_vars, n_cons = last
+        if solution is None or _has_critical(is_critical_all(solution)):
+            starts = [inp] if solution is None else [solution, inp]
+            candidates = [paper(x) for x in starts]
+            solution = min(candidates, key=lambda x: int(np.count_nonzero(x != inp)))
+            feasible_from_milp = False
+    objective = int(np.count_nonzero(solution != inp))
+    return solution, _finish_info(res, const, objective, n_vars, n_cons, rounds, t0,
+                                  feasible_from_milp, best_bound)
+
+
 def exact_binary(mask3d_bool, *, grow_only=False, time_limit=None):
     """Minimum number of voxel flips making a binary image well-composed (integer program).
 
@@ -319,26 +342,13 @@ def exact_binary(mask3d_bool, *, grow_only=False, time_limit=None):
     solution, last, rounds, best_bound = _lazy_solve(
         n_vox, (squares, cubes), is_critical_all, build_and_solve, time_limit, t0
     )
-    feasible_from_milp = True
-    if last is None:  # already well-composed
-        solution = inp.copy()
-        res, const, n_vars, n_cons = None, 0.0, 0, 0
-    else:
-        res, const, n_vars, n_cons = last
-        if solution is None or _has_critical(is_critical_all(solution)):
-            from .repair import repair  # lazy: repair may import this module
+    def paper(x):  # the paper's grow-only repair: always feasible, and keeps grow_only
+        from .repair import repair  # lazy: repair may import this module
 
-            # the paper's grow-only repair is always feasible (and keeps grow_only); of the
-            # input, and of an incumbent not yet well-composed, keep the one changing less
-            starts = [inp] if solution is None else [solution, inp]
-            candidates = [repair(x.reshape(vol.shape).astype(bool), seed=0,
-                                 method="paper").image.reshape(-1).astype(np.int8)
-                          for x in starts]
-            solution = min(candidates, key=lambda x: int(np.count_nonzero(x != inp)))
-            feasible_from_milp = False
-    objective = int(np.count_nonzero(solution != inp))
-    info = _finish_info(res, const, objective, n_vars, n_cons, rounds, t0, feasible_from_milp,
-                        best_bound)
+        return repair(x.reshape(vol.shape).astype(bool), seed=0,
+                      method="paper").image.reshape(-1).astype(np.int8)
+
+    solution, info = _settle(inp, solution, last, rounds, best_bound, is_critical_all, paper, t0)
     image = solution.reshape(vol.shape).astype(bool)
     if ndim == 2:
         image = image[0]
@@ -431,26 +441,13 @@ def exact_labels(labels3d_int, *, time_limit=None):
     solution, last, rounds, best_bound = _lazy_solve(
         n_vox, (squares, cubes), is_critical_all, build_and_solve, time_limit, t0
     )
-    feasible_from_milp = True
-    if last is None:
-        solution = inp.copy()
-        res, const, n_vars, n_cons = None, 0.0, 0, 0
-    else:
-        res, const, n_vars, n_cons = last
-        if solution is None or _has_critical(is_critical_all(solution)):
-            from .repair import repair_labels  # lazy: repair may import this module
+    def paper(x):  # the paper's §6 repair (ranks in label order): always feasible
+        from .repair import repair_labels  # lazy: repair may import this module
 
-            # the paper's §6 repair (ranks in label order) is always feasible; of the input and
-            # of an incumbent not yet well-composed, keep the one changing less
-            starts = [inp] if solution is None else [solution, inp]
-            candidates = [repair_labels(x.reshape(vol.shape), order=list(range(k)), seed=0,
-                                        method="paper").image.reshape(-1).astype(np.int64)
-                          for x in starts]
-            solution = min(candidates, key=lambda x: int(np.count_nonzero(x != inp)))
-            feasible_from_milp = False
-    objective = int(np.count_nonzero(solution != inp))
-    info = _finish_info(res, const, objective, n_vars, n_cons, rounds, t0, feasible_from_milp,
-                        best_bound)
+        return repair_labels(x.reshape(vol.shape), order=list(range(k)), seed=0,
+                             method="paper").image.reshape(-1).astype(np.int64)
+
+    solution, info = _settle(inp, solution, last, rounds, best_bound, is_critical_all, paper, t0)
     info["labels"] = tuple(v.item() for v in values)
     image = values[solution].reshape(vol.shape).astype(in_dtype, copy=False)
     if ndim == 2:
