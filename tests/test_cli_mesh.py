@@ -10,6 +10,8 @@ from wellcomposed.cli import main
 from wellcomposed.data import noisy_phantom
 from wellcomposed._cli_mesh import safe_name
 
+from cli_helpers import one_error_line
+
 nib = pytest.importorskip("nibabel")
 meshio = pytest.importorskip("meshio")
 pytest.importorskip("skimage")
@@ -34,13 +36,6 @@ def save_nifti(path, data, affine=MIRROR):
     return str(path)
 
 
-def one_error_line(err):
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("wellcomposed: error: ")
-    return lines[0]
-
-
 def read_mesh(path):
     m = meshio.read(str(path))
     faces = np.concatenate([c.data for c in m.cells if c.type == "triangle"])
@@ -62,8 +57,20 @@ def test_refuses_not_well_composed_without_repair(tmp_path, capsys):
     src = save_nifti(tmp_path / "seg.nii.gz", label_image())
     assert main(["mesh", src, str(tmp_path / "s_{label}.stl")]) == 2
     line = one_error_line(capsys.readouterr().err)
-    assert "is not well-composed (label 1: C1" in line and "pass --repair" in line
+    assert "is not well-composed (per label: label 1: C1" in line and "pass --repair" in line
     assert sorted(os.listdir(tmp_path)) == ["seg.nii.gz"]
+
+
+def test_refuses_binary_with_the_one_count(tmp_path, capsys):
+    mask = np.zeros((6, 6, 6), np.uint8)
+    mask[2, 2, 2] = mask[3, 3, 2] = 1  # one C1 square, shared by foreground and background
+    src = save_nifti(tmp_path / "mask.nii.gz", mask.astype(np.float32))
+    assert main(["mesh", src, str(tmp_path / "m.stl"), "--threshold", "0.5"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert wc.count_critical(mask.astype(bool)) == (1, 0)
+    assert "is not well-composed (1 critical configurations: C1 1, C2 0)" in line, line
+    assert "label True" not in line
+    assert sorted(os.listdir(tmp_path)) == ["mask.nii.gz"]
 
 
 def test_repair_then_one_file_per_label(tmp_path, capsys):
@@ -230,7 +237,7 @@ def test_only_the_labels_asked_must_be_well_composed(tmp_path, capsys):
     same_surface(tmp_path / "one.obj", wc.surface(x, 1), atol=1e-6)
     assert main(["mesh", src, str(tmp_path / "two.obj"), "-l", "2"]) == 2
     line = one_error_line(capsys.readouterr().err)
-    assert "(label 2: C1 0, C2 1)" in line and "label 1" not in line
+    assert "(per label: label 2: C1 0, C2 1)" in line and "label 1" not in line
     assert not (tmp_path / "two.obj").exists()
 
 

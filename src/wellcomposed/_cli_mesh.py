@@ -257,10 +257,14 @@ def run(args, out, err):
                        f"changed, seed {stats.seed}{split}")
     else:
         bad = _critical(data, values)
-        if bad:
-            parts = "; ".join(f"label {cli._py(k)}: C1 {c.c1}, C2 {c.c2}"
-                              for k, c in list(bad.items())[:4])
+        if bad and binary:  # one count: foreground and background share the configurations
+            c = bad[True]
+            parts, more = f"{c.total} critical configurations: C1 {c.c1}, C2 {c.c2}", ""
+        elif bad:  # only the asked labels matter: their own (per-label) counts
+            parts = "per label: " + "; ".join(f"label {cli._py(k)}: C1 {c.c1}, C2 {c.c2}"
+                                              for k, c in list(bad.items())[:4])
             more = f"; {len(bad) - 4} more labels" if len(bad) > 4 else ""
+        if bad:
             raise cli.CliError(f"{args.input} is not well-composed ({parts}{more}): its surface "
                                f"would not be a closed 2-manifold; pass --repair to repair it "
                                f"first (with the options of `wellcomposed repair`).")
