@@ -95,7 +95,10 @@ def main(argv=None):
     _run_cli(["check", paths["tissue_repaired.nii.gz"], paths["wm_repaired.nii.gz"]])
 
     (entry,) = json.load(open(paths["tissue_report.json"]))["files"]
-    print("\nmulti-label repair, order CSF > GM > WM > background:")
+    crit = entry["critical"]
+    print(f"\nmulti-label repair, order CSF > GM > WM > background: "
+          f"{crit['input']['total']} -> {crit['output']['total']} critical configurations\n"
+          f"  per label (a configuration can be critical for several labels):")
     for lab in ("1", "2", "3", "0"):
         b, a = entry["input_counts"][lab], entry["output_counts"][lab]
         ch = entry["changed_per_label"].get(lab, {"gained": 0, "lost": 0})
