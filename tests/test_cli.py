@@ -12,6 +12,8 @@ import wellcomposed as wc
 from wellcomposed.cli import main
 from wellcomposed.io import read_volume, write_volume
 
+from cli_helpers import one_error_line
+
 nib = pytest.importorskip("nibabel")
 pytest.importorskip("nrrd")
 pytest.importorskip("tifffile")
@@ -68,14 +70,6 @@ def distinct_count(x):
                 if crit:
                     c2 += 1
     return wc.CriticalCounts(c1, c2)
-
-
-def one_error_line(err):
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("wellcomposed: error: ")
-    assert "Traceback" not in err
-    return lines[0]
 
 
 def files(directory):

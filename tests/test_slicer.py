@@ -17,6 +17,7 @@ nrrd = pytest.importorskip("nrrd")
 
 from wellcomposed.io_slicer import (  # noqa: E402
     Segment, label_table, read_segmentation, resolve_order, segments_json, write_segmentation)
+from cli_helpers import one_error_line  # noqa: E402
 
 # an oblique grid: axes permuted, anisotropic spacing, an origin off zero (LPS)
 IJK_TO_LPS = np.array([[0.0, -0.75, 0.0, 12.5],
@@ -91,14 +92,6 @@ def slicer_segments(path):
             for s in seg["segments"]], seg
 
 
-def one_error_line(err):
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("wellcomposed: error: ")
-    assert "Traceback" not in err
-    return lines[0]
-
-
 # --- io ---------------------------------------------------------------------------------------
 
 
@@ -149,8 +142,8 @@ def test_write_round_trip_is_exact(tmp_path, make):
     assert [s.fields for s in again.segments] == [s.fields for s in vol.segments]
 
 
-def test_ras_file_stays_ras(tmp_path):
-    """Older Slicer files are RAS: the output keeps 'space' and the numbers as they were."""
+def ras_copy(tmp_path):
+    """``one_layer`` written as LPS, and the same file in RAS (an older Slicer's): both paths."""
     lps = tmp_path / "lps.seg.nrrd"
     one_layer(lps)
     data, header = nrrd.read(str(lps))
@@ -159,6 +152,13 @@ def test_ras_file_stays_ras(tmp_path):
     header["space origin"] = header["space origin"] * [-1, -1, 1]
     ras = tmp_path / "ras.seg.nrrd"
     nrrd.write(str(ras), data, header)
+    return lps, ras
+
+
+def test_ras_file_stays_ras(tmp_path):
+    """Older Slicer files are RAS: the output keeps 'space' and the numbers as they were."""
+    _, ras = ras_copy(tmp_path)
+    data = nrrd.read(str(ras))[0]
     vol = read_volume(ras)
     np.testing.assert_array_equal(vol.header["ijkToLPS"], IJK_TO_LPS)  # the same place
     assert vol.header["space"] == "right-anterior-superior"
@@ -693,14 +693,7 @@ def test_slicer_itself_opens_the_repaired_file(tmp_path, capsys):
 
 def test_slicer_itself_reads_a_ras_file_written_back(tmp_path):
     pytest.importorskip("slicer_core")
-    lps = tmp_path / "lps.seg.nrrd"
-    one_layer(lps)
-    data, header = nrrd.read(str(lps))
-    header["space"] = "right-anterior-superior"
-    header["space directions"] = header["space directions"] * [-1, -1, 1]
-    header["space origin"] = header["space origin"] * [-1, -1, 1]
-    ras = tmp_path / "ras.seg.nrrd"
-    nrrd.write(str(ras), data, header)
+    lps, ras = ras_copy(tmp_path)
     out = tmp_path / "out.seg.nrrd"
     vol = read_volume(ras)
     write_volume(out, vol.data, like=vol)
