@@ -194,6 +194,16 @@ def _count_map(x, labels):
     return y.sum(axis=(0, 1, 2))
 
 
+def _count_sum(array, labels, compute_kwargs):
+    """CriticalCounts of :func:`_count_map` over ``array`` (binary, or summed over labels)."""
+    dask, _ = _dask()
+    x, _ = _as_dask(array)
+    if x.size == 0:
+        return CriticalCounts(0, 0)
+    (res,) = dask.compute(_count_map(x, labels), **compute_kwargs)
+    return CriticalCounts(int(res[0]), int(res[1]))
+
+
 def count_critical(array, **compute_kwargs):
     """Count the critical configurations of a chunked binary image (nonzero = foreground).
 
@@ -211,12 +221,7 @@ def count_critical(array, **compute_kwargs):
     CriticalCounts
         Equal to ``wc.count_critical(np.asarray(array))``.
     """
-    dask, _ = _dask()
-    x, _ = _as_dask(array)
-    if x.size == 0:
-        return CriticalCounts(0, 0)
-    (res,) = dask.compute(_count_map(x, False), **compute_kwargs)
-    return CriticalCounts(int(res[0]), int(res[1]))
+    return _count_sum(array, False, compute_kwargs)
 
 
 def _label_census_block(vol, ext):
@@ -327,12 +332,7 @@ def count_critical_labels_total(array, **compute_kwargs):
     configurations (each counted once) and the per-label table use
     :func:`count_critical_labels`.
     """
-    dask, _ = _dask()
-    x, _ = _as_dask(array)
-    if x.size == 0:
-        return CriticalCounts(0, 0)
-    (res,) = dask.compute(_count_map(x, True), **compute_kwargs)
-    return CriticalCounts(int(res[0]), int(res[1]))
+    return _count_sum(array, True, compute_kwargs)
 
 
 # ----------------------------------------------------------------------------------- repair

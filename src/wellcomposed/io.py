@@ -402,12 +402,18 @@ def _nifti_scaled(img):
     return (np.isfinite(slope) and slope != 1.0) or (np.isfinite(inter) and inter != 0.0)
 
 
-def _lazy_nifti(path):
+def _nifti_image(path):
+    """``nibabel.load(path)``, refused unless it is a NIfTI-1 or NIfTI-2 image."""
     import nibabel as nib
 
     img = nib.load(path)
     if not isinstance(img, (nib.Nifti1Image, nib.Nifti2Image)):
         raise VolumeError(f"{path!r} is not a NIfTI image.")
+    return img
+
+
+def _lazy_nifti(path):
+    img = _nifti_image(path)
     header = img.header
     proxy = img.dataobj
     scaled = _nifti_scaled(img)
@@ -496,11 +502,7 @@ def _lazy_zarr(path):
 
 
 def _read_nifti(path):
-    import nibabel as nib
-
-    img = nib.load(path)
-    if not isinstance(img, (nib.Nifti1Image, nib.Nifti2Image)):
-        raise VolumeError(f"{path!r} is not a NIfTI image.")
+    img = _nifti_image(path)
     header = img.header
     scaled = _nifti_scaled(img)
     data = np.asanyarray(img.dataobj) if scaled else img.dataobj.get_unscaled()
