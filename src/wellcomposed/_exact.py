@@ -169,6 +169,18 @@ def _pattern_rows(elems, patterns, col_of, n_cols, stride=1, offset=None):
     return mat, lb
 
 
+def _columns(n_vox, squares, cubes):
+    """The voxels of ``squares`` and ``cubes`` (element index arrays), ascending, and the map
+    voxel -> its column (-1 for the others)."""
+    used = np.zeros(n_vox, bool)
+    used[squares.reshape(-1)] = True
+    used[cubes.reshape(-1)] = True
+    vox = np.flatnonzero(used)
+    col_of = np.full(n_vox, -1, np.int64)
+    col_of[vox] = np.arange(len(vox))
+    return vox, col_of
+
+
 def _milp(c, constraints, lo, hi, time_left):
     options = {"mip_rel_gap": 0.0, "presolve": True}
     if time_left is not None:
@@ -316,12 +328,7 @@ def exact_binary(mask3d_bool, *, grow_only=False, time_limit=None):
 
     def build_and_solve(active_sq, active_cu, time_left):
         sq, cu = squares[active_sq], cubes[active_cu]
-        used = np.zeros(n_vox, bool)
-        used[sq.reshape(-1)] = True
-        used[cu.reshape(-1)] = True
-        vox = np.flatnonzero(used)
-        col_of = np.full(n_vox, -1, np.int64)
-        col_of[vox] = np.arange(len(vox))
+        vox, col_of = _columns(n_vox, sq, cu)
         nv = len(vox)
         m1, lb1 = _pattern_rows(sq, _SQUARE_PATTERNS, col_of, nv)
         m2, lb2 = _pattern_rows(cu, _CUBE_PATTERNS, col_of, nv)
@@ -403,13 +410,8 @@ def exact_labels(labels3d_int, *, time_limit=None):
 
     def build_and_solve(active_sq, active_cu, time_left):
         sq, cu = squares[active_sq], cubes[active_cu]
-        used = np.zeros(n_vox, bool)
-        used[sq.reshape(-1)] = True
-        used[cu.reshape(-1)] = True
-        vox = np.flatnonzero(used)
+        vox, col_of = _columns(n_vox, sq, cu)
         nv = len(vox)
-        col_of = np.full(n_vox, -1, np.int64)
-        col_of[vox] = np.arange(nv)
         n_cols = nv * k
         blocks, lbs = [], []
         for lab in range(k):
