@@ -465,6 +465,10 @@ def test_help(capsys):
     assert "examples:" in out and "exit status" in out
     assert main(["repair", "--help"]) == 0
     assert "--order" in capsys.readouterr().out
+    assert main(["check", "--help"]) == 0  # the one count, and where the per-label table is
+    out = " ".join(capsys.readouterr().out.split())
+    assert "critical for at least one label, each counted once" in out
+    assert "--verbose adds the per-label table" in out
 
 
 def test_python_m_wellcomposed_help():
@@ -1144,14 +1148,9 @@ def test_closed_stdout_is_quiet(tmp_path):
 def _strand():
     """Label 2 (a thick block) holding a one-voxel diagonal strand of label 3 (order 1,2,3,0):
     the paper's repair of label 2 cuts the strand, --keep-topology keeps it in one piece."""
-    a = np.full((12, 12, 12), 2, np.uint8)
-    a[0] = a[-1] = 0
-    a[:, 0] = a[:, -1] = 0
-    a[:, :, 0] = a[:, :, -1] = 0
-    a[1:4, 1:4, 1:4] = 1
-    for t in range(6):
-        a[6, 3 + t, 3 + t] = 3
-    return a
+    from test_keep_topology import chain
+
+    return chain()
 
 
 def _components(x, label):

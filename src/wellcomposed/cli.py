@@ -297,8 +297,10 @@ def _get_parser():
     check = sub.add_parser(
         "check", parents=[common], formatter_class=argparse.RawDescriptionHelpFormatter,
         help="count critical configurations; exit 1 if a file is not well-composed",
-        description="Count the critical configurations C1 and C2 of every label of every file. "
-        "Exit 0 if every file is well-composed, 1 if some file is not, 2 on error.",
+        description="Count the critical configurations of every file: the 2x2 squares (C1) "
+        "and 2x2x2 cubes (C2) critical for at least one label, each counted once; --verbose "
+        "adds the per-label table. Exit 0 if every file is well-composed, 1 if some file is "
+        "not, 2 on error.",
         epilog="examples:\n  wellcomposed check seg.nii.gz\n  wellcomposed check --json *.nrrd",
     )
     check.add_argument("paths", nargs="+", metavar="PATH", help="input volume(s)")
