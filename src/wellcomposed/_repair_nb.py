@@ -62,6 +62,9 @@ _CENTRE_TO_BLOCK = CENTRE_TO_BLOCK
 # block bit (x * 16 + y * 4 + z) of cube bit u of the centre cube N(q)
 _CENTRE_BITS = np.array([(o[0] + 1) * 16 + (o[1] + 1) * 4 + (o[2] + 1) for o in CUBE_OFFSETS],
                         np.int64)
+# the same block bits in increasing order: every change of a pop is inside the centre cube, so
+# the keep_topology helpers walk these 8 instead of all 64 block voxels
+_CENTRE_SORTED = np.sort(_CENTRE_BITS)
 _LOW32 = (1 << 32) - 1
 _U1 = np.uint64(1)
 _U0 = np.uint64(0)
@@ -674,11 +677,14 @@ def _step_eval(vals, b, new, topo, ranks, i, j, k, mark, stack, big):
 @njit(cache=True, nogil=True)
 def _change_eval(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big):
     """_step_eval over the steps of a change, one at a time in increasing b: 0 if a step may
-    break a label, 1 if all keep components and cavities, 2 if all are simple points."""
-    for b in range(64):
+    break a label, 1 if all keep components and cavities, 2 if all are simple points.
+    ``tmp`` must equal ``vals`` outside the centre cube (as every helper here leaves it)."""
+    for u in range(8):
+        b = _CENTRE_SORTED[u]
         tmp[b] = vals[b]
     worst = 2
-    for b in range(64):
+    for u in range(8):
+        b = _CENTRE_SORTED[u]
         if (s >> np.uint64(b)) & _U1:
             e = _step_eval(tmp, b, targets[b], topo, ranks, i, j, k, mark, stack, big)
             if e == 0:
@@ -692,10 +698,13 @@ def _change_eval(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big):
 @njit(cache=True, nogil=True)
 def _change_simple(vals, tmp, s, targets, topo):
     """Whether every voxel step of the change is a simple point for both labels involved
-    (_is_simple: their tunnels do not change either); local, no window."""
-    for b in range(64):
+    (_is_simple: their tunnels do not change either); local, no window. ``tmp`` as in
+    _change_eval."""
+    for u in range(8):
+        b = _CENTRE_SORTED[u]
         tmp[b] = vals[b]
-    for b in range(64):
+    for u in range(8):
+        b = _CENTRE_SORTED[u]
         if (s >> np.uint64(b)) & _U1:
             t = targets[b]
             old = tmp[b]
@@ -714,10 +723,12 @@ def _log_breaks(vals, tmp, s, targets, topo, n_ranks, i, j, k, dims, buf, starts
     a label (see _change_ok) to segment ``seg``, which has room for 16 (see _reserve); return
     the steps logged."""
     n0, n1, n2 = dims
-    for b in range(64):
+    for u in range(8):
+        b = _CENTRE_SORTED[u]
         tmp[b] = vals[b]
     n = 0
-    for b in range(64):
+    for u in range(8):
+        b = _CENTRE_SORTED[u]
         if (s >> np.uint64(b)) & _U1:
             bad = _step_breaks(tmp, b, targets[b], topo, ranks, i, j, k, mark, stack, True)
             if bad:
@@ -775,7 +786,8 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
     Writes targets[b]; targets[64] = 1 if every step keeps the topology, targets[65] = 1 if a
     demotion is used. Returns False if some voxel has no rank below r and no safe demotion."""
     n0, n1, n2 = dims
-    for b in range(64):
+    for u in range(8):
+        b = _CENTRE_SORTED[u]
         tmp[b] = vals[b]
     cands = np.empty(8, np.int64)
     all_ok = True
@@ -842,6 +854,8 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
     cand_key = scratch[2]
     ties = scratch[3]
     cand_up = scratch[4]
+    for b in range(64):  # the helpers below then only restore the centre cube
+        tmp[b] = vals[b]
     # first with the small windows only; the large one (slower) only if nothing is good then
     for big in (False, True):
         n = 0
@@ -852,7 +866,8 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
         for c in range(_N_CHOICES[code]):
             s = _CENTRE_TO_BLOCK[_CHOICES[code, c]]
             ok = True
-            for b in range(64):
+            for w in range(8):
+                b = _CENTRE_SORTED[w]
                 if (s >> np.uint64(b)) & _U1 and (vals[b] <= r or frozen[vals[b]]):
                     ok = False
                     break
@@ -874,8 +889,8 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             if cheap > best_good:
                 break
             s = cand_s[12 + u]
-            for b in range(64):
-                targets[b] = r
+            for w in range(8):
+                targets[_CENTRE_SORTED[w]] = r
             ev = _change_eval(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big)
             key = ((0 if ev > 0 else 1) << 13) | cheap | ((0 if ev == 2 else 1) << 11)
             if ev > 0 and key < best_good:
@@ -883,16 +898,21 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             cand_s[n] = s
             cand_key[n] = key
             cand_up[n] = 0
-            for b in range(64):
-                cand_t[n, b] = r
+            for w in range(8):
+                cand_t[n, _CENTRE_SORTED[w]] = r
             n += 1
         n_grow = n
         # a growth keeping the topology and creating nothing beats every removal and demotion
         # (the key orders good, new, family, size): skip computing them
         settled = False
+        # the best key so far: a candidate whose best possible key is above it cannot be
+        # chosen and is not evaluated (the choice is the same as with every key computed)
+        best_key = 1 << 20
         for c in range(n_grow):
             if cand_key[c] < (1 << 11):
                 settled = True
+            if cand_key[c] < best_key:
+                best_key = cand_key[c]
         if not settled and 0 < r < n_ranks - 1:
             # growth into more important ranks (a demotion of their voxels), only when it keeps
             # every label's topology: a thin strand of r squeezed between more important labels
@@ -903,7 +923,8 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                 s = _CENTRE_TO_BLOCK[_CHOICES[code, c]]
                 ok = True
                 up = False
-                for b in range(64):
+                for w in range(8):
+                    b = _CENTRE_SORTED[w]
                     if (s >> np.uint64(b)) & _U1:
                         v = vals[b]
                         if v == r or frozen[v]:
@@ -918,39 +939,51 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                             up = True
                 if not ok or not up:
                     continue
-                for b in range(64):
-                    targets[b] = r
+                new = _count_touching(m | s, s) > 0
+                low = ((1 if new else 0) << 12) | (2 << 9) | _popcount(s)
+                if low > best_key:
+                    continue
+                for w in range(8):
+                    targets[_CENTRE_SORTED[w]] = r
                 ev = _change_eval(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack,
                                   big)
                 if ev == 0:
                     continue
-                new = _count_touching(m | s, s) > 0
                 cand_s[n] = s
-                strict = ev == 2
-                cand_key[n] = (((1 if new else 0) << 12) | ((0 if strict else 1) << 11)
-                               | (2 << 9) | _popcount(s))
+                cand_key[n] = low | ((0 if ev == 2 else 1) << 11)
+                if cand_key[n] < best_key:
+                    best_key = cand_key[n]
                 cand_up[n] = 1  # growth with a demotion
-                for b in range(64):
-                    cand_t[n, b] = r
+                for w in range(8):
+                    cand_t[n, _CENTRE_SORTED[w]] = r
                 n += 1
         comp = (~code) & 0xFF
         for c in range(0 if settled else _N_CHOICES[comp]):
             cm = _CHOICES[comp, c]
+            s = _CENTRE_TO_BLOCK[cm]
+            new = _count_touching(m & ~s, s) > 0
+            low = ((1 if new else 0) << 12) | (1 << 9) | _popcount(s)
+            if low > best_key:
+                continue
             if not _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j,
                                     k, dims, tmp, targets, ranks, mark, stack, big):
                 continue
             good = targets[64] == 1
             if n_grow > 0 and not good:
                 continue  # §6 removes only when no growth is allowed, or when it keeps topology
-            s = _CENTRE_TO_BLOCK[cm]
-            new = _count_touching(m & ~s, s) > 0
+            key = (((0 if good else 1) << 13) | ((1 if new else 0) << 12) | (1 << 11)
+                   | ((2 if targets[65] else 1) << 9) | _popcount(s))
+            # strict (a simple point for both labels, bit 11 clear) only matters if it can win
+            if good and key - (1 << 11) <= best_key and _change_simple(vals, tmp, s, targets,
+                                                                         topo):
+                key -= 1 << 11
             cand_s[n] = s
-            strict = good and _change_simple(vals, tmp, s, targets, topo)
-            cand_key[n] = (((0 if good else 1) << 13) | ((1 if new else 0) << 12)
-                           | ((0 if strict else 1) << 11) | ((2 if targets[65] else 1) << 9)
-                           | _popcount(s))
+            cand_key[n] = key
+            if key < best_key:
+                best_key = key
             cand_up[n] = 2 + targets[65]  # 2 removal, 3 removal with a demotion
-            for b in range(64):
+            for w in range(8):
+                b = _CENTRE_SORTED[w]
                 cand_t[n, b] = targets[b]
             n += 1
         any_good = False
@@ -976,7 +1009,8 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
     status = 1
     if cand_up[c] == 1 or cand_up[c] == 3:  # a demotion: flag its voxels (at most once each)
         n0, n1, n2 = dims
-        for b in range(64):
+        for w in range(8):
+            b = _CENTRE_SORTED[w]
             if (s >> np.uint64(b)) & _U1 and cand_t[c, b] > vals[b]:
                 demoted[((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2
                         + (k - 1 + b % 4)] = 1
@@ -991,7 +1025,8 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
         stats[REMOVALS] += 1
     else:
         stats[_CASE[code]] += 1
-    for b in range(64):
+    for w in range(8):
+        b = _CENTRE_SORTED[w]
         out[b] = cand_t[c, b]
     return status, s
 
@@ -1209,9 +1244,10 @@ def _sort_pieces(size, seed, n):
 
 @njit(cache=True, nogil=True)
 def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, moved, visited,
-               left_out, monotone):
+               left_out, monotone, dissolve_max):
     """The fix-up pass (see above) for the unsafe steps ``codes`` (``linear index * n_ranks +
-    rank``, the run's log). ``vol_flat``: the input labels, ``values[rank]`` their value;
+    rank``, the run's log): pieces of at most ``budget`` voxels are bridged, those of at most
+    ``dissolve_max`` dissolved. ``vol_flat``: the input labels, ``values[rank]`` their value;
     ``visited``: uint8 zeros, one per voxel (left zero). Writes the linear index of every voxel
     moved to ``moved`` (at most len(moved)) and ``voxel * n_ranks + rank`` of a voxel of each
     piece it could not fix to ``left`` (at most len(left)); returns (voxels moved, pieces
@@ -1311,6 +1347,13 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
                 n_bridged += 1
                 for u in range(size):
                     visited[comp[u]] = 0
+                continue
+            if size > dissolve_max:  # too big to dissolve: left to the bridges of repair.py
+                for u in range(size):
+                    visited[comp[u]] = 0
+                if n_left < left_out.shape[0]:
+                    left_out[n_left] = s * n_ranks + L
+                    n_left += 1
                 continue
             # dissolve F: peel a voxel that can go, until none is left
             left = size
@@ -1686,7 +1729,8 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
             changed_ranks[0] = r
             if tails[keep] + 8 > caps[keep]:  # (topo) room made once, as below
                 buf = _reserve(buf, starts, caps, heads, tails, keep, 8)
-            for b in range(64):
+            for w in range(8):  # (topo) the changes are inside the centre cube
+                b = _CENTRE_SORTED[w]
                 if (s >> np.uint64(b)) & _U1:
                     n_changed = _note(changed_ranks, n_changed, vals[b])
                     n_changed = _note(changed_ranks, n_changed, new_rank[b])

@@ -452,8 +452,10 @@ def _topology_breaks(unsafe, n_ranks, shape, ndim, label_of):
     return out
 
 
-#: keep_topology's fix-up pass: the largest piece cut off it reconnects or dissolves (voxels)
-_FIX_BUDGET = 128
+#: keep_topology's fix-up pass: the largest piece cut off it reconnects (voxels), and the
+#: largest it dissolves into its neighbours instead when no bridge joins it
+_FIX_BUDGET = 4096
+_DISSOLVE_MAX = 128
 #: a reported label is checked against the input as a whole (and dropped from the report when
 #: its components and cavities are the input's) when the box around its changes
 #: (_repair_nb.change_box) is at most this big
@@ -482,7 +484,8 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
     visited = np.zeros(ranks.size, np.uint8)
     left = np.empty(len(codes) * 4 + 4, np.int64)
     n_moved, bridged, dissolved, n_left = _repair_nb.fix_splits(
-        ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left, monotone)
+        ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left, monotone,
+        _DISSOLVE_MAX)
     moved = [moved[:n_moved]]
     snap = None
     keep = 1 if n <= 2 else n
