@@ -94,6 +94,7 @@ def _check_guarantees(a, res, order, locked=(), one_sided=True):
     # every label outside topology_breaks keeps its components and cavities (an unsafe step
     # need not be reported: the fix-up pass may mend it, checked here on the whole image)
     breaks = res.stats.topology_breaks
+    assert res.stats.topology_unchecked == ()  # every label of a small image is checked
     for label in np.unique(a).tolist():
         if label not in breaks:
             assert split_or_new(a, out, label) is None, (label, breaks)
@@ -365,3 +366,32 @@ def test_change_box_check_matches_the_reference(case):
         assert got == ref, (case, label)
         boxed += label > 0 and np.prod(hi - lo) < a.size
     assert boxed  # the case this test is for: a box smaller than the image
+
+
+def test_labels_too_big_to_check_are_listed_as_unchecked(monkeypatch):
+    """With the check's box limit at one voxel, no label can be checked: every label with an
+    unsafe step stays in topology_breaks and is named in topology_unchecked (the report says
+    "may be split", not "split"); with the limit back, the same run reports only labels that
+    did break, none unchecked."""
+    import importlib
+
+    rp = importlib.import_module("wellcomposed.repair")
+    found = 0
+    for case in range(40):
+        rng = np.random.default_rng(100 + case)
+        a = _blocky(rng, (14, 13, 12), int(rng.integers(3, 7))).astype(np.int16)
+        res = wc.repair_labels(a, seed=case, keep_topology=True)
+        if not res.stats.unsafe:
+            continue
+        monkeypatch.setattr(rp, "_VERIFY_MAX", 1)
+        tight = wc.repair_labels(a, seed=case, keep_topology=True)
+        monkeypatch.undo()
+        np.testing.assert_array_equal(tight.image, res.image)
+        assert set(res.stats.topology_breaks) <= set(tight.stats.topology_breaks)
+        assert set(tight.stats.topology_unchecked) <= set(tight.stats.topology_breaks)
+        # a label left out of topology_unchecked was checked (its box was empty: unchanged)
+        for label in set(tight.stats.topology_breaks) - set(tight.stats.topology_unchecked):
+            assert split_or_new(a, res.image, label) is not None
+        assert res.stats.topology_unchecked == ()
+        found += len(tight.stats.topology_unchecked)
+    assert found  # some label had to be listed unchecked

@@ -64,12 +64,16 @@ class RepairStats:
         fix-up pass did not mend it (each voxel an index tuple; labels checked whole and
         found intact are left out, see :func:`repair_labels`). Empty: every label keeps its
         components and cavities (tunnels may differ).
+    topology_unchecked : ``keep_topology`` only: the labels of ``topology_breaks`` that are
+        listed without a check (too big to check whole, see :func:`repair_labels`): they *may*
+        be split. The others of ``topology_breaks`` were checked and found split, or with a new
+        component or cavity.
     unsafe : the number of such changes (pops), 0 without ``keep_topology``.
     demotions : ``keep_topology`` only: removals that gave voxels to a less important label
         because that kept both labels' topology (see :func:`repair_labels`).
     reconnected, dissolved : ``keep_topology`` only (:func:`repair_labels`): pieces of a label
         cut off by an unsafe change that the fix-up pass joined back to the label by one voxel,
-        or dissolved into their neighbours (at most 64 voxels each), staying well-composed.
+        or dissolved into their neighbours (at most 128 voxels each), staying well-composed.
     undone_components, restored_voxels : what the ``min_component`` post-pass gave back.
     changed : voxels changed.
     seconds : wall time.
@@ -90,6 +94,7 @@ class RepairStats:
     solver: Optional[dict] = None
     topology: Optional[dict] = None
     topology_breaks: dict = field(default_factory=dict)
+    topology_unchecked: tuple = ()
     unsafe: int = 0
     demotions: int = 0
     reconnected: int = 0
@@ -458,7 +463,7 @@ _FIX_BUDGET = 4096
 _DISSOLVE_MAX = 128
 #: a reported label is checked against the input as a whole (and dropped from the report when
 #: its components and cavities are the input's) when the box around its changes
-#: (_repair_nb.change_box) is at most this big
+#: (_repair_nb.change_box) is at most this big; a bigger one stays listed, unchecked
 _VERIFY_MAX = 1 << 21
 
 
@@ -546,14 +551,15 @@ def _rerun_from(ranks, n, keep, frozen, topo, w, monotone=False):
 
 def _verify_breaks(breaks, image, ranks, flat, values, used, where):
     """Drop from ``breaks`` the labels whose components and cavities are, as a whole, the
-    input's (_repair_nb.label_intact; an unsafe step need not break its label, and the fix-up
-    may have mended it). Each label is checked in the box of _repair_nb.change_box around its
-    changed voxels (grown until no face holds it), not by a pass over the volume; a label whose
-    box grows past _VERIFY_MAX voxels stays. ``image`` the output, ``ranks`` the run's (for
+    input's (an unsafe step need not break its label, and the fix-up may have mended it);
+    return (breaks, labels left in it unchecked). Each label is checked whole
+    (_repair_nb.label_intact) in the box of _repair_nb.change_box around its changed voxels
+    (grown until no face holds it), not by a pass over the volume; a label whose box grows
+    past _VERIFY_MAX voxels stays, unchecked. ``image`` the output, ``ranks`` the run's (for
     the shape), ``flat`` the input, flat, ``where`` every voxel that differs from the input
     (repeats and unchanged voxels allowed)."""
     if not breaks:
-        return breaks
+        return breaks, ()
     rank_of = {v: r for r, v in enumerate(used)}
     vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
     out_flat = np.ascontiguousarray(image).reshape(-1)
@@ -563,6 +569,7 @@ def _verify_breaks(breaks, image, ranks, flat, values, used, where):
     lo = np.empty(3, np.int64)
     hi = np.empty(3, np.int64)
     out = dict(breaks)
+    unchecked = []
     for label in list(breaks):
         value = vals[rank_of[label]]
         b_value = out_flat.dtype.type(value)
@@ -571,7 +578,9 @@ def _verify_breaks(breaks, image, ranks, flat, values, used, where):
         if found == 0 or (found == 1 and _repair_nb.label_intact(
                 flat, value, out_flat, b_value, ranks.shape, lo, hi)):
             del out[label]
-    return out
+        elif found < 0:
+            unchecked.append(label)
+    return out, tuple(unchecked)
 
 
 def _check_time_limit(time_limit, method):
@@ -976,10 +985,12 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     used = tuple(_py_list(values))
     if method != "exact":
         breaks = _topology_breaks(unsafe, n, vol.shape, ndim, lambda r: used[r])
+        unchecked = ()
         if keep_topology and breaks:
             # the post pass (min_component) may undo voxels the log does not hold
             where = log[0] if lazy and post == (0, 0) else np.flatnonzero(changed)
-            breaks = _verify_breaks(breaks, image, ranks, flat, values, used, where)
+            breaks, unchecked = _verify_breaks(breaks, image, ranks, flat, values, used,
+                                               where)
     del ranks, flat
     if ndim == 2:
         image, changed = image[0], changed[0]
@@ -987,6 +998,7 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     result_stats.solver = solver
     if method != "exact":
         result_stats.topology_breaks = breaks
+        result_stats.topology_unchecked = unchecked
         result_stats.reconnected, result_stats.dissolved = fixes
     if topology:
         result_stats.topology = _topology_pair(np.asarray(labels), image)
