@@ -509,7 +509,7 @@ def test_accept_refuses_a_stale_preview(viewer, widget, qtbot, wait_idle, notes,
 
 
 def test_find_runs_in_the_worker_with_cancel(viewer, widget, qtbot, wait_idle, notes):
-    from wellcomposed.napari import _model
+    from wellcomposed.napari import _jobs as _model  # FindJob calls _jobs.label_sites
 
     labels = np.random.default_rng(2).integers(0, 40, (30, 30, 30)).astype(np.uint8)
     layer = viewer.add_labels(labels)
@@ -713,7 +713,7 @@ def test_export_surface_after_accept(viewer, widget, qtbot, wait_idle, small_lab
     assert out.read_bytes() == before
     # the dialog path is injectable: the widget asks it only when no path is given
     asked = []
-    widget._ask_surface_path = lambda ly, v: asked.append(v) or str(tmp_path / "asked.ply")
+    widget.surfaces.ask_path = lambda ly, v: asked.append(v) or str(tmp_path / "asked.ply")
     widget.export_surface()
     _wait_surface(qtbot, widget)
     assert asked == [label] and (tmp_path / "asked.ply").exists()
