@@ -1120,12 +1120,38 @@ def _fix_move(ranks, lin, t, frozen, topo, n_ranks, dissolve, vals, mark, stack,
 
 
 @njit(cache=True, nogil=True)
+def _around26(p, dims, nb):
+    """The linear indices of the 26 neighbours of voxel ``p`` inside the grid, in nb[:n];
+    returns n. The one neighbour walk of the fix-up's floods."""
+    n0, n1, n2 = dims
+    plane = n1 * n2
+    i = p // plane
+    j = (p // n2) % n1
+    k = p % n2
+    n = 0
+    for dx in range(-1, 2):
+        ii = i + dx
+        if not 0 <= ii < n0:
+            continue
+        for dy in range(-1, 2):
+            jj = j + dy
+            if not 0 <= jj < n1:
+                continue
+            for dz in range(-1, 2):
+                kk = k + dz
+                if (dx == 0 and dy == 0 and dz == 0) or not 0 <= kk < n2:
+                    continue
+                nb[n] = (ii * n1 + jj) * n2 + kk
+                n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
 def _fix_flood(arr, value, dims, seed, budget, visited, out):
     """The 26-component of ``seed`` in {arr == value} (``arr`` flat): its voxels in out[:n],
     flagged in ``visited``; stops past ``budget`` voxels (returns budget + 1). The caller
     clears ``visited`` at out[:n]."""
-    n0, n1, n2 = dims
-    plane = n1 * n2
+    nb = np.empty(26, np.int64)
     n = 0
     out[n] = seed
     n += 1
@@ -1134,29 +1160,15 @@ def _fix_flood(arr, value, dims, seed, budget, visited, out):
     while head < n:
         p = out[head]
         head += 1
-        i = p // plane
-        j = (p // n2) % n1
-        k = p % n2
-        for dx in range(-1, 2):
-            ii = i + dx
-            if not 0 <= ii < n0:
+        for t in range(_around26(p, dims, nb)):
+            q = nb[t]
+            if visited[q] or arr[q] != value:
                 continue
-            for dy in range(-1, 2):
-                jj = j + dy
-                if not 0 <= jj < n1:
-                    continue
-                for dz in range(-1, 2):
-                    kk = k + dz
-                    if not 0 <= kk < n2:
-                        continue
-                    q = (ii * n1 + jj) * n2 + kk
-                    if visited[q] or arr[q] != value:
-                        continue
-                    if n > budget:
-                        return budget + 1
-                    visited[q] = 1
-                    out[n] = q
-                    n += 1
+            if n > budget:
+                return budget + 1
+            visited[q] = 1
+            out[n] = q
+            n += 1
     return n
 
 
@@ -1189,8 +1201,7 @@ def _input_partner(vol_flat, value, flat, rank, dims, seed, budget, visited, out
     """Breadth-first over the input's {vol_flat == value} from ``seed``, at most ``budget``
     voxels: whether it reaches a voxel of ``rank`` in ``flat`` not flagged (bit 1) in
     ``visited`` (the piece). Uses and clears bit 2 of ``visited``."""
-    n0, n1, n2 = dims
-    plane = n1 * n2
+    nb = np.empty(26, np.int64)
     n = 1
     out[0] = seed
     visited[seed] |= 2
@@ -1199,30 +1210,16 @@ def _input_partner(vol_flat, value, flat, rank, dims, seed, budget, visited, out
     while head < n and not found:
         p = out[head]
         head += 1
-        i = p // plane
-        j = (p // n2) % n1
-        k = p % n2
-        for dx in range(-1, 2):
-            ii = i + dx
-            if not 0 <= ii < n0:
+        for t in range(_around26(p, dims, nb)):
+            q = nb[t]
+            if visited[q] & 2 or vol_flat[q] != value:
                 continue
-            for dy in range(-1, 2):
-                jj = j + dy
-                if not 0 <= jj < n1:
-                    continue
-                for dz in range(-1, 2):
-                    kk = k + dz
-                    if not 0 <= kk < n2:
-                        continue
-                    q = (ii * n1 + jj) * n2 + kk
-                    if visited[q] & 2 or vol_flat[q] != value:
-                        continue
-                    if flat[q] == rank and not visited[q] & 1:
-                        found = True
-                    if n < budget:
-                        visited[q] |= 2
-                        out[n] = q
-                        n += 1
+            if flat[q] == rank and not visited[q] & 1:
+                found = True
+            if n < budget:
+                visited[q] |= 2
+                out[n] = q
+                n += 1
     for u in range(n):
         visited[out[u]] &= 1
     return found
