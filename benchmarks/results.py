@@ -705,26 +705,31 @@ KT_METHODS = (
 #: where the time goes, measured by hand (tissue, seeds 0-6, min of 7; 2026-12-16, shared)
 KT_TIME = """### Time
 
-Where keep_topology's time went, measured on the tissue (the `run` kernel alone, min of 11
-interleaved runs, shared machine): issue 16's lean `paper` kernel takes about 10 ms. The
-keep_topology kernel took 65-100 ms right after that was merged, because every pop returned the
-queue buffer from two to four helper calls (the reference counting of an array return, which
-issue 16 removed from the lean path); reserving the room once per pop as the lean path does
-brought it to about 30 ms. Before that the simple-point tests and the 7³ window were made
-bit-parallel (same answers, tested): 1.8-2.1× → 1.3× of the `paper` of that time. What is left
-over `paper`: the step tests of the candidate changes, the fix-up pass (a flag per voxel; where a
-bridge is tried, a copy of the ranks) and the report's check. That check first found the
-reported labels' bounding boxes in one pass over the volume (about 13 ms on the 84-label
-parcellation); it now grows a box from each reported label's changed voxels until no face holds
-the label (`_repair_nb.change_box`, about 1 ms), then floods that box (`label_intact`, 10-16 ms
-there). Profile of one repair of the 84-label parcellation (median of 9 interleaved runs,
-heavily shared machine): `paper` 107-121 ms in all, its kernel 30-36 ms; `paper+keep` 220-230
-ms, its kernel 117-120 ms. On a quieter machine: parcellation `paper` 52 ms (kernel 15),
-`paper+keep` 96 ms (kernel 51, fix-up 2, check 9); tissue `paper` 36 ms (kernel 13),
-`paper+keep` 58 ms (kernel 33, fix-up 2, check 2). The keep_topology kernel (the step tests of
-the candidate changes) is now nearly all of what is left over `paper`, and the less loaded the
-machine the higher the ratio (the shared scan and conversion weigh less): the 2× target is not
-met with margin.
+Session 3 (2026-12-16, measured by hand, this machine shared with four other jobs at load
+3-6.5 on 2 cores). Where `paper+keep`'s time goes, one repair each, medians of 5 interleaved
+runs (`paper` / `paper+keep`, ms): tissue 28 / 53 (the shared scan 11 / 10, the `run` kernel
+10 / 31, fix-up 1.3, report check 2); `load_parcellation(84)` 47 / 91 (kernel 12 / 42, fix-up
+1.8, check 6); Voronoi 54 / 121 (kernel 20 / 57, fix-up 8, check 21: four parcels checked in
+boxes of 72-346 thousand voxels, 2-10 ms each). So the keep_topology kernel is most of the
+difference. Its `for big in (False, True)` loop, which re-evaluates every candidate with the
+17³ window when none is good with the 7³ one, runs on only 9-21 of the 15-20 thousand critical
+pops: not worth changing. What was changed, the choices staying the same (the same output for a
+seed, checked on all three data sets): the step tests and the candidate bookkeeping walk the 8
+voxels of the centre cube instead of the 64 of the block, and a candidate (a growth with a
+demotion, a removal) whose best possible key is above the best key found so far is not
+evaluated, nor is the strict test of a removal that cannot win with it. Kernel alone (thread CPU
+time, median of 5-7, ratio to the `paper` kernel in the same run): tissue 3.24× → 2.83×,
+parcellation(84) 3.42× → 2.63×, Voronoi 3.12× → 2.65×. Tried and dropped: the two 27-voxel
+masks of a step in one pass (no measurable change); making `_repair_topo` inline (none); a local
+report check (clusters of changed voxels, their kept neighbours connected within 16 voxels:
+exact when it passes, but it failed on the tissue's labels and on half the parcels, where the
+tunnels a repair changes close only farther away, and cost as much as the box check). The
+table's `× paper time` is the whole call, so it counts the shared scan and conversion once on
+each side; on this loaded machine it moves by ±0.4 from run to run. Two earlier full runs of
+this section today, same code but for the fix-up's bridge limits (load 5.6-6.2; the first with
+a test run of this helper beside it): tissue 2.96× / 2.19×, parcellation(84) 2.26× / 2.14×,
+Voronoi 1.74× / 2.07×, parcellation(200) 1.94× / 1.86×. The ≤ 2× target is met on some runs
+and data sets and not on others: not met, and not with margin.
 """
 
 #: the tunnel (b1) guards tried, measured by hand (seed 0, 2026-12-16, this machine, shared)
@@ -774,6 +779,9 @@ def kt_datasets(labels, quick):
     sets.append(("`data.load_parcellation(84)` (85 labels)", parc, None))
     vor = voronoi_parcellation(labels)
     sets.append(("Voronoi GM+WM parcels (82 labels)", vor, None))
+    # a Destrieux-sized atlas (the napari preview's finding, issue 14): built the same way
+    parc200, _, _ = data.load_parcellation(200)
+    sets.append(("`data.load_parcellation(200)` (201 labels)", parc200, None))
     if quick:  # crops: a smoke run of the code, not the numbers
         sets = [(n + ", crop", np.ascontiguousarray(a[60:124, 70:134, 50:114]), o)
                 for n, a, o in sets]
@@ -823,6 +831,7 @@ def run_keep_topology(labels, quick, log):
                 cav=cav, cav_added=sum(after[v][2] - before[v][2] for v in cav),
                 after=after, unsafe=r.stats.unsafe, demotions=r.stats.demotions,
                 breaks={k: len(v) for k, v in breaks.items()},
+                unchecked=list(getattr(r.stats, "topology_unchecked", ())),
                 first_break={k: v[0] for k, v in breaks.items()},
                 reported=all(v in breaks for v in split + cav) if "keep" in m else None)
             log(f"  {name} {m}: {rows[m]['changed']:.0f} changed, {len(split)} labels split "
@@ -872,7 +881,9 @@ def sec_keep_topology(kt):
                          f"{len(r['split'])} of {d['n_labels']}", fi(r["added"]),
                          str(len(r["cav"])), fi(r["unsafe"]) if keep else "",
                          f"{r['reconnected']} / {r['dissolved']}" if keep else "",
-                         f"{len(r['breaks'])} / {broken}" if keep else "", rep])
+                         (f"{len(r['breaks'])} / {broken}"
+                          + (f" ({len(r['unchecked'])} unchecked)" if r["unchecked"] else ""))
+                         if keep else "", rep])
         w(table(["Method", "Voxels", "× paper", "s", "× paper time", "Labels split", "+comp",
                  "cav", "unsafe steps", "fixed", "reported", "all splits reported"], body,
                 [":---"] + ["---:"] * 11) + "\n")
@@ -898,6 +909,10 @@ def sec_keep_topology(kt):
         w(f"Tunnels are not protected (only components and cavities are): the largest b1 "
           f"increase of a label is {db1['paper'][0]:+d} (label {db1['paper'][1]}) with `paper`, "
           f"{db1['paper+keep'][0]:+d} (label {db1['paper+keep'][1]}) with `paper+keep`.\n")
+        if k["unchecked"]:
+            w(f"Listed in `topology_breaks` without a check (too big to check whole, "
+              f"`stats.topology_unchecked`: *may* be split): "
+              f"{', '.join(map(str, k['unchecked']))}.\n")
         if k["split"] or k["cav"]:
             where = "; ".join(f"{v} at {k['first_break'].get(v, '?')}"
                               for v in sorted(set(k["split"] + k["cav"])))
@@ -919,8 +934,16 @@ def sec_keep_topology(kt):
              "≤ 1.0×", "time × paper", "≤ 2×"], body, [":---"] + ["---:"] * 8) + "\n")
     w("Where `paper+keep` still reports a label, no change allowed at that configuration "
       "kept it and the fix-up found no well-composed way to join or dissolve the piece cut off "
-      "(or the label was too big to check as a whole: the tissue's grey and white matter, "
-      "reported although intact); whether some other repair could keep it is not decided.\n")
+      "(or the label was too big to check as a whole: then it is also in "
+      "`stats.topology_unchecked`, *may* be split; the tissue's grey and white matter, "
+      "intact by the b0/b2 counts); whether some other repair could keep it is not decided. "
+      "On `load_parcellation(200)` the labels reported are really split (an input component "
+      "of each in two, checked with scipy's labelling; the b0 of 1024 does not grow because "
+      "another of its components merges): each time the label's voxel went to the left white "
+      "matter, the most important label, which only grows, and no voxel elsewhere bridges the "
+      "piece cut off (441 and 1315 voxels for 1077 and 1058) without a new critical "
+      "configuration or an unsafe step; "
+      "the report gives the voxel of each.\n")
     w(KT_TIME)
     w(KT_TUNNELS)
     return "\n".join(doc)
@@ -1034,10 +1057,14 @@ def main(argv=None):
         return
     if args.only == "keep-topology":
         log("keep_topology (issue 14)")
+        load0 = os.getloadavg()[0]
         kt = run_keep_topology(labels, args.quick, log)
         section = (f"Section produced by `NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
-                   f"{_dt.date.today().isoformat()} ({machine()}; shared, times indicative), "
-                   f"in {time.perf_counter() - t0:.0f} s.\n\n" + sec_keep_topology(kt))
+                   f"{_dt.date.today().isoformat()} ({machine()}; shared with four other "
+                   f"jobs, load average {load0:.1f} at the start and "
+                   f"{os.getloadavg()[0]:.1f} at the end: times indicative, the ratios are "
+                   f"same-run medians), in {time.perf_counter() - t0:.0f} s.\n\n"
+                   + sec_keep_topology(kt))
         if args.quick and not args.out:
             out = "/tmp/wellcomposed-results-quick.md"
         splice_keep_topology(out, section)

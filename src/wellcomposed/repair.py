@@ -471,6 +471,8 @@ _VERIFY_MAX = 1 << 21
 #: such a run may take
 _RERUN_TRIES = 12
 _RERUN_POPS = 20000
+#: the largest piece (voxels) these bridges are tried for
+_RERUN_MAX = _FIX_BUDGET
 
 
 def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
@@ -502,9 +504,9 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
         seed, L = divmod(code, n)
         if flat_ranks[seed] != L:
             continue
-        size = _repair_nb.piece_size(ranks, L, seed, _FIX_BUDGET, visited, comp)
-        if size > _FIX_BUDGET:
-            continue  # joined by an earlier bridge
+        size = _repair_nb.piece_size(ranks, L, seed, _RERUN_MAX, visited, comp)
+        if size > _RERUN_MAX:
+            continue  # joined by an earlier bridge, or too big for these tries
         nc = _repair_nb.bridge_candidates(ranks, n, frozen, topo, seed, L, _FIX_BUDGET, visited,
                                           cands, monotone)
         for w in cands[:min(nc, _RERUN_TRIES)].tolist():
@@ -876,12 +878,14 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         also get ``preserve_topology`` for their descent and undo pass. Where no change keeps
         the topology, the paper's choice is made (``stats.unsafe`` counts those pops); a
         fix-up pass then joins back (one voxel, possibly followed by a local keep_topology
-        run) or dissolves into its neighbours each piece of at most 128 voxels cut off there,
-        staying well-composed (``stats.reconnected``, ``stats.dissolved``).
+        run) each piece of at most 4096 voxels cut off there, or dissolves one of at most 128
+        into its neighbours, staying well-composed (``stats.reconnected``,
+        ``stats.dissolved``).
         ``stats.topology_breaks`` maps each label still possibly split (or with a new component
         or cavity) to the voxel positions of its unsafe steps; a label is listed only if a check
         of every component its changes touch (in a box of at most 2**21 voxels around them,
-        else it stays listed) finds it broken.
+        else it stays listed, unchecked, and is also named in ``stats.topology_unchecked``)
+        finds it broken.
         Empty: no label was split, gained a component or a cavity. Not for "exact".
     seed, method, time_limit, topology, progress
         As in :func:`repair` (``topology`` reports every non-zero label). ``"exact"`` minimizes
