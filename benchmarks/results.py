@@ -718,8 +718,10 @@ seed, checked on all three data sets): the step tests and the candidate bookkeep
 voxels of the centre cube instead of the 64 of the block, and a candidate (a growth with a
 demotion, a removal) whose best possible key is above the best key found so far is not
 evaluated, nor is the strict test of a removal that cannot win with it. Kernel alone (thread CPU
-time, median of 5-7, ratio to the `paper` kernel in the same run): tissue 3.24× → 2.83×,
-parcellation(84) 3.42× → 2.63×, Voronoi 3.12× → 2.65×. Tried and dropped: the two 27-voxel
+time, median of 5, ratio to the `paper` kernel in the same process; the session's starting code
+and this one run one after the other, the same output): tissue 3.20× → 2.72× (keep 30.8 → 27.4
+ms), parcellation(84) 3.58× → 2.74× (42.7 → 32.5 ms), Voronoi 3.03× → 2.89× (40.5 → 38.1 ms).
+Tried and dropped: the two 27-voxel
 masks of a step in one pass (no measurable change); making `_repair_topo` inline (none); a local
 report check (clusters of changed voxels, their kept neighbours connected within 16 voxels:
 exact when it passes, but it failed on the tissue's labels and on half the parcels, where the
