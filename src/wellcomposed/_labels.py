@@ -163,6 +163,37 @@ def some(items, n=8):
     return ", ".join(items[:n - 1]) + f", ... ({len(items)} in all)"
 
 
+def splits_summary(breaks, unchecked=(), *, title=str, n=4, by_count=True):
+    """One line on the labels ``keep_topology`` could not keep whole (CLI, widget, reports).
+
+    ``breaks``: ``stats.topology_breaks``; ``unchecked``: ``stats.topology_unchecked``, the
+    labels of ``breaks`` too big to check (they *may* be split; the others were checked and
+    are split or have a new cavity). ``title(v)`` names a label; the labels with the most
+    recorded voxels come first (``by_count``), else in order of value.
+
+    >>> splits_summary({})
+    'every label kept in one piece'
+    >>> splits_summary({1077: [(34, 92, 68)], 2: [(1, 1, 1)], 3: [(2, 2, 2)]}, (2, 3))
+    '1 label split: 1077; 2 labels may be split (too big to check): 2, 3'
+    >>> splits_summary({4: [1], 7: [1, 2]}, title=lambda v: f"L{v}")
+    '2 labels split: L7, L4'
+    """
+    if not breaks:
+        return "every label kept in one piece"
+    unchecked = set(_to_python(v) for v in unchecked)
+    order = sorted(breaks, key=lambda v: ((-len(breaks[v]) if by_count else 0), _to_python(v)))
+    split = [v for v in order if _to_python(v) not in unchecked]
+    maybe = [v for v in order if _to_python(v) in unchecked]
+    parts = []
+    for what, group in (("split", split), ("may be split (too big to check)", maybe)):
+        if group:
+            names = ", ".join(title(v) for v in group[:n])
+            more = f", {len(group) - n} more" if len(group) > n else ""
+            parts.append(f"{len(group)} label{'s' if len(group) != 1 else ''} {what}: "
+                         f"{names}{more}")
+    return "; ".join(parts)
+
+
 def from_ranks(ranks, values, dtype):
     """Inverse of to_ranks: a C-contiguous array of ``dtype``."""
     out = np.empty(ranks.shape, dtype)

@@ -995,23 +995,24 @@ def _breaks_json(breaks, names, affine=None):
     return out
 
 
-def _breaks_text(breaks, names, n=4):
-    """``"2 labels may be split: 24 CSF, 1003 ctx-lh-parcel003"`` / ``"no label split"``.
+def _breaks_text(breaks, names, n=4, unchecked=()):
+    """``"2 labels split: 24 CSF, 1003 ctx-lh-parcel003"`` / ``"no label split"``.
 
-    ``breaks``: ``stats.topology_breaks``, where a change was made although no choice kept the
-    label's topology (a *may*: a later change can reconnect it); empty: no label was split.
+    ``breaks``: ``stats.topology_breaks``, the labels left split or with a new cavity;
+    ``unchecked``: ``stats.topology_unchecked``, those of them too big to check, which *may* be
+    split (said so apart). Empty ``breaks``: no label was split.
     """
+    from ._labels import splits_summary
+
     if not breaks:
         return "no label split"
-    labels = sorted(breaks, key=_py)
-    parts = []
-    for label in labels[:n]:
+
+    def title(label):
         v = _py(label)
         name = names.get(v) if not isinstance(v, bool) else None
-        parts.append(f"{v} {name}" if name else f"{v}")
-    more = f", {len(labels) - n} more" if len(labels) > n else ""
-    return (f"{len(labels)} label{'s' if len(labels) != 1 else ''} may be split: "
-            f"{', '.join(parts)}{more}")
+        return f"{v} {name}" if name else f"{v}"
+
+    return splits_summary(breaks, unchecked, title=title, n=n, by_count=False)
 
 
 def _repair_file(task):
@@ -1126,10 +1127,12 @@ def _repair_file(task):
             entry.update({
                 "topology_breaks": _breaks_json(stats.topology_breaks, names,
                                                 _world_affine(vol, data.ndim)),
+                "topology_unchecked": [_py(v) for v in stats.topology_unchecked],
                 "unsafe": stats.unsafe,
                 "demotions": stats.demotions,
             })
-            split = ", " + _breaks_text(stats.topology_breaks, names)
+            split = ", " + _breaks_text(stats.topology_breaks, names,
+                                        unchecked=stats.topology_unchecked)
         if stats.topology is not None:
             entry["topology"] = {when: {str(k): v for k, v in table.items()}
                                  for when, table in stats.topology.items()}

@@ -862,9 +862,11 @@ def cli_repair_file(task, entry, t0):
 
             report.update({"keep_topology": True, "topology_breaks": _breaks_json(
                 stats.topology_breaks, names, _world_affine(vol, layer.ndim)),
+                "topology_unchecked": [int(v) for v in stats.topology_unchecked],
                 "unsafe": stats.unsafe, "demotions": stats.demotions})
             splits.append((f"layer {k}: " if len(layers) > 1 else "")
-                          + _breaks_text(stats.topology_breaks, names))
+                          + _breaks_text(stats.topology_breaks, names,
+                                         unchecked=stats.topology_unchecked))
         reports.append(report)
     image = out if vol.data.ndim == 4 else out[0]
     mask = changed if vol.data.ndim == 4 else changed[0]

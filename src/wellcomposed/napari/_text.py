@@ -131,13 +131,11 @@ def splits_text(stats, params, title=str):
     """Where the topology-keeping repair could not keep a label whole (issue 14)."""
     if not params.keep_labels:
         return ""
+    from .._labels import splits_summary
+
     breaks = getattr(stats, "topology_breaks", None) or {}
-    if not breaks:
-        return "; every label kept in one piece"
-    names = [title(v) for v in sorted(breaks, key=lambda v: -len(breaks[v]))]
-    more = f", {len(names) - 3} more" if len(names) > 3 else ""
-    return (f"; {len(names)} label{'s' if len(names) != 1 else ''} may be split: "
-            + ", ".join(names[:3]) + more)
+    unchecked = getattr(stats, "topology_unchecked", None) or ()
+    return "; " + splits_summary(breaks, unchecked, title=title, n=3)
 
 
 def most_changed(gained, lost, title=str, n=3):
