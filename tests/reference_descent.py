@@ -11,7 +11,8 @@ the *kept* ranks are all of them, or only rank 0 when k == 2, as in §6):
 1. **Initial scan** (§6): the origins ``p`` whose ``J(p)`` holds a critical configuration of a
    kept rank (``found`` counts those configurations).
 2. **Candidates**: every in-grid voxel of the 2x2x2 cubes ``N(p)`` of those origins.
-3. **Descent**: a lazy max-heap of moves. A *move* gives a voxel ``v`` a rank ``t`` present
+3. **Descent** (skipped by "greedy" on two ranks without locks or ``preserve``, which goes
+   straight to the paper phase and then polishes, step 6): a lazy max-heap of moves. A *move* gives a voxel ``v`` a rank ``t`` present
    among its in-grid 26 neighbours (neither ``t`` nor ``v``'s rank locked); ``destroyed`` /
    ``created`` are the critical configurations holding ``v`` before / after, summed over the two
    ranks involved (kept ranks only). "greedy": ``t`` more important, ``created == 0``, score =
@@ -475,9 +476,13 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None,
     orig = dict(rank)
 
     origins, found = initial_origins(rank, k, kept, shape)
-    candidates = cube_voxels(origins, shape)
-    _, dstats = ref_descent(rank, orig, candidates, kept, method, frozen, seed, shape, trace,
-                            preserve)
+    polish = method == "greedy" and k == 2 and not frozen and not preserve
+    if polish:  # no descent: the paper phase, the prune and the polish (step 6)
+        dstats = {"created": 0, "destroyed": 0, "moves": 0}
+    else:
+        candidates = cube_voxels(origins, shape)
+        _, dstats = ref_descent(rank, orig, candidates, kept, method, frozen, seed, shape,
+                                trace, preserve)
 
     middle = np.empty(shape, dtype=np.int64)
     for v, t in rank.items():
@@ -490,7 +495,7 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None,
     moved = [v for v in rank if rank[v] != orig[v]]
     pruned = ref_prune(rank, orig, kept, frozen, shape, preserve)
     polished = 0
-    if method == "greedy" and k == 2 and not frozen and not preserve:
+    if polish:
         crit = {u for c in all_configs(shape) if critical(c, lambda u: orig[u] == 0)
                 for u in config_voxels(c) if orig[u] == 1}
         pool = {v for v in crit | set(moved)

@@ -479,13 +479,16 @@ def test_greedy_polish_keeps_every_guarantee(density):
     assert a.stats.changed <= plain.stats.changed
 
 
-def test_greedy_is_within_one_voxel_of_the_optimum_on_tiny_images():
-    # 3x3x4 random images: the 12-voxel windows cover most of the free voxels, so greedy is at
-    # most one voxel above the grow-only optimum of method="exact" (and never below it)
+def test_greedy_is_the_optimum_on_tiny_images():
+    # random 3x3x4 objects with a 2-voxel background margin (the polish leaves the grid's
+    # border alone; nothing critical can touch it here): greedy's 15-voxel windows then cover
+    # nearly every free voxel, and it matches the grow-only optimum of method="exact" on
+    # these 20 images (and is never below it)
     rng = np.random.default_rng(7)
     for _ in range(20):
-        mask = rng.random((3, 3, 4)) < 0.5
+        mask = np.zeros((7, 7, 8), bool)
+        mask[2:5, 2:5, 2:6] = rng.random((3, 3, 4)) < 0.5
         g = wc.repair(mask, seed=0, method="greedy")
         x = wc.repair(mask, seed=0, method="exact", direction="grow")
         assert (g.image >= mask).all() and wc.count_critical(g.image).total == 0
-        assert x.stats.changed <= g.stats.changed <= x.stats.changed + 1
+        assert g.stats.changed == x.stats.changed

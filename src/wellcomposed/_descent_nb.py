@@ -654,6 +654,22 @@ def _elements20():
 
 
 ELEMENTS20, CRITICAL20, CORNERS20 = _elements20()
+
+
+def _critical_table():
+    """CRIT20[e, code]: 1 if element e is critical with the corners c (CORNERS20[e, c]) of bit c
+    of ``code`` in the set (the patterns of CRITICAL20, in local corner bits)."""
+    tab = np.zeros((20, 256), np.uint8)
+    for e in range(20):
+        corners = [b for b in CORNERS20[e] if b >= 0]
+        for code in range(1 << len(corners)):
+            pat = sum(1 << b for c, b in enumerate(corners) if (code >> c) & 1)
+            tab[e, code] = pat in set(CRITICAL20[e].tolist())
+    return tab
+
+
+CRIT20 = _critical_table()
+N_CORNERS20 = np.array([8] * 8 + [4] * 12, np.int64)
 OFFSETS27 = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)],
                      np.int64)
 WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
@@ -678,13 +694,16 @@ def _solve_window(n, best, allowed, forced, e_forbid, e_n, e_loc, start, order, 
     voxel). Constraint e (an element with several window voxels ``e_loc[e, :e_n[e]]``) forbids
     the assignments a = sum x[e_loc[e, r]] << r with bit a of ``e_forbid[e]`` set; it is tested
     once its last window voxel is set (``order[start[d]:start[d + 1]]``: those completed at
-    depth d). ``forced[d]``: how many of x[d..n-1] may only be 1 (a bound on what is left).
-    Returns the cost found (the assignment in ``best_x``), or ``best`` if none."""
+    depth d). ``forced[d]``: a lower bound on the ones among x[d..n-1] of any assignment
+    allowed by every constraint (see polish). Returns the cost found (the assignment in
+    ``best_x``), or ``best`` if none, and the nodes visited."""
     d = 0
     x[0] = -1
     cost = 0
     found = best
+    nodes = 0
     while d >= 0:
+        nodes += 1
         if x[d] == 1:
             cost -= 1
         x[d] += 1
@@ -712,7 +731,7 @@ def _solve_window(n, best, allowed, forced, e_forbid, e_n, e_loc, start, order, 
             continue
         d += 1
         x[d] = -1
-    return found
+    return found, nodes
 
 
 @njit(cache=True, nogil=True)
@@ -742,6 +761,9 @@ def polish(ranks, pool, window, passes, stats):
     e_loc = np.empty((me, 8), np.int64)
     e_done = np.empty(me, np.int64)
     order = np.empty(me, np.int64)
+    zc = np.empty(me, np.int64)
+    zm = np.empty(me, np.int64)
+    zlo = np.empty(me, np.int64)
     start = np.zeros(window + 2, np.int64)
     fill = np.zeros(window + 2, np.int64)
     allowed = np.empty(window, np.int64)
@@ -820,26 +842,26 @@ def polish(ranks, pool, window, passes, stats):
                         continue
                     k = 0
                     last = p
-                    for c in range(8):
+                    base = 0  # local corner bits (of CORNERS20[e]) of the fixed rank-0 voxels
+                    for c in range(N_CORNERS20[e]):
                         b = CORNERS20[e, c]
-                        if b < 0:
-                            break
                         if (wm >> b) & 1:
                             e_loc[ne, k] = locb[b]
-                            wbit[k] = b
+                            wbit[k] = 1 << c
                             k += 1
                             last = max(last, locb[b])
+                        elif (fixed >> b) & 1:
+                            base |= 1 << c
                     if k > 6:  # 2^k assignments do not fit the mask: leave the window
                         wide = True
                         break
-                    base = fixed & ELEMENTS20[e]
                     forbid = 0
                     for a in range(1 << k):
-                        pat = base
+                        code = base
                         for r in range(k):
                             if (a >> r) & 1:
-                                pat |= 1 << wbit[r]
-                        if _critical20(e, pat):
+                                code |= wbit[r]
+                        if CRIT20[e, code]:
                             forbid |= 1 << a
                     if forbid == 0:
                         continue
@@ -866,12 +888,49 @@ def polish(ranks, pool, window, passes, stats):
             for e in range(ne):
                 order[fill[e_done[e]]] = e
                 fill[e_done[e]] += 1
+            # forced[d]: a lower bound on the ones among x[d..n-1]: the voxels that may only
+            # be 1, plus a greedy packing of disjoint constraints within x[d..n-1] that
+            # forbid all their voxels 0 and hold none of those (each needs a one of its own)
+            nz = 0
+            for e in range(ne):
+                if e_forbid[e] & 1:
+                    vm = 0
+                    lo = n
+                    for r in range(e_n[e]):
+                        vm |= 1 << e_loc[e, r]
+                        lo = min(lo, e_loc[e, r])
+                    # by size, smallest first (insertion)
+                    q = nz
+                    while q > 0 and e_n[zc[q - 1]] > e_n[e]:
+                        zc[q] = zc[q - 1]
+                        zm[q] = zm[q - 1]
+                        zlo[q] = zlo[q - 1]
+                        q -= 1
+                    zc[q] = e
+                    zm[q] = vm
+                    zlo[q] = lo
+                    nz += 1
             forced[n] = 0
+            only1 = 0
             for d in range(n - 1, -1, -1):
-                forced[d] = forced[d + 1] + (1 if allowed[d] == 2 else 0)
-            best = _solve_window(n, c0, allowed, forced, e_forbid, e_n, e_loc, start, order,
-                                 x, best_x)
+                if allowed[d] == 2:
+                    only1 |= 1 << d
+                used = only1
+                lb = 0
+                for q in range(nz):
+                    if zlo[q] >= d and (zm[q] & used) == 0:
+                        used |= zm[q]
+                        lb += 1
+                forced[d] = lb
+                t = only1
+                while t:
+                    t &= t - 1
+                    forced[d] += 1
+            best, nodes = _solve_window(n, c0, allowed, forced, e_forbid, e_n, e_loc, start,
+                                        order, x, best_x)
             stats[0] += 1
+            if stats.shape[0] > 3:
+                stats[3] += nodes
             for p in range(n):
                 flat[W[p]] &= 15
             if best < c0:

@@ -188,10 +188,19 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     first = (ranks.reshape(-1).copy() if (topo.any() and method == "paper" and not lazy)
              else None)
     origins = descended = mark = None
-    if method != "paper":
+    # "greedy" on two ranks (no locks, no topology options): no descent; the paper's phase
+    # (grow-only already), the prune and the polish's exact windows do better, and faster
+    polish = (method == "greedy" and n_ranks == 2
+              and not (simple or topo.any() or frozen.any()))
+    if polish:
         orig = ranks.copy()
-        queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
-                                       simple)
+        origins = queues[0].copy()
+        descended = np.empty(0, np.int64)
+        mark = np.zeros(ranks.size, np.uint8)
+    elif method != "paper":
+        orig = ranks.copy()
+        queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues,
+                                                          method, seed, stats, simple)
     # + the log of changed voxels + the log of keep_topology's unsafe steps
     buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)] * 2)
     current = np.full(1, -1, np.int64)
@@ -221,7 +230,7 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         moved = moved[flat[moved] != oflat[moved]]
         stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple, moved)
         stats = np.append(stats, 0)  # + POLISHED (see _make_stats)
-        if method == "greedy" and n_ranks == 2 and not (simple or topo.any() or frozen.any()):
+        if polish:
             stats[-1], moved = _polish(ranks, orig, origins, moved, stats, mark)
         moved = moved[flat[moved] != oflat[moved]]
         if lazy:
