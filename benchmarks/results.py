@@ -304,6 +304,113 @@ def sec_table5(imgs, runs):
                  [":---", ":---"] + ["---:"] * 8)
 
 
+BINARY_HEADS = ("## Targets per image", "## Table 3 — PWCD per method",
+                "## Table 4 — Hausdorff distance and time per method",
+                "## Table 5 — case frequencies (paper method)")
+
+
+def binary_sections(imgs, configs, runs, ttab):
+    """{heading: the section's text from its heading on} of the sections that only need the
+    binary repairs (the full document and ``--only binary`` write the same text)."""
+    worst = max(np.mean([x["pwcd"] for x in runs[k, "paper"]]) / sum(configs[k])
+                for k in range(len(imgs)))
+    intro = [
+        "Mean voxels changed by `greedy` and `minimal` over `paper`'s, median time over "
+        "`paper`'s, against issue 6's targets; the last column is the largest Hausdorff "
+        "distance of any method and seed on the clean masks.\n\n" + ttab,
+        "Voxels changed (PWCD) over the seeds; as % of the foreground and of the grid points, "
+        "per configuration of the input, and relative to `paper` on the same image. Theorem "
+        f"5.1 bounds `paper`'s expectation by 1.5 per configuration; the largest ratio here is "
+        f"{worst:.2f}.\n\n" + sec_table3(imgs, configs, runs),
+        "`paper` and `greedy` only add voxels; `minimal` also removes them. Times are "
+        "wall-clock medians of one `wc.repair` call (compiled; Hausdorff not included).\n\n"
+        + sec_table4(imgs, runs),
+        "Mean number of queue pops and the share of pops that applied each case of the rule of "
+        "choice (§5; A3 split into its two sub-cases); the other pops found their cube no "
+        "longer critical. The paper's table has the same convention (its rows do not sum to "
+        "100%).\n\n" + sec_table5(imgs, runs),
+    ]
+    return {h: f"{h}\n\n{t}\n" for h, t in zip(BINARY_HEADS, intro)}
+
+
+def summary_binary(imgs, runs, quick):
+    """{prefix: bullet} of the Summary bullets that only need the binary repairs."""
+    g2 = [k for k in range(len(imgs)) if imgs[k][2] is None]
+    g3 = [k for k in range(len(imgs)) if imgs[k][2] is not None]
+
+    def mean_pwcd(k, method):
+        return np.mean([x["pwcd"] for x in runs[k, method]])
+
+    def ratio(method, ks):
+        return sum(mean_pwcd(k, method) for k in ks) / sum(mean_pwcd(k, "paper") for k in ks)
+
+    def misses(method, goal):
+        out_ = []
+        for k in range(len(imgs)):
+            r = mean_pwcd(k, method) / mean_pwcd(k, "paper")
+            tr = (np.median([x["seconds"] for x in runs[k, method]])
+                  / np.median([x["seconds"] for x in runs[k, "paper"]]))
+            if r > goal or tr > 3:
+                why = f"{r:.3f}×" + (f", time {tr:.1f}×" if tr > 3 else "")
+                out_.append(f"{' '.join(label_of(imgs, k))} ({why})")
+        return out_
+
+    maxhd_clean_m = {m: max(x["hd"] for k in g2 for x in runs[k, m]) for m in HEURISTICS}
+    maxhd_clean = max(maxhd_clean_m.values())
+    gm, mm = misses("greedy", 0.93), misses("minimal", 0.80)
+    out = {}
+    p = "- Voxels changed relative to `paper`, summed over the images:"
+    out[p] = (f"{p} `greedy` "
+              f"**{ratio('greedy', g2):.3f}×** on G2 and {ratio('greedy', g3):.3f}× on G3; "
+              f"`minimal` **{ratio('minimal', g2):.3f}×** on G2 and "
+              f"{ratio('minimal', g3):.3f}× on G3; `minimal+topo` (`method=\"minimal\", "
+              f"preserve_topology=True`) **{ratio('minimal+topo', g2):.3f}×** on G2 ("
+              + ", ".join(f"{imgs[k][1]} {mean_pwcd(k, 'minimal+topo') / mean_pwcd(k, 'paper'):.3f}×"
+                          for k in g2)
+              + f") and {ratio('minimal+topo', g3):.3f}× on G3.")
+    p = "- Issue 6 targets per image"
+    out[p] = (f"{p} (≤ 0.93× / ≤ 0.80× the voxels, ≤ 3× the time): `greedy` "
+              + ("met on every image" if not gm else
+                 f"**missed on {len(gm)} of {len(imgs)}**: " + "; ".join(gm))
+              + ". `minimal` " + ("met on every image" if not mm else
+                                  f"**missed on {len(mm)} of {len(imgs)}**: " + "; ".join(mm))
+              + ".")
+    p = "- Hausdorff on the clean G2 masks:"
+    out[p] = (f"{p} max {maxhd_clean:.2f} (" +
+              ", ".join(f"`{m}` {v:.2f}" for m, v in maxhd_clean_m.items()) +
+              f"); target ≤ √3 ≈ 1.73: {yes(maxhd_clean <= SQRT3 + 1e-9)}.")
+    return out
+
+
+def splice_binary(path, bsec, bullets, note):
+    """Replace, in an existing results.md, the sections of ``bsec`` (each from its heading to
+    the next heading or section marker) and the Summary bullets of ``bullets`` (by prefix),
+    and put ``note`` under the Summary heading (replacing an earlier such note)."""
+    text = open(path).read()
+    for head, body in bsec.items():
+        if head not in text:
+            continue
+        a = text.index(head)
+        ends = [i for i in (text.find("\n## ", a + 1), text.find("\n<!--", a + 1)) if i >= 0]
+        b = min(ends) + 1 if ends else len(text)
+        text = text[:a] + body + "\n" + text[b:]
+    lines = text.split("\n")
+    for i, line in enumerate(lines):
+        for prefix, bullet in bullets.items():
+            if line.startswith(prefix):
+                lines[i] = bullet
+    text = "\n".join(lines)
+    mark = "<!-- binary re-run -->"
+    if mark in text:
+        a = text.index(mark)
+        text = text[:a] + text[text.index("\n", a) + 2:]
+    if "## Summary\n" in text:
+        i = text.index("## Summary\n") + len("## Summary\n")
+        text = text[:i] + "\n" + mark + " " + note + "\n" + text[i:]
+    with open(path, "w") as f:
+        f.write(text)
+
+
 def targets_table(imgs, runs):
     rows = []
     allmet = {"greedy": True, "minimal": True}
@@ -990,7 +1097,7 @@ def main(argv=None):
                     help="seconds per exact solve (default 30)")
     ap.add_argument("--exact-budget", type=float, default=300.0,
                     help="stop starting exact solves after this many seconds (default 300)")
-    ap.add_argument("--only", choices=["keep-topology", "grow-optimum"],
+    ap.add_argument("--only", choices=["keep-topology", "grow-optimum", "binary"],
                     help="run only this section and replace it in the output file")
     args = ap.parse_args(argv)
     out = args.out or ("/tmp/wellcomposed-results-quick.md" if args.quick
@@ -1031,6 +1138,29 @@ def main(argv=None):
             out = "/tmp/wellcomposed-results-quick.md"
         splice_section(out, section, GO_BEGIN, GO_END)
         print(f"wrote the grow-optimum section of {out}")
+        return
+    if args.only == "binary":
+        # the binary repairs only: Targets per image, Tables 3-5, the grow-optimum section
+        # and the Summary bullets they give, replaced in the existing file
+        log("binary repairs (Tables 3-5, targets, grow-only optimum)")
+        imgs = images(labels, args.quick)
+        configs = [tuple(wc.count_critical(m)) for *_, m in imgs]
+        runs = run_binary(imgs, args.quick, log)
+        ttab, _ = targets_table(imgs, runs)
+        when = (f"`NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
+                f"{_dt.date.today().isoformat()} ({machine()}; shared with four other jobs, "
+                f"times indicative), in {time.perf_counter() - t0:.0f} s")
+        if args.quick and not args.out:
+            out = "/tmp/wellcomposed-results-quick.md"
+        splice_section(out, f"Section produced by {when}, from the binary repairs of Tables "
+                       "3-5.\n\n## Greedy against the grow-only optimum (issue 14)\n\n"
+                       + sec_grow_optimum(imgs, runs) + "\n", GO_BEGIN, GO_END)
+        splice_binary(out, binary_sections(imgs, configs, runs, ttab),
+                      summary_binary(imgs, runs, args.quick),
+                      f"*Targets per image, Tables 3-5, the grow-only optimum section and the "
+                      f"Summary bullets on voxels, issue 6 targets and Hausdorff were re-run "
+                      f"by {when}; the rest of this file is from the date in its header.*")
+        print(f"wrote the binary sections of {out}")
         return
     if args.only == "keep-topology":
         log("keep_topology (issue 14)")
@@ -1208,33 +1338,12 @@ def main(argv=None):
       "the grid points in a configuration (paper: up to 15%).\n")
     w(sec_table2(imgs, configs) + "\n")
 
-    w("## Targets per image\n")
-    w("Mean voxels changed by `greedy` and `minimal` over `paper`'s, median time over "
-      "`paper`'s, against issue 6's targets; the last column is the largest Hausdorff distance "
-      "of any method and seed on the clean masks.\n")
-    w(ttab + "\n")
-
+    bsec = binary_sections(imgs, configs, runs, ttab)
+    w(bsec["## Targets per image"])
     w("## Greedy against the grow-only optimum (issue 14)\n")
     w(sec_grow_optimum(imgs, runs) + "\n")
-
-    w("## Table 3 — PWCD per method\n")
-    worst = max(mean_pwcd(k, "paper") / sum(configs[k]) for k in range(len(imgs)))
-    w("Voxels changed (PWCD) over the seeds; as % of the foreground and of the grid points, "
-      "per configuration of the input, and relative to `paper` on the same image. Theorem 5.1 "
-      f"bounds `paper`'s expectation by 1.5 per configuration; the largest ratio here is "
-      f"{worst:.2f}.\n")
-    w(sec_table3(imgs, configs, runs) + "\n")
-
-    w("## Table 4 — Hausdorff distance and time per method\n")
-    w("`paper` and `greedy` only add voxels; `minimal` also removes them. Times are "
-      "wall-clock medians of one `wc.repair` call (compiled; Hausdorff not included).\n")
-    w(sec_table4(imgs, runs) + "\n")
-
-    w("## Table 5 — case frequencies (paper method)\n")
-    w("Mean number of queue pops and the share of pops that applied each case of the rule of "
-      "choice (§5; A3 split into its two sub-cases); the other pops found their cube no longer "
-      "critical. The paper's table has the same convention (its rows do not sum to 100%).\n")
-    w(sec_table5(imgs, runs) + "\n")
+    for head in BINARY_HEADS[1:]:
+        w(bsec[head])
 
     w("## Tables 8–11 — multi-label repair\n")
     nls = len(lres[lorder, "paper"])

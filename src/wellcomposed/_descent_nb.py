@@ -670,6 +670,9 @@ def _critical_table():
 
 CRIT20 = _critical_table()
 N_CORNERS20 = np.array([8] * 8 + [4] * 12, np.int64)
+# CODES20[e]: the codes of CRIT20[e] that are critical, -1 padded (8 for a cube, 2 for a square)
+CODES20 = np.array([[c for c in range(256) if CRIT20[e, c]] + [-1] * (8 - int(CRIT20[e].sum()))
+                    for e in range(20)], np.int64)
 OFFSETS27 = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)],
                      np.int64)
 WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
@@ -843,11 +846,13 @@ def polish(ranks, pool, window, passes, stats):
                     k = 0
                     last = p
                     base = 0  # local corner bits (of CORNERS20[e]) of the fixed rank-0 voxels
+                    inw = 0  # local corner bits of the window voxels
                     for c in range(N_CORNERS20[e]):
                         b = CORNERS20[e, c]
                         if (wm >> b) & 1:
                             e_loc[ne, k] = locb[b]
                             wbit[k] = 1 << c
+                            inw |= 1 << c
                             k += 1
                             last = max(last, locb[b])
                         elif (fixed >> b) & 1:
@@ -855,14 +860,19 @@ def polish(ranks, pool, window, passes, stats):
                     if k > 6:  # 2^k assignments do not fit the mask: leave the window
                         wide = True
                         break
+                    # the assignments of the window voxels that complete a critical code
                     forbid = 0
-                    for a in range(1 << k):
-                        code = base
+                    for q in range(8):
+                        code = CODES20[e, q]
+                        if code < 0:
+                            break
+                        if (code & ~inw) != base:
+                            continue
+                        a = 0
                         for r in range(k):
-                            if (a >> r) & 1:
-                                code |= wbit[r]
-                        if CRIT20[e, code]:
-                            forbid |= 1 << a
+                            if code & wbit[r]:
+                                a |= 1 << r
+                        forbid |= 1 << a
                     if forbid == 0:
                         continue
                     if k == 1:
@@ -960,13 +970,13 @@ FACE_CORNERS = np.array([[0, 1, 2, 3], [0, 1, 4, 5], [0, 2, 4, 6]], np.int64)
 
 
 @njit(cache=True, nogil=True)
-def critical_voxels(ranks, origins, out, mark):
+def critical_voxels(ranks, origins):
     """The rank-1 voxels of the critical squares and cubes of J(p) for the origins ``p``
-    (linear indices) of a two-rank image, each once, in increasing linear index; returns the
-    count written to ``out`` (room for ``8 * len(origins)``). ``mark``: as for :func:`around`.
-    The polish pool starts from them."""
+    (linear indices) of a two-rank image, each once, in increasing linear index (sorted, no
+    scratch volume). The polish pool starts from them."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
+    out = np.empty(8 * origins.shape[0], np.int64)
     n = 0
     for p in origins:
         i = p // plane
@@ -997,12 +1007,62 @@ def critical_voxels(ranks, origins, out, mark):
                 hit |= face
         for t in range(8):
             if (hit >> t) & 1 and ((code >> t) & 1) == 0:
-                v = p + ((t >> 2) & 1) * plane + ((t >> 1) & 1) * n2 + (t & 1)
-                if not mark[v]:
-                    mark[v] = 1
-                    out[n] = v
-                    n += 1
-    out[:n] = np.sort(out[:n])
-    for t in range(n):
-        mark[out[t]] = 0
-    return n
+                out[n] = p + ((t >> 2) & 1) * plane + ((t >> 1) & 1) * n2 + (t & 1)
+                n += 1
+    return _sorted_distinct(out[:n])
+
+
+@njit(cache=True, nogil=True)
+def _sorted_distinct(a):
+    """The distinct values of ``a`` in increasing order (sorts ``a`` in place)."""
+    a.sort()
+    m = 0
+    for t in range(a.shape[0]):
+        if t == 0 or a[t] != a[m - 1]:
+            a[m] = a[t]
+            m += 1
+    return a[:m].copy()
+
+
+@njit(cache=True, nogil=True)
+def prune_grown(ranks, candidates):
+    """:func:`prune` of a two-rank image that only grew rank 0: ``candidates`` (increasing
+    linear indices) hold every voxel of rank 0 that was of rank 1 in the input, so the input
+    rank of each is 1 and no copy of the input is needed. Gives them rank 1 back, in repeated
+    passes, while that creates no configuration of rank 0. Returns the reverts.
+
+    The test reads only the voxel's 3x3x3 block, so a later pass re-tests only the candidates
+    next to a revert made since their last test (the others would fail again): the same
+    reverts as full passes, in the same order."""
+    n0, n1, n2 = ranks.shape
+    plane = n1 * n2
+    vals = np.empty(27, np.int64)
+    n = candidates.shape[0]
+    dirty = np.ones(n, np.uint8)
+    reverts = 0
+    again = True
+    while again:
+        again = False
+        for q in range(n):
+            if dirty[q] == 0:
+                continue
+            dirty[q] = 0
+            v = candidates[q]
+            i = v // plane
+            j = (v // n2) % n1
+            k = v % n2
+            if ranks[i, j, k] != 0:
+                continue
+            _block(ranks, i, j, k, vals)
+            if _through_centre(_mask27(vals, 0), False) == 0:
+                ranks[i, j, k] = 1
+                reverts += 1
+                again = True
+                for a in range(-1, 2):
+                    for b in range(-1, 2):
+                        for c in range(-1, 2):
+                            u = v + a * plane + b * n2 + c
+                            t = np.searchsorted(candidates, u)
+                            if t < n and candidates[t] == u:
+                                dirty[t] = 1
+    return reverts

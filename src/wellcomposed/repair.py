@@ -192,11 +192,10 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     # (grow-only already), the prune and the polish's exact windows do better, and faster
     polish = (method == "greedy" and n_ranks == 2
               and not (simple or topo.any() or frozen.any()))
+    crit = None
     if polish:
-        orig = ranks.copy()
-        origins = queues[0].copy()
-        descended = np.empty(0, np.int64)
-        mark = np.zeros(ranks.size, np.uint8)
+        # the polish pool's input part, read before the paper's phase changes anything
+        crit = _descent_nb.critical_voxels(ranks, queues[0])
     elif method != "paper":
         orig = ranks.copy()
         queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues,
@@ -220,6 +219,9 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     if unsafe is not None:
         seg = starts[keep + 1]
         unsafe.extend(buf[seg + heads[keep + 1]:seg + tails[keep + 1]].tolist())
+    if polish:
+        seg = starts[keep]
+        return _polish(ranks, crit, buf[seg + heads[keep]:seg + tails[keep]], stats, lazy)
     if orig is not None:
         # undo every change that is not needed any more (see _descent_nb.prune); the voxels
         # that differ from the input, in increasing linear index, from the two logs (the
@@ -230,8 +232,6 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         moved = moved[flat[moved] != oflat[moved]]
         stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple, moved)
         stats = np.append(stats, 0)  # + POLISHED (see _make_stats)
-        if polish:
-            stats[-1], moved = _polish(ranks, orig, origins, moved, stats, mark)
         moved = moved[flat[moved] != oflat[moved]]
         if lazy:
             return stats, None, moved
@@ -260,27 +260,31 @@ def _union(a, b):
     return c[keep]
 
 
-def _polish(ranks, orig, origins, moved, stats, mark):
-    """"greedy" on two ranks, after the prune: _descent_nb.polish's exact windows over the pool
-    (the input-rank-1 voxels of the input's critical configurations, at the scan's
-    ``origins``, and every voxel the run changed, off the grid's border), then a last prune.
-    Returns the voxels saved by the windows and the voxels that may differ from the input
-    (increasing linear index)."""
-    flat = orig.reshape(-1)
-    crit = np.empty(8 * len(origins), np.int64)
-    crit = crit[:_descent_nb.critical_voxels(orig, origins, crit, mark)]
+def _polish(ranks, crit, log, stats, lazy):
+    """The end of "greedy" on two ranks (no locks, no topology options), after the paper's
+    phase: the prune (_descent_nb.prune_grown: every voxel the phase logged was of rank 1 and
+    is of rank 0 now, so no copy of the input is needed), _descent_nb.polish's exact windows
+    over the pool (``crit``, the input-rank-1 voxels of the input's critical configurations,
+    and the voxels the phase changed, off the grid's border), then the prune again. Returns
+    what _run returns; the stats gain POLISHED (see _make_stats)."""
+    moved = _union(log, np.empty(0, np.int64))  # sorted, distinct
+    stats[_repair_nb.PRUNED] = _descent_nb.prune_grown(ranks, moved)
+    stats = np.append(stats, 0)
     pool = _union(crit, moved)
     n0, n1, n2 = ranks.shape
     i, j, k = pool // (n1 * n2), (pool // n2) % n1, pool % n2
     pool = pool[(i > 0) & (i < n0 - 1) & (j > 0) & (j < n1 - 1) & (k > 0) & (k < n2 - 1)]
     pstats = np.zeros(3, np.int64)
-    saved = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
-                               pstats)
+    stats[-1] = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
+                                   pstats)
+    # the voxels that may differ from the input now: rank 0 among the changed and the pool
     still = _union(moved, pool)  # moved: border voxels too
-    still = still[ranks.reshape(-1)[still] != flat[still]]
-    stats[_repair_nb.PRUNED] += _descent_nb.prune(ranks, orig, 1, np.zeros(2, np.uint8), 0,
-                                                  still)
-    return saved, still
+    still = still[ranks.reshape(-1)[still] == 0]
+    stats[_repair_nb.PRUNED] += _descent_nb.prune_grown(ranks, still)
+    still = still[ranks.reshape(-1)[still] == 0]
+    if lazy:
+        return stats, None, still
+    return stats, _changed_mask(ranks.shape, still)
 
 
 def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simple):
