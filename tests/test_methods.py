@@ -492,3 +492,86 @@ def test_greedy_is_the_optimum_on_tiny_images():
         x = wc.repair(mask, seed=0, method="exact", direction="grow")
         assert (g.image >= mask).all() and wc.count_critical(g.image).total == 0
         assert g.stats.changed == x.stats.changed
+
+
+@pytest.mark.parametrize("density", [0.1, 0.3, 0.5, 0.7])
+def test_prune_grown_is_the_prune_of_a_grown_image(density):
+    # prune_grown (no copy of the input; later passes re-test only the voxels next to an undo)
+    # makes exactly the undos of the full-pass prune with the input at hand
+    from wellcomposed import _descent_nb
+
+    rng = np.random.default_rng(int(100 * density))
+    mask = rng.random((9, 11, 10)) < density
+    grown = wc.repair(mask, seed=3, method="paper").image  # grow-only, well-composed
+    ranks = (~grown).view(np.uint8).copy()  # foreground = rank 0
+    orig = (~mask).view(np.uint8).copy()
+    cand = np.flatnonzero(ranks != orig)
+    a, b = ranks.copy(), ranks.copy()
+    na = _descent_nb.prune_grown(a, cand)
+    nb = _descent_nb.prune(b, orig, 1, np.zeros(2, np.uint8), 0, cand)
+    assert na == nb and np.array_equal(a, b)
+    assert wc.count_critical(a == 0).total == 0 and ((a == 0) >= mask).all()
+
+
+@pytest.mark.parametrize("density", [0.2, 0.5])
+def test_critical_voxels_are_the_background_of_the_critical_elements(density):
+    # the polish pool's input part: every background voxel of a critical square or cube, each
+    # once, sorted; checked against a direct enumeration of the squares and cubes
+    from wellcomposed import _descent_nb, detection
+
+    rng = np.random.default_rng(int(10 * density))
+    mask = rng.random((7, 8, 9)) < density
+    ranks = (~mask).view(np.uint8).copy()
+    origins, _ = detection._repair_queue_binary(ranks)
+    got = _descent_nb.critical_voxels(ranks, origins)
+    want = set()
+    n0, n1, n2 = mask.shape
+    for i, j, k in itertools.product(range(n0 - 1), range(n1 - 1), range(n2 - 1)):
+        cube = mask[i:i + 2, j:j + 2, k:k + 2]
+        c = cube.reshape(-1)
+        crit_cube = any((c[t] and c[7 - t] and c.sum() == 2) or
+                        (not c[t] and not c[7 - t] and c.sum() == 6) for t in range(4))
+        voxels = set()
+        if crit_cube:
+            voxels |= {(i + a, j + b, k + d) for a, b, d in itertools.product((0, 1), repeat=3)}
+        for axis in range(3):  # the three squares of J(p) through its origin corner
+            sq = np.take(cube, 0, axis=axis)
+            if (sq[0, 0] == sq[1, 1]) and (sq[0, 1] == sq[1, 0]) and sq[0, 0] != sq[0, 1]:
+                for a, b in itertools.product((0, 1), repeat=2):
+                    off = [a, b]
+                    off.insert(axis, 0)
+                    voxels.add((i + off[0], j + off[1], k + off[2]))
+        want |= {v for v in voxels if not mask[v]}
+    # squares on the far faces of the grid belong to no interior J(p): enumerate them too
+    for axis in range(3):
+        for idx in itertools.product(*[range(s - 1) if d != axis else range(s)
+                                       for d, s in enumerate(mask.shape)]):
+            if idx[axis] != mask.shape[axis] - 1:
+                continue
+            ax = [d for d in range(3) if d != axis]
+            corners = []
+            for a, b in itertools.product((0, 1), repeat=2):
+                v = list(idx)
+                v[ax[0]] += a
+                v[ax[1]] += b
+                corners.append(tuple(v))
+            s = [mask[v] for v in corners]
+            if s[0] == s[3] and s[1] == s[2] and s[0] != s[1]:
+                want |= {v for v in corners if not mask[v]}
+    flat = sorted(np.ravel_multi_index(tuple(np.array(sorted(want)).T), mask.shape).tolist())
+    assert got.tolist() == flat
+
+
+def test_binary_greedy_starts_from_paper_and_only_saves():
+    # binary greedy = paper (same seed) + undo + exact windows: no descent moves, never more
+    # voxels than paper with the same seed, grow-only, well-composed
+    rng = np.random.default_rng(21)
+    for trial in range(6):
+        mask = np.zeros((12, 13, 14), bool)
+        mask[2:-2, 2:-2, 2:-2] = rng.random((8, 9, 10)) < 0.3 + 0.1 * trial
+        p = wc.repair(mask, seed=trial, method="paper")
+        g = wc.repair(mask, seed=trial, method="greedy")
+        assert g.stats.moves == 0
+        assert g.stats.changed <= p.stats.changed
+        assert (g.image >= mask).all() and wc.count_critical(g.image).total == 0
+        assert g.stats.changed == p.stats.changed - g.stats.pruned - g.stats.polished

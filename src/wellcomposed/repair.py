@@ -53,7 +53,8 @@ class RepairStats:
     eliminated : configurations eliminated (``found + created`` when the run finished).
     pops : queue pops.
     removals : pops that used §6's fall-back removal (multi-label only).
-    moves : voxel changes of the descent phase ("greedy" and "minimal" only).
+    moves : voxel changes of the descent phase ("greedy" and "minimal" only; 0 for "greedy" on
+        a binary image or two labels without locks or topology options, which has none).
     pruned : changes undone at the end because they were not needed ("greedy", "minimal").
     polished : voxels saved by "greedy"'s exact re-solve of small windows (binary images; see
         docs/algorithm.md).
@@ -664,11 +665,12 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         Seed of the random tie-breaks. The same seed gives the same output on every run and
         platform; None draws a fresh seed (recorded in ``result.stats.seed``).
     method : {"paper", "greedy", "minimal"}, keyword-only
-        ``"paper"``: the randomized queue algorithm of §5 (grow-only). ``"greedy"`` (§8):
-        first flip, best first, the background voxels that remove the most configurations while
-        creating none, then ``"paper"`` on the rest, undo what is not needed and, on a binary
-        image, re-solve windows of 15 candidate voxels exactly (``stats.polished``; grow-only,
-        deterministic for a seed). ``"minimal"``: voxels may flip
+        ``"paper"``: the randomized queue algorithm of §5 (grow-only). ``"greedy"``:
+        grow-only and deterministic for a seed; on a binary image ``"paper"``, then undo what
+        is not needed, then re-solve windows of 15 candidate voxels exactly
+        (``stats.polished``); with ``preserve_topology`` or ``keep_topology`` §8's descent
+        instead: first flip, best first, the background voxels that remove the most
+        configurations while creating none, then ``"paper"`` on the rest, then the undo. ``"minimal"``: voxels may flip
         either way; first take, best first, every flip that lowers the number of configurations,
         then ``"paper"`` on the rest (so the output is not a superset of the input).
         ``"exact"``: the true minimum, an integer program solved by HiGHS (volumes up to 48³).
