@@ -365,7 +365,8 @@ def summary_binary(imgs, runs, quick):
               f"`minimal` **{ratio('minimal', g2):.3f}×** on G2 and "
               f"{ratio('minimal', g3):.3f}× on G3; `minimal+topo` (`method=\"minimal\", "
               f"preserve_topology=True`) **{ratio('minimal+topo', g2):.3f}×** on G2 ("
-              + ", ".join(f"{imgs[k][1]} {mean_pwcd(k, 'minimal+topo') / mean_pwcd(k, 'paper'):.3f}×"
+              + ", ".join(f"{imgs[k][1]} "
+                          f"{mean_pwcd(k, 'minimal+topo') / mean_pwcd(k, 'paper'):.3f}×"
                           for k in g2)
               + f") and {ratio('minimal+topo', g3):.3f}× on G3.")
     p = "- Issue 6 targets per image"

@@ -12,10 +12,11 @@ the *kept* ranks are all of them, or only rank 0 when k == 2, as in §6):
    kept rank (``found`` counts those configurations).
 2. **Candidates**: every in-grid voxel of the 2x2x2 cubes ``N(p)`` of those origins.
 3. **Descent** (skipped by "greedy" on two ranks without locks or ``preserve``, which goes
-   straight to the paper phase and then polishes, step 6): a lazy max-heap of moves. A *move* gives a voxel ``v`` a rank ``t`` present
-   among its in-grid 26 neighbours (neither ``t`` nor ``v``'s rank locked); ``destroyed`` /
-   ``created`` are the critical configurations holding ``v`` before / after, summed over the two
-   ranks involved (kept ranks only). "greedy": ``t`` more important, ``created == 0``, score =
+   straight to the paper phase and then polishes, step 6): a lazy max-heap of moves. A
+   *move* gives a voxel ``v`` a rank ``t`` present among its in-grid 26 neighbours (neither
+   ``t`` nor ``v``'s rank locked); ``destroyed`` / ``created`` are the critical
+   configurations holding ``v`` before / after, summed over the two ranks involved (kept
+   ranks only). "greedy": ``t`` more important, ``created == 0``, score =
    destroyed; "minimal": score = destroyed - created. Only moves of positive score count.
    The best move of a voxel has the largest score, then the largest *tie* — "minimal": 1 if it
    undoes a change (``t`` = its input rank); "greedy": the number of v's 26 neighbours of rank

@@ -670,9 +670,10 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         is not needed, then re-solve windows of 15 candidate voxels exactly
         (``stats.polished``); with ``preserve_topology`` or ``keep_topology`` §8's descent
         instead: first flip, best first, the background voxels that remove the most
-        configurations while creating none, then ``"paper"`` on the rest, then the undo. ``"minimal"``: voxels may flip
-        either way; first take, best first, every flip that lowers the number of configurations,
-        then ``"paper"`` on the rest (so the output is not a superset of the input).
+        configurations while creating none, then ``"paper"`` on the rest, then the undo.
+        ``"minimal"``: voxels may flip either way; first take, best first, every flip that
+        lowers the number of configurations, then ``"paper"`` on the rest (so the output is
+        not a superset of the input).
         ``"exact"``: the true minimum, an integer program solved by HiGHS (volumes up to 48³).
     direction : {"grow", "shrink", "both"}, keyword-only
         ``"grow"`` only adds foreground (the default of "paper" and "greedy"); ``"shrink"`` runs
