@@ -53,7 +53,8 @@ class RepairStats:
     eliminated : configurations eliminated (``found + created`` when the run finished).
     pops : queue pops.
     removals : pops that used §6's fall-back removal (multi-label only).
-    moves : voxel changes of the descent phase ("greedy" and "minimal" only).
+    moves : voxel changes of the descent phase ("greedy" and "minimal" only; 0 for "greedy" on
+        a binary image or two labels without locks or topology options, which has none).
     pruned : changes undone at the end because they were not needed ("greedy", "minimal").
     polished : voxels saved by "greedy"'s exact re-solve of small windows (binary images; see
         docs/algorithm.md).
@@ -193,10 +194,18 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     first = (ranks.reshape(-1).copy() if (topo.any() and method == "paper" and not lazy)
              else None)
     origins = descended = mark = None
-    if method != "paper":
+    # "greedy" on two ranks (no locks, no topology options): no descent; the paper's phase
+    # (grow-only already), the prune and the polish's exact windows do better, and faster
+    polish = (method == "greedy" and n_ranks == 2
+              and not (simple or topo.any() or frozen.any()))
+    crit = None
+    if polish:
+        # the polish pool's input part, read before the paper's phase changes anything
+        crit = _descent_nb.critical_voxels(ranks, queues[0])
+    elif method != "paper":
         orig = ranks.copy()
-        queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
-                                       simple)
+        queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues,
+                                                          method, seed, stats, simple)
     # + the log of changed voxels + the log of keep_topology's unsafe steps
     buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)] * 2)
     current = np.full(1, -1, np.int64)
@@ -216,6 +225,9 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     if unsafe is not None:
         seg = starts[keep + 1]
         unsafe.extend(buf[seg + heads[keep + 1]:seg + tails[keep + 1]].tolist())
+    if polish:
+        seg = starts[keep]
+        return _polish(ranks, crit, buf[seg + heads[keep]:seg + tails[keep]], stats, lazy)
     if orig is not None:
         # undo every change that is not needed any more (see _descent_nb.prune); the voxels
         # that differ from the input, in increasing linear index, from the two logs (the
@@ -226,8 +238,6 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         moved = moved[flat[moved] != oflat[moved]]
         stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple, moved)
         stats = np.append(stats, 0)  # + POLISHED (see _make_stats)
-        if method == "greedy" and n_ranks == 2 and not (simple or topo.any() or frozen.any()):
-            stats[-1], moved = _polish(ranks, orig, origins, moved, stats, mark)
         moved = moved[flat[moved] != oflat[moved]]
         if lazy:
             return stats, None, moved
@@ -256,27 +266,31 @@ def _union(a, b):
     return c[keep]
 
 
-def _polish(ranks, orig, origins, moved, stats, mark):
-    """"greedy" on two ranks, after the prune: _descent_nb.polish's exact windows over the pool
-    (the input-rank-1 voxels of the input's critical configurations, at the scan's
-    ``origins``, and every voxel the run changed, off the grid's border), then a last prune.
-    Returns the voxels saved by the windows and the voxels that may differ from the input
-    (increasing linear index)."""
-    flat = orig.reshape(-1)
-    crit = np.empty(8 * len(origins), np.int64)
-    crit = crit[:_descent_nb.critical_voxels(orig, origins, crit, mark)]
+def _polish(ranks, crit, log, stats, lazy):
+    """The end of "greedy" on two ranks (no locks, no topology options), after the paper's
+    phase: the prune (_descent_nb.prune_grown: every voxel the phase logged was of rank 1 and
+    is of rank 0 now, so no copy of the input is needed), _descent_nb.polish's exact windows
+    over the pool (``crit``, the input-rank-1 voxels of the input's critical configurations,
+    and the voxels the phase changed, off the grid's border), then the prune again. Returns
+    what _run returns; the stats gain POLISHED (see _make_stats)."""
+    moved = _union(log, np.empty(0, np.int64))  # sorted, distinct
+    stats[_repair_nb.PRUNED] = _descent_nb.prune_grown(ranks, moved)
+    stats = np.append(stats, 0)
     pool = _union(crit, moved)
     n0, n1, n2 = ranks.shape
     i, j, k = pool // (n1 * n2), (pool // n2) % n1, pool % n2
     pool = pool[(i > 0) & (i < n0 - 1) & (j > 0) & (j < n1 - 1) & (k > 0) & (k < n2 - 1)]
     pstats = np.zeros(3, np.int64)
-    saved = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
-                               pstats)
+    stats[-1] = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
+                                   pstats)
+    # the voxels that may differ from the input now: rank 0 among the changed and the pool
     still = _union(moved, pool)  # moved: border voxels too
-    still = still[ranks.reshape(-1)[still] != flat[still]]
-    stats[_repair_nb.PRUNED] += _descent_nb.prune(ranks, orig, 1, np.zeros(2, np.uint8), 0,
-                                                  still)
-    return saved, still
+    still = still[ranks.reshape(-1)[still] == 0]
+    stats[_repair_nb.PRUNED] += _descent_nb.prune_grown(ranks, still)
+    still = still[ranks.reshape(-1)[still] == 0]
+    if lazy:
+        return stats, None, still
+    return stats, _changed_mask(ranks.shape, still)
 
 
 def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simple):
@@ -665,13 +679,15 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         Seed of the random tie-breaks. The same seed gives the same output on every run and
         platform; None draws a fresh seed (recorded in ``result.stats.seed``).
     method : {"paper", "greedy", "minimal"}, keyword-only
-        ``"paper"``: the randomized queue algorithm of §5 (grow-only). ``"greedy"`` (§8):
-        first flip, best first, the background voxels that remove the most configurations while
-        creating none, then ``"paper"`` on the rest, undo what is not needed and, on a binary
-        image, re-solve windows of 15 candidate voxels exactly (``stats.polished``; grow-only,
-        deterministic for a seed). ``"minimal"``: voxels may flip
-        either way; first take, best first, every flip that lowers the number of configurations,
-        then ``"paper"`` on the rest (so the output is not a superset of the input).
+        ``"paper"``: the randomized queue algorithm of §5 (grow-only). ``"greedy"``:
+        grow-only and deterministic for a seed; on a binary image ``"paper"``, then undo what
+        is not needed, then re-solve windows of 15 candidate voxels exactly
+        (``stats.polished``); with ``preserve_topology`` or ``keep_topology`` §8's descent
+        instead: first flip, best first, the background voxels that remove the most
+        configurations while creating none, then ``"paper"`` on the rest, then the undo.
+        ``"minimal"``: voxels may flip either way; first take, best first, every flip that
+        lowers the number of configurations, then ``"paper"`` on the rest (so the output is
+        not a superset of the input).
         ``"exact"``: the true minimum, an integer program solved by HiGHS (volumes up to 48³).
     direction : {"grow", "shrink", "both"}, keyword-only
         ``"grow"`` only adds foreground (the default of "paper" and "greedy"); ``"shrink"`` runs
