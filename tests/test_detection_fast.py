@@ -141,3 +141,30 @@ def test_is_well_composed_binary_stops_early():
     assert not wc.is_well_composed(mask)
     mask[1, 1, 0] = False
     assert wc.is_well_composed(mask)
+
+
+@pytest.mark.parametrize("n2", [1, 7, 63, 64, 65, 130, 192, 200])
+@pytest.mark.parametrize("values", [[0], [0, 1], [0, 0, 0, 0, 0, 0, 0, 0, 0, 9], [0, 3, 5, 255]])
+def test_pack_slab_matches_packbits(n2, values):
+    # the repair's fused first pass: bits as _packed_planes (numpy.packbits) gives them, the
+    # ranks, and the slab's first nonzero value and whether another one follows
+    from wellcomposed import _detect_nb
+
+    rng = np.random.default_rng(n2 + len(values))
+    vol = rng.choice(np.array(values, np.uint8), size=(5, 4, n2))
+    n0, n1 = vol.shape[:2]
+    nw = (n2 + 63) // 64
+    for i0, i1 in [(0, n0), (0, 1), (1, 4), (n0 - 1, n0)]:
+        for zero_rank in (-1, 0, 1):
+            packed = np.full((i1 - i0 + 1, n1 + 1, nw + 1), 7, np.uint64)
+            ranks = np.full(vol.shape, 9, np.uint8)
+            find = np.array([1, 0, 0], np.int64)
+            _detect_nb.pack_slab(vol, i0, i1, packed, ranks, zero_rank, find)
+            np.testing.assert_array_equal(packed, detection._packed_planes(vol, i0, i1))
+            expect = np.full(vol.shape, 9, np.uint8)
+            if zero_rank >= 0:
+                expect[i0:i1] = (vol[i0:i1] != 0) ^ zero_rank
+            np.testing.assert_array_equal(ranks, expect)
+            nonzero = vol[i0:i1][vol[i0:i1] != 0]  # in C order
+            first = nonzero[0] if nonzero.size else 0
+            assert find[1] == first and find[2] == int(np.any(nonzero != first))

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import wellcomposed as wc
+from wellcomposed import detection
 
 
 def _mask(seed=0, shape=(14, 15, 16)):
@@ -66,3 +67,22 @@ def test_label_values_and_ranks_few_and_many(dtype, n_labels, step, at):
     ranks, kept = to_ranks(vol, order)
     np.testing.assert_array_equal(kept, np.array(order, dtype))
     np.testing.assert_array_equal(kept[ranks], vol)
+
+
+@pytest.mark.parametrize("values", [(5, 5), (5, 6), (0, 200), (7, 0)])
+def test_fill_value_found_across_slabs(values):
+    # the one-byte path finds the fill value slab by slab while it scans: the foreground of
+    # the first and the last slab hold values[0] and values[1]; the same as the int32 path
+    # (which takes foreground_value over the whole mask)
+    n0 = 2 * (detection._SLAB_VOXELS // (64 * 70)) + 3
+    mask = np.random.default_rng(2).random((n0, 64, 70)) < 0.3
+    fg = np.where(np.arange(n0)[:, None, None] < n0 // 2, values[0], values[1])
+    small = np.where(mask, fg, 0).astype(np.uint8)
+    a = wc.repair(small, seed=4)
+    b = wc.repair(small.astype(np.int32), seed=4)
+    np.testing.assert_array_equal(a.image.astype(np.int32), b.image)
+    np.testing.assert_array_equal(a.changed, b.changed)
+    assert a.stats.found == b.stats.found > 0 and a.stats.changed == b.stats.changed > 0
+    added = a.image[a.changed]
+    assert set(np.unique(added)) == {values[0] if values[0] == values[1] or not values[1]
+                                     else values[1] if not values[0] else 1}

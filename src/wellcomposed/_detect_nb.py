@@ -7,7 +7,9 @@ of the last slices exactly once and never invents a configuration (see docs/algo
 """
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 from ._tables import C1_FACES, C2, PACKED_COUNTS
 
@@ -652,3 +654,139 @@ def gather_points(x, order, first_col, out):
         r = order[t]
         for c in range(m):
             out[t, c] = x[r, first_col + c] * 0.5
+
+
+
+
+
+# --- bit-packing: 64 bytes -> one word by one vector compare --------------------------------
+# (numba's loops over 64 bytes compile to narrow vector code; these intrinsics give LLVM the
+# compare of a <64 x i8> vector and its <64 x i1> mask as one i64, which it lowers to a single
+# mask instruction where the CPU has one, e.g. vptestmb + kmovq on AVX-512, pmovmskb on AVX2)
+
+_V64 = ir.VectorType(ir.IntType(8), 64)
+
+
+def _load64(context, builder, aryty, ary, start):
+    data = context.make_array(aryty)(context, builder, ary).data
+    return builder.load(builder.bitcast(builder.gep(data, [start]), _V64.as_pointer()), align=1)
+
+
+@intrinsic
+def _nonzero64(typingctx, arr, start):
+    """Bits of (arr.flat[start + b] != 0), b < 64, for a C-contiguous one-byte array."""
+    sig = types.uint64(arr, types.intp)
+
+    def codegen(context, builder, signature, args):
+        v = _load64(context, builder, signature.args[0], args[0], args[1])
+        ne = builder.icmp_unsigned("!=", v, ir.Constant(_V64, None))
+        return builder.bitcast(ne, ir.IntType(64))
+
+    return sig, codegen
+
+
+@intrinsic
+def _nonzero64_ranks(typingctx, arr, ranks, start, rz):
+    """:func:`_nonzero64`, also writing ranks.flat[start + b] = (arr.flat[start + b] != 0) ^ rz
+    (both C-contiguous one-byte arrays of one shape)."""
+    sig = types.uint64(arr, ranks, types.intp, types.uint8)
+
+    def codegen(context, builder, signature, args):
+        v = _load64(context, builder, signature.args[0], args[0], args[2])
+        ne = builder.icmp_unsigned("!=", v, ir.Constant(_V64, None))
+        splat = builder.insert_element(ir.Constant(_V64, ir.Undefined), args[3],
+                                       ir.Constant(ir.IntType(32), 0))
+        splat = builder.shuffle_vector(splat, ir.Constant(_V64, ir.Undefined),
+                                       ir.Constant(ir.VectorType(ir.IntType(32), 64), None))
+        r = builder.xor(builder.zext(ne, _V64), splat)
+        data = context.make_array(signature.args[1])(context, builder, args[1]).data
+        builder.store(r, builder.bitcast(builder.gep(data, [args[2]]), _V64.as_pointer()),
+                      align=1)
+        return builder.bitcast(ne, ir.IntType(64))
+
+    return sig, codegen
+
+
+@intrinsic
+def _other64(typingctx, arr, start, f):
+    """Bits of (x != 0 and x != f), x = arr.flat[start + b], b < 64 (one-byte arrays)."""
+    sig = types.uint64(arr, types.intp, types.uint8)
+
+    def codegen(context, builder, signature, args):
+        v = _load64(context, builder, signature.args[0], args[0], args[1])
+        splat = builder.insert_element(ir.Constant(_V64, ir.Undefined), args[2],
+                                       ir.Constant(ir.IntType(32), 0))
+        splat = builder.shuffle_vector(splat, ir.Constant(_V64, ir.Undefined),
+                                       ir.Constant(ir.VectorType(ir.IntType(32), 64), None))
+        ne = builder.and_(builder.icmp_unsigned("!=", v, ir.Constant(_V64, None)),
+                          builder.icmp_unsigned("!=", v, splat))
+        return builder.bitcast(ne, ir.IntType(64))
+
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True)
+def pack_slab(vol, i0, i1, packed, ranks, zero_rank, find):
+    """Bit-pack the nonzero set of planes [i0, min(n0, i1 + 1)) of ``vol`` (3D, C-contiguous,
+    uint8) into ``packed`` ((i1 - i0 + 1, n1 + 1, nw + 1) uint64, the layout of
+    :func:`scan_packed_slab`: bit b of packed[p, j, w] is voxel (i0 + p, j, 64 w + b); every
+    other word is written 0), in the same pass, on the slab's own planes [i0, i1):
+
+    * with ``zero_rank`` 0 or 1 (else -1), write the repair's ranks, ``ranks[i, j, k] =
+      (vol[i, j, k] != 0) ^ zero_rank`` (``ranks``: uint8, the shape of ``vol``);
+    * with ``find[0]`` set (int64[3]), write ``find[1]`` = the value of the slab's first
+      nonzero voxel (0: none) and ``find[2]`` = 1 if the slab holds a nonzero value other than
+      that one (the repair's fill value, see _repair_nb.foreground_value).
+    """
+    n0, n1, n2 = vol.shape
+    nw = packed.shape[2] - 1
+    n_full = n2 // 64
+    with_ranks = zero_rank >= 0
+    rz = np.uint8(zero_rank if with_ranks else 0)
+    want = find[0] != 0
+    f = np.uint8(0)
+    other = False
+    hi = min(n0, i1 + 1)
+    for p in range(i1 - i0 + 1):
+        i = i0 + p
+        if i >= hi:
+            for j in range(n1 + 1):
+                for w in range(nw + 1):
+                    packed[p, j, w] = _U0
+            continue
+        own = i < i1
+        for j in range(n1):
+            row = (i * n1 + j) * n2
+            for w in range(nw):
+                k0 = 64 * w
+                if w < n_full:
+                    if own and with_ranks:
+                        acc = _nonzero64_ranks(vol, ranks, row + k0, rz)
+                    else:
+                        acc = _nonzero64(vol, row + k0)
+                else:
+                    acc = _U0
+                    for b in range(n2 - k0):
+                        nz = vol[i, j, k0 + b] != 0
+                        acc |= np.uint64(nz) << np.uint64(b)
+                        if own and with_ranks:
+                            ranks[i, j, k0 + b] = np.uint8(nz) ^ rz
+                packed[p, j, w] = acc
+                if want and own and acc != _U0 and not other:
+                    if f == 0:  # the slab's first nonzero voxel: its value
+                        b = 0
+                        while not (acc >> np.uint64(b)) & _U1:
+                            b += 1
+                        f = vol[i, j, k0 + b]
+                    if w < n_full:
+                        other = _other64(vol, row + k0, f) != _U0
+                    else:
+                        for b in range(n2 - k0):
+                            x = vol[i, j, k0 + b]
+                            if x != 0 and x != f:
+                                other = True
+            packed[p, j, nw] = _U0
+        for w in range(nw + 1):
+            packed[p, n1, w] = _U0
+    find[1] = np.int64(f)
+    find[2] = 1 if other else 0

@@ -132,6 +132,45 @@ def _repair_queue_binary(mask, threads=None):
     return origins, counts.total
 
 
+def _repair_queue_mask(vol8, ranks, zero_rank, threads=None):
+    """The binary repair's first pass: the ranks, the initial queue and the fill value in one
+    pass over the mask. ``vol8``: the mask, C-contiguous 3D, one byte per voxel (read as
+    uint8); each slab is bit-packed by _detect_nb.pack_slab, which also writes the slab's
+    ``ranks`` (``(vol8 != 0) ^ zero_rank``) and finds its first nonzero value, then scanned.
+
+    Returns (origins, number of configurations, fill, single): the queue as
+    :func:`_repair_queue_binary`'s, and as _repair_nb.foreground_value of the mask, ``fill``
+    the value of new foreground voxels (the only nonzero value, else 1, as uint8) and
+    ``single`` whether the mask holds no other nonzero value."""
+    n0, n1, n2 = vol8.shape
+    slabs = list(_slabs(vol8.shape)) if vol8.size else []
+    nw = (n2 + 63) // 64
+
+    def work(s, i0, i1):
+        packed = np.empty((i1 - i0 + 1, n1 + 1, nw + 1), np.uint64)
+        find = np.array([1, 0, 0], np.int64)
+        _detect_nb.pack_slab(vol8, i0, i1, packed, ranks, zero_rank, find)
+        counts = np.zeros(2, np.int64)
+        pos = np.array([0, 0], np.int64)
+        parts = []
+        cap = max(1024, 8 * 64 * nw, (i1 - i0) * n1 * n2 // 256)
+        while pos[0] < i1 - i0:
+            origin = np.empty(cap, np.int64)
+            m = _detect_nb.scan_packed_slab(packed, i1 - i0, i0, n2, pos, counts, False, True,
+                                            origin, _NO_KIND, True)
+            parts.append(origin[:m])
+            cap *= 2
+        return int(counts.sum()), parts, int(find[1]), bool(find[2])
+
+    results = _map_slabs(work, slabs, threads=threads, progress=None)
+    parts = [p for r in results for p in r[1]]
+    origins = np.concatenate(parts) if parts else np.empty(0, np.int64)
+    firsts = {r[2] for r in results if r[2] != 0}
+    single = len(firsts) <= 1 and not any(r[3] for r in results)
+    fill = firsts.pop() if single and firsts else 1
+    return origins, sum(r[0] for r in results), np.uint8(fill), single
+
+
 def _repair_queue_ranks(ranks, n_ranks, keep, threads=None):
     """The repair's initial scan of a rank image (``_repair_nb.rescan_origins`` on every origin):
     ``origin * keep + rank`` for every rank < keep whose configurations J(origin) has, in

@@ -158,7 +158,7 @@ def _new_stats():
 
 
 def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simple=0,
-         topo=None, unsafe=None, lazy=False, monotone=False):
+         topo=None, unsafe=None, lazy=False, monotone=False, initial=None):
     """Repair ``ranks`` in place with ``method``; return the stats array and the changed mask.
 
     ``lazy``: return ``(stats, None, log)`` instead, ``log`` the linear indices of every voxel
@@ -171,7 +171,8 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     ``simple`` (see _descent_nb.descent) keeps the topology in the descent and the prune.
     ``topo`` (uint8 per rank): keep_topology in the paper's phase (_repair_nb._repair_topo) for
     the ranks set; its unsafe steps (``linear index * n_ranks + rank``) are appended to the
-    list ``unsafe``.
+    list ``unsafe``. ``initial``: (queues, configurations found) of the initial scan, when the
+    caller already made it (see _repair_paper).
     """
     if frozen is None:
         frozen = np.zeros(max(n_ranks, 1), np.uint8)
@@ -182,7 +183,11 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         if lazy:
             return stats, None, np.empty(0, np.int64)
         return stats, np.zeros(ranks.shape, np.bool_)
-    queues = _initial_queues(ranks, n_ranks, keep, stats)
+    if initial is None:
+        queues = _initial_queues(ranks, n_ranks, keep, stats)
+    else:
+        queues = initial[0]
+        stats[_repair_nb.FOUND] += initial[1]
     orig = None
     # keep_topology, "paper": the input ranks of the voxels that change (see the end)
     first = (ranks.reshape(-1).copy() if (topo.any() and method == "paper" and not lazy)
@@ -772,17 +777,27 @@ def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, top
     # ranks: the set that grows is rank 0 (foreground, or background when shrinking); numpy's
     # comparison is the fastest pass that writes them
     ranks = np.empty(vol.shape, np.uint8)
-    (np.not_equal if shrink else np.equal)(flat, 0, out=ranks.reshape(-1).view(np.bool_))
+    fill = np.ones(1, flat.dtype)
+    single = vol.dtype == np.bool_
+    initial = None
+    if flat.dtype.itemsize == 1 and flat.size:
+        # one pass over the mask: the ranks, the initial queue and the fill value
+        from .detection import _repair_queue_mask
+
+        origins, found, fill8, single = _repair_queue_mask(flat.view(np.uint8).reshape(
+            vol.shape), ranks, 0 if shrink else 1)
+        fill.view(np.uint8)[0] = fill8
+        initial = ([origins], found)
+    else:
+        (np.not_equal if shrink else np.equal)(flat, 0, out=ranks.reshape(-1).view(np.bool_))
     fg = 1 if shrink else 0
     topo = np.zeros(2, np.uint8)
     topo[fg] = keep_topology
     unsafe = []
     stats, _, log = _run(ranks, 2, 1, seed, progress, method=method,
                          simple=fg + 1 if (keep_topology or preserve_topology) else 0,
-                         topo=topo, unsafe=unsafe, lazy=True)
-    fill = np.ones(1, flat.dtype)
-    single = vol.dtype == np.bool_
-    if len(log) and not single:
+                         topo=topo, unsafe=unsafe, lazy=True, initial=initial)
+    if len(log) and not single and initial is None:
         fill[0], single = _repair_nb.foreground_value(flat)
     changed = np.zeros(vol.shape, np.bool_)
     ranks_flat = ranks.reshape(-1)
