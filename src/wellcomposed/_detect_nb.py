@@ -788,5 +788,6 @@ def pack_slab(vol, i0, i1, packed, ranks, zero_rank, find):
             packed[p, j, nw] = _U0
         for w in range(nw + 1):
             packed[p, n1, w] = _U0
-    find[1] = np.int64(f)
-    find[2] = 1 if other else 0
+    if want:
+        find[1] = np.int64(f)
+        find[2] = 1 if other else 0

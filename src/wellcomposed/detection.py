@@ -100,8 +100,16 @@ def _scan_binary(vol, *, sites=False, stop=False, progress=None, threads=None, o
     slabs = list(_slabs(vol.shape)) if vol.size else []
     nw = (n2 + 63) // 64
 
+    # one byte per voxel, C order: packed by _detect_nb.pack_slab (no GIL, no padded copy)
+    vol8 = (vol.view(np.uint8) if vol.dtype.itemsize == 1 and vol.flags.c_contiguous
+            and vol.dtype.kind in "biu" else None)
+
     def work(s, i0, i1):
-        packed = _packed_planes(vol, i0, i1)
+        if vol8 is None:
+            packed = _packed_planes(vol, i0, i1)
+        else:
+            packed = np.empty((i1 - i0 + 1, n1 + 1, nw + 1), np.uint64)
+            _detect_nb.pack_slab(vol8, i0, i1, packed, _NO_RANKS, -1, _NO_FIND)
         counts = np.zeros(2, np.int64)
         pos = np.array([0, 0], np.int64)
         parts = []
@@ -196,6 +204,8 @@ def _repair_queue_ranks(ranks, n_ranks, keep, threads=None):
 
 
 _NO_KIND = np.empty(0, np.int8)
+_NO_RANKS = np.empty((1, 1, 1), np.uint8)
+_NO_FIND = np.zeros(3, np.int64)  # find[0] == 0: not written
 
 
 def _sorted_sites(origins, kinds, shape, reverse, ndim):
