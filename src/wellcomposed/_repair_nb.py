@@ -62,6 +62,8 @@ _CENTRE_TO_BLOCK = CENTRE_TO_BLOCK
 # block bit (x * 16 + y * 4 + z) of cube bit u of the centre cube N(q)
 _CENTRE_BITS = np.array([(o[0] + 1) * 16 + (o[1] + 1) * 4 + (o[2] + 1) for o in CUBE_OFFSETS],
                         np.int64)
+# the cube bits t of N(q) in increasing block bit, and those block bits
+_CENTRE_UP = np.sort(_CENTRE_BITS)
 _LOW32 = (1 << 32) - 1
 _U1 = np.uint64(1)
 _U0 = np.uint64(0)
@@ -221,6 +223,21 @@ def _update_room(vals_before, vals_after, t, s_all, i, j, k, n1, n2, buf, starts
     for 27 (see _reserve)."""
     before = _block_mask(vals_before, t)
     after = _block_mask(vals_after, t)
+    s = (before ^ after) & s_all
+    stats[ELIMINATED] += _count_touching(before, s)
+    created = 0
+    for o in range(27):
+        n = _touching_in(after, s, o)
+        if n:
+            created += n
+            _push_room(buf, starts, tails, t,
+                       ((i - 1 + o // 9) * n1 + (j - 1 + (o // 3) % 3)) * n2 + k - 1 + o % 3)
+    stats[CREATED] += created
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _update_masks(before, after, t, s_all, i, j, k, n1, n2, buf, starts, tails, stats):
+    """_update_room from the block sets of rank t before and after the change."""
     s = (before ^ after) & s_all
     stats[ELIMINATED] += _count_touching(before, s)
     created = 0
@@ -1701,33 +1718,36 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                     _update_room(before, vals, t, s, i, j, k, n1, n2, buf, starts, tails, stats)
             continue
         m = _block_mask(vals, r)
-        # growth: B'(q) = choices whose voxels all have a less important rank than r
+        # growth: B'(q) = choices whose voxels all have a less important rank than r (and
+        # not locked): the centre voxels that may join X_r, then one test per choice
+        free8 = 0
+        for t in range(8):
+            v = vals[_CENTRE_BITS[t]]
+            if v > r and not frozen[v]:
+                free8 |= 1 << t
         n_allowed = 0
         for c in range(_N_CHOICES[code]):
-            s = _CENTRE_TO_BLOCK[_CHOICES[code, c]]
-            ok = True
-            for b in range(64):
-                if (s >> np.uint64(b)) & _U1 and (vals[b] <= r or frozen[vals[b]]):
-                    ok = False
-                    break
-            if ok:
-                choice_masks[n_allowed] = s
+            cm = _CHOICES[code, c]
+            if (cm & ~free8) == 0:
+                choice_masks[n_allowed] = _CENTRE_TO_BLOCK[cm]
                 n_allowed += 1
-        for b in range(64):
-            before[b] = vals[b]
         # room for this pop's pushes made here, so that the hot helpers never grow ``buf``
         # (a call that returns an array costs reference counting on every call)
         if tails[keep] + 8 > caps[keep]:
             buf = _reserve(buf, starts, caps, heads, tails, keep, 8)
+        # the centre voxels changed (``before``: their ranks before) and X_r's block set after
         if n_allowed > 0:
             stats[_CASE[code]] += 1
             s = choice_masks[_choose(m, choice_masks, n_allowed, False, rng, cands)]
             n_changed = 1
             changed_ranks[0] = r
-            for b in range(64):
+            for u in range(8):  # in increasing block bit
+                b = _CENTRE_UP[u]
                 if (s >> np.uint64(b)) & _U1:
+                    before[b] = vals[b]
                     n_changed = _note(changed_ranks, n_changed, vals[b])
                     _set_voxel_room(ranks, vals, b, r, i, j, k, buf, starts, tails, keep)
+            m_after = m | s
         else:
             # fall-back removal: choices on the complement of X_r whose voxels all have a rank
             # to go to (always true without locks: every critical A holds a rank below r)
@@ -1737,7 +1757,7 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                 cm = _CHOICES[comp, c]
                 ok = True
                 for t in range(8):
-                    if (cm >> t) & 1 and _fallback_rank(code, t, before, r, frozen) < 0:
+                    if (cm >> t) & 1 and _fallback_rank(code, t, vals, r, frozen) < 0:
                         ok = False
                 if ok:
                     choice_masks[n_ch] = _CENTRE_TO_BLOCK[cm]
@@ -1751,13 +1771,19 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
             s = choice_masks[_choose(m, choice_masks, n_ch, True, rng, cands)]
             n_changed = 1
             changed_ranks[0] = r
+            # the new ranks first (from the ranks before any change), then the writes
+            for t in range(8):
+                b = _CENTRE_BITS[t]
+                if (s >> np.uint64(b)) & _U1:
+                    new_rank[b] = _fallback_rank(code, t, vals, r, frozen)
             for t in range(8):
                 b = _CENTRE_BITS[t]
                 if not (s >> np.uint64(b)) & _U1:
                     continue
-                best = _fallback_rank(code, t, before, r, frozen)
-                n_changed = _note(changed_ranks, n_changed, best)
-                _set_voxel_room(ranks, vals, b, best, i, j, k, buf, starts, tails, keep)
+                before[b] = vals[b]
+                n_changed = _note(changed_ranks, n_changed, new_rank[b])
+                _set_voxel_room(ranks, vals, b, new_rank[b], i, j, k, buf, starts, tails, keep)
+            m_after = m & ~s
         # ranks whose sets changed, in increasing order
         _sort_small(changed_ranks, n_changed)
         for u in range(n_changed):
@@ -1765,7 +1791,17 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
             if t < keep:
                 if tails[t] + 27 > caps[t]:
                     buf = _reserve(buf, starts, caps, heads, tails, t, 27)
-                _update_room(before, vals, t, s, i, j, k, n1, n2, buf, starts, tails, stats)
+                if t == r:
+                    _update_masks(m, m_after, t, s, i, j, k, n1, n2, buf, starts, tails, stats)
+                else:
+                    after_t = _block_mask(vals, t)
+                    before_t = after_t & ~s
+                    for w in range(8):
+                        b = _CENTRE_BITS[w]
+                        if (s >> np.uint64(b)) & _U1 and before[b] == t:
+                            before_t |= _U1 << np.uint64(b)
+                    _update_masks(before_t, after_t, t, s, i, j, k, n1, n2, buf, starts, tails,
+                                  stats)
     return False, buf
 
 
