@@ -17,6 +17,45 @@ _PACKED = PACKED_COUNTS
 _C1_FACES = C1_FACES.astype(np.int64)
 _C2 = C2
 _LOW32 = (1 << 32) - 1
+_W0 = np.uint64(0)
+_W1 = np.uint64(1)
+
+
+# --- bit-packing: 64 bytes -> one word by one vector compare --------------------------------
+# (numba's loops over 64 bytes compile to narrow vector code; these intrinsics give LLVM the
+# compare of a <64 x i8> vector and its <64 x i1> mask as one i64, which it lowers to a single
+# mask instruction where the CPU has one, e.g. vptestmb + kmovq on AVX-512, pmovmskb on AVX2)
+
+_V64 = ir.VectorType(ir.IntType(8), 64)
+
+
+def _load64(context, builder, aryty, ary, start):
+    data = context.make_array(aryty)(context, builder, ary).data
+    return builder.load(builder.bitcast(builder.gep(data, [start]), _V64.as_pointer()), align=1)
+
+
+@intrinsic
+def _nonzero64(typingctx, arr, start):
+    """Bits of (arr.flat[start + b] != 0), b < 64, for a C-contiguous one-byte array."""
+    sig = types.uint64(arr, types.intp)
+
+    def codegen(context, builder, signature, args):
+        v = _load64(context, builder, signature.args[0], args[0], args[1])
+        ne = builder.icmp_unsigned("!=", v, ir.Constant(_V64, None))
+        return builder.bitcast(ne, ir.IntType(64))
+
+    return sig, codegen
+
+
+@intrinsic
+def _cttz(typingctx, x):
+    """Index of the lowest set bit of a nonzero uint64."""
+    sig = types.int64(types.uint64)
+
+    def codegen(context, builder, signature, args):
+        return builder.cttz(args[0], ir.Constant(ir.IntType(1), 1))
+
+    return sig, codegen
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -283,7 +322,9 @@ def scan_values_slab(vol, lo, i0, i1, pos, seen, c1, c2, dist, stop, sites,
     """
     n0, n1, n2 = vol.shape
     base = lo[0]
-    flags = np.empty(n2, np.bool_)
+    n_words = (n2 + 63) // 64
+    flags = np.zeros(64 * n_words, np.bool_)  # past n2: always False
+    chg = np.zeros(64 * n_words, np.bool_)
     crit_slot = np.empty(8, np.int64)
     crit_code = np.empty(8, np.int64)
     face_labs = np.empty((3, 2), np.int64)
@@ -312,116 +353,124 @@ def scan_values_slab(vol, lo, i0, i1, pos, seen, c1, c2, dist, stop, sites,
                 seen[np.int64(r00[0] - base)] = 1
                 continue
             _crit_flags(r00, r01, r10, r11, n2, flags)
+            chg[0] = False
+            for k in range(1, n2):
+                chg[k] = r00[k] != r00[k - 1]
             base_index = (i * n1 + j) * n2
             inside_row = _inside_bits(hi, hj, True)
-            prev = r00[0]
-            seen[np.int64(prev - base)] = 1
-            for k in range(n2):
-                x = r00[k]
-                if x != prev:  # every value of the row r00, marked where it starts
-                    seen[np.int64(x - base)] = 1
-                    prev = x
-                if not flags[k]:
-                    continue
-                kk = k + 1
-                inside = inside_row
-                if kk == n2:
-                    kk = k  # column k again, masked out
-                    inside = _inside_bits(hi, hj, False)
-                v0 = r00[k]
-                code0 = _eq_bits(r00, r01, r10, r11, k, kk, v0) & inside
-                rest = inside & ~code0
-                t1 = 0
-                while not (rest >> t1) & 1:
-                    t1 += 1
-                v1 = _voxel(r00, r01, r10, r11, k, kk, t1)
-                code1 = _eq_bits(r00, r01, r10, r11, k, kk, v1) & inside
-                s0 = np.int64(v0 - base)
-                s1 = np.int64(v1 - base)
-                seen[s0] = 1
-                seen[s1] = 1
-                n_crit = 0
-                if code0 | code1 == inside:  # two values (the usual case)
-                    if _C1_FACES[code0] | _C2[code0]:
-                        crit_slot[n_crit] = s0
-                        crit_code[n_crit] = code0
-                        n_crit += 1
-                    if _C1_FACES[code1] | _C2[code1]:
-                        crit_slot[n_crit] = s1
-                        crit_code[n_crit] = code1
-                        n_crit += 1
-                    if n_crit == 0:
+            seen[np.int64(r00[0] - base)] = 1
+            # the columns flagged or where r00 changes value, 64 at a time by their bits
+            for w in range(n_words):
+                fw = _nonzero64(flags, 64 * w)
+                cw = _nonzero64(chg, 64 * w)
+                todo = fw | cw
+                while todo != _W0:
+                    b = _cttz(todo)
+                    todo &= todo - _W1
+                    k = 64 * w + b
+                    if (cw >> np.uint64(b)) & _W1:  # every value of r00, where it starts
+                        seen[np.int64(r00[k] - base)] = 1
+                    if not (fw >> np.uint64(b)) & _W1:
                         continue
-                else:  # three or more values: every value with its code
-                    left = inside
-                    while left:
-                        t = 0
-                        while not (left >> t) & 1:
-                            t += 1
-                        v = _voxel(r00, r01, r10, r11, k, kk, t)
-                        code = _eq_bits(r00, r01, r10, r11, k, kk, v) & inside
-                        left &= ~code
-                        sv = np.int64(v - base)
-                        seen[sv] = 1
-                        if _C1_FACES[code] | _C2[code]:
-                            crit_slot[n_crit] = sv
-                            crit_code[n_crit] = code
+                    kk = k + 1
+                    inside = inside_row
+                    if kk == n2:
+                        kk = k  # column k again, masked out
+                        inside = _inside_bits(hi, hj, False)
+                    v0 = r00[k]
+                    code0 = _eq_bits(r00, r01, r10, r11, k, kk, v0) & inside
+                    rest = inside & ~code0
+                    t1 = 0
+                    while not (rest >> t1) & 1:
+                        t1 += 1
+                    v1 = _voxel(r00, r01, r10, r11, k, kk, t1)
+                    code1 = _eq_bits(r00, r01, r10, r11, k, kk, v1) & inside
+                    s0 = np.int64(v0 - base)
+                    s1 = np.int64(v1 - base)
+                    seen[s0] = 1
+                    seen[s1] = 1
+                    n_crit = 0
+                    if code0 | code1 == inside:  # two values (the usual case)
+                        if _C1_FACES[code0] | _C2[code0]:
+                            crit_slot[n_crit] = s0
+                            crit_code[n_crit] = code0
                             n_crit += 1
-                    if n_crit == 0:
-                        continue
-                face_n[0] = 0
-                face_n[1] = 0
-                face_n[2] = 0
-                n_cube = 0
-                for q in range(n_crit):
-                    r = crit_slot[q]
-                    code = crit_code[q]
-                    faces = _C1_FACES[code]
-                    if faces:
-                        for d in range(3):
-                            if faces >> d & 1:
-                                c1[r] += 1
-                                face_labs[d, face_n[d]] = r
-                                face_n[d] += 1
-                    elif _C2[code]:
-                        c2[r] += 1
-                        cube_labs[n_cube] = r
-                        n_cube += 1
-                for d in range(3):
-                    nl = face_n[d]
-                    if nl == 0:
-                        continue
-                    dist[0] += 1
-                    if sites:
-                        origin[m] = base_index + k
-                        kind[m] = d
-                        a = face_labs[d, 0]
-                        b = face_labs[d, 1] if nl == 2 else -1
-                        if nl == 2 and b < a:
-                            a, b = b, a
-                        labs[m, 0] = a
-                        labs[m, 1] = b
-                        labs[m, 2] = -1
-                        labs[m, 3] = -1
-                    m += 1
-                if n_cube:
-                    dist[1] += 1
-                    if sites:
-                        origin[m] = base_index + k
-                        kind[m] = 3
-                        for t in range(n_cube):  # insertion sort of at most 4 slots
-                            x = cube_labs[t]
-                            u = t
-                            while u > 0 and labs[m, u - 1] > x:
-                                labs[m, u] = labs[m, u - 1]
-                                u -= 1
-                            labs[m, u] = x
-                        for t in range(n_cube, 4):
-                            labs[m, t] = -1
-                    m += 1
-                if stop and m:
-                    pos[0] = i1
-                    return m
+                        if _C1_FACES[code1] | _C2[code1]:
+                            crit_slot[n_crit] = s1
+                            crit_code[n_crit] = code1
+                            n_crit += 1
+                        if n_crit == 0:
+                            continue
+                    else:  # three or more values: every value with its code
+                        left = inside
+                        while left:
+                            t = 0
+                            while not (left >> t) & 1:
+                                t += 1
+                            v = _voxel(r00, r01, r10, r11, k, kk, t)
+                            code = _eq_bits(r00, r01, r10, r11, k, kk, v) & inside
+                            left &= ~code
+                            sv = np.int64(v - base)
+                            seen[sv] = 1
+                            if _C1_FACES[code] | _C2[code]:
+                                crit_slot[n_crit] = sv
+                                crit_code[n_crit] = code
+                                n_crit += 1
+                        if n_crit == 0:
+                            continue
+                    face_n[0] = 0
+                    face_n[1] = 0
+                    face_n[2] = 0
+                    n_cube = 0
+                    for q in range(n_crit):
+                        r = crit_slot[q]
+                        code = crit_code[q]
+                        faces = _C1_FACES[code]
+                        if faces:
+                            for d in range(3):
+                                if faces >> d & 1:
+                                    c1[r] += 1
+                                    face_labs[d, face_n[d]] = r
+                                    face_n[d] += 1
+                        elif _C2[code]:
+                            c2[r] += 1
+                            cube_labs[n_cube] = r
+                            n_cube += 1
+                    for d in range(3):
+                        nl = face_n[d]
+                        if nl == 0:
+                            continue
+                        dist[0] += 1
+                        if sites:
+                            origin[m] = base_index + k
+                            kind[m] = d
+                            a = face_labs[d, 0]
+                            b = face_labs[d, 1] if nl == 2 else -1
+                            if nl == 2 and b < a:
+                                a, b = b, a
+                            labs[m, 0] = a
+                            labs[m, 1] = b
+                            labs[m, 2] = -1
+                            labs[m, 3] = -1
+                        m += 1
+                    if n_cube:
+                        dist[1] += 1
+                        if sites:
+                            origin[m] = base_index + k
+                            kind[m] = 3
+                            for t in range(n_cube):  # insertion sort of at most 4 slots
+                                x = cube_labs[t]
+                                u = t
+                                while u > 0 and labs[m, u - 1] > x:
+                                    labs[m, u] = labs[m, u - 1]
+                                    u -= 1
+                                labs[m, u] = x
+                            for t in range(n_cube, 4):
+                                labs[m, t] = -1
+                        m += 1
+                    if stop and m:
+                        pos[0] = i1
+                        return m
     pos[0] = i1
     return m
 
@@ -657,32 +706,6 @@ def gather_points(x, order, first_col, out):
 
 
 
-
-
-# --- bit-packing: 64 bytes -> one word by one vector compare --------------------------------
-# (numba's loops over 64 bytes compile to narrow vector code; these intrinsics give LLVM the
-# compare of a <64 x i8> vector and its <64 x i1> mask as one i64, which it lowers to a single
-# mask instruction where the CPU has one, e.g. vptestmb + kmovq on AVX-512, pmovmskb on AVX2)
-
-_V64 = ir.VectorType(ir.IntType(8), 64)
-
-
-def _load64(context, builder, aryty, ary, start):
-    data = context.make_array(aryty)(context, builder, ary).data
-    return builder.load(builder.bitcast(builder.gep(data, [start]), _V64.as_pointer()), align=1)
-
-
-@intrinsic
-def _nonzero64(typingctx, arr, start):
-    """Bits of (arr.flat[start + b] != 0), b < 64, for a C-contiguous one-byte array."""
-    sig = types.uint64(arr, types.intp)
-
-    def codegen(context, builder, signature, args):
-        v = _load64(context, builder, signature.args[0], args[0], args[1])
-        ne = builder.icmp_unsigned("!=", v, ir.Constant(_V64, None))
-        return builder.bitcast(ne, ir.IntType(64))
-
-    return sig, codegen
 
 
 @intrinsic
