@@ -618,7 +618,8 @@ def repair_scan_ranks_slab(ranks, n_ranks, keep, i0, i1, out, n, found):
     (n, first slice not scanned).
     """
     n0, n1, n2 = ranks.shape
-    flags = np.empty(n2, np.bool_)
+    n_words = (n2 + 63) // 64
+    flags = np.zeros(64 * n_words, np.bool_)  # past n2: always False
     crit = np.empty(8, np.int64)
     per_slice = min(keep, 8) * n1 * n2
     for i in range(i0, i1):
@@ -636,36 +637,38 @@ def repair_scan_ranks_slab(ranks, n_ranks, keep, i0, i1, out, n, found):
             _crit_flags(r00, r01, r10, r11, n2, flags)
             base = (i * n1 + j) * n2
             inside_row = _inside_bits(hi, hj, True)
-            for k in range(n2):
-                if not flags[k]:
-                    continue
-                kk = k + 1
-                inside = inside_row
-                if kk == n2:
-                    kk = k
-                    inside = _inside_bits(hi, hj, False)
-                left = inside
-                n_crit = 0
-                while left:
-                    t = 0
-                    while not (left >> t) & 1:
-                        t += 1
-                    v = _voxel(r00, r01, r10, r11, k, kk, t)
-                    code = _eq_bits(r00, r01, r10, r11, k, kk, v) & inside
-                    left &= ~code
-                    r = np.int64(v)
-                    if r < keep and (_C1_FACES[code] | _C2[code]):
-                        packed = _PACKED[code]
-                        found[0] += (packed & _LOW32) + (packed >> 32)
-                        u = n_crit  # insertion: ranks ascending
-                        while u > 0 and crit[u - 1] > r:
-                            crit[u] = crit[u - 1]
-                            u -= 1
-                        crit[u] = r
-                        n_crit += 1
-                for q in range(n_crit):
-                    out[n] = (base + k) * keep + crit[q]
-                    n += 1
+            for w in range(n_words):  # the flagged columns, 64 at a time by their bits
+                todo = _nonzero64(flags, 64 * w)
+                while todo != _W0:
+                    k = 64 * w + _cttz(todo)
+                    todo &= todo - _W1
+                    kk = k + 1
+                    inside = inside_row
+                    if kk == n2:
+                        kk = k
+                        inside = _inside_bits(hi, hj, False)
+                    left = inside
+                    n_crit = 0
+                    while left:
+                        t = 0
+                        while not (left >> t) & 1:
+                            t += 1
+                        v = _voxel(r00, r01, r10, r11, k, kk, t)
+                        code = _eq_bits(r00, r01, r10, r11, k, kk, v) & inside
+                        left &= ~code
+                        r = np.int64(v)
+                        if r < keep and (_C1_FACES[code] | _C2[code]):
+                            packed = _PACKED[code]
+                            found[0] += (packed & _LOW32) + (packed >> 32)
+                            u = n_crit  # insertion: ranks ascending
+                            while u > 0 and crit[u - 1] > r:
+                                crit[u] = crit[u - 1]
+                                u -= 1
+                            crit[u] = r
+                            n_crit += 1
+                    for q in range(n_crit):
+                        out[n] = (base + k) * keep + crit[q]
+                        n += 1
     return n, i1
 
 
