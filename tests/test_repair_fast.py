@@ -86,3 +86,24 @@ def test_fill_value_found_across_slabs(values):
     added = a.image[a.changed]
     assert set(np.unique(added)) == {values[0] if values[0] == values[1] or not values[1]
                                      else values[1] if not values[0] else 1}
+
+
+@pytest.mark.parametrize("dtype,offset", [(np.uint8, 0), (np.uint8, 250), (np.int8, -4),
+                                          (np.bool_, 0)])
+@pytest.mark.parametrize("n_labels", [2, 3, 5, 8, 9])
+def test_label_output_in_place_matches_the_copy_path(dtype, offset, n_labels):
+    # one-byte labels, at most 8 of them: the rank buffer becomes the output in place; as int32
+    # the output is a copy of the input rewritten at the logged voxels: the same result
+    if dtype == np.bool_:
+        n_labels = 2
+    labels = np.random.default_rng(n_labels).integers(0, n_labels, (12, 13, 14)) + offset
+    small = labels.astype(dtype)
+    small.setflags(write=False)
+    a = wc.repair_labels(small, seed=5)
+    b = wc.repair_labels(small.astype(np.int32), seed=5)  # the same values (uint8 wraps)
+    assert a.image.dtype == small.dtype
+    np.testing.assert_array_equal(a.image.astype(np.int32), b.image)
+    np.testing.assert_array_equal(a.changed, b.changed)
+    np.testing.assert_array_equal(a.changed, a.image != small)
+    assert a.stats.changed == b.stats.changed == int(a.changed.sum()) > 0
+    assert wc.is_well_composed(a.image)

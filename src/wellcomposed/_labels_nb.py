@@ -135,3 +135,23 @@ def apply_few(flat, keys, ranks, out):
         r = q6 if x == k6 else r
         r = q7 if x == k7 else r
         out[t] = r
+
+
+@njit(cache=True, nogil=True)
+def ranks_to_values_few(buf, values):
+    """buf[t] = values[buf[t]] in place: ``buf`` one-byte ranks (below _FEW), ``values`` _FEW
+    entries of buf's dtype (the labels' bytes; pad with copies of the first)."""
+    q1, q2, q3, q4, q5, q6, q7 = (values[1], values[2], values[3], values[4], values[5],
+                                  values[6], values[7])
+    q0 = values[0]
+    for t in range(buf.shape[0]):
+        x = buf[t]
+        r = q0
+        r = q1 if x == 1 else r
+        r = q2 if x == 2 else r
+        r = q3 if x == 3 else r
+        r = q4 if x == 4 else r
+        r = q5 if x == 5 else r
+        r = q6 if x == 6 else r
+        r = q7 if x == 7 else r
+        buf[t] = r

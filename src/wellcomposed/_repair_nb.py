@@ -1901,3 +1901,16 @@ def finish_labels_at(ranks_flat, values, vol_flat, where, out_flat, changed_flat
             changed_flat[p] = True
             count += 1
     return count
+
+
+@njit(cache=True, nogil=True)
+def mark_labels_at(ranks_flat, values, vol_flat, where, changed_flat):
+    """:func:`finish_labels_at` without the output: mark ``changed_flat`` at the voxels
+    ``where`` (repeats allowed) whose label ``values[rank]`` differs from the input; returns
+    the number of changed voxels."""
+    count = 0
+    for p in where:
+        if values[ranks_flat[p]] != vol_flat[p] and not changed_flat[p]:
+            changed_flat[p] = True
+            count += 1
+    return count

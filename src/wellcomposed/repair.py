@@ -7,7 +7,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import _descent_nb, _repair_nb
+from . import _descent_nb, _labels_nb, _repair_nb
 from ._labels import from_ranks, label_values, to_ranks
 from ._tables import CASE_NAMES
 from ._validation import as_volume, native_c_contiguous
@@ -971,11 +971,22 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
                                           != flat[moved])
     n_changed = None
     if method != "exact" and lazy:
-        out = flat.copy()
         changed = np.zeros(vol.shape, np.bool_)
-        vals = values.view(np.uint8) if values.dtype == np.bool_ else values
-        n_changed = _repair_nb.finish_labels_at(ranks.reshape(-1), vals.astype(flat.dtype),
-                                                flat, log[0], out, changed.reshape(-1))
+        vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
+        ranks_flat = ranks.reshape(-1)
+        if n <= _labels_nb._FEW and ranks.dtype.itemsize == flat.dtype.itemsize and n:
+            # few labels, one byte: the rank buffer becomes the output in place (a vectorized
+            # pass over memory already in use, instead of a new copy of the input)
+            n_changed = _repair_nb.mark_labels_at(ranks_flat, vals, flat, log[0],
+                                                  changed.reshape(-1))
+            few = np.concatenate([vals, vals[:1].repeat(_labels_nb._FEW - n)])
+            buf = ranks_flat.view(np.uint8)
+            _labels_nb.ranks_to_values_few(buf, few.view(np.uint8))
+            out = buf.view(flat.dtype)
+        else:
+            out = flat.copy()
+            n_changed = _repair_nb.finish_labels_at(ranks_flat, vals, flat, log[0], out,
+                                                    changed.reshape(-1))
         image = out.reshape(vol.shape)
         if vol.dtype == np.bool_:
             image = image.view(np.bool_)
