@@ -168,3 +168,34 @@ def test_pack_slab_matches_packbits(n2, values):
             nonzero = vol[i0:i1][vol[i0:i1] != 0]  # in C order
             first = nonzero[0] if nonzero.size else 0
             assert find[1] == first and find[2] == int(np.any(nonzero != first))
+
+
+def test_vector_intrinsics_have_a_pure_python_fallback():
+    # under NUMBA_DISABLE_JIT=1 (make coverage) the kernels run as Python and the @intrinsic
+    # helpers (_nonzero64, _cttz, ...) are replaced by numpy equivalents: same results
+    import json
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import json, numpy as np, wellcomposed as wc\n"
+        "m = np.random.default_rng(0).random((5, 6, 70)) < 0.4\n"
+        "lab = np.random.default_rng(1).integers(0, 3, (4, 5, 70)).astype(np.uint8)\n"
+        "r = wc.repair(m.astype(np.uint8), seed=1)\n"
+        "q = wc.repair_labels(lab, seed=1)\n"
+        "print(json.dumps([list(wc.count_critical(m)), wc.count_critical_labels(lab).total,"
+        " int(r.image.sum()), r.stats.changed, int(q.image.astype(int).sum()), "
+        "q.stats.changed]))\n"
+    )
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, check=True, timeout=300)
+    m = np.random.default_rng(0).random((5, 6, 70)) < 0.4
+    lab = np.random.default_rng(1).integers(0, 3, (4, 5, 70)).astype(np.uint8)
+    r = wc.repair(m.astype(np.uint8), seed=1)
+    q = wc.repair_labels(lab, seed=1)
+    expect = [list(wc.count_critical(m)), wc.count_critical_labels(lab).total,
+              int(r.image.sum()), r.stats.changed, int(q.image.astype(int).sum()),
+              q.stats.changed]
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == expect

@@ -8,7 +8,7 @@ of the last slices exactly once and never invents a configuration (see docs/algo
 
 import numpy as np
 from llvmlite import ir
-from numba import njit, types
+from numba import config, njit, types
 from numba.extending import intrinsic
 
 from ._tables import C1_FACES, C2, PACKED_COUNTS
@@ -817,3 +817,26 @@ def pack_slab(vol, i0, i1, packed, ranks, zero_rank, find):
     if want:
         find[1] = np.int64(f)
         find[2] = 1 if other else 0
+
+
+if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from numpy
+
+    def _bits_of(nonzero):
+        return np.uint64(int.from_bytes(np.packbits(nonzero, bitorder="little").tobytes(),
+                                        "little"))
+
+    def _nonzero64(arr, start):  # noqa: F811
+        return _bits_of(arr.reshape(-1)[start:start + 64] != 0)
+
+    def _nonzero64_ranks(arr, ranks, start, rz):  # noqa: F811
+        nonzero = arr.reshape(-1)[start:start + 64] != 0
+        ranks.reshape(-1)[start:start + 64] = nonzero.astype(np.uint8) ^ np.uint8(rz)
+        return _bits_of(nonzero)
+
+    def _other64(arr, start, f):  # noqa: F811
+        x = arr.reshape(-1)[start:start + 64]
+        return _bits_of((x != 0) & (x != f))
+
+    def _cttz(x):  # noqa: F811
+        x = int(x)
+        return (x & -x).bit_length() - 1
