@@ -1,5 +1,6 @@
 """Find and count critical configurations (paper §4, Definitions 4.2 and 4.3)."""
 
+import itertools
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -392,6 +393,31 @@ def _n_threads(threads):
     return n
 
 
+_POOL = None  # worker threads shared by every scan (created on first use, grown as needed)
+_POOL_SIZE = 0
+_POOL_LOCK = threading.Lock()
+
+
+def _workers(n):
+    """A thread pool of at least ``n`` workers, kept for later calls: a scan then costs no
+    thread start-up."""
+    global _POOL, _POOL_SIZE
+    with _POOL_LOCK:
+        if _POOL is None or _POOL_SIZE < n:
+            _POOL = ThreadPoolExecutor(n, thread_name_prefix="wellcomposed-scan")
+            _POOL_SIZE = n
+        return _POOL
+
+
+def _forget_pool():
+    global _POOL, _POOL_SIZE
+    _POOL, _POOL_SIZE = None, 0
+
+
+if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's threads
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
 def _map_slabs(work, slabs, *, threads, progress, offset=0, total=None, stop=None):
     """``work(s, i0, i1)`` for every slab, on ``threads`` threads (the kernels release the GIL).
 
@@ -399,6 +425,11 @@ def _map_slabs(work, slabs, *, threads, progress, offset=0, total=None, stop=Non
     number of threads. ``progress(offset + done, total)`` is asked in the calling thread as
     slabs finish; ``False`` cancels (pending slabs are skipped) with RepairCancelled. With
     ``stop(result)`` true, later slabs are skipped and the results so far are returned.
+
+    With several threads the calling thread scans too: every thread takes the next slab not
+    taken yet, so the caller never sleeps on a slab another thread has not started (on a
+    loaded machine a thread woken up can wait for a CPU for milliseconds), and the results
+    are reordered by slab at the end.
     """
     total = offset + len(slabs) if total is None else total
     n = min(_n_threads(threads), len(slabs))
@@ -412,25 +443,60 @@ def _map_slabs(work, slabs, *, threads, progress, offset=0, total=None, stop=Non
             _cancelled(progress, offset + s + 1, total)
         return results
     halt = threading.Event()
+    claim = itertools.count()  # next() is atomic under the GIL
+    out = [None] * len(slabs)
+    finished = [False] * len(slabs)
+    errors = []
 
-    def task(s, i0, i1):
-        if halt.is_set():
-            return None
-        return work(s, i0, i1)
+    def drain(main):
+        while not halt.is_set():
+            s = next(claim)
+            if s >= len(slabs):
+                return
+            try:
+                r = work(s, *slabs[s])
+            except BaseException as exc:  # re-raised in the calling thread
+                errors.append(exc)
+                halt.set()
+                return
+            out[s] = r
+            finished[s] = True
+            if stop is not None and stop(r):
+                halt.set()
+            if main:
+                report()
 
-    with ThreadPoolExecutor(n) as pool:
-        futures = [pool.submit(task, s, i0, i1) for s, (i0, i1) in enumerate(slabs)]
-        try:
-            for s, f in enumerate(futures):
-                r = f.result()
-                results.append(r)
-                if stop is not None and stop(r):
-                    halt.set()
-                    break
-                _cancelled(progress, offset + s + 1, total)
-        except BaseException:
-            halt.set()
-            raise
+    reported = [0]
+
+    def report():  # progress of the finished prefix, in the calling thread only
+        while reported[0] < len(slabs) and finished[reported[0]]:
+            s = reported[0]
+            if stop is not None and stop(out[s]):
+                return
+            reported[0] += 1
+            _cancelled(progress, offset + s + 1, total)
+
+    pool = _workers(n - 1)
+    futures = [pool.submit(drain, False) for _ in range(n - 1)]
+    try:
+        drain(True)
+    except BaseException:
+        halt.set()
+        raise
+    finally:
+        for f in futures:
+            f.result()
+    if errors:
+        raise errors[0]
+    for s in range(len(slabs)):
+        if not finished[s]:
+            break
+        results.append(out[s])
+        if stop is not None and stop(out[s]):
+            break
+        if s >= reported[0]:
+            reported[0] = s + 1
+            _cancelled(progress, offset + s + 1, total)
     return results
 
 
