@@ -484,8 +484,11 @@ def _map_slabs(work, slabs, *, threads, progress, offset=0, total=None, stop=Non
         halt.set()
         raise
     finally:
+        # a task still queued (the pool busy with another caller's scan) has no slab left to
+        # take: cancel it rather than wait for it; a running one finishes its slab
         for f in futures:
-            f.result()
+            if not f.cancel():
+                f.result()
     if errors:
         raise errors[0]
     for s in range(len(slabs)):
