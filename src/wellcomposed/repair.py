@@ -64,12 +64,16 @@ class RepairStats:
         fix-up pass did not mend it (each voxel an index tuple; labels checked whole and
         found intact are left out, see :func:`repair_labels`). Empty: every label keeps its
         components and cavities (tunnels may differ).
+    topology_unchecked : ``keep_topology`` only: the labels of ``topology_breaks`` that are
+        listed without a check (too big to check whole, see :func:`repair_labels`): they *may*
+        be split. The others of ``topology_breaks`` were checked and found split, or with a new
+        component or cavity.
     unsafe : the number of such changes (pops), 0 without ``keep_topology``.
     demotions : ``keep_topology`` only: removals that gave voxels to a less important label
         because that kept both labels' topology (see :func:`repair_labels`).
     reconnected, dissolved : ``keep_topology`` only (:func:`repair_labels`): pieces of a label
         cut off by an unsafe change that the fix-up pass joined back to the label by one voxel,
-        or dissolved into their neighbours (at most 64 voxels each), staying well-composed.
+        or dissolved into their neighbours (at most 128 voxels each), staying well-composed.
     undone_components, restored_voxels : what the ``min_component`` post-pass gave back.
     changed : voxels changed.
     seconds : wall time.
@@ -90,6 +94,7 @@ class RepairStats:
     solver: Optional[dict] = None
     topology: Optional[dict] = None
     topology_breaks: dict = field(default_factory=dict)
+    topology_unchecked: tuple = ()
     unsafe: int = 0
     demotions: int = 0
     reconnected: int = 0
@@ -457,11 +462,13 @@ def _topology_breaks(unsafe, n_ranks, shape, ndim, label_of):
     return out
 
 
-#: keep_topology's fix-up pass: the largest piece cut off it reconnects or dissolves (voxels)
-_FIX_BUDGET = 128
+#: keep_topology's fix-up pass: the largest piece cut off it reconnects (voxels), and the
+#: largest it dissolves into its neighbours instead when no bridge joins it
+_FIX_BUDGET = 4096
+_DISSOLVE_MAX = 128
 #: a reported label is checked against the input as a whole (and dropped from the report when
 #: its components and cavities are the input's) when the box around its changes
-#: (_repair_nb.change_box) is at most this big
+#: (_repair_nb.change_box) is at most this big; a bigger one stays listed, unchecked
 _VERIFY_MAX = 1 << 21
 
 
@@ -469,6 +476,8 @@ _VERIFY_MAX = 1 << 21
 #: such a run may take
 _RERUN_TRIES = 12
 _RERUN_POPS = 20000
+#: the largest piece (voxels) these bridges are tried for
+_RERUN_MAX = _FIX_BUDGET
 
 
 def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
@@ -487,7 +496,8 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
     visited = np.zeros(ranks.size, np.uint8)
     left = np.empty(len(codes) * 4 + 4, np.int64)
     n_moved, bridged, dissolved, n_left = _repair_nb.fix_splits(
-        ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left, monotone)
+        ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left, monotone,
+        _DISSOLVE_MAX)
     moved = [moved[:n_moved]]
     snap = None
     keep = 1 if n <= 2 else n
@@ -499,9 +509,9 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
         seed, L = divmod(code, n)
         if flat_ranks[seed] != L:
             continue
-        size = _repair_nb.piece_size(ranks, L, seed, _FIX_BUDGET, visited, comp)
-        if size > _FIX_BUDGET:
-            continue  # joined by an earlier bridge
+        size = _repair_nb.piece_size(ranks, L, seed, _RERUN_MAX, visited, comp)
+        if size > _RERUN_MAX:
+            continue  # joined by an earlier bridge, or too big for these tries
         nc = _repair_nb.bridge_candidates(ranks, n, frozen, topo, seed, L, _FIX_BUDGET, visited,
                                           cands, monotone)
         for w in cands[:min(nc, _RERUN_TRIES)].tolist():
@@ -548,14 +558,15 @@ def _rerun_from(ranks, n, keep, frozen, topo, w, monotone=False):
 
 def _verify_breaks(breaks, image, ranks, flat, values, used, where):
     """Drop from ``breaks`` the labels whose components and cavities are, as a whole, the
-    input's (_repair_nb.label_intact; an unsafe step need not break its label, and the fix-up
-    may have mended it). Each label is checked in the box of _repair_nb.change_box around its
-    changed voxels (grown until no face holds it), not by a pass over the volume; a label whose
-    box grows past _VERIFY_MAX voxels stays. ``image`` the output, ``ranks`` the run's (for
+    input's (an unsafe step need not break its label, and the fix-up may have mended it);
+    return (breaks, labels left in it unchecked). Each label is checked whole
+    (_repair_nb.label_intact) in the box of _repair_nb.change_box around its changed voxels
+    (grown until no face holds it), not by a pass over the volume; a label whose box grows
+    past _VERIFY_MAX voxels stays, unchecked. ``image`` the output, ``ranks`` the run's (for
     the shape), ``flat`` the input, flat, ``where`` every voxel that differs from the input
     (repeats and unchanged voxels allowed)."""
     if not breaks:
-        return breaks
+        return breaks, ()
     rank_of = {v: r for r, v in enumerate(used)}
     vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
     out_flat = np.ascontiguousarray(image).reshape(-1)
@@ -565,6 +576,7 @@ def _verify_breaks(breaks, image, ranks, flat, values, used, where):
     lo = np.empty(3, np.int64)
     hi = np.empty(3, np.int64)
     out = dict(breaks)
+    unchecked = []
     for label in list(breaks):
         value = vals[rank_of[label]]
         b_value = out_flat.dtype.type(value)
@@ -573,7 +585,9 @@ def _verify_breaks(breaks, image, ranks, flat, values, used, where):
         if found == 0 or (found == 1 and _repair_nb.label_intact(
                 flat, value, out_flat, b_value, ranks.shape, lo, hi)):
             del out[label]
-    return out
+        elif found < 0:
+            unchecked.append(label)
+    return out, tuple(unchecked)
 
 
 def _check_time_limit(time_limit, method):
@@ -879,12 +893,14 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         also get ``preserve_topology`` for their descent and undo pass. Where no change keeps
         the topology, the paper's choice is made (``stats.unsafe`` counts those pops); a
         fix-up pass then joins back (one voxel, possibly followed by a local keep_topology
-        run) or dissolves into its neighbours each piece of at most 128 voxels cut off there,
-        staying well-composed (``stats.reconnected``, ``stats.dissolved``).
+        run) each piece of at most 4096 voxels cut off there, or dissolves one of at most 128
+        into its neighbours, staying well-composed (``stats.reconnected``,
+        ``stats.dissolved``).
         ``stats.topology_breaks`` maps each label still possibly split (or with a new component
         or cavity) to the voxel positions of its unsafe steps; a label is listed only if a check
         of every component its changes touch (in a box of at most 2**21 voxels around them,
-        else it stays listed) finds it broken.
+        else it stays listed, unchecked, and is also named in ``stats.topology_unchecked``)
+        finds it broken.
         Empty: no label was split, gained a component or a cavity. Not for "exact".
     seed, method, time_limit, topology, progress
         As in :func:`repair` (``topology`` reports every non-zero label). ``"exact"`` minimizes
@@ -999,10 +1015,12 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     used = tuple(_py_list(values))
     if method != "exact":
         breaks = _topology_breaks(unsafe, n, vol.shape, ndim, lambda r: used[r])
+        unchecked = ()
         if keep_topology and breaks:
             # the post pass (min_component) may undo voxels the log does not hold
             where = log[0] if lazy and post == (0, 0) else np.flatnonzero(changed)
-            breaks = _verify_breaks(breaks, image, ranks, flat, values, used, where)
+            breaks, unchecked = _verify_breaks(breaks, image, ranks, flat, values, used,
+                                               where)
     del ranks, flat
     if ndim == 2:
         image, changed = image[0], changed[0]
@@ -1010,6 +1028,7 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     result_stats.solver = solver
     if method != "exact":
         result_stats.topology_breaks = breaks
+        result_stats.topology_unchecked = unchecked
         result_stats.reconnected, result_stats.dissolved = fixes
     if topology:
         result_stats.topology = _topology_pair(np.asarray(labels), image)
