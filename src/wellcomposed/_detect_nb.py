@@ -7,7 +7,9 @@ of the last slices exactly once and never invents a configuration (see docs/algo
 """
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import config, njit, types
+from numba.extending import intrinsic
 
 from ._tables import C1_FACES, C2, PACKED_COUNTS
 
@@ -15,6 +17,45 @@ _PACKED = PACKED_COUNTS
 _C1_FACES = C1_FACES.astype(np.int64)
 _C2 = C2
 _LOW32 = (1 << 32) - 1
+_W0 = np.uint64(0)
+_W1 = np.uint64(1)
+
+
+# --- bit-packing: 64 bytes -> one word by one vector compare --------------------------------
+# (numba's loops over 64 bytes compile to narrow vector code; these intrinsics give LLVM the
+# compare of a <64 x i8> vector and its <64 x i1> mask as one i64, which it lowers to a single
+# mask instruction where the CPU has one, e.g. vptestmb + kmovq on AVX-512, pmovmskb on AVX2)
+
+_V64 = ir.VectorType(ir.IntType(8), 64)
+
+
+def _load64(context, builder, aryty, ary, start):
+    data = context.make_array(aryty)(context, builder, ary).data
+    return builder.load(builder.bitcast(builder.gep(data, [start]), _V64.as_pointer()), align=1)
+
+
+@intrinsic
+def _nonzero64(typingctx, arr, start):
+    """Bits of (arr.flat[start + b] != 0), b < 64, for a C-contiguous one-byte array."""
+    sig = types.uint64(arr, types.intp)
+
+    def codegen(context, builder, signature, args):
+        v = _load64(context, builder, signature.args[0], args[0], args[1])
+        ne = builder.icmp_unsigned("!=", v, ir.Constant(_V64, None))
+        return builder.bitcast(ne, ir.IntType(64))
+
+    return sig, codegen
+
+
+@intrinsic
+def _cttz(typingctx, x):
+    """Index of the lowest set bit of a nonzero uint64."""
+    sig = types.int64(types.uint64)
+
+    def codegen(context, builder, signature, args):
+        return builder.cttz(args[0], ir.Constant(ir.IntType(1), 1))
+
+    return sig, codegen
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -281,7 +322,9 @@ def scan_values_slab(vol, lo, i0, i1, pos, seen, c1, c2, dist, stop, sites,
     """
     n0, n1, n2 = vol.shape
     base = lo[0]
-    flags = np.empty(n2, np.bool_)
+    n_words = (n2 + 63) // 64
+    flags = np.zeros(64 * n_words, np.bool_)  # past n2: always False
+    chg = np.zeros(64 * n_words, np.bool_)
     crit_slot = np.empty(8, np.int64)
     crit_code = np.empty(8, np.int64)
     face_labs = np.empty((3, 2), np.int64)
@@ -310,116 +353,124 @@ def scan_values_slab(vol, lo, i0, i1, pos, seen, c1, c2, dist, stop, sites,
                 seen[np.int64(r00[0] - base)] = 1
                 continue
             _crit_flags(r00, r01, r10, r11, n2, flags)
+            chg[0] = False
+            for k in range(1, n2):
+                chg[k] = r00[k] != r00[k - 1]
             base_index = (i * n1 + j) * n2
             inside_row = _inside_bits(hi, hj, True)
-            prev = r00[0]
-            seen[np.int64(prev - base)] = 1
-            for k in range(n2):
-                x = r00[k]
-                if x != prev:  # every value of the row r00, marked where it starts
-                    seen[np.int64(x - base)] = 1
-                    prev = x
-                if not flags[k]:
-                    continue
-                kk = k + 1
-                inside = inside_row
-                if kk == n2:
-                    kk = k  # column k again, masked out
-                    inside = _inside_bits(hi, hj, False)
-                v0 = r00[k]
-                code0 = _eq_bits(r00, r01, r10, r11, k, kk, v0) & inside
-                rest = inside & ~code0
-                t1 = 0
-                while not (rest >> t1) & 1:
-                    t1 += 1
-                v1 = _voxel(r00, r01, r10, r11, k, kk, t1)
-                code1 = _eq_bits(r00, r01, r10, r11, k, kk, v1) & inside
-                s0 = np.int64(v0 - base)
-                s1 = np.int64(v1 - base)
-                seen[s0] = 1
-                seen[s1] = 1
-                n_crit = 0
-                if code0 | code1 == inside:  # two values (the usual case)
-                    if _C1_FACES[code0] | _C2[code0]:
-                        crit_slot[n_crit] = s0
-                        crit_code[n_crit] = code0
-                        n_crit += 1
-                    if _C1_FACES[code1] | _C2[code1]:
-                        crit_slot[n_crit] = s1
-                        crit_code[n_crit] = code1
-                        n_crit += 1
-                    if n_crit == 0:
+            seen[np.int64(r00[0] - base)] = 1
+            # the columns flagged or where r00 changes value, 64 at a time by their bits
+            for w in range(n_words):
+                fw = _nonzero64(flags, 64 * w)
+                cw = _nonzero64(chg, 64 * w)
+                todo = fw | cw
+                while todo != _W0:
+                    b = _cttz(todo)
+                    todo &= todo - _W1
+                    k = 64 * w + b
+                    if (cw >> np.uint64(b)) & _W1:  # every value of r00, where it starts
+                        seen[np.int64(r00[k] - base)] = 1
+                    if not (fw >> np.uint64(b)) & _W1:
                         continue
-                else:  # three or more values: every value with its code
-                    left = inside
-                    while left:
-                        t = 0
-                        while not (left >> t) & 1:
-                            t += 1
-                        v = _voxel(r00, r01, r10, r11, k, kk, t)
-                        code = _eq_bits(r00, r01, r10, r11, k, kk, v) & inside
-                        left &= ~code
-                        sv = np.int64(v - base)
-                        seen[sv] = 1
-                        if _C1_FACES[code] | _C2[code]:
-                            crit_slot[n_crit] = sv
-                            crit_code[n_crit] = code
+                    kk = k + 1
+                    inside = inside_row
+                    if kk == n2:
+                        kk = k  # column k again, masked out
+                        inside = _inside_bits(hi, hj, False)
+                    v0 = r00[k]
+                    code0 = _eq_bits(r00, r01, r10, r11, k, kk, v0) & inside
+                    rest = inside & ~code0
+                    t1 = 0
+                    while not (rest >> t1) & 1:
+                        t1 += 1
+                    v1 = _voxel(r00, r01, r10, r11, k, kk, t1)
+                    code1 = _eq_bits(r00, r01, r10, r11, k, kk, v1) & inside
+                    s0 = np.int64(v0 - base)
+                    s1 = np.int64(v1 - base)
+                    seen[s0] = 1
+                    seen[s1] = 1
+                    n_crit = 0
+                    if code0 | code1 == inside:  # two values (the usual case)
+                        if _C1_FACES[code0] | _C2[code0]:
+                            crit_slot[n_crit] = s0
+                            crit_code[n_crit] = code0
                             n_crit += 1
-                    if n_crit == 0:
-                        continue
-                face_n[0] = 0
-                face_n[1] = 0
-                face_n[2] = 0
-                n_cube = 0
-                for q in range(n_crit):
-                    r = crit_slot[q]
-                    code = crit_code[q]
-                    faces = _C1_FACES[code]
-                    if faces:
-                        for d in range(3):
-                            if faces >> d & 1:
-                                c1[r] += 1
-                                face_labs[d, face_n[d]] = r
-                                face_n[d] += 1
-                    elif _C2[code]:
-                        c2[r] += 1
-                        cube_labs[n_cube] = r
-                        n_cube += 1
-                for d in range(3):
-                    nl = face_n[d]
-                    if nl == 0:
-                        continue
-                    dist[0] += 1
-                    if sites:
-                        origin[m] = base_index + k
-                        kind[m] = d
-                        a = face_labs[d, 0]
-                        b = face_labs[d, 1] if nl == 2 else -1
-                        if nl == 2 and b < a:
-                            a, b = b, a
-                        labs[m, 0] = a
-                        labs[m, 1] = b
-                        labs[m, 2] = -1
-                        labs[m, 3] = -1
-                    m += 1
-                if n_cube:
-                    dist[1] += 1
-                    if sites:
-                        origin[m] = base_index + k
-                        kind[m] = 3
-                        for t in range(n_cube):  # insertion sort of at most 4 slots
-                            x = cube_labs[t]
-                            u = t
-                            while u > 0 and labs[m, u - 1] > x:
-                                labs[m, u] = labs[m, u - 1]
-                                u -= 1
-                            labs[m, u] = x
-                        for t in range(n_cube, 4):
-                            labs[m, t] = -1
-                    m += 1
-                if stop and m:
-                    pos[0] = i1
-                    return m
+                        if _C1_FACES[code1] | _C2[code1]:
+                            crit_slot[n_crit] = s1
+                            crit_code[n_crit] = code1
+                            n_crit += 1
+                        if n_crit == 0:
+                            continue
+                    else:  # three or more values: every value with its code
+                        left = inside
+                        while left:
+                            t = 0
+                            while not (left >> t) & 1:
+                                t += 1
+                            v = _voxel(r00, r01, r10, r11, k, kk, t)
+                            code = _eq_bits(r00, r01, r10, r11, k, kk, v) & inside
+                            left &= ~code
+                            sv = np.int64(v - base)
+                            seen[sv] = 1
+                            if _C1_FACES[code] | _C2[code]:
+                                crit_slot[n_crit] = sv
+                                crit_code[n_crit] = code
+                                n_crit += 1
+                        if n_crit == 0:
+                            continue
+                    face_n[0] = 0
+                    face_n[1] = 0
+                    face_n[2] = 0
+                    n_cube = 0
+                    for q in range(n_crit):
+                        r = crit_slot[q]
+                        code = crit_code[q]
+                        faces = _C1_FACES[code]
+                        if faces:
+                            for d in range(3):
+                                if faces >> d & 1:
+                                    c1[r] += 1
+                                    face_labs[d, face_n[d]] = r
+                                    face_n[d] += 1
+                        elif _C2[code]:
+                            c2[r] += 1
+                            cube_labs[n_cube] = r
+                            n_cube += 1
+                    for d in range(3):
+                        nl = face_n[d]
+                        if nl == 0:
+                            continue
+                        dist[0] += 1
+                        if sites:
+                            origin[m] = base_index + k
+                            kind[m] = d
+                            a = face_labs[d, 0]
+                            b = face_labs[d, 1] if nl == 2 else -1
+                            if nl == 2 and b < a:
+                                a, b = b, a
+                            labs[m, 0] = a
+                            labs[m, 1] = b
+                            labs[m, 2] = -1
+                            labs[m, 3] = -1
+                        m += 1
+                    if n_cube:
+                        dist[1] += 1
+                        if sites:
+                            origin[m] = base_index + k
+                            kind[m] = 3
+                            for t in range(n_cube):  # insertion sort of at most 4 slots
+                                x = cube_labs[t]
+                                u = t
+                                while u > 0 and labs[m, u - 1] > x:
+                                    labs[m, u] = labs[m, u - 1]
+                                    u -= 1
+                                labs[m, u] = x
+                            for t in range(n_cube, 4):
+                                labs[m, t] = -1
+                        m += 1
+                    if stop and m:
+                        pos[0] = i1
+                        return m
     pos[0] = i1
     return m
 
@@ -567,7 +618,8 @@ def repair_scan_ranks_slab(ranks, n_ranks, keep, i0, i1, out, n, found):
     (n, first slice not scanned).
     """
     n0, n1, n2 = ranks.shape
-    flags = np.empty(n2, np.bool_)
+    n_words = (n2 + 63) // 64
+    flags = np.zeros(64 * n_words, np.bool_)  # past n2: always False
     crit = np.empty(8, np.int64)
     per_slice = min(keep, 8) * n1 * n2
     for i in range(i0, i1):
@@ -585,36 +637,38 @@ def repair_scan_ranks_slab(ranks, n_ranks, keep, i0, i1, out, n, found):
             _crit_flags(r00, r01, r10, r11, n2, flags)
             base = (i * n1 + j) * n2
             inside_row = _inside_bits(hi, hj, True)
-            for k in range(n2):
-                if not flags[k]:
-                    continue
-                kk = k + 1
-                inside = inside_row
-                if kk == n2:
-                    kk = k
-                    inside = _inside_bits(hi, hj, False)
-                left = inside
-                n_crit = 0
-                while left:
-                    t = 0
-                    while not (left >> t) & 1:
-                        t += 1
-                    v = _voxel(r00, r01, r10, r11, k, kk, t)
-                    code = _eq_bits(r00, r01, r10, r11, k, kk, v) & inside
-                    left &= ~code
-                    r = np.int64(v)
-                    if r < keep and (_C1_FACES[code] | _C2[code]):
-                        packed = _PACKED[code]
-                        found[0] += (packed & _LOW32) + (packed >> 32)
-                        u = n_crit  # insertion: ranks ascending
-                        while u > 0 and crit[u - 1] > r:
-                            crit[u] = crit[u - 1]
-                            u -= 1
-                        crit[u] = r
-                        n_crit += 1
-                for q in range(n_crit):
-                    out[n] = (base + k) * keep + crit[q]
-                    n += 1
+            for w in range(n_words):  # the flagged columns, 64 at a time by their bits
+                todo = _nonzero64(flags, 64 * w)
+                while todo != _W0:
+                    k = 64 * w + _cttz(todo)
+                    todo &= todo - _W1
+                    kk = k + 1
+                    inside = inside_row
+                    if kk == n2:
+                        kk = k
+                        inside = _inside_bits(hi, hj, False)
+                    left = inside
+                    n_crit = 0
+                    while left:
+                        t = 0
+                        while not (left >> t) & 1:
+                            t += 1
+                        v = _voxel(r00, r01, r10, r11, k, kk, t)
+                        code = _eq_bits(r00, r01, r10, r11, k, kk, v) & inside
+                        left &= ~code
+                        r = np.int64(v)
+                        if r < keep and (_C1_FACES[code] | _C2[code]):
+                            packed = _PACKED[code]
+                            found[0] += (packed & _LOW32) + (packed >> 32)
+                            u = n_crit  # insertion: ranks ascending
+                            while u > 0 and crit[u - 1] > r:
+                                crit[u] = crit[u - 1]
+                                u -= 1
+                            crit[u] = r
+                            n_crit += 1
+                    for q in range(n_crit):
+                        out[n] = (base + k) * keep + crit[q]
+                        n += 1
     return n, i1
 
 
@@ -652,3 +706,137 @@ def gather_points(x, order, first_col, out):
         r = order[t]
         for c in range(m):
             out[t, c] = x[r, first_col + c] * 0.5
+
+
+
+
+
+@intrinsic
+def _nonzero64_ranks(typingctx, arr, ranks, start, rz):
+    """:func:`_nonzero64`, also writing ranks.flat[start + b] = (arr.flat[start + b] != 0) ^ rz
+    (both C-contiguous one-byte arrays of one shape)."""
+    sig = types.uint64(arr, ranks, types.intp, types.uint8)
+
+    def codegen(context, builder, signature, args):
+        v = _load64(context, builder, signature.args[0], args[0], args[2])
+        ne = builder.icmp_unsigned("!=", v, ir.Constant(_V64, None))
+        splat = builder.insert_element(ir.Constant(_V64, ir.Undefined), args[3],
+                                       ir.Constant(ir.IntType(32), 0))
+        splat = builder.shuffle_vector(splat, ir.Constant(_V64, ir.Undefined),
+                                       ir.Constant(ir.VectorType(ir.IntType(32), 64), None))
+        r = builder.xor(builder.zext(ne, _V64), splat)
+        data = context.make_array(signature.args[1])(context, builder, args[1]).data
+        builder.store(r, builder.bitcast(builder.gep(data, [args[2]]), _V64.as_pointer()),
+                      align=1)
+        return builder.bitcast(ne, ir.IntType(64))
+
+    return sig, codegen
+
+
+@intrinsic
+def _other64(typingctx, arr, start, f):
+    """Bits of (x != 0 and x != f), x = arr.flat[start + b], b < 64 (one-byte arrays)."""
+    sig = types.uint64(arr, types.intp, types.uint8)
+
+    def codegen(context, builder, signature, args):
+        v = _load64(context, builder, signature.args[0], args[0], args[1])
+        splat = builder.insert_element(ir.Constant(_V64, ir.Undefined), args[2],
+                                       ir.Constant(ir.IntType(32), 0))
+        splat = builder.shuffle_vector(splat, ir.Constant(_V64, ir.Undefined),
+                                       ir.Constant(ir.VectorType(ir.IntType(32), 64), None))
+        ne = builder.and_(builder.icmp_unsigned("!=", v, ir.Constant(_V64, None)),
+                          builder.icmp_unsigned("!=", v, splat))
+        return builder.bitcast(ne, ir.IntType(64))
+
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True)
+def pack_slab(vol, i0, i1, packed, ranks, zero_rank, find):
+    """Bit-pack the nonzero set of planes [i0, min(n0, i1 + 1)) of ``vol`` (3D, C-contiguous,
+    uint8) into ``packed`` ((i1 - i0 + 1, n1 + 1, nw + 1) uint64, the layout of
+    :func:`scan_packed_slab`: bit b of packed[p, j, w] is voxel (i0 + p, j, 64 w + b); every
+    other word is written 0), in the same pass, on the slab's own planes [i0, i1):
+
+    * with ``zero_rank`` 0 or 1 (else -1), write the repair's ranks, ``ranks[i, j, k] =
+      (vol[i, j, k] != 0) ^ zero_rank`` (``ranks``: uint8, the shape of ``vol``);
+    * with ``find[0]`` set (int64[3]), write ``find[1]`` = the value of the slab's first
+      nonzero voxel (0: none) and ``find[2]`` = 1 if the slab holds a nonzero value other than
+      that one (the repair's fill value, see _repair_nb.foreground_value).
+    """
+    n0, n1, n2 = vol.shape
+    nw = packed.shape[2] - 1
+    n_full = n2 // 64
+    with_ranks = zero_rank >= 0
+    rz = np.uint8(zero_rank if with_ranks else 0)
+    want = find[0] != 0
+    f = np.uint8(0)
+    other = False
+    hi = min(n0, i1 + 1)
+    for p in range(i1 - i0 + 1):
+        i = i0 + p
+        if i >= hi:
+            for j in range(n1 + 1):
+                for w in range(nw + 1):
+                    packed[p, j, w] = _U0
+            continue
+        own = i < i1
+        for j in range(n1):
+            row = (i * n1 + j) * n2
+            for w in range(nw):
+                k0 = 64 * w
+                if w < n_full:
+                    if own and with_ranks:
+                        acc = _nonzero64_ranks(vol, ranks, row + k0, rz)
+                    else:
+                        acc = _nonzero64(vol, row + k0)
+                else:
+                    acc = _U0
+                    for b in range(n2 - k0):
+                        nz = vol[i, j, k0 + b] != 0
+                        acc |= np.uint64(nz) << np.uint64(b)
+                        if own and with_ranks:
+                            ranks[i, j, k0 + b] = np.uint8(nz) ^ rz
+                packed[p, j, w] = acc
+                if want and own and acc != _U0 and not other:
+                    if f == 0:  # the slab's first nonzero voxel: its value
+                        b = 0
+                        while not (acc >> np.uint64(b)) & _U1:
+                            b += 1
+                        f = vol[i, j, k0 + b]
+                    if w < n_full:
+                        other = _other64(vol, row + k0, f) != _U0
+                    else:
+                        for b in range(n2 - k0):
+                            x = vol[i, j, k0 + b]
+                            if x != 0 and x != f:
+                                other = True
+            packed[p, j, nw] = _U0
+        for w in range(nw + 1):
+            packed[p, n1, w] = _U0
+    if want:
+        find[1] = np.int64(f)
+        find[2] = 1 if other else 0
+
+
+if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from numpy
+
+    def _bits_of(nonzero):
+        return np.uint64(int.from_bytes(np.packbits(nonzero, bitorder="little").tobytes(),
+                                        "little"))
+
+    def _nonzero64(arr, start):  # noqa: F811
+        return _bits_of(arr.reshape(-1)[start:start + 64] != 0)
+
+    def _nonzero64_ranks(arr, ranks, start, rz):  # noqa: F811
+        nonzero = arr.reshape(-1)[start:start + 64] != 0
+        ranks.reshape(-1)[start:start + 64] = nonzero.astype(np.uint8) ^ np.uint8(rz)
+        return _bits_of(nonzero)
+
+    def _other64(arr, start, f):  # noqa: F811
+        x = arr.reshape(-1)[start:start + 64]
+        return _bits_of((x != 0) & (x != f))
+
+    def _cttz(x):  # noqa: F811
+        x = int(x)
+        return (x & -x).bit_length() - 1

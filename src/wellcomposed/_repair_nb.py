@@ -63,7 +63,7 @@ _CENTRE_TO_BLOCK = CENTRE_TO_BLOCK
 _CENTRE_BITS = np.array([(o[0] + 1) * 16 + (o[1] + 1) * 4 + (o[2] + 1) for o in CUBE_OFFSETS],
                         np.int64)
 # the same block bits in increasing order: every change of a pop is inside the centre cube, so
-# the keep_topology helpers walk these 8 instead of all 64 block voxels
+# the keep_topology helpers (and run's growth) walk these 8 instead of all 64 block voxels
 _CENTRE_SORTED = np.sort(_CENTRE_BITS)
 _LOW32 = (1 << 32) - 1
 _U1 = np.uint64(1)
@@ -224,6 +224,21 @@ def _update_room(vals_before, vals_after, t, s_all, i, j, k, n1, n2, buf, starts
     for 27 (see _reserve)."""
     before = _block_mask(vals_before, t)
     after = _block_mask(vals_after, t)
+    s = (before ^ after) & s_all
+    stats[ELIMINATED] += _count_touching(before, s)
+    created = 0
+    for o in range(27):
+        n = _touching_in(after, s, o)
+        if n:
+            created += n
+            _push_room(buf, starts, tails, t,
+                       ((i - 1 + o // 9) * n1 + (j - 1 + (o // 3) % 3)) * n2 + k - 1 + o % 3)
+    stats[CREATED] += created
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _update_masks(before, after, t, s_all, i, j, k, n1, n2, buf, starts, tails, stats):
+    """_update_room from the block sets of rank t before and after the change."""
     s = (before ^ after) & s_all
     stats[ELIMINATED] += _count_touching(before, s)
     created = 0
@@ -1742,33 +1757,36 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                     _update_room(before, vals, t, s, i, j, k, n1, n2, buf, starts, tails, stats)
             continue
         m = _block_mask(vals, r)
-        # growth: B'(q) = choices whose voxels all have a less important rank than r
+        # growth: B'(q) = choices whose voxels all have a less important rank than r (and
+        # not locked): the centre voxels that may join X_r, then one test per choice
+        free8 = 0
+        for t in range(8):
+            v = vals[_CENTRE_BITS[t]]
+            if v > r and not frozen[v]:
+                free8 |= 1 << t
         n_allowed = 0
         for c in range(_N_CHOICES[code]):
-            s = _CENTRE_TO_BLOCK[_CHOICES[code, c]]
-            ok = True
-            for b in range(64):
-                if (s >> np.uint64(b)) & _U1 and (vals[b] <= r or frozen[vals[b]]):
-                    ok = False
-                    break
-            if ok:
-                choice_masks[n_allowed] = s
+            cm = _CHOICES[code, c]
+            if (cm & ~free8) == 0:
+                choice_masks[n_allowed] = _CENTRE_TO_BLOCK[cm]
                 n_allowed += 1
-        for b in range(64):
-            before[b] = vals[b]
         # room for this pop's pushes made here, so that the hot helpers never grow ``buf``
         # (a call that returns an array costs reference counting on every call)
         if tails[keep] + 8 > caps[keep]:
             buf = _reserve(buf, starts, caps, heads, tails, keep, 8)
+        # the centre voxels changed (``before``: their ranks before) and X_r's block set after
         if n_allowed > 0:
             stats[_CASE[code]] += 1
             s = choice_masks[_choose(m, choice_masks, n_allowed, False, rng, cands)]
             n_changed = 1
             changed_ranks[0] = r
-            for b in range(64):
+            for u in range(8):  # in increasing block bit
+                b = _CENTRE_SORTED[u]
                 if (s >> np.uint64(b)) & _U1:
+                    before[b] = vals[b]
                     n_changed = _note(changed_ranks, n_changed, vals[b])
                     _set_voxel_room(ranks, vals, b, r, i, j, k, buf, starts, tails, keep)
+            m_after = m | s
         else:
             # fall-back removal: choices on the complement of X_r whose voxels all have a rank
             # to go to (always true without locks: every critical A holds a rank below r)
@@ -1778,7 +1796,7 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                 cm = _CHOICES[comp, c]
                 ok = True
                 for t in range(8):
-                    if (cm >> t) & 1 and _fallback_rank(code, t, before, r, frozen) < 0:
+                    if (cm >> t) & 1 and _fallback_rank(code, t, vals, r, frozen) < 0:
                         ok = False
                 if ok:
                     choice_masks[n_ch] = _CENTRE_TO_BLOCK[cm]
@@ -1792,13 +1810,19 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
             s = choice_masks[_choose(m, choice_masks, n_ch, True, rng, cands)]
             n_changed = 1
             changed_ranks[0] = r
+            # the new ranks first (from the ranks before any change), then the writes
+            for t in range(8):
+                b = _CENTRE_BITS[t]
+                if (s >> np.uint64(b)) & _U1:
+                    new_rank[b] = _fallback_rank(code, t, vals, r, frozen)
             for t in range(8):
                 b = _CENTRE_BITS[t]
                 if not (s >> np.uint64(b)) & _U1:
                     continue
-                best = _fallback_rank(code, t, before, r, frozen)
-                n_changed = _note(changed_ranks, n_changed, best)
-                _set_voxel_room(ranks, vals, b, best, i, j, k, buf, starts, tails, keep)
+                before[b] = vals[b]
+                n_changed = _note(changed_ranks, n_changed, new_rank[b])
+                _set_voxel_room(ranks, vals, b, new_rank[b], i, j, k, buf, starts, tails, keep)
+            m_after = m & ~s
         # ranks whose sets changed, in increasing order
         _sort_small(changed_ranks, n_changed)
         for u in range(n_changed):
@@ -1806,7 +1830,17 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
             if t < keep:
                 if tails[t] + 27 > caps[t]:
                     buf = _reserve(buf, starts, caps, heads, tails, t, 27)
-                _update_room(before, vals, t, s, i, j, k, n1, n2, buf, starts, tails, stats)
+                if t == r:
+                    _update_masks(m, m_after, t, s, i, j, k, n1, n2, buf, starts, tails, stats)
+                else:
+                    after_t = _block_mask(vals, t)
+                    before_t = after_t & ~s
+                    for w in range(8):
+                        b = _CENTRE_BITS[w]
+                        if (s >> np.uint64(b)) & _U1 and before[b] == t:
+                            before_t |= _U1 << np.uint64(b)
+                    _update_masks(before_t, after_t, t, s, i, j, k, n1, n2, buf, starts, tails,
+                                  stats)
     return False, buf
 
 
@@ -1903,6 +1937,19 @@ def finish_labels_at(ranks_flat, values, vol_flat, where, out_flat, changed_flat
         v = values[ranks_flat[p]]
         out_flat[p] = v
         if v != vol_flat[p] and not changed_flat[p]:
+            changed_flat[p] = True
+            count += 1
+    return count
+
+
+@njit(cache=True, nogil=True)
+def mark_labels_at(ranks_flat, values, vol_flat, where, changed_flat):
+    """:func:`finish_labels_at` without the output: mark ``changed_flat`` at the voxels
+    ``where`` (repeats allowed) whose label ``values[rank]`` differs from the input; returns
+    the number of changed voxels."""
+    count = 0
+    for p in where:
+        if values[ranks_flat[p]] != vol_flat[p] and not changed_flat[p]:
             changed_flat[p] = True
             count += 1
     return count

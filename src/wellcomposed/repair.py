@@ -7,7 +7,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import _descent_nb, _repair_nb
+from . import _descent_nb, _labels_nb, _repair_nb
 from ._labels import from_ranks, label_values, to_ranks
 from ._tables import CASE_NAMES
 from ._validation import as_volume, native_c_contiguous
@@ -164,7 +164,7 @@ def _new_stats():
 
 
 def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simple=0,
-         topo=None, unsafe=None, lazy=False, monotone=False):
+         topo=None, unsafe=None, lazy=False, monotone=False, initial=None):
     """Repair ``ranks`` in place with ``method``; return the stats array and the changed mask.
 
     ``lazy``: return ``(stats, None, log)`` instead, ``log`` the linear indices of every voxel
@@ -177,7 +177,8 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     ``simple`` (see _descent_nb.descent) keeps the topology in the descent and the prune.
     ``topo`` (uint8 per rank): keep_topology in the paper's phase (_repair_nb._repair_topo) for
     the ranks set; its unsafe steps (``linear index * n_ranks + rank``) are appended to the
-    list ``unsafe``.
+    list ``unsafe``. ``initial``: (queues, configurations found) of the initial scan, when the
+    caller already made it (see _repair_paper).
     """
     if frozen is None:
         frozen = np.zeros(max(n_ranks, 1), np.uint8)
@@ -188,7 +189,11 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         if lazy:
             return stats, None, np.empty(0, np.int64)
         return stats, np.zeros(ranks.shape, np.bool_)
-    queues = _initial_queues(ranks, n_ranks, keep, stats)
+    if initial is None:
+        queues = _initial_queues(ranks, n_ranks, keep, stats)
+    else:
+        queues = initial[0]
+        stats[_repair_nb.FOUND] += initial[1]
     orig = None
     # keep_topology, "paper": the input ranks of the voxels that change (see the end)
     first = (ranks.reshape(-1).copy() if (topo.any() and method == "paper" and not lazy)
@@ -802,17 +807,27 @@ def _repair_paper(vol, ndim, in_dtype, mask, seed, direction, keep_topology, top
     # ranks: the set that grows is rank 0 (foreground, or background when shrinking); numpy's
     # comparison is the fastest pass that writes them
     ranks = np.empty(vol.shape, np.uint8)
-    (np.not_equal if shrink else np.equal)(flat, 0, out=ranks.reshape(-1).view(np.bool_))
+    fill = np.ones(1, flat.dtype)
+    single = vol.dtype == np.bool_
+    initial = None
+    if flat.dtype.itemsize == 1 and flat.size:
+        # one pass over the mask: the ranks, the initial queue and the fill value
+        from .detection import _repair_queue_mask
+
+        origins, found, fill8, single = _repair_queue_mask(flat.view(np.uint8).reshape(
+            vol.shape), ranks, 0 if shrink else 1)
+        fill.view(np.uint8)[0] = fill8
+        initial = ([origins], found)
+    else:
+        (np.not_equal if shrink else np.equal)(flat, 0, out=ranks.reshape(-1).view(np.bool_))
     fg = 1 if shrink else 0
     topo = np.zeros(2, np.uint8)
     topo[fg] = keep_topology
     unsafe = []
     stats, _, log = _run(ranks, 2, 1, seed, progress, method=method,
                          simple=fg + 1 if (keep_topology or preserve_topology) else 0,
-                         topo=topo, unsafe=unsafe, lazy=True)
-    fill = np.ones(1, flat.dtype)
-    single = vol.dtype == np.bool_
-    if len(log) and not single:
+                         topo=topo, unsafe=unsafe, lazy=True, initial=initial)
+    if len(log) and not single and initial is None:
         fill[0], single = _repair_nb.foreground_value(flat)
     changed = np.zeros(vol.shape, np.bool_)
     ranks_flat = ranks.reshape(-1)
@@ -988,11 +1003,22 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
                                           != flat[moved])
     n_changed = None
     if method != "exact" and lazy:
-        out = flat.copy()
         changed = np.zeros(vol.shape, np.bool_)
-        vals = values.view(np.uint8) if values.dtype == np.bool_ else values
-        n_changed = _repair_nb.finish_labels_at(ranks.reshape(-1), vals.astype(flat.dtype),
-                                                flat, log[0], out, changed.reshape(-1))
+        vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
+        ranks_flat = ranks.reshape(-1)
+        if n <= _labels_nb._FEW and ranks.dtype.itemsize == flat.dtype.itemsize and n:
+            # few labels, one byte: the rank buffer becomes the output in place (a vectorized
+            # pass over memory already in use, instead of a new copy of the input)
+            n_changed = _repair_nb.mark_labels_at(ranks_flat, vals, flat, log[0],
+                                                  changed.reshape(-1))
+            few = np.concatenate([vals, vals[:1].repeat(_labels_nb._FEW - n)])
+            buf = ranks_flat.view(np.uint8)
+            _labels_nb.ranks_to_values_few(buf, few.view(np.uint8))
+            out = buf.view(flat.dtype)
+        else:
+            out = flat.copy()
+            n_changed = _repair_nb.finish_labels_at(ranks_flat, vals, flat, log[0], out,
+                                                    changed.reshape(-1))
         image = out.reshape(vol.shape)
         if vol.dtype == np.bool_:
             image = image.view(np.bool_)
