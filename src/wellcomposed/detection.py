@@ -1,5 +1,6 @@
 """Find and count critical configurations (paper §4, Definitions 4.2 and 4.3)."""
 
+import itertools
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -100,8 +101,16 @@ def _scan_binary(vol, *, sites=False, stop=False, progress=None, threads=None, o
     slabs = list(_slabs(vol.shape)) if vol.size else []
     nw = (n2 + 63) // 64
 
+    # one byte per voxel, C order: packed by _detect_nb.pack_slab (no GIL, no padded copy)
+    vol8 = (vol.view(np.uint8) if vol.dtype.itemsize == 1 and vol.flags.c_contiguous
+            and vol.dtype.kind in "biu" else None)
+
     def work(s, i0, i1):
-        packed = _packed_planes(vol, i0, i1)
+        if vol8 is None:
+            packed = _packed_planes(vol, i0, i1)
+        else:
+            packed = np.empty((i1 - i0 + 1, n1 + 1, nw + 1), np.uint64)
+            _detect_nb.pack_slab(vol8, i0, i1, packed, _NO_RANKS, -1, _NO_FIND)
         counts = np.zeros(2, np.int64)
         pos = np.array([0, 0], np.int64)
         parts = []
@@ -132,6 +141,45 @@ def _repair_queue_binary(mask, threads=None):
     return origins, counts.total
 
 
+def _repair_queue_mask(vol8, ranks, zero_rank, threads=None):
+    """The binary repair's first pass: the ranks, the initial queue and the fill value in one
+    pass over the mask. ``vol8``: the mask, C-contiguous 3D, one byte per voxel (read as
+    uint8); each slab is bit-packed by _detect_nb.pack_slab, which also writes the slab's
+    ``ranks`` (``(vol8 != 0) ^ zero_rank``) and finds its first nonzero value, then scanned.
+
+    Returns (origins, number of configurations, fill, single): the queue as
+    :func:`_repair_queue_binary`'s, and as _repair_nb.foreground_value of the mask, ``fill``
+    the value of new foreground voxels (the only nonzero value, else 1, as uint8) and
+    ``single`` whether the mask holds no other nonzero value."""
+    n0, n1, n2 = vol8.shape
+    slabs = list(_slabs(vol8.shape)) if vol8.size else []
+    nw = (n2 + 63) // 64
+
+    def work(s, i0, i1):
+        packed = np.empty((i1 - i0 + 1, n1 + 1, nw + 1), np.uint64)
+        find = np.array([1, 0, 0], np.int64)
+        _detect_nb.pack_slab(vol8, i0, i1, packed, ranks, zero_rank, find)
+        counts = np.zeros(2, np.int64)
+        pos = np.array([0, 0], np.int64)
+        parts = []
+        cap = max(1024, 8 * 64 * nw, (i1 - i0) * n1 * n2 // 256)
+        while pos[0] < i1 - i0:
+            origin = np.empty(cap, np.int64)
+            m = _detect_nb.scan_packed_slab(packed, i1 - i0, i0, n2, pos, counts, False, True,
+                                            origin, _NO_KIND, True)
+            parts.append(origin[:m])
+            cap *= 2
+        return int(counts.sum()), parts, int(find[1]), bool(find[2])
+
+    results = _map_slabs(work, slabs, threads=threads, progress=None)
+    parts = [p for r in results for p in r[1]]
+    origins = np.concatenate(parts) if parts else np.empty(0, np.int64)
+    firsts = {r[2] for r in results if r[2] != 0}
+    single = len(firsts) <= 1 and not any(r[3] for r in results)
+    fill = firsts.pop() if single and firsts else 1
+    return origins, sum(r[0] for r in results), np.uint8(fill), single
+
+
 def _repair_queue_ranks(ranks, n_ranks, keep, threads=None):
     """The repair's initial scan of a rank image (``_repair_nb.rescan_origins`` on every origin):
     ``origin * keep + rank`` for every rank < keep whose configurations J(origin) has, in
@@ -157,6 +205,8 @@ def _repair_queue_ranks(ranks, n_ranks, keep, threads=None):
 
 
 _NO_KIND = np.empty(0, np.int8)
+_NO_RANKS = np.empty((1, 1, 1), np.uint8)
+_NO_FIND = np.zeros(3, np.int64)  # find[0] == 0: not written
 
 
 def _sorted_sites(origins, kinds, shape, reverse, ndim):
@@ -343,6 +393,31 @@ def _n_threads(threads):
     return n
 
 
+_POOL = None  # worker threads shared by every scan (created on first use, grown as needed)
+_POOL_SIZE = 0
+_POOL_LOCK = threading.Lock()
+
+
+def _workers(n):
+    """A thread pool of at least ``n`` workers, kept for later calls: a scan then costs no
+    thread start-up."""
+    global _POOL, _POOL_SIZE
+    with _POOL_LOCK:
+        if _POOL is None or _POOL_SIZE < n:
+            _POOL = ThreadPoolExecutor(n, thread_name_prefix="wellcomposed-scan")
+            _POOL_SIZE = n
+        return _POOL
+
+
+def _forget_pool():
+    global _POOL, _POOL_SIZE
+    _POOL, _POOL_SIZE = None, 0
+
+
+if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's threads
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
 def _map_slabs(work, slabs, *, threads, progress, offset=0, total=None, stop=None):
     """``work(s, i0, i1)`` for every slab, on ``threads`` threads (the kernels release the GIL).
 
@@ -350,6 +425,11 @@ def _map_slabs(work, slabs, *, threads, progress, offset=0, total=None, stop=Non
     number of threads. ``progress(offset + done, total)`` is asked in the calling thread as
     slabs finish; ``False`` cancels (pending slabs are skipped) with RepairCancelled. With
     ``stop(result)`` true, later slabs are skipped and the results so far are returned.
+
+    With several threads the calling thread scans too: every thread takes the next slab not
+    taken yet, so the caller never sleeps on a slab another thread has not started (on a
+    loaded machine a thread woken up can wait for a CPU for milliseconds), and the results
+    are reordered by slab at the end.
     """
     total = offset + len(slabs) if total is None else total
     n = min(_n_threads(threads), len(slabs))
@@ -363,25 +443,63 @@ def _map_slabs(work, slabs, *, threads, progress, offset=0, total=None, stop=Non
             _cancelled(progress, offset + s + 1, total)
         return results
     halt = threading.Event()
+    claim = itertools.count()  # next() is atomic under the GIL
+    out = [None] * len(slabs)
+    finished = [False] * len(slabs)
+    errors = []
 
-    def task(s, i0, i1):
-        if halt.is_set():
-            return None
-        return work(s, i0, i1)
+    def drain(main):
+        while not halt.is_set():
+            s = next(claim)
+            if s >= len(slabs):
+                return
+            try:
+                r = work(s, *slabs[s])
+            except BaseException as exc:  # re-raised in the calling thread
+                errors.append(exc)
+                halt.set()
+                return
+            out[s] = r
+            finished[s] = True
+            if stop is not None and stop(r):
+                halt.set()
+            if main:
+                report()
 
-    with ThreadPoolExecutor(n) as pool:
-        futures = [pool.submit(task, s, i0, i1) for s, (i0, i1) in enumerate(slabs)]
-        try:
-            for s, f in enumerate(futures):
-                r = f.result()
-                results.append(r)
-                if stop is not None and stop(r):
-                    halt.set()
-                    break
-                _cancelled(progress, offset + s + 1, total)
-        except BaseException:
-            halt.set()
-            raise
+    reported = [0]
+
+    def report():  # progress of the finished prefix, in the calling thread only
+        while reported[0] < len(slabs) and finished[reported[0]]:
+            s = reported[0]
+            if stop is not None and stop(out[s]):
+                return
+            reported[0] += 1
+            _cancelled(progress, offset + s + 1, total)
+
+    pool = _workers(n - 1)
+    futures = [pool.submit(drain, False) for _ in range(n - 1)]
+    try:
+        drain(True)
+    except BaseException:
+        halt.set()
+        raise
+    finally:
+        # a task still queued (the pool busy with another caller's scan) has no slab left to
+        # take: cancel it rather than wait for it; a running one finishes its slab
+        for f in futures:
+            if not f.cancel():
+                f.result()
+    if errors:
+        raise errors[0]
+    for s in range(len(slabs)):
+        if not finished[s]:
+            break
+        results.append(out[s])
+        if stop is not None and stop(out[s]):
+            break
+        if s >= reported[0]:
+            reported[0] = s + 1
+            _cancelled(progress, offset + s + 1, total)
     return results
 
 
