@@ -21,6 +21,9 @@ from ._sites import (  # noqa: E402,F401  (re-exported)
 MIN_POINT_PX = 7  # points never drawn smaller than this on screen (visible at any zoom)
 BORDER = "#0d0d0d"  # the points' rim (a hex string: napari reads a tuple as per-point colours)
 CURRENT_PX = 22
+# the delay of a step deferred to a later event-loop turn: 1 ms, not 0 (Qt runs zero-delay
+# timers back to back, before the timers already due, so a chain of them is one long block)
+NEXT_TURN_MS = 1
 
 
 def real(obj):
@@ -29,22 +32,88 @@ def real(obj):
     return getattr(obj, "__wrapped__", obj)
 
 
-def add_layer(viewer, layer):
-    """Add ``layer`` without making it the active (selected) layer.
+def add_layer(viewer, layer, *, controls="next turn"):
+    """Add ``layer`` without making it the active (selected) layer; its layer controls (the
+    Qt widgets napari shows when it is selected) are made in a later event-loop turn.
 
     napari selects a layer it inserts, and the selection change alone (layer controls
     swapped, the viewer's buttons restyled, keymaps) was ~30-80 ms of the GUI thread; the
     widget then selected the picker's labels layer again, as much once more. The result
-    layers are shown, never selected: the labels layer the user works on stays active."""
+    layers are shown, never selected: the labels layer the user works on stays active.
+
+    ``controls``: ``"next turn"`` (a 1 ms timer), or ``"caller"``: the caller calls
+    :func:`finish_add` in a later turn. Either way they are made at once if the selection
+    changes or the layer is removed first (napari looks them up then)."""
     layers = real(real(viewer).layers)  # not the plugin proxy (it warns on private names)
     flag = getattr(layers, "_activate_on_insert", None)
     if flag is None:  # pragma: no cover - a napari without the switch
         return real(viewer.add_layer(layer))
+    container = _controls_container(viewer)
     layers._activate_on_insert = False
     try:
-        return real(viewer.add_layer(layer))
+        if container is None:  # pragma: no cover - a napari without that container
+            return real(viewer.add_layer(layer))
+        with layers.events.inserted.blocker(container._add):
+            added = real(viewer.add_layer(layer))
     finally:
         layers._activate_on_insert = flag
+    _add_controls_later(layers, container, added, timer=controls != "caller")
+    return added
+
+
+def _controls_container(viewer):
+    """napari's layer-controls container (a QStackedWidget of one controls widget per layer),
+    if it has the methods :func:`add_layer` relies on; else None."""
+    qt_viewer = getattr(getattr(real(viewer), "window", None), "_qt_viewer", None)
+    container = getattr(qt_viewer, "controls", None)
+    ok = all(callable(getattr(container, k, None)) for k in ("_add", "_remove", "_populate"))
+    return container if ok and isinstance(getattr(container, "widgets", None), dict) else None
+
+
+def _add_controls_later(layers, container, layer, timer=True):
+    """Make the layer-controls widget of a just-inserted ``layer`` later (see
+    :func:`add_layer`).
+
+    napari builds it on the ``inserted`` event, in the same turn as the layer's visuals; for a
+    Labels layer it was ~25% of the insert (a dozen Qt controls added to a stacked widget).
+    The widget is shown only when the layer is selected, which :func:`add_layer` does not do:
+    it is made in a later turn (``timer``: a 1 ms timer; else :func:`finish_add`), or at once
+    when the selection changes or the layer is removed before that, whichever comes first."""
+    from qtpy.QtCore import QTimer
+
+    done = []
+    emitters = (layers.selection.events.changed, layers.events.removed)
+
+    def ensure(event=None):
+        if done:
+            return
+        done.append(True)
+        _PENDING_CONTROLS.pop(id(layer), None)
+        for em in emitters:
+            em.disconnect(ensure)
+        if layer not in container.widgets:
+            class _Inserted:  # what napari's ``inserted`` event carries
+                value = layer
+            try:
+                container._add(_Inserted)
+            except RuntimeError:  # the viewer's Qt objects went away meanwhile
+                pass
+
+    for em in emitters:
+        em.connect(ensure, position="first")
+    _PENDING_CONTROLS[id(layer)] = ensure
+    if timer:
+        QTimer.singleShot(NEXT_TURN_MS, ensure)
+
+
+_PENDING_CONTROLS = {}  # id(layer) -> its controls' maker, until it has run
+
+
+def finish_add(layer):
+    """Make now the layer controls :func:`add_layer` left for a later turn (if not yet)."""
+    ensure = _PENDING_CONTROLS.pop(id(layer), None)
+    if ensure is not None:
+        ensure()
 
 
 def transform_kwargs(layer, ndim=None):
@@ -204,7 +273,42 @@ def preview_layer(viewer, layer, codes, cmap, name, *, existing=None, add=True):
     made = Labels(codes, name=name, colormap=colormap, opacity=1.0,
                   metadata={ROLE: "preview", "source": layer.name},
                   **transform_kwargs(layer, codes.ndim))
+    defer_edit_overlays(made)
     return add_layer(viewer, made) if add else made
+
+
+EDIT_OVERLAYS = ("polygon", "brush_stroke")  # a Labels layer's painting overlays
+
+
+def defer_edit_overlays(layer):
+    """Have napari build the painting overlays of the Labels ``layer`` only when its mode
+    leaves pan / zoom (the changed-voxels layer is looked at, not painted on, as a rule).
+
+    napari makes the visuals of a layer's visible overlays when the layer is inserted; a
+    Labels layer's polygon and brush-stroke overlays are always visible (``enabled`` says
+    whether they draw) and were ~40% of the changed-voxels layer's insert, the longest
+    event-loop turn of the first Preview. They are hidden until the layer's mode changes;
+    napari builds a hidden overlay's visual when it is shown, so painting and the polygon
+    tool then work as on any Labels layer. Returns the overlays hidden."""
+    overlays = getattr(layer, "_overlays", None)
+    if overlays is None:  # pragma: no cover - another napari
+        return []
+    hidden = [overlays[k] for k in EDIT_OVERLAYS
+              if k in overlays and getattr(overlays[k], "visible", False)]
+    if not hidden:
+        return []
+    for ov in hidden:
+        ov.visible = False
+
+    def restore(event=None):
+        if str(getattr(layer, "mode", "pan_zoom")) == "pan_zoom":
+            return
+        layer.events.mode.disconnect(restore)
+        for ov in hidden:
+            ov.visible = True
+
+    layer.events.mode.connect(restore)
+    return hidden
 
 
 def label_color(layer, value):

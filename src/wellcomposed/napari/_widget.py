@@ -31,9 +31,11 @@ import wellcomposed as wc
 from ._io import META
 from ._label_table import VALUE_ROLE, LabelTableWidget
 from ._layers import (
+    NEXT_TURN_MS,
     ROLE,
     add_layer,
     current_layer,
+    finish_add,
     label_color,
     label_names,
     points_layer,
@@ -645,9 +647,10 @@ class RepairWidget(BigLayers, QWidget):
         kernels, the GIL).
 
         ``placeholder()`` gives the steps of that (a generator): the layer is made in one
-        event-loop turn and added to the viewer in the next one, then the worker starts, so
-        that no single turn holds the event loop for all of it (the first Find / Preview of a
-        layer blocked it 120-270 ms in one go)."""
+        event-loop turn, added to the viewer in the next one (napari's visuals), its layer
+        controls made in the one after (:func:`._layers.add_layer`), then the worker starts,
+        so that no single turn holds the event loop for all of it (the first Find / Preview of
+        a layer blocked it 120-270 ms in one go)."""
         self.progress.value = 0
         line.setText(text)
         self._update_buttons()
@@ -676,7 +679,9 @@ class RepairWidget(BigLayers, QWidget):
                 pass
             else:
                 self._pending = job
-                QTimer.singleShot(0, lambda: self._pending is job
+                # 1 ms, not 0: Qt runs zero-delay timers back to back, before timers already
+                # due (a heartbeat, repaints), so the steps were one block of the event loop
+                QTimer.singleShot(NEXT_TURN_MS, lambda: self._pending is job
                                   and self._step_placeholder(job, steps))
                 return
         self._pending = None
@@ -702,7 +707,9 @@ class RepairWidget(BigLayers, QWidget):
         yield  # the layer is made; it is added in the next turn
         if layer not in self.viewer.layers:
             return None
-        self._points_layer = add_layer(self.viewer, made)
+        self._points_layer = add_layer(self.viewer, made, controls="caller")
+        yield  # its layer controls are made in the next turn, then the worker starts
+        finish_add(made)
         return self._points_layer
 
     def _placeholder_preview(self, layer, job):
@@ -722,7 +729,9 @@ class RepairWidget(BigLayers, QWidget):
         yield  # the layer is made; it is added in the next turn
         if layer not in self.viewer.layers:
             return None
-        self._preview_layer = add_layer(self.viewer, made)
+        self._preview_layer = add_layer(self.viewer, made, controls="caller")
+        yield  # its layer controls are made in the next turn, then the worker starts
+        finish_add(made)
         return self._preview_layer
 
     def _drop_placeholder(self, job):
@@ -914,10 +923,16 @@ class RepairWidget(BigLayers, QWidget):
         p = self.session.preview
         job, out = p.job, p.outcome
         layer = job.layer
-        values = sorted(set(self.session.order()) | set(np.unique(out.new_values).tolist()))
-        codes, cmap = preview_codes(job.volume.shape, out.changed_index, out.new_values,
-                                    values, self._colors_now(),
-                                    by_label=bool(self.by_label.value) and not p.params.binary)
+        by_label = bool(self.by_label.value) and not p.params.binary
+        colors = self._colors_now()
+        if out.codes is not None and out.by_label == by_label and (
+                not by_label or job.display[1] == colors):
+            # made by the worker with the same colouring (on the GUI thread: 40-90 ms)
+            codes, cmap = out.codes, out.cmap
+        else:  # the colouring was changed since the click (or a job without display)
+            values = sorted(set(self.session.order()) | set(np.unique(out.new_values).tolist()))
+            codes, cmap = preview_codes(job.volume.shape, out.changed_index, out.new_values,
+                                        values, colors, by_label=by_label)
         self._preview_layer = preview_layer(self.viewer, layer, codes, cmap,
                                             self._preview_name(layer, self.session.preview_stale),
                                             existing=self._preview_layer)

@@ -1,0 +1,75 @@
+"""The result layers' insert: split over event-loop turns, nothing lost on the way (issue 10)."""
+
+import numpy as np
+import pytest
+from napari.layers import Points
+
+from wellcomposed.napari._layers import EDIT_OVERLAYS, add_layer, finish_add
+
+
+def _controls(viewer):
+    return viewer.window._qt_viewer.controls
+
+
+def test_layer_controls_are_made_in_the_next_turn(viewer, qtbot):
+    base = viewer.add_labels(np.zeros((4, 4, 4), np.uint8), name="base")
+    pts = add_layer(viewer, Points(np.zeros((2, 3)), name="sites"))
+    assert pts in viewer.layers and viewer.layers.selection.active is base  # not selected
+    assert pts not in _controls(viewer).widgets  # napari's controls: not in the insert's turn
+    qtbot.waitUntil(lambda: pts in _controls(viewer).widgets, timeout=5000)
+    viewer.layers.selection.active = pts  # napari shows them: they exist once, as usual
+    assert _controls(viewer).currentWidget() is _controls(viewer).widgets[pts]
+    assert list(_controls(viewer).widgets).count(pts) == 1
+
+
+@pytest.mark.parametrize("then", ["select", "remove", "finish"])
+def test_layer_controls_left_to_the_caller_are_made_when_needed(viewer, qtbot, then):
+    viewer.add_labels(np.zeros((4, 4, 4), np.uint8), name="base")
+    pts = add_layer(viewer, Points(np.zeros((2, 3)), name="sites"), controls="caller")
+    qtbot.wait(20)
+    assert pts not in _controls(viewer).widgets  # no timer: the caller's next step makes them
+    if then == "select":  # selected before the caller's step: made at once, then shown
+        viewer.layers.selection.active = pts
+        assert _controls(viewer).currentWidget() is _controls(viewer).widgets[pts]
+    elif then == "remove":  # removed before: napari's removal finds them (no KeyError)
+        viewer.layers.remove(pts)
+        assert pts not in _controls(viewer).widgets
+    else:
+        finish_add(pts)
+        assert pts in _controls(viewer).widgets
+        finish_add(pts)  # once only
+    assert sum(w is not None for w in _controls(viewer).widgets.values()) == len(viewer.layers)
+
+
+def test_changed_voxels_layer_paint_overlays_come_with_a_paint_mode(viewer, widget, qtbot,
+                                                                    wait_idle, small_labels):
+    layer = viewer.add_labels(small_labels.copy())
+    widget.layer_combo.value = layer
+    widget.preview()
+    wait_idle(qtbot, widget)
+    pl = widget._preview_layer
+    canvas = viewer.window._qt_viewer.canvas
+    made = canvas._layer_overlay_to_visual[pl]
+    overlays = [pl._overlays[k] for k in EDIT_OVERLAYS]
+    assert not any(o.visible for o in overlays) and not any(o in made for o in overlays)
+    assert layer in _controls(viewer).widgets and pl in _controls(viewer).widgets
+    pl.mode = "polygon"  # the user paints on it after all: napari builds them then
+    assert all(o.visible for o in overlays)
+    assert all(o in canvas._layer_overlay_to_visual[pl] for o in overlays)
+    assert pl._overlays["polygon"].enabled
+
+
+def test_preview_layer_shows_the_codes_made_in_the_worker(viewer, widget, qtbot, wait_idle,
+                                                          small_labels):
+    layer = viewer.add_labels(small_labels.copy())
+    widget.layer_combo.value = layer
+    widget.preview()
+    wait_idle(qtbot, widget)
+    out = widget._preview.outcome
+    assert out.codes is not None and widget._preview_layer.data is out.codes  # not remade
+    widget.by_label.value = True  # another colouring: made here, from the same result
+    data = widget._preview_layer.data
+    assert data is not out.codes and len(np.unique(data)) > 2  # one code per label joined
+    np.testing.assert_array_equal(data != 0, out.result.changed)
+    widget.by_label.value = False
+    assert set(np.unique(widget._preview_layer.data)) == {0, 1}
