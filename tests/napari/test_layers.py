@@ -11,34 +11,54 @@ def _controls(viewer):
     return viewer.window._qt_viewer.controls
 
 
-def test_layer_controls_are_made_in_the_next_turn(viewer, qtbot):
+def _visuals(viewer):
+    return viewer.window._qt_viewer.canvas.layer_to_visual
+
+
+def _made(viewer, layer):
+    return layer in _visuals(viewer), layer in _controls(viewer).widgets
+
+
+def test_visuals_and_controls_are_made_in_later_turns(viewer, qtbot):
     base = viewer.add_labels(np.zeros((4, 4, 4), np.uint8), name="base")
     pts = add_layer(viewer, Points(np.zeros((2, 3)), name="sites"))
     assert pts in viewer.layers and viewer.layers.selection.active is base  # not selected
-    assert pts not in _controls(viewer).widgets  # napari's controls: not in the insert's turn
-    qtbot.waitUntil(lambda: pts in _controls(viewer).widgets, timeout=5000)
-    viewer.layers.selection.active = pts  # napari shows them: they exist once, as usual
+    assert _made(viewer, pts) == (False, False)  # napari's parts: not in the insert's turn
+    qtbot.waitUntil(lambda: _made(viewer, pts) == (True, True), timeout=5000)
+    assert _visuals(viewer)[pts].node.parent is not None  # in the scene
+    viewer.layers.selection.active = pts  # napari shows its controls: made once, as usual
     assert _controls(viewer).currentWidget() is _controls(viewer).widgets[pts]
-    assert list(_controls(viewer).widgets).count(pts) == 1
+    assert len(_controls(viewer).widgets) == len(viewer.layers) == len(_visuals(viewer))
 
 
-@pytest.mark.parametrize("then", ["select", "remove", "finish"])
-def test_layer_controls_left_to_the_caller_are_made_when_needed(viewer, qtbot, then):
+@pytest.mark.parametrize("then", ["select", "remove", "reorder", "finish", "backstop"])
+def test_parts_left_to_the_caller_are_made_when_needed(viewer, qtbot, then, monkeypatch):
+    from wellcomposed.napari import _layers
+
+    monkeypatch.setattr(_layers, "CALLER_BACKSTOP_MS", 300)
     viewer.add_labels(np.zeros((4, 4, 4), np.uint8), name="base")
-    pts = add_layer(viewer, Points(np.zeros((2, 3)), name="sites"), controls="caller")
+    pts = add_layer(viewer, Points(np.zeros((2, 3)), name="sites"), rest="caller")
     qtbot.wait(20)
-    assert pts not in _controls(viewer).widgets  # no timer: the caller's next step makes them
-    if then == "select":  # selected before the caller's step: made at once, then shown
+    assert _made(viewer, pts) == (False, False)  # no timer: the caller's next steps make them
+    if then == "select":  # selected before the caller's steps: made at once, then shown
         viewer.layers.selection.active = pts
         assert _controls(viewer).currentWidget() is _controls(viewer).widgets[pts]
+        assert _made(viewer, pts) == (True, True)
     elif then == "remove":  # removed before: napari's removal finds them (no KeyError)
         viewer.layers.remove(pts)
-        assert pts not in _controls(viewer).widgets
-    else:
-        finish_add(pts)
-        assert pts in _controls(viewer).widgets
-        finish_add(pts)  # once only
-    assert sum(w is not None for w in _controls(viewer).widgets.values()) == len(viewer.layers)
+        assert pts not in _controls(viewer).widgets and pts not in _visuals(viewer)
+    elif then == "reorder":
+        viewer.layers.move(len(viewer.layers) - 1, 0)
+        assert finish_add(pts) and _made(viewer, pts) == (True, False)
+        assert not finish_add(pts) and _made(viewer, pts) == (True, True)
+        assert [_visuals(viewer)[ly].order for ly in viewer.layers] == [0, 1]
+    elif then == "finish":
+        assert finish_add(pts) and _made(viewer, pts) == (True, False)  # visuals first
+        assert not finish_add(pts) and _made(viewer, pts) == (True, True)  # then controls
+        assert not finish_add(pts)  # nothing left
+    else:  # a caller that stopped calling
+        qtbot.waitUntil(lambda: _made(viewer, pts) == (True, True), timeout=5000)
+    assert len(_controls(viewer).widgets) == len(viewer.layers) == len(_visuals(viewer))
 
 
 def test_changed_voxels_layer_paint_overlays_come_with_a_paint_mode(viewer, widget, qtbot,

@@ -7,6 +7,8 @@ where the labels are in world coordinates, oblique affines included.
 
 from __future__ import annotations
 
+from contextlib import ExitStack
+
 import numpy as np
 from napari.layers import Labels, Points
 from napari.utils.colormaps import DirectLabelColormap
@@ -32,88 +34,123 @@ def real(obj):
     return getattr(obj, "__wrapped__", obj)
 
 
-def add_layer(viewer, layer, *, controls="next turn"):
-    """Add ``layer`` without making it the active (selected) layer; its layer controls (the
-    Qt widgets napari shows when it is selected) are made in a later event-loop turn.
+def add_layer(viewer, layer, *, rest="timer"):
+    """Add ``layer`` without making it the active (selected) layer, napari's visuals of it and
+    its layer controls (the Qt widgets shown when it is selected) made in later event-loop
+    turns, one turn each.
 
     napari selects a layer it inserts, and the selection change alone (layer controls
     swapped, the viewer's buttons restyled, keymaps) was ~30-80 ms of the GUI thread; the
     widget then selected the picker's labels layer again, as much once more. The result
     layers are shown, never selected: the labels layer the user works on stays active.
 
-    ``controls``: ``"next turn"`` (a 1 ms timer), or ``"caller"``: the caller calls
-    :func:`finish_add` in a later turn. Either way they are made at once if the selection
-    changes or the layer is removed first (napari looks them up then)."""
+    napari does everything else on the ``inserted`` event, in one turn: the layer model's
+    hookup, the vispy visuals (~40% of a Labels layer's insert, ~45% of a Points layer's) and
+    the layer controls (~25%). The visuals and the controls are made later: ``rest="timer"``
+    (1 ms timers), or ``"caller"``: the caller calls :func:`finish_add` once per later turn
+    until it returns False (what it leaves is made after 2 s). Either way whatever is left is
+    made at once if the layer is removed or the selection changes first (napari looks them up
+    then). Until its visuals are made the layer is not drawn."""
     layers = real(real(viewer).layers)  # not the plugin proxy (it warns on private names)
     flag = getattr(layers, "_activate_on_insert", None)
     if flag is None:  # pragma: no cover - a napari without the switch
         return real(viewer.add_layer(layer))
-    container = _controls_container(viewer)
+    qt_viewer, container = _qt_parts(viewer)
+    held = [cb for cb in (getattr(qt_viewer, "_on_add_layer_change", None),
+                          getattr(container, "_add", None)) if cb is not None]
     layers._activate_on_insert = False
     try:
-        if container is None:  # pragma: no cover - a napari without that container
-            return real(viewer.add_layer(layer))
-        with layers.events.inserted.blocker(container._add):
+        with ExitStack() as stack:
+            for cb in held:
+                stack.enter_context(layers.events.inserted.blocker(cb))
             added = real(viewer.add_layer(layer))
     finally:
         layers._activate_on_insert = flag
-    _add_controls_later(layers, container, added, timer=controls != "caller")
+    steps = []
+    if qt_viewer is not None:
+        steps.append(lambda: qt_viewer._add_layer(added))
+    if container is not None:
+        steps.append(lambda: _make_controls(container, added))
+    if steps:
+        _finish_later(layers, added, steps, timer=rest != "caller")
     return added
 
 
-def _controls_container(viewer):
-    """napari's layer-controls container (a QStackedWidget of one controls widget per layer),
-    if it has the methods :func:`add_layer` relies on; else None."""
+def _qt_parts(viewer):
+    """(QtViewer, layer-controls container) of the viewer's window, each None if absent or
+    without the methods :func:`add_layer` relies on (then napari does it in the insert)."""
     qt_viewer = getattr(getattr(real(viewer), "window", None), "_qt_viewer", None)
+    if not all(callable(getattr(qt_viewer, k, None))
+               for k in ("_on_add_layer_change", "_add_layer")):
+        qt_viewer = None
     container = getattr(qt_viewer, "controls", None)
-    ok = all(callable(getattr(container, k, None)) for k in ("_add", "_remove", "_populate"))
-    return container if ok and isinstance(getattr(container, "widgets", None), dict) else None
+    if not (all(callable(getattr(container, k, None)) for k in ("_add", "_remove", "_populate"))
+            and isinstance(getattr(container, "widgets", None), dict)):
+        container = None
+    return qt_viewer, container
 
 
-def _add_controls_later(layers, container, layer, timer=True):
-    """Make the layer-controls widget of a just-inserted ``layer`` later (see
-    :func:`add_layer`).
+def _make_controls(container, layer):
+    if layer not in container.widgets:
+        class _Inserted:  # what napari's ``inserted`` event carries
+            value = layer
+        container._add(_Inserted)
 
-    napari builds it on the ``inserted`` event, in the same turn as the layer's visuals; for a
-    Labels layer it was ~25% of the insert (a dozen Qt controls added to a stacked widget).
-    The widget is shown only when the layer is selected, which :func:`add_layer` does not do:
-    it is made in a later turn (``timer``: a 1 ms timer; else :func:`finish_add`), or at once
-    when the selection changes or the layer is removed before that, whichever comes first."""
+
+_PENDING = {}  # id(layer) -> its next-step runner, while napari's parts of it are left to make
+
+
+def _finish_later(layers, layer, steps, timer=True):
+    """Run ``steps`` (the rest of napari's insert of ``layer``) one per later turn (``timer``:
+    1 ms timers; else :func:`finish_add`), or all at once when the layer is removed or the
+    selection changes, whichever comes first."""
     from qtpy.QtCore import QTimer
 
-    done = []
+    steps = list(steps)
     emitters = (layers.selection.events.changed, layers.events.removed)
 
-    def ensure(event=None):
-        if done:
-            return
-        done.append(True)
-        _PENDING_CONTROLS.pop(id(layer), None)
+    def done():
+        _PENDING.pop(id(layer), None)
         for em in emitters:
-            em.disconnect(ensure)
-        if layer not in container.widgets:
-            class _Inserted:  # what napari's ``inserted`` event carries
-                value = layer
+            em.disconnect(finish_all)
+
+    def one():
+        """Run the next step; True if more are left."""
+        if steps:
+            step = steps.pop(0)
+            if not steps:
+                done()
             try:
-                container._add(_Inserted)
+                step()
             except RuntimeError:  # the viewer's Qt objects went away meanwhile
-                pass
+                steps.clear()
+                done()
+        return bool(steps)
+
+    def finish_all(event=None):
+        while one():
+            pass
+
+    def tick():
+        if one():
+            QTimer.singleShot(NEXT_TURN_MS, tick)
 
     for em in emitters:
-        em.connect(ensure, position="first")
-    _PENDING_CONTROLS[id(layer)] = ensure
+        em.connect(finish_all, position="first")
+    _PENDING[id(layer)] = one
     if timer:
-        QTimer.singleShot(NEXT_TURN_MS, ensure)
+        QTimer.singleShot(NEXT_TURN_MS, tick)
+    else:  # a caller that stops calling (its job cancelled between two turns...): a backstop
+        QTimer.singleShot(CALLER_BACKSTOP_MS, finish_all)
 
 
-_PENDING_CONTROLS = {}  # id(layer) -> its controls' maker, until it has run
+CALLER_BACKSTOP_MS = 2000
 
 
 def finish_add(layer):
-    """Make now the layer controls :func:`add_layer` left for a later turn (if not yet)."""
-    ensure = _PENDING_CONTROLS.pop(id(layer), None)
-    if ensure is not None:
-        ensure()
+    """Make the next part :func:`add_layer` left for later (if any); True if more are left."""
+    one = _PENDING.get(id(layer))
+    return bool(one is not None and one())
 
 
 def transform_kwargs(layer, ndim=None):
@@ -200,7 +237,6 @@ def _set_points(pts, coords, features, colors, size):
     its payload is a tuple of every point's index, built even when the event is blocked
     (``Points.data``'s setter builds four of them; ``_set_data`` is the same without events).
     """
-    from contextlib import ExitStack
 
     hold = hasattr(pts, "_refresh_blocked")
     set_data = getattr(pts, "_set_data", None)

@@ -647,8 +647,8 @@ class RepairWidget(BigLayers, QWidget):
         kernels, the GIL).
 
         ``placeholder()`` gives the steps of that (a generator): the layer is made in one
-        event-loop turn, added to the viewer in the next one (napari's visuals), its layer
-        controls made in the one after (:func:`._layers.add_layer`), then the worker starts,
+        event-loop turn, added to the viewer in the next one, napari's visuals and layer
+        controls of it made in the two after (:func:`._layers.add_layer`), then the worker starts,
         so that no single turn holds the event loop for all of it (the first Find / Preview of
         a layer blocked it 120-270 ms in one go)."""
         self.progress.value = 0
@@ -707,9 +707,10 @@ class RepairWidget(BigLayers, QWidget):
         yield  # the layer is made; it is added in the next turn
         if layer not in self.viewer.layers:
             return None
-        self._points_layer = add_layer(self.viewer, made, controls="caller")
-        yield  # its layer controls are made in the next turn, then the worker starts
-        finish_add(made)
+        self._points_layer = add_layer(self.viewer, made, rest="caller")
+        yield  # napari's visuals of it, then its layer controls, one turn each
+        while finish_add(made):
+            yield
         return self._points_layer
 
     def _placeholder_preview(self, layer, job):
@@ -729,9 +730,10 @@ class RepairWidget(BigLayers, QWidget):
         yield  # the layer is made; it is added in the next turn
         if layer not in self.viewer.layers:
             return None
-        self._preview_layer = add_layer(self.viewer, made, controls="caller")
-        yield  # its layer controls are made in the next turn, then the worker starts
-        finish_add(made)
+        self._preview_layer = add_layer(self.viewer, made, rest="caller")
+        yield  # napari's visuals of it, then its layer controls, one turn each
+        while finish_add(made):
+            yield
         return self._preview_layer
 
     def _drop_placeholder(self, job):
