@@ -48,7 +48,7 @@ def add_layer(viewer, layer, *, rest="timer"):
     hookup, the vispy visuals (~40% of a Labels layer's insert, ~45% of a Points layer's) and
     the layer controls (~25%). The visuals and the controls are made later: ``rest="timer"``
     (1 ms timers), or ``"caller"``: the caller calls :func:`finish_add` once per later turn
-    until it returns False (what it leaves is made after 2 s). Either way whatever is left is
+    while :func:`add_pending` (what it leaves is made after 2 s). Either way whatever is left is
     made at once if the layer is removed or the selection changes first (napari looks them up
     then). Until its visuals are made the layer is not drawn."""
     layers = real(real(viewer).layers)  # not the plugin proxy (it warns on private names)
@@ -145,6 +145,11 @@ def _finish_later(layers, layer, steps, timer=True):
 
 
 CALLER_BACKSTOP_MS = 2000
+
+
+def add_pending(layer):
+    """Whether :func:`add_layer` left parts of ``layer`` to make (see :func:`finish_add`)."""
+    return id(layer) in _PENDING
 
 
 def finish_add(layer):
