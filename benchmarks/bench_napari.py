@@ -14,8 +14,10 @@ calls are timed in the same run, interleaved with the widget's (medians of ``--r
   ``wc.repair_labels`` with the same parameters (order, seed, and ``keep_topology`` when "keep
   every label in one piece" is ticked, the default) (≤ 1.5× + 0.3 s);
 - the first Find and the first Preview of a layer, which add the points / changed-voxels layer
-  (napari builds their visuals on the GUI thread; the widget adds them while the worker runs),
-  are reported on their own rows, with the longest event-loop block of that run;
+  (napari builds their visuals on the GUI thread; the widget adds them, in steps of one
+  event-loop turn each, before the worker starts), are reported on their own rows: ``--first``
+  fresh layers of the same volume (default 3), the median time and the longest event-loop
+  block of each run (median and range; target ≤ 100 ms like the others);
 - the longest the event loop was blocked during Find and Preview: a 10 ms QTimer heartbeat, the
   largest gap between two ticks (target ≤ 100 ms);
 - cold start: a fresh process with an empty numba cache (``NUMBA_CACHE_DIR`` a new directory)
@@ -99,7 +101,7 @@ def cold_start(n_labels):
     return out
 
 
-def main(repeat=5, sizes=(84, 200), cold=True):
+def main(repeat=5, sizes=(84, 200), cold=True, first=3):
     import napari
     from qtpy.QtWidgets import QApplication
 
@@ -129,12 +131,22 @@ def main(repeat=5, sizes=(84, 200), cold=True):
         return time.perf_counter() - t, beat.max_gap
 
     rows = []
+    load0 = os.getloadavg()[0]
     for n in sizes:
         labels, affine, table = load_parcellation(n)
-        layer = viewer.add_labels(labels, name=f"parcellation {n}")
-        widget.layer_combo.value = layer
-        first_find, first_find_gap = run(widget.find)  # adds the points layer
-        first_prev, first_gap = run(widget.preview)  # adds the changed-voxels layer
+        # the first Find and Preview of a layer add the points / changed-voxels layer: measured
+        # on `first` fresh layers of the same volume (each removed, its result layers with it)
+        firsts = []
+        for k in range(first):
+            layer = viewer.add_labels(labels, name=f"parcellation {n}" + (f" ({k})" if k else ""))
+            widget.layer_combo.value = layer
+            app.processEvents()
+            firsts.append(run(widget.find) + run(widget.preview))
+            if k < first - 1:
+                widget.discard()
+                viewer.layers.remove(layer)
+                app.processEvents()
+        firsts = np.array(firsts)  # rows: find time, find block, preview time, preview block
         # the core call with the widget's parameters (keep every label in one piece: ticked)
         core_kw = {}
         if widget.session.multilabel_option and widget.keep_labels.value:
@@ -171,12 +183,14 @@ def main(repeat=5, sizes=(84, 200), cold=True):
                      f"{med['prev'] / med['core']:.2f}×",
                      f"≤ 1.5× + 0.3 s = {budget:.2f} s",
                      "yes" if med["prev"] <= budget else "**no**"))
-        rows.append((f"{n} labels: first Find on a layer (adds the points layer)",
-                     f"{first_find:.2f} s", "", "", "—",
-                     f"block {1000 * first_find_gap:.0f} ms"))
-        rows.append((f"{n} labels: first Preview of a layer (adds the changed-voxels layer)",
-                     f"{first_prev:.2f} s", "", "", "—",
-                     f"block {1000 * first_gap:.0f} ms"))
+        for what, col, extra in (("Find", 0, "points"), ("Preview", 2, "changed-voxels")):
+            t, gap = firsts[:, col], 1000 * firsts[:, col + 1]
+            over = int((gap > 100).sum())
+            rows.append((f"{n} labels: first {what} of a layer (adds the {extra} layer; "
+                         f"{len(t)} fresh layers)", f"{np.median(t):.2f} s",
+                         f"longest block: median {np.median(gap):.0f} ms, "
+                         f"{gap.min():.0f}–{gap.max():.0f} ms", "", "≤ 100 ms",
+                         "yes" if not over else f"**no** ({over} of {len(t)})"))
         gf, gp = max(gap_find), max(gap_prev)
         rows.append((f"{n} labels: longest event-loop block (10 ms heartbeat, worst of "
                      f"{repeat})", f"Find {1000 * gf:.0f} ms, Preview {1000 * gp:.0f} ms", "",
@@ -196,9 +210,10 @@ def main(repeat=5, sizes=(84, 200), cold=True):
                              f"points {r['find_only']:.2f} s", "", "—", ""))
     widget.close_session()
     viewer.close()
-    print(f"{time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores (shared), "
-          f"napari {napari.__version__}, display {os.environ.get('DISPLAY', 'none')}; "
-          f"medians of {repeat}, interleaved\n")
+    print(f"{time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC, {platform.machine()}, "
+          f"{os.cpu_count()} cores (shared; load average {load0:.1f} at the start, "
+          f"{os.getloadavg()[0]:.1f} at the end), napari {napari.__version__}, display "
+          f"{os.environ.get('DISPLAY', 'none')}; medians of {repeat}, interleaved\n")
     print("| what | widget | core, same run | ratio | target | met |")
     print("|---|---|---|---|---|---|")
     for r in rows:
@@ -208,6 +223,8 @@ def main(repeat=5, sizes=(84, 200), cold=True):
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--first", type=int, default=3,
+                    help="fresh layers for the first Find / Preview rows (default 3)")
     ap.add_argument("--no-cold", action="store_true")
     args = ap.parse_args()
-    main(repeat=args.repeat, cold=not args.no_cold)
+    main(repeat=args.repeat, cold=not args.no_cold, first=args.first)
