@@ -93,3 +93,17 @@ def test_preview_layer_shows_the_codes_made_in_the_worker(viewer, widget, qtbot,
     np.testing.assert_array_equal(data != 0, out.result.changed)
     widget.by_label.value = False
     assert set(np.unique(widget._preview_layer.data)) == {0, 1}
+
+
+def test_parts_left_for_later_after_the_viewer_closed_raise_nothing(make_napari_viewer, qtbot,
+                                                                    monkeypatch):
+    """The viewer closes between the insert and its later parts (timer, backstop)."""
+    from wellcomposed.napari import _layers
+
+    monkeypatch.setattr(_layers, "CALLER_BACKSTOP_MS", 50)
+    viewer = make_napari_viewer()
+    viewer.add_labels(np.zeros((4, 4, 4), np.uint8), name="base")
+    add_layer(viewer, Points(np.zeros((2, 3)), name="timer"))
+    add_layer(viewer, Points(np.zeros((2, 3)), name="caller"), rest="caller")
+    viewer.close()
+    qtbot.wait(200)  # both fire on a closed viewer: pytest-qt fails the test on any exception
