@@ -92,7 +92,7 @@ class RepairLayout(QWidget):
         self.view_row.native.layout().setContentsMargins(0, 0, 0, 0)
         self.status = _Line("")
         self.find_button = PushButton(text="Find critical configurations")
-        self.setMinimumWidth(520)
+        self.setMinimumWidth(500)  # names readable in the table; the canvas keeps ~430 px of 1280
         self.cancel_button = PushButton(text="Cancel")
         self.progress = ProgressBar(min=0, max=1000, value=0, label="")
         self.find_summary = _Line("")
@@ -124,11 +124,14 @@ class RepairLayout(QWidget):
             # elided lines: never widen the dock (full text in the tooltip)
             lab.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Fixed)
             lab.setMinimumWidth(40)
-        for lab in (self.find_summary, self.summary, self.topology_summary):
+        for lab in (self.find_summary, self.point_label, self.summary, self.topology_summary):
             lab.setWordWrap(True)  # two lines, the end elided
+            # slack for the ellipsis: else the elided last line can wrap again (at a hyphen of
+            # "ctx-rh-parcel062") onto a third line that is cut off, with no "…" in view
+            lab.setEllipsesWidth(3 * lab.fontMetrics().horizontalAdvance("…"))
             lab.setFixedHeight(2 * lab.fontMetrics().lineSpacing() + 4)
         self.float_note.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
-        title = QLabel("<b>Label importance</b> (1 = most important; drag or Ctrl+↑/↓)")
+        title = QLabel("<b>Label importance</b> (1 = most important; drag or Ctrl+↑/↓; Space: lock)")
         title.setWordWrap(True)
         title.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         layout = QVBoxLayout(self)
