@@ -45,8 +45,9 @@ def add_layer(viewer, layer, *, rest="timer"):
     layers are shown, never selected: the labels layer the user works on stays active.
 
     napari does everything else on the ``inserted`` event, in one turn: the layer model's
-    hookup, the vispy visuals (~40% of a Labels layer's insert, ~45% of a Points layer's) and
-    the layer controls (~25%). The visuals and the controls are made later: ``rest="timer"``
+    hookup, the vispy visuals and the layer controls (profiled: about half and a quarter of the
+    changed-voxels layer's insert once its paint overlays are deferred, 60% and 15% of the
+    points layer's). The visuals and the controls are made later: ``rest="timer"``
     (1 ms timers), or ``"caller"``: the caller calls :func:`finish_add` once per later turn
     while :func:`add_pending` (what it leaves is made after 2 s). Either way whatever is left is
     made at once if the layer is removed or the selection changes first (napari looks them up
@@ -242,7 +243,6 @@ def _set_points(pts, coords, features, colors, size):
     its payload is a tuple of every point's index, built even when the event is blocked
     (``Points.data``'s setter builds four of them; ``_set_data`` is the same without events).
     """
-
     hold = hasattr(pts, "_refresh_blocked")
     set_data = getattr(pts, "_set_data", None)
     with ExitStack() as stack:
