@@ -304,6 +304,114 @@ def sec_table5(imgs, runs):
                  [":---", ":---"] + ["---:"] * 8)
 
 
+BINARY_HEADS = ("## Targets per image", "## Table 3 — PWCD per method",
+                "## Table 4 — Hausdorff distance and time per method",
+                "## Table 5 — case frequencies (paper method)")
+
+
+def binary_sections(imgs, configs, runs, ttab):
+    """{heading: the section's text from its heading on} of the sections that only need the
+    binary repairs (the full document and ``--only binary`` write the same text)."""
+    worst = max(np.mean([x["pwcd"] for x in runs[k, "paper"]]) / sum(configs[k])
+                for k in range(len(imgs)))
+    intro = [
+        "Mean voxels changed by `greedy` and `minimal` over `paper`'s, median time over "
+        "`paper`'s, against issue 6's targets; the last column is the largest Hausdorff "
+        "distance of any method and seed on the clean masks.\n\n" + ttab,
+        "Voxels changed (PWCD) over the seeds; as % of the foreground and of the grid points, "
+        "per configuration of the input, and relative to `paper` on the same image. Theorem "
+        f"5.1 bounds `paper`'s expectation by 1.5 per configuration; the largest ratio here is "
+        f"{worst:.2f}.\n\n" + sec_table3(imgs, configs, runs),
+        "`paper` and `greedy` only add voxels; `minimal` also removes them. Times are "
+        "wall-clock medians of one `wc.repair` call (compiled; Hausdorff not included).\n\n"
+        + sec_table4(imgs, runs),
+        "Mean number of queue pops and the share of pops that applied each case of the rule of "
+        "choice (§5; A3 split into its two sub-cases); the other pops found their cube no "
+        "longer critical. The paper's table has the same convention (its rows do not sum to "
+        "100%).\n\n" + sec_table5(imgs, runs),
+    ]
+    return {h: f"{h}\n\n{t}\n" for h, t in zip(BINARY_HEADS, intro)}
+
+
+def summary_binary(imgs, runs, quick):
+    """{prefix: bullet} of the Summary bullets that only need the binary repairs."""
+    g2 = [k for k in range(len(imgs)) if imgs[k][2] is None]
+    g3 = [k for k in range(len(imgs)) if imgs[k][2] is not None]
+
+    def mean_pwcd(k, method):
+        return np.mean([x["pwcd"] for x in runs[k, method]])
+
+    def ratio(method, ks):
+        return sum(mean_pwcd(k, method) for k in ks) / sum(mean_pwcd(k, "paper") for k in ks)
+
+    def misses(method, goal):
+        out_ = []
+        for k in range(len(imgs)):
+            r = mean_pwcd(k, method) / mean_pwcd(k, "paper")
+            tr = (np.median([x["seconds"] for x in runs[k, method]])
+                  / np.median([x["seconds"] for x in runs[k, "paper"]]))
+            if r > goal or tr > 3:
+                why = f"{r:.3f}×" + (f", time {tr:.1f}×" if tr > 3 else "")
+                out_.append(f"{' '.join(label_of(imgs, k))} ({why})")
+        return out_
+
+    maxhd_clean_m = {m: max(x["hd"] for k in g2 for x in runs[k, m]) for m in HEURISTICS}
+    maxhd_clean = max(maxhd_clean_m.values())
+    gm, mm = misses("greedy", 0.93), misses("minimal", 0.80)
+    out = {}
+    p = "- Voxels changed relative to `paper`, summed over the images:"
+    out[p] = (f"{p} `greedy` "
+              f"**{ratio('greedy', g2):.3f}×** on G2 and {ratio('greedy', g3):.3f}× on G3; "
+              f"`minimal` **{ratio('minimal', g2):.3f}×** on G2 and "
+              f"{ratio('minimal', g3):.3f}× on G3; `minimal+topo` (`method=\"minimal\", "
+              f"preserve_topology=True`) **{ratio('minimal+topo', g2):.3f}×** on G2 ("
+              + ", ".join(f"{imgs[k][1]} "
+                          f"{mean_pwcd(k, 'minimal+topo') / mean_pwcd(k, 'paper'):.3f}×"
+                          for k in g2)
+              + f") and {ratio('minimal+topo', g3):.3f}× on G3.")
+    p = "- Issue 6 targets per image"
+    out[p] = (f"{p} (≤ 0.93× / ≤ 0.80× the voxels, ≤ 3× the time): `greedy` "
+              + ("met on every image" if not gm else
+                 f"**missed on {len(gm)} of {len(imgs)}**: " + "; ".join(gm))
+              + ". `minimal` " + ("met on every image" if not mm else
+                                  f"**missed on {len(mm)} of {len(imgs)}**: " + "; ".join(mm))
+              + ".")
+    p = "- Hausdorff on the clean G2 masks:"
+    out[p] = (f"{p} max {maxhd_clean:.2f} (" +
+              ", ".join(f"`{m}` {v:.2f}" for m, v in maxhd_clean_m.items()) +
+              f"); target ≤ √3 ≈ 1.73: {yes(maxhd_clean <= SQRT3 + 1e-9)}.")
+    return out
+
+
+def splice_binary(path, bsec, bullets, note):
+    """Replace, in an existing results.md, the sections of ``bsec`` (each from its heading to
+    the next heading or section marker) and the Summary bullets of ``bullets`` (by prefix),
+    and put ``note`` under the Summary heading (replacing an earlier such note)."""
+    text = open(path).read()
+    for head, body in bsec.items():
+        if head not in text:
+            continue
+        a = text.index(head)
+        ends = [i for i in (text.find("\n## ", a + 1), text.find("\n<!--", a + 1)) if i >= 0]
+        b = min(ends) + 1 if ends else len(text)
+        text = text[:a] + body + "\n" + text[b:]
+    lines = text.split("\n")
+    for i, line in enumerate(lines):
+        for prefix, bullet in bullets.items():
+            if line.startswith(prefix):
+                lines[i] = bullet
+    text = "\n".join(lines)
+    mark = "<!-- binary re-run -->"
+    if mark in text:
+        a = text.index(mark)
+        text = text[:a] + text[text.index("\n", a) + 2:]
+    if "## Summary\n" in text:
+        i = text.index("## Summary\n") + len("## Summary\n")
+        text = text[:i] + "\n" + mark + " " + note + "\n" + text[i:]
+    with open(path, "w") as f:
+        f.write(text)
+
+
 def targets_table(imgs, runs):
     rows = []
     allmet = {"greedy": True, "minimal": True}
@@ -705,26 +813,33 @@ KT_METHODS = (
 #: where the time goes, measured by hand (tissue, seeds 0-6, min of 7; 2026-12-16, shared)
 KT_TIME = """### Time
 
-Where keep_topology's time went, measured on the tissue (the `run` kernel alone, min of 11
-interleaved runs, shared machine): issue 16's lean `paper` kernel takes about 10 ms. The
-keep_topology kernel took 65-100 ms right after that was merged, because every pop returned the
-queue buffer from two to four helper calls (the reference counting of an array return, which
-issue 16 removed from the lean path); reserving the room once per pop as the lean path does
-brought it to about 30 ms. Before that the simple-point tests and the 7³ window were made
-bit-parallel (same answers, tested): 1.8-2.1× → 1.3× of the `paper` of that time. What is left
-over `paper`: the step tests of the candidate changes, the fix-up pass (a flag per voxel; where a
-bridge is tried, a copy of the ranks) and the report's check. That check first found the
-reported labels' bounding boxes in one pass over the volume (about 13 ms on the 84-label
-parcellation); it now grows a box from each reported label's changed voxels until no face holds
-the label (`_repair_nb.change_box`, about 1 ms), then floods that box (`label_intact`, 10-16 ms
-there). Profile of one repair of the 84-label parcellation (median of 9 interleaved runs,
-heavily shared machine): `paper` 107-121 ms in all, its kernel 30-36 ms; `paper+keep` 220-230
-ms, its kernel 117-120 ms. On a quieter machine: parcellation `paper` 52 ms (kernel 15),
-`paper+keep` 96 ms (kernel 51, fix-up 2, check 9); tissue `paper` 36 ms (kernel 13),
-`paper+keep` 58 ms (kernel 33, fix-up 2, check 2). The keep_topology kernel (the step tests of
-the candidate changes) is now nearly all of what is left over `paper`, and the less loaded the
-machine the higher the ratio (the shared scan and conversion weigh less): the 2× target is not
-met with margin.
+Session 3 (2026-12-16, measured by hand, this machine shared with four other jobs at load
+3-6.5 on 2 cores). Where `paper+keep`'s time goes, one repair each, medians of 5 interleaved
+runs (`paper` / `paper+keep`, ms): tissue 28 / 53 (the shared scan 11 / 10, the `run` kernel
+10 / 31, fix-up 1.3, report check 2); `load_parcellation(84)` 47 / 91 (kernel 12 / 42, fix-up
+1.8, check 6); Voronoi 54 / 121 (kernel 20 / 57, fix-up 8, check 21: four parcels checked in
+boxes of 72-346 thousand voxels, 2-10 ms each). So the keep_topology kernel is most of the
+difference. Its `for big in (False, True)` loop, which re-evaluates every candidate with the
+17³ window when none is good with the 7³ one, runs on only 9-21 of the 15-20 thousand critical
+pops: not worth changing. What was changed, the choices staying the same (the same output for a
+seed, checked on all three data sets): the step tests and the candidate bookkeeping walk the 8
+voxels of the centre cube instead of the 64 of the block, and a candidate (a growth with a
+demotion, a removal) whose best possible key is above the best key found so far is not
+evaluated, nor is the strict test of a removal that cannot win with it. Kernel alone (thread CPU
+time, median of 5, ratio to the `paper` kernel in the same process; the session's starting code
+and this one run one after the other, the same output): tissue 3.20× → 2.72× (keep 30.8 → 27.4
+ms), parcellation(84) 3.58× → 2.74× (42.7 → 32.5 ms), Voronoi 3.03× → 2.89× (40.5 → 38.1 ms).
+Tried and dropped: the two 27-voxel
+masks of a step in one pass (no measurable change); making `_repair_topo` inline (none); a local
+report check (clusters of changed voxels, their kept neighbours connected within 16 voxels:
+exact when it passes, but it failed on the tissue's labels and on half the parcels, where the
+tunnels a repair changes close only farther away, and cost as much as the box check). The
+table's `× paper time` is the whole call, so it counts the shared scan and conversion once on
+each side; on this loaded machine it moves by ±0.4 from run to run. Two earlier full runs of
+this section today, same code but for the fix-up's bridge limits (load 5.6-6.2; the first with
+a test run of this helper beside it): tissue 2.96× / 2.19×, parcellation(84) 2.26× / 2.14×,
+Voronoi 1.74× / 2.07×, parcellation(200) 1.94× / 1.86×. The ≤ 2× target is met on some runs
+and data sets and not on others: not met, and not with margin.
 """
 
 #: the tunnel (b1) guards tried, measured by hand (seed 0, 2026-12-16, this machine, shared)
@@ -774,6 +889,9 @@ def kt_datasets(labels, quick):
     sets.append(("`data.load_parcellation(84)` (85 labels)", parc, None))
     vor = voronoi_parcellation(labels)
     sets.append(("Voronoi GM+WM parcels (82 labels)", vor, None))
+    # a Destrieux-sized atlas (the napari preview's finding, issue 14): built the same way
+    parc200, _, _ = data.load_parcellation(200)
+    sets.append(("`data.load_parcellation(200)` (201 labels)", parc200, None))
     if quick:  # crops: a smoke run of the code, not the numbers
         sets = [(n + ", crop", np.ascontiguousarray(a[60:124, 70:134, 50:114]), o)
                 for n, a, o in sets]
@@ -823,6 +941,7 @@ def run_keep_topology(labels, quick, log):
                 cav=cav, cav_added=sum(after[v][2] - before[v][2] for v in cav),
                 after=after, unsafe=r.stats.unsafe, demotions=r.stats.demotions,
                 breaks={k: len(v) for k, v in breaks.items()},
+                unchecked=list(getattr(r.stats, "topology_unchecked", ())),
                 first_break={k: v[0] for k, v in breaks.items()},
                 reported=all(v in breaks for v in split + cav) if "keep" in m else None)
             log(f"  {name} {m}: {rows[m]['changed']:.0f} changed, {len(split)} labels split "
@@ -872,7 +991,9 @@ def sec_keep_topology(kt):
                          f"{len(r['split'])} of {d['n_labels']}", fi(r["added"]),
                          str(len(r["cav"])), fi(r["unsafe"]) if keep else "",
                          f"{r['reconnected']} / {r['dissolved']}" if keep else "",
-                         f"{len(r['breaks'])} / {broken}" if keep else "", rep])
+                         (f"{len(r['breaks'])} / {broken}"
+                          + (f" ({len(r['unchecked'])} unchecked)" if r["unchecked"] else ""))
+                         if keep else "", rep])
         w(table(["Method", "Voxels", "× paper", "s", "× paper time", "Labels split", "+comp",
                  "cav", "unsafe steps", "fixed", "reported", "all splits reported"], body,
                 [":---"] + ["---:"] * 11) + "\n")
@@ -898,6 +1019,10 @@ def sec_keep_topology(kt):
         w(f"Tunnels are not protected (only components and cavities are): the largest b1 "
           f"increase of a label is {db1['paper'][0]:+d} (label {db1['paper'][1]}) with `paper`, "
           f"{db1['paper+keep'][0]:+d} (label {db1['paper+keep'][1]}) with `paper+keep`.\n")
+        if k["unchecked"]:
+            w(f"Listed in `topology_breaks` without a check (too big to check whole, "
+              f"`stats.topology_unchecked`: *may* be split): "
+              f"{', '.join(map(str, k['unchecked']))}.\n")
         if k["split"] or k["cav"]:
             where = "; ".join(f"{v} at {k['first_break'].get(v, '?')}"
                               for v in sorted(set(k["split"] + k["cav"])))
@@ -919,8 +1044,16 @@ def sec_keep_topology(kt):
              "≤ 1.0×", "time × paper", "≤ 2×"], body, [":---"] + ["---:"] * 8) + "\n")
     w("Where `paper+keep` still reports a label, no change allowed at that configuration "
       "kept it and the fix-up found no well-composed way to join or dissolve the piece cut off "
-      "(or the label was too big to check as a whole: the tissue's grey and white matter, "
-      "reported although intact); whether some other repair could keep it is not decided.\n")
+      "(or the label was too big to check as a whole: then it is also in "
+      "`stats.topology_unchecked`, *may* be split; the tissue's grey and white matter, "
+      "intact by the b0/b2 counts); whether some other repair could keep it is not decided. "
+      "On `load_parcellation(200)` the labels reported are really split (an input component "
+      "of each in two, checked with scipy's labelling; the b0 of 1024 does not grow because "
+      "another of its components merges): each time the label's voxel went to the left white "
+      "matter, the most important label, which only grows, and no voxel elsewhere bridges the "
+      "piece cut off (441 and 1315 voxels for 1077 and 1058) without a new critical "
+      "configuration or an unsafe step; "
+      "the report gives the voxel of each.\n")
     w(KT_TIME)
     w(KT_TUNNELS)
     return "\n".join(doc)
@@ -990,7 +1123,7 @@ def main(argv=None):
                     help="seconds per exact solve (default 30)")
     ap.add_argument("--exact-budget", type=float, default=300.0,
                     help="stop starting exact solves after this many seconds (default 300)")
-    ap.add_argument("--only", choices=["keep-topology", "grow-optimum"],
+    ap.add_argument("--only", choices=["keep-topology", "grow-optimum", "binary"],
                     help="run only this section and replace it in the output file")
     args = ap.parse_args(argv)
     out = args.out or ("/tmp/wellcomposed-results-quick.md" if args.quick
@@ -1032,12 +1165,39 @@ def main(argv=None):
         splice_section(out, section, GO_BEGIN, GO_END)
         print(f"wrote the grow-optimum section of {out}")
         return
+    if args.only == "binary":
+        # the binary repairs only: Targets per image, Tables 3-5, the grow-optimum section
+        # and the Summary bullets they give, replaced in the existing file
+        log("binary repairs (Tables 3-5, targets, grow-only optimum)")
+        imgs = images(labels, args.quick)
+        configs = [tuple(wc.count_critical(m)) for *_, m in imgs]
+        runs = run_binary(imgs, args.quick, log)
+        ttab, _ = targets_table(imgs, runs)
+        when = (f"`NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
+                f"{_dt.date.today().isoformat()} ({machine()}; shared with four other jobs, "
+                f"times indicative), in {time.perf_counter() - t0:.0f} s")
+        if args.quick and not args.out:
+            out = "/tmp/wellcomposed-results-quick.md"
+        splice_section(out, f"Section produced by {when}, from the binary repairs of Tables "
+                       "3-5.\n\n## Greedy against the grow-only optimum (issue 14)\n\n"
+                       + sec_grow_optimum(imgs, runs) + "\n", GO_BEGIN, GO_END)
+        splice_binary(out, binary_sections(imgs, configs, runs, ttab),
+                      summary_binary(imgs, runs, args.quick),
+                      f"*Targets per image, Tables 3-5, the grow-only optimum section and the "
+                      f"Summary bullets on voxels, issue 6 targets and Hausdorff were re-run "
+                      f"by {when}; the rest of this file is from the date in its header.*")
+        print(f"wrote the binary sections of {out}")
+        return
     if args.only == "keep-topology":
         log("keep_topology (issue 14)")
+        load0 = os.getloadavg()[0]
         kt = run_keep_topology(labels, args.quick, log)
         section = (f"Section produced by `NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
-                   f"{_dt.date.today().isoformat()} ({machine()}; shared, times indicative), "
-                   f"in {time.perf_counter() - t0:.0f} s.\n\n" + sec_keep_topology(kt))
+                   f"{_dt.date.today().isoformat()} ({machine()}; shared with four other "
+                   f"jobs, load average {load0:.1f} at the start and "
+                   f"{os.getloadavg()[0]:.1f} at the end: times indicative, the ratios are "
+                   f"same-run medians), in {time.perf_counter() - t0:.0f} s.\n\n"
+                   + sec_keep_topology(kt))
         if args.quick and not args.out:
             out = "/tmp/wellcomposed-results-quick.md"
         splice_keep_topology(out, section)
@@ -1208,33 +1368,12 @@ def main(argv=None):
       "the grid points in a configuration (paper: up to 15%).\n")
     w(sec_table2(imgs, configs) + "\n")
 
-    w("## Targets per image\n")
-    w("Mean voxels changed by `greedy` and `minimal` over `paper`'s, median time over "
-      "`paper`'s, against issue 6's targets; the last column is the largest Hausdorff distance "
-      "of any method and seed on the clean masks.\n")
-    w(ttab + "\n")
-
+    bsec = binary_sections(imgs, configs, runs, ttab)
+    w(bsec["## Targets per image"])
     w("## Greedy against the grow-only optimum (issue 14)\n")
     w(sec_grow_optimum(imgs, runs) + "\n")
-
-    w("## Table 3 — PWCD per method\n")
-    worst = max(mean_pwcd(k, "paper") / sum(configs[k]) for k in range(len(imgs)))
-    w("Voxels changed (PWCD) over the seeds; as % of the foreground and of the grid points, "
-      "per configuration of the input, and relative to `paper` on the same image. Theorem 5.1 "
-      f"bounds `paper`'s expectation by 1.5 per configuration; the largest ratio here is "
-      f"{worst:.2f}.\n")
-    w(sec_table3(imgs, configs, runs) + "\n")
-
-    w("## Table 4 — Hausdorff distance and time per method\n")
-    w("`paper` and `greedy` only add voxels; `minimal` also removes them. Times are "
-      "wall-clock medians of one `wc.repair` call (compiled; Hausdorff not included).\n")
-    w(sec_table4(imgs, runs) + "\n")
-
-    w("## Table 5 — case frequencies (paper method)\n")
-    w("Mean number of queue pops and the share of pops that applied each case of the rule of "
-      "choice (§5; A3 split into its two sub-cases); the other pops found their cube no longer "
-      "critical. The paper's table has the same convention (its rows do not sum to 100%).\n")
-    w(sec_table5(imgs, runs) + "\n")
+    for head in BINARY_HEADS[1:]:
+        w(bsec[head])
 
     w("## Tables 8–11 — multi-label repair\n")
     nls = len(lres[lorder, "paper"])

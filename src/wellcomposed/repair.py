@@ -53,7 +53,8 @@ class RepairStats:
     eliminated : configurations eliminated (``found + created`` when the run finished).
     pops : queue pops.
     removals : pops that used §6's fall-back removal (multi-label only).
-    moves : voxel changes of the descent phase ("greedy" and "minimal" only).
+    moves : voxel changes of the descent phase ("greedy" and "minimal" only; 0 for "greedy" on
+        a binary image or two labels without locks or topology options, which has none).
     pruned : changes undone at the end because they were not needed ("greedy", "minimal").
     polished : voxels saved by "greedy"'s exact re-solve of small windows (binary images; see
         docs/algorithm.md).
@@ -64,12 +65,16 @@ class RepairStats:
         fix-up pass did not mend it (each voxel an index tuple; labels checked whole and
         found intact are left out, see :func:`repair_labels`). Empty: every label keeps its
         components and cavities (tunnels may differ).
+    topology_unchecked : ``keep_topology`` only: the labels of ``topology_breaks`` that are
+        listed without a check (too big to check whole, see :func:`repair_labels`): they *may*
+        be split. The others of ``topology_breaks`` were checked and found split, or with a new
+        component or cavity.
     unsafe : the number of such changes (pops), 0 without ``keep_topology``.
     demotions : ``keep_topology`` only: removals that gave voxels to a less important label
         because that kept both labels' topology (see :func:`repair_labels`).
     reconnected, dissolved : ``keep_topology`` only (:func:`repair_labels`): pieces of a label
         cut off by an unsafe change that the fix-up pass joined back to the label by one voxel,
-        or dissolved into their neighbours (at most 64 voxels each), staying well-composed.
+        or dissolved into their neighbours (at most 128 voxels each), staying well-composed.
     undone_components, restored_voxels : what the ``min_component`` post-pass gave back.
     changed : voxels changed.
     seconds : wall time.
@@ -90,6 +95,7 @@ class RepairStats:
     solver: Optional[dict] = None
     topology: Optional[dict] = None
     topology_breaks: dict = field(default_factory=dict)
+    topology_unchecked: tuple = ()
     unsafe: int = 0
     demotions: int = 0
     reconnected: int = 0
@@ -188,10 +194,18 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     first = (ranks.reshape(-1).copy() if (topo.any() and method == "paper" and not lazy)
              else None)
     origins = descended = mark = None
-    if method != "paper":
+    # "greedy" on two ranks (no locks, no topology options): no descent; the paper's phase
+    # (grow-only already), the prune and the polish's exact windows do better, and faster
+    polish = (method == "greedy" and n_ranks == 2
+              and not (simple or topo.any() or frozen.any()))
+    crit = None
+    if polish:
+        # the polish pool's input part, read before the paper's phase changes anything
+        crit = _descent_nb.critical_voxels(ranks, queues[0])
+    elif method != "paper":
         orig = ranks.copy()
-        queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats,
-                                       simple)
+        queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues,
+                                                          method, seed, stats, simple)
     # + the log of changed voxels + the log of keep_topology's unsafe steps
     buf, starts, caps, heads, tails = _pack_queues(queues + [np.empty(0, np.int64)] * 2)
     current = np.full(1, -1, np.int64)
@@ -211,6 +225,9 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     if unsafe is not None:
         seg = starts[keep + 1]
         unsafe.extend(buf[seg + heads[keep + 1]:seg + tails[keep + 1]].tolist())
+    if polish:
+        seg = starts[keep]
+        return _polish(ranks, crit, buf[seg + heads[keep]:seg + tails[keep]], stats, lazy)
     if orig is not None:
         # undo every change that is not needed any more (see _descent_nb.prune); the voxels
         # that differ from the input, in increasing linear index, from the two logs (the
@@ -221,8 +238,6 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         moved = moved[flat[moved] != oflat[moved]]
         stats[_repair_nb.PRUNED] = _descent_nb.prune(ranks, orig, keep, frozen, simple, moved)
         stats = np.append(stats, 0)  # + POLISHED (see _make_stats)
-        if method == "greedy" and n_ranks == 2 and not (simple or topo.any() or frozen.any()):
-            stats[-1], moved = _polish(ranks, orig, origins, moved, stats, mark)
         moved = moved[flat[moved] != oflat[moved]]
         if lazy:
             return stats, None, moved
@@ -251,27 +266,31 @@ def _union(a, b):
     return c[keep]
 
 
-def _polish(ranks, orig, origins, moved, stats, mark):
-    """"greedy" on two ranks, after the prune: _descent_nb.polish's exact windows over the pool
-    (the input-rank-1 voxels of the input's critical configurations, at the scan's
-    ``origins``, and every voxel the run changed, off the grid's border), then a last prune.
-    Returns the voxels saved by the windows and the voxels that may differ from the input
-    (increasing linear index)."""
-    flat = orig.reshape(-1)
-    crit = np.empty(8 * len(origins), np.int64)
-    crit = crit[:_descent_nb.critical_voxels(orig, origins, crit, mark)]
+def _polish(ranks, crit, log, stats, lazy):
+    """The end of "greedy" on two ranks (no locks, no topology options), after the paper's
+    phase: the prune (_descent_nb.prune_grown: every voxel the phase logged was of rank 1 and
+    is of rank 0 now, so no copy of the input is needed), _descent_nb.polish's exact windows
+    over the pool (``crit``, the input-rank-1 voxels of the input's critical configurations,
+    and the voxels the phase changed, off the grid's border), then the prune again. Returns
+    what _run returns; the stats gain POLISHED (see _make_stats)."""
+    moved = _union(log, np.empty(0, np.int64))  # sorted, distinct
+    stats[_repair_nb.PRUNED] = _descent_nb.prune_grown(ranks, moved)
+    stats = np.append(stats, 0)
     pool = _union(crit, moved)
     n0, n1, n2 = ranks.shape
     i, j, k = pool // (n1 * n2), (pool // n2) % n1, pool % n2
     pool = pool[(i > 0) & (i < n0 - 1) & (j > 0) & (j < n1 - 1) & (k > 0) & (k < n2 - 1)]
     pstats = np.zeros(3, np.int64)
-    saved = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
-                               pstats)
+    stats[-1] = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
+                                   pstats)
+    # the voxels that may differ from the input now: rank 0 among the changed and the pool
     still = _union(moved, pool)  # moved: border voxels too
-    still = still[ranks.reshape(-1)[still] != flat[still]]
-    stats[_repair_nb.PRUNED] += _descent_nb.prune(ranks, orig, 1, np.zeros(2, np.uint8), 0,
-                                                  still)
-    return saved, still
+    still = still[ranks.reshape(-1)[still] == 0]
+    stats[_repair_nb.PRUNED] += _descent_nb.prune_grown(ranks, still)
+    still = still[ranks.reshape(-1)[still] == 0]
+    if lazy:
+        return stats, None, still
+    return stats, _changed_mask(ranks.shape, still)
 
 
 def _descent_stage(ranks, orig, keep, frozen, queues, method, seed, stats, simple):
@@ -452,11 +471,13 @@ def _topology_breaks(unsafe, n_ranks, shape, ndim, label_of):
     return out
 
 
-#: keep_topology's fix-up pass: the largest piece cut off it reconnects or dissolves (voxels)
-_FIX_BUDGET = 128
+#: keep_topology's fix-up pass: the largest piece cut off it reconnects (voxels), and the
+#: largest it dissolves into its neighbours instead when no bridge joins it
+_FIX_BUDGET = 4096
+_DISSOLVE_MAX = 128
 #: a reported label is checked against the input as a whole (and dropped from the report when
 #: its components and cavities are the input's) when the box around its changes
-#: (_repair_nb.change_box) is at most this big
+#: (_repair_nb.change_box) is at most this big; a bigger one stays listed, unchecked
 _VERIFY_MAX = 1 << 21
 
 
@@ -464,6 +485,8 @@ _VERIFY_MAX = 1 << 21
 #: such a run may take
 _RERUN_TRIES = 12
 _RERUN_POPS = 20000
+#: the largest piece (voxels) these bridges are tried for
+_RERUN_MAX = _FIX_BUDGET
 
 
 def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
@@ -482,7 +505,8 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
     visited = np.zeros(ranks.size, np.uint8)
     left = np.empty(len(codes) * 4 + 4, np.int64)
     n_moved, bridged, dissolved, n_left = _repair_nb.fix_splits(
-        ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left, monotone)
+        ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left, monotone,
+        _DISSOLVE_MAX)
     moved = [moved[:n_moved]]
     snap = None
     keep = 1 if n <= 2 else n
@@ -494,9 +518,9 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
         seed, L = divmod(code, n)
         if flat_ranks[seed] != L:
             continue
-        size = _repair_nb.piece_size(ranks, L, seed, _FIX_BUDGET, visited, comp)
-        if size > _FIX_BUDGET:
-            continue  # joined by an earlier bridge
+        size = _repair_nb.piece_size(ranks, L, seed, _RERUN_MAX, visited, comp)
+        if size > _RERUN_MAX:
+            continue  # joined by an earlier bridge, or too big for these tries
         nc = _repair_nb.bridge_candidates(ranks, n, frozen, topo, seed, L, _FIX_BUDGET, visited,
                                           cands, monotone)
         for w in cands[:min(nc, _RERUN_TRIES)].tolist():
@@ -543,14 +567,15 @@ def _rerun_from(ranks, n, keep, frozen, topo, w, monotone=False):
 
 def _verify_breaks(breaks, image, ranks, flat, values, used, where):
     """Drop from ``breaks`` the labels whose components and cavities are, as a whole, the
-    input's (_repair_nb.label_intact; an unsafe step need not break its label, and the fix-up
-    may have mended it). Each label is checked in the box of _repair_nb.change_box around its
-    changed voxels (grown until no face holds it), not by a pass over the volume; a label whose
-    box grows past _VERIFY_MAX voxels stays. ``image`` the output, ``ranks`` the run's (for
+    input's (an unsafe step need not break its label, and the fix-up may have mended it);
+    return (breaks, labels left in it unchecked). Each label is checked whole
+    (_repair_nb.label_intact) in the box of _repair_nb.change_box around its changed voxels
+    (grown until no face holds it), not by a pass over the volume; a label whose box grows
+    past _VERIFY_MAX voxels stays, unchecked. ``image`` the output, ``ranks`` the run's (for
     the shape), ``flat`` the input, flat, ``where`` every voxel that differs from the input
     (repeats and unchanged voxels allowed)."""
     if not breaks:
-        return breaks
+        return breaks, ()
     rank_of = {v: r for r, v in enumerate(used)}
     vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
     out_flat = np.ascontiguousarray(image).reshape(-1)
@@ -560,6 +585,7 @@ def _verify_breaks(breaks, image, ranks, flat, values, used, where):
     lo = np.empty(3, np.int64)
     hi = np.empty(3, np.int64)
     out = dict(breaks)
+    unchecked = []
     for label in list(breaks):
         value = vals[rank_of[label]]
         b_value = out_flat.dtype.type(value)
@@ -568,7 +594,9 @@ def _verify_breaks(breaks, image, ranks, flat, values, used, where):
         if found == 0 or (found == 1 and _repair_nb.label_intact(
                 flat, value, out_flat, b_value, ranks.shape, lo, hi)):
             del out[label]
-    return out
+        elif found < 0:
+            unchecked.append(label)
+    return out, tuple(unchecked)
 
 
 def _check_time_limit(time_limit, method):
@@ -651,13 +679,15 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         Seed of the random tie-breaks. The same seed gives the same output on every run and
         platform; None draws a fresh seed (recorded in ``result.stats.seed``).
     method : {"paper", "greedy", "minimal"}, keyword-only
-        ``"paper"``: the randomized queue algorithm of §5 (grow-only). ``"greedy"`` (§8):
-        first flip, best first, the background voxels that remove the most configurations while
-        creating none, then ``"paper"`` on the rest, undo what is not needed and, on a binary
-        image, re-solve windows of 15 candidate voxels exactly (``stats.polished``; grow-only,
-        deterministic for a seed). ``"minimal"``: voxels may flip
-        either way; first take, best first, every flip that lowers the number of configurations,
-        then ``"paper"`` on the rest (so the output is not a superset of the input).
+        ``"paper"``: the randomized queue algorithm of §5 (grow-only). ``"greedy"``:
+        grow-only and deterministic for a seed; on a binary image ``"paper"``, then undo what
+        is not needed, then re-solve windows of 15 candidate voxels exactly
+        (``stats.polished``); with ``preserve_topology`` or ``keep_topology`` §8's descent
+        instead: first flip, best first, the background voxels that remove the most
+        configurations while creating none, then ``"paper"`` on the rest, then the undo.
+        ``"minimal"``: voxels may flip either way; first take, best first, every flip that
+        lowers the number of configurations, then ``"paper"`` on the rest (so the output is
+        not a superset of the input).
         ``"exact"``: the true minimum, an integer program solved by HiGHS (volumes up to 48³).
     direction : {"grow", "shrink", "both"}, keyword-only
         ``"grow"`` only adds foreground (the default of "paper" and "greedy"); ``"shrink"`` runs
@@ -864,12 +894,14 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
         also get ``preserve_topology`` for their descent and undo pass. Where no change keeps
         the topology, the paper's choice is made (``stats.unsafe`` counts those pops); a
         fix-up pass then joins back (one voxel, possibly followed by a local keep_topology
-        run) or dissolves into its neighbours each piece of at most 128 voxels cut off there,
-        staying well-composed (``stats.reconnected``, ``stats.dissolved``).
+        run) each piece of at most 4096 voxels cut off there, or dissolves one of at most 128
+        into its neighbours, staying well-composed (``stats.reconnected``,
+        ``stats.dissolved``).
         ``stats.topology_breaks`` maps each label still possibly split (or with a new component
         or cavity) to the voxel positions of its unsafe steps; a label is listed only if a check
         of every component its changes touch (in a box of at most 2**21 voxels around them,
-        else it stays listed) finds it broken.
+        else it stays listed, unchecked, and is also named in ``stats.topology_unchecked``)
+        finds it broken.
         Empty: no label was split, gained a component or a cavity. Not for "exact".
     seed, method, time_limit, topology, progress
         As in :func:`repair` (``topology`` reports every non-zero label). ``"exact"`` minimizes
@@ -973,10 +1005,12 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     used = tuple(_py_list(values))
     if method != "exact":
         breaks = _topology_breaks(unsafe, n, vol.shape, ndim, lambda r: used[r])
+        unchecked = ()
         if keep_topology and breaks:
             # the post pass (min_component) may undo voxels the log does not hold
             where = log[0] if lazy and post == (0, 0) else np.flatnonzero(changed)
-            breaks = _verify_breaks(breaks, image, ranks, flat, values, used, where)
+            breaks, unchecked = _verify_breaks(breaks, image, ranks, flat, values, used,
+                                               where)
     del ranks, flat
     if ndim == 2:
         image, changed = image[0], changed[0]
@@ -984,6 +1018,7 @@ def repair_labels(labels, *, order=None, seed=None, method="paper", locked=(),
     result_stats.solver = solver
     if method != "exact":
         result_stats.topology_breaks = breaks
+        result_stats.topology_unchecked = unchecked
         result_stats.reconnected, result_stats.dissolved = fixes
     if topology:
         result_stats.topology = _topology_pair(np.asarray(labels), image)
