@@ -2,7 +2,8 @@
 
 :class:`JobLauncher` is the part of the job lifecycle between the click and the worker: the
 placeholder layer's steps (a generator from :class:`._result_layers.ResultLayers`) run one per
-event-loop turn (the layer is made in one turn, added in the next), then
+event-loop turn (the layer is made in one turn, added in the next, napari's visuals and layer
+controls of it in the two after; 1 ms timers, since zero-delay ones ran back to back), then
 :class:`._workers.JobRunner` starts the job. Adding a napari layer costs ~70-150 ms of the GUI
 thread, which at the end of a job came on top of showing the result; it is done before the worker
 starts because while the worker runs the same work took 3-5× longer (the worker's threads hold
@@ -16,6 +17,8 @@ closing the widget starts it at once (it stops at once and ends the usual way) o
 from __future__ import annotations
 
 from qtpy.QtCore import QTimer
+
+from ._layers import NEXT_TURN_MS
 
 __all__ = ["JobLauncher"]
 
@@ -62,7 +65,10 @@ class JobLauncher:
                 pass
             else:
                 self.pending = job
-                QTimer.singleShot(0, lambda: self.pending is job and self._step(job, steps))
+                # 1 ms, not 0: Qt runs zero-delay timers back to back, before timers already
+                # due (a heartbeat, repaints), so the steps were one block of the event loop
+                QTimer.singleShot(NEXT_TURN_MS, lambda: self.pending is job
+                                  and self._step(job, steps))
                 return
         self.pending = None
         # a job cancelled meanwhile (its layer removed...) runs too: it stops at once and its

@@ -7,6 +7,8 @@ where the labels are in world coordinates, oblique affines included.
 
 from __future__ import annotations
 
+from contextlib import ExitStack
+
 import numpy as np
 from napari.layers import Labels, Points
 from napari.utils.colormaps import DirectLabelColormap
@@ -21,6 +23,9 @@ from ._sites import (  # noqa: E402,F401  (re-exported)
 MIN_POINT_PX = 7  # points never drawn smaller than this on screen (visible at any zoom)
 BORDER = "#0d0d0d"  # the points' rim (a hex string: napari reads a tuple as per-point colours)
 CURRENT_PX = 22
+# the delay of a step deferred to a later event-loop turn: 1 ms, not 0 (Qt runs zero-delay
+# timers back to back, before the timers already due, so a chain of them is one long block)
+NEXT_TURN_MS = 1
 
 
 def real(obj):
@@ -29,22 +34,129 @@ def real(obj):
     return getattr(obj, "__wrapped__", obj)
 
 
-def add_layer(viewer, layer):
-    """Add ``layer`` without making it the active (selected) layer.
+def add_layer(viewer, layer, *, rest="timer"):
+    """Add ``layer`` without making it the active (selected) layer, napari's visuals of it and
+    its layer controls (the Qt widgets shown when it is selected) made in later event-loop
+    turns, one turn each.
 
     napari selects a layer it inserts, and the selection change alone (layer controls
     swapped, the viewer's buttons restyled, keymaps) was ~30-80 ms of the GUI thread; the
     widget then selected the picker's labels layer again, as much once more. The result
-    layers are shown, never selected: the labels layer the user works on stays active."""
+    layers are shown, never selected: the labels layer the user works on stays active.
+
+    napari does everything else on the ``inserted`` event, in one turn: the layer model's
+    hookup, the vispy visuals and the layer controls (profiled: about half and a quarter of the
+    changed-voxels layer's insert once its paint overlays are deferred, 60% and 15% of the
+    points layer's). The visuals and the controls are made later: ``rest="timer"``
+    (1 ms timers), or ``"caller"``: the caller calls :func:`finish_add` once per later turn
+    while :func:`add_pending` (what it leaves is made after 2 s). Either way whatever is left is
+    made at once if the layer is removed or the selection changes first (napari looks them up
+    then). Until its visuals are made the layer is not drawn."""
     layers = real(real(viewer).layers)  # not the plugin proxy (it warns on private names)
     flag = getattr(layers, "_activate_on_insert", None)
     if flag is None:  # pragma: no cover - a napari without the switch
         return real(viewer.add_layer(layer))
+    qt_viewer, container = _qt_parts(viewer)
+    held = [cb for cb in (getattr(qt_viewer, "_on_add_layer_change", None),
+                          getattr(container, "_add", None)) if cb is not None]
     layers._activate_on_insert = False
     try:
-        return real(viewer.add_layer(layer))
+        with ExitStack() as stack:
+            for cb in held:
+                stack.enter_context(layers.events.inserted.blocker(cb))
+            added = real(viewer.add_layer(layer))
     finally:
         layers._activate_on_insert = flag
+    steps = []
+    if qt_viewer is not None:
+        steps.append(lambda: qt_viewer._add_layer(added))
+    if container is not None:
+        steps.append(lambda: _make_controls(container, added))
+    if steps:
+        _finish_later(layers, added, steps, timer=rest != "caller")
+    return added
+
+
+def _qt_parts(viewer):
+    """(QtViewer, layer-controls container) of the viewer's window, each None if absent or
+    without the methods :func:`add_layer` relies on (then napari does it in the insert)."""
+    qt_viewer = getattr(getattr(real(viewer), "window", None), "_qt_viewer", None)
+    if not all(callable(getattr(qt_viewer, k, None))
+               for k in ("_on_add_layer_change", "_add_layer")):
+        qt_viewer = None
+    container = getattr(qt_viewer, "controls", None)
+    if not (all(callable(getattr(container, k, None)) for k in ("_add", "_remove", "_populate"))
+            and isinstance(getattr(container, "widgets", None), dict)):
+        container = None
+    return qt_viewer, container
+
+
+def _make_controls(container, layer):
+    if layer not in container.widgets:
+        class _Inserted:  # what napari's ``inserted`` event carries
+            value = layer
+        container._add(_Inserted)
+
+
+_PENDING = {}  # id(layer) -> its next-step runner, while napari's parts of it are left to make
+
+
+def _finish_later(layers, layer, steps, timer=True):
+    """Run ``steps`` (the rest of napari's insert of ``layer``) one per later turn (``timer``:
+    1 ms timers; else :func:`finish_add`), or all at once when the layer is removed or the
+    selection changes, whichever comes first."""
+    from qtpy.QtCore import QTimer
+
+    steps = list(steps)
+    emitters = (layers.selection.events.changed, layers.events.removed)
+
+    def done():
+        _PENDING.pop(id(layer), None)
+        for em in emitters:
+            em.disconnect(finish_all)
+
+    def one():
+        """Run the next step; True if more are left."""
+        if steps:
+            step = steps.pop(0)
+            if not steps:
+                done()
+            try:
+                step()
+            except RuntimeError:  # the viewer's Qt objects went away meanwhile
+                steps.clear()
+                done()
+        return bool(steps)
+
+    def finish_all(event=None):
+        while one():
+            pass
+
+    def tick():
+        if one():
+            QTimer.singleShot(NEXT_TURN_MS, tick)
+
+    for em in emitters:
+        em.connect(finish_all, position="first")
+    _PENDING[id(layer)] = one
+    if timer:
+        QTimer.singleShot(NEXT_TURN_MS, tick)
+    else:  # a caller that stops calling (its job cancelled between two turns...): a backstop
+        QTimer.singleShot(CALLER_BACKSTOP_MS, finish_all)
+
+
+CALLER_BACKSTOP_MS = 2000
+
+
+def add_pending(layer):
+    """Whether :func:`add_layer` left parts of ``layer`` to make (see :func:`finish_add`)."""
+    return id(layer) in _PENDING
+
+
+def finish_add(layer):
+    """Make the next part :func:`add_layer` left for later (if any); True if more are left."""
+    one = _PENDING.get(id(layer))
+    return bool(one is not None and one())
 
 
 def transform_kwargs(layer, ndim=None):
@@ -131,8 +243,6 @@ def _set_points(pts, coords, features, colors, size):
     its payload is a tuple of every point's index, built even when the event is blocked
     (``Points.data``'s setter builds four of them; ``_set_data`` is the same without events).
     """
-    from contextlib import ExitStack
-
     hold = hasattr(pts, "_refresh_blocked")
     set_data = getattr(pts, "_set_data", None)
     with ExitStack() as stack:
@@ -204,7 +314,42 @@ def preview_layer(viewer, layer, codes, cmap, name, *, existing=None, add=True):
     made = Labels(codes, name=name, colormap=colormap, opacity=1.0,
                   metadata={ROLE: "preview", "source": layer.name},
                   **transform_kwargs(layer, codes.ndim))
+    defer_edit_overlays(made)
     return add_layer(viewer, made) if add else made
+
+
+EDIT_OVERLAYS = ("polygon", "brush_stroke")  # a Labels layer's painting overlays
+
+
+def defer_edit_overlays(layer):
+    """Have napari build the painting overlays of the Labels ``layer`` only when its mode
+    leaves pan / zoom (the changed-voxels layer is looked at, not painted on, as a rule).
+
+    napari makes the visuals of a layer's visible overlays when the layer is inserted; a
+    Labels layer's polygon and brush-stroke overlays are always visible (``enabled`` says
+    whether they draw) and were ~40% of the changed-voxels layer's insert, the longest
+    event-loop turn of the first Preview. They are hidden until the layer's mode changes;
+    napari builds a hidden overlay's visual when it is shown, so painting and the polygon
+    tool then work as on any Labels layer. Returns the overlays hidden."""
+    overlays = getattr(layer, "_overlays", None)
+    if overlays is None:  # pragma: no cover - another napari
+        return []
+    hidden = [overlays[k] for k in EDIT_OVERLAYS
+              if k in overlays and getattr(overlays[k], "visible", False)]
+    if not hidden:
+        return []
+    for ov in hidden:
+        ov.visible = False
+
+    def restore(event=None):
+        if str(getattr(layer, "mode", "pan_zoom")) == "pan_zoom":
+            return
+        layer.events.mode.disconnect(restore)
+        for ov in hidden:
+            ov.visible = True
+
+    layer.events.mode.connect(restore)
+    return hidden
 
 
 def label_color(layer, value):

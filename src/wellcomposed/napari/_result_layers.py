@@ -9,15 +9,23 @@ removes them. It uses the viewer model only (no Qt): a test drives it with
 The placeholders: Find and Preview add their result layer, empty, before the worker starts, so
 that showing the result only sets that layer's data (adding a napari layer costs ~70-150 ms of the
 GUI thread). :meth:`ResultLayers.placeholder_points` / :meth:`placeholder_preview` give the steps
-of that as generators (make the layer; add it), run one per event-loop turn by
-:class:`._launcher.JobLauncher`.
+of that as generators (make the layer; add it; napari's visuals of it; its layer controls, see
+:func:`._layers.add_layer`), run one per event-loop turn by :class:`._launcher.JobLauncher`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ._layers import add_layer, current_layer, points_layer, preview_codes, preview_layer
+from ._layers import (
+    add_layer,
+    add_pending,
+    current_layer,
+    finish_add,
+    points_layer,
+    preview_codes,
+    preview_layer,
+)
 
 __all__ = ["ResultLayers"]
 
@@ -70,7 +78,10 @@ class ResultLayers:
         yield  # the layer is made; it is added in the next turn
         if layer not in self.viewer.layers:
             return None
-        self.points = add_layer(self.viewer, made)
+        self.points = add_layer(self.viewer, made, rest="caller")
+        while add_pending(made):  # napari's visuals of it, then its layer controls, one turn
+            yield  # each (with a viewer model alone: nothing left)
+            finish_add(made)
         return self.points
 
     # --- preview -----------------------------------------------------------------------------
@@ -98,7 +109,10 @@ class ResultLayers:
         yield  # the layer is made; it is added in the next turn
         if layer not in self.viewer.layers:
             return None
-        self.preview = add_layer(self.viewer, made)
+        self.preview = add_layer(self.viewer, made, rest="caller")
+        while add_pending(made):  # napari's visuals of it, then its layer controls, one turn
+            yield  # each (with a viewer model alone: nothing left)
+            finish_add(made)
         return self.preview
 
     # --- removal -----------------------------------------------------------------------------

@@ -444,10 +444,16 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
         p = self.session.preview
         job, out = p.job, p.outcome
         layer = job.layer
-        values = sorted(set(self.session.order()) | set(np.unique(out.new_values).tolist()))
-        codes, cmap = preview_codes(job.volume.shape, out.changed_index, out.new_values,
-                                    values, self._colors_now(),
-                                    by_label=bool(self.by_label.value) and not p.params.binary)
+        by_label = bool(self.by_label.value) and not p.params.binary
+        colors = self._colors_now()
+        if out.codes is not None and out.by_label == by_label and (
+                not by_label or job.display[1] == colors):
+            # made by the worker with the same colouring (on the GUI thread: 40-90 ms)
+            codes, cmap = out.codes, out.cmap
+        else:  # the colouring was changed since the click (or a job without display)
+            values = sorted(set(self.session.order()) | set(np.unique(out.new_values).tolist()))
+            codes, cmap = preview_codes(job.volume.shape, out.changed_index, out.new_values,
+                                        values, colors, by_label=by_label)
         self.results.show_preview(layer, codes, cmap,
                                   self._preview_name(layer, self.session.preview_stale))
         self.viewer.layers.selection.active = layer
