@@ -963,10 +963,10 @@ def sec_keep_topology(kt):
       "opens no cavity (a local test, widened to a 7³ then 17³ window when the 26-neighbourhood "
       "is not enough; bit-parallel), then §5's rule; where none exists it makes the paper's "
       "choice (an *unsafe step*). After the run a fix-up pass looks at each unsafe step: a "
-      "piece of the label cut off there (at most 128 voxels, connected to the rest in the "
+      "piece of the label cut off there (at most 4096 voxels, connected to the rest in the "
       "input) is joined back by one voxel, or by one voxel followed by a keep_topology run "
       "from the configurations it creates (kept only if that run is safe and joins it), or "
-      "else dissolved into its neighbours, every move staying well-composed (*fixed*: joined / "
+      "else, if at most 128 voxels, dissolved into its neighbours, every move staying well-composed (*fixed*: joined / "
       "dissolved pieces). `stats.topology_breaks` then lists the labels of the unsafe steps "
       "left, except those a check of the label finds intact (in a box grown around its "
       "changed voxels until no face holds it, up to 2²¹ voxels); *reported* = labels in it / labels actually split or with a new cavity. "
@@ -1154,8 +1154,8 @@ def main(argv=None):
         imgs = images(labels, args.quick)
         runs = run_grow_optimum(imgs, args.quick, log)
         section = (f"Section produced by `NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
-                   f"{_dt.date.today().isoformat()} ({machine()}; shared with four other jobs, "
-                   f"times indicative), in {time.perf_counter() - t0:.0f} s. It supersedes "
+                   f"{_dt.date.today().isoformat()} ({machine()}; load average "
+                   f"{os.getloadavg()[0]:.1f} at the end, times indicative), in {time.perf_counter() - t0:.0f} s. It supersedes "
                    "the `greedy` rows of the tables below where they are older (those predate "
                    "greedy's polish pass when the header's date is before this one).\n\n"
                    "## Greedy against the grow-only optimum (issue 14)\n\n"
@@ -1174,8 +1174,8 @@ def main(argv=None):
         runs = run_binary(imgs, args.quick, log)
         ttab, _ = targets_table(imgs, runs)
         when = (f"`NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
-                f"{_dt.date.today().isoformat()} ({machine()}; shared with four other jobs, "
-                f"times indicative), in {time.perf_counter() - t0:.0f} s")
+                f"{_dt.date.today().isoformat()} ({machine()}; load average "
+                f"{os.getloadavg()[0]:.1f} at the end, times indicative), in {time.perf_counter() - t0:.0f} s")
         if args.quick and not args.out:
             out = "/tmp/wellcomposed-results-quick.md"
         splice_section(out, f"Section produced by {when}, from the binary repairs of Tables "
@@ -1193,8 +1193,8 @@ def main(argv=None):
         load0 = os.getloadavg()[0]
         kt = run_keep_topology(labels, args.quick, log)
         section = (f"Section produced by `NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
-                   f"{_dt.date.today().isoformat()} ({machine()}; shared with four other "
-                   f"jobs, load average {load0:.1f} at the start and "
+                   f"{_dt.date.today().isoformat()} ({machine()}; "
+                   f"load average {load0:.1f} at the start and "
                    f"{os.getloadavg()[0]:.1f} at the end: times indicative, the ratios are "
                    f"same-run medians), in {time.perf_counter() - t0:.0f} s.\n\n"
                    + sec_keep_topology(kt))
