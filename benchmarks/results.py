@@ -333,10 +333,10 @@ def binary_sections(imgs, configs, runs, ttab):
     return {h: f"{h}\n\n{t}\n" for h, t in zip(BINARY_HEADS, intro)}
 
 
-def summary_binary(imgs, runs, quick):
-    """{prefix: bullet} of the Summary bullets that only need the binary repairs."""
-    g2 = [k for k in range(len(imgs)) if imgs[k][2] is None]
-    g3 = [k for k in range(len(imgs)) if imgs[k][2] is not None]
+def _summary_helpers(imgs, runs):
+    """``mean_pwcd(k, method)``, ``ratio(method, images)`` (voxels summed, relative to paper)
+    and ``misses(method, goal)`` (the images above ``goal`` × paper's voxels or 3× its time),
+    for the Summary bullets."""
 
     def mean_pwcd(k, method):
         return np.mean([x["pwcd"] for x in runs[k, method]])
@@ -354,6 +354,16 @@ def summary_binary(imgs, runs, quick):
                 why = f"{r:.3f}×" + (f", time {tr:.1f}×" if tr > 3 else "")
                 out_.append(f"{' '.join(label_of(imgs, k))} ({why})")
         return out_
+
+    return mean_pwcd, ratio, misses
+
+
+def summary_binary(imgs, runs, quick):
+    """{prefix: bullet} of the Summary bullets that only need the binary repairs."""
+    g2 = [k for k in range(len(imgs)) if imgs[k][2] is None]
+    g3 = [k for k in range(len(imgs)) if imgs[k][2] is not None]
+
+    mean_pwcd, ratio, misses = _summary_helpers(imgs, runs)
 
     maxhd_clean_m = {m: max(x["hd"] for k in g2 for x in runs[k, m]) for m in HEURISTICS}
     maxhd_clean = max(maxhd_clean_m.values())
@@ -1247,22 +1257,7 @@ def main(argv=None):
     g2 = [k for k in range(len(imgs)) if imgs[k][2] is None]
     g3 = [k for k in range(len(imgs)) if imgs[k][2] is not None]
 
-    def mean_pwcd(k, method):
-        return np.mean([x["pwcd"] for x in runs[k, method]])
-
-    def ratio(method, ks):
-        return sum(mean_pwcd(k, method) for k in ks) / sum(mean_pwcd(k, "paper") for k in ks)
-
-    def misses(method, goal):
-        out_ = []
-        for k in range(len(imgs)):
-            r = mean_pwcd(k, method) / mean_pwcd(k, "paper")
-            tr = (np.median([x["seconds"] for x in runs[k, method]])
-                  / np.median([x["seconds"] for x in runs[k, "paper"]]))
-            if r > goal or tr > 3:
-                why = f"{r:.3f}×" + (f", time {tr:.1f}×" if tr > 3 else "")
-                out_.append(f"{' '.join(label_of(imgs, k))} ({why})")
-        return out_
+    mean_pwcd, ratio, misses = _summary_helpers(imgs, runs)
 
     maxhd_clean_m = {m: max(x["hd"] for k in g2 for x in runs[k, m]) for m in HEURISTICS}
     maxhd_clean = max(maxhd_clean_m.values())

@@ -75,14 +75,7 @@ class ResultLayers:
             return None
         made = points_layer(self.viewer, layer, np.empty((0, layer.ndim)), None,
                             existing=pts, add=False)
-        yield  # the layer is made; it is added in the next turn
-        if layer not in self.viewer.layers:
-            return None
-        self.points = add_layer(self.viewer, made, rest="caller")
-        while add_pending(made):  # napari's visuals of it, then its layer controls, one turn
-            yield  # each (with a viewer model alone: nothing left)
-            finish_add(made)
-        return self.points
+        return (yield from self._add_in_turns(layer, made, "points"))
 
     # --- preview -----------------------------------------------------------------------------
 
@@ -106,14 +99,20 @@ class ResultLayers:
         # (the volume-sized codes come with the result, and are sliced then anyway)
         codes, cmap = preview_codes((1,) * len(shape), nothing, np.empty(0, np.uint8), [], {})
         made = preview_layer(self.viewer, layer, codes, cmap, name, existing=pl, add=False)
+        return (yield from self._add_in_turns(layer, made, "preview"))
+
+    def _add_in_turns(self, layer, made, attr):
+        """Steps adding the layer ``made`` for ``layer`` (kept as ``self.<attr>``) in the next
+        turn, then napari's visuals of it and its layer controls, a turn each; gives the layer
+        (None if ``layer`` was removed meanwhile)."""
         yield  # the layer is made; it is added in the next turn
         if layer not in self.viewer.layers:
             return None
-        self.preview = add_layer(self.viewer, made, rest="caller")
-        while add_pending(made):  # napari's visuals of it, then its layer controls, one turn
-            yield  # each (with a viewer model alone: nothing left)
+        setattr(self, attr, add_layer(self.viewer, made, rest="caller"))
+        while add_pending(made):  # with a viewer model alone: nothing left
+            yield
             finish_add(made)
-        return self.preview
+        return getattr(self, attr)
 
     # --- removal -----------------------------------------------------------------------------
 
