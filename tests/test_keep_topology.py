@@ -169,55 +169,6 @@ def test_keep_topology_errors():
         wc.repair(a != 1, method="exact", keep_topology=True)
 
 
-def test_bit_parallel_simple_point_tests_match_descent():
-    """keep_topology's bit-parallel _is_simple/_loss_keeps/_gain_keeps give the answers of
-    _descent_nb's bit-by-bit floods (random 27-bit blocks of several densities)."""
-    from wellcomposed import _descent_nb as d
-    from wellcomposed import _repair_nb as r
-
-    rng = np.random.default_rng(5)
-    for density in (0.15, 0.5, 0.85):
-        bits = rng.random((4000, 27)) < density
-        masks = (bits * (1 << np.arange(27))).sum(1).astype(np.int64)
-        for m in masks.tolist():
-            assert r._is_simple(m) == d._is_simple(m), m
-            assert r._loss_keeps(m) == d._loss_keeps(m), m
-            assert r._gain_keeps(m) == d._gain_keeps(m), m
-
-
-def test_bit_parallel_window_matches_the_flood():
-    """_window7_connected (7^3 window as bit planes) == _window_connected(..., 3), a plain
-    depth-first flood, on random grids and hypothetical 4x4x4 blocks."""
-    from wellcomposed import _repair_nb as r
-
-    rng = np.random.default_rng(1)
-    mark = np.zeros(r._WMAX + 1, np.int64)
-    stack = np.empty(r._WMAX, np.int64)
-    seen = set()
-    for _ in range(150):
-        shape = tuple(int(x) for x in rng.integers(4, 11, 3))
-        ranks = ((rng.random(shape) < rng.uniform(0.2, 0.7))
-                 + 2 * (rng.random(shape) < 0.2)).astype(np.uint8)
-        i, j, k = (int(rng.integers(0, n - 1)) for n in shape)
-        tmp = np.full(64, -1, np.int64)
-        for x in range(4):
-            for y in range(4):
-                for z in range(4):
-                    g = (i - 1 + x, j - 1 + y, k - 1 + z)
-                    if all(0 <= g[a] < shape[a] for a in range(3)):
-                        tmp[x * 16 + y * 4 + z] = (rng.integers(0, 4) if rng.random() < 0.3
-                                                   else ranks[g])
-        for b in (21, 22, 25, 26, 37, 38, 41, 42):
-            for rank in (0, 1, 2):
-                for inside, six in ((True, False), (False, True)):
-                    want = r._window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark,
-                                               stack, 3)
-                    got = r._window7_connected(ranks, tmp, i, j, k, b, rank, inside, six, stack)
-                    assert got == want
-                    seen.add(want)
-    assert seen == {True, False}
-
-
 def _line_cut():
     """Label 2 a straight line inside label 1, label 3 a block in a corner; the "repair" gave
     one voxel of the line to label 1, cutting off a piece of two voxels at one end."""

@@ -19,7 +19,7 @@ Nothing here validates its input.
 import numpy as np
 from numba import njit
 
-from ._descent_nb import _FACES6, _N18, _N26
+from ._descent_nb import _N26
 from ._tables import (
     C1_FACES,
     C2,
@@ -359,87 +359,86 @@ def _set_voxel_room(ranks, vals, b, rank, i, j, k, buf, starts, tails, log):
 # simple for both labels involved (a sequence of simple deformations).
 
 
-# The tests of _descent_nb (_is_simple, _loss_keeps, _gain_keeps), with the floods done on all
-# 27 bits at once (a dilation is six shifts, each masked so that no bit wraps to the next row):
-# the same answers, several times faster (tests/test_keep_topology.py compares them).
-def _bits27(f):
-    return sum(1 << (x * 9 + y * 3 + z) for x in range(3) for y in range(3) for z in range(3)
+# The tests of _descent_nb (_is_simple, _loss_keeps, _gain_keeps) done on all 27 bits at once,
+# on the 3x3x3 neighbourhood of block voxel b read straight off the block's 64-bit set (no
+# 27-voxel gather): the neighbourhood keeps the block's layout, bit dx * 16 + dy * 4 + dz
+# (dx, dy, dz in 0..2, the centre bit 21), so a dilation is six shifts (by 1, 4, 16) and
+# nothing wraps into the neighbourhood: a shift out of it lands on a bit of the layout that
+# the neighbourhood does not hold (z or y = 3, or above bit 42), and every flood step is
+# masked by a subset of it. Same answers as _descent_nb's bit-by-bit floods
+# (tests/test_simple_points.py checks them against a component count with scipy).
+def _bits43(f):
+    return sum(1 << (x * 16 + y * 4 + z) for x in range(3) for y in range(3) for z in range(3)
                if f(x, y, z))
 
 
-_ALL27 = (1 << 27) - 1
-_NZ2 = _ALL27 & ~_bits27(lambda x, y, z: z == 2)
-_NZ0 = _ALL27 & ~_bits27(lambda x, y, z: z == 0)
-_NY2 = _ALL27 & ~_bits27(lambda x, y, z: y == 2)
-_NY0 = _ALL27 & ~_bits27(lambda x, y, z: y == 0)
+def _dist(x, y, z):
+    return abs(x - 1) + abs(y - 1) + abs(z - 1)
+
+
+_W43 = _bits43(lambda x, y, z: True)  # the 27 voxels
+_N26_4 = _bits43(lambda x, y, z: _dist(x, y, z) > 0)
+_N18_4 = _bits43(lambda x, y, z: 0 < _dist(x, y, z) <= 2)
+_F6_4 = _bits43(lambda x, y, z: _dist(x, y, z) == 1)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _dilate26(m):
-    a = m | ((m & _NZ2) << 1) | ((m & _NZ0) >> 1)
-    b = a | ((a & _NY2) << 3) | ((a & _NY0) >> 3)
-    return b | ((b << 9) & _ALL27) | (b >> 9)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _dilate6(m):
-    return (m | ((m & _NZ2) << 1) | ((m & _NZ0) >> 1) | ((m & _NY2) << 3) | ((m & _NY0) >> 3)
-            | ((m << 9) & _ALL27) | (m >> 9))
-
-
-@njit(cache=True, nogil=True)
-def _flood26(seed, within):
+def _flood(seed, within, six):
+    """The component of ``seed`` in ``within`` (neighbourhood sets, layout above): 26-adjacency,
+    or 6-adjacency with ``six``."""
     comp = seed
     while True:
-        grown = _dilate26(comp) & within
+        if six:
+            grown = (comp | (comp << 1) | (comp >> 1) | (comp << 4) | (comp >> 4)
+                     | (comp << 16) | (comp >> 16))
+        else:
+            a = comp | (comp << 1) | (comp >> 1)
+            a = a | (a << 4) | (a >> 4)
+            grown = a | (a << 16) | (a >> 16)
+        grown &= within
         if grown == comp:
             return comp
         comp = grown
 
 
-@njit(cache=True, nogil=True)
-def _flood6(seed, within):
-    comp = seed
-    while True:
-        grown = _dilate6(comp) & within
-        if grown == comp:
-            return comp
-        comp = grown
+@njit(cache=True, nogil=True, inline="always")
+def _nbhd(vals, b, rank):
+    """The set of ``rank`` around block voxel b (b in the centre cube), layout above."""
+    return np.int64((_block_mask(vals, rank) >> np.uint64(b - 21)) & np.uint64(_W43))
 
 
 @njit(cache=True, nogil=True)
 def _is_simple(mask):
-    """_descent_nb._is_simple, bit-parallel."""
-    x = mask & _N26
-    if x == 0 or _flood26(x & -x, x) != x:
+    """_descent_nb._is_simple on a neighbourhood set (layout above)."""
+    x = mask & _N26_4
+    if x == 0 or _flood(x & -x, x, False) != x:
         return False
-    y = ~mask & _N18
-    faces = y & _FACES6
+    y = ~mask & _N18_4
+    faces = y & _F6_4
     if faces == 0:
         return False
-    return (faces & ~_flood6(faces & -faces, y)) == 0
+    return (faces & ~_flood(faces & -faces, y, True)) == 0
 
 
 @njit(cache=True, nogil=True)
 def _loss_keeps(mask):
-    """_descent_nb._loss_keeps, bit-parallel."""
-    x = mask & _N26
-    if x == 0 or _flood26(x & -x, x) != x:
+    """_descent_nb._loss_keeps on a neighbourhood set (layout above)."""
+    x = mask & _N26_4
+    if x == 0 or _flood(x & -x, x, False) != x:
         return False
-    return (~mask & _FACES6) != 0
+    return (~mask & _F6_4) != 0
 
 
 @njit(cache=True, nogil=True)
 def _gain_keeps(mask):
-    """_descent_nb._gain_keeps, bit-parallel."""
-    if (mask & _N26) == 0:
+    """_descent_nb._gain_keeps on a neighbourhood set (layout above)."""
+    if (mask & _N26_4) == 0:
         return False
-    y = ~mask & _N18
-    faces = y & _FACES6
+    y = ~mask & _N18_4
+    faces = y & _F6_4
     if faces == 0:
         return True
-    return (faces & ~_flood6(faces & -faces, y)) == 0
-
+    return (faces & ~_flood(faces & -faces, y, True)) == 0
 
 
 @njit(cache=True, nogil=True)
@@ -477,13 +476,131 @@ def _wide_value(ranks, tmp, i, j, k, g0, g1, g2):
 
 @njit(cache=True, nogil=True)
 def _wide_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, big):
-    """_window_connected in the small window (bit-parallel, _window7_connected), then
-    (``big``) in the large one."""
+    """_window_connected in the small window, then (``big``) in the large one (both
+    bit-parallel: _window7_connected, _window17_connected)."""
     if _window7_connected(ranks, tmp, i, j, k, b, rank, inside, six, stack):
         return True
     if not big:
         return False
-    return _window_connected(ranks, tmp, i, j, k, b, rank, inside, six, mark, stack, _WR2)
+    return _window17_connected(ranks, tmp, i, j, k, b, rank, inside, six, stack)
+
+
+_W17 = 2 * _WR2 + 1
+_ROW17 = (1 << _W17) - 1
+
+
+@njit(cache=True, nogil=True)
+def _window17_connected(ranks, tmp, i, j, k, b, rank, inside, six, rows):
+    """_window_connected(..., _WR2) with the 17^3 window held as 17 x 17 rows of 17 bits (bit z
+    of row x * 17 + y) and flooded a row at a time, in place, in sweeps that alternate their
+    direction (a sweep carries the flood along its direction to the end of the window), until
+    every seed is reached or a sweep adds nothing. ``rows``: int64 work space of at least
+    2 * 17^2 (the set S in the window, v left out, then the flood)."""
+    n0, n1, n2 = ranks.shape
+    W = _W17
+    R = _WR2
+    NR = W * W
+    v0, v1, v2 = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
+    if R <= v0 < n0 - R and R <= v1 < n1 - R and R <= v2 < n2 - R:
+        for x in range(W):
+            for y in range(W):
+                row = 0
+                for z in range(W):
+                    if (ranks[v0 - R + x, v1 - R + y, v2 - R + z] == rank) == inside:
+                        row |= np.int64(1) << z
+                rows[x * W + y] = row
+    else:
+        for x in range(W):
+            g0 = v0 - R + x
+            for y in range(W):
+                g1 = v1 - R + y
+                row = 0
+                for z in range(W):
+                    g2 = v2 - R + z
+                    if 0 <= g0 < n0 and 0 <= g1 < n1 and 0 <= g2 < n2:
+                        val = np.int64(ranks[g0, g1, g2])
+                    else:
+                        val = -1
+                    if (val == rank) == inside:
+                        row |= np.int64(1) << z
+                rows[x * W + y] = row
+    # the block's 64 voxels (the change being looked at) over the grid's
+    ox, oy, oz = i - 1 - v0 + R, j - 1 - v1 + R, k - 1 - v2 + R
+    for bx in range(4):
+        for by in range(4):
+            for bz in range(4):
+                bit = np.int64(1) << (bz + oz)
+                u = (bx + ox) * W + by + oy
+                if (tmp[bx * 16 + by * 4 + bz] == rank) == inside:
+                    rows[u] |= bit
+                else:
+                    rows[u] &= ~bit
+    centre = R * W + R
+    rows[centre] &= ~(np.int64(1) << R)  # v itself
+    for u in range(NR):
+        rows[NR + u] = 0
+    # the seeds: v's neighbours in S, the flood started from the first
+    n_seeds = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                if (dx == 0 and dy == 0 and dz == 0) or (
+                        six and abs(dx) + abs(dy) + abs(dz) != 1):
+                    continue
+                bit = np.int64(1) << (R + dz)
+                if rows[centre + dx * W + dy] & bit:
+                    if n_seeds == 0:
+                        rows[NR + centre + dx * W + dy] = bit
+                    n_seeds += 1
+    if n_seeds <= 1:
+        return True
+    forward = True
+    while True:
+        grew = False
+        for t in range(NR):
+            u = t if forward else NR - 1 - t
+            x = u // W
+            y = u - x * W
+            s = rows[u]
+            if s == 0:
+                continue
+            c = rows[NR + u]
+            if six:
+                a = c | (c << 1) | (c >> 1)
+                if x > 0:
+                    a |= rows[NR + u - W]
+                if x < W - 1:
+                    a |= rows[NR + u + W]
+                if y > 0:
+                    a |= rows[NR + u - 1]
+                if y < W - 1:
+                    a |= rows[NR + u + 1]
+            else:
+                a = 0
+                for xx in range(max(x - 1, 0), min(x + 2, W)):
+                    for yy in range(max(y - 1, 0), min(y + 2, W)):
+                        a |= rows[NR + xx * W + yy]
+                a = a | (a << 1) | (a >> 1)
+            d = a & s
+            if d != c:
+                rows[NR + u] = d
+                grew = True
+        reached = True
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                u = centre + dx * W + dy
+                for dz in range(-1, 2):
+                    if (dx == 0 and dy == 0 and dz == 0) or (
+                            six and abs(dx) + abs(dy) + abs(dz) != 1):
+                        continue
+                    bit = np.int64(1) << (R + dz)
+                    if (rows[u] & bit) and not (rows[NR + u] & bit):
+                        reached = False
+        if reached:
+            return True
+        if not grew:
+            return False
+        forward = not forward
 
 
 _ALL49 = (1 << 49) - 1
@@ -499,23 +616,44 @@ def _window7_connected(ranks, tmp, i, j, k, b, rank, inside, six, planes):
     n0, n1, n2 = ranks.shape
     v0, v1, v2 = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
     # planes[0:7] the set S in the window (v left out), planes[7:14] the flood, [14:21] seeds
+    if 3 <= v0 < n0 - 3 and 3 <= v1 < n1 - 3 and 3 <= v2 < n2 - 3:
+        # inside the grid: the grid's rows as they are, then the block's 64 voxels over them
+        for x in range(7):
+            row = 0
+            for y in range(7):
+                for z in range(7):
+                    if (ranks[v0 - 3 + x, v1 - 3 + y, v2 - 3 + z] == rank) == inside:
+                        row |= np.int64(1) << (y * 7 + z)
+            planes[x] = row
+        # block voxel (bx, by, bz) is window voxel (bx + ox, by + oy, bz + oz)
+        ox, oy, oz = i - 1 - v0 + 3, j - 1 - v1 + 3, k - 1 - v2 + 3
+        for bx in range(4):
+            for by in range(4):
+                for bz in range(4):
+                    bit = np.int64(1) << ((by + oy) * 7 + bz + oz)
+                    if (tmp[bx * 16 + by * 4 + bz] == rank) == inside:
+                        planes[bx + ox] |= bit
+                    else:
+                        planes[bx + ox] &= ~bit
+    else:
+        for x in range(7):
+            g0 = v0 - 3 + x
+            row = 0
+            for y in range(7):
+                g1 = v1 - 3 + y
+                for z in range(7):
+                    g2 = v2 - 3 + z
+                    bx, by, bz = g0 - i + 1, g1 - j + 1, g2 - k + 1
+                    if 0 <= bx < 4 and 0 <= by < 4 and 0 <= bz < 4:
+                        val = tmp[bx * 16 + by * 4 + bz]
+                    elif 0 <= g0 < n0 and 0 <= g1 < n1 and 0 <= g2 < n2:
+                        val = np.int64(ranks[g0, g1, g2])
+                    else:
+                        val = -1
+                    if (val == rank) == inside:
+                        row |= np.int64(1) << (y * 7 + z)
+            planes[x] = row
     for x in range(7):
-        g0 = v0 - 3 + x
-        row = 0
-        for y in range(7):
-            g1 = v1 - 3 + y
-            for z in range(7):
-                g2 = v2 - 3 + z
-                bx, by, bz = g0 - i + 1, g1 - j + 1, g2 - k + 1
-                if 0 <= bx < 4 and 0 <= by < 4 and 0 <= bz < 4:
-                    val = tmp[bx * 16 + by * 4 + bz]
-                elif 0 <= g0 < n0 and 0 <= g1 < n1 and 0 <= g2 < n2:
-                    val = np.int64(ranks[g0, g1, g2])
-                else:
-                    val = -1
-                if (val == rank) == inside:
-                    row |= np.int64(1) << (y * 7 + z)
-        planes[x] = row
         planes[7 + x] = 0
         planes[14 + x] = 0
     planes[3] &= ~(np.int64(1) << 24)  # v itself
@@ -650,15 +788,15 @@ def _step_breaks(vals, b, new, topo, ranks, i, j, k, mark, stack, big):
     old = vals[b]
     bad = 0
     if topo[old]:
-        m = _mask27_at(vals, b, old)
+        m = _nbhd(vals, b, old)
         if not _loss_keeps(m):
-            if (m & _N26) == 0 or (~m & _FACES6) == 0 or not _wide_connected(
+            if (m & _N26_4) == 0 or (~m & _F6_4) == 0 or not _wide_connected(
                     ranks, vals, i, j, k, b, old, True, False, mark, stack, big):
                 bad |= 1
     if topo[new]:
-        m = _mask27_at(vals, b, new)
+        m = _nbhd(vals, b, new)
         if not _gain_keeps(m):
-            if (m & _N26) == 0 or not _wide_connected(ranks, vals, i, j, k, b, new, False, True,
+            if (m & _N26_4) == 0 or not _wide_connected(ranks, vals, i, j, k, b, new, False, True,
                                                       mark, stack, big):
                 bad |= 2
     return bad
@@ -672,18 +810,18 @@ def _step_eval(vals, b, new, topo, ranks, i, j, k, mark, stack, big):
     old = vals[b]
     strict = True
     if topo[old]:
-        m = _mask27_at(vals, b, old)
+        m = _nbhd(vals, b, old)
         if not _is_simple(m):
             strict = False
-            if not _loss_keeps(m) and ((m & _N26) == 0 or (~m & _FACES6) == 0 or not
+            if not _loss_keeps(m) and ((m & _N26_4) == 0 or (~m & _F6_4) == 0 or not
                                        _wide_connected(ranks, vals, i, j, k, b, old, True,
                                                        False, mark, stack, big)):
                 return 0
     if topo[new]:
-        m = _mask27_at(vals, b, new)
+        m = _nbhd(vals, b, new)
         if not _is_simple(m):
             strict = False
-            if not _gain_keeps(m) and ((m & _N26) == 0 or not _wide_connected(
+            if not _gain_keeps(m) and ((m & _N26_4) == 0 or not _wide_connected(
                     ranks, vals, i, j, k, b, new, False, True, mark, stack, big)):
                 return 0
     return 2 if strict else 1
@@ -723,9 +861,9 @@ def _change_simple(vals, tmp, s, targets, topo):
         if (s >> np.uint64(b)) & _U1:
             t = targets[b]
             old = tmp[b]
-            if topo[old] and not _is_simple(_mask27_at(tmp, b, old)):
+            if topo[old] and not _is_simple(_nbhd(tmp, b, old)):
                 return False
-            if topo[t] and not _is_simple(_mask27_at(tmp, b, t)):
+            if topo[t] and not _is_simple(_nbhd(tmp, b, t)):
                 return False
             tmp[b] = t
     return True
