@@ -441,6 +441,34 @@ def _gain_keeps(mask):
     return (faces & ~_flood(faces & -faces, y, True)) == 0
 
 
+# the 8 cubes (index ox * 9 + oy * 3 + oz of _cube_code) holding centre-cube voxel
+# _CENTRE_SORTED[u]
+_CUBES_OF = np.array([[(x - 1 + a) * 9 + (y - 1 + c) * 3 + (z - 1 + e)
+                       for a in range(2) for c in range(2) for e in range(2)]
+                      for x, y, z in ((b // 16, (b // 4) % 4, b % 4) for b in _CENTRE_SORTED)],
+                     np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _any_touching(m, s):
+    """_count_touching(m, s) > 0 for a set ``s`` inside the centre cube: only the cubes that
+    hold a voxel of s are looked at, and the first configuration found ends the search."""
+    for u in range(8):
+        if not (s >> np.uint64(_CENTRE_SORTED[u])) & _U1:
+            continue
+        for w in range(8):
+            o = _CUBES_OF[u, w]
+            code = _cube_code(m, o)
+            if _C2[code]:
+                return True
+            f = _C1_FACES[code]
+            if f:
+                for d in range(3):
+                    if (f >> d) & 1 and (_FACE_BLOCK[o, d] & s) != _U0:
+                        return True
+    return False
+
+
 @njit(cache=True, nogil=True)
 def _mask27_at(vals, b, rank):
     """27-bit set (bit dx*9 + dy*3 + dz) of the voxels of ``rank`` around block voxel b."""
@@ -1026,7 +1054,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                     break
             if not ok:
                 continue
-            new = _count_touching(m | s, s) > 0
+            new = _any_touching(m | s, s)
             cheap = ((1 if new else 0) << 12) | _popcount(s)
             w = n_allowed
             while w > 0 and ties[w - 1] > cheap:  # insertion sort of (cheap, s)
@@ -1092,7 +1120,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                             up = True
                 if not ok or not up:
                     continue
-                new = _count_touching(m | s, s) > 0
+                new = _any_touching(m | s, s)
                 low = ((1 if new else 0) << 12) | (2 << 9) | _popcount(s)
                 if low > best_key:
                     continue
@@ -1114,7 +1142,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
         for c in range(0 if settled else _N_CHOICES[comp]):
             cm = _CHOICES[comp, c]
             s = _CENTRE_TO_BLOCK[cm]
-            new = _count_touching(m & ~s, s) > 0
+            new = _any_touching(m & ~s, s)
             low = ((1 if new else 0) << 12) | (1 << 9) | _popcount(s)
             if low > best_key:
                 continue
