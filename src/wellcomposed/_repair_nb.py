@@ -407,38 +407,40 @@ def _nbhd(vals, b, rank):
     return np.int64((_block_mask(vals, rank) >> np.uint64(b - 21)) & np.uint64(_W43))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
+def _object_one(mask):
+    """The set's 26 neighbours of the centre are one 26-component (and there is one)."""
+    x = mask & _N26_4
+    return x != 0 and _flood(x & -x, x, False) == x
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _background_count(mask):
+    """The 6-components of the complement within the 18-neighbourhood that hold a face
+    neighbour of the centre: 0, 1, or 2 for more than one."""
+    y = ~mask & _N18_4
+    faces = y & _F6_4
+    if faces == 0:
+        return 0
+    return 1 if (faces & ~_flood(faces & -faces, y, True)) == 0 else 2
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _is_simple(mask):
     """_descent_nb._is_simple on a neighbourhood set (layout above)."""
-    x = mask & _N26_4
-    if x == 0 or _flood(x & -x, x, False) != x:
-        return False
-    y = ~mask & _N18_4
-    faces = y & _F6_4
-    if faces == 0:
-        return False
-    return (faces & ~_flood(faces & -faces, y, True)) == 0
+    return _object_one(mask) and _background_count(mask) == 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _loss_keeps(mask):
     """_descent_nb._loss_keeps on a neighbourhood set (layout above)."""
-    x = mask & _N26_4
-    if x == 0 or _flood(x & -x, x, False) != x:
-        return False
-    return (~mask & _F6_4) != 0
+    return _object_one(mask) and (~mask & _F6_4) != 0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _gain_keeps(mask):
     """_descent_nb._gain_keeps on a neighbourhood set (layout above)."""
-    if (mask & _N26_4) == 0:
-        return False
-    y = ~mask & _N18_4
-    faces = y & _F6_4
-    if faces == 0:
-        return True
-    return (faces & ~_flood(faces & -faces, y, True)) == 0
+    return (mask & _N26_4) != 0 and _background_count(mask) <= 1
 
 
 # the 8 cubes (index ox * 9 + oy * 3 + oz of _cube_code) holding centre-cube voxel
@@ -517,68 +519,76 @@ _W17 = 2 * _WR2 + 1
 _ROW17 = (1 << _W17) - 1
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _row17(ranks, tmp, i, j, k, v0, v1, v2, rank, inside, x, y):
+    """Row (x, y) of _window17_connected's set S: bit z for window voxel (x, y, z) of the 17^3
+    window around grid voxel v = (v0, v1, v2); the 4x4x4 block ``tmp`` (origin (i-1, j-1,
+    k-1)) over the grid, -1 outside the grid, v itself left out."""
+    n0, n1, n2 = ranks.shape
+    R = _WR2
+    g0, g1 = v0 - R + x, v1 - R + y
+    row = 0
+    if 0 <= g0 < n0 and 0 <= g1 < n1:
+        z0 = v2 - R
+        if z0 >= 0 and z0 + _W17 <= n2:
+            for z in range(_W17):
+                if (ranks[g0, g1, z0 + z] == rank) == inside:
+                    row |= np.int64(1) << z
+        else:
+            for z in range(_W17):
+                g2 = z0 + z
+                if 0 <= g2 < n2:
+                    val = np.int64(ranks[g0, g1, g2])
+                else:
+                    val = -1
+                if (val == rank) == inside:
+                    row |= np.int64(1) << z
+    elif not inside:  # outside the grid: in the complement
+        row = _ROW17
+    bx, by = g0 - i + 1, g1 - j + 1
+    if 0 <= bx < 4 and 0 <= by < 4:
+        oz = k - 1 - v2 + R
+        for bz in range(4):
+            bit = np.int64(1) << (bz + oz)
+            if (tmp[bx * 16 + by * 4 + bz] == rank) == inside:
+                row |= bit
+            else:
+                row &= ~bit
+    if x == R and y == R:
+        row &= ~(np.int64(1) << R)
+    return row
+
+
 @njit(cache=True, nogil=True)
 def _window17_connected(ranks, tmp, i, j, k, b, rank, inside, six, rows):
     """_window_connected(..., _WR2) with the 17^3 window held as 17 x 17 rows of 17 bits (bit z
     of row x * 17 + y) and flooded a row at a time, in place, in sweeps that alternate their
     direction (a sweep carries the flood along its direction to the end of the window), until
-    every seed is reached or a sweep adds nothing. ``rows``: int64 work space of at least
-    2 * 17^2 (the set S in the window, v left out, then the flood)."""
-    n0, n1, n2 = ranks.shape
+    every seed is reached or a sweep adds nothing. A row of the set is read from the grid
+    only when the flood may enter it (_row17). ``rows``: int64 work space of at least
+    2 * 17^2 (the set S in the window, -1 for a row not read yet, then the flood)."""
     W = _W17
     R = _WR2
     NR = W * W
     v0, v1, v2 = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
-    if R <= v0 < n0 - R and R <= v1 < n1 - R and R <= v2 < n2 - R:
-        for x in range(W):
-            for y in range(W):
-                row = 0
-                for z in range(W):
-                    if (ranks[v0 - R + x, v1 - R + y, v2 - R + z] == rank) == inside:
-                        row |= np.int64(1) << z
-                rows[x * W + y] = row
-    else:
-        for x in range(W):
-            g0 = v0 - R + x
-            for y in range(W):
-                g1 = v1 - R + y
-                row = 0
-                for z in range(W):
-                    g2 = v2 - R + z
-                    if 0 <= g0 < n0 and 0 <= g1 < n1 and 0 <= g2 < n2:
-                        val = np.int64(ranks[g0, g1, g2])
-                    else:
-                        val = -1
-                    if (val == rank) == inside:
-                        row |= np.int64(1) << z
-                rows[x * W + y] = row
-    # the block's 64 voxels (the change being looked at) over the grid's
-    ox, oy, oz = i - 1 - v0 + R, j - 1 - v1 + R, k - 1 - v2 + R
-    for bx in range(4):
-        for by in range(4):
-            for bz in range(4):
-                bit = np.int64(1) << (bz + oz)
-                u = (bx + ox) * W + by + oy
-                if (tmp[bx * 16 + by * 4 + bz] == rank) == inside:
-                    rows[u] |= bit
-                else:
-                    rows[u] &= ~bit
-    centre = R * W + R
-    rows[centre] &= ~(np.int64(1) << R)  # v itself
     for u in range(NR):
+        rows[u] = -1
         rows[NR + u] = 0
+    centre = R * W + R
     # the seeds: v's neighbours in S, the flood started from the first
     n_seeds = 0
     for dx in range(-1, 2):
         for dy in range(-1, 2):
+            u = centre + dx * W + dy
+            rows[u] = _row17(ranks, tmp, i, j, k, v0, v1, v2, rank, inside, R + dx, R + dy)
             for dz in range(-1, 2):
                 if (dx == 0 and dy == 0 and dz == 0) or (
                         six and abs(dx) + abs(dy) + abs(dz) != 1):
                     continue
                 bit = np.int64(1) << (R + dz)
-                if rows[centre + dx * W + dy] & bit:
+                if rows[u] & bit:
                     if n_seeds == 0:
-                        rows[NR + centre + dx * W + dy] = bit
+                        rows[NR + u] = bit
                     n_seeds += 1
     if n_seeds <= 1:
         return True
@@ -589,9 +599,6 @@ def _window17_connected(ranks, tmp, i, j, k, b, rank, inside, six, rows):
             u = t if forward else NR - 1 - t
             x = u // W
             y = u - x * W
-            s = rows[u]
-            if s == 0:
-                continue
             c = rows[NR + u]
             if six:
                 a = c | (c << 1) | (c >> 1)
@@ -609,6 +616,12 @@ def _window17_connected(ranks, tmp, i, j, k, b, rank, inside, six, rows):
                     for yy in range(max(y - 1, 0), min(y + 2, W)):
                         a |= rows[NR + xx * W + yy]
                 a = a | (a << 1) | (a >> 1)
+            if (a & ~c & _ROW17) == 0:
+                continue  # nothing new can enter the row
+            s = rows[u]
+            if s < 0:
+                s = _row17(ranks, tmp, i, j, k, v0, v1, v2, rank, inside, x, y)
+                rows[u] = s
             d = a & s
             if d != c:
                 rows[NR + u] = d
@@ -830,26 +843,31 @@ def _step_breaks(vals, b, new, topo, ranks, i, j, k, mark, stack, big):
     return bad
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _step_eval(vals, b, new, topo, ranks, i, j, k, mark, stack, big):
     """_step_breaks and the strict test at once: 2 when the step is a simple point for both
     labels (nothing changes, tunnels included), 1 when it only keeps components and cavities,
-    0 when it may break them. The simple-point test comes first: it is the common case."""
+    0 when it may break them. Each flood of the 3x3x3 tests is done once: _is_simple is
+    _object_one and _background_count == 1, _loss_keeps and _gain_keeps one of them each."""
     old = vals[b]
     strict = True
     if topo[old]:
         m = _nbhd(vals, b, old)
-        if not _is_simple(m):
+        obj = _object_one(m)
+        if not (obj and _background_count(m) == 1):  # not simple
             strict = False
-            if not _loss_keeps(m) and ((m & _N26_4) == 0 or (~m & _F6_4) == 0 or not
-                                       _wide_connected(ranks, vals, i, j, k, b, old, True,
-                                                       False, mark, stack, big)):
+            face_out = (~m & _F6_4) != 0
+            if not (obj and face_out) and ((m & _N26_4) == 0 or not face_out or not
+                                           _wide_connected(ranks, vals, i, j, k, b, old, True,
+                                                           False, mark, stack, big)):
                 return 0
     if topo[new]:
         m = _nbhd(vals, b, new)
-        if not _is_simple(m):
+        bg = _background_count(m)
+        near = (m & _N26_4) != 0
+        if not (bg == 1 and _object_one(m)):  # not simple
             strict = False
-            if not _gain_keeps(m) and ((m & _N26_4) == 0 or not _wide_connected(
+            if not (near and bg <= 1) and (not near or not _wide_connected(
                     ranks, vals, i, j, k, b, new, False, True, mark, stack, big)):
                 return 0
     return 2 if strict else 1
@@ -956,7 +974,7 @@ def _config_ranks(code, t, before, out):
 
 @njit(cache=True, nogil=True)
 def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j, k, dims,
-                     tmp, targets, ranks, mark, stack, big):
+                     tmp, targets, ranks, mark, stack, big, cands):
     """keep_topology's removal of the voxels of ``cm`` (cube bits) from rank r: the rank each
     goes to. Candidates are the other ranks of the critical configurations holding it
     (unlocked). First the ranks below r, largest first (§6's l(v) is the first of them):
@@ -965,14 +983,17 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
     the voxel was never demoted (``demoted``, one flag per voxel: so each voxel moves up at
     most once and the run still ends). Failing all, §6's l(v) (an unsafe step) if it exists.
     Writes targets[b]; targets[64] = 1 if every step keeps the topology, targets[65] = 1 if a
-    demotion is used. Returns False if some voxel has no rank below r and no safe demotion."""
+    demotion is used, targets[66] = 1 if every step is a simple point for both labels, in the
+    order taken here (cube bits; that of _change_simple, increasing b, only for one voxel).
+    Returns False if some voxel has no rank below r and no safe demotion.
+    ``cands``: work space of 8."""
     n0, n1, n2 = dims
     for u in range(8):
         b = _CENTRE_SORTED[u]
         tmp[b] = vals[b]
-    cands = np.empty(8, np.int64)
     all_ok = True
     up = False
+    strict = True
     for t in range(8):
         if not (cm >> t) & 1:
             continue
@@ -987,8 +1008,10 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
                 continue
             if best < 0:
                 best = cand
-            if not _step_breaks(tmp, b, cand, topo, ranks, i, j, k, mark, stack, big):
+            e = _step_eval(tmp, b, cand, topo, ranks, i, j, k, mark, stack, big)
+            if e > 0:
                 chosen = cand
+                strict = strict and e == 2
                 break
         if chosen < 0 and r > 0:
             lin = ((i + _OFF[t, 0]) * n1 + (j + _OFF[t, 1])) * n2 + (k + _OFF[t, 2])
@@ -997,8 +1020,10 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
                     cand = cands[u]
                     if cand <= r or cand >= n_ranks - 1 or frozen[cand]:
                         continue
-                    if not _step_breaks(tmp, b, cand, topo, ranks, i, j, k, mark, stack, big):
+                    e = _step_eval(tmp, b, cand, topo, ranks, i, j, k, mark, stack, big)
+                    if e > 0:
                         chosen = cand
+                        strict = strict and e == 2
                         up = True
                         break
         if chosen < 0:
@@ -1010,6 +1035,7 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
         tmp[b] = chosen
     targets[64] = 1 if all_ok else 0
     targets[65] = 1 if up else 0
+    targets[66] = 1 if (all_ok and strict) else 0
     return True
 
 
@@ -1027,7 +1053,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
     growth before removal, then at random. Nothing is changed here: returns (status, s)
     and the new rank of each block voxel of ``s`` in ``out``; status 0 no candidate at all
     (stuck on locks), 1 keeps the topology, 2 a change logged as unsafe (segment keep + 1).
-    ``scratch`` (5, 66), ``cand_s`` (24,), ``cand_t`` (18, 64): work space (``cand_s[12:]``
+    ``scratch`` (6, 67), ``cand_s`` (24,), ``cand_t`` (18, 64): work space (``cand_s[12:]``
     and ``scratch[3]`` also sort B'(q) first).
     """
     tmp = scratch[0]
@@ -1147,7 +1173,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             if low > best_key:
                 continue
             if not _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j,
-                                    k, dims, tmp, targets, ranks, mark, stack, big):
+                                    k, dims, tmp, targets, ranks, mark, stack, big, scratch[5]):
                 continue
             good = targets[64] == 1
             if n_grow > 0 and not good:
@@ -1155,8 +1181,10 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             key = (((0 if good else 1) << 13) | ((1 if new else 0) << 12) | (1 << 11)
                    | ((2 if targets[65] else 1) << 9) | _popcount(s))
             # strict (a simple point for both labels, bit 11 clear) only matters if it can win
-            if good and key - (1 << 11) <= best_key and _change_simple(vals, tmp, s, targets,
-                                                                         topo):
+            # (one voxel: _removal_targets' own steps were _change_simple's)
+            if good and key - (1 << 11) <= best_key and (
+                    targets[66] == 1 if _popcount(s) == 1 else
+                    _change_simple(vals, tmp, s, targets, topo)):
                 key -= 1 << 11
             cand_s[n] = s
             cand_key[n] = key
@@ -1837,7 +1865,7 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
     for t in range(topo.shape[0]):
         if topo[t]:
             use_topo = True
-    scratch = np.empty((5, 66), np.int64)
+    scratch = np.empty((6, 67), np.int64)
     cand_s = np.empty(24, np.uint64)
     cand_t = np.empty((18, 64), np.int64)
     new_rank = np.empty(64, np.int64)
