@@ -577,6 +577,7 @@ def _window17_connected(ranks, tmp, i, j, k, b, rank, inside, six, rows):
     centre = R * W + R
     # the seeds: v's neighbours in S, the flood started from the first
     n_seeds = 0
+    x_lo = x_hi = y_lo = y_hi = R
     for dx in range(-1, 2):
         for dy in range(-1, 2):
             u = centre + dx * W + dy
@@ -589,16 +590,24 @@ def _window17_connected(ranks, tmp, i, j, k, b, rank, inside, six, rows):
                 if rows[u] & bit:
                     if n_seeds == 0:
                         rows[NR + u] = bit
+                        x_lo = x_hi = R + dx
+                        y_lo = y_hi = R + dy
                     n_seeds += 1
     if n_seeds <= 1:
         return True
     forward = True
+    # the rows the flood holds lie in [x_lo, x_hi] x [y_lo, y_hi]: a sweep looks at those and
+    # their neighbours only
     while True:
         grew = False
-        for t in range(NR):
-            u = t if forward else NR - 1 - t
-            x = u // W
-            y = u - x * W
+        a0, a1 = max(x_lo - 1, 0), min(x_hi + 1, W - 1)
+        c0, c1 = max(y_lo - 1, 0), min(y_hi + 1, W - 1)
+        nx, ny = a1 - a0 + 1, c1 - c0 + 1
+        for t in range(nx * ny):
+            tt = t if forward else nx * ny - 1 - t
+            x = a0 + tt // ny
+            y = c0 + tt % ny
+            u = x * W + y
             c = rows[NR + u]
             if six:
                 a = c | (c << 1) | (c >> 1)
@@ -626,6 +635,8 @@ def _window17_connected(ranks, tmp, i, j, k, b, rank, inside, six, rows):
             if d != c:
                 rows[NR + u] = d
                 grew = True
+                x_lo, x_hi = min(x_lo, x), max(x_hi, x)
+                y_lo, y_hi = min(y_lo, y), max(y_hi, y)
         reached = True
         for dx in range(-1, 2):
             for dy in range(-1, 2):
