@@ -1474,6 +1474,81 @@ def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, ou
 
 
 @njit(cache=True, nogil=True)
+def box_path(piece, seeds, target, free, six, max_len, dist, queue, out):
+    """A shortest path for the fix-up's path bridges (repair._path_bridge): through ``free``
+    voxels of a box (3D uint8 arrays, flat indices of the box), from a voxel next to ``piece``
+    to one next to ``target`` (6-adjacent steps when ``six``, else 26), at most ``max_len``
+    voxels. ``seeds``: the piece's voxels in the box (flat indices, increasing). Writes the
+    path, from the piece outwards, to out[:n]; returns n (0: none). ``dist``: int32 work
+    space of the box's size, ``queue`` int64."""
+    b0, b1, b2 = piece.shape
+    tf = target.reshape(-1)
+    ff = free.reshape(-1)
+    dist[:] = 0
+    offs = np.empty(26, np.int64)
+    o0 = np.empty(26, np.int64)
+    o1 = np.empty(26, np.int64)
+    o2 = np.empty(26, np.int64)
+    n_off = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                d = abs(dx) + abs(dy) + abs(dz)
+                if d == 0 or (six and d != 1):
+                    continue
+                offs[n_off] = (dx * b1 + dy) * b2 + dz
+                o0[n_off], o1[n_off], o2[n_off] = dx, dy, dz
+                n_off += 1
+    tail = 0
+    for s in seeds:
+        i, j, k = s // (b1 * b2), (s // b2) % b1, s % b2
+        for t in range(n_off):
+            ii, jj, kk = i + o0[t], j + o1[t], k + o2[t]
+            if 0 <= ii < b0 and 0 <= jj < b1 and 0 <= kk < b2:
+                p = s + offs[t]
+                if ff[p] and not dist[p]:
+                    dist[p] = 1
+                    queue[tail] = p
+                    tail += 1
+    head = 0
+    while head < tail:
+        p = queue[head]
+        head += 1
+        i, j, k = p // (b1 * b2), (p // b2) % b1, p % b2
+        end = False
+        for t in range(n_off):
+            ii, jj, kk = i + o0[t], j + o1[t], k + o2[t]
+            if 0 <= ii < b0 and 0 <= jj < b1 and 0 <= kk < b2 and tf[p + offs[t]]:
+                end = True
+                break
+        if end:
+            n = dist[p]
+            for e in range(n - 1, -1, -1):
+                out[e] = p
+                if e == 0:
+                    break
+                i, j, k = p // (b1 * b2), (p // b2) % b1, p % b2
+                for t in range(n_off):
+                    ii, jj, kk = i + o0[t], j + o1[t], k + o2[t]
+                    if 0 <= ii < b0 and 0 <= jj < b1 and 0 <= kk < b2 and dist[
+                            p + offs[t]] == e:
+                        p = p + offs[t]
+                        break
+            return n
+        if dist[p] >= max_len:
+            continue
+        for t in range(n_off):
+            ii, jj, kk = i + o0[t], j + o1[t], k + o2[t]
+            if 0 <= ii < b0 and 0 <= jj < b1 and 0 <= kk < b2:
+                q = p + offs[t]
+                if ff[q] and not dist[q]:
+                    dist[q] = dist[p] + 1
+                    queue[tail] = q
+                    tail += 1
+    return 0
+
+
+@njit(cache=True, nogil=True)
 def piece_size(ranks, L, seed, budget, visited, comp):
     """Voxels of the 26-component of rank L holding ``seed``, up to budget + 1."""
     n0, n1, n2 = ranks.shape

@@ -528,30 +528,127 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
             continue  # joined by an earlier bridge, or too big for these tries
         nc = _repair_nb.bridge_candidates(ranks, n, frozen, topo, seed, L, _FIX_BUDGET, visited,
                                           cands, monotone)
+        joined = False
         for w in cands[:min(nc, _RERUN_TRIES)].tolist():
             if snap is None:
                 snap = ranks.copy().reshape(-1)
             flat_ranks[w] = L
-            ok, log = _rerun_from(ranks, n, keep, frozen, topo, w, monotone)
+            ok, log = _rerun_from(ranks, n, keep, frozen, topo, [w], monotone)
             where = np.concatenate([[w], log]).astype(np.int64)
             if ok and _repair_nb.piece_size(ranks, L, seed, size, visited, comp) > size:
                 snap[where] = flat_ranks[where]
                 moved.append(where)
                 bridged += 1
+                joined = True
                 break
             flat_ranks[where] = snap[where]
+        if joined:
+            continue
+        # no one-voxel bridge: a path of voxels through other labels (never rank 0, a locked
+        # rank or, ``monotone``, a more important one) to the rest of L, then a local run
+        if snap is None:
+            snap = ranks.copy().reshape(-1)
+        where = _path_bridge(ranks, n, keep, frozen, topo, seed, L, comp[:size].copy(), flat,
+                             vals[L], monotone, visited, comp, snap)
+        if where is not None:
+            snap[where] = flat_ranks[where]
+            moved.append(where)
+            bridged += 1
     return np.concatenate(moved), int(bridged), int(dissolved)
 
 
-def _rerun_from(ranks, n, keep, frozen, topo, w, monotone=False):
+#: keep_topology's fix-up, path bridges: the longest path (voxels) tried, and the paths tried
+#: per piece for each adjacency (6 first, then 26)
+_PATH_MAX = 12
+_PATH_TRIES = 6
+#: the half-width of the box around the cut in which they are looked for
+_PATH_BOX = _PATH_MAX + 4
+
+
+def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, monotone, visited,
+                 comp, snap):
+    """Join the piece of rank L (``piece``: its linear indices; ``seed`` one of them) cut off
+    from the rest of its input component by a shortest path of voxels given to L, each step
+    keeping its old label's topology (the local tests of the run), followed by a keep_topology
+    run of the paper's loop from the cubes around the path (_rerun_from). Kept when that run
+    makes no unsafe step and the piece is joined; undone otherwise. Returns the linear indices
+    of the voxels changed, or None. ``flat``: the input labels, ``value`` L's value there;
+    ``snap``: a flat copy of ``ranks`` (what a failed try is undone from)."""
+    from scipy import ndimage as ndi
+
+    shape = ranks.shape
+    flat_ranks = ranks.reshape(-1)
+    # the box around the seed (next to the cut, see fix_splits) in which paths are looked for
+    pos = np.stack(np.unravel_index(piece, shape), axis=1)
+    at = np.array(np.unravel_index(seed, shape))
+    lo = np.maximum(at - _PATH_BOX, 0)
+    hi = np.minimum(at + _PATH_BOX + 1, shape)
+    box = tuple(slice(a, b) for a, b in zip(lo.tolist(), hi.tolist()))
+    R = ranks[box]
+    A = flat.reshape(shape)[box]
+    F = np.zeros(R.shape, bool)
+    pos = pos[((pos >= lo) & (pos < hi)).all(axis=1)]
+    F[tuple((pos - lo).T)] = True
+    # the rest of L that the piece belonged with in the input (within the box)
+    inp, _ = ndi.label(A == value, np.ones((3, 3, 3), bool))
+    ids = np.unique(inp[F & (inp > 0)])
+    target = (R == L) & ~F & np.isin(inp, ids[ids > 0])
+    if not target.any():
+        return None
+    free = (R != L) & (R != 0) & ~np.asarray(frozen, bool)[R]
+    if monotone:
+        free &= R > L
+    vals = np.empty(64, np.int64)
+    mark = np.zeros(_repair_nb._WMAX + 1, np.int64)
+    stack = np.empty(_repair_nb._WMAX, np.int64)
+    dist = np.empty(R.size, np.int32)
+    queue = np.empty(R.size, np.int64)
+    out = np.empty(_PATH_MAX, np.int64)
+    F8, T8 = F.view(np.uint8), target.view(np.uint8)
+    inside = np.flatnonzero(F)
+    size = len(piece)
+    for six in (True, False):
+        allowed = free.copy()
+        for _ in range(_PATH_TRIES):
+            d = _repair_nb.box_path(F8, inside, T8, allowed.view(np.uint8), six, _PATH_MAX,
+                                    dist, queue, out)
+            if d == 0:
+                break
+            path = np.stack(np.unravel_index(out[:d], R.shape), axis=1)
+            # the voxels of the path, from the piece outwards, as grid linear indices
+            lin = np.ravel_multi_index(tuple((path + lo).T), shape)
+            old = flat_ranks[lin].copy()
+            ok = True
+            for u, w in enumerate(lin.tolist()):
+                if not _repair_nb._fix_move(ranks, w, L, frozen, topo, n, False, vals, mark,
+                                            stack, False, monotone):
+                    flat_ranks[lin[:u]] = old[:u]
+                    ok = False
+                    break
+                flat_ranks[w] = L
+            if ok:
+                done, log = _rerun_from(ranks, n, keep, frozen, topo, lin.tolist(), monotone)
+                where = np.concatenate([lin, log]).astype(np.int64)
+                if done and _repair_nb.piece_size(ranks, L, seed, size, visited, comp) > size:
+                    return where
+                flat_ranks[where] = snap[where]  # undo the path and the run
+            allowed.reshape(-1)[out[d // 2]] = False  # another path next time
+    return None
+
+
+def _rerun_from(ranks, n, keep, frozen, topo, voxels, monotone=False):
     """The paper's loop with keep_topology from the critical configurations of the cubes
-    around voxel w: (True when it finished without an unsafe step within _RERUN_POPS pops,
-    the linear indices of the voxels it changed)."""
+    around the ``voxels`` (linear indices): (True when it finished without an unsafe step
+    within _RERUN_POPS pops, the linear indices of the voxels it changed)."""
     n0, n1, n2 = ranks.shape
-    i, j, k = np.unravel_index(w, ranks.shape)
-    origins = sorted((a * n1 + b) * n2 + c for a in (i - 1, i) for b in (j - 1, j)
-                     for c in (k - 1, k) if a >= 0 and b >= 0 and c >= 0)
-    out = np.empty(8 * keep, np.int64)
+    origins = set()
+    for w in voxels:
+        i, j, k = np.unravel_index(w, ranks.shape)
+        origins.update((a * n1 + b) * n2 + c for a in (i - 1, i) for b in (j - 1, j)
+                       for c in (k - 1, k) if a >= 0 and b >= 0 and c >= 0)
+    origins = sorted(origins)
+    w = voxels[0]
+    out = np.empty(len(origins) * keep, np.int64)
     found = out[:_repair_nb.rescan_origins(ranks, keep, np.array(origins, np.int64), out)]
     buf, starts, caps, heads, tails = _pack_queues(_split_by_rank(found, keep)
                                                    + [np.empty(0, np.int64)] * 2)
