@@ -1194,17 +1194,24 @@ def _blocky(seed=100, shape=(14, 13, 12), k=4):
                     idx).astype(np.uint8)
 
 
+def _edge_cuts():
+    """Labels 2 and 3: each two 6x6x6 blocks touching along one edge only, inside label 1 (the
+    first label, which only grows): every repair of the squares across an edge cuts the label
+    in two, and no other label is near to join the pieces (keep_topology reports both; see
+    tests/test_keep_topology_paths.py, which proves it for one such edge)."""
+    a = np.zeros((16, 30, 16), np.uint8)
+    a[1:15, 1:29, 1:15] = 1
+    for lab, y in ((2, 2), (3, 16)):
+        a[2:8, y:y + 6, 2:8] = lab
+        a[8:14, y + 6:y + 12, 2:8] = lab
+    return a
+
+
 def test_keep_topology_reports_where_labels_split(tmp_path, capsys):
-    for seed in range(100, 110):  # an input with splits no local choice avoids (seed 100 today)
-        a = _blocky(seed)
-        ref = wc.repair_labels(a, seed=0, keep_topology=True)
-        breaks = ref.stats.topology_breaks
-        if len(breaks) >= 2:
-            break
-    else:
-        # never skip: a report path that is never exercised is untested (if the core now
-        # keeps these labels whole, build an input where it cannot)
-        pytest.fail("keep_topology kept every label of seeds 100-109: no split to report")
+    a = _edge_cuts()
+    ref = wc.repair_labels(a, seed=0, keep_topology=True)
+    breaks = ref.stats.topology_breaks
+    assert sorted(breaks) == [2, 3]
     src = save_nifti(tmp_path / "b.nii.gz", a)
     (tmp_path / "b.tsv").write_text("index\tname\tcolor\n0\tbackground\t#000000\n"
                                     "2\tCSF\t#3c3cff\n3\tctx-lh-parcel003\t#dcd814\n")
