@@ -1222,7 +1222,7 @@ def test_keep_topology_reports_where_labels_split(tmp_path, capsys):
     labels_split = sorted(breaks)
     named = {0: "0 background", 1: "1", 2: "2 CSF", 3: "3 ctx-lh-parcel003"}
     assert not ref.stats.topology_unchecked  # small labels: every one checked
-    expected = (f"{len(labels_split)} labels split: "
+    expected = (f"{len(labels_split)} labels split (not fixed): "
                 + ", ".join(named[k] for k in labels_split))
     assert expected in out, out
     entry = json.loads(rep.read_text())["files"][0]

@@ -168,15 +168,17 @@ def splits_summary(breaks, unchecked=(), *, title=str, n=4, by_count=True):
 
     ``breaks``: ``stats.topology_breaks``; ``unchecked``: ``stats.topology_unchecked``, the
     labels of ``breaks`` too big to check (they *may* be split; the others were checked and
-    are split or have a new cavity). ``title(v)`` names a label; the labels with the most
-    recorded voxels come first (``by_count``), else in order of value.
+    are split or have a new cavity). "not fixed": the repair and its fix-up found no change
+    that keeps them whole; the line never says a split is unavoidable (the fix-up's search is
+    local, not exhaustive). ``title(v)`` names a label; the labels with the most recorded
+    voxels come first (``by_count``), else in order of value.
 
     >>> splits_summary({})
     'every label kept in one piece'
     >>> splits_summary({1077: [(34, 92, 68)], 2: [(1, 1, 1)], 3: [(2, 2, 2)]}, (2, 3))
-    '1 label split: 1077; 2 labels may be split (too big to check): 2, 3'
+    '1 label split (not fixed): 1077; 2 labels may be split (too big to check): 2, 3'
     >>> splits_summary({4: [1], 7: [1, 2]}, title=lambda v: f"L{v}")
-    '2 labels split: L7, L4'
+    '2 labels split (not fixed): L7, L4'
     """
     if not breaks:
         return "every label kept in one piece"
@@ -185,7 +187,7 @@ def splits_summary(breaks, unchecked=(), *, title=str, n=4, by_count=True):
     split = [v for v in order if _to_python(v) not in unchecked]
     maybe = [v for v in order if _to_python(v) in unchecked]
     parts = []
-    for what, group in (("split", split), ("may be split (too big to check)", maybe)):
+    for what, group in (("split (not fixed)", split), ("may be split (too big to check)", maybe)):
         if group:
             names = ", ".join(title(v) for v in group[:n])
             more = f", {len(group) - n} more" if len(group) > n else ""

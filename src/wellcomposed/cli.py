@@ -998,7 +998,7 @@ def _breaks_json(breaks, names, affine=None):
 
 
 def _breaks_text(breaks, names, n=4, unchecked=()):
-    """``"2 labels split: 24 CSF, 1003 ctx-lh-parcel003"`` / ``"no label split"``.
+    """``"2 labels split (not fixed): 24 CSF, 1003 ctx-lh-parcel003"`` / ``"no label split"``.
 
     ``breaks``: ``stats.topology_breaks``, the labels left split or with a new cavity;
     ``unchecked``: ``stats.topology_unchecked``, those of them too big to check, which *may* be

@@ -77,10 +77,10 @@ def test_splits_text_names_the_labels_split():
 
     params = RunParams("paper", 0, False, (4, 7, 9, 11, 0), (), False, keep_labels=True)
     text = _text.splits_text(Stats(), params, title=lambda v: f"L{v}")
-    assert text == "; 4 labels split: L11, L7, L9, 1 more"
+    assert text == "; 4 labels split (not fixed): L11, L7, L9, 1 more"
     Stats.topology_unchecked = (11,)  # too big to check: said apart from the checked ones
     assert (_text.splits_text(Stats(), params, title=lambda v: f"L{v}")
-            == "; 3 labels split: L7, L9, L4; 1 label may be split (too big to check): L11")
+            == "; 3 labels split (not fixed): L7, L9, L4; 1 label may be split (too big to check): L11")
     off = RunParams("paper", 0, False, (4, 0), (), False, keep_labels=False)
     assert _text.splits_text(Stats(), off) == ""
 
