@@ -308,7 +308,7 @@ def test_keep_topology_one_block_is_the_in_memory_repair():
     mem = wc.repair_labels(a, order=_BlockOrder(order), seed=chunked._derive_seed(3, 0, 0, 0, 0),
                            keep_topology=True)
     np.testing.assert_array_equal(y.compute(), mem.image)
-    assert info.keep_topology and info.topology_unchecked == {}  # one block: no inner face
+    assert info.keep_topology and info.inner_face_changes == {}  # one block: no inner face
     assert info.topology_breaks == mem.stats.topology_breaks
     assert info.unsafe == mem.stats.unsafe
 
@@ -316,7 +316,7 @@ def test_keep_topology_one_block_is_the_in_memory_repair():
 @pytest.mark.parametrize("case", range(8))
 def test_keep_topology_chunked_reports_every_label_it_may_break(case):
     """Blocks and windows are repaired as images of their own: every label whose components
-    or cavities changed is in topology_breaks or topology_unchecked (the changes on inner
+    or cavities changed is in topology_breaks or inner_face_changes (the changes on inner
     faces), with voxels inside the array; the other guarantees of the chunked repair hold."""
     from test_keep_topology import _blocky, split_or_new
 
@@ -334,14 +334,18 @@ def test_keep_topology_chunked_reports_every_label_it_may_break(case):
     assert wc.is_well_composed(r)
     rank = {v: i for i, v in enumerate(order)}
     assert (np.vectorize(rank.get)(r) <= np.vectorize(rank.get)(a)).all()
-    reported = set(info.topology_breaks) | set(info.topology_unchecked)
+    reported = set(info.topology_breaks) | set(info.inner_face_changes)
     for label in order:
         if label not in reported:
-            assert split_or_new(a, r, label) is None, (label, info.topology_unchecked)
-    for where in list(info.topology_breaks.values()) + list(info.topology_unchecked.values()):
+            assert split_or_new(a, r, label) is None, (label, info.inner_face_changes)
+    for where in list(info.topology_breaks.values()) + list(info.inner_face_changes.values()):
         for v in where:
             assert len(v) == a.ndim and all(0 <= c < n for c, n in zip(v, a.shape))
             assert r[v] != a[v] or where is info.topology_breaks.get(r[v])
+    if case == 1:  # the old name still reads it, with a warning (it meant another thing)
+        with pytest.warns(DeprecationWarning, match="inner_face_changes"):
+            assert info.topology_unchecked is info.inner_face_changes
+        assert info.inner_face_changes  # (the case has changes on inner faces)
 
 
 def test_keep_topology_chunked_binary_and_errors():
@@ -350,7 +354,7 @@ def test_keep_topology_chunked_binary_and_errors():
                                      return_info=True)
     r = y.compute()
     assert wc.is_well_composed(r) and (r >= a).all() and info.keep_topology
-    assert set(info.topology_breaks) | set(info.topology_unchecked) <= {1}
+    assert set(info.topology_breaks) | set(info.inner_face_changes) <= {1}
     with pytest.raises(TypeError, match="keep_topology must be True or False"):
         chunked.repair_labels_chunked(da.from_array(a.astype(np.uint8), chunks=6),
                                       keep_topology="yes")

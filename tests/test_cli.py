@@ -673,7 +673,8 @@ def test_chunked_keep_topology(tmp_path, capsys):
                                               keep_topology=True, return_info=True)
     np.testing.assert_array_equal(zarr.open_array(dst, mode="r")[...], np.asarray(ref))
     assert entry["keep_topology"] is True and entry["unsafe"] == info.unsafe
-    assert {int(k) for k in entry["topology_unchecked"]} == set(info.topology_unchecked)
+    assert {int(k) for k in entry["inner_face_changes"]} == set(info.inner_face_changes)
+    assert "topology_unchecked" not in entry  # (the in-memory report's key: labels too big to check)
 
 
 def test_chunks_and_size_arguments(capsys):

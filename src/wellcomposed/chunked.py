@@ -357,12 +357,14 @@ class ChunkedRepairInfo:
     topology_breaks : with keep_topology, ``{label: [voxel, ...]}`` (index tuples of the whole
         array): the union of the reports of every block and window repair (each judged as an
         image of its own, see ``wc.repair_labels``).
-    topology_unchecked : with keep_topology, ``{label: [voxel, ...]}``: voxels changed on a
+    inner_face_changes : with keep_topology, ``{label: [voxel, ...]}``: voxels changed on a
         face of the block or window repaired that lies inside the array (their neighbours
         across that face were not seen by the topology tests), under the label they left and
         the one they joined. A split through the next block can only happen at such a voxel;
         these changes are not verified, so a label listed here may be split or have a new
-        cavity there. Labels in neither mapping keep their components and cavities.
+        cavity there. Labels in neither mapping keep their components and cavities. (Called
+        ``topology_unchecked`` before; that name, deprecated, still reads it. It is not
+        ``RepairStats.topology_unchecked``, the labels too big to check.)
     unsafe : with keep_topology, the unsafe steps of all the repairs (see ``RepairStats``).
     """
 
@@ -379,8 +381,18 @@ class ChunkedRepairInfo:
     seconds_seams: float = 0.0
     keep_topology: bool = False
     topology_breaks: dict = field(default_factory=dict)
-    topology_unchecked: dict = field(default_factory=dict)
+    inner_face_changes: dict = field(default_factory=dict)
     unsafe: int = 0
+
+    @property
+    def topology_unchecked(self):
+        """Deprecated name of :attr:`inner_face_changes`."""
+        import warnings
+
+        warnings.warn("ChunkedRepairInfo.topology_unchecked is deprecated; use "
+                      "inner_face_changes (RepairStats.topology_unchecked is another thing: "
+                      "the labels too big to check).", DeprecationWarning, stacklevel=2)
+        return self.inner_face_changes
 
 
 class _View3D:
@@ -468,8 +480,8 @@ def _fix(vol, kind, seed, value, options):
 
 def _topology_report(report, vol, new, changed, lo, hi, shape, kind):
     """keep_topology's report of one block or window [lo, hi) in whole-array coordinates:
-    (breaks, unchecked, unsafe) -- ``unchecked``: the changes on the box's faces that lie
-    inside the array, under the label left and the label joined (binary: 1)."""
+    (breaks, face_changes, unsafe) -- ``face_changes``: the changes on the box's faces that
+    lie inside the array, under the label left and the label joined (binary: 1)."""
     if report is None:
         return None
     breaks, unsafe = report
@@ -482,15 +494,15 @@ def _topology_report(report, vol, new, changed, lo, hi, shape, kind):
             face[(slice(None),) * d + (0,)] = True
         if hi[d] < shape[d]:
             face[(slice(None),) * d + (-1,)] = True
-    unchecked = {}
+    face_changes = {}
     pts = np.argwhere(changed & face)
     for p in pts:
         g = tuple(int(c) for c in p + off)
         labels = ((1,) if kind == "binary" else
                   tuple(dict.fromkeys((vol[tuple(p)].item(), new[tuple(p)].item()))))
         for lab in labels:
-            unchecked.setdefault(lab, []).append(g)
-    return out_breaks, unchecked, unsafe
+            face_changes.setdefault(lab, []).append(g)
+    return out_breaks, face_changes, unsafe
 
 
 def _faces_of(vol, lo, hi, shape):
@@ -850,10 +862,10 @@ def _run_chunked(array, *, chunks, seed, store, halo, kind, options, value, comp
     def add_report(report):
         if report is None:
             return
-        breaks, unchecked, unsafe = report
+        breaks, face_changes, unsafe = report
         info.unsafe += unsafe
         for mine, theirs in ((info.topology_breaks, breaks),
-                             (info.topology_unchecked, unchecked)):
+                             (info.inner_face_changes, face_changes)):
             for lab, where in theirs.items():
                 mine.setdefault(lab, []).extend(where if ndim == 3 else
                                                 [v[1:] for v in where])
@@ -1024,7 +1036,7 @@ def repair_chunked(array, *, chunks=None, seed=0, method="paper", store=None, ha
     keep_topology : bool
         Repair every block and window with ``keep_topology=True`` (``wc.repair``). Each is
         judged as an image of its own: see ``ChunkedRepairInfo.topology_breaks`` and
-        ``topology_unchecked`` (docs/chunked.md, "keep_topology") for what is reported.
+        ``inner_face_changes`` (docs/chunked.md, "keep_topology") for what is reported.
     return_info : bool
         Also return a :class:`ChunkedRepairInfo`.
     **compute_kwargs : passed to every ``dask.compute`` (e.g. ``scheduler="processes"``);

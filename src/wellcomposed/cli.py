@@ -1513,9 +1513,9 @@ def _repair_file_chunked(task, entry, t0):
     if task["keep_topology"]:  # (topo) the chunked keep_topology report
         entry.update({"keep_topology": True, "unsafe": info.unsafe,
                       "topology_breaks": _breaks_json(info.topology_breaks, {}),
-                      "topology_unchecked": _breaks_json(info.topology_unchecked, {})})
+                      "inner_face_changes": _breaks_json(info.inner_face_changes, {})})
         split = (", " + _breaks_text(info.topology_breaks, {})
-                 + f", {len(info.topology_unchecked)} label(s) changed on block faces unchecked")
+                 + f", {len(info.inner_face_changes)} label(s) changed on block faces unchecked")
     summary = (f"{src} -> {dst}: {_mode_text(mode, before, task['order'])}, chunked "
                f"{'x'.join(map(str, chunk_info['chunks']))} ({chunk_info['blocks']} blocks), "
                f"{before.total} critical -> {after.total}, {changed} voxels changed, seed "
