@@ -976,8 +976,10 @@ def sec_keep_topology(kt):
       "piece of the label cut off there (at most 4096 voxels, connected to the rest in the "
       "input) is joined back by one voxel, or by one voxel followed by a keep_topology run "
       "from the configurations it creates (kept only if that run is safe and joins it), or "
-      "else, if at most 128 voxels, dissolved into its neighbours, every move staying well-composed (*fixed*: joined / "
-      "dissolved pieces). `stats.topology_breaks` then lists the labels of the unsafe steps "
+      "else, if at most 128 voxels, dissolved into its neighbours, every move staying "
+      "well-composed, or else joined by a shortest path (at most 12 voxels, within 16 of the "
+      "cut) through voxels of other labels that may change, followed by such a run (*fixed*: "
+      "joined / dissolved pieces). `stats.topology_breaks` then lists the labels of the unsafe steps "
       "left, except those a check of the label finds intact (in a box grown around its "
       "changed voxels until no face holds it, up to 2²¹ voxels); *reported* = labels in it / labels actually split or with a new cavity. "
       "b0/b1/b2 are `wc.topology` (26-connected labels, 6-connected complements) of every "
@@ -1056,14 +1058,16 @@ def sec_keep_topology(kt):
       "kept it and the fix-up found no well-composed way to join or dissolve the piece cut off "
       "(or the label was too big to check as a whole: then it is also in "
       "`stats.topology_unchecked`, *may* be split; the tissue's grey and white matter, "
-      "intact by the b0/b2 counts); whether some other repair could keep it is not decided. "
-      "On `load_parcellation(200)` the labels reported are really split (an input component "
-      "of each in two, checked with scipy's labelling; the b0 of 1024 does not grow because "
-      "another of its components merges): each time the label's voxel went to the left white "
-      "matter, the most important label, which only grows, and no voxel elsewhere bridges the "
-      "piece cut off (441 and 1315 voxels for 1077 and 1058) without a new critical "
-      "configuration or an unsafe step; "
-      "the report gives the voxel of each.\n")
+      "intact by the b0/b2 counts); the CLI and the widget say `split (not fixed)` with the "
+      "voxel, never that it is unavoidable (the fix-up's search is local). "
+      "On `load_parcellation(200)` the left white matter, the most important label, which "
+      "only grows, cuts labels 1024, 1058 and 1077 (pieces of 971, 1315 and 441 voxels): it "
+      "fills the rest of a cube whose two diagonal voxels are the label's only link there, so "
+      "every change allowed cuts the label, and no voxel next to the cut can join the pieces "
+      "(its neighbours there are white matter). Without the path bridges these three stayed "
+      "split (and 1024's b0 did not grow: another of its components merged); the nearest way "
+      "round is 3-6 voxels through neighbouring parcels, and a path there followed by a "
+      "keep_topology run joins each (`tests/test_keep_topology_paths.py`).\n")
     w(KT_TIME)
     w(KT_TUNNELS)
     return "\n".join(doc)

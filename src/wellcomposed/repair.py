@@ -514,6 +514,7 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
         _DISSOLVE_MAX)
     moved = [moved[:n_moved]]
     snap = None
+    work = {}
     keep = 1 if n <= 2 else n
     shape = ranks.shape
     comp = np.empty(_FIX_BUDGET + 2, np.int64)
@@ -533,7 +534,7 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
             if snap is None:
                 snap = ranks.copy().reshape(-1)
             flat_ranks[w] = L
-            ok, log = _rerun_from(ranks, n, keep, frozen, topo, [w], monotone)
+            ok, log = _rerun_from(ranks, n, keep, frozen, topo, [w], monotone, work)
             where = np.concatenate([[w], log]).astype(np.int64)
             if ok and _repair_nb.piece_size(ranks, L, seed, size, visited, comp) > size:
                 snap[where] = flat_ranks[where]
@@ -549,7 +550,7 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
         if snap is None:
             snap = ranks.copy().reshape(-1)
         where = _path_bridge(ranks, n, keep, frozen, topo, seed, L, comp[:size].copy(), flat,
-                             vals[L], monotone, visited, comp, snap)
+                             vals[L], monotone, visited, comp, snap, work)
         if where is not None:
             snap[where] = flat_ranks[where]
             moved.append(where)
@@ -558,22 +559,24 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
 
 
 #: keep_topology's fix-up, path bridges: the longest path (voxels) tried, and the paths tried
-#: per piece for each adjacency (6 first, then 26)
+#: per piece with 6-adjacent steps (first), then with 26-adjacent ones
 _PATH_MAX = 12
 _PATH_TRIES = 6
+_PATH_TRIES_26 = 3
 #: the half-width of the box around the cut in which they are looked for
 _PATH_BOX = _PATH_MAX + 4
 
 
 def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, monotone, visited,
-                 comp, snap):
+                 comp, snap, work=None):
     """Join the piece of rank L (``piece``: its linear indices; ``seed`` one of them) cut off
     from the rest of its input component by a shortest path of voxels given to L, each step
     keeping its old label's topology (the local tests of the run), followed by a keep_topology
     run of the paper's loop from the cubes around the path (_rerun_from). Kept when that run
     makes no unsafe step and the piece is joined; undone otherwise. Returns the linear indices
     of the voxels changed, or None. ``flat``: the input labels, ``value`` L's value there;
-    ``snap``: a flat copy of ``ranks`` (what a failed try is undone from)."""
+    ``snap``: a flat copy of ``ranks`` (what a failed try is undone from); ``work``: as for
+    _rerun_from."""
     from scipy import ndimage as ndi
 
     shape = ranks.shape
@@ -609,7 +612,7 @@ def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, mono
     size = len(piece)
     for six in (True, False):
         allowed = free.copy()
-        for _ in range(_PATH_TRIES):
+        for _ in range(_PATH_TRIES if six else _PATH_TRIES_26):
             d = _repair_nb.box_path(F8, inside, T8, allowed.view(np.uint8), six, _PATH_MAX,
                                     dist, queue, out)
             if d == 0:
@@ -627,7 +630,8 @@ def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, mono
                     break
                 flat_ranks[w] = L
             if ok:
-                done, log = _rerun_from(ranks, n, keep, frozen, topo, lin.tolist(), monotone)
+                done, log = _rerun_from(ranks, n, keep, frozen, topo, lin.tolist(), monotone,
+                                        work)
                 where = np.concatenate([lin, log]).astype(np.int64)
                 if done and _repair_nb.piece_size(ranks, L, seed, size, visited, comp) > size:
                     return where
@@ -636,10 +640,11 @@ def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, mono
     return None
 
 
-def _rerun_from(ranks, n, keep, frozen, topo, voxels, monotone=False):
+def _rerun_from(ranks, n, keep, frozen, topo, voxels, monotone=False, work=None):
     """The paper's loop with keep_topology from the critical configurations of the cubes
     around the ``voxels`` (linear indices): (True when it finished without an unsafe step
-    within _RERUN_POPS pops, the linear indices of the voxels it changed)."""
+    within _RERUN_POPS pops, the linear indices of the voxels it changed). ``work``: a dict
+    kept between calls, for the run's one flag per voxel (allocated once, cleared after)."""
     n0, n1, n2 = ranks.shape
     origins = set()
     for w in voxels:
@@ -655,7 +660,11 @@ def _rerun_from(ranks, n, keep, frozen, topo, voxels, monotone=False):
     stats = _new_stats()
     current = np.full(1, -1, np.int64)
     rng = np.array([w], np.uint64)
-    demoted = (np.ones if monotone else np.zeros)(ranks.size, np.uint8)
+    if work is None:
+        work = {}
+    demoted = work.get("demoted")
+    if demoted is None:  # every voxel flagged: no demotion (``monotone``), else none yet
+        demoted = work["demoted"] = (np.ones if monotone else np.zeros)(ranks.size, np.uint8)
     done = False
     while not done and stats[_repair_nb.POPS] < _RERUN_POPS:
         done, buf = _repair_nb.run(ranks, n, keep, frozen, buf, starts, caps, heads, tails,
@@ -663,6 +672,8 @@ def _rerun_from(ranks, n, keep, frozen, topo, voxels, monotone=False):
                                    topo, demoted)
     seg = starts[keep]
     log = buf[seg + heads[keep]:seg + tails[keep]].copy()
+    if not monotone:
+        demoted[log] = 0  # (a demoted voxel is a changed one: the flags are zeros again)
     ok = done and not stats[_repair_nb.UNSAFE] and stats[_repair_nb.STUCK_ORIGIN] < 0
     return bool(ok), log
 
