@@ -203,3 +203,37 @@ def test_parcellation_200_no_label_split():
         if split_or_new(a[box], out[box], v) is not None:
             broken.append(v)
     assert broken == []
+
+
+def test_random_images_where_a_path_joins_keep_every_guarantee(monkeypatch):
+    """Random label images (those of test_keep_topology): wherever the fix-up joined a piece by
+    a path, the result keeps every guarantee (_check: well-composed, the order's one-sided
+    changes, the report exact), and the path was needed (without it the label is reported)."""
+    from test_keep_topology import _blocky
+
+    orig = rp._path_bridge
+    joined = []
+
+    def spy(*args):
+        where = orig(*args)
+        joined.append(where is not None)
+        return where
+
+    used = 0
+    for case in range(48):
+        rng = np.random.default_rng(100 + case)
+        a = _blocky(rng, (14, 13, 12), int(rng.integers(3, 7))).astype(np.int16) * 3 - 2
+        order = [int(v) for v in rng.permutation(np.unique(a))]
+        joined.clear()
+        monkeypatch.setattr(rp, "_path_bridge", spy)
+        res = wc.repair_labels(a, order=order, seed=case, keep_topology=True)
+        monkeypatch.undo()
+        if not any(joined):
+            continue
+        used += 1
+        _check(a, res, order)
+        monkeypatch.setattr(rp, "_path_bridge", lambda *args: None)
+        without = wc.repair_labels(a, order=order, seed=case, keep_topology=True)
+        monkeypatch.undo()
+        assert len(without.stats.topology_breaks) > len(res.stats.topology_breaks)
+    assert used >= 2  # (cases 6 and 43 today)
