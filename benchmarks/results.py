@@ -852,6 +852,21 @@ Voronoi 1.74× / 2.07×, parcellation(200) 1.94× / 1.86×. The ≤ 2× target i
 and data sets and not on others: not met, and not with margin.
 """
 
+#: the fix-up's path bridges: what they cost, measured by hand (2026-12-16, shared machine)
+KT_PATHS = """### Path bridges (the cut by the most important label)
+
+Session 4 (2026-12-16, measured by hand with `paper+keep` with and without
+`repair._path_bridge`, interleaved with `paper`, 7 seeds, medians; this machine shared with three
+other sessions, load 4.2-4.5 on 2 cores). At every site where `load_parcellation(200)` was left
+split (1024 twice, 1058, 1077) each cube critical for the label there holds only the label and
+the left white matter (rank 0): the kernel may only take one of the label's voxels, and each
+such step cuts it; no voxel next to the cut touches both pieces except white matter. The path
+bridges are tried 5 times per repair there (3 join a piece, one fails at 1024's first site
+and succeeds at its second, one finds 1024 already joined) and cost 22.7 ms of 201 ms
+(`paper` 81 ms: 2.45× with them, 2.25× without); on the tissue, `load_parcellation(84)` and
+the Voronoi parcels they are never called (no piece is left after the one-voxel bridges).
+"""
+
 #: the tunnel (b1) guards tried, measured by hand (seed 0, 2026-12-16, this machine, shared)
 KT_TUNNELS = """### Tunnels (b1)
 
@@ -1069,6 +1084,7 @@ def sec_keep_topology(kt):
       "round is 3-6 voxels through neighbouring parcels, and a path there followed by a "
       "keep_topology run joins each (`tests/test_keep_topology_paths.py`).\n")
     w(KT_TIME)
+    w(KT_PATHS)
     w(KT_TUNNELS)
     return "\n".join(doc)
 
@@ -1137,6 +1153,9 @@ def main(argv=None):
                     help="seconds per exact solve (default 30)")
     ap.add_argument("--exact-budget", type=float, default=300.0,
                     help="stop starting exact solves after this many seconds (default 300)")
+    ap.add_argument("--machine-note", default="",
+                    help="said after the load average in the keep-topology section's header "
+                         "(e.g. 'shared with three other sessions')")
     ap.add_argument("--only", choices=["keep-topology", "grow-optimum", "binary"],
                     help="run only this section and replace it in the output file")
     args = ap.parse_args(argv)
@@ -1209,7 +1228,9 @@ def main(argv=None):
         section = (f"Section produced by `NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
                    f"{_dt.date.today().isoformat()} ({machine()}; "
                    f"load average {load0:.1f} at the start and "
-                   f"{os.getloadavg()[0]:.1f} at the end: times indicative, the ratios are "
+                   f"{os.getloadavg()[0]:.1f} at the end"
+                   + (f", {args.machine_note}" if args.machine_note else "")
+                   + ": times indicative, the ratios are "
                    f"same-run medians), in {time.perf_counter() - t0:.0f} s.\n\n"
                    + sec_keep_topology(kt))
         if args.quick and not args.out:
