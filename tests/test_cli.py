@@ -673,7 +673,8 @@ def test_chunked_keep_topology(tmp_path, capsys):
                                               keep_topology=True, return_info=True)
     np.testing.assert_array_equal(zarr.open_array(dst, mode="r")[...], np.asarray(ref))
     assert entry["keep_topology"] is True and entry["unsafe"] == info.unsafe
-    assert {int(k) for k in entry["topology_unchecked"]} == set(info.topology_unchecked)
+    assert {int(k) for k in entry["inner_face_changes"]} == set(info.inner_face_changes)
+    assert "topology_unchecked" not in entry  # (the in-memory report's key: labels too big to check)
 
 
 def test_chunks_and_size_arguments(capsys):
@@ -1194,17 +1195,24 @@ def _blocky(seed=100, shape=(14, 13, 12), k=4):
                     idx).astype(np.uint8)
 
 
+def _edge_cuts():
+    """Labels 2 and 3: each two 6x6x6 blocks touching along one edge only, inside label 1 (the
+    first label, which only grows): every repair of the squares across an edge cuts the label
+    in two, and no other label is near to join the pieces (keep_topology reports both; see
+    tests/test_keep_topology_paths.py, which proves it for one such edge)."""
+    a = np.zeros((16, 30, 16), np.uint8)
+    a[1:15, 1:29, 1:15] = 1
+    for lab, y in ((2, 2), (3, 16)):
+        a[2:8, y:y + 6, 2:8] = lab
+        a[8:14, y + 6:y + 12, 2:8] = lab
+    return a
+
+
 def test_keep_topology_reports_where_labels_split(tmp_path, capsys):
-    for seed in range(100, 110):  # an input with splits no local choice avoids (seed 100 today)
-        a = _blocky(seed)
-        ref = wc.repair_labels(a, seed=0, keep_topology=True)
-        breaks = ref.stats.topology_breaks
-        if len(breaks) >= 2:
-            break
-    else:
-        # never skip: a report path that is never exercised is untested (if the core now
-        # keeps these labels whole, build an input where it cannot)
-        pytest.fail("keep_topology kept every label of seeds 100-109: no split to report")
+    a = _edge_cuts()
+    ref = wc.repair_labels(a, seed=0, keep_topology=True)
+    breaks = ref.stats.topology_breaks
+    assert sorted(breaks) == [2, 3]
     src = save_nifti(tmp_path / "b.nii.gz", a)
     (tmp_path / "b.tsv").write_text("index\tname\tcolor\n0\tbackground\t#000000\n"
                                     "2\tCSF\t#3c3cff\n3\tctx-lh-parcel003\t#dcd814\n")
@@ -1215,7 +1223,7 @@ def test_keep_topology_reports_where_labels_split(tmp_path, capsys):
     labels_split = sorted(breaks)
     named = {0: "0 background", 1: "1", 2: "2 CSF", 3: "3 ctx-lh-parcel003"}
     assert not ref.stats.topology_unchecked  # small labels: every one checked
-    expected = (f"{len(labels_split)} labels split: "
+    expected = (f"{len(labels_split)} labels split (not fixed): "
                 + ", ".join(named[k] for k in labels_split))
     assert expected in out, out
     entry = json.loads(rep.read_text())["files"][0]
