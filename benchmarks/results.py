@@ -823,33 +823,23 @@ KT_METHODS = (
 #: where the time goes, measured by hand (tissue, seeds 0-6, min of 7; 2026-12-16, shared)
 KT_TIME = """### Time
 
-Session 3 (2026-12-16, measured by hand, this machine shared with four other jobs at load
-3-6.5 on 2 cores). Where `paper+keep`'s time goes, one repair each, medians of 5 interleaved
-runs (`paper` / `paper+keep`, ms): tissue 28 / 53 (the shared scan 11 / 10, the `run` kernel
-10 / 31, fix-up 1.3, report check 2); `load_parcellation(84)` 47 / 91 (kernel 12 / 42, fix-up
-1.8, check 6); Voronoi 54 / 121 (kernel 20 / 57, fix-up 8, check 21: four parcels checked in
-boxes of 72-346 thousand voxels, 2-10 ms each). So the keep_topology kernel is most of the
-difference. Its `for big in (False, True)` loop, which re-evaluates every candidate with the
-17³ window when none is good with the 7³ one, runs on only 9-21 of the 15-20 thousand critical
-pops: not worth changing. What was changed, the choices staying the same (the same output for a
-seed, checked on all three data sets): the step tests and the candidate bookkeeping walk the 8
-voxels of the centre cube instead of the 64 of the block, and a candidate (a growth with a
-demotion, a removal) whose best possible key is above the best key found so far is not
-evaluated, nor is the strict test of a removal that cannot win with it. Kernel alone (thread CPU
-time, median of 5, ratio to the `paper` kernel in the same process; the session's starting code
-and this one run one after the other, the same output): tissue 3.20× → 2.72× (keep 30.8 → 27.4
-ms), parcellation(84) 3.58× → 2.74× (42.7 → 32.5 ms), Voronoi 3.03× → 2.89× (40.5 → 38.1 ms).
-Tried and dropped: the two 27-voxel
-masks of a step in one pass (no measurable change); making `_repair_topo` inline (none); a local
-report check (clusters of changed voxels, their kept neighbours connected within 16 voxels:
-exact when it passes, but it failed on the tissue's labels and on half the parcels, where the
-tunnels a repair changes close only farther away, and cost as much as the box check). The
-table's `× paper time` is the whole call, so it counts the shared scan and conversion once on
-each side; on this loaded machine it moves by ±0.4 from run to run. Two earlier full runs of
-this section today, same code but for the fix-up's bridge limits (load 5.6-6.2; the first with
-a test run of this helper beside it): tissue 2.96× / 2.19×, parcellation(84) 2.26× / 2.14×,
-Voronoi 1.74× / 2.07×, parcellation(200) 1.94× / 1.86×. The ≤ 2× target is met on some runs
-and data sets and not on others: not met, and not with margin.
+Session 4 (2026-12-16, measured by hand, this machine shared with three other sessions at load
+3.5-4.9 on 2 cores; details in docs/benchmarks.md, "keep_topology kernel speed"). Where
+`paper+keep`'s time goes, thread time per part, medians of 5 interleaved calls (`paper` /
+`paper+keep`, ms), before this session's kernel changes: the `run` kernel tissue 8.4 / 27.0,
+parcellation(84) 10.9 / 32.8, Voronoi 11.4 / 35.0, parcellation(200) 11.3 / 34.6; fix-up 2.8,
+4.5, 8.7, 31.5 (the path bridges); report check 2.2, 7.7, 16.1, 6.5. After them (the same run,
+old and new code interleaved in one process, the same output on every data set and seed):
+kernel 21.4, 28.0, 29.6, 28.6 ms (keep / paper kernel 3.1-3.2× → 2.5-2.6×), whole call
+1.96× → 1.72×, 2.01× → 1.63×, 2.27× → 2.13×, 2.55× → 2.24×. The changes: the 3×3×3 tests
+read off the block's 64-bit label sets with one flood per half of a step's test, "creates a
+configuration" from the cubes of the change only, removals' strictness from their own step
+tests, the 17³ window flooded as bit rows near the flood only. What is left: the kernel's
+keep_topology work (about 2.5× `paper`'s kernel) and, on Voronoi, the report check (about 15 ms:
+whole-box labelling of four parcels) and on parcellation(200) the fix-up's path bridges (about
+30 ms), each as big as the kernel's extra there. The table's `× paper time` is the whole call;
+on this loaded machine it moves by about ±0.3 from run to run. The ≤ 2× target is met on
+some data sets and runs, not on all, and not with margin.
 """
 
 #: the fix-up's path bridges: what they cost, measured by hand (2026-12-16, shared machine)
