@@ -44,7 +44,7 @@ def edge_cut(width):
     return a
 
 
-def _check(a, res, order, locked=()):
+def _check(a, res, order, locked=(), one_sided=True):
     """The guarantees of every keep_topology result: well-composed, only the order's allowed
     changes (the first label only grows, the last only shrinks, locked labels unchanged), the
     changed mask exact, every label outside topology_breaks intact and every label in it
@@ -54,8 +54,9 @@ def _check(a, res, order, locked=()):
     np.testing.assert_array_equal(res.changed, out != a)
     assert res.stats.changed == int((out != a).sum())
     first, last = order[0], order[-1]
-    assert (out[a == first] == first).all()
-    assert not ((out == last) & (a != last)).any()
+    if one_sided:  # (every method but "minimal", whose descent may undo either way)
+        assert (out[a == first] == first).all()
+        assert not ((out == last) & (a != last)).any()
     for lab in locked:
         np.testing.assert_array_equal(out == lab, a == lab)
     breaks = res.stats.topology_breaks
@@ -205,10 +206,13 @@ def test_parcellation_200_no_label_split():
     assert broken == []
 
 
-def test_random_images_where_a_path_joins_keep_every_guarantee(monkeypatch):
-    """Random label images (those of test_keep_topology): wherever the fix-up joined a piece by
-    a path, the result keeps every guarantee (_check: well-composed, the order's one-sided
-    changes, the report exact), and the path was needed (without it the label is reported)."""
+@pytest.mark.parametrize("method, cases", [("paper", range(48)), ("greedy", [70, 137]),
+                                           ("minimal", [52, 200])])
+def test_random_images_where_a_path_joins_keep_every_guarantee(monkeypatch, method, cases):
+    """Random label images (those of test_keep_topology; for greedy and minimal, cases where a
+    path is used, found by a scan of 400): wherever the fix-up joined a piece by a path, the
+    result keeps every guarantee (_check: well-composed, the order's one-sided changes but for
+    "minimal", the report exact), and the path was needed (without it, fewer pieces joined)."""
     from test_keep_topology import _blocky
 
     orig = rp._path_bridge
@@ -220,20 +224,23 @@ def test_random_images_where_a_path_joins_keep_every_guarantee(monkeypatch):
         return where
 
     used = 0
-    for case in range(48):
+    for case in cases:
         rng = np.random.default_rng(100 + case)
         a = _blocky(rng, (14, 13, 12), int(rng.integers(3, 7))).astype(np.int16) * 3 - 2
         order = [int(v) for v in rng.permutation(np.unique(a))]
         joined.clear()
         monkeypatch.setattr(rp, "_path_bridge", spy)
-        res = wc.repair_labels(a, order=order, seed=case, keep_topology=True)
+        res = wc.repair_labels(a, order=order, seed=case, keep_topology=True, method=method)
         monkeypatch.undo()
         if not any(joined):
             continue
         used += 1
-        _check(a, res, order)
+        _check(a, res, order, one_sided=method != "minimal")
         monkeypatch.setattr(rp, "_path_bridge", lambda *args: None)
-        without = wc.repair_labels(a, order=order, seed=case, keep_topology=True)
+        without = wc.repair_labels(a, order=order, seed=case, keep_topology=True,
+                                   method=method)
         monkeypatch.undo()
-        assert len(without.stats.topology_breaks) > len(res.stats.topology_breaks)
-    assert used >= 2  # (cases 6 and 43 today)
+        # the path joined a piece nothing else joins; the report never grows by it
+        assert res.stats.reconnected > without.stats.reconnected
+        assert set(res.stats.topology_breaks) <= set(without.stats.topology_breaks)
+    assert used >= (2 if method == "paper" else 1)  # (paper: cases 6 and 43 today)
