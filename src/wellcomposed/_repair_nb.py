@@ -1254,6 +1254,12 @@ def _sort_pieces(size, seed, n):
         seed[w + 1] = y
 
 
+#: the pieces of L that fix_splits looks at around an unsafe step: those within this many
+#: voxels (Chebyshev) of it. 2 missed a piece 4 voxels away on load_parcellation(200), seed 4,
+#: cut there by later demotions along the same boundary
+_FIX_NEAR = 4
+
+
 @njit(cache=True, nogil=True)
 def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, moved, visited,
                left_out, monotone, dissolve_max):
@@ -1272,10 +1278,11 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
     stack = np.empty(_WMAX, np.int64)
     comp = np.empty(budget + 2, np.int64)
     other = np.empty(8 * budget + 8, np.int64)
-    seeds = np.empty(124, np.int64)
-    g_seed = np.empty(124, np.int64)
-    g_size = np.empty(124, np.int64)
-    flagged = np.empty(124 * (budget + 2), np.int64)
+    n_near = (2 * _FIX_NEAR + 1) ** 3 - 1
+    seeds = np.empty(n_near, np.int64)
+    g_seed = np.empty(n_near, np.int64)
+    g_size = np.empty(n_near, np.int64)
+    flagged = np.empty(n_near * (budget + 2), np.int64)
     around = np.empty(26, np.int64)
     undo_at = np.empty(budget + 1, np.int64)
     undo_rank = np.empty(budget + 1, np.int64)
@@ -1288,7 +1295,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
         L = code % n_ranks
         if flat[lin] == L or L == 0:
             continue
-        n_s = _neighbours_of(flat, L, dims, lin, 2, seeds)
+        n_s = _neighbours_of(flat, L, dims, lin, _FIX_NEAR, seeds)
         # the pieces of L around lin: one seed and the size (up to budget + 1) of each
         n_g = 0
         n_f = 0

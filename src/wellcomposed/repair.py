@@ -515,6 +515,7 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
     moved = [moved[:n_moved]]
     snap = None
     work = {}
+    paths_tried = 0
     keep = 1 if n <= 2 else n
     shape = ranks.shape
     comp = np.empty(_FIX_BUDGET + 2, np.int64)
@@ -547,6 +548,9 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
             continue
         # no one-voxel bridge: a path of voxels through other labels (never rank 0, a locked
         # rank or, ``monotone``, a more important one) to the rest of L, then a local run
+        if paths_tried >= _PATH_PIECES:
+            continue  # (a noisy image: thousands of pieces, almost none joined this way)
+        paths_tried += 1
         if snap is None:
             snap = ranks.copy().reshape(-1)
         where = _path_bridge(ranks, n, keep, frozen, topo, seed, L, comp[:size].copy(), flat,
@@ -564,7 +568,11 @@ _PATH_MAX = 12
 _PATH_TRIES = 6
 _PATH_TRIES_26 = 3
 #: the half-width of the box around the cut in which they are looked for
-_PATH_BOX = _PATH_MAX + 4
+_PATH_BOX = _PATH_MAX
+#: the pieces per repair for which paths are looked for (the first ones left, in the order of
+#: the run's log): on the data sets of results.md at most 5 are, on a noisy 96^3 six-label image
+#: over 1500 (of which 1-3 joined, for a third of the repair's time)
+_PATH_PIECES = 64
 
 
 def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, monotone, visited,
@@ -592,10 +600,13 @@ def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, mono
     F = np.zeros(R.shape, bool)
     pos = pos[((pos >= lo) & (pos < hi)).all(axis=1)]
     F[tuple((pos - lo).T)] = True
+    rest = (R == L) & ~F
+    if not rest.any():
+        return None  # nothing of L to join in the box (or the piece was joined already)
     # the rest of L that the piece belonged with in the input (within the box)
     inp, _ = ndi.label(A == value, np.ones((3, 3, 3), bool))
     ids = np.unique(inp[F & (inp > 0)])
-    target = (R == L) & ~F & np.isin(inp, ids[ids > 0])
+    target = rest & np.isin(inp, ids[ids > 0])
     if not target.any():
         return None
     free = (R != L) & (R != 0) & ~np.asarray(frozen, bool)[R]
@@ -621,12 +632,14 @@ def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, mono
             # the voxels of the path, from the piece outwards, as grid linear indices
             lin = np.ravel_multi_index(tuple((path + lo).T), shape)
             old = flat_ranks[lin].copy()
+            ban = d // 2  # the next path avoids the middle of this one, or the voxel that fails
             ok = True
             for u, w in enumerate(lin.tolist()):
                 if not _repair_nb._fix_move(ranks, w, L, frozen, topo, n, False, vals, mark,
                                             stack, False, monotone):
                     flat_ranks[lin[:u]] = old[:u]
                     ok = False
+                    ban = u
                     break
                 flat_ranks[w] = L
             if ok:
@@ -636,8 +649,24 @@ def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, mono
                 if done and _repair_nb.piece_size(ranks, L, seed, size, visited, comp) > size:
                     return where
                 flat_ranks[where] = snap[where]  # undo the path and the run
-            allowed.reshape(-1)[out[d // 2]] = False  # another path next time
+            allowed.reshape(-1)[out[ban]] = False
     return None
+
+
+def _pack_few(found, keep):
+    """_pack_queues(_split_by_rank(found, keep) + two empty segments, the logs) for the few
+    configurations of a local run: the same items in the same order, in small segments (16
+    at least; the kernel grows a segment when it needs to), without one array per rank."""
+    rank = found % keep
+    order = np.argsort(rank, kind="stable")
+    counts = np.bincount(rank, minlength=keep + 2).astype(np.int64)
+    caps = np.maximum(16, 2 * counts)
+    starts = np.concatenate([[0], np.cumsum(caps)[:-1]]).astype(np.int64)
+    buf = np.empty(int(caps.sum()), np.int64)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    r = rank[order]
+    buf[starts[r] + np.arange(len(order)) - first[r]] = found[order] // keep
+    return buf, starts, caps, np.zeros(keep + 2, np.int64), counts
 
 
 def _rerun_from(ranks, n, keep, frozen, topo, voxels, monotone=False, work=None):
@@ -655,8 +684,7 @@ def _rerun_from(ranks, n, keep, frozen, topo, voxels, monotone=False, work=None)
     w = voxels[0]
     out = np.empty(len(origins) * keep, np.int64)
     found = out[:_repair_nb.rescan_origins(ranks, keep, np.array(origins, np.int64), out)]
-    buf, starts, caps, heads, tails = _pack_queues(_split_by_rank(found, keep)
-                                                   + [np.empty(0, np.int64)] * 2)
+    buf, starts, caps, heads, tails = _pack_few(found, keep)
     stats = _new_stats()
     current = np.full(1, -1, np.int64)
     rng = np.array([w], np.uint64)
