@@ -857,14 +857,18 @@ KT_PATHS = """### Path bridges (the cut by the most important label)
 
 Session 4 (2026-12-16, measured by hand with `paper+keep` with and without
 `repair._path_bridge`, interleaved with `paper`, 7 seeds, medians; this machine shared with three
-other sessions, load 4.2-4.5 on 2 cores). At every site where `load_parcellation(200)` was left
+other sessions, load 3.9-4.5 on 2 cores). At every site where `load_parcellation(200)` was left
 split (1024 twice, 1058, 1077) each cube critical for the label there holds only the label and
 the left white matter (rank 0): the kernel may only take one of the label's voxels, and each
 such step cuts it; no voxel next to the cut touches both pieces except white matter. The path
-bridges are tried 5 times per repair there (3 join a piece, one fails at 1024's first site
-and succeeds at its second, one finds 1024 already joined) and cost 22.7 ms of 201 ms
-(`paper` 81 ms: 2.45× with them, 2.25× without); on the tissue, `load_parcellation(84)` and
-the Voronoi parcels they are never called (no piece is left after the one-voxel bridges).
+bridges are tried 5 times per repair there (3 join a piece; the other two find 1024 already
+joined) and cost 14.1 ms of a 225 ms repair (`paper` 93 ms; the ratios moved by ±0.5 between
+runs at this load, so only the path time is a measurement); on the tissue,
+`load_parcellation(84)` and the Voronoi parcels they are never called (no piece is left after
+the one-voxel bridges). Over seeds 0-7 no label of `load_parcellation(200)` is split (before:
+1024, 1058 and 1077 on every seed, and 1067 on seed 4, whose piece lay 4 voxels from the unsafe
+step: the fix-up now looks 4 voxels around it, not 2). At most 64 pieces per repair are tried
+(a noisy 96³ six-label image left over 1500, joined 1-3, for a third of its repair time).
 """
 
 #: the tunnel (b1) guards tried, measured by hand (seed 0, 2026-12-16, this machine, shared)
@@ -992,7 +996,7 @@ def sec_keep_topology(kt):
       "input) is joined back by one voxel, or by one voxel followed by a keep_topology run "
       "from the configurations it creates (kept only if that run is safe and joins it), or "
       "else, if at most 128 voxels, dissolved into its neighbours, every move staying "
-      "well-composed, or else joined by a shortest path (at most 12 voxels, within 16 of the "
+      "well-composed, or else joined by a shortest path (at most 12 voxels, within 12 of the "
       "cut) through voxels of other labels that may change, followed by such a run (*fixed*: "
       "joined / dissolved pieces). `stats.topology_breaks` then lists the labels of the unsafe steps "
       "left, except those a check of the label finds intact (in a box grown around its "

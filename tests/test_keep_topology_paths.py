@@ -179,16 +179,23 @@ def _label_boxes(a, b, values):
     return {v: boxes[v] for v in values}
 
 
-def test_parcellation_200_no_label_split():
+@pytest.fixture(scope="module")
+def parcellation200():
+    from wellcomposed.data import load_parcellation
+
+    return load_parcellation(200)[0]
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_parcellation_200_no_label_split(parcellation200, seed):
     """The data set of the finding: with keep_topology no label of load_parcellation(200) is
     split or gains a component or cavity (each label checked with scipy in the box of its
     voxels before and after), the output is well-composed, the first label (2, the left white
-    matter) only grows, and fewer voxels change than with "paper"."""
-    from wellcomposed.data import load_parcellation
-
-    a, _, _ = load_parcellation(200)
-    paper = wc.repair_labels(a, method="paper", seed=0)
-    res = wc.repair_labels(a, method="paper", seed=0, keep_topology=True)
+    matter) only grows, and fewer voxels change than with "paper". (Seed 4: a piece cut 4
+    voxels from the unsafe step, which the fix-up once did not look at.)"""
+    a = parcellation200
+    paper = wc.repair_labels(a, method="paper", seed=seed)
+    res = wc.repair_labels(a, method="paper", seed=seed, keep_topology=True)
     out = res.image
     assert wc.is_well_composed(out)
     assert res.stats.topology_breaks == {} and res.stats.topology_unchecked == ()
