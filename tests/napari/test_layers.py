@@ -107,3 +107,43 @@ def test_parts_left_for_later_after_the_viewer_closed_raise_nothing(make_napari_
     add_layer(viewer, Points(np.zeros((2, 3)), name="caller"), rest="caller")
     viewer.close()
     qtbot.wait(200)  # both fire on a closed viewer: pytest-qt fails the test on any exception
+
+
+def test_points_update_keeps_extent_colours_and_sizes_right():
+    """An update in place (the second Find) skips the extent event only when the bounds are
+    the same: the layer's and the viewer's extents always follow the points; colours (set
+    without napari's properties detour) and sizes are those of the new points."""
+    from napari.components import ViewerModel
+
+    from wellcomposed.napari._layers import points_layer
+    from wellcomposed.napari._sites import KIND_COLORS, site_colors
+
+    viewer = ViewerModel()
+    layer = viewer.add_labels(np.zeros((20, 30, 40), np.uint8))
+    rng = np.random.default_rng(0)
+    coords = rng.uniform(0, 19, (200, 3)) * (1, 1.5, 2)
+    kind = np.where(rng.random(200) < 0.6, "C1", "C2")
+
+    def feats(k):
+        return {"kind": k, "labels": np.full(len(k), "0,1"), "axis": np.zeros(len(k), int)}
+
+    pts = points_layer(viewer, layer, coords, feats(kind))
+    for new in (coords[:50] * 0.5,  # smaller bounds: the extent must shrink
+                coords[:50][::-1] * 0.5,  # the same bounds, other points
+                coords):  # more points again
+        k = kind[:len(new)]
+        again = points_layer(viewer, layer, new, feats(k), colors=site_colors(k == "C1"),
+                             existing=pts)
+        assert again is pts
+        np.testing.assert_array_equal(pts.data, new)
+        np.testing.assert_allclose(pts.extent.data, [new.min(axis=0), new.max(axis=0)])
+        world = viewer.layers.extent.world
+        assert (world[1] >= new.max(axis=0)).all()  # the viewer spans the points too
+        is_c1 = k == "C1"
+        np.testing.assert_allclose(pts.face_color[is_c1], np.tile(KIND_COLORS["C1"],
+                                                                  (is_c1.sum(), 1)))
+        np.testing.assert_allclose(pts.face_color[~is_c1], np.tile(KIND_COLORS["C2"],
+                                                                   ((~is_c1).sum(), 1)))
+        assert len(pts.size) == len(new) and np.all(pts.size == pts.size[0])
+        assert list(pts.features["kind"]) == list(k)
+    assert pts.data.flags.f_contiguous  # napari's axis-0 min / max read contiguous columns

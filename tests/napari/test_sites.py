@@ -158,6 +158,9 @@ def test_label_combos_match_a_plain_unique():
     codes, combos = _label_combos(index, values)
     assert list(combos[codes]) == expected
     assert len(combos) == len(set(expected))
+    # the combinations in increasing order of their rows (-1 first), as a sorted unique gives
+    rows = np.unique(index, axis=0)
+    assert list(combos) == [",".join(str(values[k]) for k in row if k >= 0) for row in rows]
     # many labels (keys would overflow int64): the fallback
     big = list(range(10 ** 6))
     codes, combos = _label_combos(index * 2000, big)

@@ -755,3 +755,47 @@ def test_find_again_updates_points_in_one_go(viewer, widget, qtbot, wait_idle, s
                                np.tile(KIND_COLORS["C2"], ((~is_c1).sum(), 1)))
     assert list(pts.features["labels"].astype(str)) == list(sites.labels)
     assert len(pts._view_data) <= len(pts.data)  # re-sliced for the new points
+
+
+def test_table_sorted_by_a_count_follows_find_and_stays_usable(viewer, widget, qtbot,
+                                                               wait_idle, small_labels):
+    """Not a dynamic sort filter: a view sorted by C1 is sorted again when Find brings the
+    counts; the importance order does not move. The table stays enabled while Find runs (a
+    Find depends on no order or lock) but not while Preview runs."""
+    from qtpy.QtCore import Qt
+
+    from wellcomposed.napari._label_table import C1, VALUE_ROLE
+
+    layer = viewer.add_labels(small_labels)
+    widget.layer_combo.value = layer
+    order = widget.order()
+    t = widget.table
+    t.view.sortByColumn(C1, Qt.SortOrder.DescendingOrder)
+    assert widget.find() is not None
+    assert widget.busy and t.isEnabled()
+    wait_idle(qtbot, widget)
+    counts = widget.session.sites.result.sites.per_label
+    shown = [t.proxy.index(r, 0).data(VALUE_ROLE) for r in range(t.proxy.rowCount())]
+    c1 = [counts[v][0] for v in shown]
+    assert c1 == sorted(c1, reverse=True) and c1[0] > 0
+    assert widget.order() == order
+    assert widget.preview() is not None
+    assert widget.busy and not t.isEnabled()
+    wait_idle(qtbot, widget)
+    assert t.isEnabled()
+
+
+def test_buttons_updated_once_per_click_and_once_per_result(viewer, widget, qtbot, wait_idle,
+                                                            small_labels, monkeypatch):
+    """A click that starts a job and a job's end each set the buttons once (the session's
+    events during them were four updates per Find), and they are right afterwards."""
+    layer = viewer.add_labels(small_labels)
+    widget.layer_combo.value = layer
+    calls = []
+    real = widget.surfaces.button_state  # asked once per real update of the buttons
+    monkeypatch.setattr(widget.surfaces, "button_state", lambda *a: calls.append(1) or real(*a))
+    assert widget.find() is not None
+    assert len(calls) == 1 and not widget.find_button.enabled and widget.cancel_button.enabled
+    wait_idle(qtbot, widget)
+    assert len(calls) == 2 and widget.find_button.enabled and not widget.cancel_button.enabled
+    assert widget.next_button.enabled  # the points are there

@@ -83,7 +83,7 @@ class FindJob(_Job):
         if self.cancel.is_set():
             raise wc.RepairCancelled("cancelled")
         # what the GUI thread would otherwise build: it only hands these to napari
-        features, colors = site_features(sites), site_colors(sites.kind)
+        features, colors = site_features(sites), site_colors(sites.is_c1)
         return FindResult(sites, values, binary, time.perf_counter() - t0, features, colors)
 
 

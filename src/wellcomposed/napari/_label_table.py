@@ -276,11 +276,27 @@ class _LockDelegate(QStyledItemDelegate):
 
 
 class _Proxy(QSortFilterProxyModel):
+    """Sorting and filtering of the view.
+
+    Not a *dynamic* sort filter: Qt's re-checked every row of a change (the filter, in Python,
+    and the sort data of every cell: 800 ``data`` calls, ~2.5 ms on 200 labels) for each count
+    update, although the counts can change neither the filter (value and name) nor the order
+    unless the view is sorted by a column that changed. :meth:`source_changed` re-sorts in
+    that case only; moves, resets and the filter text are handled by Qt as before.
+    """
+
     def __init__(self, parent=None):
         super().__init__(parent)
         self.setSortRole(SORT_ROLE)
         self.setFilterCaseSensitivity(Qt.CaseSensitivity.CaseInsensitive)
+        self.setDynamicSortFilter(False)
         self._text = ""
+
+    def source_changed(self, top_left, bottom_right, *args):
+        """Source cells changed: sort again if the view is sorted by one of their columns."""
+        col = self.sortColumn()
+        if col >= 0 and top_left.column() <= col <= bottom_right.column():
+            self.sort(col, self.sortOrder())  # not dynamic: this sorts again
 
     def set_text(self, text):
         self._text = text.strip().lower()
@@ -379,6 +395,7 @@ class LabelTableWidget(QWidget):
         self.model = LabelTableModel(session, self)
         self.proxy = _Proxy(self)
         self.proxy.setSourceModel(self.model)
+        self.model.dataChanged.connect(self.proxy.source_changed)
         self.view = LabelTableView(self)
         self.view.setModel(self.proxy)
         self._lock_delegate = _LockDelegate(self.view)

@@ -201,7 +201,10 @@ def points_layer(viewer, layer, coords, features, *, colors=None, existing=None,
     adds it with :func:`add_layer`, in another event-loop turn)."""
     n = len(coords)
     ndim = layer.ndim
-    coords = np.asarray(coords, float).reshape(n, ndim)
+    # column-major: napari takes the layer's extent (np.min / np.max along axis 0) two or
+    # three times per update (extent, thumbnail), ~0.8 ms each on 20,000 C-ordered points
+    # and 0.03 ms on contiguous columns; the values are the same
+    coords = np.asfortranarray(np.asarray(coords, float).reshape(n, ndim))
     if colors is None and n:
         colors = site_colors(np.asarray(features["kind"]))
     size = _voxel_size(layer) * (1.0 if n < 20000 else 0.7)
@@ -242,9 +245,15 @@ def _set_points(pts, coords, features, colors, size):
     list's ndim check (unchanged: :func:`points_layer` replaces a layer of another ndim), and
     its payload is a tuple of every point's index, built even when the event is blocked
     (``Points.data``'s setter builds four of them; ``_set_data`` is the same without events).
+
+    What the refresh would redo for nothing is left out: the extent (the layer list's extent
+    cache and the viewer's dims, ~1 ms) when the points' bounds and size are those already
+    shown, and the highlight (~0.3 ms) when no point is selected or hovered (it is empty
+    and stays so).
     """
     hold = hasattr(pts, "_refresh_blocked")
     set_data = getattr(pts, "_set_data", None)
+    old_bounds = _bounds(pts)
     with ExitStack() as stack:
         # the layer's and its colour managers' events (napari's own _set_data does the same)
         for owner in (pts, getattr(pts, "_face", None), getattr(pts, "_border", None)):
@@ -260,14 +269,55 @@ def _set_points(pts, coords, features, colors, size):
             if features is not None:
                 pts.features = features
             if colors is not None:
-                pts.face_color = colors
-            if size is not None and not np.allclose(pts.size, size):
-                pts.size = size
+                _set_face_colors(pts, colors)
+            if size is not None:
+                if np.ndim(pts.current_size) == 0 and pts.current_size != size:
+                    pts.current_size = size  # the points napari adds get it too
+                sizes = np.asarray(pts.size)
+                if sizes.size and not (sizes == size).all():
+                    pts.size = size
         finally:
             if hold:
                 pts._refresh_blocked = False
-    pts.refresh()
+    try:
+        same = old_bounds is not None and np.array_equal(old_bounds, _bounds(pts),
+                                                         equal_nan=True)
+        highlight = bool(len(pts.selected_data)) or getattr(pts, "_value", None) is not None
+        pts.refresh(extent=not same, highlight=highlight)
+    except TypeError:  # pragma: no cover - a napari whose refresh takes no such keywords
+        pts.refresh()
     pts.events.features()
+
+
+def _set_face_colors(pts, colors):
+    """``pts.face_color = colors`` (one RGBA per point) without what the setter adds for
+    colours mapped from a feature: it converts the whole features table to the deprecated
+    ``properties`` dict first (~0.4 ms on 20,000 points), unused for direct colours."""
+    face = getattr(pts, "_face", None)
+    set_color = getattr(face, "_set_color", None)
+    if callable(set_color):
+        try:
+            set_color(color=colors, n_colors=len(pts.data), properties={},
+                      current_properties={})
+            return
+        except TypeError:  # pragma: no cover - another napari signature
+            pass
+    pts.face_color = colors  # pragma: no cover
+
+
+def _bounds(pts):
+    """(lowest corner, highest corner, largest size) of a Points layer's data (what its
+    extent is made of); None if unknown."""
+    try:
+        data = np.asarray(pts.data)
+        sizes = np.asarray(pts.size)
+        if not len(data):
+            return np.full((3, pts.ndim), np.nan)
+        big = sizes.max() if sizes.size else 0.0
+        cols = [data[:, c] for c in range(data.shape[1])]  # 1-D reductions: ~5x faster
+        return np.array([[c.min() for c in cols], [c.max() for c in cols], [big] * len(cols)])
+    except Exception:  # pragma: no cover
+        return None
 
 
 def current_layer(viewer, layer, point, *, existing=None):

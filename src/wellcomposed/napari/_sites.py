@@ -50,6 +50,7 @@ class LabelSites:
     label_codes, label_combos : optional; ``labels == label_combos[label_codes]`` (the few
         distinct label combinations and each site's index into them: a categorical, cheap to
         hand to pandas / napari).
+    c1_mask : optional (P,) bool, ``kind == "C1"`` (made once, with the sites).
     """
 
     coords: np.ndarray
@@ -59,17 +60,25 @@ class LabelSites:
     per_label: dict = field(default_factory=dict)
     label_codes: np.ndarray = None
     label_combos: np.ndarray = None
+    c1_mask: np.ndarray = None
 
     def __len__(self):
         return len(self.coords)
 
     @property
+    def is_c1(self):
+        """(P,) bool: which sites are C1 squares (the others are C2 cubes)."""
+        if self.c1_mask is None or len(self.c1_mask) != len(self.kind):
+            self.c1_mask = np.asarray(self.kind) == "C1"
+        return self.c1_mask
+
+    @property
     def n_c1(self):
-        return int((self.kind == "C1").sum())
+        return int(np.count_nonzero(self.is_c1))
 
     @property
     def n_c2(self):
-        return int((self.kind == "C2").sum())
+        return len(self.kind) - self.n_c1
 
 
 def _origin_mask(points, lo, hi):
@@ -95,16 +104,23 @@ def _label_combos(label_index, values):
         return np.empty(0, np.intp), np.empty(0, object)
     index = np.asarray(label_index)
     base = len(values) + 1
-    if base ** index.shape[1] < 2 ** 62:  # one int64 key per row: a 1-D unique (fast)
-        key = np.zeros(n, np.int64)
-        for col in range(index.shape[1]):
-            key = key * base + (index[:, col].astype(np.int64) + 1)
-        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-        rows = index[first]
+    if base ** index.shape[1] < 2 ** 62:  # one int64 key per row: hashed, not sorted
+        import pandas as pd
+
+        weights = base ** np.arange(index.shape[1] - 1, -1, -1, dtype=np.int64)
+        key = (index.astype(np.int64) + 1) @ weights
+        inverse, uniq = pd.factorize(key)  # O(N) (np.unique sorted the 20k keys: 8x slower)
+        order = np.argsort(uniq)  # the few combinations in increasing key, as np.unique gave
+        rank = np.empty(len(order), np.intp)
+        rank[order] = np.arange(len(order))
+        inverse = rank[inverse]
+        uniq = uniq[order]
+        rows = (uniq[:, None] // weights) % base - 1
     else:
         rows, inverse = np.unique(index, axis=0, return_inverse=True)
-    combos = np.asarray([",".join(str(values[k]) for k in row if k >= 0) for row in rows],
-                        object)
+    text = [str(v) for v in values]
+    combos = np.empty(len(rows), object)  # one join per combination, on Python ints
+    combos[:] = [",".join([text[k] for k in row if k >= 0]) for row in rows.tolist()]
     return inverse.reshape(-1), combos
 
 
@@ -128,19 +144,19 @@ def site_features(sites):
         labels = pd.Categorical.from_codes(inverse.reshape(-1), categories=combos)
     else:
         labels = np.empty(0, str)
-    is_c1 = np.asarray(sites.kind) == "C1"
-    kind = pd.Categorical.from_codes(np.where(is_c1, 0, 1), categories=["C1", "C2"]) if n \
+    is_c1 = sites.is_c1 if isinstance(sites, LabelSites) else np.asarray(sites.kind) == "C1"
+    kind = pd.Categorical.from_codes((~is_c1).view(np.int8), categories=["C1", "C2"]) if n \
         else pd.Categorical([], categories=["C1", "C2"])
     return pd.DataFrame({"kind": kind, "labels": labels, "axis": sites.axis})
 
 
 def site_colors(kind):
-    """(P, 4) float32 face colours of the sites: magenta C1, cyan C2."""
-    is_c1 = np.asarray(kind) == "C1"
-    colors = np.empty((len(is_c1), 4), np.float32)
-    colors[is_c1] = KIND_COLORS["C1"]
-    colors[~is_c1] = KIND_COLORS["C2"]
-    return colors
+    """(P, 4) float32 face colours of the sites: magenta C1, cyan C2 (``kind``: the
+    ``"C1"`` / ``"C2"`` strings, or a bool array, True for C1)."""
+    kind = np.asarray(kind)
+    is_c1 = kind if kind.dtype == np.bool_ else kind == "C1"
+    table = np.array([KIND_COLORS["C2"], KIND_COLORS["C1"]], np.float32)
+    return table[is_c1.view(np.uint8)]
 
 
 def preview_codes(shape, changed_index, new_values, values, colors, *, by_label=False):
@@ -184,7 +200,7 @@ def _from_core(found, origin_lo=None, origin_hi=None):
     kinds = np.where(is_c1, "C1", "C2").astype("<U2")
     codes, combos = _label_combos(index, py_values)
     return LabelSites(np.asarray(points, np.float64), kinds, np.asarray(axis, np.int64),
-                      combos[codes], per_label, codes, combos)
+                      combos[codes], per_label, codes, combos, is_c1)
 
 
 def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None, progress=None):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import time
+from contextlib import contextmanager
 
 import numpy as np
 from napari.utils.notifications import show_error, show_info, show_warning
@@ -108,6 +109,7 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
         self._repaired_layer = None  # last layer added by a repair to zarr
         self.points_cap = POINTS_CAP
         self._connections = []  # (emitter, callback) to disconnect on close
+        self._buttons_held = 0  # > 0: _update_buttons waits for the end of the step
 
         self._build()
         self._wire()
@@ -343,12 +345,14 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
 
     def find(self):
         """Start Find on the current layer in the worker; returns the job (None if not)."""
-        job = self._begin(self.session.start_find, self._find_lazy)
-        if job is None or job.kind != "find":
-            return job
-        n = len(self.session.labels)
-        return self._start(job, f"Finding the critical configurations of {n} labels…",
-                           self.find_summary, lambda: self.results.placeholder_points(job.layer))
+        with self._buttons_once():
+            job = self._begin(self.session.start_find, self._find_lazy)
+            if job is None or job.kind != "find":
+                return job
+            n = len(self.session.labels)
+            return self._start(job, f"Finding the critical configurations of {n} labels…",
+                               self.find_summary,
+                               lambda: self.results.placeholder_points(job.layer))
 
     def _preview_lazy(self, layer):
         path = self._ask_store_path(layer)
@@ -356,17 +360,23 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
 
     def preview(self):
         """Start the repair of the current layer in the worker; returns the job."""
-        job = self._begin(self.session.start_preview, self._preview_lazy)
-        if job is None or job.kind != "preview":
-            return job
-        job.display = (bool(self.by_label.value), self._colors_now())
-        name = f"{preview_name(job.layer.name)} (repairing…)"
-        return self._start(job, "Repairing…", self.summary, lambda: self.results.placeholder_preview(
-            job.layer, job.volume.shape, name))
+        with self._buttons_once():
+            job = self._begin(self.session.start_preview, self._preview_lazy)
+            if job is None or job.kind != "preview":
+                return job
+            job.display = (bool(self.by_label.value), self._colors_now())
+            name = f"{preview_name(job.layer.name)} (repairing…)"
+            return self._start(job, "Repairing…", self.summary,
+                               lambda: self.results.placeholder_preview(job.layer,
+                                                                        job.volume.shape, name))
 
     def _on_job_done(self, job, result, error):
         if self._closed:
             return
+        with self._buttons_once():
+            self._job_done(job, result, error)
+
+    def _job_done(self, job, result, error):
         status, detail = self.session.finish(job, result, error)
         if status == "ok":
             if job.kind == "find":
@@ -550,8 +560,21 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
 
     # --- state --------------------------------------------------------------------------------
 
+    @contextmanager
+    def _buttons_once(self):
+        """The buttons' states updated once, at the end of a step in which the session emits
+        several events (a click that starts a job, a job's end): each update reads every
+        button's state (~0.3 ms), and was made 4 times per Find."""
+        self._buttons_held += 1
+        try:
+            yield
+        finally:
+            self._buttons_held -= 1
+            if not self._buttons_held:
+                self._update_buttons()
+
     def _update_buttons(self):
-        if self._closed:
+        if self._closed or self._buttons_held:
             return
         s = self.session
         busy = s.busy
@@ -577,7 +600,9 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
                                           and self.method_combo.value in TOPOLOGY_METHODS)
         self.keep_labels.enabled = (not busy and not lazy
                                     and self.method_combo.value in KEEP_LABELS_METHODS)
-        self.table.setEnabled(not busy)
+        # a Find does not depend on the importance order or the locks: the table stays usable
+        # (and is not repainted greyed out and back for every Find)
+        self.table.setEnabled(not busy or "find" in getattr(s.job, "kind", ""))
         self.cancel_button.enabled = busy
         self.prev_button.enabled = has_pts
         self.next_button.enabled = has_pts
