@@ -218,3 +218,36 @@ def test_after_accept_the_find_line_says_what_to_do(viewer, widget, qtbot, wait_
     assert widget.accept()
     assert widget._points_layer is None
     assert "Find again" in widget.find_summary.text()
+
+
+def test_accept_shows_the_whole_volume_and_removes_the_points_over_turns(viewer, widget, qtbot,
+                                                                         wait_idle, phantom):
+    """After Previous / Next centred the view on a point, Accept (the points go) shows the
+    whole volume again; the changed voxels go at once, the current point and the points in
+    the next event-loop turns (not every layer in one turn: see ResultLayers.remove)."""
+    from wellcomposed.napari._navigation import camera
+
+    layer = viewer.add_labels(phantom)
+    widget.layer_combo.value = layer
+    widget.find()
+    wait_idle(qtbot, widget)
+    pts = widget._points_layer
+    far = int(np.argmax(np.abs(pts.data - np.asarray(phantom.shape) / 2).sum(axis=1)))
+    widget.session.site_index = far - 1
+    widget.step(+1)  # centred on the point farthest from the middle
+    there = np.asarray(camera(viewer).center, float)
+    widget.preview()
+    wait_idle(qtbot, widget)
+    preview, current = widget._preview_layer, widget.results.current
+    assert current in viewer.layers
+    assert widget.accept()
+    assert preview not in viewer.layers and widget._points_layer is None
+    assert pts in viewer.layers  # not all in one turn
+    qtbot.waitUntil(lambda: pts not in viewer.layers and current not in viewer.layers,
+                    timeout=5000)
+    assert [ly for ly in viewer.layers] == [layer]
+    qtbot.wait(20)
+    shown = np.asarray(camera(viewer).center, float)
+    viewer.reset_view()  # what napari's "home" gives for the volume alone
+    np.testing.assert_allclose(shown, camera(viewer).center)
+    assert np.abs(shown - there).max() > 3

@@ -135,10 +135,33 @@ class ResultLayers:
                 return attr
         return None
 
-    def remove(self, points=True):
-        """Remove the changed voxels, and with ``points`` the points and the current one."""
-        for attr in (("preview", "points", "current") if points else ("preview",)):
+    def remove(self, points=True, later=None, done=None):
+        """Remove the changed voxels, and with ``points`` the current point and the points.
+
+        ``later(callback)`` (e.g. a zero-delay Qt timer): the first layer goes now, the others
+        one per call of ``later`` (one per event-loop turn): under Xvfb's software GL the
+        viewer once crashed in vispy's ``glDrawArrays`` when Accept removed the points and
+        the current point in one turn and a redraw was forced at once. Either way none of
+        them is ours any more when this returns. ``done()``: called once the last is gone."""
+        gone = []
+        for attr in (("preview", "current", "points") if points else ("preview",)):
             ly = getattr(self, attr)
             setattr(self, attr, None)
             if self._there(ly):
+                gone.append(ly)
+
+        def drop(rest):
+            if rest and rest[0] in self.viewer.layers:
+                self.viewer.layers.remove(rest[0])
+            if len(rest) > 1:
+                later(lambda: drop(rest[1:]))
+            elif done is not None:
+                done()
+
+        if later is None:
+            for ly in gone:
                 self.viewer.layers.remove(ly)
+            if done is not None:
+                done()
+        else:
+            drop(gone)

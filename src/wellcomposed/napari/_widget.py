@@ -40,7 +40,7 @@ from ._launcher import JobLauncher
 from ._layer_follow import FollowsLayer
 from ._layout import NEXT_KEY, PREV_KEY, RepairLayout
 from ._layer_picker import float_reason, is_candidate, is_lazy_layer  # noqa: F401
-from ._layers import preview_codes, real
+from ._layers import NEXT_TURN_MS, preview_codes, real
 from ._lazy import POINTS_CAP
 from ._lazy_widget import BigLayers
 from ._model import KEEP_LABELS_METHODS, STALE_HINT, TOPOLOGY_METHODS, Session
@@ -537,18 +537,26 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
             self._update_buttons()
             return False
         layer = p.job.layer
+        navigated = self.session.site_index >= 0  # Previous / Next moved the view
         try:
             n = self.session.accept()
         except Exception as exc:
             show_error(f"wellcomposed: cannot write into {layer.name!r}: {exc}")
             return False
-        self._remove_derived()
+        # the changed voxels now, the current point and the points in the next turns; the
+        # view was centred on a point that is gone: then show the whole volume
+        self.results.remove(later=lambda f: QTimer.singleShot(NEXT_TURN_MS, f),
+                            done=self._show_whole_volume if navigated else None)
         self.summary.setText(accepted_text(n, layer.name, p.params.seed))
         self.find_summary.setText("The points went with the Accept: Find again to see what is "
                                   "left.")
         self.point_label.setText("")
         self._update_buttons()
         return True
+
+    def _show_whole_volume(self):
+        if not self._closed:
+            self.viewer.reset_view()
 
     def undo(self):
         """Undo the last Accept."""
