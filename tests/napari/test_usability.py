@@ -251,3 +251,37 @@ def test_accept_shows_the_whole_volume_and_removes_the_points_over_turns(viewer,
     viewer.reset_view()  # what napari's "home" gives for the volume alone
     np.testing.assert_allclose(shown, camera(viewer).center)
     assert np.abs(shown - there).max() > 3
+
+
+def test_dock_opens_500_wide_and_narrows_to_440_with_every_column(viewer, widget, qtbot):
+    """The dock opens 500 px wide but can be dragged down to 440 px (a wider canvas in a
+    1280 px window): every column of the table still fits, with room for a name, elided in
+    the middle so that "ctx-lh-parcel062" keeps its number."""
+    from wellcomposed.data import load_parcellation
+    from wellcomposed.napari._layout import MIN_WIDTH, OPEN_WIDTH
+
+    labels, _, table = load_parcellation(200)
+    viewer.add_labels(labels, features=table.features())
+    assert widget.minimumWidth() == MIN_WIDTH <= 440 and widget.sizeHint().width() >= OPEN_WIDTH
+    view = widget.table.view
+    assert view.textElideMode() == Qt.TextElideMode.ElideMiddle
+    from qtpy.QtWidgets import QDockWidget
+
+    win = viewer.window._qt_window
+    win.resize(1280, 1000)
+    win.show()
+    dock = widget.parent()
+    while not isinstance(dock, QDockWidget):
+        dock = dock.parent()
+    qtbot.waitUntil(lambda: widget.width() >= OPEN_WIDTH - 1, timeout=5000)
+    win.resizeDocks([dock], [MIN_WIDTH], Qt.Orientation.Horizontal)
+    qtbot.waitUntil(lambda: widget.width() <= MIN_WIDTH + 1, timeout=5000)
+    qtbot.wait(50)
+    header = view.horizontalHeader()
+    assert header.length() <= view.viewport().width() + 1  # no sideways scrolling
+    assert not view.horizontalScrollBar().isVisible()
+    assert header.sectionSize(NAME) >= 60
+    numbers = {C1: "4712", LOCK: ""}
+    fm = view.fontMetrics()
+    for col, text in numbers.items():
+        assert header.sectionSize(col) >= fm.horizontalAdvance(text) + 8

@@ -347,7 +347,8 @@ class LabelTableView(QTableView):
         self.setDropIndicatorShown(True)
         self.setAlternatingRowColors(False)  # napari's dark theme: white rows, pale text
         self.setWordWrap(False)
-        self.setTextElideMode(Qt.TextElideMode.ElideRight)  # full name in the tooltip
+        # the middle: "ctx-lh-parcel062" keeps its number ("ctx-l…el062"); full name: tooltip
+        self.setTextElideMode(Qt.TextElideMode.ElideMiddle)
         self.verticalHeader().setVisible(False)
         self.verticalHeader().setDefaultSectionSize(20)
         self.setSortingEnabled(True)
@@ -407,8 +408,10 @@ class LabelTableWidget(QWidget):
         header.setMinimumSectionSize(24)
         fm = self.view.fontMetrics()
         digits = fm.horizontalAdvance("0")
-        for col, n in ((RANK, 3.2), (VALUE, 7.6), (C1, 4.6), (C2, 4.6), (GAINED, 5.8),
-                       (LOST, 5.4), (LOCK, 4.0)):
+        # as narrow as their contents allow ("200", swatch + "1001", "4712", "+8705", "−2378",
+        # the box): the name gets what is left
+        for col, n in ((RANK, 3.0), (VALUE, 7.0), (C1, 4.3), (C2, 4.3), (GAINED, 5.4),
+                       (LOST, 5.2), (LOCK, 3.4)):
             self.view.setColumnWidth(col, int(n * digits + 8))
         header.sortIndicatorChanged.connect(self._on_sort)
 

@@ -19,6 +19,7 @@ from magicgui.widgets import (
     PushButton,
     SpinBox,
 )
+from qtpy.QtCore import QSize
 from qtpy.QtWidgets import QHBoxLayout, QLabel, QSizePolicy, QVBoxLayout, QWidget
 from superqt import QElidingLabel
 
@@ -42,9 +43,17 @@ class _Line(QElidingLabel):
 
 
 
+MIN_WIDTH = 440  # px: the dock can be made this narrow ...
+OPEN_WIDTH = 500  # ... and opens this wide
+
+
 class RepairLayout(QWidget):
     """The controls of the dock widget; ``_build`` needs ``self.session`` (the label table
     shows it) and ``self._layer_choices`` (the layer picker's choices)."""
+
+    def sizeHint(self):
+        hint = super().sizeHint()
+        return QSize(max(OPEN_WIDTH, hint.width()), hint.height())
 
     def _build(self):
         self.layer_combo = ComboBox(label="Layer", choices=self._layer_choices)
@@ -92,7 +101,10 @@ class RepairLayout(QWidget):
         self.view_row.native.layout().setContentsMargins(0, 0, 0, 0)
         self.status = _Line("")
         self.find_button = PushButton(text="Find critical configurations")
-        self.setMinimumWidth(500)  # names readable in the table; the canvas keeps ~430 px of 1280
+        # opens 500 px wide but may be dragged down to MIN_WIDTH for a wider canvas (~430 px
+        # of 1280 at 500): the table keeps every column in view and ~80 px of name (elided,
+        # the full name in the row's tooltip)
+        self.setMinimumWidth(MIN_WIDTH)
         self.cancel_button = PushButton(text="Cancel")
         self.progress = ProgressBar(min=0, max=1000, value=0, label="")
         self.find_summary = _Line("")
