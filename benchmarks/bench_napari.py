@@ -101,8 +101,9 @@ def cold_start(n_labels):
     return out
 
 
-def main(repeat=5, sizes=(84, 200), cold=True, first=3):
+def main(repeat=5, sizes=(84, 200), cold=True, first=3, poll=False):
     import napari
+    from qtpy.QtCore import QEventLoop
     from qtpy.QtWidgets import QApplication
 
     import wellcomposed as wc
@@ -119,13 +120,23 @@ def main(repeat=5, sizes=(84, 200), cold=True, first=3):
         time.sleep(0.01)
 
     def run(start):
-        """Click -> the result in its layer (the widget idle, the layer refreshed)."""
+        """Click -> the result in its layer (the widget idle, the layer refreshed).
+
+        The wait is Qt's own: ``processEvents(WaitForMoreEvents)`` sleeps until an event
+        comes (the worker's result, a heartbeat tick), as ``app.exec()`` does. Up to this
+        session's last run it polled (``processEvents(); sleep(1 ms)``): the result waited
+        up to 1 ms for the poll, and once it was shown the loop slept 1 ms more before it
+        looked, ~1.5 ms added to every Find / Preview and to none of the core calls
+        (``--poll`` measures that way again)."""
         beat.reset()
         t = time.perf_counter()
         start()
         while widget.busy:
-            app.processEvents()
-            time.sleep(0.001)
+            if poll:
+                app.processEvents()
+                time.sleep(0.001)
+            else:
+                app.processEvents(QEventLoop.ProcessEventsFlag.WaitForMoreEvents)
         app.processEvents()
         beat._tick()  # a block at the very end counts too
         return time.perf_counter() - t, beat.max_gap
@@ -213,7 +224,8 @@ def main(repeat=5, sizes=(84, 200), cold=True, first=3):
     print(f"{time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC, {platform.machine()}, "
           f"{os.cpu_count()} cores (shared; load average {load0:.1f} at the start, "
           f"{os.getloadavg()[0]:.1f} at the end), napari {napari.__version__}, display "
-          f"{os.environ.get('DISPLAY', 'none')}; medians of {repeat}, interleaved\n")
+          f"{os.environ.get('DISPLAY', 'none')}; medians of {repeat}, interleaved; wait: "
+          f"{'1 ms polling' if poll else 'processEvents(WaitForMoreEvents)'}\n")
     print("| what | widget | core, same run | ratio | target | met |")
     print("|---|---|---|---|---|---|")
     for r in rows:
@@ -226,5 +238,7 @@ if __name__ == "__main__":
     ap.add_argument("--first", type=int, default=3,
                     help="fresh layers for the first Find / Preview rows (default 3)")
     ap.add_argument("--no-cold", action="store_true")
+    ap.add_argument("--poll", action="store_true",
+                    help="wait for a result by 1 ms polling (the measurement before session 4)")
     args = ap.parse_args()
-    main(repeat=args.repeat, cold=not args.no_cold, first=args.first)
+    main(repeat=args.repeat, cold=not args.no_cold, first=args.first, poll=args.poll)

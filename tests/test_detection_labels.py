@@ -216,3 +216,32 @@ def test_is_well_composed_stops_at_the_first_configuration():
     assert wc.is_well_composed(lab)
     lab[0, 0, 0], lab[1, 1, 0] = 2, 2  # a C1 of label 2... and of the rest
     assert not wc.is_well_composed(lab)
+
+
+def test_site_merge_order_equals_a_sort():
+    """find's sites come from the scan in increasing key per kind: the O(N) merge gives the
+    sort's order, and says so when a stream is out of order or keys tie (then a sort runs);
+    the compiled kernel and its Python body agree."""
+    from wellcomposed import _detect_nb
+
+    rng = np.random.default_rng(5)
+    for trial in range(30):
+        n = int(rng.integers(0, 300))
+        kinds = rng.integers(0, 4, n).astype(np.int64)
+        key = rng.choice(10 ** 6, n, replace=False).astype(np.int64)
+        key[kinds == 3] += 10 ** 7  # cubes after every square
+        for d in range(4):  # each kind's keys increasing in emission order
+            at = np.flatnonzero(kinds == d)
+            key[at] = np.sort(key[at])
+        for merge in (_detect_nb.merge_order, _detect_nb.merge_order.py_func):
+            order = np.empty(n, np.int64)
+            assert merge(kinds, key, order)
+            np.testing.assert_array_equal(order, np.argsort(key))
+        if n > 3:
+            at = np.flatnonzero(kinds == kinds[0])
+            if len(at) > 1:
+                bad = key.copy()
+                bad[at[0]], bad[at[1]] = bad[at[1]], bad[at[0]]
+                assert not _detect_nb.merge_order(kinds, bad, np.empty(n, np.int64))
+    kinds = np.array([0, 1], np.int64)  # a tie between two streams
+    assert not _detect_nb.merge_order(kinds, np.array([5, 5], np.int64), np.empty(2, np.int64))

@@ -699,6 +699,53 @@ def site_keys(origins, kinds, n1, n2, reverse, spans, x, key):
 
 
 @njit(cache=True, nogil=True)
+def merge_order(kinds, key, order):
+    """``order`` = the indices sorting ``key`` when the sites of each kind (0, 1, 2: squares of
+    that normal; 3: cubes, whose keys are above every square's) come in increasing key, as a
+    scan of the cube origins in order emits them: a merge of the three square streams, then
+    the cubes, O(N) instead of a sort. Returns False (``order`` unusable) if a stream is out
+    of order or two keys tie."""
+    n = kinds.shape[0]
+    start = np.zeros(5, np.int64)
+    for t in range(n):
+        start[kinds[t] + 1] += 1
+    for d in range(4):
+        start[d + 1] += start[d]
+    fill = start[:4].copy()
+    idx = np.empty(n, np.int64)
+    for t in range(n):
+        d = kinds[t]
+        idx[fill[d]] = t
+        fill[d] += 1
+    for d in range(4):
+        for u in range(start[d] + 1, start[d + 1]):
+            if key[idx[u]] <= key[idx[u - 1]]:
+                return False
+    big = np.iinfo(np.int64).max
+    p0, p1, p2 = start[0], start[1], start[2]
+    for m in range(start[3]):
+        k0 = key[idx[p0]] if p0 < start[1] else big
+        k1 = key[idx[p1]] if p1 < start[2] else big
+        k2 = key[idx[p2]] if p2 < start[3] else big
+        if k0 <= k1 and k0 <= k2:
+            if k0 == k1 or k0 == k2:
+                return False
+            order[m] = idx[p0]
+            p0 += 1
+        elif k1 <= k2:
+            if k1 == k2:
+                return False
+            order[m] = idx[p1]
+            p1 += 1
+        else:
+            order[m] = idx[p2]
+            p2 += 1
+    for u in range(start[3], n):
+        order[u] = idx[u]
+    return True
+
+
+@njit(cache=True, nogil=True)
 def gather_points(x, order, first_col, out):
     """out[t] = x[order[t], first_col:] / 2 (float64)."""
     m = out.shape[1]

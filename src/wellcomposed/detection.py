@@ -217,9 +217,12 @@ def _sorted_sites(origins, kinds, shape, reverse, ndim):
     x = np.empty((n, 3), np.int64)
     key = np.empty(n, np.int64)
     spans = np.array([2 * s + 1 for s in (shape[::-1] if reverse else shape)], np.int64)
-    _detect_nb.site_keys(origins, kinds.astype(np.int64), shape[1], shape[2], reverse, spans,
-                         x, key)
-    order = np.argsort(key)
+    kinds64 = kinds.astype(np.int64)
+    _detect_nb.site_keys(origins, kinds64, shape[1], shape[2], reverse, spans, x, key)
+    order = np.empty(n, np.int64)
+    # a scan in index order (not transposed) emits each kind's sites in increasing key: merge
+    if reverse or not n or not _detect_nb.merge_order(kinds64, key, order):
+        order = np.argsort(key)
     points = np.empty((n, ndim), np.float64)
     _detect_nb.gather_points(x, order, 3 - ndim, points)
     kinds = kinds[order].astype(np.int64)
@@ -683,8 +686,15 @@ def find_critical_labels(labels, *, progress=None, threads=None):
     >>> sites.values[sites.label_index[0, :2]]
     array([1, 2])
     """
-    shape, ndim, values, _, _, _, found = _scan_labels(labels, sites=True, progress=progress,
-                                                        threads=threads)
+    return _find_labels(labels, progress=progress, threads=threads)[0]
+
+
+def _find_labels(labels, *, progress=None, threads=None):
+    """:func:`find_critical_labels` and, from the same scan, each label's C1 / C2 counts
+    (``(sites, c1, c2)``, ``c1[r]`` / ``c2[r]`` those of ``sites.values[r]``, as in
+    :func:`count_critical_labels`)."""
+    shape, ndim, values, c1, c2, _, found = _scan_labels(labels, sites=True, progress=progress,
+                                                          threads=threads)
     if found:
         origin = np.concatenate([f[0] for f in found])
         kind = np.concatenate([f[1] for f in found])
@@ -696,7 +706,7 @@ def find_critical_labels(labels, *, progress=None, threads=None):
     points, kind, order = _sorted_sites(origin, kind, shape, False, ndim)
     axis = np.where(kind < 3, kind, -1).astype(np.int8)
     kinds = np.where(kind < 3, 1, 2).astype(np.uint8)
-    return CriticalLabelSites(points, kinds, axis, labs[order], values)
+    return CriticalLabelSites(points, kinds, axis, labs[order], values), c1, c2
 
 
 def is_well_composed(volume, *, threads=None):

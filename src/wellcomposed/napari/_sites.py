@@ -180,23 +180,31 @@ def preview_codes(shape, changed_index, new_values, values, colors, *, by_label=
     return codes, cmap
 
 
-def _from_core(found, origin_lo=None, origin_hi=None):
-    """LabelSites from :func:`wellcomposed.find_critical_labels` (one pass, all labels)."""
+def _from_core(found, origin_lo=None, origin_hi=None, counts=None):
+    """LabelSites from :func:`wellcomposed.find_critical_labels` (one pass, all labels);
+    ``counts``: the scan's per-label ``(c1, c2)`` arrays (else counted from the sites)."""
     values = found.values
-    py_values = [int(v) if isinstance(v, (bool, np.bool_)) else
-                 (v.item() if hasattr(v, "item") else v) for v in values]
+    if isinstance(values, np.ndarray) and values.dtype != np.bool_:
+        py_values = values.tolist()  # Python ints, in one call
+    else:
+        py_values = [int(v) if isinstance(v, (bool, np.bool_)) else
+                     (v.item() if hasattr(v, "item") else v) for v in values]
     points, kind, axis, index = found.points, found.kind, found.axis, found.label_index
     if origin_lo is not None or origin_hi is not None:
         keep = _origin_mask(points, origin_lo, origin_hi)
         points, kind, axis, index = points[keep], kind[keep], axis[keep], index[keep]
+        counts = None  # those of the sites kept
     is_c1 = kind == 1
     k = len(values)
-    flat = index.reshape(-1)
-    rows_kind = np.repeat(is_c1, index.shape[1])
-    ok = flat >= 0
-    c1 = np.bincount(flat[ok & rows_kind], minlength=k)
-    c2 = np.bincount(flat[ok & ~rows_kind], minlength=k)
-    per_label = {v: (int(c1[r]), int(c2[r])) for r, v in enumerate(py_values)}
+    if counts is not None:
+        c1, c2 = (np.asarray(c).tolist() for c in counts)
+    else:
+        flat = index.reshape(-1)
+        rows_kind = np.repeat(is_c1, index.shape[1])
+        ok = flat >= 0
+        c1 = np.bincount(flat[ok & rows_kind], minlength=k).tolist()
+        c2 = np.bincount(flat[ok & ~rows_kind], minlength=k).tolist()
+    per_label = dict(zip(py_values, zip(c1, c2)))
     kinds = np.where(is_c1, "C1", "C2").astype("<U2")
     codes, combos = _label_combos(index, py_values)
     return LabelSites(np.asarray(points, np.float64), kinds, np.asarray(axis, np.int64),
@@ -221,7 +229,10 @@ def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None, 
     if data.size == 0:
         return LabelSites(np.empty((0, data.ndim)), np.empty(0, "<U2"),
                           np.empty(0, np.int64), np.empty(0, object), {})
-    return _from_core(wc.find_critical_labels(data, progress=progress), origin_lo, origin_hi)
+    from wellcomposed.detection import _find_labels
+
+    found, c1, c2 = _find_labels(data, progress=progress)  # find_critical_labels + its counts
+    return _from_core(found, origin_lo, origin_hi, (c1, c2))
 
 
 # --- big (dask / zarr) volumes: regions and blocks ------------------------------------------
