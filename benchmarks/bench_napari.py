@@ -123,9 +123,9 @@ def main(repeat=5, sizes=(84, 200), cold=True, first=3, poll=False):
         """Click -> the result in its layer (the widget idle, the layer refreshed).
 
         The wait is Qt's own: ``processEvents(WaitForMoreEvents)`` sleeps until an event
-        comes (the worker's result, a heartbeat tick), as ``app.exec()`` does. Up to this
-        session's last run it polled (``processEvents(); sleep(1 ms)``): the result waited
-        up to 1 ms for the poll, and once it was shown the loop slept 1 ms more before it
+        comes (the worker's result, a heartbeat tick every 10 ms), as ``app.exec()`` does.
+        Before session 4 it polled (``processEvents(); sleep(1 ms)``): the result waited up
+        to 1 ms for the poll, and once it was shown the loop slept 1 ms more before it
         looked, ~1.5 ms added to every Find / Preview and to none of the core calls
         (``--poll`` measures that way again)."""
         beat.reset()
