@@ -233,7 +233,8 @@ def test_site_merge_order_equals_a_sort():
         for d in range(4):  # each kind's keys increasing in emission order
             at = np.flatnonzero(kinds == d)
             key[at] = np.sort(key[at])
-        for merge in (_detect_nb.merge_order, _detect_nb.merge_order.py_func):
+        plain = getattr(_detect_nb.merge_order, "py_func", _detect_nb.merge_order)
+        for merge in (_detect_nb.merge_order, plain):  # plain: NUMBA_DISABLE_JIT has no py_func
             order = np.empty(n, np.int64)
             assert merge(kinds, key, order)
             np.testing.assert_array_equal(order, np.argsort(key))
