@@ -44,7 +44,7 @@ def edge_cut(width):
     return a
 
 
-def _check(a, res, order, locked=()):
+def _check(a, res, order, locked=(), one_sided=True):
     """The guarantees of every keep_topology result: well-composed, only the order's allowed
     changes (the first label only grows, the last only shrinks, locked labels unchanged), the
     changed mask exact, every label outside topology_breaks intact and every label in it
@@ -54,8 +54,9 @@ def _check(a, res, order, locked=()):
     np.testing.assert_array_equal(res.changed, out != a)
     assert res.stats.changed == int((out != a).sum())
     first, last = order[0], order[-1]
-    assert (out[a == first] == first).all()
-    assert not ((out == last) & (a != last)).any()
+    if one_sided:  # (every method but "minimal", whose descent may undo either way)
+        assert (out[a == first] == first).all()
+        assert not ((out == last) & (a != last)).any()
     for lab in locked:
         np.testing.assert_array_equal(out == lab, a == lab)
     breaks = res.stats.topology_breaks
@@ -178,16 +179,23 @@ def _label_boxes(a, b, values):
     return {v: boxes[v] for v in values}
 
 
-def test_parcellation_200_no_label_split():
+@pytest.fixture(scope="module")
+def parcellation200():
+    from wellcomposed.data import load_parcellation
+
+    return load_parcellation(200)[0]
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_parcellation_200_no_label_split(parcellation200, seed):
     """The data set of the finding: with keep_topology no label of load_parcellation(200) is
     split or gains a component or cavity (each label checked with scipy in the box of its
     voxels before and after), the output is well-composed, the first label (2, the left white
-    matter) only grows, and fewer voxels change than with "paper"."""
-    from wellcomposed.data import load_parcellation
-
-    a, _, _ = load_parcellation(200)
-    paper = wc.repair_labels(a, method="paper", seed=0)
-    res = wc.repair_labels(a, method="paper", seed=0, keep_topology=True)
+    matter) only grows, and fewer voxels change than with "paper". (Seed 4: a piece cut 4
+    voxels from the unsafe step, which the fix-up once did not look at.)"""
+    a = parcellation200
+    paper = wc.repair_labels(a, method="paper", seed=seed)
+    res = wc.repair_labels(a, method="paper", seed=seed, keep_topology=True)
     out = res.image
     assert wc.is_well_composed(out)
     assert res.stats.topology_breaks == {} and res.stats.topology_unchecked == ()
@@ -205,10 +213,13 @@ def test_parcellation_200_no_label_split():
     assert broken == []
 
 
-def test_random_images_where_a_path_joins_keep_every_guarantee(monkeypatch):
-    """Random label images (those of test_keep_topology): wherever the fix-up joined a piece by
-    a path, the result keeps every guarantee (_check: well-composed, the order's one-sided
-    changes, the report exact), and the path was needed (without it the label is reported)."""
+@pytest.mark.parametrize("method, cases", [("paper", range(48)), ("greedy", [70, 137]),
+                                           ("minimal", [52, 200])])
+def test_random_images_where_a_path_joins_keep_every_guarantee(monkeypatch, method, cases):
+    """Random label images (those of test_keep_topology; for greedy and minimal, cases where a
+    path is used, found by a scan of 400): wherever the fix-up joined a piece by a path, the
+    result keeps every guarantee (_check: well-composed, the order's one-sided changes but for
+    "minimal", the report exact), and the path was needed (without it, fewer pieces joined)."""
     from test_keep_topology import _blocky
 
     orig = rp._path_bridge
@@ -220,20 +231,23 @@ def test_random_images_where_a_path_joins_keep_every_guarantee(monkeypatch):
         return where
 
     used = 0
-    for case in range(48):
+    for case in cases:
         rng = np.random.default_rng(100 + case)
         a = _blocky(rng, (14, 13, 12), int(rng.integers(3, 7))).astype(np.int16) * 3 - 2
         order = [int(v) for v in rng.permutation(np.unique(a))]
         joined.clear()
         monkeypatch.setattr(rp, "_path_bridge", spy)
-        res = wc.repair_labels(a, order=order, seed=case, keep_topology=True)
+        res = wc.repair_labels(a, order=order, seed=case, keep_topology=True, method=method)
         monkeypatch.undo()
         if not any(joined):
             continue
         used += 1
-        _check(a, res, order)
+        _check(a, res, order, one_sided=method != "minimal")
         monkeypatch.setattr(rp, "_path_bridge", lambda *args: None)
-        without = wc.repair_labels(a, order=order, seed=case, keep_topology=True)
+        without = wc.repair_labels(a, order=order, seed=case, keep_topology=True,
+                                   method=method)
         monkeypatch.undo()
-        assert len(without.stats.topology_breaks) > len(res.stats.topology_breaks)
-    assert used >= 2  # (cases 6 and 43 today)
+        # the path joined a piece nothing else joins; the report never grows by it
+        assert res.stats.reconnected > without.stats.reconnected
+        assert set(res.stats.topology_breaks) <= set(without.stats.topology_breaks)
+    assert used >= (2 if method == "paper" else 1)  # (paper: cases 6 and 43 today)
