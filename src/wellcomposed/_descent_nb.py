@@ -675,6 +675,66 @@ CODES20 = np.array([[c for c in range(256) if CRIT20[e, c]] + [-1] * (8 - int(CR
                     for e in range(20)], np.int64)
 OFFSETS27 = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)],
                      np.int64)
+def _q9():
+    """Q9[s, oy * 2 + oz]: the 2x2 square at (oy, oz) of a 3x3 slab mask s (bit y * 3 + z), as
+    the code bits 2 * b + c of its voxels (oy + b, oz + c); a cube of ELEMENTS20 (cube c = its
+    offsets (ox, oy, oz) = (c >> 2, (c >> 1) & 1, c & 1) + (-1, -1, -1)) has the local code
+    Q9[slab ox, sq] | Q9[slab ox + 1, sq] << 4, its corners in CORNERS20 order."""
+    q = np.zeros((512, 4), np.int64)
+    for s in range(512):
+        for oy in range(2):
+            for oz in range(2):
+                q[s, oy * 2 + oz] = sum(((s >> ((oy + b) * 3 + oz + c)) & 1) << (2 * b + c)
+                                        for b in range(2) for c in range(2))
+    return q
+
+
+def _square_of_cube():
+    """SQC[s]: a cube holding square 8 + s of ELEMENTS20; EXT[s, code]: the square's local code
+    (corners in CORNERS20 order) from that cube's local code."""
+    sqc = np.zeros(12, np.int64)
+    ext = np.zeros((12, 256), np.int64)
+    for s in range(12):
+        bits = [int(b) for b in CORNERS20[8 + s] if b >= 0]
+        for c in range(8):
+            corners = [int(b) for b in CORNERS20[c]]
+            if all(b in corners for b in bits):
+                sqc[s] = c
+                loc = [corners.index(b) for b in bits]
+                break
+        for code in range(256):
+            ext[s, code] = sum(((code >> t) & 1) << i for i, t in enumerate(loc))
+    return sqc, ext
+
+
+def _forbid_table(nc, codes):
+    """FORBID[inw << nc | base] for an element of ``nc`` corners (local codes): ``inw`` the
+    window corners, ``base`` the fixed corners of rank 0: bit a set if the assignment a of the
+    window corners (bit r of a: the r-th window corner in local order) completes one of the
+    critical ``codes``. 0 where ``base`` meets ``inw`` or more than 6 corners are in the window
+    (polish leaves those windows)."""
+    n = 1 << nc
+    inw = np.arange(n * n, dtype=np.int64) >> nc
+    base = np.arange(n * n, dtype=np.int64) & (n - 1)
+    pop = sum((inw >> i) & 1 for i in range(nc))
+    tab = np.zeros(n * n, np.int64)
+    for code in codes[codes >= 0]:
+        a = np.zeros(n * n, np.int64)
+        for i in range(nc):
+            rank = sum((inw >> j) & 1 for j in range(i)) if i else 0
+            a |= (((int(code) & inw) >> i) & 1) << rank
+        ok = ((int(code) & ~inw) == base) & (pop <= 6)
+        tab |= np.where(ok, np.left_shift(np.int64(1), a), 0)
+    tab[(base & inw) != 0] = 0
+    return tab
+
+
+Q9 = _q9()
+SQC, EXT = _square_of_cube()
+FORBID_CUBE = _forbid_table(8, CODES20[0])  # every cube has the same local codes
+FORBID_SQUARE = _forbid_table(4, CODES20[8])  # ... and every square
+POPCOUNT8 = np.array([bin(i).count("1") for i in range(256)], np.int64)
+
 WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
 POLISH_PASSES = 3
 _POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index << _LOC
@@ -774,7 +834,8 @@ def polish(ranks, pool, window, passes, stats):
     x = np.zeros(window, np.int64)
     best_x = np.zeros(window, np.int64)
     locb = np.empty(27, np.int64)
-    wbit = np.empty(8, np.int64)
+    ci = np.empty(8, np.int64)  # the 8 cubes' local codes of the window voxels
+    cb = np.empty(8, np.int64)  # ... and of the fixed rank-0 voxels
     for s in pool:
         flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0)
     saved = 0
@@ -827,8 +888,8 @@ def polish(ranks, pool, window, passes, stats):
             wide = False
             for p in range(n):
                 v = W[p]
-                fixed = 0
                 wm = 0
+                z0 = 0
                 earlier = 0
                 for b in range(27):
                     g = flat[v + offs[b]]
@@ -839,45 +900,43 @@ def polish(ranks, pool, window, passes, stats):
                         if loc < p:
                             earlier |= 1 << b
                     elif (g & 1) == 0:
-                        fixed |= 1 << b
+                        z0 |= 1 << b
+                # the local codes of the 8 cubes (the 12 squares: from them, EXT), then the
+                # forbidden assignments of each element by one table look-up
+                for c in range(8):
+                    lo = 9 * (c >> 2)
+                    sq = c & 3
+                    ci[c] = Q9[(wm >> lo) & 511, sq] | (Q9[(wm >> (lo + 9)) & 511, sq] << 4)
+                    cb[c] = Q9[(z0 >> lo) & 511, sq] | (Q9[(z0 >> (lo + 9)) & 511, sq] << 4)
                 for e in range(20):
                     if ELEMENTS20[e] & earlier:
                         continue
-                    k = 0
-                    last = p
-                    base = 0  # local corner bits (of CORNERS20[e]) of the fixed rank-0 voxels
-                    inw = 0  # local corner bits of the window voxels
-                    for c in range(N_CORNERS20[e]):
-                        b = CORNERS20[e, c]
-                        if (wm >> b) & 1:
-                            e_loc[ne, k] = locb[b]
-                            wbit[k] = 1 << c
-                            inw |= 1 << c
-                            k += 1
-                            last = max(last, locb[b])
-                        elif (fixed >> b) & 1:
-                            base |= 1 << c
-                    if k > 6:  # 2^k assignments do not fit the mask: leave the window
+                    if e < 8:
+                        inw = ci[e]
+                        forbid = FORBID_CUBE[(inw << 8) | cb[e]]
+                    else:
+                        inw = EXT[e - 8, ci[SQC[e - 8]]]
+                        forbid = FORBID_SQUARE[(inw << 4) | EXT[e - 8, cb[SQC[e - 8]]]]
+                    k = POPCOUNT8[inw]
+                    if k > 6:
                         wide = True
                         break
-                    # the assignments of the window voxels that complete a critical code
-                    forbid = 0
-                    for q in range(8):
-                        code = CODES20[e, q]
-                        if code < 0:
-                            break
-                        if (code & ~inw) != base:
-                            continue
-                        a = 0
-                        for r in range(k):
-                            if code & wbit[r]:
-                                a |= 1 << r
-                        forbid |= 1 << a
                     if forbid == 0:
                         continue
                     if k == 1:
-                        allowed[e_loc[ne, 0]] &= ~forbid
+                        allowed[p] &= ~forbid
                         continue
+                    last = p
+                    r = 0
+                    t = inw
+                    while t:
+                        i = POPCOUNT8[(t & -t) - 1]
+                        t &= t - 1
+                        loc = locb[CORNERS20[e, i]]
+                        e_loc[ne, r] = loc
+                        r += 1
+                        if loc > last:
+                            last = loc
                     e_forbid[ne] = forbid
                     e_n[ne] = k
                     e_done[ne] = last
