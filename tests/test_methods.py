@@ -507,7 +507,7 @@ def test_prune_grown_is_the_prune_of_a_grown_image(density):
     orig = (~mask).view(np.uint8).copy()
     cand = np.flatnonzero(ranks != orig)
     a, b = ranks.copy(), ranks.copy()
-    na = _descent_nb.prune_grown(a, cand)
+    na = _descent_nb.prune_grown(a, cand, np.zeros(a.size, np.uint8))
     nb = _descent_nb.prune(b, orig, 1, np.zeros(2, np.uint8), 0, cand)
     assert na == nb and np.array_equal(a, b)
     assert wc.count_critical(a == 0).total == 0 and ((a == 0) >= mask).all()
@@ -575,3 +575,40 @@ def test_binary_greedy_starts_from_paper_and_only_saves():
         assert g.stats.changed <= p.stats.changed
         assert (g.image >= mask).all() and wc.count_critical(g.image).total == 0
         assert g.stats.changed == p.stats.changed - g.stats.pruned - g.stats.polished
+
+
+def test_polish_tables_are_the_elements_critical_patterns():
+    # the window build of _descent_nb.polish reads an element's forbidden assignments from
+    # tables: the cube codes (Q9 over 3x3 slabs), the squares' codes (EXT of a cube's), and
+    # FORBID_CUBE / FORBID_SQUARE. Check each against the elements' corners and critical
+    # patterns (ELEMENTS20 / CORNERS20 / CRITICAL20), for random window / rank-0 masks.
+    from wellcomposed import _descent_nb as D
+
+    rng = np.random.default_rng(14)
+    for _ in range(300):
+        wm = int(rng.integers(0, 1 << 27)) & int(rng.integers(0, 1 << 27))
+        z0 = int(rng.integers(0, 1 << 27)) & ~wm
+        for e in range(20):
+            corners = [int(b) for b in D.CORNERS20[e] if b >= 0]
+            inw = sum(((wm >> b) & 1) << i for i, b in enumerate(corners))
+            base = sum(((z0 >> b) & 1) << i for i, b in enumerate(corners))
+            c = e if e < 8 else int(D.SQC[e - 8])
+            lo, sq = 9 * (c >> 2), c & 3
+            ci = int(D.Q9[(wm >> lo) & 511, sq]) | (int(D.Q9[(wm >> (lo + 9)) & 511, sq]) << 4)
+            cb = int(D.Q9[(z0 >> lo) & 511, sq]) | (int(D.Q9[(z0 >> (lo + 9)) & 511, sq]) << 4)
+            if e < 8:
+                assert (ci, cb) == (inw, base)
+                forbid = int(D.FORBID_CUBE[D.TERNARY8[ci] + 2 * D.TERNARY8[cb]])
+            else:
+                assert (int(D.EXT[e - 8, ci]), int(D.EXT[e - 8, cb])) == (inw, base)
+                forbid = int(D.FORBID_SQUARE[(inw << 4) | base])
+            window = [b for b in corners if (wm >> b) & 1]
+            if len(window) > 6:
+                continue  # polish leaves such windows alone
+            want = 0
+            for a in range(1 << len(window)):  # a: the window corners set to rank 0
+                pat = (z0 & int(D.ELEMENTS20[e])) | sum(
+                    1 << b for r, b in enumerate(window) if (a >> r) & 1)
+                if pat in set(int(p) for p in D.CRITICAL20[e] if p >= 0):
+                    want |= 1 << a
+            assert forbid & ((1 << (1 << len(window))) - 1) == want, (e, wm, z0)

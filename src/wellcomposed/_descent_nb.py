@@ -729,11 +729,21 @@ def _forbid_table(nc, codes):
     return tab
 
 
-Q9 = _q9()
+Q9 = _q9().astype(np.uint8)  # small tables: the window build reads them for every voxel
 SQC, EXT = _square_of_cube()
-FORBID_CUBE = _forbid_table(8, CODES20[0])  # every cube has the same local codes
-FORBID_SQUARE = _forbid_table(4, CODES20[8])  # ... and every square
-POPCOUNT8 = np.array([bin(i).count("1") for i in range(256)], np.int64)
+EXT = EXT.astype(np.uint8)
+POPCOUNT8 = np.array([bin(i).count("1") for i in range(256)], np.uint8)
+# TERNARY8[m] = sum of 3^i over the bits i of m: a cube's (window corners w, fixed rank-0 corners
+# z) pair, disjoint, is the index TERNARY8[w] + 2 * TERNARY8[z] < 3^8 of FORBID_CUBE
+TERNARY8 = np.array([sum(3 ** i for i in range(8) if (m >> i) & 1) for m in range(256)],
+                    np.int64)
+_FULL = _forbid_table(8, CODES20[0])  # every cube has the same local codes
+FORBID_CUBE = np.zeros(3 ** 8, np.int64)
+for _w in range(256):
+    _z = np.flatnonzero((np.arange(256) & _w) == 0)
+    FORBID_CUBE[TERNARY8[_w] + 2 * TERNARY8[_z]] = _FULL[(_w << 8) | _z]
+del _w, _z
+FORBID_SQUARE = _forbid_table(4, CODES20[8])  # every square has the same local codes
 
 WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
 POLISH_PASSES = 3
@@ -901,23 +911,28 @@ def polish(ranks, pool, window, passes, stats):
                             earlier |= 1 << b
                     elif (g & 1) == 0:
                         z0 |= 1 << b
-                # the local codes of the 8 cubes (the 12 squares: from them, EXT), then the
-                # forbidden assignments of each element by one table look-up
-                for c in range(8):
-                    lo = 9 * (c >> 2)
-                    sq = c & 3
-                    ci[c] = Q9[(wm >> lo) & 511, sq] | (Q9[(wm >> (lo + 9)) & 511, sq] << 4)
-                    cb[c] = Q9[(z0 >> lo) & 511, sq] | (Q9[(z0 >> (lo + 9)) & 511, sq] << 4)
+                # the local codes of the cubes (those of the squares: from a cube's, EXT), then
+                # the forbidden assignments of each element by one table look-up
+                done = 0  # the cubes whose codes are computed (only those of needed elements)
                 for e in range(20):
                     if ELEMENTS20[e] & earlier:
                         continue
+                    c = e if e < 8 else SQC[e - 8]
+                    if not (done >> c) & 1:
+                        done |= 1 << c
+                        lo = 9 * (c >> 2)
+                        sq = c & 3
+                        ci[c] = np.int64(Q9[(wm >> lo) & 511, sq]) | (
+                            np.int64(Q9[(wm >> (lo + 9)) & 511, sq]) << 4)
+                        cb[c] = np.int64(Q9[(z0 >> lo) & 511, sq]) | (
+                            np.int64(Q9[(z0 >> (lo + 9)) & 511, sq]) << 4)
                     if e < 8:
-                        inw = ci[e]
-                        forbid = FORBID_CUBE[(inw << 8) | cb[e]]
+                        inw = ci[c]
+                        forbid = FORBID_CUBE[TERNARY8[inw] + 2 * TERNARY8[cb[c]]]
                     else:
-                        inw = EXT[e - 8, ci[SQC[e - 8]]]
-                        forbid = FORBID_SQUARE[(inw << 4) | EXT[e - 8, cb[SQC[e - 8]]]]
-                    k = POPCOUNT8[inw]
+                        inw = np.int64(EXT[e - 8, ci[c]])
+                        forbid = FORBID_SQUARE[(inw << 4) | np.int64(EXT[e - 8, cb[c]])]
+                    k = np.int64(POPCOUNT8[inw])
                     if k > 6:
                         wide = True
                         break
@@ -930,7 +945,7 @@ def polish(ranks, pool, window, passes, stats):
                     r = 0
                     t = inw
                     while t:
-                        i = POPCOUNT8[(t & -t) - 1]
+                        i = np.int64(POPCOUNT8[(t & -t) - 1])
                         t &= t - 1
                         loc = locb[CORNERS20[e, i]]
                         e_loc[ne, r] = loc
@@ -1032,7 +1047,15 @@ FACE_CORNERS = np.array([[0, 1, 2, 3], [0, 1, 4, 5], [0, 2, 4, 6]], np.int64)
 def critical_voxels(ranks, origins):
     """The rank-1 voxels of the critical squares and cubes of J(p) for the origins ``p``
     (linear indices) of a two-rank image, each once, in increasing linear index (sorted, no
-    scratch volume). The polish pool starts from them."""
+    scratch volume)."""
+    out = critical_voxels_raw(ranks, origins)
+    return _sorted_distinct(out)
+
+
+@njit(cache=True, nogil=True)
+def critical_voxels_raw(ranks, origins):
+    """:func:`critical_voxels` unsorted, repeats allowed (for :func:`sorted_union`): the polish
+    pool starts from them."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
     out = np.empty(8 * origins.shape[0], np.int64)
@@ -1068,7 +1091,43 @@ def critical_voxels(ranks, origins):
             if (hit >> t) & 1 and ((code >> t) & 1) == 0:
                 out[n] = p + ((t >> 2) & 1) * plane + ((t >> 1) & 1) * n2 + (t & 1)
                 n += 1
-    return _sorted_distinct(out[:n])
+    return out[:n]
+
+
+@njit(cache=True, nogil=True)
+def sorted_union(a, b, shape, interior, mark):
+    """The distinct linear indices of ``a`` and ``b`` in increasing order (``interior``: only
+    those off the grid's border). ``mark``: one zero byte per voxel, zero again on return; the
+    indices are sorted when few, else read back from the marks in order (as :func:`around`)."""
+    n0, n1, n2 = shape
+    out = np.empty(a.shape[0] + b.shape[0], np.int64)
+    n = 0
+    na = a.shape[0]
+    for t in range(out.shape[0]):
+        v = a[t] if t < na else b[t - na]
+        if mark[v]:
+            continue
+        if interior:
+            i = v // (n1 * n2)
+            j = (v // n2) % n1
+            k = v % n2
+            if not (0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1):
+                continue
+        mark[v] = 1
+        out[n] = v
+        n += 1
+    if 16 * n < mark.shape[0]:
+        out = np.sort(out[:n])
+        for t in range(n):
+            mark[out[t]] = 0
+        return out
+    n = 0
+    for v in range(mark.shape[0]):
+        if mark[v]:
+            mark[v] = 0
+            out[n] = v
+            n += 1
+    return out[:n]
 
 
 @njit(cache=True, nogil=True)
@@ -1084,7 +1143,7 @@ def _sorted_distinct(a):
 
 
 @njit(cache=True, nogil=True)
-def prune_grown(ranks, candidates):
+def prune_grown(ranks, candidates, mark):
     """:func:`prune` of a two-rank image that only grew rank 0: ``candidates`` (increasing
     linear indices) hold every voxel of rank 0 that was of rank 1 in the input, so the input
     rank of each is 1 and no copy of the input is needed. Gives them rank 1 back, in repeated
@@ -1092,21 +1151,24 @@ def prune_grown(ranks, candidates):
 
     The test reads only the voxel's 3x3x3 block, so a later pass re-tests only the candidates
     next to a revert made since their last test (the others would fail again): the same
-    reverts as full passes, in the same order."""
+    reverts as full passes, in the same order. ``mark``: one zero byte per voxel, zero again
+    on return (bit 1: a candidate, bit 0: to test)."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
+    size = mark.shape[0]
     vals = np.empty(27, np.int64)
     n = candidates.shape[0]
-    dirty = np.ones(n, np.uint8)
+    for v in candidates:
+        mark[v] = 3
     reverts = 0
     again = True
     while again:
         again = False
         for q in range(n):
-            if dirty[q] == 0:
-                continue
-            dirty[q] = 0
             v = candidates[q]
+            if (mark[v] & 1) == 0:
+                continue
+            mark[v] = 2
             i = v // plane
             j = (v // n2) % n1
             k = v % n2
@@ -1121,7 +1183,8 @@ def prune_grown(ranks, candidates):
                     for b in range(-1, 2):
                         for c in range(-1, 2):
                             u = v + a * plane + b * n2 + c
-                            t = np.searchsorted(candidates, u)
-                            if t < n and candidates[t] == u:
-                                dirty[t] = 1
+                            if 0 <= u < size and mark[u] == 2:
+                                mark[u] = 3
+    for v in candidates:
+        mark[v] = 0
     return reverts
