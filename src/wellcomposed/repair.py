@@ -206,7 +206,7 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     crit = None
     if polish:
         # the polish pool's input part, read before the paper's phase changes anything
-        crit = _descent_nb.critical_voxels(ranks, queues[0])
+        crit = _descent_nb.critical_voxels_raw(ranks, queues[0])
     elif method != "paper":
         orig = ranks.copy()
         queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues,
@@ -276,22 +276,22 @@ def _polish(ranks, crit, log, stats, lazy):
     phase: the prune (_descent_nb.prune_grown: every voxel the phase logged was of rank 1 and
     is of rank 0 now, so no copy of the input is needed), _descent_nb.polish's exact windows
     over the pool (``crit``, the input-rank-1 voxels of the input's critical configurations,
-    and the voxels the phase changed, off the grid's border), then the prune again. Returns
-    what _run returns; the stats gain POLISHED (see _make_stats)."""
-    moved = _union(log, np.empty(0, np.int64))  # sorted, distinct
-    stats[_repair_nb.PRUNED] = _descent_nb.prune_grown(ranks, moved)
+    repeats allowed, and the voxels the phase changed, off the grid's border), then the prune
+    again. Returns what _run returns; the stats gain POLISHED (see _make_stats). The sorted
+    index sets come from _descent_nb.sorted_union (marks in one scratch byte per voxel)."""
+    mark = np.zeros(ranks.size, np.uint8)
+    none = np.empty(0, np.int64)
+    moved = _descent_nb.sorted_union(log, none, ranks.shape, False, mark)
+    stats[_repair_nb.PRUNED] = _descent_nb.prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
-    pool = _union(crit, moved)
-    n0, n1, n2 = ranks.shape
-    i, j, k = pool // (n1 * n2), (pool // n2) % n1, pool % n2
-    pool = pool[(i > 0) & (i < n0 - 1) & (j > 0) & (j < n1 - 1) & (k > 0) & (k < n2 - 1)]
+    pool = _descent_nb.sorted_union(crit, moved, ranks.shape, True, mark)
     pstats = np.zeros(3, np.int64)
     stats[-1] = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
                                    pstats)
     # the voxels that may differ from the input now: rank 0 among the changed and the pool
-    still = _union(moved, pool)  # moved: border voxels too
+    still = _descent_nb.sorted_union(moved, pool, ranks.shape, False, mark)  # moved: border too
     still = still[ranks.reshape(-1)[still] == 0]
-    stats[_repair_nb.PRUNED] += _descent_nb.prune_grown(ranks, still)
+    stats[_repair_nb.PRUNED] += _descent_nb.prune_grown(ranks, still, mark)
     still = still[ranks.reshape(-1)[still] == 0]
     if lazy:
         return stats, None, still
