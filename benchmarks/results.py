@@ -412,10 +412,12 @@ def splice_binary(path, bsec, bullets, note):
                 lines[i] = bullet
     text = "\n".join(lines)
     mark = "<!-- binary re-run -->"
-    if mark in text:
+    if note is None:  # keep the existing note
+        pass
+    elif mark in text:
         a = text.index(mark)
         text = text[:a] + text[text.index("\n", a) + 2:]
-    if "## Summary\n" in text:
+    if note is not None and "## Summary\n" in text:
         i = text.index("## Summary\n") + len("## Summary\n")
         text = text[:i] + "\n" + mark + " " + note + "\n" + text[i:]
     with open(path, "w") as f:
@@ -673,6 +675,39 @@ def sec_exact(rows):
                "paper", "greedy", "minimal", "minimal / exact", "greedy / exact grow",
                "paper / exact grow"], out, [":---", ":---", ":---"] + ["---:"] * 9)
     return t, tot
+
+
+def summary_crops(exact_rows, etot):
+    """The Summary bullet on the crops (``sec_exact``'s rows and totals)."""
+    nopt = sum(bool(r["exact_solver"].get("optimal")) for r in exact_rows)
+    g_inc = etot["minimal"] / max(etot["exact"], 1)
+    g_lb = etot["minimal"] / max(etot["exact_lb"], 1)
+    gap_s = (f"**{g_inc:.3f}×** the two-sided optimum" if nopt == len(exact_rows) else
+             f"**{g_inc:.3f}×** the best two-sided solution HiGHS found and at most "
+             f"{g_lb:.3f}× the proven lower bound ({nopt} of {len(exact_rows)} solves "
+             f"proven optimal within the time limit)")
+    met = ("yes" if g_lb <= 1.05 else ("**no**" if g_inc > 1.05 else
+                                       "yes against the solutions, not proven"))
+    return (f"- Gap to `exact` on {len(exact_rows)} crops (20³, 32³): `minimal` changes "
+            f"{gap_s}; target ≤ 1.05×: {met}. Against the grow-only optimum (every grow-only "
+            f"solve proven optimal: "
+            f"{yes(all(r['exact_grow_solver'].get('optimal') for r in exact_rows))}): `paper` "
+            f"{etot['paper'] / max(etot['exact_grow'], 1):.3f}×, `greedy` "
+            f"{etot['greedy'] / max(etot['exact_grow'], 1):.3f}× the optimum; two-sided changes "
+            f"need {etot['exact'] / max(etot['exact_grow'], 1):.3f}× the grow-only optimum.")
+
+
+def sec_crops_head(time_limit, skipped, budget):
+    """The text of the crops section above its table."""
+    text = (f"Crops of the G2 masks centred on randomly drawn detected configurations (outside "
+            f"the crop is background; all methods see the same crop). `exact` is the HiGHS "
+            f"integer program with a time limit of {time_limit:.0f} s per solve: *opt* = proven "
+            f"optimal, otherwise the best solution found, its gap and lower bound; a ratio in "
+            f"parentheses is the heuristic against that bound (the true ratio lies between the "
+            f"two).")
+    if skipped:
+        text += f" {skipped} crops were skipped after the exact budget of {budget:.0f} s ran out."
+    return text
 
 
 # ---- topology ------------------------------------------------------------------------------
@@ -1133,7 +1168,7 @@ def main(argv=None):
                     help="seconds per exact solve (default 30)")
     ap.add_argument("--exact-budget", type=float, default=300.0,
                     help="stop starting exact solves after this many seconds (default 300)")
-    ap.add_argument("--only", choices=["keep-topology", "grow-optimum", "binary"],
+    ap.add_argument("--only", choices=["keep-topology", "grow-optimum", "binary", "crops"],
                     help="run only this section and replace it in the output file")
     args = ap.parse_args(argv)
     out = args.out or ("/tmp/wellcomposed-results-quick.md" if args.quick
@@ -1197,6 +1232,30 @@ def main(argv=None):
                       f"Summary bullets on voxels, issue 6 targets and Hausdorff were re-run "
                       f"by {when}; the rest of this file is from the date in its header.*")
         print(f"wrote the binary sections of {out}")
+        return
+    if args.only == "crops":
+        # the exact solves on crops: their section and Summary bullet, replaced in the file
+        log("exact on crops")
+        time_limit = min(args.time_limit, 10.0) if args.quick else args.time_limit
+        exact_rows, skipped = run_exact(labels, args.quick, time_limit, args.exact_budget, log)
+        etab, etot = sec_exact(exact_rows)
+        when = (f"`NUMBA_CACHE_DIR=.numba_cache .venv/bin/{command}` on "
+                f"{_dt.date.today().isoformat()} ({machine()}; load average "
+                f"{os.getloadavg()[0]:.1f} at the end, times indicative), in "
+                f"{time.perf_counter() - t0:.0f} s")
+        if args.quick and not args.out:
+            out = "/tmp/wellcomposed-results-quick.md"
+        head = "## Gap to the exact optimum on crops\n"
+        text = open(out).read()
+        if head in text:  # the section, as splice_binary replaces one
+            splice_binary(out, {head: head + "\n" + sec_crops_head(time_limit, skipped,
+                                                                   args.exact_budget)
+                                + f" Re-run by {when}.\n\n" + etab + "\n"},
+                          {} if not exact_rows else {
+                              "- Gap to `exact` on ": summary_crops(exact_rows, etot)
+                              + f" *(Re-run on {_dt.date.today().isoformat()} by `--only "
+                              "crops`, see its section.)*"}, None)
+        print(f"wrote the crops section of {out}")
         return
     if args.only == "keep-topology":
         log("keep_topology (issue 14)")
@@ -1325,22 +1384,7 @@ def main(argv=None):
       + f". `minimal` " + ("met on every image" if not mm else
                           f"**missed on {len(mm)} of {len(imgs)}**: " + "; ".join(mm)) + ".")
     if exact_rows:
-        nopt = sum(bool(r["exact_solver"].get("optimal")) for r in exact_rows)
-        g_inc = etot["minimal"] / max(etot["exact"], 1)
-        g_lb = etot["minimal"] / max(etot["exact_lb"], 1)
-        gap_s = (f"**{g_inc:.3f}×** the two-sided optimum" if nopt == len(exact_rows) else
-                 f"**{g_inc:.3f}×** the best two-sided solution HiGHS found and at most "
-                 f"{g_lb:.3f}× the proven lower bound ({nopt} of {len(exact_rows)} solves "
-                 f"proven optimal within the time limit)")
-        met = ("yes" if g_lb <= 1.05 else ("**no**" if g_inc > 1.05 else
-                                           "yes against the solutions, not proven"))
-        w(f"- Gap to `exact` on {len(exact_rows)} crops (20³, 32³): `minimal` changes "
-          f"{gap_s}; target ≤ 1.05×: {met}. Against the grow-only optimum (every grow-only "
-          f"solve proven optimal: "
-          f"{yes(all(r['exact_grow_solver'].get('optimal') for r in exact_rows))}): `paper` "
-          f"{etot['paper'] / max(etot['exact_grow'], 1):.3f}×, `greedy` "
-          f"{etot['greedy'] / max(etot['exact_grow'], 1):.3f}× the optimum; two-sided changes "
-          f"need {etot['exact'] / max(etot['exact_grow'], 1):.3f}× the grow-only optimum.")
+        w(summary_crops(exact_rows, etot))
     w("- The exact minimum of the *full* masks (grow-only proven; two-sided proven or bounded) "
       "is in [exact_full.md](exact_full.md) (`benchmarks/exact_full.py`).")
     w(f"- Hausdorff on the clean G2 masks: max {maxhd_clean:.2f} (" +
@@ -1386,15 +1430,7 @@ def main(argv=None):
     w(sec_table9(orders, lres) + "\n")
 
     w("## Gap to the exact optimum on crops\n")
-    w(f"Crops of the G2 masks centred on randomly drawn detected configurations (outside the "
-      f"crop is background; all methods see the same crop). `exact` is the HiGHS integer "
-      f"program with a time limit of {time_limit:.0f} s per solve: *opt* = proven optimal, "
-      f"otherwise the best solution found, its gap and lower bound; a ratio in parentheses is "
-      f"the heuristic against that bound (the true ratio lies between the two).")
-    if skipped:
-        w(f" {skipped} crops were skipped after the exact budget of "
-          f"{args.exact_budget:.0f} s ran out.")
-    w("\n")
+    w(sec_crops_head(time_limit, skipped, args.exact_budget) + "\n")
     w(etab + "\n")
 
     w("## Table 6 analogue — topology before and after\n")
