@@ -507,9 +507,11 @@ def test_prune_grown_is_the_prune_of_a_grown_image(density):
     orig = (~mask).view(np.uint8).copy()
     cand = np.flatnonzero(ranks != orig)
     a, b = ranks.copy(), ranks.copy()
-    na = _descent_nb.prune_grown(a, cand, np.zeros(a.size, np.uint8))
+    mark = np.zeros(a.size, np.uint8)
+    na = _descent_nb.prune_grown(a, cand, mark)
     nb = _descent_nb.prune(b, orig, 1, np.zeros(2, np.uint8), 0, cand)
     assert na == nb and np.array_equal(a, b)
+    assert not mark.any()  # the scratch is zero again for the next user
     assert wc.count_critical(a == 0).total == 0 and ((a == 0) >= mask).all()
 
 
@@ -612,3 +614,37 @@ def test_polish_tables_are_the_elements_critical_patterns():
                 if pat in set(int(p) for p in D.CRITICAL20[e] if p >= 0):
                     want |= 1 << a
             assert forbid & ((1 << (1 << len(window))) - 1) == want, (e, wm, z0)
+
+
+@pytest.mark.parametrize("n", [5, 400])
+def test_sorted_union_is_the_union_of_sorted_indices(n):
+    # _descent_nb.sorted_union (the polish's index sets): np.union1d, optionally without the
+    # grid's border voxels; few indices are sorted, many read back from the marks (both paths)
+    from wellcomposed import _descent_nb
+
+    shape = (6, 7, 8)
+    size = int(np.prod(shape))
+    rng = np.random.default_rng(n)
+    a = rng.integers(0, size, n)  # repeats, unsorted
+    b = np.sort(rng.choice(size, min(n, size), replace=False))
+    i, j, k = np.unravel_index(np.arange(size), shape)
+    inner = np.flatnonzero((i > 0) & (i < 5) & (j > 0) & (j < 6) & (k > 0) & (k < 7))
+    for interior in (False, True):
+        mark = np.zeros(size, np.uint8)
+        got = _descent_nb.sorted_union(a, b, shape, interior, mark)
+        want = np.union1d(a, b)
+        if interior:
+            want = np.intersect1d(want, inner)
+        assert np.array_equal(got, want) and got.dtype == np.int64
+        assert not mark.any()
+
+
+def test_critical_voxels_raw_holds_the_critical_voxels():
+    from wellcomposed import _descent_nb, detection
+
+    rng = np.random.default_rng(4)
+    mask = rng.random((8, 9, 7)) < 0.4
+    ranks = (~mask).view(np.uint8).copy()
+    origins, _ = detection._repair_queue_binary(ranks)
+    raw = _descent_nb.critical_voxels_raw(ranks, origins)
+    assert np.array_equal(np.unique(raw), _descent_nb.critical_voxels(ranks, origins))
