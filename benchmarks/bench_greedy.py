@@ -39,7 +39,8 @@ def worker(src, images, seed):
     labels = data.load_tissue()
     # compile (or load from the cache) every kernel of both paths before timing: a crop and a
     # full-size noisy mask (the full-size scans take other kernels than a crop's)
-    for warm in (labels[60:100, 60:100, 60:100] == 2, data.add_noise_g3(labels == 3, 0.2, seed=1)):
+    noisy = data.add_noise_g3(labels == 3, 0.2, seed=1)
+    for warm in (labels[60:100, 60:100, 60:100] == 2, noisy):
         for method in ("paper", "greedy"):
             wc.repair(warm, seed=0, method=method)
     out = {}
@@ -87,9 +88,10 @@ def main(argv=None):
             if rnd >= 0:
                 res[name].append(json.loads(p.stdout.strip().splitlines()[-1]))
             print(f"[{time.perf_counter() - t0:6.0f} s] round {rnd} {name} done", flush=True)
-    print(f"\nbefore = {ref[:10]}, now = {subprocess.run(git + ['rev-parse', '--short', 'HEAD'], capture_output=True, text=True).stdout.strip()}"
-          f" (+ working tree); {args.rounds} rounds, medians; load average "
-          f"{os.getloadavg()[0]:.1f} at the end\n")
+    head = subprocess.run(git + ["rev-parse", "--short", "HEAD"], capture_output=True,
+                          text=True).stdout.strip()
+    print(f"\nbefore = {ref[:10]}, now = {head} (+ working tree); {args.rounds} rounds, "
+          f"medians; load average {os.getloadavg()[0]:.1f} at the end\n")
     print("| Image | paper (s) | greedy before (s) | greedy now (s) | before × paper | "
           "now × paper | speed-up | same result |")
     print("|:---|---:|---:|---:|---:|---:|---:|:---|")

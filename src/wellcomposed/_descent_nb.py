@@ -675,6 +675,10 @@ CODES20 = np.array([[c for c in range(256) if CRIT20[e, c]] + [-1] * (8 - int(CR
                     for e in range(20)], np.int64)
 OFFSETS27 = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)],
                      np.int64)
+
+
+# --- the tables of polish's window build (element codes and forbidden assignments) ----------
+
 def _q9():
     """Q9[s, oy * 2 + oz]: the 2x2 square at (oy, oz) of a 3x3 slab mask s (bit y * 3 + z), as
     the code bits 2 * b + c of its voxels (oy + b, oz + c); a cube of ELEMENTS20 (cube c = its
@@ -933,7 +937,7 @@ def polish(ranks, pool, window, passes, stats):
                         inw = np.int64(EXT[e - 8, ci[c]])
                         forbid = FORBID_SQUARE[(inw << 4) | np.int64(EXT[e - 8, cb[c]])]
                     k = np.int64(POPCOUNT8[inw])
-                    if k > 6:
+                    if k > 6:  # 2^k assignments do not fit the mask: leave the window
                         wide = True
                         break
                     if forbid == 0:
