@@ -1254,6 +1254,12 @@ def _sort_pieces(size, seed, n):
         seed[w + 1] = y
 
 
+#: the pieces of L that fix_splits looks at around an unsafe step: those within this many
+#: voxels (Chebyshev) of it. 2 missed a piece 4 voxels away on load_parcellation(200), seed 4,
+#: cut there by later demotions along the same boundary
+_FIX_NEAR = 4
+
+
 @njit(cache=True, nogil=True)
 def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, moved, visited,
                left_out, monotone, dissolve_max):
@@ -1272,10 +1278,11 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
     stack = np.empty(_WMAX, np.int64)
     comp = np.empty(budget + 2, np.int64)
     other = np.empty(8 * budget + 8, np.int64)
-    seeds = np.empty(124, np.int64)
-    g_seed = np.empty(124, np.int64)
-    g_size = np.empty(124, np.int64)
-    flagged = np.empty(124 * (budget + 2), np.int64)
+    n_near = (2 * _FIX_NEAR + 1) ** 3 - 1
+    seeds = np.empty(n_near, np.int64)
+    g_seed = np.empty(n_near, np.int64)
+    g_size = np.empty(n_near, np.int64)
+    flagged = np.empty(n_near * (budget + 2), np.int64)
     around = np.empty(26, np.int64)
     undo_at = np.empty(budget + 1, np.int64)
     undo_rank = np.empty(budget + 1, np.int64)
@@ -1288,7 +1295,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
         L = code % n_ranks
         if flat[lin] == L or L == 0:
             continue
-        n_s = _neighbours_of(flat, L, dims, lin, 2, seeds)
+        n_s = _neighbours_of(flat, L, dims, lin, _FIX_NEAR, seeds)
         # the pieces of L around lin: one seed and the size (up to budget + 1) of each
         n_g = 0
         n_f = 0
@@ -1471,6 +1478,81 @@ def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, ou
     for u in range(min(size, budget + 1)):
         visited[comp[u]] = 0
     return n
+
+
+@njit(cache=True, nogil=True)
+def box_path(piece, seeds, target, free, six, max_len, dist, queue, out):
+    """A shortest path for the fix-up's path bridges (repair._path_bridge): through ``free``
+    voxels of a box (3D uint8 arrays, flat indices of the box), from a voxel next to ``piece``
+    to one next to ``target`` (6-adjacent steps when ``six``, else 26), at most ``max_len``
+    voxels. ``seeds``: the piece's voxels in the box (flat indices, increasing). Writes the
+    path, from the piece outwards, to out[:n]; returns n (0: none). ``dist``: int32 work
+    space of the box's size, ``queue`` int64."""
+    b0, b1, b2 = piece.shape
+    tf = target.reshape(-1)
+    ff = free.reshape(-1)
+    dist[:] = 0
+    offs = np.empty(26, np.int64)
+    o0 = np.empty(26, np.int64)
+    o1 = np.empty(26, np.int64)
+    o2 = np.empty(26, np.int64)
+    n_off = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                d = abs(dx) + abs(dy) + abs(dz)
+                if d == 0 or (six and d != 1):
+                    continue
+                offs[n_off] = (dx * b1 + dy) * b2 + dz
+                o0[n_off], o1[n_off], o2[n_off] = dx, dy, dz
+                n_off += 1
+    tail = 0
+    for s in seeds:
+        i, j, k = s // (b1 * b2), (s // b2) % b1, s % b2
+        for t in range(n_off):
+            ii, jj, kk = i + o0[t], j + o1[t], k + o2[t]
+            if 0 <= ii < b0 and 0 <= jj < b1 and 0 <= kk < b2:
+                p = s + offs[t]
+                if ff[p] and not dist[p]:
+                    dist[p] = 1
+                    queue[tail] = p
+                    tail += 1
+    head = 0
+    while head < tail:
+        p = queue[head]
+        head += 1
+        i, j, k = p // (b1 * b2), (p // b2) % b1, p % b2
+        end = False
+        for t in range(n_off):
+            ii, jj, kk = i + o0[t], j + o1[t], k + o2[t]
+            if 0 <= ii < b0 and 0 <= jj < b1 and 0 <= kk < b2 and tf[p + offs[t]]:
+                end = True
+                break
+        if end:
+            n = dist[p]
+            for e in range(n - 1, -1, -1):
+                out[e] = p
+                if e == 0:
+                    break
+                i, j, k = p // (b1 * b2), (p // b2) % b1, p % b2
+                for t in range(n_off):
+                    ii, jj, kk = i + o0[t], j + o1[t], k + o2[t]
+                    if 0 <= ii < b0 and 0 <= jj < b1 and 0 <= kk < b2 and dist[
+                            p + offs[t]] == e:
+                        p = p + offs[t]
+                        break
+            return n
+        if dist[p] >= max_len:
+            continue
+        for t in range(n_off):
+            ii, jj, kk = i + o0[t], j + o1[t], k + o2[t]
+            if 0 <= ii < b0 and 0 <= jj < b1 and 0 <= kk < b2:
+                q = p + offs[t]
+                if ff[q] and not dist[q]:
+                    dist[q] = dist[p] + 1
+                    queue[tail] = q
+                    tail += 1
+    return 0
 
 
 @njit(cache=True, nogil=True)
