@@ -856,10 +856,10 @@ def polish(ranks, pool, window, passes, stats):
     for _ in range(passes):
         gain = 0
         for s in pool:
-            f = flat[s]
+            f = np.int64(flat[s])  # int64: pure Python (NUMBA_DISABLE_JIT) must not wrap
             if (f & 1) != 0 or (f & _DIRTY) == 0:
                 continue
-            flat[s] = f & ~_DIRTY
+            flat[s] = f & (255 ^ _DIRTY)
             if (f & _COVERED) != 0:  # in a window solved without gain since it changed
                 continue
             # the window: breadth-first over pool voxels
@@ -873,7 +873,7 @@ def polish(ranks, pool, window, passes, stats):
                 head += 1
                 for b in range(27):
                     u = v + offs[b]
-                    g = flat[u]
+                    g = np.int64(flat[u])
                     if (g >> _LOC) != 0 or (g & _POOL) == 0 or n == window:
                         continue
                     n += 1
@@ -906,7 +906,7 @@ def polish(ranks, pool, window, passes, stats):
                 z0 = 0
                 earlier = 0
                 for b in range(27):
-                    g = flat[v + offs[b]]
+                    g = np.int64(flat[v + offs[b]])
                     loc = (g >> _LOC) - 1
                     if loc >= 0:
                         wm |= 1 << b
@@ -1023,15 +1023,15 @@ def polish(ranks, pool, window, passes, stats):
                 flat[W[p]] &= 15
             if best < c0:
                 for p in range(n):
-                    g = flat[W[p]]
+                    g = np.int64(flat[W[p]])
                     if (g & 1) == best_x[p]:  # changed: seeds again
-                        flat[W[p]] = (g & (14 & ~_COVERED)) | (1 - best_x[p]) | _DIRTY
+                        flat[W[p]] = (g & (14 & (255 ^ _COVERED))) | (1 - best_x[p]) | _DIRTY
                 gain += c0 - best
             else:
                 for p in range(n):
                     flat[W[p]] |= _COVERED
         for s in pool:
-            flat[s] &= ~_COVERED
+            flat[s] &= 255 ^ _COVERED
         saved += gain
         stats[1] += 1
         if gain == 0:
