@@ -648,3 +648,24 @@ def test_critical_voxels_raw_holds_the_critical_voxels():
     origins, _ = detection._repair_queue_binary(ranks)
     raw = _descent_nb.critical_voxels_raw(ranks, origins)
     assert np.array_equal(np.unique(raw), _descent_nb.critical_voxels(ranks, origins))
+
+
+def test_greedy_polish_without_jit_is_the_same():
+    # make coverage runs the kernels as plain Python (NUMBA_DISABLE_JIT=1): there the flags
+    # are numpy uint8, so the polish must neither overflow nor wrap; same result as compiled
+    import os
+    import subprocess
+    import sys
+
+    rng = np.random.default_rng(11)
+    mask = np.zeros((7, 7, 8), bool)
+    mask[2:5, 2:5, 2:6] = rng.random((3, 3, 4)) < 0.5
+    want = wc.repair(mask, seed=0, method="greedy")
+    code = ("import sys, numpy as np, wellcomposed as wc; "
+            "m = np.frombuffer(bytes.fromhex(sys.argv[1]), bool).reshape(7, 7, 8); "
+            "r = wc.repair(m, seed=0, method='greedy'); "
+            "print(r.image.tobytes().hex(), r.stats.polished)")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", code, mask.tobytes().hex()], env=env,
+                         check=True, capture_output=True, text=True, timeout=300).stdout.split()
+    assert out[0] == want.image.tobytes().hex() and int(out[1]) == want.stats.polished
