@@ -276,11 +276,27 @@ class _LockDelegate(QStyledItemDelegate):
 
 
 class _Proxy(QSortFilterProxyModel):
+    """Sorting and filtering of the view.
+
+    Not a *dynamic* sort filter: Qt's re-checked every row of a change (the filter, in Python,
+    and the sort data of every cell: 800 ``data`` calls, ~2.5 ms on 200 labels) for each count
+    update, although the counts can change neither the filter (value and name) nor the order
+    unless the view is sorted by a column that changed. :meth:`source_changed` re-sorts in
+    that case only; moves, resets and the filter text are handled by Qt as before.
+    """
+
     def __init__(self, parent=None):
         super().__init__(parent)
         self.setSortRole(SORT_ROLE)
         self.setFilterCaseSensitivity(Qt.CaseSensitivity.CaseInsensitive)
+        self.setDynamicSortFilter(False)
         self._text = ""
+
+    def source_changed(self, top_left, bottom_right, *args):
+        """Source cells changed: sort again if the view is sorted by one of their columns."""
+        col = self.sortColumn()
+        if col >= 0 and top_left.column() <= col <= bottom_right.column():
+            self.sort(col, self.sortOrder())  # not dynamic: this sorts again
 
     def set_text(self, text):
         self._text = text.strip().lower()
@@ -331,7 +347,8 @@ class LabelTableView(QTableView):
         self.setDropIndicatorShown(True)
         self.setAlternatingRowColors(False)  # napari's dark theme: white rows, pale text
         self.setWordWrap(False)
-        self.setTextElideMode(Qt.TextElideMode.ElideRight)  # full name in the tooltip
+        # the middle: "ctx-lh-parcel062" keeps its number ("ctx-l…el062"); full name: tooltip
+        self.setTextElideMode(Qt.TextElideMode.ElideMiddle)
         self.verticalHeader().setVisible(False)
         self.verticalHeader().setDefaultSectionSize(20)
         self.setSortingEnabled(True)
@@ -379,6 +396,7 @@ class LabelTableWidget(QWidget):
         self.model = LabelTableModel(session, self)
         self.proxy = _Proxy(self)
         self.proxy.setSourceModel(self.model)
+        self.model.dataChanged.connect(self.proxy.source_changed)
         self.view = LabelTableView(self)
         self.view.setModel(self.proxy)
         self._lock_delegate = _LockDelegate(self.view)
@@ -390,8 +408,10 @@ class LabelTableWidget(QWidget):
         header.setMinimumSectionSize(24)
         fm = self.view.fontMetrics()
         digits = fm.horizontalAdvance("0")
-        for col, n in ((RANK, 3.2), (VALUE, 7.6), (C1, 4.6), (C2, 4.6), (GAINED, 5.8),
-                       (LOST, 5.4), (LOCK, 4.0)):
+        # as narrow as their contents allow ("200", swatch + "1001", "4712", "+8705", "−2378",
+        # the box): the name gets what is left
+        for col, n in ((RANK, 3.0), (VALUE, 7.0), (C1, 4.3), (C2, 4.3), (GAINED, 5.4),
+                       (LOST, 5.2), (LOCK, 3.4)):
             self.view.setColumnWidth(col, int(n * digits + 8))
         header.sortIndicatorChanged.connect(self._on_sort)
 

@@ -50,6 +50,7 @@ class LabelSites:
     label_codes, label_combos : optional; ``labels == label_combos[label_codes]`` (the few
         distinct label combinations and each site's index into them: a categorical, cheap to
         hand to pandas / napari).
+    c1_mask : optional (P,) bool, ``kind == "C1"`` (made once, with the sites).
     """
 
     coords: np.ndarray
@@ -59,17 +60,25 @@ class LabelSites:
     per_label: dict = field(default_factory=dict)
     label_codes: np.ndarray = None
     label_combos: np.ndarray = None
+    c1_mask: np.ndarray = None
 
     def __len__(self):
         return len(self.coords)
 
     @property
+    def is_c1(self):
+        """(P,) bool: which sites are C1 squares (the others are C2 cubes)."""
+        if self.c1_mask is None or len(self.c1_mask) != len(self.kind):
+            self.c1_mask = np.asarray(self.kind) == "C1"
+        return self.c1_mask
+
+    @property
     def n_c1(self):
-        return int((self.kind == "C1").sum())
+        return int(np.count_nonzero(self.is_c1))
 
     @property
     def n_c2(self):
-        return int((self.kind == "C2").sum())
+        return len(self.kind) - self.n_c1
 
 
 def _origin_mask(points, lo, hi):
@@ -95,16 +104,23 @@ def _label_combos(label_index, values):
         return np.empty(0, np.intp), np.empty(0, object)
     index = np.asarray(label_index)
     base = len(values) + 1
-    if base ** index.shape[1] < 2 ** 62:  # one int64 key per row: a 1-D unique (fast)
-        key = np.zeros(n, np.int64)
-        for col in range(index.shape[1]):
-            key = key * base + (index[:, col].astype(np.int64) + 1)
-        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-        rows = index[first]
+    if base ** index.shape[1] < 2 ** 62:  # one int64 key per row: hashed, not sorted
+        import pandas as pd
+
+        weights = base ** np.arange(index.shape[1] - 1, -1, -1, dtype=np.int64)
+        key = (index.astype(np.int64) + 1) @ weights
+        inverse, uniq = pd.factorize(key)  # O(N) (np.unique sorted the 20k keys: 8x slower)
+        order = np.argsort(uniq)  # the few combinations in increasing key, as np.unique gave
+        rank = np.empty(len(order), np.intp)
+        rank[order] = np.arange(len(order))
+        inverse = rank[inverse]
+        uniq = uniq[order]
+        rows = (uniq[:, None] // weights) % base - 1
     else:
         rows, inverse = np.unique(index, axis=0, return_inverse=True)
-    combos = np.asarray([",".join(str(values[k]) for k in row if k >= 0) for row in rows],
-                        object)
+    text = [str(v) for v in values]
+    combos = np.empty(len(rows), object)  # one join per combination, on Python ints
+    combos[:] = [",".join([text[k] for k in row if k >= 0]) for row in rows.tolist()]
     return inverse.reshape(-1), combos
 
 
@@ -128,19 +144,19 @@ def site_features(sites):
         labels = pd.Categorical.from_codes(inverse.reshape(-1), categories=combos)
     else:
         labels = np.empty(0, str)
-    is_c1 = np.asarray(sites.kind) == "C1"
-    kind = pd.Categorical.from_codes(np.where(is_c1, 0, 1), categories=["C1", "C2"]) if n \
+    is_c1 = sites.is_c1 if isinstance(sites, LabelSites) else np.asarray(sites.kind) == "C1"
+    kind = pd.Categorical.from_codes((~is_c1).view(np.int8), categories=["C1", "C2"]) if n \
         else pd.Categorical([], categories=["C1", "C2"])
     return pd.DataFrame({"kind": kind, "labels": labels, "axis": sites.axis})
 
 
 def site_colors(kind):
-    """(P, 4) float32 face colours of the sites: magenta C1, cyan C2."""
-    is_c1 = np.asarray(kind) == "C1"
-    colors = np.empty((len(is_c1), 4), np.float32)
-    colors[is_c1] = KIND_COLORS["C1"]
-    colors[~is_c1] = KIND_COLORS["C2"]
-    return colors
+    """(P, 4) float32 face colours of the sites: magenta C1, cyan C2 (``kind``: the
+    ``"C1"`` / ``"C2"`` strings, or a bool array, True for C1)."""
+    kind = np.asarray(kind)
+    is_c1 = kind if kind.dtype == np.bool_ else kind == "C1"
+    table = np.array([KIND_COLORS["C2"], KIND_COLORS["C1"]], np.float32)
+    return table[is_c1.view(np.uint8)]
 
 
 def preview_codes(shape, changed_index, new_values, values, colors, *, by_label=False):
@@ -164,27 +180,35 @@ def preview_codes(shape, changed_index, new_values, values, colors, *, by_label=
     return codes, cmap
 
 
-def _from_core(found, origin_lo=None, origin_hi=None):
-    """LabelSites from :func:`wellcomposed.find_critical_labels` (one pass, all labels)."""
+def _from_core(found, origin_lo=None, origin_hi=None, counts=None):
+    """LabelSites from :func:`wellcomposed.find_critical_labels` (one pass, all labels);
+    ``counts``: the scan's per-label ``(c1, c2)`` arrays (else counted from the sites)."""
     values = found.values
-    py_values = [int(v) if isinstance(v, (bool, np.bool_)) else
-                 (v.item() if hasattr(v, "item") else v) for v in values]
+    if isinstance(values, np.ndarray) and values.dtype != np.bool_:
+        py_values = values.tolist()  # Python ints, in one call
+    else:
+        py_values = [int(v) if isinstance(v, (bool, np.bool_)) else
+                     (v.item() if hasattr(v, "item") else v) for v in values]
     points, kind, axis, index = found.points, found.kind, found.axis, found.label_index
     if origin_lo is not None or origin_hi is not None:
         keep = _origin_mask(points, origin_lo, origin_hi)
         points, kind, axis, index = points[keep], kind[keep], axis[keep], index[keep]
+        counts = None  # those of the sites kept
     is_c1 = kind == 1
     k = len(values)
-    flat = index.reshape(-1)
-    rows_kind = np.repeat(is_c1, index.shape[1])
-    ok = flat >= 0
-    c1 = np.bincount(flat[ok & rows_kind], minlength=k)
-    c2 = np.bincount(flat[ok & ~rows_kind], minlength=k)
-    per_label = {v: (int(c1[r]), int(c2[r])) for r, v in enumerate(py_values)}
+    if counts is not None:
+        c1, c2 = (np.asarray(c).tolist() for c in counts)
+    else:
+        flat = index.reshape(-1)
+        rows_kind = np.repeat(is_c1, index.shape[1])
+        ok = flat >= 0
+        c1 = np.bincount(flat[ok & rows_kind], minlength=k).tolist()
+        c2 = np.bincount(flat[ok & ~rows_kind], minlength=k).tolist()
+    per_label = dict(zip(py_values, zip(c1, c2)))
     kinds = np.where(is_c1, "C1", "C2").astype("<U2")
     codes, combos = _label_combos(index, py_values)
     return LabelSites(np.asarray(points, np.float64), kinds, np.asarray(axis, np.int64),
-                      combos[codes], per_label, codes, combos)
+                      combos[codes], per_label, codes, combos, is_c1)
 
 
 def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None, progress=None):
@@ -205,7 +229,10 @@ def label_sites(data, values=None, binary=None, origin_lo=None, origin_hi=None, 
     if data.size == 0:
         return LabelSites(np.empty((0, data.ndim)), np.empty(0, "<U2"),
                           np.empty(0, np.int64), np.empty(0, object), {})
-    return _from_core(wc.find_critical_labels(data, progress=progress), origin_lo, origin_hi)
+    from wellcomposed.detection import _find_labels
+
+    found, c1, c2 = _find_labels(data, progress=progress)  # find_critical_labels + its counts
+    return _from_core(found, origin_lo, origin_hi, (c1, c2))
 
 
 # --- big (dask / zarr) volumes: regions and blocks ------------------------------------------

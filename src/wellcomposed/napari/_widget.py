@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import time
+from contextlib import contextmanager
 
 import numpy as np
 from napari.utils.notifications import show_error, show_info, show_warning
@@ -39,7 +40,7 @@ from ._launcher import JobLauncher
 from ._layer_follow import FollowsLayer
 from ._layout import NEXT_KEY, PREV_KEY, RepairLayout
 from ._layer_picker import float_reason, is_candidate, is_lazy_layer  # noqa: F401
-from ._layers import preview_codes, real
+from ._layers import NEXT_TURN_MS, preview_codes, real
 from ._lazy import POINTS_CAP
 from ._lazy_widget import BigLayers
 from ._model import KEEP_LABELS_METHODS, STALE_HINT, TOPOLOGY_METHODS, Session
@@ -108,6 +109,7 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
         self._repaired_layer = None  # last layer added by a repair to zarr
         self.points_cap = POINTS_CAP
         self._connections = []  # (emitter, callback) to disconnect on close
+        self._buttons_held = 0  # > 0: _update_buttons waits for the end of the step
 
         self._build()
         self._wire()
@@ -343,12 +345,14 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
 
     def find(self):
         """Start Find on the current layer in the worker; returns the job (None if not)."""
-        job = self._begin(self.session.start_find, self._find_lazy)
-        if job is None or job.kind != "find":
-            return job
-        n = len(self.session.labels)
-        return self._start(job, f"Finding the critical configurations of {n} labels…",
-                           self.find_summary, lambda: self.results.placeholder_points(job.layer))
+        with self._buttons_once():
+            job = self._begin(self.session.start_find, self._find_lazy)
+            if job is None or job.kind != "find":
+                return job
+            n = len(self.session.labels)
+            return self._start(job, f"Finding the critical configurations of {n} labels…",
+                               self.find_summary,
+                               lambda: self.results.placeholder_points(job.layer))
 
     def _preview_lazy(self, layer):
         path = self._ask_store_path(layer)
@@ -356,17 +360,23 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
 
     def preview(self):
         """Start the repair of the current layer in the worker; returns the job."""
-        job = self._begin(self.session.start_preview, self._preview_lazy)
-        if job is None or job.kind != "preview":
-            return job
-        job.display = (bool(self.by_label.value), self._colors_now())
-        name = f"{preview_name(job.layer.name)} (repairing…)"
-        return self._start(job, "Repairing…", self.summary, lambda: self.results.placeholder_preview(
-            job.layer, job.volume.shape, name))
+        with self._buttons_once():
+            job = self._begin(self.session.start_preview, self._preview_lazy)
+            if job is None or job.kind != "preview":
+                return job
+            job.display = (bool(self.by_label.value), self._colors_now())
+            name = f"{preview_name(job.layer.name)} (repairing…)"
+            return self._start(job, "Repairing…", self.summary,
+                               lambda: self.results.placeholder_preview(job.layer,
+                                                                        job.volume.shape, name))
 
     def _on_job_done(self, job, result, error):
         if self._closed:
             return
+        with self._buttons_once():
+            self._job_done(job, result, error)
+
+    def _job_done(self, job, result, error):
         status, detail = self.session.finish(job, result, error)
         if status == "ok":
             if job.kind == "find":
@@ -527,18 +537,26 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
             self._update_buttons()
             return False
         layer = p.job.layer
+        navigated = self.session.site_index >= 0  # Previous / Next moved the view
         try:
             n = self.session.accept()
         except Exception as exc:
             show_error(f"wellcomposed: cannot write into {layer.name!r}: {exc}")
             return False
-        self._remove_derived()
+        # the changed voxels now, the current point and the points in the next turns; the
+        # view was centred on a point that is gone: then show the whole volume
+        self.results.remove(later=lambda f: QTimer.singleShot(NEXT_TURN_MS, f),
+                            done=self._show_whole_volume if navigated else None)
         self.summary.setText(accepted_text(n, layer.name, p.params.seed))
         self.find_summary.setText("The points went with the Accept: Find again to see what is "
                                   "left.")
         self.point_label.setText("")
         self._update_buttons()
         return True
+
+    def _show_whole_volume(self):
+        if not self._closed:
+            self.viewer.reset_view()
 
     def undo(self):
         """Undo the last Accept."""
@@ -550,8 +568,21 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
 
     # --- state --------------------------------------------------------------------------------
 
+    @contextmanager
+    def _buttons_once(self):
+        """The buttons' states updated once, at the end of a step in which the session emits
+        several events (a click that starts a job, a job's end): each update reads every
+        button's state (~0.3 ms), and was made 4 times per Find."""
+        self._buttons_held += 1
+        try:
+            yield
+        finally:
+            self._buttons_held -= 1
+            if not self._buttons_held:
+                self._update_buttons()
+
     def _update_buttons(self):
-        if self._closed:
+        if self._closed or self._buttons_held:
             return
         s = self.session
         busy = s.busy
@@ -577,7 +608,9 @@ class RepairWidget(FollowsLayer, BigLayers, RepairLayout):
                                           and self.method_combo.value in TOPOLOGY_METHODS)
         self.keep_labels.enabled = (not busy and not lazy
                                     and self.method_combo.value in KEEP_LABELS_METHODS)
-        self.table.setEnabled(not busy)
+        # a Find does not depend on the importance order or the locks: the table stays usable
+        # (and is not repainted greyed out and back for every Find)
+        self.table.setEnabled(not busy or "find" in getattr(s.job, "kind", ""))
         self.cancel_button.enabled = busy
         self.prev_button.enabled = has_pts
         self.next_button.enabled = has_pts
