@@ -507,9 +507,11 @@ def test_prune_grown_is_the_prune_of_a_grown_image(density):
     orig = (~mask).view(np.uint8).copy()
     cand = np.flatnonzero(ranks != orig)
     a, b = ranks.copy(), ranks.copy()
-    na = _descent_nb.prune_grown(a, cand)
+    mark = np.zeros(a.size, np.uint8)
+    na = _descent_nb.prune_grown(a, cand, mark)
     nb = _descent_nb.prune(b, orig, 1, np.zeros(2, np.uint8), 0, cand)
     assert na == nb and np.array_equal(a, b)
+    assert not mark.any()  # the scratch is zero again for the next user
     assert wc.count_critical(a == 0).total == 0 and ((a == 0) >= mask).all()
 
 
@@ -575,3 +577,95 @@ def test_binary_greedy_starts_from_paper_and_only_saves():
         assert g.stats.changed <= p.stats.changed
         assert (g.image >= mask).all() and wc.count_critical(g.image).total == 0
         assert g.stats.changed == p.stats.changed - g.stats.pruned - g.stats.polished
+
+
+def test_polish_tables_are_the_elements_critical_patterns():
+    # the window build of _descent_nb.polish reads an element's forbidden assignments from
+    # tables: the cube codes (Q9 over 3x3 slabs), the squares' codes (EXT of a cube's), and
+    # FORBID_CUBE / FORBID_SQUARE. Check each against the elements' corners and critical
+    # patterns (ELEMENTS20 / CORNERS20 / CRITICAL20), for random window / rank-0 masks.
+    from wellcomposed import _descent_nb as D
+
+    rng = np.random.default_rng(14)
+    for _ in range(300):
+        wm = int(rng.integers(0, 1 << 27)) & int(rng.integers(0, 1 << 27))
+        z0 = int(rng.integers(0, 1 << 27)) & ~wm
+        for e in range(20):
+            corners = [int(b) for b in D.CORNERS20[e] if b >= 0]
+            inw = sum(((wm >> b) & 1) << i for i, b in enumerate(corners))
+            base = sum(((z0 >> b) & 1) << i for i, b in enumerate(corners))
+            c = e if e < 8 else int(D.SQC[e - 8])
+            lo, sq = 9 * (c >> 2), c & 3
+            ci = int(D.Q9[(wm >> lo) & 511, sq]) | (int(D.Q9[(wm >> (lo + 9)) & 511, sq]) << 4)
+            cb = int(D.Q9[(z0 >> lo) & 511, sq]) | (int(D.Q9[(z0 >> (lo + 9)) & 511, sq]) << 4)
+            if e < 8:
+                assert (ci, cb) == (inw, base)
+                forbid = int(D.FORBID_CUBE[D.TERNARY8[ci] + 2 * D.TERNARY8[cb]])
+            else:
+                assert (int(D.EXT[e - 8, ci]), int(D.EXT[e - 8, cb])) == (inw, base)
+                forbid = int(D.FORBID_SQUARE[(inw << 4) | base])
+            window = [b for b in corners if (wm >> b) & 1]
+            if len(window) > 6:
+                continue  # polish leaves such windows alone
+            want = 0
+            for a in range(1 << len(window)):  # a: the window corners set to rank 0
+                pat = (z0 & int(D.ELEMENTS20[e])) | sum(
+                    1 << b for r, b in enumerate(window) if (a >> r) & 1)
+                if pat in set(int(p) for p in D.CRITICAL20[e] if p >= 0):
+                    want |= 1 << a
+            assert forbid & ((1 << (1 << len(window))) - 1) == want, (e, wm, z0)
+
+
+@pytest.mark.parametrize("n", [5, 400])
+def test_sorted_union_is_the_union_of_sorted_indices(n):
+    # _descent_nb.sorted_union (the polish's index sets): np.union1d, optionally without the
+    # grid's border voxels; few indices are sorted, many read back from the marks (both paths)
+    from wellcomposed import _descent_nb
+
+    shape = (6, 7, 8)
+    size = int(np.prod(shape))
+    rng = np.random.default_rng(n)
+    a = rng.integers(0, size, n)  # repeats, unsorted
+    b = np.sort(rng.choice(size, min(n, size), replace=False))
+    i, j, k = np.unravel_index(np.arange(size), shape)
+    inner = np.flatnonzero((i > 0) & (i < 5) & (j > 0) & (j < 6) & (k > 0) & (k < 7))
+    for interior in (False, True):
+        mark = np.zeros(size, np.uint8)
+        got = _descent_nb.sorted_union(a, b, shape, interior, mark)
+        want = np.union1d(a, b)
+        if interior:
+            want = np.intersect1d(want, inner)
+        assert np.array_equal(got, want) and got.dtype == np.int64
+        assert not mark.any()
+
+
+def test_critical_voxels_raw_holds_the_critical_voxels():
+    from wellcomposed import _descent_nb, detection
+
+    rng = np.random.default_rng(4)
+    mask = rng.random((8, 9, 7)) < 0.4
+    ranks = (~mask).view(np.uint8).copy()
+    origins, _ = detection._repair_queue_binary(ranks)
+    raw = _descent_nb.critical_voxels_raw(ranks, origins)
+    assert np.array_equal(np.unique(raw), _descent_nb.critical_voxels(ranks, origins))
+
+
+def test_greedy_polish_without_jit_is_the_same():
+    # make coverage runs the kernels as plain Python (NUMBA_DISABLE_JIT=1): there the flags
+    # are numpy uint8, so the polish must neither overflow nor wrap; same result as compiled
+    import os
+    import subprocess
+    import sys
+
+    rng = np.random.default_rng(11)
+    mask = np.zeros((7, 7, 8), bool)
+    mask[2:5, 2:5, 2:6] = rng.random((3, 3, 4)) < 0.5
+    want = wc.repair(mask, seed=0, method="greedy")
+    code = ("import sys, numpy as np, wellcomposed as wc; "
+            "m = np.frombuffer(bytes.fromhex(sys.argv[1]), bool).reshape(7, 7, 8); "
+            "r = wc.repair(m, seed=0, method='greedy'); "
+            "print(r.image.tobytes().hex(), r.stats.polished)")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", code, mask.tobytes().hex()], env=env,
+                         check=True, capture_output=True, text=True, timeout=300).stdout.split()
+    assert out[0] == want.image.tobytes().hex() and int(out[1]) == want.stats.polished

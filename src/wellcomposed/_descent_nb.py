@@ -675,6 +675,80 @@ CODES20 = np.array([[c for c in range(256) if CRIT20[e, c]] + [-1] * (8 - int(CR
                     for e in range(20)], np.int64)
 OFFSETS27 = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)],
                      np.int64)
+
+
+# --- the tables of polish's window build (element codes and forbidden assignments) ----------
+
+def _q9():
+    """Q9[s, oy * 2 + oz]: the 2x2 square at (oy, oz) of a 3x3 slab mask s (bit y * 3 + z), as
+    the code bits 2 * b + c of its voxels (oy + b, oz + c); a cube of ELEMENTS20 (cube c = its
+    offsets (ox, oy, oz) = (c >> 2, (c >> 1) & 1, c & 1) + (-1, -1, -1)) has the local code
+    Q9[slab ox, sq] | Q9[slab ox + 1, sq] << 4, its corners in CORNERS20 order."""
+    q = np.zeros((512, 4), np.int64)
+    for s in range(512):
+        for oy in range(2):
+            for oz in range(2):
+                q[s, oy * 2 + oz] = sum(((s >> ((oy + b) * 3 + oz + c)) & 1) << (2 * b + c)
+                                        for b in range(2) for c in range(2))
+    return q
+
+
+def _square_of_cube():
+    """SQC[s]: a cube holding square 8 + s of ELEMENTS20; EXT[s, code]: the square's local code
+    (corners in CORNERS20 order) from that cube's local code."""
+    sqc = np.zeros(12, np.int64)
+    ext = np.zeros((12, 256), np.int64)
+    for s in range(12):
+        bits = [int(b) for b in CORNERS20[8 + s] if b >= 0]
+        for c in range(8):
+            corners = [int(b) for b in CORNERS20[c]]
+            if all(b in corners for b in bits):
+                sqc[s] = c
+                loc = [corners.index(b) for b in bits]
+                break
+        for code in range(256):
+            ext[s, code] = sum(((code >> t) & 1) << i for i, t in enumerate(loc))
+    return sqc, ext
+
+
+def _forbid_table(nc, codes):
+    """FORBID[inw << nc | base] for an element of ``nc`` corners (local codes): ``inw`` the
+    window corners, ``base`` the fixed corners of rank 0: bit a set if the assignment a of the
+    window corners (bit r of a: the r-th window corner in local order) completes one of the
+    critical ``codes``. 0 where ``base`` meets ``inw`` or more than 6 corners are in the window
+    (polish leaves those windows)."""
+    n = 1 << nc
+    inw = np.arange(n * n, dtype=np.int64) >> nc
+    base = np.arange(n * n, dtype=np.int64) & (n - 1)
+    pop = sum((inw >> i) & 1 for i in range(nc))
+    tab = np.zeros(n * n, np.int64)
+    for code in codes[codes >= 0]:
+        a = np.zeros(n * n, np.int64)
+        for i in range(nc):
+            rank = sum((inw >> j) & 1 for j in range(i)) if i else 0
+            a |= (((int(code) & inw) >> i) & 1) << rank
+        ok = ((int(code) & ~inw) == base) & (pop <= 6)
+        tab |= np.where(ok, np.left_shift(np.int64(1), a), 0)
+    tab[(base & inw) != 0] = 0
+    return tab
+
+
+Q9 = _q9().astype(np.uint8)  # small tables: the window build reads them for every voxel
+SQC, EXT = _square_of_cube()
+EXT = EXT.astype(np.uint8)
+POPCOUNT8 = np.array([bin(i).count("1") for i in range(256)], np.uint8)
+# TERNARY8[m] = sum of 3^i over the bits i of m: a cube's (window corners w, fixed rank-0 corners
+# z) pair, disjoint, is the index TERNARY8[w] + 2 * TERNARY8[z] < 3^8 of FORBID_CUBE
+TERNARY8 = np.array([sum(3 ** i for i in range(8) if (m >> i) & 1) for m in range(256)],
+                    np.int64)
+_FULL = _forbid_table(8, CODES20[0])  # every cube has the same local codes
+FORBID_CUBE = np.zeros(3 ** 8, np.int64)
+for _w in range(256):
+    _z = np.flatnonzero((np.arange(256) & _w) == 0)
+    FORBID_CUBE[TERNARY8[_w] + 2 * TERNARY8[_z]] = _FULL[(_w << 8) | _z]
+del _w, _z
+FORBID_SQUARE = _forbid_table(4, CODES20[8])  # every square has the same local codes
+
 WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
 POLISH_PASSES = 3
 _POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index << _LOC
@@ -774,17 +848,18 @@ def polish(ranks, pool, window, passes, stats):
     x = np.zeros(window, np.int64)
     best_x = np.zeros(window, np.int64)
     locb = np.empty(27, np.int64)
-    wbit = np.empty(8, np.int64)
+    ci = np.empty(8, np.int64)  # the 8 cubes' local codes of the window voxels
+    cb = np.empty(8, np.int64)  # ... and of the fixed rank-0 voxels
     for s in pool:
         flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0)
     saved = 0
     for _ in range(passes):
         gain = 0
         for s in pool:
-            f = flat[s]
+            f = np.int64(flat[s])  # int64: pure Python (NUMBA_DISABLE_JIT) must not wrap
             if (f & 1) != 0 or (f & _DIRTY) == 0:
                 continue
-            flat[s] = f & ~_DIRTY
+            flat[s] = f & (255 ^ _DIRTY)
             if (f & _COVERED) != 0:  # in a window solved without gain since it changed
                 continue
             # the window: breadth-first over pool voxels
@@ -798,7 +873,7 @@ def polish(ranks, pool, window, passes, stats):
                 head += 1
                 for b in range(27):
                     u = v + offs[b]
-                    g = flat[u]
+                    g = np.int64(flat[u])
                     if (g >> _LOC) != 0 or (g & _POOL) == 0 or n == window:
                         continue
                     n += 1
@@ -827,11 +902,11 @@ def polish(ranks, pool, window, passes, stats):
             wide = False
             for p in range(n):
                 v = W[p]
-                fixed = 0
                 wm = 0
+                z0 = 0
                 earlier = 0
                 for b in range(27):
-                    g = flat[v + offs[b]]
+                    g = np.int64(flat[v + offs[b]])
                     loc = (g >> _LOC) - 1
                     if loc >= 0:
                         wm |= 1 << b
@@ -839,45 +914,48 @@ def polish(ranks, pool, window, passes, stats):
                         if loc < p:
                             earlier |= 1 << b
                     elif (g & 1) == 0:
-                        fixed |= 1 << b
+                        z0 |= 1 << b
+                # the local codes of the cubes (those of the squares: from a cube's, EXT), then
+                # the forbidden assignments of each element by one table look-up
+                done = 0  # the cubes whose codes are computed (only those of needed elements)
                 for e in range(20):
                     if ELEMENTS20[e] & earlier:
                         continue
-                    k = 0
-                    last = p
-                    base = 0  # local corner bits (of CORNERS20[e]) of the fixed rank-0 voxels
-                    inw = 0  # local corner bits of the window voxels
-                    for c in range(N_CORNERS20[e]):
-                        b = CORNERS20[e, c]
-                        if (wm >> b) & 1:
-                            e_loc[ne, k] = locb[b]
-                            wbit[k] = 1 << c
-                            inw |= 1 << c
-                            k += 1
-                            last = max(last, locb[b])
-                        elif (fixed >> b) & 1:
-                            base |= 1 << c
+                    c = e if e < 8 else SQC[e - 8]
+                    if not (done >> c) & 1:
+                        done |= 1 << c
+                        lo = 9 * (c >> 2)
+                        sq = c & 3
+                        ci[c] = np.int64(Q9[(wm >> lo) & 511, sq]) | (
+                            np.int64(Q9[(wm >> (lo + 9)) & 511, sq]) << 4)
+                        cb[c] = np.int64(Q9[(z0 >> lo) & 511, sq]) | (
+                            np.int64(Q9[(z0 >> (lo + 9)) & 511, sq]) << 4)
+                    if e < 8:
+                        inw = ci[c]
+                        forbid = FORBID_CUBE[TERNARY8[inw] + 2 * TERNARY8[cb[c]]]
+                    else:
+                        inw = np.int64(EXT[e - 8, ci[c]])
+                        forbid = FORBID_SQUARE[(inw << 4) | np.int64(EXT[e - 8, cb[c]])]
+                    k = np.int64(POPCOUNT8[inw])
                     if k > 6:  # 2^k assignments do not fit the mask: leave the window
                         wide = True
                         break
-                    # the assignments of the window voxels that complete a critical code
-                    forbid = 0
-                    for q in range(8):
-                        code = CODES20[e, q]
-                        if code < 0:
-                            break
-                        if (code & ~inw) != base:
-                            continue
-                        a = 0
-                        for r in range(k):
-                            if code & wbit[r]:
-                                a |= 1 << r
-                        forbid |= 1 << a
                     if forbid == 0:
                         continue
                     if k == 1:
-                        allowed[e_loc[ne, 0]] &= ~forbid
+                        allowed[p] &= ~forbid
                         continue
+                    last = p
+                    r = 0
+                    t = inw
+                    while t:
+                        i = np.int64(POPCOUNT8[(t & -t) - 1])
+                        t &= t - 1
+                        loc = locb[CORNERS20[e, i]]
+                        e_loc[ne, r] = loc
+                        r += 1
+                        if loc > last:
+                            last = loc
                     e_forbid[ne] = forbid
                     e_n[ne] = k
                     e_done[ne] = last
@@ -945,15 +1023,15 @@ def polish(ranks, pool, window, passes, stats):
                 flat[W[p]] &= 15
             if best < c0:
                 for p in range(n):
-                    g = flat[W[p]]
+                    g = np.int64(flat[W[p]])
                     if (g & 1) == best_x[p]:  # changed: seeds again
-                        flat[W[p]] = (g & (14 & ~_COVERED)) | (1 - best_x[p]) | _DIRTY
+                        flat[W[p]] = (g & (14 & (255 ^ _COVERED))) | (1 - best_x[p]) | _DIRTY
                 gain += c0 - best
             else:
                 for p in range(n):
                     flat[W[p]] |= _COVERED
         for s in pool:
-            flat[s] &= ~_COVERED
+            flat[s] &= 255 ^ _COVERED
         saved += gain
         stats[1] += 1
         if gain == 0:
@@ -973,7 +1051,15 @@ FACE_CORNERS = np.array([[0, 1, 2, 3], [0, 1, 4, 5], [0, 2, 4, 6]], np.int64)
 def critical_voxels(ranks, origins):
     """The rank-1 voxels of the critical squares and cubes of J(p) for the origins ``p``
     (linear indices) of a two-rank image, each once, in increasing linear index (sorted, no
-    scratch volume). The polish pool starts from them."""
+    scratch volume)."""
+    out = critical_voxels_raw(ranks, origins)
+    return _sorted_distinct(out)
+
+
+@njit(cache=True, nogil=True)
+def critical_voxels_raw(ranks, origins):
+    """:func:`critical_voxels` unsorted, repeats allowed (for :func:`sorted_union`): the polish
+    pool starts from them."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
     out = np.empty(8 * origins.shape[0], np.int64)
@@ -1009,7 +1095,43 @@ def critical_voxels(ranks, origins):
             if (hit >> t) & 1 and ((code >> t) & 1) == 0:
                 out[n] = p + ((t >> 2) & 1) * plane + ((t >> 1) & 1) * n2 + (t & 1)
                 n += 1
-    return _sorted_distinct(out[:n])
+    return out[:n]
+
+
+@njit(cache=True, nogil=True)
+def sorted_union(a, b, shape, interior, mark):
+    """The distinct linear indices of ``a`` and ``b`` in increasing order (``interior``: only
+    those off the grid's border). ``mark``: one zero byte per voxel, zero again on return; the
+    indices are sorted when few, else read back from the marks in order (as :func:`around`)."""
+    n0, n1, n2 = shape
+    out = np.empty(a.shape[0] + b.shape[0], np.int64)
+    n = 0
+    na = a.shape[0]
+    for t in range(out.shape[0]):
+        v = a[t] if t < na else b[t - na]
+        if mark[v]:
+            continue
+        if interior:
+            i = v // (n1 * n2)
+            j = (v // n2) % n1
+            k = v % n2
+            if not (0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1):
+                continue
+        mark[v] = 1
+        out[n] = v
+        n += 1
+    if 16 * n < mark.shape[0]:
+        out = np.sort(out[:n])
+        for t in range(n):
+            mark[out[t]] = 0
+        return out
+    n = 0
+    for v in range(mark.shape[0]):
+        if mark[v]:
+            mark[v] = 0
+            out[n] = v
+            n += 1
+    return out[:n]
 
 
 @njit(cache=True, nogil=True)
@@ -1025,7 +1147,7 @@ def _sorted_distinct(a):
 
 
 @njit(cache=True, nogil=True)
-def prune_grown(ranks, candidates):
+def prune_grown(ranks, candidates, mark):
     """:func:`prune` of a two-rank image that only grew rank 0: ``candidates`` (increasing
     linear indices) hold every voxel of rank 0 that was of rank 1 in the input, so the input
     rank of each is 1 and no copy of the input is needed. Gives them rank 1 back, in repeated
@@ -1033,21 +1155,24 @@ def prune_grown(ranks, candidates):
 
     The test reads only the voxel's 3x3x3 block, so a later pass re-tests only the candidates
     next to a revert made since their last test (the others would fail again): the same
-    reverts as full passes, in the same order."""
+    reverts as full passes, in the same order. ``mark``: one zero byte per voxel, zero again
+    on return (bit 1: a candidate, bit 0: to test)."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
+    size = mark.shape[0]
     vals = np.empty(27, np.int64)
     n = candidates.shape[0]
-    dirty = np.ones(n, np.uint8)
+    for v in candidates:
+        mark[v] = 3
     reverts = 0
     again = True
     while again:
         again = False
         for q in range(n):
-            if dirty[q] == 0:
-                continue
-            dirty[q] = 0
             v = candidates[q]
+            if (mark[v] & 1) == 0:
+                continue
+            mark[v] = 2
             i = v // plane
             j = (v // n2) % n1
             k = v % n2
@@ -1062,7 +1187,8 @@ def prune_grown(ranks, candidates):
                     for b in range(-1, 2):
                         for c in range(-1, 2):
                             u = v + a * plane + b * n2 + c
-                            t = np.searchsorted(candidates, u)
-                            if t < n and candidates[t] == u:
-                                dirty[t] = 1
+                            if 0 <= u < size and mark[u] == 2:
+                                mark[u] = 3
+    for v in candidates:
+        mark[v] = 0
     return reverts
