@@ -1654,6 +1654,10 @@ def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, ou
     around = np.empty(26, np.int64)
     size = _fix_flood(flat, L, dims, seed, budget, visited, comp)
     n = 0
+    # a voxel tried and refused is flagged (8) and not tried again from the next piece voxel
+    # (nothing its test reads changes during the loop: the same answer)
+    refused = np.empty(26 * min(size, budget) + 1, np.int64)
+    n_ref = 0
     if size <= budget:
         for u in range(size):
             i = comp[u] // (n1 * n2)
@@ -1666,7 +1670,7 @@ def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, ou
                         if not (0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2):
                             continue
                         w = (ii * n1 + jj) * n2 + kk
-                        if flat[w] == L or visited[w] & 4 or n >= out.shape[0]:
+                        if flat[w] == L or visited[w] & 12 or n >= out.shape[0]:
                             continue
                         n_w = _neighbours_of(flat, L, dims, w, 1, around)
                         touches = False
@@ -1678,8 +1682,14 @@ def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, ou
                             visited[w] |= 4
                             out[n] = w
                             n += 1
+                        else:
+                            visited[w] |= 8
+                            refused[n_ref] = w
+                            n_ref += 1
     for u in range(n):
         visited[out[u]] = 0
+    for u in range(n_ref):
+        visited[refused[u]] = 0
     for u in range(min(size, budget + 1)):
         visited[comp[u]] = 0
     return n

@@ -11,7 +11,7 @@ from . import _descent_nb, _labels_nb, _repair_nb
 from ._labels import from_ranks, label_values, to_ranks
 from ._tables import CASE_NAMES
 from ._validation import as_volume, native_c_contiguous
-from .detection import count_critical_labels
+from .detection import _map_slabs, count_critical_labels
 
 __all__ = [
     "METHODS",
@@ -723,17 +723,29 @@ def _verify_breaks(breaks, image, ranks, flat, values, used, where):
     if out_flat.dtype == np.bool_:
         out_flat = out_flat.view(np.uint8)
     where = np.asarray(where, np.int64)
-    lo = np.empty(3, np.int64)
-    hi = np.empty(3, np.int64)
+    labels = list(breaks)
+
+    def check(s, i0, i1):  # the labels [i0, i1): (found, intact) each (the kernels are nogil)
+        lo = np.empty(3, np.int64)
+        hi = np.empty(3, np.int64)
+        res = []
+        for label in labels[i0:i1]:
+            value = vals[rank_of[label]]
+            b_value = out_flat.dtype.type(value)
+            found = _repair_nb.change_box(flat, value, out_flat, b_value, ranks.shape, where,
+                                          _VERIFY_MAX, lo, hi)
+            res.append((found, found == 1 and _repair_nb.label_intact(
+                flat, value, out_flat, b_value, ranks.shape, lo, hi)))
+        return res
+
+    # one label per task, on the scan's threads (each label's answer is its own: the result
+    # does not depend on the number of threads or the order they finish in)
+    checked = [r for part in _map_slabs(check, [(i, i + 1) for i in range(len(labels))],
+                                        threads=None, progress=None) for r in part]
     out = dict(breaks)
     unchecked = []
-    for label in list(breaks):
-        value = vals[rank_of[label]]
-        b_value = out_flat.dtype.type(value)
-        found = _repair_nb.change_box(flat, value, out_flat, b_value, ranks.shape, where,
-                                      _VERIFY_MAX, lo, hi)
-        if found == 0 or (found == 1 and _repair_nb.label_intact(
-                flat, value, out_flat, b_value, ranks.shape, lo, hi)):
+    for label, (found, intact) in zip(labels, checked):
+        if found == 0 or intact:
             del out[label]
         elif found < 0:
             unchecked.append(label)
