@@ -1491,6 +1491,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
     around = np.empty(26, np.int64)
     undo_at = np.empty(budget + 1, np.int64)
     undo_rank = np.empty(budget + 1, np.int64)
+    refused = np.empty(26 * (budget + 1), np.int64)
     n_moved = 0
     n_bridged = 0
     n_dissolved = 0
@@ -1538,9 +1539,14 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
                 for u in range(size):
                     visited[comp[u]] = 0
                 continue
-            # reconnect it: a voxel next to F and to L outside F
+            # reconnect it: a voxel next to F and to L outside F (the first in this order that
+            # may move; one refused is flagged 8 and not tested again: its test reads nothing
+            # that changes during the search, so the answer is the same)
             bridge = -1
+            n_ref = 0
             for u in range(size):
+                if bridge >= 0:
+                    break
                 i = comp[u] // (n1 * n2)
                 j = (comp[u] // n2) % n1
                 k = comp[u] % n2
@@ -1552,7 +1558,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
                                                    and 0 <= kk < n2):
                                 continue
                             w = (ii * n1 + jj) * n2 + kk
-                            if flat[w] == L:
+                            if flat[w] == L or visited[w] & 8:
                                 continue
                             # w must touch L outside F
                             n_w = _neighbours_of(flat, L, dims, w, 1, around)
@@ -1564,6 +1570,12 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
                                     ranks, w, L, frozen, topo, n_ranks, False, vals, mark,
                                     stack, True, monotone):
                                 bridge = w
+                            else:
+                                visited[w] |= 8
+                                refused[n_ref] = w
+                                n_ref += 1
+            for u in range(n_ref):
+                visited[refused[u]] = visited[refused[u]] & 247
             if bridge >= 0:
                 flat[bridge] = L
                 moved[n_moved] = bridge
