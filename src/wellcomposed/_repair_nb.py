@@ -1527,6 +1527,10 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
             s = g_seed[a]
             if flat[s] != L:
                 continue  # dissolved already
+            if g_size[a] > budget:
+                # too big (and still so: since the grouping, L only gained voxels, by bridges,
+                # or lost whole pieces of at most ``budget`` voxels): no second flood
+                continue
             size = _fix_flood(flat, L, dims, s, budget, visited, comp)
             if size > budget:
                 for u in range(budget + 1):

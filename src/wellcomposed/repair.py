@@ -724,28 +724,33 @@ def _verify_breaks(breaks, image, ranks, flat, values, used, where):
         out_flat = out_flat.view(np.uint8)
     where = np.asarray(where, np.int64)
     labels = list(breaks)
-
-    def check(s, i0, i1):  # the labels [i0, i1): (found, intact) each (the kernels are nogil)
+    boxes = []  # (found, lo, hi) per label: change_box is cheap next to label_intact
+    for label in labels:
+        value = vals[rank_of[label]]
         lo = np.empty(3, np.int64)
         hi = np.empty(3, np.int64)
-        res = []
-        for label in labels[i0:i1]:
-            value = vals[rank_of[label]]
-            b_value = out_flat.dtype.type(value)
-            found = _repair_nb.change_box(flat, value, out_flat, b_value, ranks.shape, where,
-                                          _VERIFY_MAX, lo, hi)
-            res.append((found, found == 1 and _repair_nb.label_intact(
-                flat, value, out_flat, b_value, ranks.shape, lo, hi)))
-        return res
+        found = _repair_nb.change_box(flat, value, out_flat, out_flat.dtype.type(value),
+                                      ranks.shape, where, _VERIFY_MAX, lo, hi)
+        boxes.append((found, lo, hi))
+    # the boxes to check, biggest first, one per task on the scan's threads (the kernel is
+    # nogil; each label's answer is its own, whatever the threads and the order they finish)
+    todo = sorted((i for i, b in enumerate(boxes) if b[0] == 1),
+                  key=lambda i: (-int(np.prod(boxes[i][2] - boxes[i][1])), i))
 
-    # one label per task, on the scan's threads (each label's answer is its own: the result
-    # does not depend on the number of threads or the order they finish in)
-    checked = [r for part in _map_slabs(check, [(i, i + 1) for i in range(len(labels))],
-                                        threads=None, progress=None) for r in part]
+    def check(s, i0, i1):
+        i = todo[s]
+        value = vals[rank_of[labels[i]]]
+        return _repair_nb.label_intact(flat, value, out_flat, out_flat.dtype.type(value),
+                                       ranks.shape, boxes[i][1], boxes[i][2])
+
+    intact = [False] * len(labels)
+    for i, ok in zip(todo, _map_slabs(check, [(0, 0)] * len(todo), threads=None,
+                                      progress=None)):
+        intact[i] = ok
     out = dict(breaks)
     unchecked = []
-    for label, (found, intact) in zip(labels, checked):
-        if found == 0 or intact:
+    for label, (found, _, _), ok in zip(labels, boxes, intact):
+        if found == 0 or ok:
             del out[label]
         elif found < 0:
             unchecked.append(label)
