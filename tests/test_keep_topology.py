@@ -346,3 +346,38 @@ def test_labels_too_big_to_check_are_listed_as_unchecked(monkeypatch):
         assert res.stats.topology_unchecked == ()
         found += len(tight.stats.topology_unchecked)
     assert found  # some label had to be listed unchecked
+
+
+def test_report_check_does_not_depend_on_the_threads(monkeypatch):
+    """The per-label checks of the report run on the scan's threads: with 1 and with 3 threads
+    the report (topology_breaks, topology_unchecked) and the image are the same, and every
+    label dropped from it keeps its components and cavities (whole-image check)."""
+    import importlib
+
+    rp = importlib.import_module("wellcomposed.repair")
+    orig = rp._verify_breaks
+    checked = []
+
+    def spy(breaks, *args):
+        checked.append(len(breaks))
+        return orig(breaks, *args)
+
+    monkeypatch.setattr(rp, "_verify_breaks", spy)
+    several = 0
+    for case in range(30):
+        rng = np.random.default_rng(300 + case)
+        a = _blocky(rng, (14, 13, 12), int(rng.integers(4, 8))).astype(np.int16)
+        runs = []
+        for threads in ("1", "3"):
+            monkeypatch.setenv("WELLCOMPOSED_THREADS", threads)
+            checked.clear()
+            runs.append(wc.repair_labels(a, seed=case, keep_topology=True))
+        several += bool(checked) and checked[0] >= 2
+        one, three = runs
+        np.testing.assert_array_equal(one.image, three.image)
+        assert one.stats.topology_breaks == three.stats.topology_breaks
+        assert one.stats.topology_unchecked == three.stats.topology_unchecked == ()
+        for label in np.unique(a).tolist():
+            if label not in one.stats.topology_breaks:
+                assert split_or_new(a, one.image, label) is None, (case, label)
+    assert several  # some repair had several labels to check
