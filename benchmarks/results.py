@@ -872,9 +872,16 @@ configuration" from the cubes of the change only, removals' strictness from thei
 tests, the 17³ window flooded as bit rows near the flood only. What is left: the kernel's
 keep_topology work (about 2.5× `paper`'s kernel) and, on Voronoi, the report check (about 15 ms:
 whole-box labelling of four parcels) and on parcellation(200) the fix-up's path bridges (about
-30 ms), each as big as the kernel's extra there. The table's `× paper time` is the whole call;
-on this loaded machine it moves by about ±0.3 from run to run. The ≤ 2× target is met on
-some data sets and runs, not on all, and not with margin.
+30 ms), each as big as the kernel's extra there. Then (kt4, same output on every data set and seeds 0-2):
+the report check runs one label per task on the scan's thread pool (Voronoi 15-17 → 10-12 ms
+with the second core free), and the fix-up's bridge searches test a refused voxel once instead
+of once per neighbouring piece voxel (`bridge_candidates` 6 → 2.6 ms, `fix_splits` 10 → 5-6 ms
+on parcellation(200)). The table's `× paper time` is the whole call. On the idle machine (load
+0.6-1.0, the lead's two runs after merging everything, 17:14-17:18 UTC): tissue 2.02 / 1.96,
+parcellation(84) 1.71 / 1.74, Voronoi 1.99 / 2.08, parcellation(200) 1.98 / 2.00 (before kt4:
+2.13, 1.80, 2.20, 2.33). `paper` runs its scans on two threads, most of keep_topology's extra
+work on one, so the ratio is worse on an idle machine than on a loaded one. The ≤ 2× target is
+met on one data set with margin and at the limit on the other three: not met.
 """
 
 #: the fix-up's path bridges: what they cost, measured by hand (2026-12-16, shared machine)
