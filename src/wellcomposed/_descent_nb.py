@@ -517,6 +517,24 @@ def descent(ranks, orig, keep, mode, frozen, simple, candidates, seed, log, stat
 
 
 @njit(cache=True, nogil=True)
+def _marked_in_order(mark, out, n):
+    """``out[:n]`` (the voxels set in ``mark``, each once) put in increasing order, and ``mark``
+    cleared; returns ``n``. Sorted when few, else read back from the marks in order."""
+    if 16 * n < mark.shape[0]:
+        out[:n] = np.sort(out[:n])
+        for t in range(n):
+            mark[out[t]] = 0
+        return n
+    n = 0
+    for v in range(mark.shape[0]):
+        if mark[v]:
+            mark[v] = 0
+            out[n] = v
+            n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
 def around(points, shape, reach, extra, out, mark):
     """Distinct linear indices of the in-grid voxels p + (a, b, c), a, b, c in ``reach``, for
     the points (linear indices), together with the ``extra`` indices, in increasing order.
@@ -545,18 +563,7 @@ def around(points, shape, reach, extra, out, mark):
                             mark[v] = 1
                             out[n] = v
                             n += 1
-    if 16 * n < mark.shape[0]:
-        out[:n] = np.sort(out[:n])
-        for t in range(n):
-            mark[out[t]] = 0
-        return n
-    n = 0
-    for v in range(mark.shape[0]):
-        if mark[v]:
-            mark[v] = 0
-            out[n] = v
-            n += 1
-    return n
+    return _marked_in_order(mark, out, n)
 
 
 @njit(cache=True, nogil=True)
@@ -1120,18 +1127,7 @@ def sorted_union(a, b, shape, interior, mark):
         mark[v] = 1
         out[n] = v
         n += 1
-    if 16 * n < mark.shape[0]:
-        out = np.sort(out[:n])
-        for t in range(n):
-            mark[out[t]] = 0
-        return out
-    n = 0
-    for v in range(mark.shape[0]):
-        if mark[v]:
-            mark[v] = 0
-            out[n] = v
-            n += 1
-    return out[:n]
+    return out[:_marked_in_order(mark, out, n)]
 
 
 @njit(cache=True, nogil=True)

@@ -222,18 +222,8 @@ def _update_room(vals_before, vals_after, t, s_all, i, j, k, n1, n2, buf, starts
     """Book-keeping for rank t after a change: eliminated, created, and the origin of every
     configuration created pushed (once, increasing linear index) to queue t, which has room
     for 27 (see _reserve)."""
-    before = _block_mask(vals_before, t)
-    after = _block_mask(vals_after, t)
-    s = (before ^ after) & s_all
-    stats[ELIMINATED] += _count_touching(before, s)
-    created = 0
-    for o in range(27):
-        n = _touching_in(after, s, o)
-        if n:
-            created += n
-            _push_room(buf, starts, tails, t,
-                       ((i - 1 + o // 9) * n1 + (j - 1 + (o // 3) % 3)) * n2 + k - 1 + o % 3)
-    stats[CREATED] += created
+    _update_masks(_block_mask(vals_before, t), _block_mask(vals_after, t), t, s_all, i, j, k,
+                  n1, n2, buf, starts, tails, stats)
 
 
 @njit(cache=True, nogil=True, inline="always")
