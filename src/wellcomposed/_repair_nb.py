@@ -874,7 +874,7 @@ def _step_eval(vals, b, new, topo, ranks, i, j, k, mark, stack, big):
     return 2 if strict else 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _change_eval(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big):
     """_step_eval over the steps of a change, one at a time in increasing b: 0 if a step may
     break a label, 1 if all keep components and cavities, 2 if all are simple points.
@@ -895,7 +895,7 @@ def _change_eval(vals, tmp, s, targets, topo, ranks, i, j, k, mark, stack, big):
     return worst
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _change_simple(vals, tmp, s, targets, topo):
     """Whether every voxel step of the change is a simple point for both labels involved
     (_is_simple: their tunnels do not change either); local, no window. ``tmp`` as in
@@ -951,7 +951,7 @@ def _popcount(x):
     return n
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _config_ranks(code, t, before, out):
     """The distinct ranks of the voxels of the critical configurations of J(q) (pattern
     ``code``) that contain cube bit t, ascending, in out[:n]; returns n (at most 8)."""
@@ -973,7 +973,7 @@ def _config_ranks(code, t, before, out):
     return n
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j, k, dims,
                      tmp, targets, ranks, mark, stack, big, cands):
     """keep_topology's removal of the voxels of ``cm`` (cube bits) from rank r: the rank each
@@ -1040,7 +1040,7 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, dims, vals,
                  before, buf, starts, caps, heads, tails, rng, stats, scratch, cand_s, cand_t,
                  out, mark, stack):
