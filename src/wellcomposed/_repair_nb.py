@@ -1042,8 +1042,8 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
 
 @njit(cache=True, nogil=True, inline="always")
 def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, dims, vals,
-                 before, buf, starts, caps, heads, tails, rng, stats, scratch, cand_s, cand_t,
-                 out, mark, stack):
+                 before, buf, starts, caps, heads, tails, rng, stats, tmp, targets, rcands,
+                 scratch, cand_s, cand_t, out, mark, stack):
     """keep_topology's version of one pop of the paper's loop at a critical J(q) of rank r.
 
     Candidates: the growth choices B'(q) (§5's table, voxels of less important unlocked
@@ -1054,14 +1054,11 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
     growth before removal, then at random. Nothing is changed here: returns (status, s)
     and the new rank of each block voxel of ``s`` in ``out``; status 0 no candidate at all
     (stuck on locks), 1 keeps the topology, 2 a change logged as unsafe (segment keep + 1).
-    ``scratch`` (6, 67), ``cand_s`` (24,), ``cand_t`` (18, 64): work space (``cand_s[12:]``
-    and ``scratch[3]`` also sort B'(q) first).
+    ``tmp``, ``targets``, ``rcands`` (67 each), ``scratch`` (3, 67: the candidates' keys, ties
+    and kinds), ``cand_s`` (24,), ``cand_t`` (18, 64): work space (``cand_s[12:]`` and
+    ``scratch[1]`` also sort B'(q) first); made once per run, indexed in place (a view made
+    per pop costs a reference count taken and dropped).
     """
-    tmp = scratch[0]
-    targets = scratch[1]
-    cand_key = scratch[2]
-    ties = scratch[3]
-    cand_up = scratch[4]
     for b in range(64):  # the helpers below then only restore the centre cube
         tmp[b] = vals[b]
     # first with the small windows only; the large one (slower) only if nothing is good then
@@ -1084,16 +1081,16 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             new = _any_touching(m | s, s)
             cheap = ((1 if new else 0) << 12) | _popcount(s)
             w = n_allowed
-            while w > 0 and ties[w - 1] > cheap:  # insertion sort of (cheap, s)
-                ties[w] = ties[w - 1]
+            while w > 0 and scratch[1, w - 1] > cheap:  # insertion sort of (cheap, s)
+                scratch[1, w] = scratch[1, w - 1]
                 cand_s[12 + w] = cand_s[12 + w - 1]
                 w -= 1
-            ties[w] = cheap
+            scratch[1, w] = cheap
             cand_s[12 + w] = s
             n_allowed += 1
         best_good = 1 << 20
         for u in range(n_allowed):
-            cheap = ties[u]
+            cheap = scratch[1, u]
             if cheap > best_good:
                 break
             s = cand_s[12 + u]
@@ -1104,8 +1101,8 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             if ev > 0 and key < best_good:
                 best_good = key
             cand_s[n] = s
-            cand_key[n] = key
-            cand_up[n] = 0
+            scratch[0, n] = key
+            scratch[2, n] = 0
             for w in range(8):
                 cand_t[n, _CENTRE_SORTED[w]] = r
             n += 1
@@ -1117,10 +1114,10 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
         # chosen and is not evaluated (the choice is the same as with every key computed)
         best_key = 1 << 20
         for c in range(n_grow):
-            if cand_key[c] < (1 << 11):
+            if scratch[0, c] < (1 << 11):
                 settled = True
-            if cand_key[c] < best_key:
-                best_key = cand_key[c]
+            if scratch[0, c] < best_key:
+                best_key = scratch[0, c]
         if not settled and 0 < r < n_ranks - 1:
             # growth into more important ranks (a demotion of their voxels), only when it keeps
             # every label's topology: a thin strand of r squeezed between more important labels
@@ -1158,10 +1155,10 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                 if ev == 0:
                     continue
                 cand_s[n] = s
-                cand_key[n] = low | ((0 if ev == 2 else 1) << 11)
-                if cand_key[n] < best_key:
-                    best_key = cand_key[n]
-                cand_up[n] = 1  # growth with a demotion
+                scratch[0, n] = low | ((0 if ev == 2 else 1) << 11)
+                if scratch[0, n] < best_key:
+                    best_key = scratch[0, n]
+                scratch[2, n] = 1  # growth with a demotion
                 for w in range(8):
                     cand_t[n, _CENTRE_SORTED[w]] = r
                 n += 1
@@ -1174,7 +1171,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             if low > best_key:
                 continue
             if not _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j,
-                                    k, dims, tmp, targets, ranks, mark, stack, big, scratch[5]):
+                                    k, dims, tmp, targets, ranks, mark, stack, big, rcands):
                 continue
             good = targets[64] == 1
             if n_grow > 0 and not good:
@@ -1188,36 +1185,36 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                     _change_simple(vals, tmp, s, targets, topo)):
                 key -= 1 << 11
             cand_s[n] = s
-            cand_key[n] = key
+            scratch[0, n] = key
             if key < best_key:
                 best_key = key
-            cand_up[n] = 2 + targets[65]  # 2 removal, 3 removal with a demotion
+            scratch[2, n] = 2 + targets[65]  # 2 removal, 3 removal with a demotion
             for w in range(8):
                 b = _CENTRE_SORTED[w]
                 cand_t[n, b] = targets[b]
             n += 1
         any_good = False
         for c in range(n):
-            if cand_key[c] < (1 << 13):
+            if scratch[0, c] < (1 << 13):
                 any_good = True
         if any_good:
             break
     if n == 0:
         return 0, _U0
-    best = cand_key[0]
+    best = scratch[0, 0]
     for c in range(1, n):
-        if cand_key[c] < best:
-            best = cand_key[c]
+        if scratch[0, c] < best:
+            best = scratch[0, c]
     n_t = 0
     for c in range(n):
-        if cand_key[c] == best:
-            ties[n_t] = c
+        if scratch[0, c] == best:
+            scratch[1, n_t] = c
             n_t += 1
-    c = ties[0] if n_t == 1 else ties[below(rng, n_t)]
+    c = scratch[1, 0] if n_t == 1 else scratch[1, below(rng, n_t)]
     s = cand_s[c]
-    removing = cand_up[c] >= 2
+    removing = scratch[2, c] >= 2
     status = 1
-    if cand_up[c] == 1 or cand_up[c] == 3:  # a demotion: flag its voxels (at most once each)
+    if scratch[2, c] == 1 or scratch[2, c] == 3:  # a demotion: flag its voxels (at most once each)
         n0, n1, n2 = dims
         for w in range(8):
             b = _CENTRE_SORTED[w]
@@ -1974,7 +1971,10 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
     for t in range(topo.shape[0]):
         if topo[t]:
             use_topo = True
-    scratch = np.empty((6, 67), np.int64)
+    t_tmp = np.empty(67, np.int64)  # (topo) work space of _repair_topo
+    t_targets = np.empty(67, np.int64)
+    t_cands = np.empty(67, np.int64)
+    t_scratch = np.empty((3, 67), np.int64)
     cand_s = np.empty(24, np.uint64)
     cand_t = np.empty((18, 64), np.int64)
     new_rank = np.empty(64, np.int64)
@@ -2034,8 +2034,8 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                 buf = _reserve(buf, starts, caps, heads, tails, keep + 1, 16)
             status, s = _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j,
                                      k, dims, vals, before, buf, starts, caps, heads, tails,
-                                     rng, stats, scratch, cand_s, cand_t, new_rank, wmark,
-                                     wstack)
+                                     rng, stats, t_tmp, t_targets, t_cands, t_scratch, cand_s,
+                                     cand_t, new_rank, wmark, wstack)
             if status == 0:
                 stats[STUCK_ORIGIN] = q
                 stats[STUCK_RANK] = r
