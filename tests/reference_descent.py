@@ -563,18 +563,22 @@ def ref_repair_labels_method(labels, seed, method, order=None, locked=(), trace=
 
 POLISH_WINDOW = 15
 POLISH_PASSES = 3
+POLISH_SLAB = 15  # the seeds' order: see ref_polish
+POLISH_PHASES = 3
 OFFSETS27 = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)]
 
 
-def ref_polish(rank, pool, shape, window=POLISH_WINDOW, passes=POLISH_PASSES):
+def ref_polish(rank, pool, shape, window=POLISH_WINDOW, passes=POLISH_PASSES,
+               slab=POLISH_SLAB, phases=POLISH_PHASES):
     """docs/algorithm.md, "polish": windows of at most ``window`` pool voxels (breadth-first from
     a changed seed over 26-neighbours), each replaced by the first assignment, in
     lexicographic order (window voxels by increasing linear index; per voxel bit 0 = rank 1
     before bit 1 = rank 0), of the fewest rank-0 voxels that leaves no square or cube through
     the window critical, when that is fewer than now. ``pool``: voxels off the grid's border.
-    Returns the voxels saved."""
+    Seeds in each pass: by slab (``slab`` planes along axis 0; slab t in phase t % ``phases``)
+    phase by phase, slab by slab, then by increasing linear index. Returns the voxels saved."""
     lin = lambda u: linear_index(u, shape)  # noqa: E731
-    pool = sorted(pool, key=lin)
+    pool = sorted(pool, key=lambda u: (u[0] // slab % phases, u[0] // slab, lin(u)))
     in_pool = set(pool)
     dirty = {v for v in pool if rank[v] == 0}
     saved = 0

@@ -758,6 +758,11 @@ FORBID_SQUARE = _forbid_table(4, CODES20[8])  # every square has the same local 
 
 WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
 POLISH_PASSES = 3
+# the polish's seeds in slabs of POLISH_SLAB planes along axis 0, slab t in phase t % POLISH_PHASES:
+# the slabs of one phase are (POLISH_PHASES - 1) * POLISH_SLAB >= 2 * WINDOW - 1 planes apart,
+# so they may run at the same time (see polish); the result does not depend on the threads
+POLISH_SLAB = 15
+POLISH_PHASES = 3
 _POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index << _LOC
 
 
@@ -819,18 +824,23 @@ def _solve_window(n, best, allowed, forced, e_forbid, e_n, e_loc, start, order, 
 
 
 @njit(cache=True, nogil=True)
-def polish(ranks, pool, window, passes, stats):
-    """Re-solve windows of the well-composed two-rank image ``ranks`` (uint8 0/1) exactly.
+def polish(ranks, pool, lo, hi, window, stats):
+    """One pass of the exact re-solve of windows of the well-composed two-rank image ``ranks``
+    (uint8 0/1, its flag bits set by :func:`polish_flags`) over the seeds ``pool[lo:hi]``.
 
     ``pool``: increasing linear indices of the voxels that may take either rank, all of input
     rank 1 and none on the grid's border (so every square and cube through one is in the
-    grid); the changed voxels among them. In pool order, every changed voxel not in a window
-    solved without gain since it last changed seeds a window: itself, then pool voxels by
-    breadth-first search over 26-neighbours (in increasing offset order), up to ``window``
-    voxels. Windows holding one changed voxel are skipped (``prune`` covers them), and so are
-    windows with an element holding more than 6 window voxels. The voxels an improvement
-    changed seed again; at most ``passes`` passes, stopping after one without gain.
-    ``stats``: windows solved, passes, voxels saved. Returns the voxels saved.
+    grid); the changed voxels among them. In pool order, every seed that changed and is not in
+    a window solved without gain since it last changed seeds a window: itself, then pool voxels
+    by breadth-first search over 26-neighbours (in increasing offset order), up to ``window``
+    voxels (which may lie outside ``pool[lo:hi]``). Windows holding one changed voxel are
+    skipped (``prune`` covers them), and so are windows with an element holding more than 6
+    window voxels. The voxels an improvement changed seed again (later in this pass when they
+    come later among the seeds). A window reads the voxels within ``window`` planes (along
+    axis 0) of its seed and writes those within ``window - 1``: calls whose seeds are
+    ``2 * window - 1`` planes apart or more may run at the same time (nogil; see
+    repair._polish_windows). ``stats``: windows solved (+= ), and with a 4th entry the search
+    nodes. Returns the voxels saved.
     """
     n0, n1, n2 = ranks.shape
     flat = ranks.reshape(-1)
@@ -857,12 +867,9 @@ def polish(ranks, pool, window, passes, stats):
     locb = np.empty(27, np.int64)
     ci = np.empty(8, np.int64)  # the 8 cubes' local codes of the window voxels
     cb = np.empty(8, np.int64)  # ... and of the fixed rank-0 voxels
-    for s in pool:
-        flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0)
-    saved = 0
-    for _ in range(passes):
-        gain = 0
-        for s in pool:
+    gain = 0
+    if lo < hi:  # (the window body keeps the indentation it had inside the pass loop)
+        for s in pool[lo:hi]:
             f = np.int64(flat[s])  # int64: pure Python (NUMBA_DISABLE_JIT) must not wrap
             if (f & 1) != 0 or (f & _DIRTY) == 0:
                 continue
@@ -1037,16 +1044,22 @@ def polish(ranks, pool, window, passes, stats):
             else:
                 for p in range(n):
                     flat[W[p]] |= _COVERED
-        for s in pool:
+    return gain
+
+
+@njit(cache=True, nogil=True)
+def polish_flags(ranks, pool, lo, hi, mode):
+    """The flag bits of :func:`polish` on the voxels ``pool[lo:hi]``: ``mode`` 0 sets them up
+    (in the pool; to revisit if of rank 0), 1 clears "in a window solved without gain" (the end
+    of a pass), 2 clears every flag (the end)."""
+    flat = ranks.reshape(-1)
+    for s in pool[lo:hi]:
+        if mode == 0:
+            flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0)
+        elif mode == 1:
             flat[s] &= 255 ^ _COVERED
-        saved += gain
-        stats[1] += 1
-        if gain == 0:
-            break
-    for s in pool:
-        flat[s] &= 1
-    stats[2] += saved
-    return saved
+        else:
+            flat[s] &= 1
 
 
 # the corners (bit a*4+b*2+c) of the square of N(p) with normal axis d, in increasing bit: the

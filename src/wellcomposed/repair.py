@@ -271,6 +271,64 @@ def _union(a, b):
     return c[keep]
 
 
+def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=None,
+                    threads=None):
+    """_descent_nb.polish's exact windows over ``pool`` (increasing linear indices): at most
+    ``passes`` passes, stopping after one without gain. ``stats``: windows solved, passes,
+    voxels saved (+ search nodes with a 4th entry). Returns the voxels saved.
+
+    Each pass takes the seeds in slabs of ``slab`` planes along axis 0 (default
+    _descent_nb.POLISH_SLAB): first every slab of phase 0 (slab t is in phase t % ``phases``),
+    then phase 1, ..., each slab's seeds in pool order. The slabs of one phase are at least
+    (phases - 1) * slab >= 2 * window - 1 planes apart, so none reads a voxel another writes
+    (see _descent_nb.polish): they run on ``threads`` threads (_map_slabs; the kernel releases
+    the GIL) and the result is that of one thread, in that order, whatever the threads. The
+    layout depends on the shape only; an image thinner than a slab has one. With a thinner
+    spacing (tests of the order) the slabs run one after another."""
+    slab = _descent_nb.POLISH_SLAB if slab is None else int(slab)
+    phases = _descent_nb.POLISH_PHASES if phases is None else int(phases)
+    n0, n1, n2 = ranks.shape
+    cuts = np.searchsorted(pool, np.arange(0, n0 + slab, slab, dtype=np.int64) * (n1 * n2))
+    bounds = [(int(cuts[t]), int(cuts[t + 1])) for t in range(len(cuts) - 1)]
+    # per phase the slabs holding seeds; apart enough, the most seeds first (the big ones
+    # started first: the order within a phase does not change the result), else in order, on
+    # one thread
+    apart = (phases - 1) * slab >= 2 * window - 1
+    groups = [[b for b in bounds[c::phases] if b[1] > b[0]] for c in range(phases)]
+    groups = [sorted(g, key=lambda b: b[0] - b[1]) if apart else g for g in groups if g]
+    if not apart:
+        threads = 1
+    def flags(mode):
+        _descent_nb.polish_flags(ranks, pool, 0, len(pool), mode)
+
+    def run(group):
+        part = [np.zeros(len(stats), np.int64) for _ in group]
+
+        def work(t, lo, hi):
+            return _descent_nb.polish(ranks, pool, lo, hi, window, part[t])
+
+        gain = sum(_map_slabs(work, group, threads=threads, progress=None))
+        for p in part:
+            stats[0] += p[0]
+            stats[3:] += p[3:]
+        return gain
+
+    flags(0)
+    saved = 0
+    try:
+        for _ in range(passes):
+            gain = sum(run(g) for g in groups)
+            flags(1)
+            saved += gain
+            stats[1] += 1
+            if gain == 0:
+                break
+    finally:
+        flags(2)
+    stats[2] += saved
+    return saved
+
+
 def _polish(ranks, crit, log, stats, lazy):
     """The end of "greedy" on two ranks (no locks, no topology options), after the paper's
     phase: the prune (_descent_nb.prune_grown: every voxel the phase logged was of rank 1 and
@@ -286,8 +344,8 @@ def _polish(ranks, crit, log, stats, lazy):
     stats = np.append(stats, 0)
     pool = _descent_nb.sorted_union(crit, moved, ranks.shape, True, mark)
     pstats = np.zeros(3, np.int64)
-    stats[-1] = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
-                                   pstats)
+    stats[-1] = _polish_windows(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
+                                pstats)
     # the voxels that may differ from the input now: rank 0 among the changed and the pool
     still = _descent_nb.sorted_union(moved, pool, ranks.shape, False, mark)  # moved: border too
     still = still[ranks.reshape(-1)[still] == 0]
