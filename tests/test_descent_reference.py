@@ -320,3 +320,50 @@ def test_preserve_topology_changes_the_outcome():
                  for v in MASKS[:12])
     assert differ >= 3
 
+
+
+# --- the polish's seed order by slabs (repair._polish_windows against ref_polish) -----------
+
+def _polish_case(seed):
+    """A random mask after the paper's repair, as the polish takes it: (ranks uint8, pool
+    linear indices, the same as a rank dict and a voxel set); the pool: the changed voxels
+    off the grid's border. The seeds are ones where the slab layouts below disagree."""
+    from reference import grid_voxels, linear_index
+
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(rng.integers(lo, hi)) for lo, hi in ((6, 11), (5, 8), (5, 8)))
+    mask = rng.random(shape) < rng.choice([0.2, 0.3, 0.4, 0.5])
+    out = wc.repair(mask, seed=0, method="paper").image
+    rank = {v: 0 if out[v] else 1 for v in grid_voxels(shape)}
+    pool = {v for v in rank if out[v] != mask[v] and all(0 < v[d] < shape[d] - 1
+                                                         for d in range(3))}
+    lin = np.array(sorted(linear_index(v, shape) for v in pool), np.int64)
+    return np.where(out, 0, 1).astype(np.uint8), lin, rank, pool
+
+
+@pytest.mark.parametrize("slab, phases", [(1, 2), (2, 2), (2, 3), (15, 3)])
+@pytest.mark.parametrize("case", [97, 130, 228, 327])
+def test_polish_slab_order_is_the_reference(case, slab, phases):
+    # the seeds by slab (slab t of ``slab`` planes in phase t % phases), phase by phase: the
+    # same windows in the same order as ref_polish with the same layout, bit for bit (these
+    # images give different results with different layouts)
+    import importlib
+
+    from reference_descent import ref_polish
+
+    repair_mod = importlib.import_module("wellcomposed.repair")
+    ranks, lin, rank, pool = _polish_case(case)
+    stats = np.zeros(3, np.int64)
+    saved = repair_mod._polish_windows(ranks, lin, 15, 3, stats, slab=slab, phases=phases)
+    want = ref_polish(rank, pool, ranks.shape, slab=slab, phases=phases)
+    got = {v: int(ranks[v]) for v in rank}
+    assert (saved, got) == (want, rank), (case, slab, phases)
+    assert stats[2] == saved and ranks.max() <= 1  # every flag bit cleared
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SEEDS[:2])
+def test_repair_greedy_two_slabs_is_the_reference(seed):
+    # thicker than one polish slab (15 planes): the whole greedy path against the reference
+    vol = np.random.default_rng(9).random((17, 5, 5)) < 0.45
+    check_repair(vol, "greedy", seed)
