@@ -669,3 +669,78 @@ def test_greedy_polish_without_jit_is_the_same():
     out = subprocess.run([sys.executable, "-c", code, mask.tobytes().hex()], env=env,
                          check=True, capture_output=True, text=True, timeout=300).stdout.split()
     assert out[0] == want.image.tobytes().hex() and int(out[1]) == want.stats.polished
+
+
+def _noisy_brainlike(shape, seed):
+    """A blob with a noisy boundary (the polish then has work in every slab)."""
+    rng = np.random.default_rng(seed)
+    z, y, x = np.indices(shape)
+    c = [(s - 1) / 2 for s in shape]
+    r = np.sqrt(((z - c[0]) / shape[0]) ** 2 + ((y - c[1]) / shape[1]) ** 2
+                + ((x - c[2]) / shape[2]) ** 2)
+    return r + 0.12 * rng.standard_normal(shape) < 0.4
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_greedy_polish_is_the_same_with_any_threads(monkeypatch, seed):
+    # the polish runs slabs of 15 planes in 3 phases on the scan threads: the result is that
+    # of one thread (every phase's slabs are apart enough), for every thread count and seed
+    import importlib
+
+    from wellcomposed import _descent_nb
+
+    repair_mod = importlib.import_module("wellcomposed.repair")
+    mask = _noisy_brainlike((75, 24, 22), seed)  # 5 slabs
+    runs = []
+    for threads in ("1", "2", "4", "2"):
+        monkeypatch.setenv("WELLCOMPOSED_THREADS", threads)
+        r = wc.repair(mask, seed=seed, method="greedy")
+        runs.append((r.image.tobytes(), r.stats.changed, r.stats.polished, r.stats.pruned))
+    assert len(set(runs)) == 1
+    assert r.stats.polished > 0
+    assert (r.image >= mask).all() and wc.count_critical(r.image).total == 0
+    assert np.array_equal(r.changed, r.image != mask)
+    # the kernel driver itself on the paper's output: windows in several slabs of each phase
+    out = wc.repair(mask, seed=seed, method="paper").image
+    pool = np.flatnonzero(((out != mask) | ~mask).reshape(-1))
+    n0, n1, n2 = mask.shape
+    i, j, k = pool // (n1 * n2), pool // n2 % n1, pool % n2
+    pool = pool[(0 < i) & (i < n0 - 1) & (0 < j) & (j < n1 - 1) & (0 < k) & (k < n2 - 1)]
+    got = []
+    for threads in (1, 2, 3, 8):
+        ranks = np.where(out, 0, 1).astype(np.uint8)
+        stats = np.zeros(4, np.int64)
+        saved = repair_mod._polish_windows(ranks, pool, _descent_nb.WINDOW,
+                                           _descent_nb.POLISH_PASSES, stats, threads=threads)
+        assert ranks.max() <= 1 and saved == stats[2]
+        got.append((ranks.tobytes(), saved, tuple(stats)))
+    assert len(set(got)) == 1 and got[0][1] > 0
+    # the slabs of a phase do not interact: in reverse order, one after another, the same
+    def backwards(work, slabs, **kwargs):
+        out = [work(t, *slabs[t]) for t in reversed(range(len(slabs)))]
+        return out[::-1]
+
+    monkeypatch.setattr(repair_mod, "_map_slabs", backwards)
+    ranks = np.where(out, 0, 1).astype(np.uint8)
+    stats = np.zeros(4, np.int64)
+    saved = repair_mod._polish_windows(ranks, pool, _descent_nb.WINDOW,
+                                       _descent_nb.POLISH_PASSES, stats)
+    assert (ranks.tobytes(), saved, tuple(stats)) == got[0]
+
+
+@pytest.mark.parametrize("shape", [(1, 9, 12), (2, 8, 9), (3, 9, 8), (15, 8, 7), (16, 8, 7),
+                                   (31, 7, 6), (9, 12)])
+def test_greedy_on_thin_images(monkeypatch, shape):
+    # thinner than a slab, one plane past a slab, 2D: grow-only, well-composed, the same
+    # with one and with two threads
+    rng = np.random.default_rng(sum(shape))
+    mask = rng.random(shape) < 0.4
+    res = []
+    for threads in ("1", "2"):
+        monkeypatch.setenv("WELLCOMPOSED_THREADS", threads)
+        r = wc.repair(mask, seed=1, method="greedy")
+        assert r.image.shape == mask.shape
+        assert (r.image >= mask).all() and wc.count_critical(r.image).total == 0
+        assert r.stats.changed == int((r.image != mask).sum())
+        res.append((r.image.tobytes(), r.stats.changed, r.stats.polished))
+    assert res[0] == res[1]
