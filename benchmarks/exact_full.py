@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import platform
 import shlex
@@ -449,6 +450,8 @@ IMAGES = ",".join([f"G2:{m}" for m in ("CSF", "GM", "WM")]
 IMG_BEGIN = "<!-- images: begin (benchmarks/exact_full.py --images) -->"
 IMG_END = "<!-- images: end -->"
 TARGETS = os.path.join(HERE, "exact_grow_targets.json")
+# the solves of the full masks (no images), for --reuse without --images
+MASK_SOLVES = os.path.join(HERE, "exact_full_masks.json")
 
 
 def image_of(lab, spec):
@@ -585,8 +588,8 @@ paper's); the ratio is then the range.
 * The σ = 0.5 images (1.2 million configurations each) are not in the table: the first lazy
   round alone (hundreds of thousands of components, one solve each) did not finish within
   the budget, so not even a lower bound was obtained for them.
-* The table at the top of this page is from the run of its date: its greedy column predates
-  greedy's polish pass (issue 14); the greedy column below is the current one.
+* The table at the top of this page and the one below were each measured on the date they
+  give, with the `method="greedy"` of that date.
 * greedy is the current `method="greedy"` at the time of the run (seed 0), paper the mean of
   seeds 0–2; the times are medians of three interleaved runs (seeds 0–2) of each, in the same
   process (numba compiled beforehand). With `--reuse` the solver columns come from an earlier
@@ -606,8 +609,11 @@ def main():
     ap.add_argument("--budget-noisy", type=float, default=300.0,
                     help="--images: seconds per image with sigma >= 0.3 (default 300)")
     ap.add_argument("--reuse", action="store_true",
-                    help="--images: take the optimum / bounds of the images already in "
-                         "benchmarks/exact_grow_targets.json, only re-measure greedy and paper")
+                    help="take the optimum / bounds already solved (--images: "
+                         "benchmarks/exact_grow_targets.json; the masks: "
+                         "benchmarks/exact_full_masks.json), only re-measure the heuristics")
+    ap.add_argument("--machine-note", default="",
+                    help="how busy the machine was (written next to the run time)")
     ap.add_argument("--save-dir", default=None,
                     help="--images: save the added voxels (np.packbits) of each solution here")
     ap.add_argument("--no-two-sided", action="store_true")
@@ -646,6 +652,10 @@ def main():
     for method in ("paper", "greedy", "minimal"):  # compile outside the timings
         wc.repair(warm, seed=0, method=method)
     checks = self_check(lab, log)
+    saved = {}
+    if os.path.exists(MASK_SOLVES):
+        with open(MASK_SOLVES) as f:
+            saved = json.load(f)
     rows = []
     for name in args.masks.split(","):
         mask = lab == MASKS[name]
@@ -664,13 +674,22 @@ def main():
         log(f"{name}: {configs} configs, paper {pm:.1f} (min {min(paper)}), greedy {greedy}, "
             f"minimal {minimal}")
 
-        grow = exact_full(mask, True, args.cluster_limit, args.budget, log, f"{name} grow",
-                          neighbours=args.neighbours, proof_limit=args.proof_limit)
-        g_img = grow["image"]
-        ccg = wc.count_critical(g_img)
-        assert ccg.c1 + ccg.c2 == 0, ccg
-        assert (g_img >= mask).all(), "grow-only solution is not a superset of the input"
-        assert grow["changed"] == int(np.count_nonzero(g_img != mask))
+        stored = saved.get(name, {}) if args.reuse else {}
+        if "grow" in stored:  # the solve of an earlier run (checked when it was made)
+            grow = stored["grow"]
+            ccg = wc.CriticalCounts(*grow["count_critical"])
+            log(f"{name} grow-only: reused from {MASK_SOLVES} ({stored['date']}, "
+                f"git {stored['git']})")
+        else:
+            grow = exact_full(mask, True, args.cluster_limit, args.budget, log,
+                              f"{name} grow", neighbours=args.neighbours,
+                              proof_limit=args.proof_limit)
+            g_img = grow["image"]
+            ccg = wc.count_critical(g_img)
+            assert ccg.c1 + ccg.c2 == 0, ccg
+            assert (g_img >= mask).all(), "grow-only solution is not a superset of the input"
+            assert grow["changed"] == int(np.count_nonzero(g_img != mask))
+            _store_solve(saved, name, "grow", grow, ccg)
         g_lo, g_hi, g_src = interval(grow, {"paper (best seed)": min(paper),
                                             "greedy": greedy})
         log(f"{name} grow-only: {grow['changed']} (bound {grow['bound']}, optimal "
@@ -680,12 +699,18 @@ def main():
         both = ccb = None
         b_lo = b_hi = b_src = None
         if not args.no_two_sided:
-            both = exact_full(mask, False, args.cluster_limit, args.budget_two_sided, log,
-                              f"{name} both", neighbours=args.neighbours,
-                              proof_limit=args.proof_limit)
-            ccb = wc.count_critical(both["image"])
-            assert ccb.c1 + ccb.c2 == 0, ccb
-            assert both["changed"] == int(np.count_nonzero(both["image"] != mask))
+            if "both" in stored:
+                both = stored["both"]
+                ccb = wc.CriticalCounts(*both["count_critical"])
+                log(f"{name} two-sided: reused from {MASK_SOLVES}")
+            else:
+                both = exact_full(mask, False, args.cluster_limit, args.budget_two_sided,
+                                  log, f"{name} both", neighbours=args.neighbours,
+                                  proof_limit=args.proof_limit)
+                ccb = wc.count_critical(both["image"])
+                assert ccb.c1 + ccb.c2 == 0, ccb
+                assert both["changed"] == int(np.count_nonzero(both["image"] != mask))
+                _store_solve(saved, name, "both", both, ccb)
             # a grow-only optimum and the minimal heuristic are two-sided solutions too
             b_lo, b_hi, b_src = interval(both, {"minimal": minimal, "grow-only": g_hi})
             log(f"{name} two-sided: {both['changed']} (bound {both['bound']}, optimal "
@@ -697,6 +722,10 @@ def main():
                          g_lo=g_lo, g_hi=g_hi, g_src=g_src, b_lo=b_lo, b_hi=b_hi,
                          b_src=b_src))
 
+    if not args.reuse or any("grow" not in saved.get(r["name"], {}) for r in rows):
+        with open(MASK_SOLVES, "w") as f:
+            json.dump(saved, f, indent=1, sort_keys=True)
+        log(f"wrote {MASK_SOLVES}")
     total = time.perf_counter() - T0
     head = ["Mask", "Configs", "paper (mean of 10 seeds)", "greedy", "minimal",
             "exact grow-only (opt)", "paper / opt", "greedy / opt", "opt / paper",
@@ -724,16 +753,53 @@ def main():
     cmd = " ".join(shlex.quote(a) for a in [sys.executable] + sys.argv)
     doc = DOC.format(
         date=datetime.date.today().isoformat(), machine=machine(), versions=versions(),
-        cmd=cmd, table=table, total=total, limit=args.cluster_limit, proof=args.proof_limit,
+        cmd=cmd, table=table, total=total, note=_note(args, saved, rows), limit=args.cluster_limit, proof=args.proof_limit,
         budget=args.budget,
         budget2=args.budget_two_sided, brute=BRUTE, notes="\n".join(notes(rows)),
         checks="\n".join(f"* {c}" for c in checks),
         active=("the critical elements and every element sharing a voxel with one"
                 if args.neighbours else "the critical elements only"),
     )
-    with open(args.out, "w") as f:
+    if os.path.exists(args.out):  # keep the --images section of the page
+        with open(args.out) as f:
+            old = f.read()
+        if IMG_BEGIN in old:
+            doc = (doc.rstrip("\n") + "\n\n"
+                   + old[old.index(IMG_BEGIN):old.index(IMG_END) + len(IMG_END)] + "\n")
+    tmp = args.out + ".tmp"
+    with open(tmp, "w") as f:
         f.write(doc)
+    os.replace(tmp, args.out)
     log(f"wrote {args.out}")
+
+
+def _note(args, saved, rows):
+    """The run-time line's tail: how busy the machine was, and which solves were reused."""
+    out = f"; {args.machine_note}" if args.machine_note else ""
+    if args.reuse:
+        runs = sorted({f"{saved[r['name']]['date']}, git {saved[r['name']]['git']}"
+                       for r in rows if r["name"] in saved})
+        out += ("; the exact columns reused from `benchmarks/exact_full_masks.json` (solved on "
+                + "; ".join(runs) + "), paper / greedy / minimal measured anew")
+    return out
+
+
+def _store_solve(saved, name, kind, result, cc):
+    """Keep a mask's solve (without its image) for ``--reuse``, with its provenance."""
+    entry = saved.setdefault(name, {})
+    entry[kind] = {k: (v.item() if isinstance(v, np.generic) else v)
+                   for k, v in result.items() if k != "image"}
+    entry[kind]["count_critical"] = [int(cc.c1), int(cc.c2)]
+    entry["date"] = datetime.date.today().isoformat()
+    entry["git"] = _git_head()
+
+
+def _git_head():
+    try:
+        return subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"],
+                              capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def notes(rows):
@@ -785,8 +851,7 @@ the two-sided minimum, so the target can be judged against what any grow-only me
 * Machine: {machine}
 * Versions: {versions}
 * Command: `{cmd}`
-* Total run time: {total:.0f} s (one solve at a time, no multiprocessing; the machine was
-  shared with another benchmark process)
+* Total run time: {total:.0f} s (one solve at a time, no multiprocessing{note})
 
 {table}
 
