@@ -744,3 +744,23 @@ def test_greedy_on_thin_images(monkeypatch, shape):
         assert r.stats.changed == int((r.image != mask).sum())
         res.append((r.image.tobytes(), r.stats.changed, r.stats.polished))
     assert res[0] == res[1]
+
+
+def test_critical_voxels_in_chunks_are_the_one_call(monkeypatch):
+    # repair._critical_voxels splits the origins into chunks on the scan threads: the same
+    # array as one call, for any chunk size and thread count
+    import importlib
+
+    from wellcomposed import _descent_nb, detection
+
+    repair_mod = importlib.import_module("wellcomposed.repair")
+    rng = np.random.default_rng(8)
+    ranks = (rng.random((20, 21, 22)) < 0.6).view(np.uint8).copy()
+    origins, _ = detection._repair_queue_binary(ranks)
+    want = _descent_nb.critical_voxels_raw(ranks, origins)
+    assert len(origins) > 1000
+    for chunk in (1000, 777, len(origins)):
+        monkeypatch.setattr(repair_mod, "_CRIT_CHUNK", chunk)
+        for threads in (1, 2, 3):
+            got = repair_mod._critical_voxels(ranks, origins, threads=threads)
+            assert np.array_equal(got, want)

@@ -206,7 +206,7 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     crit = None
     if polish:
         # the polish pool's input part, read before the paper's phase changes anything
-        crit = _descent_nb.critical_voxels_raw(ranks, queues[0])
+        crit = _critical_voxels(ranks, queues[0])
     elif method != "paper":
         orig = ranks.copy()
         queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues,
@@ -269,6 +269,21 @@ def _union(a, b):
     keep[0] = True
     np.not_equal(c[1:], c[:-1], out=keep[1:])
     return c[keep]
+
+
+_CRIT_CHUNK = 1 << 17  # origins per task of _critical_voxels
+
+
+def _critical_voxels(ranks, origins, *, threads=None):
+    """_descent_nb.critical_voxels_raw(ranks, origins) in chunks of the origins on the scan
+    threads (nogil): the chunks' outputs concatenated in order are the one call's output."""
+    n = len(origins)
+    if n <= _CRIT_CHUNK:
+        return _descent_nb.critical_voxels_raw(ranks, origins)
+    chunks = [(a, min(n, a + _CRIT_CHUNK)) for a in range(0, n, _CRIT_CHUNK)]
+    parts = _map_slabs(lambda t, a, b: _descent_nb.critical_voxels_raw(ranks, origins[a:b]),
+                       chunks, threads=threads, progress=None)
+    return np.concatenate(parts)
 
 
 def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=None,
