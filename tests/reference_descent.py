@@ -319,25 +319,38 @@ def cube_voxels(origins, shape):
     return out
 
 
-def ref_prune(rank, orig, kept, frozen, shape, preserve=False):
-    """Give changed voxels back their input rank while that creates nothing; return how many."""
+def ref_prune(rank, orig, kept, frozen, shape, preserve=False, slab=None):
+    """Give changed voxels back their input rank while that creates nothing; return how many.
+    Passes in increasing linear index until one makes no revert; with ``slab`` ("greedy"'s
+    prunes): in rounds until one makes no revert, the candidates of each slab of ``slab``
+    planes along axis 0 by themselves that way, first the even slabs, then the odd ones."""
     candidates = sorted((v for v in rank if rank[v] != orig[v]),
                         key=lambda u: linear_index(u, shape))
+    groups = [candidates]
+    if slab is not None:
+        slabs = range(-(-shape[0] // slab))
+        groups = [[v for v in candidates if v[0] // slab == t]
+                  for t in list(slabs[::2]) + list(slabs[1::2])]
     reverts = 0
-    again = True
-    while again:
-        again = False
-        for v in candidates:
-            a, t = rank[v], orig[v]
-            if a == t or a in frozen or t in frozen:
-                continue
-            _, created = move_counts(rank, v, t, kept, shape)
-            if created == 0 and preserve and not topology_ok(rank, v, a, t, kept, shape):
-                continue
-            if created == 0:
-                rank[v] = t
-                reverts += 1
-                again = True
+    more = True
+    while more:
+        more = False
+        for group in groups:
+            again = True
+            while again:
+                again = False
+                for v in group:
+                    a, t = rank[v], orig[v]
+                    if a == t or a in frozen or t in frozen:
+                        continue
+                    _, created = move_counts(rank, v, t, kept, shape)
+                    if created == 0 and preserve and not topology_ok(rank, v, a, t, kept,
+                                                                     shape):
+                        continue
+                    if created == 0:
+                        rank[v] = t
+                        reverts += 1
+                        again = more = True
     return reverts
 
 
@@ -494,7 +507,8 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None,
         after, pstats = ref_repair_ranks(middle, seed, k=k)
     rank = {v: int(after[v]) for v in grid_voxels(shape)}
     moved = [v for v in rank if rank[v] != orig[v]]
-    pruned = ref_prune(rank, orig, kept, frozen, shape, preserve)
+    pruned = ref_prune(rank, orig, kept, frozen, shape, preserve,
+                       slab=POLISH_SLAB if polish else None)
     polished = 0
     if polish:
         crit = {u for c in all_configs(shape) if critical(c, lambda u: orig[u] == 0)
@@ -502,7 +516,7 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None,
         pool = {v for v in crit | set(moved)
                 if all(0 < v[d] < shape[d] - 1 for d in range(3))}
         polished = ref_polish(rank, pool, shape)
-        pruned += ref_prune(rank, orig, kept, frozen, shape)
+        pruned += ref_prune(rank, orig, kept, frozen, shape, slab=POLISH_SLAB)
 
     stats = dict(pstats)
     stats["found"] = found

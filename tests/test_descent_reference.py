@@ -367,3 +367,31 @@ def test_repair_greedy_two_slabs_is_the_reference(seed):
     # thicker than one polish slab (15 planes): the whole greedy path against the reference
     vol = np.random.default_rng(9).random((17, 5, 5)) < 0.45
     check_repair(vol, "greedy", seed)
+
+
+@pytest.mark.parametrize("slab", [1, 2, 3, 15])
+@pytest.mark.parametrize("case", [303, 350, 369, 373, 397, 414])
+def test_prune_grown_by_slabs_is_the_reference(case, slab):
+    # repair._prune_grown: rounds of the even then the odd slabs, each pruned by itself until
+    # a pass makes no revert, as ref_prune(slab=...); the same with 1 and 3 threads (on all
+    # but the first image, different layouts give different results)
+    import importlib
+
+    from reference import grid_voxels
+    from reference_descent import ref_prune
+
+    repair_mod = importlib.import_module("wellcomposed.repair")
+    rng = np.random.default_rng(case)
+    shape = (int(rng.integers(5, 19)), int(rng.integers(3, 8)), int(rng.integers(3, 8)))
+    mask = rng.random(shape) < rng.choice([0.2, 0.4, 0.6])
+    grown = wc.repair(mask, seed=case, method="paper").image  # grow-only, well-composed
+    rank = {v: 0 if grown[v] else 1 for v in grid_voxels(shape)}
+    orig = {v: 0 if mask[v] else 1 for v in grid_voxels(shape)}
+    want = ref_prune(rank, orig, [0], set(), shape, slab=slab)
+    cand = np.flatnonzero(grown != mask)
+    for threads in (1, 3):
+        ranks = np.where(grown, 0, 1).astype(np.uint8)
+        mark = np.zeros(ranks.size, np.uint8)
+        got = repair_mod._prune_grown(ranks, cand, mark, slab=slab, threads=threads)
+        assert (got, {v: int(ranks[v]) for v in rank}) == (want, rank), (case, slab)
+        assert not mark.any()

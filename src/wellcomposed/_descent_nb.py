@@ -1166,18 +1166,30 @@ def prune_grown(ranks, candidates, mark):
     next to a revert made since their last test (the others would fail again): the same
     reverts as full passes, in the same order. ``mark``: one zero byte per voxel, zero again
     on return (bit 1: a candidate, bit 0: to test)."""
+    for v in candidates:
+        mark[v] = 3
+    reverts = prune_grown_part(ranks, candidates, 0, candidates.shape[0], mark)
+    for v in candidates:
+        mark[v] = 0
+    return reverts
+
+
+@njit(cache=True, nogil=True)
+def prune_grown_part(ranks, candidates, lo, hi, mark):
+    """:func:`prune_grown`'s passes over ``candidates[lo:hi]`` only, until one makes no revert,
+    the marks set beforehand (3 on every candidate) and left as they are: a revert marks its
+    neighbours (other parts' candidates too) to test again. Reads and writes the planes within
+    2 of the part's (along axis 0): parts 3 planes apart may run at the same time (nogil; see
+    repair._prune_grown). Returns the reverts."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
     size = mark.shape[0]
     vals = np.empty(27, np.int64)
-    n = candidates.shape[0]
-    for v in candidates:
-        mark[v] = 3
     reverts = 0
     again = True
     while again:
         again = False
-        for q in range(n):
+        for q in range(lo, hi):
             v = candidates[q]
             if (mark[v] & 1) == 0:
                 continue
@@ -1198,6 +1210,4 @@ def prune_grown(ranks, candidates, mark):
                             u = v + a * plane + b * n2 + c
                             if 0 <= u < size and mark[u] == 2:
                                 mark[u] = 3
-    for v in candidates:
-        mark[v] = 0
     return reverts

@@ -286,6 +286,42 @@ def _critical_voxels(ranks, origins, *, threads=None):
     return np.concatenate(parts)
 
 
+def _prune_grown(ranks, candidates, mark, *, slab=None, threads=None):
+    """_descent_nb.prune_grown in parts on the scan threads: the candidates (increasing linear
+    indices) in slabs of ``slab`` planes along axis 0 (default _descent_nb.POLISH_SLAB); in
+    rounds, first every even slab, then every odd one, each until a pass of its own makes no
+    revert (prune_grown_part), until a round makes none. Slabs of one parity are a slab apart,
+    so none reads what another writes: the result is that of one thread in that order,
+    whatever the threads. One slab: prune_grown itself. Returns the reverts."""
+    slab = _descent_nb.POLISH_SLAB if slab is None else int(slab)
+    n0, n1, n2 = ranks.shape
+    if n0 <= slab or len(candidates) == 0:
+        return _descent_nb.prune_grown(ranks, candidates, mark)
+    cuts = np.searchsorted(candidates,
+                           np.arange(0, n0 + slab, slab, dtype=np.int64) * (n1 * n2))
+    bounds = [(int(cuts[t]), int(cuts[t + 1])) for t in range(len(cuts) - 1)]
+    apart = slab >= 3
+    groups = [[b for b in bounds[c::2] if b[1] > b[0]] for c in range(2)]
+    groups = [sorted(g, key=lambda b: b[0] - b[1]) if apart else g for g in groups if g]
+    if not apart:
+        threads = 1
+
+    def work(t, lo, hi):
+        return _descent_nb.prune_grown_part(ranks, candidates, lo, hi, mark)
+
+    mark[candidates] = 3
+    reverts = 0
+    try:
+        while True:
+            done = sum(sum(_map_slabs(work, g, threads=threads, progress=None)) for g in groups)
+            reverts += done
+            if done == 0:
+                break
+    finally:
+        mark[candidates] = 0
+    return reverts
+
+
 def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=None,
                     threads=None):
     """_descent_nb.polish's exact windows over ``pool`` (increasing linear indices): at most
@@ -355,7 +391,7 @@ def _polish(ranks, crit, log, stats, lazy):
     mark = np.zeros(ranks.size, np.uint8)
     none = np.empty(0, np.int64)
     moved = _descent_nb.sorted_union(log, none, ranks.shape, False, mark)
-    stats[_repair_nb.PRUNED] = _descent_nb.prune_grown(ranks, moved, mark)
+    stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
     pool = _descent_nb.sorted_union(crit, moved, ranks.shape, True, mark)
     pstats = np.zeros(3, np.int64)
@@ -364,7 +400,7 @@ def _polish(ranks, crit, log, stats, lazy):
     # the voxels that may differ from the input now: rank 0 among the changed and the pool
     still = _descent_nb.sorted_union(moved, pool, ranks.shape, False, mark)  # moved: border too
     still = still[ranks.reshape(-1)[still] == 0]
-    stats[_repair_nb.PRUNED] += _descent_nb.prune_grown(ranks, still, mark)
+    stats[_repair_nb.PRUNED] += _prune_grown(ranks, still, mark)
     still = still[ranks.reshape(-1)[still] == 0]
     if lazy:
         return stats, None, still
