@@ -382,8 +382,8 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
 
 def _polish(ranks, crit, log, stats, lazy):
     """The end of "greedy" on two ranks (no locks, no topology options), after the paper's
-    phase: the prune (_descent_nb.prune_grown: every voxel the phase logged was of rank 1 and
-    is of rank 0 now, so no copy of the input is needed), _descent_nb.polish's exact windows
+    phase: the prune (_prune_grown: every voxel the phase logged was of rank 1 and
+    is of rank 0 now, so no copy of the input is needed), the exact windows (_polish_windows)
     over the pool (``crit``, the input-rank-1 voxels of the input's critical configurations,
     repeats allowed, and the voxels the phase changed, off the grid's border), then the prune
     again. Returns what _run returns; the stats gain POLISHED (see _make_stats). The sorted
