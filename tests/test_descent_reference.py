@@ -341,7 +341,8 @@ def _polish_case(seed):
     return np.where(out, 0, 1).astype(np.uint8), lin, rank, pool
 
 
-@pytest.mark.parametrize("slab, phases", [(1, 2), (2, 2), (2, 3), (15, 3)])
+@pytest.mark.parametrize("slab, phases", [(1, 2), pytest.param(2, 2, marks=pytest.mark.slow),
+                                          pytest.param(2, 3, marks=pytest.mark.slow), (15, 3)])
 @pytest.mark.parametrize("case", [97, 130, 228, 327])
 def test_polish_slab_order_is_the_reference(case, slab, phases):
     # the seeds by slab (slab t of ``slab`` planes in phase t % phases), phase by phase: the

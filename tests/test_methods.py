@@ -681,7 +681,7 @@ def _noisy_brainlike(shape, seed):
     return r + 0.12 * rng.standard_normal(shape) < 0.4
 
 
-@pytest.mark.parametrize("seed", [0, 3])
+@pytest.mark.parametrize("seed", [0, pytest.param(3, marks=pytest.mark.slow)])
 def test_greedy_polish_is_the_same_with_any_threads(monkeypatch, seed):
     # the polish runs slabs of 15 planes in 3 phases on the scan threads: the result is that
     # of one thread (every phase's slabs are apart enough), for every thread count and seed
