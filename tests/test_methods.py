@@ -616,6 +616,76 @@ def test_polish_tables_are_the_elements_critical_patterns():
             assert forbid & ((1 << (1 << len(window))) - 1) == want, (e, wm, z0)
 
 
+def _random_window_problem(rng, n):
+    """A random window problem of _descent_nb._solve_parts: the current assignment ``cur``
+    (1 = rank 0) is allowed by every constraint, as in the polish."""
+    cur = rng.integers(0, 2, n)
+    cur[rng.integers(0, n)] = 1
+    allowed = np.full(n, 3, np.int64)
+    for v in range(n):
+        if rng.random() < 0.2:
+            allowed[v] = 1 << int(cur[v])  # an element with one window voxel
+    ne = int(rng.integers(0, 2 * n + 1)) if n > 1 else 0
+    e_loc = np.zeros((max(ne, 1), 8), np.int64)
+    e_n = np.zeros(max(ne, 1), np.int64)
+    e_forbid = np.zeros(max(ne, 1), np.int64)
+    for e in range(ne):
+        k = int(rng.integers(2, min(n, 5) + 1))
+        loc = rng.choice(n, k, replace=False)
+        e_loc[e, :k] = loc
+        e_n[e] = k
+        a_cur = sum(int(cur[v]) << r for r, v in enumerate(loc))
+        forbid = int(rng.integers(0, 1 << (1 << k))) & int(rng.integers(0, 1 << (1 << k)))
+        if rng.random() < 0.5:
+            forbid |= 1  # all zero forbidden: the bound's packing
+        e_forbid[e] = forbid & ~(1 << a_cur)
+    return cur, allowed, ne, e_loc, e_n, e_forbid
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_polish_window_solve_by_components_is_the_first_least(seed):
+    # _descent_nb._solve_parts solves a window component by component of its constraint
+    # graph, skipping components without ones and those whose bound reaches their ones: it
+    # must return what the plain enumeration does (the first assignment in lexicographic
+    # order, 0 before 1, of the fewest ones, if fewer than now), on random small problems
+    from wellcomposed import _descent_nb as D
+
+    rng = np.random.default_rng(seed)
+    w, me = D.WINDOW, 20 * D.WINDOW
+    gains = 0
+    for _ in range(150):
+        n = int(rng.integers(1, 11))
+        cur, allowed, ne, e_loc, e_n, e_forbid = _random_window_problem(rng, n)
+        c0 = int(cur.sum())
+        ones = sum(1 << v for v in range(n) if cur[v])
+        want = None
+        for bits in itertools.product((0, 1), repeat=n):  # lexicographic, x[0] first
+            if sum(bits) >= (c0 if want is None else sum(want)):
+                continue
+            if any(not (allowed[v] >> b) & 1 for v, b in enumerate(bits)):
+                continue
+            if any((e_forbid[e] >> sum(bits[e_loc[e, r]] << r for r in range(e_n[e]))) & 1
+                   for e in range(ne)):
+                continue
+            want = bits
+        def scratch(size=w):
+            return np.zeros(size, np.int64)
+        e_done = np.array([max(e_loc[e, :e_n[e]]) for e in range(ne)] + [0], np.int64)
+        e_mask = np.array([sum(1 << int(v) for v in e_loc[e, :e_n[e]]) for e in range(ne)]
+                          + [0], np.int64)
+        best_x = scratch()
+        best, nodes = D._solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done,
+                                     e_mask, scratch(), scratch(), scratch(), scratch(w + 2),
+                                     scratch(w + 2), scratch(me), scratch(me), scratch(me),
+                                     scratch(me), scratch(w + 1), scratch(), best_x)
+        if want is None:
+            assert best == c0
+        else:
+            gains += 1
+            assert best == sum(want) and tuple(best_x[:n]) == want
+    assert gains > 20  # the problems do exercise the gains
+
+
 @pytest.mark.parametrize("n", [5, 400])
 def test_sorted_union_is_the_union_of_sorted_indices(n):
     # _descent_nb.sorted_union (the polish's index sets): np.union1d, optionally without the
