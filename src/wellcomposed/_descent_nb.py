@@ -778,58 +778,6 @@ def _bit15(low):
 
 
 @njit(cache=True, nogil=True)
-def _solve_window(m, dvar, best, allowed, forced, e_forbid, e_n, e_loc, start, order, x,
-                  best_x):
-    """Depth-first branch and bound over the window voxels dvar[0..m-1] (x[dvar[d]]: 1 = rank
-    0), 0 tried first: the first assignment, in that order, of fewer than ``best`` ones allowed
-    by every constraint. ``allowed[v]``: bit 0 / bit 1 set if x[v] may be 0 / 1 (the elements
-    with one window voxel). Constraint e (an element with several window voxels ``e_loc[e,
-    :e_n[e]]``, all among dvar) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a
-    of ``e_forbid[e]`` set; it is tested once its last window voxel is set
-    (``order[start[d]:start[d + 1]]``: those completed at depth d). ``forced[d]``: a lower
-    bound on the ones among x[dvar[d..m-1]] of any assignment allowed by every constraint (see
-    _solve_part). Returns the cost found (the assignment in ``best_x`` at dvar), or ``best`` if
-    none, and the nodes visited."""
-    d = 0
-    x[dvar[0]] = -1
-    cost = 0
-    found = best
-    nodes = 0
-    while d >= 0:
-        v = dvar[d]
-        nodes += 1
-        if x[v] == 1:
-            cost -= 1
-        x[v] += 1
-        if x[v] > 1:
-            d -= 1
-            continue
-        if x[v] == 1:
-            cost += 1
-        if cost + forced[d + 1] >= found or ((allowed[v] >> x[v]) & 1) == 0:
-            continue
-        good = True
-        for q in range(start[d], start[d + 1]):
-            e = order[q]
-            a = 0
-            for r in range(e_n[e]):
-                a |= x[e_loc[e, r]] << r
-            if (e_forbid[e] >> a) & 1:
-                good = False
-                break
-        if not good:
-            continue
-        if d == m - 1:
-            found = cost
-            for j in range(m):
-                best_x[dvar[j]] = x[dvar[j]]
-            continue
-        d += 1
-        x[dvar[d]] = -1
-    return found, nodes
-
-
-@njit(cache=True, nogil=True)
 def _solve_part(n, cm, best, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask, dvar, depth,
                 start, fill, order, zc, zm, zlo, forced, x, best_x):
     """_solve_window over the window voxels of the bit mask ``cm`` (a union of components of
@@ -975,6 +923,58 @@ def _solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask,
                             dvar, depth, start, fill, order, zc, zm, zlo, forced, x, best_x)
         nodes += nd
     return total, nodes
+
+
+@njit(cache=True, nogil=True)
+def _solve_window(m, dvar, best, allowed, forced, e_forbid, e_n, e_loc, start, order, x,
+                  best_x):
+    """Depth-first branch and bound over the window voxels dvar[0..m-1] (x[dvar[d]]: 1 = rank
+    0), 0 tried first: the first assignment, in that order, of fewer than ``best`` ones allowed
+    by every constraint. ``allowed[v]``: bit 0 / bit 1 set if x[v] may be 0 / 1 (the elements
+    with one window voxel). Constraint e (an element with several window voxels ``e_loc[e,
+    :e_n[e]]``, all among dvar) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a
+    of ``e_forbid[e]`` set; it is tested once its last window voxel is set
+    (``order[start[d]:start[d + 1]]``: those completed at depth d). ``forced[d]``: a lower
+    bound on the ones among x[dvar[d..m-1]] of any assignment allowed by every constraint (see
+    _solve_part). Returns the cost found (the assignment in ``best_x`` at dvar), or ``best`` if
+    none, and the nodes visited."""
+    d = 0
+    x[dvar[0]] = -1
+    cost = 0
+    found = best
+    nodes = 0
+    while d >= 0:
+        v = dvar[d]
+        nodes += 1
+        if x[v] == 1:
+            cost -= 1
+        x[v] += 1
+        if x[v] > 1:
+            d -= 1
+            continue
+        if x[v] == 1:
+            cost += 1
+        if cost + forced[d + 1] >= found or ((allowed[v] >> x[v]) & 1) == 0:
+            continue
+        good = True
+        for q in range(start[d], start[d + 1]):
+            e = order[q]
+            a = 0
+            for r in range(e_n[e]):
+                a |= x[e_loc[e, r]] << r
+            if (e_forbid[e] >> a) & 1:
+                good = False
+                break
+        if not good:
+            continue
+        if d == m - 1:
+            found = cost
+            for j in range(m):
+                best_x[dvar[j]] = x[dvar[j]]
+            continue
+        d += 1
+        x[dvar[d]] = -1
+    return found, nodes
 
 
 @njit(cache=True, nogil=True)
