@@ -779,9 +779,11 @@ def _bit15(low):
 
 @njit(cache=True, nogil=True)
 def _solve_part(n, cm, best, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask, dvar, depth,
-                start, fill, order, zc, zm, zlo, forced, x, best_x):
+                start, fill, order, zc, zm, zlo, forced, x, best_x, ad, mapped):
     """_solve_window over the window voxels of the bit mask ``cm`` (a union of components of
     the constraint graph: every constraint lies inside it or outside), in increasing position.
+    Its constraints' ``e_loc`` are turned from positions into depths (unless ``mapped``: done
+    by an earlier call on the same ``cm``); ``ad``: scratch for ``allowed`` by depth.
     The bound forced[d]: the voxels among dvar[d..] that may only be 1, plus a greedy packing
     of disjoint constraints within dvar[d..] that forbid all their voxels 0 and hold none of
     those (each needs a one of its own). Returns (cost found or ``best``, nodes)."""
@@ -829,6 +831,11 @@ def _solve_part(n, cm, best, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask, 
             dd = depth[e_done[e]]
             order[fill[dd]] = e
             fill[dd] += 1
+            if not mapped:
+                for r in range(e_n[e]):
+                    e_loc[e, r] = depth[e_loc[e, r]]
+    for d in range(m):
+        ad[d] = allowed[dvar[d]]
     forced[m] = 0
     only1 = 0
     n1 = 0
@@ -845,13 +852,13 @@ def _solve_part(n, cm, best, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask, 
         forced[d] = lb
     if forced[0] >= best:
         return best, 0
-    return _solve_window(m, dvar, best, allowed, forced, e_forbid, e_n, e_loc, start, order, x,
+    return _solve_window(m, dvar, best, ad, forced, e_forbid, e_n, e_loc, start, order, x,
                          best_x)
 
 
 @njit(cache=True, nogil=True)
 def _solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask, part, dvar,
-                 depth, start, fill, order, zc, zm, zlo, forced, x, best_x):
+                 depth, start, fill, order, zc, zm, zlo, forced, x, best_x, ad):
     """The window's exact solve, component by component of its constraint graph (window
     voxels linked by a constraint of several voxels): the least number of ones is the sum of
     the components' least, and the first assignment with it (in increasing position, 0 first)
@@ -861,66 +868,56 @@ def _solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask,
     now; only if one of them gains are the others searched again for their first assignment
     with as many (they may differ from now at the same cost). Returns (the least cost, in
     ``best_x``, or ``c0`` if no component gains; nodes)."""
-    for p in range(n):
-        part[p] = 1 << p
-    for e in range(ne):
-        em = e_mask[e]
-        u = 0
-        t = em
-        while t:
-            low = t & -t
-            t ^= low
-            u |= part[_bit15(low)]
-        if u == part[_bit15(em & -em)]:
-            continue
-        t = u
-        while t:
-            low = t & -t
-            t ^= low
-            part[_bit15(low)] = u
+    best_x[:n] = 0  # the components without ones: all 0
     nodes = 0
     total = 0
     gain = False
     seen = 0
-    pending = 0  # the components without gain that hold ones
-    for p in range(n):
-        if (seen >> p) & 1:
+    nparts = 0
+    t1 = ones
+    while t1:
+        low = t1 & -t1
+        t1 ^= low
+        if seen & low:
             continue
-        cm = part[p]
+        cm = low  # the component of this one: grown through the constraints
+        grown = True
+        while grown:
+            grown = False
+            for e in range(ne):
+                em = e_mask[e]
+                if (em & cm) != 0 and (em & ~cm) != 0:
+                    cm |= em
+                    grown = True
         seen |= cm
         k1 = 0
         t = cm & ones
         while t:
             t &= t - 1
             k1 += 1
-        if k1 == 0:
-            t = cm
-            while t:
-                low = t & -t
-                t ^= low
-                best_x[_bit15(low)] = 0
-            continue
         b, nd = _solve_part(n, cm, k1, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask, dvar,
-                            depth, start, fill, order, zc, zm, zlo, forced, x, best_x)
+                            depth, start, fill, order, zc, zm, zlo, forced, x, best_x, ad,
+                            False)
         nodes += nd
         if b < k1:
             total += b
             gain = True
         else:
             total += k1
-            pending |= cm
+            part[nparts] = cm  # without gain: searched again if another one gains
+            nparts += 1
     if not gain:
         return c0, nodes
-    while pending:
-        cm = part[_bit15(pending & -pending)]
-        pending &= ~cm
+    for j in range(nparts):
+        cm = part[j]
         k1 = 0
         t = cm & ones
         while t:
             t &= t - 1
             k1 += 1
         b, nd = _solve_part(n, cm, k1 + 1, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask,
-                            dvar, depth, start, fill, order, zc, zm, zlo, forced, x, best_x)
+                            dvar, depth, start, fill, order, zc, zm, zlo, forced, x, best_x, ad,
+                            True)
         nodes += nd
     return total, nodes
 
@@ -928,33 +925,32 @@ def _solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask,
 @njit(cache=True, nogil=True)
 def _solve_window(m, dvar, best, allowed, forced, e_forbid, e_n, e_loc, start, order, x,
                   best_x):
-    """Depth-first branch and bound over the window voxels dvar[0..m-1] (x[dvar[d]]: 1 = rank
-    0), 0 tried first: the first assignment, in that order, of fewer than ``best`` ones allowed
-    by every constraint. ``allowed[v]``: bit 0 / bit 1 set if x[v] may be 0 / 1 (the elements
-    with one window voxel). Constraint e (an element with several window voxels ``e_loc[e,
-    :e_n[e]]``, all among dvar) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a
-    of ``e_forbid[e]`` set; it is tested once its last window voxel is set
+    """Depth-first branch and bound over x[0..m-1] (1 = rank 0; x[d] is window voxel
+    dvar[d]), 0 tried first: the first assignment, in that order, of fewer than ``best`` ones
+    allowed by every constraint. ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the
+    elements with one window voxel). Constraint e (an element with several window voxels, at
+    the depths ``e_loc[e, :e_n[e]]``) forbids the assignments a = sum x[e_loc[e, r]] << r
+    with bit a of ``e_forbid[e]`` set; it is tested once its last window voxel is set
     (``order[start[d]:start[d + 1]]``: those completed at depth d). ``forced[d]``: a lower
-    bound on the ones among x[dvar[d..m-1]] of any assignment allowed by every constraint (see
-    _solve_part). Returns the cost found (the assignment in ``best_x`` at dvar), or ``best`` if
-    none, and the nodes visited."""
+    bound on the ones among x[d..m-1] of any assignment allowed by every constraint (see
+    _solve_part). Returns the cost found (the assignment in ``best_x[dvar[d]]``), or ``best``
+    if none, and the nodes visited."""
     d = 0
-    x[dvar[0]] = -1
+    x[0] = -1
     cost = 0
     found = best
     nodes = 0
     while d >= 0:
-        v = dvar[d]
         nodes += 1
-        if x[v] == 1:
+        if x[d] == 1:
             cost -= 1
-        x[v] += 1
-        if x[v] > 1:
+        x[d] += 1
+        if x[d] > 1:
             d -= 1
             continue
-        if x[v] == 1:
+        if x[d] == 1:
             cost += 1
-        if cost + forced[d + 1] >= found or ((allowed[v] >> x[v]) & 1) == 0:
+        if cost + forced[d + 1] >= found or ((allowed[d] >> x[d]) & 1) == 0:
             continue
         good = True
         for q in range(start[d], start[d + 1]):
@@ -970,10 +966,10 @@ def _solve_window(m, dvar, best, allowed, forced, e_forbid, e_n, e_loc, start, o
         if d == m - 1:
             found = cost
             for j in range(m):
-                best_x[dvar[j]] = x[dvar[j]]
+                best_x[dvar[j]] = x[j]
             continue
         d += 1
-        x[dvar[d]] = -1
+        x[d] = -1
     return found, nodes
 
 
@@ -1003,6 +999,7 @@ def polish(ranks, pool, window, passes, stats):
     part = np.empty(window, np.int64)  # each window voxel's component (bit mask)
     dvar = np.empty(window, np.int64)
     depth = np.empty(window, np.int64)
+    ad = np.empty(window, np.int64)
     e_forbid = np.empty(me, np.int64)
     e_n = np.empty(me, np.int64)
     e_loc = np.empty((me, 8), np.int64)
@@ -1145,7 +1142,7 @@ def polish(ranks, pool, window, passes, stats):
                 continue
             best, nodes = _solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done,
                                        e_mask, part, dvar, depth, start, fill, order, zc, zm,
-                                       zlo, forced, x, best_x)
+                                       zlo, forced, x, best_x, ad)
             stats[0] += 1
             if stats.shape[0] > 3:
                 stats[3] += nodes
