@@ -677,7 +677,8 @@ def test_polish_window_solve_by_components_is_the_first_least(seed):
         best, nodes = D._solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done,
                                      e_mask, scratch(), scratch(), scratch(), scratch(w + 2),
                                      scratch(w + 2), scratch(me), scratch(me), scratch(me),
-                                     scratch(me), scratch(w + 1), scratch(), best_x, scratch())
+                                     scratch(me), scratch(w + 1), scratch(), best_x, scratch(),
+                                     scratch())
         if want is None:
             assert best == c0
         else:

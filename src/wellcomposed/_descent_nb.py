@@ -858,7 +858,7 @@ def _solve_part(n, cm, best, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask, 
 
 @njit(cache=True, nogil=True)
 def _solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask, part, dvar,
-                 depth, start, fill, order, zc, zm, zlo, forced, x, best_x, ad):
+                 depth, start, fill, order, zc, zm, zlo, forced, x, best_x, ad, adj):
     """The window's exact solve, component by component of its constraint graph (window
     voxels linked by a constraint of several voxels): the least number of ones is the sum of
     the components' least, and the first assignment with it (in increasing position, 0 first)
@@ -868,7 +868,13 @@ def _solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask,
     now; only if one of them gains are the others searched again for their first assignment
     with as many (they may differ from now at the same cost). Returns (the least cost, in
     ``best_x``, or ``c0`` if no component gains; nodes)."""
-    best_x[:n] = 0  # the components without ones: all 0
+    for p in range(n):
+        best_x[p] = 0  # the components without ones: all 0
+        adj[p] = 0
+    for e in range(ne):  # adj[p]: the window voxels sharing a constraint with p
+        em = e_mask[e]
+        for r in range(e_n[e]):
+            adj[e_loc[e, r]] |= em
     nodes = 0
     total = 0
     gain = False
@@ -880,15 +886,14 @@ def _solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask,
         t1 ^= low
         if seen & low:
             continue
-        cm = low  # the component of this one: grown through the constraints
-        grown = True
-        while grown:
-            grown = False
-            for e in range(ne):
-                em = e_mask[e]
-                if (em & cm) != 0 and (em & ~cm) != 0:
-                    cm |= em
-                    grown = True
+        cm = low  # the component of this one: grown through the constraints (adj)
+        front = low
+        while front:
+            q = front & -front
+            front ^= q
+            grow = adj[_bit15(q)] & ~cm
+            cm |= grow
+            front |= grow
         seen |= cm
         k1 = 0
         t = cm & ones
@@ -1000,6 +1005,7 @@ def polish(ranks, pool, window, passes, stats):
     dvar = np.empty(window, np.int64)
     depth = np.empty(window, np.int64)
     ad = np.empty(window, np.int64)
+    adj = np.empty(window, np.int64)
     e_forbid = np.empty(me, np.int64)
     e_n = np.empty(me, np.int64)
     e_loc = np.empty((me, 8), np.int64)
@@ -1142,7 +1148,7 @@ def polish(ranks, pool, window, passes, stats):
                 continue
             best, nodes = _solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done,
                                        e_mask, part, dvar, depth, start, fill, order, zc, zm,
-                                       zlo, forced, x, best_x, ad)
+                                       zlo, forced, x, best_x, ad, adj)
             stats[0] += 1
             if stats.shape[0] > 3:
                 stats[3] += nodes
