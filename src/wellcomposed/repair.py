@@ -206,7 +206,7 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     crit = None
     if polish:
         # the polish pool's input part, read before the paper's phase changes anything
-        crit = _descent_nb.critical_voxels_raw(ranks, queues[0])
+        crit = _critical_voxels(ranks, queues[0])
     elif method != "paper":
         orig = ranks.copy()
         queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues,
@@ -271,10 +271,119 @@ def _union(a, b):
     return c[keep]
 
 
+_CRIT_CHUNK = 1 << 17  # origins per task of _critical_voxels
+
+
+def _critical_voxels(ranks, origins, *, threads=None):
+    """_descent_nb.critical_voxels_raw(ranks, origins) in chunks of the origins on the scan
+    threads (nogil): the chunks' outputs concatenated in order are the one call's output."""
+    n = len(origins)
+    if n <= _CRIT_CHUNK:
+        return _descent_nb.critical_voxels_raw(ranks, origins)
+    chunks = [(a, min(n, a + _CRIT_CHUNK)) for a in range(0, n, _CRIT_CHUNK)]
+    parts = _map_slabs(lambda t, a, b: _descent_nb.critical_voxels_raw(ranks, origins[a:b]),
+                       chunks, threads=threads, progress=None)
+    return np.concatenate(parts)
+
+
+def _prune_grown(ranks, candidates, mark, *, slab=None, threads=None):
+    """_descent_nb.prune_grown in parts on the scan threads: the candidates (increasing linear
+    indices) in slabs of ``slab`` planes along axis 0 (default _descent_nb.POLISH_SLAB); in
+    rounds, first every even slab, then every odd one, each until a pass of its own makes no
+    revert (prune_grown_part), until a round makes none. Slabs of one parity are a slab apart,
+    so none reads what another writes: the result is that of one thread in that order,
+    whatever the threads. One slab: prune_grown itself. Returns the reverts."""
+    slab = _descent_nb.POLISH_SLAB if slab is None else int(slab)
+    n0, n1, n2 = ranks.shape
+    if n0 <= slab or len(candidates) == 0:
+        return _descent_nb.prune_grown(ranks, candidates, mark)
+    cuts = np.searchsorted(candidates,
+                           np.arange(0, n0 + slab, slab, dtype=np.int64) * (n1 * n2))
+    bounds = [(int(cuts[t]), int(cuts[t + 1])) for t in range(len(cuts) - 1)]
+    apart = slab >= 3
+    groups = [[b for b in bounds[c::2] if b[1] > b[0]] for c in range(2)]
+    groups = [sorted(g, key=lambda b: b[0] - b[1]) if apart else g for g in groups if g]
+    if not apart:
+        threads = 1
+
+    def work(t, lo, hi):
+        return _descent_nb.prune_grown_part(ranks, candidates, lo, hi, mark)
+
+    mark[candidates] = 3
+    reverts = 0
+    try:
+        while True:
+            done = sum(sum(_map_slabs(work, g, threads=threads, progress=None)) for g in groups)
+            reverts += done
+            if done == 0:
+                break
+    finally:
+        mark[candidates] = 0
+    return reverts
+
+
+def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=None,
+                    threads=None):
+    """_descent_nb.polish's exact windows over ``pool`` (increasing linear indices): at most
+    ``passes`` passes, stopping after one without gain. ``stats``: windows solved, passes,
+    voxels saved (+ search nodes with a 4th entry). Returns the voxels saved.
+
+    Each pass takes the seeds in slabs of ``slab`` planes along axis 0 (default
+    _descent_nb.POLISH_SLAB): first every slab of phase 0 (slab t is in phase t % ``phases``),
+    then phase 1, ..., each slab's seeds in pool order. The slabs of one phase are at least
+    (phases - 1) * slab >= 2 * window - 1 planes apart, so none reads a voxel another writes
+    (see _descent_nb.polish): they run on ``threads`` threads (_map_slabs; the kernel releases
+    the GIL) and the result is that of one thread, in that order, whatever the threads. The
+    layout depends on the shape only; an image thinner than a slab has one. With a thinner
+    spacing (tests of the order) the slabs run one after another."""
+    slab = _descent_nb.POLISH_SLAB if slab is None else int(slab)
+    phases = _descent_nb.POLISH_PHASES if phases is None else int(phases)
+    n0, n1, n2 = ranks.shape
+    cuts = np.searchsorted(pool, np.arange(0, n0 + slab, slab, dtype=np.int64) * (n1 * n2))
+    bounds = [(int(cuts[t]), int(cuts[t + 1])) for t in range(len(cuts) - 1)]
+    # per phase the slabs holding seeds; apart enough, the most seeds first (the big ones
+    # started first: the order within a phase does not change the result), else in order, on
+    # one thread
+    apart = (phases - 1) * slab >= 2 * window - 1
+    groups = [[b for b in bounds[c::phases] if b[1] > b[0]] for c in range(phases)]
+    groups = [sorted(g, key=lambda b: b[0] - b[1]) if apart else g for g in groups if g]
+    if not apart:
+        threads = 1
+    def flags(mode):
+        _descent_nb.polish_flags(ranks, pool, 0, len(pool), mode)
+
+    def run(group):
+        part = [np.zeros(len(stats), np.int64) for _ in group]
+
+        def work(t, lo, hi):
+            return _descent_nb.polish(ranks, pool, lo, hi, window, part[t])
+
+        gain = sum(_map_slabs(work, group, threads=threads, progress=None))
+        for p in part:
+            stats[0] += p[0]
+            stats[3:] += p[3:]
+        return gain
+
+    flags(0)
+    saved = 0
+    try:
+        for _ in range(passes):
+            gain = sum(run(g) for g in groups)
+            flags(1)
+            saved += gain
+            stats[1] += 1
+            if gain == 0:
+                break
+    finally:
+        flags(2)
+    stats[2] += saved
+    return saved
+
+
 def _polish(ranks, crit, log, stats, lazy):
     """The end of "greedy" on two ranks (no locks, no topology options), after the paper's
-    phase: the prune (_descent_nb.prune_grown: every voxel the phase logged was of rank 1 and
-    is of rank 0 now, so no copy of the input is needed), _descent_nb.polish's exact windows
+    phase: the prune (_prune_grown: every voxel the phase logged was of rank 1 and
+    is of rank 0 now, so no copy of the input is needed), the exact windows (_polish_windows)
     over the pool (``crit``, the input-rank-1 voxels of the input's critical configurations,
     repeats allowed, and the voxels the phase changed, off the grid's border), then the prune
     again. Returns what _run returns; the stats gain POLISHED (see _make_stats). The sorted
@@ -282,16 +391,16 @@ def _polish(ranks, crit, log, stats, lazy):
     mark = np.zeros(ranks.size, np.uint8)
     none = np.empty(0, np.int64)
     moved = _descent_nb.sorted_union(log, none, ranks.shape, False, mark)
-    stats[_repair_nb.PRUNED] = _descent_nb.prune_grown(ranks, moved, mark)
+    stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
     pool = _descent_nb.sorted_union(crit, moved, ranks.shape, True, mark)
     pstats = np.zeros(3, np.int64)
-    stats[-1] = _descent_nb.polish(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
-                                   pstats)
+    stats[-1] = _polish_windows(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
+                                pstats)
     # the voxels that may differ from the input now: rank 0 among the changed and the pool
     still = _descent_nb.sorted_union(moved, pool, ranks.shape, False, mark)  # moved: border too
     still = still[ranks.reshape(-1)[still] == 0]
-    stats[_repair_nb.PRUNED] += _descent_nb.prune_grown(ranks, still, mark)
+    stats[_repair_nb.PRUNED] += _prune_grown(ranks, still, mark)
     still = still[ranks.reshape(-1)[still] == 0]
     if lazy:
         return stats, None, still
