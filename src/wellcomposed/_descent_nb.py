@@ -776,175 +776,16 @@ def _critical20(e, pat):
 
 
 @njit(cache=True, nogil=True)
-def _bit15(low):
-    """The index of the single bit of ``low`` (a power of two below 2^16)."""
-    t = low - 1
-    return np.int64(POPCOUNT8[t & 255]) + np.int64(POPCOUNT8[t >> 8])
-
-
-@njit(cache=True, nogil=True)
-def _solve_part(n, cm, best, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask, dvar, depth,
-                start, fill, order, zc, zm, zlo, forced, x, best_x, ad, mapped):
-    """_solve_window over the window voxels of the bit mask ``cm`` (a union of components of
-    the constraint graph: every constraint lies inside it or outside), in increasing position.
-    Its constraints' ``e_loc`` are turned from positions into depths (unless ``mapped``: done
-    by an earlier call on the same ``cm``); ``ad``: scratch for ``allowed`` by depth.
-    The bound forced[d]: the voxels among dvar[d..] that may only be 1, plus a greedy packing
-    of disjoint constraints within dvar[d..] that forbid all their voxels 0 and hold none of
-    those (each needs a one of its own). Returns (cost found or ``best``, nodes)."""
-    m = 0
-    for q in range(n):
-        if (cm >> q) & 1:
-            depth[q] = m
-            dvar[m] = q
-            m += 1
-    if m == 1:  # no constraint of several voxels: the first allowed value
-        q = dvar[0]
-        if (allowed[q] & 1) != 0 and best > 0:
-            best_x[q] = 0
-            return 0, 1
-        if (allowed[q] & 2) != 0 and best > 1:
-            best_x[q] = 1
-            return 1, 1
-        return best, 1
-    # the part's constraints grouped by the depth that completes them
-    start[:m + 2] = 0
-    nz = 0
-    for e in range(ne):
-        em = e_mask[e]
-        if (em & cm) == 0:
-            continue
-        start[depth[e_done[e]] + 1] += 1
-        if e_forbid[e] & 1:
-            lo = depth[_bit15(em & -em)]
-            # by size, smallest first (insertion)
-            q = nz
-            while q > 0 and e_n[zc[q - 1]] > e_n[e]:
-                zc[q] = zc[q - 1]
-                zm[q] = zm[q - 1]
-                zlo[q] = zlo[q - 1]
-                q -= 1
-            zc[q] = e
-            zm[q] = em
-            zlo[q] = lo
-            nz += 1
-    for d in range(m):
-        start[d + 1] += start[d]
-    fill[:m + 1] = start[:m + 1]
-    for e in range(ne):
-        if (e_mask[e] & cm) != 0:
-            dd = depth[e_done[e]]
-            order[fill[dd]] = e
-            fill[dd] += 1
-            if not mapped:
-                for r in range(e_n[e]):
-                    e_loc[e, r] = depth[e_loc[e, r]]
-    for d in range(m):
-        ad[d] = allowed[dvar[d]]
-    forced[m] = 0
-    only1 = 0
-    n1 = 0
-    for d in range(m - 1, -1, -1):
-        if allowed[dvar[d]] == 2:
-            only1 |= 1 << dvar[d]
-            n1 += 1
-        used = only1
-        lb = n1
-        for q in range(nz):
-            if zlo[q] >= d and (zm[q] & used) == 0:
-                used |= zm[q]
-                lb += 1
-        forced[d] = lb
-    if forced[0] >= best:
-        return best, 0
-    return _solve_window(m, dvar, best, ad, forced, e_forbid, e_n, e_loc, start, order, x,
-                         best_x)
-
-
-@njit(cache=True, nogil=True)
-def _solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask, part, dvar,
-                 depth, start, fill, order, zc, zm, zlo, forced, x, best_x, ad, adj):
-    """The window's exact solve, component by component of its constraint graph (window
-    voxels linked by a constraint of several voxels): the least number of ones is the sum of
-    the components' least, and the first assignment with it (in increasing position, 0 first)
-    is made of each component's first. ``ones``: the bit mask of the window voxels of rank 0
-    now (``c0`` of them; the current assignment is allowed). A component holding no one is
-    already its first least (all 0); each other one is searched for fewer ones than it holds
-    now; only if one of them gains are the others searched again for their first assignment
-    with as many (they may differ from now at the same cost). Returns (the least cost, in
-    ``best_x``, or ``c0`` if no component gains; nodes)."""
-    for p in range(n):
-        best_x[p] = 0  # the components without ones: all 0
-        adj[p] = 0
-    for e in range(ne):  # adj[p]: the window voxels sharing a constraint with p
-        em = e_mask[e]
-        for r in range(e_n[e]):
-            adj[e_loc[e, r]] |= em
-    nodes = 0
-    total = 0
-    gain = False
-    seen = 0
-    nparts = 0
-    t1 = ones
-    while t1:
-        low = t1 & -t1
-        t1 ^= low
-        if seen & low:
-            continue
-        cm = low  # the component of this one: grown through the constraints (adj)
-        front = low
-        while front:
-            q = front & -front
-            front ^= q
-            grow = adj[_bit15(q)] & ~cm
-            cm |= grow
-            front |= grow
-        seen |= cm
-        k1 = 0
-        t = cm & ones
-        while t:
-            t &= t - 1
-            k1 += 1
-        b, nd = _solve_part(n, cm, k1, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask, dvar,
-                            depth, start, fill, order, zc, zm, zlo, forced, x, best_x, ad,
-                            False)
-        nodes += nd
-        if b < k1:
-            total += b
-            gain = True
-        else:
-            total += k1
-            part[nparts] = cm  # without gain: searched again if another one gains
-            nparts += 1
-    if not gain:
-        return c0, nodes
-    for j in range(nparts):
-        cm = part[j]
-        k1 = 0
-        t = cm & ones
-        while t:
-            t &= t - 1
-            k1 += 1
-        b, nd = _solve_part(n, cm, k1 + 1, allowed, ne, e_forbid, e_n, e_loc, e_done, e_mask,
-                            dvar, depth, start, fill, order, zc, zm, zlo, forced, x, best_x, ad,
-                            True)
-        nodes += nd
-    return total, nodes
-
-
-@njit(cache=True, nogil=True)
-def _solve_window(m, dvar, best, allowed, forced, e_forbid, e_n, e_loc, start, order, x,
-                  best_x):
-    """Depth-first branch and bound over x[0..m-1] (1 = rank 0; x[d] is window voxel
-    dvar[d]), 0 tried first: the first assignment, in that order, of fewer than ``best`` ones
-    allowed by every constraint. ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the
-    elements with one window voxel). Constraint e (an element with several window voxels, at
-    the depths ``e_loc[e, :e_n[e]]``) forbids the assignments a = sum x[e_loc[e, r]] << r
-    with bit a of ``e_forbid[e]`` set; it is tested once its last window voxel is set
-    (``order[start[d]:start[d + 1]]``: those completed at depth d). ``forced[d]``: a lower
-    bound on the ones among x[d..m-1] of any assignment allowed by every constraint (see
-    _solve_part). Returns the cost found (the assignment in ``best_x[dvar[d]]``), or ``best``
-    if none, and the nodes visited."""
+def _solve_window(n, best, allowed, forced, e_forbid, e_n, e_loc, start, order, x, best_x):
+    """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
+    assignment, in that order, of fewer than ``best`` ones allowed by every constraint.
+    ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one window
+    voxel). Constraint e (an element with several window voxels ``e_loc[e, :e_n[e]]``) forbids
+    the assignments a = sum x[e_loc[e, r]] << r with bit a of ``e_forbid[e]`` set; it is tested
+    once its last window voxel is set (``order[start[d]:start[d + 1]]``: those completed at
+    depth d). ``forced[d]``: a lower bound on the ones among x[d..n-1] of any assignment
+    allowed by every constraint (see polish). Returns the cost found (the assignment in
+    ``best_x``), or ``best`` if none, and the nodes visited."""
     d = 0
     x[0] = -1
     cost = 0
@@ -973,10 +814,9 @@ def _solve_window(m, dvar, best, allowed, forced, e_forbid, e_n, e_loc, start, o
                 break
         if not good:
             continue
-        if d == m - 1:
+        if d == n - 1:
             found = cost
-            for j in range(m):
-                best_x[dvar[j]] = x[j]
+            best_x[:n] = x[:n]
             continue
         d += 1
         x[d] = -1
@@ -1010,12 +850,6 @@ def polish(ranks, pool, lo, hi, window, stats):
         offs[b] = OFFSETS27[b, 0] * plane + OFFSETS27[b, 1] * n2 + OFFSETS27[b, 2]
     W = np.empty(window, np.int64)
     me = 20 * window
-    e_mask = np.empty(me, np.int64)  # bit mask of each constraint's window voxels
-    part = np.empty(window, np.int64)  # each window voxel's component (bit mask)
-    dvar = np.empty(window, np.int64)
-    depth = np.empty(window, np.int64)
-    ad = np.empty(window, np.int64)
-    adj = np.empty(window, np.int64)
     e_forbid = np.empty(me, np.int64)
     e_n = np.empty(me, np.int64)
     e_loc = np.empty((me, 8), np.int64)
@@ -1073,12 +907,8 @@ def polish(ranks, pool, lo, hi, window, stats):
                     W[q + 1] = W[q]
                     q -= 1
                 W[q + 1] = key
-            ones = 0
             for p in range(n):
-                g = np.int64(flat[W[p]])
-                flat[W[p]] = (g & 15) | ((p + 1) << _LOC)
-                if (g & 1) == 0:
-                    ones |= 1 << p
+                flat[W[p]] = (flat[W[p]] & 15) | ((p + 1) << _LOC)
             # the elements through window voxels, each listed by its first window voxel, as
             # the assignments of its window voxels that make it critical
             ne = 0
@@ -1132,17 +962,14 @@ def polish(ranks, pool, lo, hi, window, stats):
                     last = p
                     r = 0
                     t = inw
-                    em = 0
                     while t:
                         i = np.int64(POPCOUNT8[(t & -t) - 1])
                         t &= t - 1
                         loc = locb[CORNERS20[e, i]]
                         e_loc[ne, r] = loc
-                        em |= 1 << loc
                         r += 1
                         if loc > last:
                             last = loc
-                    e_mask[ne] = em
                     e_forbid[ne] = forbid
                     e_n[ne] = k
                     e_done[ne] = last
@@ -1153,9 +980,56 @@ def polish(ranks, pool, lo, hi, window, stats):
                 for p in range(n):
                     flat[W[p]] &= 15
                 continue
-            best, nodes = _solve_parts(n, c0, ones, allowed, ne, e_forbid, e_n, e_loc, e_done,
-                                       e_mask, part, dvar, depth, start, fill, order, zc, zm,
-                                       zlo, forced, x, best_x, ad, adj)
+            # elements grouped by the window voxel that completes them
+            start[:n + 2] = 0
+            for e in range(ne):
+                start[e_done[e] + 1] += 1
+            for d in range(n):
+                start[d + 1] += start[d]
+            fill[:n + 1] = start[:n + 1]
+            for e in range(ne):
+                order[fill[e_done[e]]] = e
+                fill[e_done[e]] += 1
+            # forced[d]: a lower bound on the ones among x[d..n-1]: the voxels that may only
+            # be 1, plus a greedy packing of disjoint constraints within x[d..n-1] that
+            # forbid all their voxels 0 and hold none of those (each needs a one of its own)
+            nz = 0
+            for e in range(ne):
+                if e_forbid[e] & 1:
+                    vm = 0
+                    lo = n
+                    for r in range(e_n[e]):
+                        vm |= 1 << e_loc[e, r]
+                        lo = min(lo, e_loc[e, r])
+                    # by size, smallest first (insertion)
+                    q = nz
+                    while q > 0 and e_n[zc[q - 1]] > e_n[e]:
+                        zc[q] = zc[q - 1]
+                        zm[q] = zm[q - 1]
+                        zlo[q] = zlo[q - 1]
+                        q -= 1
+                    zc[q] = e
+                    zm[q] = vm
+                    zlo[q] = lo
+                    nz += 1
+            forced[n] = 0
+            only1 = 0
+            for d in range(n - 1, -1, -1):
+                if allowed[d] == 2:
+                    only1 |= 1 << d
+                used = only1
+                lb = 0
+                for q in range(nz):
+                    if zlo[q] >= d and (zm[q] & used) == 0:
+                        used |= zm[q]
+                        lb += 1
+                forced[d] = lb
+                t = only1
+                while t:
+                    t &= t - 1
+                    forced[d] += 1
+            best, nodes = _solve_window(n, c0, allowed, forced, e_forbid, e_n, e_loc, start,
+                                        order, x, best_x)
             stats[0] += 1
             if stats.shape[0] > 3:
                 stats[3] += nodes
