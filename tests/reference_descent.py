@@ -35,7 +35,9 @@ the *kept* ranks are all of them, or only rank 0 when k == 2, as in §6):
 6. **Polish** ("greedy" on two ranks, no locks, no ``preserve``): ``ref_polish`` over the pool
    (the input-rank-1 voxels of the input's critical configurations and every voxel the paper
    phase left changed, off the grid's border), then the prune again; ``polished`` counts the
-   voxels it saved.
+   voxels it saved. On this path both prunes and the polish take their voxels by slabs of
+   ``POLISH_SLAB`` planes along axis 0 (``ref_prune(slab=...)``, ``ref_polish``: the order of
+   the slab-parallel kernels, docs/algorithm.md "Slabs and threads").
 
 With ``preserve`` (``preserve_topology=True``, docs/algorithm.md "Keeping the topology") a
 move of ``v`` from ``a`` to ``t`` also needs: ``v`` simple for the set of every kept rank among
