@@ -758,7 +758,7 @@ FORBID_SQUARE = _forbid_table(4, CODES20[8])  # every square has the same local 
 
 WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
 POLISH_PASSES = 3
-# the polish's seeds in slabs of POLISH_SLAB planes along axis 0, slab t in phase t % POLISH_PHASES:
+# the polish's seeds by slabs of POLISH_SLAB planes (axis 0), slab t in phase t % POLISH_PHASES:
 # the slabs of one phase are (POLISH_PHASES - 1) * POLISH_SLAB >= 2 * WINDOW - 1 planes apart,
 # so they may run at the same time (see polish); the result does not depend on the threads
 POLISH_SLAB = 15
