@@ -881,7 +881,19 @@ on parcellation(200)). The table's `× paper time` is the whole call. On the idl
 parcellation(84) 1.71 / 1.74, Voronoi 1.99 / 2.08, parcellation(200) 1.98 / 2.00 (before kt4:
 2.13, 1.80, 2.20, 2.33). `paper` runs its scans on two threads, most of keep_topology's extra
 work on one, so the ratio is worse on an idle machine than on a loaded one. The ≤ 2× target is
-met on one data set with margin and at the limit on the other three: not met.
+met on one data set with margin and at the limit on the other three: not met. Session 5 (kt5,
+same output on every data set, seeds 0-6; docs/benchmarks.md, "Session 5 (kt5)"): numba takes
+and drops a reference on every array argument of a non-inlined call, and `_repair_topo` (once
+per pop, 19 arrays), `_change_eval` and `_removal_targets` (per candidate) were such calls; they
+are inlined now and `_repair_topo`'s work space is no longer views made per pop: kernel thread
+time tissue 21.2 → 19.2 ms, parcellation(84) 27.4 → 25.0, Voronoi 28.9 → 27.3,
+parcellation(200) 32.6 → 26.8 (`paper`'s kernel 8.5-11.6). The whole call after that change
+(results.md's section, two runs 19:18-19:22 UTC, the machine shared with two other helpers and
+the lead, load 1.8-2.5): tissue 1.94 / 2.18, parcellation(84) 1.55 / 1.45, Voronoi 1.97 / 1.93,
+parcellation(200) 1.93 / 1.91 (this table is a third run). What is left: the kernel's keep_topology work (≈ 2.3× `paper`'s kernel), the fix-up on
+parcellation(200) (≈ 18 ms thread time: the `fix_splits` kernel 5.4, path bridges 6.5,
+`bridge_candidates` 2.6) and the report check on Voronoi (8-10 ms), all on one thread; ≤ 1.7×
+everywhere is not reached.
 """
 
 #: the fix-up's path bridges: what they cost, measured by hand (2026-12-16, shared machine)
