@@ -890,10 +890,10 @@ time tissue 21.2 → 19.2 ms, parcellation(84) 27.4 → 25.0, Voronoi 28.9 → 2
 parcellation(200) 32.6 → 26.8 (`paper`'s kernel 8.5-11.6). The whole call after that change
 (results.md's section, two runs 19:18-19:22 UTC, the machine shared with two other helpers and
 the lead, load 1.8-2.5): tissue 1.94 / 2.18, parcellation(84) 1.55 / 1.45, Voronoi 1.97 / 1.93,
-parcellation(200) 1.93 / 1.91 (this table is a third run). What is left: the kernel's keep_topology work (≈ 2.3× `paper`'s kernel), the fix-up on
+parcellation(200) 1.93 / 1.91. On the idle machine after merging all of session 5 (the lead's three runs, 19:45-19:50 UTC, load 0.8-1.0): tissue 1.86 / 1.87 / 1.91, parcellation(84) 1.55 / 1.45 / 1.66, Voronoi 1.85 / 1.80 / 1.85, parcellation(200) 1.85 / 1.88 / 1.84: the ≤ 2× target holds on every data set in every run, with a margin of 0.09 or more (this table is a fourth run). What is left: the kernel's keep_topology work (≈ 2.3× `paper`'s kernel), the fix-up on
 parcellation(200) (≈ 18 ms thread time: the `fix_splits` kernel 5.4, path bridges 6.5,
 `bridge_candidates` 2.6) and the report check on Voronoi (8-10 ms), all on one thread; ≤ 1.7×
-everywhere is not reached.
+everywhere is not reached (only parcellation(84)).
 """
 
 #: the fix-up's path bridges: what they cost, measured by hand (2026-12-16, shared machine)
