@@ -1039,8 +1039,12 @@ def test_signal_during_write_leaves_no_temporary(tmp_path, sig):
 
     np.save(tmp_path / "in.npy", labels())
     flag = tmp_path / "flag"
+    # the child gets SIGINT's default action back: a run started in the background by a
+    # non-interactive shell (e.g. `nohup make test &`) inherits SIGINT ignored, and Python
+    # then installs no KeyboardInterrupt handler (as a user's `nohup wellcomposed ... &` wants)
     proc = subprocess.Popen([sys.executable, "-c", _SLOW_WRITE, str(flag)], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         for _ in range(3000):  # wait for the temporary (no time limit on the compile)
             if flag.exists() and flag.read_text():
