@@ -286,6 +286,19 @@ def _critical_voxels(ranks, origins, *, threads=None):
     return np.concatenate(parts)
 
 
+def _slab_groups(indices, shape, slab, phases, apart):
+    """The (lo, hi) ranges of ``indices`` (increasing linear indices) in slabs of ``slab``
+    planes along axis 0, grouped by phase (slab t in phase t % ``phases``), empty slabs and
+    phases left out. With ``apart`` (no slab of a phase reads what another writes) each
+    group's slabs go the most indices first (the big ones started first: the order within a
+    phase does not change the result), else in order (they then run on one thread)."""
+    n0, n1, n2 = shape
+    cuts = np.searchsorted(indices, np.arange(0, n0 + slab, slab, dtype=np.int64) * (n1 * n2))
+    bounds = [(int(cuts[t]), int(cuts[t + 1])) for t in range(len(cuts) - 1)]
+    groups = [[b for b in bounds[c::phases] if b[1] > b[0]] for c in range(phases)]
+    return [sorted(g, key=lambda b: b[0] - b[1]) if apart else g for g in groups if g]
+
+
 def _prune_grown(ranks, candidates, mark, *, slab=None, threads=None):
     """_descent_nb.prune_grown in parts on the scan threads: the candidates (increasing linear
     indices) in slabs of ``slab`` planes along axis 0 (default _descent_nb.POLISH_SLAB); in
@@ -294,15 +307,11 @@ def _prune_grown(ranks, candidates, mark, *, slab=None, threads=None):
     so none reads what another writes: the result is that of one thread in that order,
     whatever the threads. One slab: prune_grown itself. Returns the reverts."""
     slab = _descent_nb.POLISH_SLAB if slab is None else int(slab)
-    n0, n1, n2 = ranks.shape
+    n0 = ranks.shape[0]
     if n0 <= slab or len(candidates) == 0:
         return _descent_nb.prune_grown(ranks, candidates, mark)
-    cuts = np.searchsorted(candidates,
-                           np.arange(0, n0 + slab, slab, dtype=np.int64) * (n1 * n2))
-    bounds = [(int(cuts[t]), int(cuts[t + 1])) for t in range(len(cuts) - 1)]
     apart = slab >= 3
-    groups = [[b for b in bounds[c::2] if b[1] > b[0]] for c in range(2)]
-    groups = [sorted(g, key=lambda b: b[0] - b[1]) if apart else g for g in groups if g]
+    groups = _slab_groups(candidates, ranks.shape, slab, 2, apart)
     if not apart:
         threads = 1
 
@@ -338,17 +347,11 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
     spacing (tests of the order) the slabs run one after another."""
     slab = _descent_nb.POLISH_SLAB if slab is None else int(slab)
     phases = _descent_nb.POLISH_PHASES if phases is None else int(phases)
-    n0, n1, n2 = ranks.shape
-    cuts = np.searchsorted(pool, np.arange(0, n0 + slab, slab, dtype=np.int64) * (n1 * n2))
-    bounds = [(int(cuts[t]), int(cuts[t + 1])) for t in range(len(cuts) - 1)]
-    # per phase the slabs holding seeds; apart enough, the most seeds first (the big ones
-    # started first: the order within a phase does not change the result), else in order, on
-    # one thread
     apart = (phases - 1) * slab >= 2 * window - 1
-    groups = [[b for b in bounds[c::phases] if b[1] > b[0]] for c in range(phases)]
-    groups = [sorted(g, key=lambda b: b[0] - b[1]) if apart else g for g in groups if g]
+    groups = _slab_groups(pool, ranks.shape, slab, phases, apart)
     if not apart:
         threads = 1
+
     def flags(mode):
         _descent_nb.polish_flags(ranks, pool, 0, len(pool), mode)
 
