@@ -639,6 +639,70 @@ def test_sorted_union_is_the_union_of_sorted_indices(n):
         assert not mark.any()
 
 
+@pytest.mark.parametrize("n", [0, 5, 400, 3000])
+def test_bits_union_and_interior_are_the_sorted_union(n):
+    # the polish's index sets from one scratch bit per voxel (_descent_nb.bits_union, the
+    # border left out by _descent_nb.interior) and repair._sorted_distinct (numpy's sort for
+    # few values, the bits for many: both paths): np.union1d, the scratch zero again
+    import importlib
+
+    from wellcomposed import _descent_nb
+
+    repair_mod = importlib.import_module("wellcomposed.repair")
+    shape = (6, 7, 70)
+    size = int(np.prod(shape))
+    rng = np.random.default_rng(n)
+    a = rng.integers(0, size, n)  # repeats, unsorted
+    b = np.sort(rng.choice(size, min(n, size), replace=False))
+    bits = np.zeros((size + 63) // 64, np.uint64)
+    got = _descent_nb.bits_union(a, b, bits)
+    assert np.array_equal(got, np.union1d(a, b)) and got.dtype == np.int64
+    assert not bits.any()
+    i, j, k = np.unravel_index(got, shape)
+    off = (i > 0) & (i < 5) & (j > 0) & (j < 6) & (k > 0) & (k < 69)
+    assert np.array_equal(_descent_nb.interior(got, shape), got[off])
+    got = repair_mod._sorted_distinct(a, bits)
+    assert np.array_equal(got, np.unique(a)) and got.dtype == np.int64
+    assert not bits.any()
+
+
+@pytest.mark.parametrize("slab", [2, 3, 15])
+@pytest.mark.parametrize("case", [0, 1, 2, 3])
+def test_prune_grown_near_is_the_full_prune(case, slab, monkeypatch):
+    # a second prune over the same candidates after some voxels changed (the polish's windows)
+    # testing first only the candidates next to a change (repair._prune_grown(near=...)):
+    # the same reverts, in the same order, as a full second prune, with 1 and 3 threads (no
+    # size cut-off: these images are small)
+    import importlib
+
+    repair_mod = importlib.import_module("wellcomposed.repair")
+    monkeypatch.setattr(repair_mod, "_PRUNE_INLINE", 0)
+    rng = np.random.default_rng(case)
+    shape = (int(rng.integers(5, 40)), int(rng.integers(3, 12)), int(rng.integers(3, 12)))
+    mask = rng.random(shape) < rng.choice([0.2, 0.4, 0.6])
+    grown = wc.repair(mask, seed=case, method="paper").image  # grow-only, well-composed
+    cand = np.flatnonzero(grown != mask)
+    first = np.where(grown, 0, 1).astype(np.uint8)
+    mark = np.zeros(first.size, np.uint8)
+    repair_mod._prune_grown(first, cand, mark, slab=slab)
+    # some voxels change (either way), some candidates among them
+    flat = first.reshape(-1)
+    changed = np.unique(np.concatenate([rng.choice(first.size, 1 + first.size // 50),
+                                        rng.choice(cand, 1 + len(cand) // 10)]))
+    flat[changed] ^= 1
+    still = np.union1d(cand, changed)
+    still = still[flat[still] == 0]
+    want = first.copy()
+    n_want = repair_mod._prune_grown(want, still, mark, slab=slab, threads=1)
+    assert n_want > 0  # the changes made some candidates revertible
+    for threads in (1, 3):
+        got = first.copy()
+        n_got = repair_mod._prune_grown(got, still, mark, slab=slab, threads=threads,
+                                        near=changed)
+        assert n_got == n_want and np.array_equal(got, want), (case, slab, threads)
+        assert not mark.any()
+
+
 def test_critical_voxels_raw_holds_the_critical_voxels():
     from wellcomposed import _descent_nb, detection
 

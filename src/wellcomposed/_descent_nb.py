@@ -24,6 +24,7 @@ validation here.
 import numpy as np
 from numba import njit
 
+from ._detect_nb import _cttz
 from ._tables import (ADJ6_IN18, ADJ26, FACES6_MASK, NEIGHBOURS18_MASK, NEIGHBOURS26_MASK, SUB9,
                       THROUGH_CENTRE)
 
@@ -1141,6 +1142,83 @@ def sorted_union(a, b, shape, interior, mark):
         out[n] = v
         n += 1
     return out[:_marked_in_order(mark, out, n)]
+
+
+_U1 = np.uint64(1)
+
+
+@njit(cache=True, nogil=True)
+def bits_union(a, b, bits):
+    """The distinct values of ``a`` and ``b`` (linear indices, any order, repeats allowed) in
+    increasing order, from one scratch bit per voxel: ``bits`` (uint64, zero, one bit per
+    voxel) is set at every value, then read back word by word between the lowest and the
+    highest word set, and is zero again on return. An eighth of the memory of a byte per voxel
+    (it stays in cache) and no sort: several times faster than :func:`sorted_union`."""
+    lo = bits.shape[0]
+    hi = -1
+    for t in range(a.shape[0] + b.shape[0]):
+        v = a[t] if t < a.shape[0] else b[t - a.shape[0]]
+        w = v >> 6
+        bits[w] |= _U1 << np.uint64(v & 63)
+        lo = min(lo, w)
+        hi = max(hi, w)
+    out = np.empty(a.shape[0] + b.shape[0], np.int64)
+    n = 0
+    for w in range(lo, hi + 1):
+        x = bits[w]
+        if x != 0:
+            bits[w] = 0
+            while x != 0:
+                out[n] = 64 * w + _cttz(x)
+                n += 1
+                x &= x - _U1
+    return out[:n]
+
+
+@njit(cache=True, nogil=True)
+def interior(indices, shape):
+    """The linear ``indices`` (increasing) of the voxels off the grid's border, in order (one
+    division per grid row met, not per index)."""
+    n0, n1, n2 = shape
+    out = np.empty(indices.shape[0], np.int64)
+    n = 0
+    row_lo = 0
+    row_end = -1
+    ok = False
+    for v in indices:
+        if v >= row_end or v < row_lo:
+            r = v // n2
+            row_lo = r * n2
+            row_end = row_lo + n2
+            i = r // n1
+            j = r - i * n1
+            ok = 0 < i < n0 - 1 and 0 < j < n1 - 1
+        k = v - row_lo
+        if ok and 0 < k < n2 - 1:
+            out[n] = v
+            n += 1
+    return out[:n]
+
+
+@njit(cache=True, nogil=True)
+def prune_marks(mark, candidates, near, shape):
+    """The marks of :func:`prune_grown_part` for a prune that only needs to test again the
+    candidates whose 3x3x3 block holds a voxel of ``near``: 2 on every candidate (tested, not
+    to test), 3 (to test) on those next to or at a ``near`` voxel."""
+    n0, n1, n2 = shape
+    plane = n1 * n2
+    for v in candidates:
+        mark[v] = 2
+    for v in near:
+        i = v // plane
+        j = (v // n2) % n1
+        k = v % n2
+        for a in range(max(i - 1, 0), min(i + 2, n0)):
+            for b in range(max(j - 1, 0), min(j + 2, n1)):
+                for c in range(max(k - 1, 0), min(k + 2, n2)):
+                    u = (a * n1 + b) * n2 + c
+                    if mark[u] == 2:
+                        mark[u] = 3
 
 
 @njit(cache=True, nogil=True)

@@ -299,36 +299,51 @@ def _slab_groups(indices, shape, slab, phases, apart):
     return [sorted(g, key=lambda b: b[0] - b[1]) if apart else g for g in groups if g]
 
 
-def _prune_grown(ranks, candidates, mark, *, slab=None, threads=None):
+_PRUNE_INLINE = 1 << 15  # fewer candidates: _prune_grown's slabs on the calling thread
+
+
+def _prune_grown(ranks, candidates, mark, *, slab=None, threads=None, near=None):
     """_descent_nb.prune_grown in parts on the scan threads: the candidates (increasing linear
     indices) in slabs of ``slab`` planes along axis 0 (default _descent_nb.POLISH_SLAB); in
     rounds, first every even slab, then every odd one, each until a pass of its own makes no
     revert (prune_grown_part), until a round makes none. Slabs of one parity are a slab apart,
     so none reads what another writes: the result is that of one thread in that order,
-    whatever the threads. One slab: prune_grown itself. Returns the reverts."""
+    whatever the threads. One slab: prune_grown's passes. Fewer than _PRUNE_INLINE
+    candidates: the slabs in order on the calling thread (a hand-off to a thread costs more
+    than their work). Returns the reverts.
+
+    ``near`` (linear indices): the first pass tests only the candidates whose 3x3x3 block
+    holds one of them (_descent_nb.prune_marks). The same reverts in the same order as a
+    full prune, if every other candidate of rank 0 failed its test with its block as it is
+    now (the test reads the block only): the second prune of _polish, after a first one over
+    the same candidates, ``near`` the voxels the windows changed since."""
     slab = _descent_nb.POLISH_SLAB if slab is None else int(slab)
+    if len(candidates) == 0:
+        return 0
     n0 = ranks.shape[0]
-    if n0 <= slab or len(candidates) == 0:
-        return _descent_nb.prune_grown(ranks, candidates, mark)
-    apart = slab >= 3
-    groups = _slab_groups(candidates, ranks.shape, slab, 2, apart)
-    if not apart:
-        threads = 1
-
-    def work(t, lo, hi):
-        return _descent_nb.prune_grown_part(ranks, candidates, lo, hi, mark)
-
-    mark[candidates] = 3
-    reverts = 0
+    if near is None:
+        mark[candidates] = 3
+    else:
+        _descent_nb.prune_marks(mark, candidates, near, ranks.shape)
     try:
+        if n0 <= slab:
+            return _descent_nb.prune_grown_part(ranks, candidates, 0, len(candidates), mark)
+        apart = slab >= 3
+        groups = _slab_groups(candidates, ranks.shape, slab, 2, apart)
+        if not apart or len(candidates) < _PRUNE_INLINE:
+            threads = 1
+
+        def work(t, lo, hi):
+            return _descent_nb.prune_grown_part(ranks, candidates, lo, hi, mark)
+
+        reverts = 0
         while True:
             done = sum(sum(_map_slabs(work, g, threads=threads, progress=None)) for g in groups)
             reverts += done
             if done == 0:
-                break
+                return reverts
     finally:
         mark[candidates] = 0
-    return reverts
 
 
 def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=None,
@@ -383,28 +398,46 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
     return saved
 
 
+def _sorted_distinct(values, bits):
+    """The distinct ``values`` (linear indices) in increasing order: numpy's sort when they
+    are fewer than the words of ``bits`` (a zero scratch bit per voxel, see
+    _descent_nb.bits_union), else the bits."""
+    if len(values) >= len(bits):
+        return _descent_nb.bits_union(values, values[:0], bits)
+    out = np.sort(values)
+    if len(out) > 1 and not (out[1:] != out[:-1]).all():
+        out = out[np.concatenate(([True], out[1:] != out[:-1]))]
+    return out
+
+
 def _polish(ranks, crit, log, stats, lazy):
     """The end of "greedy" on two ranks (no locks, no topology options), after the paper's
     phase: the prune (_prune_grown: every voxel the phase logged was of rank 1 and
     is of rank 0 now, so no copy of the input is needed), the exact windows (_polish_windows)
     over the pool (``crit``, the input-rank-1 voxels of the input's critical configurations,
     repeats allowed, and the voxels the phase changed, off the grid's border), then the prune
-    again. Returns what _run returns; the stats gain POLISHED (see _make_stats). The sorted
-    index sets come from _descent_nb.sorted_union (marks in one scratch byte per voxel)."""
+    again, testing first only the candidates next to a voxel the windows changed (the others
+    failed the first prune's test with the block they have). Returns what _run returns; the
+    stats gain POLISHED (see _make_stats). The sorted index sets come from one scratch bit
+    per voxel (_descent_nb.bits_union) or numpy's sort."""
+    flat = ranks.reshape(-1)
+    bits = np.zeros((ranks.size + 63) // 64, np.uint64)
     mark = np.zeros(ranks.size, np.uint8)
-    none = np.empty(0, np.int64)
-    moved = _descent_nb.sorted_union(log, none, ranks.shape, False, mark)
+    moved = _sorted_distinct(log, bits)
     stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
-    pool = _descent_nb.sorted_union(crit, moved, ranks.shape, True, mark)
+    # every voxel that may differ from the input at the end: a crit voxel on the border that
+    # the phase did not change is of rank 1 (the windows change pool voxels only)
+    every = _descent_nb.bits_union(crit, moved, bits)
+    pool = _descent_nb.interior(every, ranks.shape)
+    before = flat[pool]
     pstats = np.zeros(3, np.int64)
     stats[-1] = _polish_windows(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
                                 pstats)
-    # the voxels that may differ from the input now: rank 0 among the changed and the pool
-    still = _descent_nb.sorted_union(moved, pool, ranks.shape, False, mark)  # moved: border too
-    still = still[ranks.reshape(-1)[still] == 0]
-    stats[_repair_nb.PRUNED] += _prune_grown(ranks, still, mark)
-    still = still[ranks.reshape(-1)[still] == 0]
+    still = every[flat[every] == 0]
+    stats[_repair_nb.PRUNED] += _prune_grown(ranks, still, mark,
+                                             near=pool[flat[pool] != before])
+    still = still[flat[still] == 0]
     if lazy:
         return stats, None, still
     return stats, _changed_mask(ranks.shape, still)
