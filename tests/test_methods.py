@@ -828,3 +828,27 @@ def test_critical_voxels_in_chunks_are_the_one_call(monkeypatch):
         for threads in (1, 2, 3):
             got = repair_mod._critical_voxels(ranks, origins, threads=threads)
             assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("shape", [(40, 21, 22), (47, 3, 5), (47, 2, 2)])
+def test_critical_voxels_bits_by_slabs_are_the_voxels(shape, monkeypatch):
+    # repair._critical_voxels(bits=...): the same voxels set in the bits as the one call's
+    # output holds (by slabs of even then odd parity on the threads when many origins, in
+    # one call for few or for thin planes), the count of bits set returned
+    import importlib
+
+    from wellcomposed import _descent_nb, detection
+
+    repair_mod = importlib.import_module("wellcomposed.repair")
+    rng = np.random.default_rng(9)
+    ranks = (rng.random(shape) < 0.6).view(np.uint8).copy()
+    origins, _ = detection._repair_queue_binary(ranks)
+    want = np.unique(_descent_nb.critical_voxels_raw(ranks, origins))
+    bits = np.zeros((ranks.size + 63) // 64, np.uint64)
+    for chunk in (100, len(origins)):
+        monkeypatch.setattr(repair_mod, "_CRIT_CHUNK", chunk)
+        for threads in (1, 2, 3):
+            n = repair_mod._critical_voxels(ranks, origins, threads=threads, bits=bits)
+            got = _descent_nb.bits_take(bits, 0, len(bits) - 1, n)
+            assert n == len(want) and np.array_equal(got, want)
+            assert not bits.any()

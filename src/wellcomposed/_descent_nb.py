@@ -38,6 +38,7 @@ _N18 = NEIGHBOURS18_MASK
 _FACES6 = FACES6_MASK
 
 GREEDY, MINIMAL = 0, 1
+_U1 = np.uint64(1)
 # stats written by descent(): moves, configurations destroyed, created
 MOVES, DESTROYED, CREATED = 0, 1, 2
 
@@ -1077,46 +1078,105 @@ def critical_voxels(ranks, origins):
     return _sorted_distinct(out)
 
 
+def _corner_table():
+    """CORNERS[t, code]: the corners (bit a*4+b*2+c) of rank 1 in the critical squares and
+    cubes of J(p), ``code`` the corners of rank 0 (bit a*4+b*2+c: voxel p + (a, b, c)), ``t``
+    the axes along which J(p) is inside the grid (bit 2: axis 0, 1: axis 1, 0: axis 2; the
+    corners outside are never of rank 0)."""
+    code = np.arange(256)
+    corner = np.arange(8)
+    table = np.zeros((8, 256), np.uint8)
+    for t in range(8):
+        out = (((corner >> 2) & 1) & ~(t >> 2)) | (((corner >> 1) & 1) & ~(t >> 1)) \
+            | ((corner & 1) & ~t)
+        inside = int(((out & 1) == 0) @ (1 << corner))
+        hit = np.zeros(256, np.int64)
+        if inside == 255:
+            for c in range(4):  # the cube: two opposite corners of one rank, six of the other
+                two = (1 << c) | (1 << (7 - c))
+                hit[(code == two) | (code == 255 - two)] = 255
+        for d in range(3):  # the square of J(p) with normal axis d
+            c0, c1, c2, c3 = FACE_CORNERS[d]
+            face = (1 << c0) | (1 << c1) | (1 << c2) | (1 << c3)
+            if inside & face == face:
+                sq = code & face
+                hit[(sq == (1 << c0) | (1 << c3)) | (sq == (1 << c1) | (1 << c2))] |= face
+        table[t] = hit & ~code & inside
+    return table
+
+
+CORNERS = _corner_table()
+
+
+@njit(cache=True, nogil=True)
+def _critical_corners(flat, p, i, j, k, shape):
+    """The corners (bit a*4+b*2+c: voxel p + (a, b, c)) of rank 1 in the critical squares and
+    cubes of J(p), p = (i, j, k) (linear index p), of a two-rank image (CORNERS)."""
+    n0, n1, n2 = shape
+    plane = n1 * n2
+    if i + 1 < n0 and j + 1 < n1 and k + 1 < n2:
+        q = p + plane
+        code = (np.int64(flat[p] == 0) | (np.int64(flat[p + 1] == 0) << 1)
+                | (np.int64(flat[p + n2] == 0) << 2) | (np.int64(flat[p + n2 + 1] == 0) << 3)
+                | (np.int64(flat[q] == 0) << 4) | (np.int64(flat[q + 1] == 0) << 5)
+                | (np.int64(flat[q + n2] == 0) << 6) | (np.int64(flat[q + n2 + 1] == 0) << 7))
+        return np.int64(CORNERS[7, code])
+    t = (np.int64(i + 1 < n0) << 2) | (np.int64(j + 1 < n1) << 1) | np.int64(k + 1 < n2)
+    code = 0
+    for c in range(8):
+        a, b, d = (c >> 2) & 1, (c >> 1) & 1, c & 1
+        if i + a < n0 and j + b < n1 and k + d < n2 and flat[p + a * plane + b * n2 + d] == 0:
+            code |= 1 << c
+    return np.int64(CORNERS[t, code])
+
+
 @njit(cache=True, nogil=True)
 def critical_voxels_raw(ranks, origins):
-    """:func:`critical_voxels` unsorted, repeats allowed (for :func:`sorted_union`): the polish
-    pool starts from them."""
+    """:func:`critical_voxels` unsorted, repeats allowed."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
     out = np.empty(8 * origins.shape[0], np.int64)
     n = 0
+    flat = ranks.reshape(-1)
     for p in origins:
         i = p // plane
-        j = (p // n2) % n1
-        k = p % n2
-        code = 0  # N(p): bit a*4+b*2+c set for the voxel p + (a, b, c) of rank 0
-        inside = 0
+        r = p - i * plane
+        j = r // n2
+        k = r - j * n2
+        hit = _critical_corners(flat, p, i, j, k, ranks.shape)
         for t in range(8):
-            a, b, c = (t >> 2) & 1, (t >> 1) & 1, t & 1
-            if i + a < n0 and j + b < n1 and k + c < n2:
-                inside |= 1 << t
-                if ranks[i + a, j + b, k + c] == 0:
-                    code |= 1 << t
-        hit = 0  # cube corners (bit a*4+b*2+c) of the critical elements
-        if inside == 255:
-            for t in range(4):
-                two = (1 << t) | (1 << (7 - t))
-                if code == two or code == 255 - two:
-                    hit |= 255
-        for d in range(3):  # the square of J(p) with normal axis d
-            c0, c1, c2, c3 = FACE_CORNERS[d, 0], FACE_CORNERS[d, 1], FACE_CORNERS[d, 2], \
-                FACE_CORNERS[d, 3]
-            face = (1 << c0) | (1 << c1) | (1 << c2) | (1 << c3)
-            if (inside & face) != face:
-                continue
-            sq = code & face
-            if sq == (1 << c0) | (1 << c3) or sq == (1 << c1) | (1 << c2):  # one diagonal
-                hit |= face
-        for t in range(8):
-            if (hit >> t) & 1 and ((code >> t) & 1) == 0:
+            if (hit >> t) & 1:
                 out[n] = p + ((t >> 2) & 1) * plane + ((t >> 1) & 1) * n2 + (t & 1)
                 n += 1
     return out[:n]
+
+
+@njit(cache=True, nogil=True)
+def critical_voxels_bits(ranks, origins, bits):
+    """The voxels of :func:`critical_voxels` set in ``bits`` (uint64, one bit per voxel, see
+    :func:`bits_union`; read back by :func:`bits_take`): the polish pool starts from them.
+    Writes only the words of the voxels of the origins' planes and the next plane. Returns
+    the bits it set that were not set yet."""
+    n0, n1, n2 = ranks.shape
+    plane = n1 * n2
+    n = 0
+    flat = ranks.reshape(-1)
+    for p in origins:
+        i = p // plane
+        r = p - i * plane
+        j = r // n2
+        k = r - j * n2
+        hit = _critical_corners(flat, p, i, j, k, ranks.shape)
+        for t in range(8):
+            if (hit >> t) & 1:
+                v = p + ((t >> 2) & 1) * plane + ((t >> 1) & 1) * n2 + (t & 1)
+                w = v >> 6
+                m = _U1 << np.uint64(v & 63)
+                x = bits[w]
+                if (x & m) == 0:
+                    bits[w] = x | m
+                    n += 1
+    return n
 
 
 @njit(cache=True, nogil=True)
@@ -1144,7 +1204,21 @@ def sorted_union(a, b, shape, interior, mark):
     return out[:_marked_in_order(mark, out, n)]
 
 
-_U1 = np.uint64(1)
+@njit(cache=True, nogil=True)
+def bits_take(bits, lo, hi, n):
+    """The voxels set in the words ``lo`` to ``hi`` of ``bits``, at most ``n``, in increasing
+    linear index; those words are zero again on return."""
+    out = np.empty(n, np.int64)
+    n = 0
+    for w in range(lo, hi + 1):
+        x = bits[w]
+        if x != 0:
+            bits[w] = 0
+            while x != 0:
+                out[n] = 64 * w + _cttz(x)
+                n += 1
+                x &= x - _U1
+    return out[:n]
 
 
 @njit(cache=True, nogil=True)
@@ -1162,16 +1236,42 @@ def bits_union(a, b, bits):
         bits[w] |= _U1 << np.uint64(v & 63)
         lo = min(lo, w)
         hi = max(hi, w)
-    out = np.empty(a.shape[0] + b.shape[0], np.int64)
+    return bits_take(bits, lo, hi, a.shape[0] + b.shape[0])
+
+
+@njit(cache=True, nogil=True)
+def bits_with(bits, a, n):
+    """The voxels set in ``bits`` (``n`` of them) and those of ``a`` (linear indices, any
+    order, repeats allowed), each once, in increasing linear index; ``bits`` is zero again
+    on return."""
+    for v in a:
+        bits[v >> 6] |= _U1 << np.uint64(v & 63)
+    return bits_take(bits, 0, bits.shape[0] - 1, n + a.shape[0])
+
+
+@njit(cache=True, nogil=True)
+def rank0_at(indices, ranks):
+    """The ``indices`` (linear) of the voxels of rank 0, in order (one pass)."""
+    flat = ranks.reshape(-1)
+    out = np.empty(indices.shape[0], np.int64)
     n = 0
-    for w in range(lo, hi + 1):
-        x = bits[w]
-        if x != 0:
-            bits[w] = 0
-            while x != 0:
-                out[n] = 64 * w + _cttz(x)
-                n += 1
-                x &= x - _U1
+    for v in indices:
+        if flat[v] == 0:
+            out[n] = v
+            n += 1
+    return out[:n]
+
+
+@njit(cache=True, nogil=True)
+def changed_at(indices, before, ranks):
+    """The ``indices`` (linear) whose rank is not ``before`` (one per index), in order."""
+    flat = ranks.reshape(-1)
+    out = np.empty(indices.shape[0], np.int64)
+    n = 0
+    for t in range(indices.shape[0]):
+        if flat[indices[t]] != before[t]:
+            out[n] = indices[t]
+            n += 1
     return out[:n]
 
 

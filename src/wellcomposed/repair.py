@@ -205,8 +205,10 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
               and not (simple or topo.any() or frozen.any()))
     crit = None
     if polish:
-        # the polish pool's input part, read before the paper's phase changes anything
-        crit = _critical_voxels(ranks, queues[0])
+        # the polish pool's input part, read before the paper's phase changes anything: one
+        # bit per voxel, and how many are set
+        crit = np.zeros((ranks.size + 63) // 64, np.uint64)
+        crit = (crit, _critical_voxels(ranks, queues[0], bits=crit))
     elif method != "paper":
         orig = ranks.copy()
         queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues,
@@ -274,10 +276,25 @@ def _union(a, b):
 _CRIT_CHUNK = 1 << 17  # origins per task of _critical_voxels
 
 
-def _critical_voxels(ranks, origins, *, threads=None):
+def _critical_voxels(ranks, origins, *, threads=None, bits=None):
     """_descent_nb.critical_voxels_raw(ranks, origins) in chunks of the origins on the scan
-    threads (nogil): the chunks' outputs concatenated in order are the one call's output."""
+    threads (nogil): the chunks' outputs concatenated in order are the one call's output.
+
+    With ``bits`` (see _descent_nb.bits_union): those voxels set there instead
+    (critical_voxels_bits); returns how many bits it set. Many origins (increasing): by slabs
+    of _descent_nb.POLISH_SLAB planes on the threads, first the even slabs, then the odd
+    ones; a slab's origins write the words of its planes and the next one only, so slabs of
+    one parity write different words."""
     n = len(origins)
+    if bits is not None:
+        slab = _descent_nb.POLISH_SLAB
+        n0, n1, n2 = ranks.shape
+        if (n <= _CRIT_CHUNK or n0 <= slab or (slab - 1) * n1 * n2 < 64
+                or not (origins[1:] > origins[:-1]).all()):
+            return _descent_nb.critical_voxels_bits(ranks, origins, bits)
+        groups = _slab_groups(origins, ranks.shape, slab, 2, True)
+        return sum(sum(_map_slabs(lambda t, a, b: _descent_nb.critical_voxels_bits(
+            ranks, origins[a:b], bits), g, threads=threads, progress=None)) for g in groups)
     if n <= _CRIT_CHUNK:
         return _descent_nb.critical_voxels_raw(ranks, origins)
     chunks = [(a, min(n, a + _CRIT_CHUNK)) for a in range(0, n, _CRIT_CHUNK)]
@@ -414,30 +431,29 @@ def _polish(ranks, crit, log, stats, lazy):
     """The end of "greedy" on two ranks (no locks, no topology options), after the paper's
     phase: the prune (_prune_grown: every voxel the phase logged was of rank 1 and
     is of rank 0 now, so no copy of the input is needed), the exact windows (_polish_windows)
-    over the pool (``crit``, the input-rank-1 voxels of the input's critical configurations,
-    repeats allowed, and the voxels the phase changed, off the grid's border), then the prune
-    again, testing first only the candidates next to a voxel the windows changed (the others
-    failed the first prune's test with the block they have). Returns what _run returns; the
-    stats gain POLISHED (see _make_stats). The sorted index sets come from one scratch bit
-    per voxel (_descent_nb.bits_union) or numpy's sort."""
-    flat = ranks.reshape(-1)
-    bits = np.zeros((ranks.size + 63) // 64, np.uint64)
-    mark = np.zeros(ranks.size, np.uint8)
+    over the pool (the input-rank-1 voxels of the input's critical configurations and the
+    voxels the phase changed, off the grid's border), then the prune again, testing first
+    only the candidates next to a voxel the windows changed (the others failed the first
+    prune's test with the block they have). ``crit``: (the first set, one bit per voxel, see
+    _descent_nb.bits_union; how many). Returns what _run returns; the stats gain POLISHED
+    (see _make_stats). The sorted index sets come from the bits or numpy's sort."""
+    bits, n_crit = crit
+    # every voxel that may differ from the input at the end (a crit voxel on the border that
+    # the phase did not change keeps rank 1: the windows change pool voxels only)
+    every = _descent_nb.bits_with(bits, log, n_crit)
     moved = _sorted_distinct(log, bits)
+    mark = np.zeros(ranks.size, np.uint8)
     stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
-    # every voxel that may differ from the input at the end: a crit voxel on the border that
-    # the phase did not change is of rank 1 (the windows change pool voxels only)
-    every = _descent_nb.bits_union(crit, moved, bits)
     pool = _descent_nb.interior(every, ranks.shape)
-    before = flat[pool]
+    before = ranks.reshape(-1)[pool]
     pstats = np.zeros(3, np.int64)
     stats[-1] = _polish_windows(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
                                 pstats)
-    still = every[flat[every] == 0]
+    still = _descent_nb.rank0_at(every, ranks)
     stats[_repair_nb.PRUNED] += _prune_grown(ranks, still, mark,
-                                             near=pool[flat[pool] != before])
-    still = still[flat[still] == 0]
+                                             near=_descent_nb.changed_at(pool, before, ranks))
+    still = _descent_nb.rank0_at(still, ranks)
     if lazy:
         return stats, None, still
     return stats, _changed_mask(ranks.shape, still)
