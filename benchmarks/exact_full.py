@@ -520,7 +520,8 @@ def main_images(args, log, table_out):
                          optimal=bool(r["optimal"]), rounds=r["rounds"],
                          seconds=round(r["seconds"], 1), largest_vars=r.get("largest_vars", 0),
                          critical_left=r["critical_left"], paper=float(np.mean(paper)),
-                         greedy=greedy, date=datetime.date.today().isoformat(), **times)
+                         greedy=greedy, date=datetime.date.today().isoformat(),
+                         budget=float(budget), **times)
         log(f"{name}: lower {lower}, upper {upper}, optimal {r['optimal']}, greedy {greedy}, "
             f"paper {np.mean(paper):.1f}")
         with open(TARGETS, "w") as f:
@@ -540,7 +541,8 @@ def main_images(args, log, table_out):
         how = (f"{e['rounds']} rounds, largest component {e['largest_vars']:,} vars, "
                f"{e['seconds']:.0f} s" + ("" if e["optimal"] or not e["critical_left"] else
                                           f"; stopped with {e['critical_left']:,} critical "
-                                          f"left") + f" ({e['date']})")
+                                          f"left") + f" ({e['date']}; budget "
+               + (f"{e['budget']:.0f} s" if "budget" in e else "not recorded") + ")")
         ok = ("yes" if e["greedy"] <= 1.03 * lo else
               "**no**" if e["optimal"] or e["greedy"] > 1.03 * hi else "open")
         tr = (f"{e['t_greedy'] / e['t_paper']:.2f} ({e['t_greedy']:.2f} / {e['t_paper']:.2f} s)"
@@ -581,8 +583,10 @@ paper's); the ratio is then the range.
 * Versions: {versions}
 * Command: `{cmd}` (last run; each row carries the date it was solved, rows are kept in
   `benchmarks/exact_grow_targets.json` between runs)
-* Budget per image: {budget:.0f} s (G2, σ=0.2), {budget_noisy:.0f} s (σ ≥ 0.3); one solve at a
-  time on a 2-core machine shared with four other jobs, so the seconds are indicative.
+* Budget per image of a run solving it: {budget:.0f} s (G2, σ=0.2), {budget_noisy:.0f} s (σ ≥ 0.3)
+  in the last run; a row reused from an earlier run keeps the budget it was solved with (last
+  column; "not recorded" for rows solved before the budget was stored). One solve at a time on
+  a 2-core machine shared with other jobs, so the seconds are indicative.
 * The budget is checked between lazy rounds, and one round on a σ ≥ 0.3 image takes minutes
   (hundreds of thousands of components, each solved on its own), hence solve times past it.
 * The σ = 0.5 images (1.2 million configurations each) are not in the table: the first lazy
@@ -689,7 +693,7 @@ def main():
             assert ccg.c1 + ccg.c2 == 0, ccg
             assert (g_img >= mask).all(), "grow-only solution is not a superset of the input"
             assert grow["changed"] == int(np.count_nonzero(g_img != mask))
-            _store_solve(saved, name, "grow", grow, ccg)
+            _store_solve(saved, name, "grow", grow, ccg, args.budget)
         g_lo, g_hi, g_src = interval(grow, {"paper (best seed)": min(paper),
                                             "greedy": greedy})
         log(f"{name} grow-only: {grow['changed']} (bound {grow['bound']}, optimal "
@@ -710,7 +714,7 @@ def main():
                 ccb = wc.count_critical(both["image"])
                 assert ccb.c1 + ccb.c2 == 0, ccb
                 assert both["changed"] == int(np.count_nonzero(both["image"] != mask))
-                _store_solve(saved, name, "both", both, ccb)
+                _store_solve(saved, name, "both", both, ccb, args.budget_two_sided)
             # a grow-only optimum and the minimal heuristic are two-sided solutions too
             b_lo, b_hi, b_src = interval(both, {"minimal": minimal, "grow-only": g_hi})
             log(f"{name} two-sided: {both['changed']} (bound {both['bound']}, optimal "
@@ -779,17 +783,25 @@ def _note(args, saved, rows):
     if args.reuse:
         runs = sorted({f"{saved[r['name']]['date']}, git {saved[r['name']]['git']}"
                        for r in rows if r["name"] in saved})
+        budgets = sorted({f"{kind} {saved[r['name']][kind]['budget']:.0f} s"
+                          for r in rows for kind in ("grow", "both")
+                          if "budget" in saved.get(r["name"], {}).get(kind, {})})
         out += ("; the exact columns reused from `benchmarks/exact_full_masks.json` (solved on "
-                + "; ".join(runs) + "), paper / greedy / minimal measured anew")
+                + "; ".join(runs) + ", with the budgets "
+                + (", ".join(budgets) if budgets else "not recorded (solved before budgets were "
+                   "stored)")
+                + "), paper / greedy / minimal measured anew")
     return out
 
 
-def _store_solve(saved, name, kind, result, cc):
-    """Keep a mask's solve (without its image) for ``--reuse``, with its provenance."""
+def _store_solve(saved, name, kind, result, cc, budget):
+    """Keep a mask's solve (without its image) for ``--reuse``, with its provenance and the
+    budget it was solved with."""
     entry = saved.setdefault(name, {})
     entry[kind] = {k: (v.item() if isinstance(v, np.generic) else v)
                    for k, v in result.items() if k != "image"}
     entry[kind]["count_critical"] = [int(cc.c1), int(cc.c2)]
+    entry[kind]["budget"] = float(budget)
     entry["date"] = datetime.date.today().isoformat()
     entry["git"] = _git_head()
 
