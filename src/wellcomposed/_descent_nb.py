@@ -1301,27 +1301,6 @@ def interior(indices, shape):
 
 
 @njit(cache=True, nogil=True)
-def prune_marks(mark, candidates, near, shape):
-    """The marks of :func:`prune_grown_part` for a prune that only needs to test again the
-    candidates whose 3x3x3 block holds a voxel of ``near``: 2 on every candidate (tested, not
-    to test), 3 (to test) on those next to or at a ``near`` voxel."""
-    n0, n1, n2 = shape
-    plane = n1 * n2
-    for v in candidates:
-        mark[v] = 2
-    for v in near:
-        i = v // plane
-        j = (v // n2) % n1
-        k = v % n2
-        for a in range(max(i - 1, 0), min(i + 2, n0)):
-            for b in range(max(j - 1, 0), min(j + 2, n1)):
-                for c in range(max(k - 1, 0), min(k + 2, n2)):
-                    u = (a * n1 + b) * n2 + c
-                    if mark[u] == 2:
-                        mark[u] = 3
-
-
-@njit(cache=True, nogil=True)
 def _sorted_distinct(a):
     """The distinct values of ``a`` in increasing order (sorts ``a`` in place)."""
     a.sort()
@@ -1342,26 +1321,64 @@ def prune_grown(ranks, candidates, mark):
 
     The test reads only the voxel's 3x3x3 block, so a later pass re-tests only the candidates
     next to a revert made since their last test (the others would fail again): the same
-    reverts as full passes, in the same order. ``mark``: one zero byte per voxel, zero again
-    on return (bit 1: a candidate, bit 0: to test)."""
-    for v in candidates:
-        mark[v] = 3
+    reverts as full passes, in the same order. ``mark``: at least (voxels + 3) // 4 zero
+    bytes, two bits per voxel (:func:`prune_marks`), zero again on return."""
+    prune_marks(mark, candidates, 3)
     reverts = prune_grown_part(ranks, candidates, 0, candidates.shape[0], mark)
-    for v in candidates:
-        mark[v] = 0
+    prune_marks(mark, candidates, 0)
     return reverts
+
+
+@njit(cache=True, nogil=True)
+def _mark_of(mark, v):
+    return (np.int64(mark[v >> 2]) >> ((v & 3) << 1)) & 3
+
+
+@njit(cache=True, nogil=True)
+def _set_mark(mark, v, state):
+    s = (v & 3) << 1
+    mark[v >> 2] = (np.int64(mark[v >> 2]) & (255 ^ (3 << s))) | (state << s)
+
+
+@njit(cache=True, nogil=True)
+def prune_marks(mark, candidates, state):
+    """The prune's marks, two bits per voxel in ``mark`` (voxel v: bits 2 * (v % 4) and up of
+    byte v // 4): 3 a candidate to test, 2 a candidate tested (the test would fail again
+    until a voxel of its block changes), 0 not a candidate. Sets ``state`` on every
+    candidate."""
+    for v in candidates:
+        _set_mark(mark, v, state)
+
+
+@njit(cache=True, nogil=True)
+def prune_marks_near(mark, near, shape):
+    """The candidates whose 3x3x3 block holds a voxel of ``near`` (linear indices) and that
+    were tested (mark 2, :func:`prune_marks`) are to test again (3)."""
+    n0, n1, n2 = shape
+    plane = n1 * n2
+    for v in near:
+        i = v // plane
+        r = v - i * plane
+        j = r // n2
+        k = r - j * n2
+        for a in range(max(i - 1, 0), min(i + 2, n0)):
+            for b in range(max(j - 1, 0), min(j + 2, n1)):
+                for c in range(max(k - 1, 0), min(k + 2, n2)):
+                    u = (a * n1 + b) * n2 + c
+                    if _mark_of(mark, u) == 2:
+                        _set_mark(mark, u, 3)
 
 
 @njit(cache=True, nogil=True)
 def prune_grown_part(ranks, candidates, lo, hi, mark):
     """:func:`prune_grown`'s passes over ``candidates[lo:hi]`` only, until one makes no revert,
-    the marks set beforehand (3 on every candidate) and left as they are: a revert marks its
+    the marks set beforehand (:func:`prune_marks`) and left as they are: a revert marks its
     neighbours (other parts' candidates too) to test again. Reads and writes the planes within
-    2 of the part's (along axis 0): parts 3 planes apart may run at the same time (nogil; see
-    repair._prune_grown). Returns the reverts."""
+    2 of the part's (along axis 0; the marks: their bytes): parts 3 planes apart may run at
+    the same time (nogil; see repair._prune_grown). Returns the reverts."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
-    size = mark.shape[0]
+    size = ranks.size
     vals = np.empty(27, np.int64)
     reverts = 0
     again = True
@@ -1369,9 +1386,9 @@ def prune_grown_part(ranks, candidates, lo, hi, mark):
         again = False
         for q in range(lo, hi):
             v = candidates[q]
-            if (mark[v] & 1) == 0:
+            if _mark_of(mark, v) != 3:
                 continue
-            mark[v] = 2
+            _set_mark(mark, v, 2)
             i = v // plane
             j = (v // n2) % n1
             k = v % n2
@@ -1386,6 +1403,20 @@ def prune_grown_part(ranks, candidates, lo, hi, mark):
                     for b in range(-1, 2):
                         for c in range(-1, 2):
                             u = v + a * plane + b * n2 + c
-                            if 0 <= u < size and mark[u] == 2:
-                                mark[u] = 3
+                            if 0 <= u < size and _mark_of(mark, u) == 2:
+                                _set_mark(mark, u, 3)
     return reverts
+
+
+@njit(cache=True, nogil=True)
+def prune_grown_slabs(ranks, candidates, bounds, mark):
+    """:func:`prune_grown_part` on the parts ``bounds[s]`` (lo, hi) in order, in rounds until
+    a round makes no revert (repair._prune_grown on one thread). Returns the reverts."""
+    reverts = 0
+    while True:
+        done = 0
+        for s in range(bounds.shape[0]):
+            done += prune_grown_part(ranks, candidates, bounds[s, 0], bounds[s, 1], mark)
+        reverts += done
+        if done == 0:
+            return reverts

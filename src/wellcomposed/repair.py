@@ -11,7 +11,7 @@ from . import _descent_nb, _labels_nb, _repair_nb
 from ._labels import from_ranks, label_values, to_ranks
 from ._tables import CASE_NAMES
 from ._validation import as_volume, native_c_contiguous
-from .detection import _map_slabs, count_critical_labels
+from .detection import _map_slabs, _n_threads, count_critical_labels
 
 __all__ = [
     "METHODS",
@@ -326,29 +326,34 @@ def _prune_grown(ranks, candidates, mark, *, slab=None, threads=None, near=None)
     revert (prune_grown_part), until a round makes none. Slabs of one parity are a slab apart,
     so none reads what another writes: the result is that of one thread in that order,
     whatever the threads. One slab: prune_grown's passes. Fewer than _PRUNE_INLINE
-    candidates: the slabs in order on the calling thread (a hand-off to a thread costs more
-    than their work). Returns the reverts.
+    candidates: the slabs in order on the calling thread (one kernel call: a hand-off to a
+    thread costs more than their work). ``mark``: two bits per voxel, see
+    _descent_nb.prune_marks. Returns the reverts.
 
     ``near`` (linear indices): the first pass tests only the candidates whose 3x3x3 block
-    holds one of them (_descent_nb.prune_marks). The same reverts in the same order as a
+    holds one of them (_descent_nb.prune_marks_near). The same reverts in the same order as a
     full prune, if every other candidate of rank 0 failed its test with its block as it is
     now (the test reads the block only): the second prune of _polish, after a first one over
     the same candidates, ``near`` the voxels the windows changed since."""
     slab = _descent_nb.POLISH_SLAB if slab is None else int(slab)
     if len(candidates) == 0:
         return 0
-    n0 = ranks.shape[0]
+    n0, n1, n2 = ranks.shape
     if near is None:
-        mark[candidates] = 3
+        _descent_nb.prune_marks(mark, candidates, 3)
     else:
-        _descent_nb.prune_marks(mark, candidates, near, ranks.shape)
+        _descent_nb.prune_marks(mark, candidates, 2)
+        _descent_nb.prune_marks_near(mark, near, ranks.shape)
     try:
         if n0 <= slab:
             return _descent_nb.prune_grown_part(ranks, candidates, 0, len(candidates), mark)
-        apart = slab >= 3
+        # parts of one parity touch planes a slab apart; their marks' bytes too (4 voxels
+        # a byte) if a plane holds 4 voxels
+        apart = slab >= 3 and n1 * n2 >= 4
         groups = _slab_groups(candidates, ranks.shape, slab, 2, apart)
-        if not apart or len(candidates) < _PRUNE_INLINE:
-            threads = 1
+        if not apart or len(candidates) < _PRUNE_INLINE or _n_threads(threads) == 1:
+            bounds = np.array([b for g in groups for b in g], np.int64).reshape(-1, 2)
+            return _descent_nb.prune_grown_slabs(ranks, candidates, bounds, mark)
 
         def work(t, lo, hi):
             return _descent_nb.prune_grown_part(ranks, candidates, lo, hi, mark)
@@ -360,7 +365,7 @@ def _prune_grown(ranks, candidates, mark, *, slab=None, threads=None, near=None)
             if done == 0:
                 return reverts
     finally:
-        mark[candidates] = 0
+        _descent_nb.prune_marks(mark, candidates, 0)
 
 
 def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=None,
@@ -442,7 +447,7 @@ def _polish(ranks, crit, log, stats, lazy):
     # the phase did not change keeps rank 1: the windows change pool voxels only)
     every = _descent_nb.bits_with(bits, log, n_crit)
     moved = _sorted_distinct(log, bits)
-    mark = np.zeros(ranks.size, np.uint8)
+    mark = np.zeros((ranks.size + 3) // 4, np.uint8)  # the prunes' (two bits per voxel)
     stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
     pool = _descent_nb.interior(every, ranks.shape)
