@@ -1251,14 +1251,13 @@ def bits_with(bits, a, n):
 
 @njit(cache=True, nogil=True)
 def rank0_at(indices, ranks):
-    """The ``indices`` (linear) of the voxels of rank 0, in order (one pass)."""
+    """The ``indices`` (linear) of the voxels of rank 0, in order (one pass, no branch)."""
     flat = ranks.reshape(-1)
     out = np.empty(indices.shape[0], np.int64)
     n = 0
     for v in indices:
-        if flat[v] == 0:
-            out[n] = v
-            n += 1
+        out[n] = v
+        n += flat[v] == 0
     return out[:n]
 
 
@@ -1269,9 +1268,8 @@ def changed_at(indices, before, ranks):
     out = np.empty(indices.shape[0], np.int64)
     n = 0
     for t in range(indices.shape[0]):
-        if flat[indices[t]] != before[t]:
-            out[n] = indices[t]
-            n += 1
+        out[n] = indices[t]
+        n += flat[indices[t]] != before[t]
     return out[:n]
 
 
@@ -1294,9 +1292,8 @@ def interior(indices, shape):
             j = r - i * n1
             ok = 0 < i < n0 - 1 and 0 < j < n1 - 1
         k = v - row_lo
-        if ok and 0 < k < n2 - 1:
-            out[n] = v
-            n += 1
+        out[n] = v
+        n += ok and 0 < k < n2 - 1
     return out[:n]
 
 
@@ -1353,19 +1350,19 @@ def prune_marks(mark, candidates, state):
 @njit(cache=True, nogil=True)
 def prune_marks_near(mark, near, shape):
     """The candidates whose 3x3x3 block holds a voxel of ``near`` (linear indices) and that
-    were tested (mark 2, :func:`prune_marks`) are to test again (3)."""
+    were tested (mark 2, :func:`prune_marks`) are to test again (3); so are a few others
+    (the linear neighbours across the grid's border, as in :func:`prune_grown_part`: one more
+    test that fails again)."""
     n0, n1, n2 = shape
     plane = n1 * n2
+    size = n0 * plane
     for v in near:
-        i = v // plane
-        r = v - i * plane
-        j = r // n2
-        k = r - j * n2
-        for a in range(max(i - 1, 0), min(i + 2, n0)):
-            for b in range(max(j - 1, 0), min(j + 2, n1)):
-                for c in range(max(k - 1, 0), min(k + 2, n2)):
-                    u = (a * n1 + b) * n2 + c
-                    if _mark_of(mark, u) == 2:
+        for a in range(-1, 2):
+            for b in range(-1, 2):
+                w = v + a * plane + b * n2
+                for c in range(-1, 2):
+                    u = w + c
+                    if 0 <= u < size and _mark_of(mark, u) == 2:
                         _set_mark(mark, u, 3)
 
 
