@@ -1159,6 +1159,8 @@ def critical_voxels_bits(ranks, origins, bits):
     the bits it set that were not set yet."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
+    offsets = np.array([0, 1, n2, n2 + 1, plane, plane + 1, plane + n2, plane + n2 + 1],
+                       np.int64)  # of corner a*4+b*2+c
     n = 0
     flat = ranks.reshape(-1)
     for p in origins:
@@ -1166,16 +1168,15 @@ def critical_voxels_bits(ranks, origins, bits):
         r = p - i * plane
         j = r // n2
         k = r - j * n2
-        hit = _critical_corners(flat, p, i, j, k, ranks.shape)
-        for t in range(8):
-            if (hit >> t) & 1:
-                v = p + ((t >> 2) & 1) * plane + ((t >> 1) & 1) * n2 + (t & 1)
-                w = v >> 6
-                m = _U1 << np.uint64(v & 63)
-                x = bits[w]
-                if (x & m) == 0:
-                    bits[w] = x | m
-                    n += 1
+        hit = np.uint64(_critical_corners(flat, p, i, j, k, ranks.shape))
+        while hit != 0:
+            v = p + offsets[_cttz(hit)]
+            hit &= hit - _U1
+            w = v >> 6
+            x = bits[w]
+            y = x | (_U1 << np.uint64(v & 63))
+            bits[w] = y
+            n += x != y
     return n
 
 
