@@ -776,17 +776,24 @@ def _critical20(e, pat):
 
 
 @njit(cache=True, nogil=True)
-def _solve_window(n, best, allowed, forced, e_forbid, e_n, e_loc, start, order, x, best_x):
+def _solve_window(n, best, forced, cover, e_forbid, e_n, e_loc, e_last, e_bit, pstart, porder,
+                  m1, m0, x, best_x):
     """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
     assignment, in that order, of fewer than ``best`` ones allowed by every constraint.
-    ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one window
-    voxel). Constraint e (an element with several window voxels ``e_loc[e, :e_n[e]]``) forbids
-    the assignments a = sum x[e_loc[e, r]] << r with bit a of ``e_forbid[e]`` set; it is tested
-    once its last window voxel is set (``order[start[d]:start[d + 1]]``: those completed at
-    depth d). ``forced[d]``: a lower bound on the ones among x[d..n-1] of any assignment
-    allowed by every constraint (see polish). Returns the cost found (the assignment in
-    ``best_x``), or ``best`` if none, and the nodes visited."""
+    Constraint e (an element with several window voxels ``e_loc[e, :e_n[e]]``) forbids the
+    assignments a = sum x[e_loc[e, r]] << r with bit a of ``e_forbid[e]`` set. It is looked at
+    once all its window voxels but the last, ``e_last[e]`` (bit ``e_bit[e]`` of a), are set
+    (``porder[pstart[d]:pstart[d + 1]]``: those at depth d): the values it leaves the last
+    voxel join ``m1[d + 1]`` / ``m0[d + 1]``, the masks of the voxels after d that may only be 1
+    / 0 (``m1[0]`` / ``m0[0]``: those of the elements with one window voxel); none left, or a
+    voxel set against them, prunes. ``forced[d]``: a lower bound on the ones among x[d..n-1] of
+    any assignment allowed by every constraint within x[d..n-1], from ones in ``cover[d]`` (see
+    polish); the voxels of m1 outside it add one each. Returns the cost found (the assignment
+    in ``best_x``), or ``best`` if none, and the nodes visited. The voxels after the current
+    depth stay 0 in ``x`` (reset on the way back), so a constraint's code is read with its
+    last voxel 0."""
     d = 0
+    x[:n] = 0
     x[0] = -1
     cost = 0
     found = best
@@ -797,27 +804,41 @@ def _solve_window(n, best, allowed, forced, e_forbid, e_n, e_loc, start, order, 
             cost -= 1
         x[d] += 1
         if x[d] > 1:
+            x[d] = 0
             d -= 1
             continue
+        M1 = m1[d]
+        M0 = m0[d]
         if x[d] == 1:
             cost += 1
-        if cost + forced[d + 1] >= found or ((allowed[d] >> x[d]) & 1) == 0:
+            if (M0 >> d) & 1:
+                continue
+        elif (M1 >> d) & 1:
             continue
-        good = True
-        for q in range(start[d], start[d + 1]):
-            e = order[q]
+        if cost + forced[d + 1] >= found:
+            continue
+        for q in range(pstart[d], pstart[d + 1]):
+            e = porder[q]
             a = 0
             for r in range(e_n[e]):
                 a |= x[e_loc[e, r]] << r
-            if (e_forbid[e] >> a) & 1:
-                good = False
-                break
-        if not good:
+            f = e_forbid[e]
+            if (f >> a) & 1:
+                M1 |= 1 << e_last[e]
+            if (f >> (a | (1 << e_bit[e]))) & 1:
+                M0 |= 1 << e_last[e]
+        if M1 & M0:
+            continue
+        t = M1 & ~cover[d + 1]
+        if cost + forced[d + 1] + np.int64(POPCOUNT8[t & 255]) + np.int64(POPCOUNT8[t >> 8]) \
+                >= found:
             continue
         if d == n - 1:
             found = cost
             best_x[:n] = x[:n]
             continue
+        m1[d + 1] = M1
+        m0[d + 1] = M0
         d += 1
         x[d] = -1
     return found, nodes
@@ -858,6 +879,13 @@ def polish(ranks, pool, lo, hi, window, stats):
     zc = np.empty(me, np.int64)
     zm = np.empty(me, np.int64)
     zlo = np.empty(me, np.int64)
+    e_last = np.empty(me, np.int64)  # the search's constraints, by their last voxel but one
+    e_bit = np.empty(me, np.int64)
+    porder = np.empty(me, np.int64)
+    pstart = np.zeros(window + 2, np.int64)
+    cover = np.zeros(window + 1, np.int64)
+    m1 = np.zeros(window + 1, np.int64)
+    m0 = np.zeros(window + 1, np.int64)
     start = np.zeros(window + 2, np.int64)
     fill = np.zeros(window + 2, np.int64)
     allowed = np.empty(window, np.int64)
@@ -1013,6 +1041,7 @@ def polish(ranks, pool, lo, hi, window, stats):
                     zlo[q] = lo
                     nz += 1
             forced[n] = 0
+            cover[n] = (1 << n) - 1
             only1 = 0
             for d in range(n - 1, -1, -1):
                 if allowed[d] == 2:
@@ -1024,12 +1053,41 @@ def polish(ranks, pool, lo, hi, window, stats):
                         used |= zm[q]
                         lb += 1
                 forced[d] = lb
+                cover[d] = used | ((1 << d) - 1)
                 t = only1
                 while t:
                     t &= t - 1
                     forced[d] += 1
-            best, nodes = _solve_window(n, c0, allowed, forced, e_forbid, e_n, e_loc, start,
-                                        order, x, best_x)
+            # the search's constraints by their last voxel but one (counting sort); the voxels
+            # that may only be 1 / 0
+            pstart[:n + 2] = 0
+            for e in range(ne):
+                hi = -1
+                sec = -1
+                for r in range(e_n[e]):
+                    loc = e_loc[e, r]
+                    if loc > hi:
+                        sec = hi
+                        hi = loc
+                        e_bit[e] = r
+                    elif loc > sec:
+                        sec = loc
+                e_last[e] = hi
+                zc[e] = sec
+                pstart[sec + 1] += 1
+            for d in range(n):
+                pstart[d + 1] += pstart[d]
+            fill[:n + 1] = pstart[:n + 1]
+            for e in range(ne):
+                porder[fill[zc[e]]] = e
+                fill[zc[e]] += 1
+            m1[0] = only1
+            m0[0] = 0
+            for d in range(n):
+                if allowed[d] == 1:
+                    m0[0] |= 1 << d
+            best, nodes = _solve_window(n, c0, forced, cover, e_forbid, e_n, e_loc, e_last,
+                                        e_bit, pstart, porder, m1, m0, x, best_x)
             stats[0] += 1
             if stats.shape[0] > 3:
                 stats[3] += nodes
