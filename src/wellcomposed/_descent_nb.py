@@ -756,6 +756,11 @@ for _w in range(256):
 del _w, _z
 FORBID_SQUARE = _forbid_table(4, CODES20[8])  # every square has the same local codes
 
+# ZR6[r]: the assignments a < 64 (of an element's window voxels) with bit r 0; FULL6[k]: all
+# 2^k assignments of k voxels
+ZR6 = np.array([sum(1 << a for a in range(64) if not (a >> r) & 1) for r in range(6)], np.int64)
+FULL6 = np.array([(1 << (1 << k)) - 1 for k in range(6)] + [-1], np.int64)
+
 WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
 POLISH_PASSES = 3
 # the polish's seeds by slabs of POLISH_SLAB planes (axis 0), slab t in phase t % POLISH_PHASES:
@@ -776,22 +781,101 @@ def _critical20(e, pat):
 
 
 @njit(cache=True, nogil=True)
-def _solve_window(n, best, forced, cover, e_forbid, e_n, e_loc, e_last, e_bit, pstart, porder,
-                  m1, m0, x, best_x):
+def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, e_last, e_bit, porder,
+                  pstart, fill, forced, cover, m1, m0, x, best_x):
     """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
-    assignment, in that order, of fewer than ``best`` ones allowed by every constraint.
-    Constraint e (an element with several window voxels ``e_loc[e, :e_n[e]]``) forbids the
-    assignments a = sum x[e_loc[e, r]] << r with bit a of ``e_forbid[e]`` set. It is looked at
-    once all its window voxels but the last, ``e_last[e]`` (bit ``e_bit[e]`` of a), are set
-    (``porder[pstart[d]:pstart[d + 1]]``: those at depth d): the values it leaves the last
-    voxel join ``m1[d + 1]`` / ``m0[d + 1]``, the masks of the voxels after d that may only be 1
-    / 0 (``m1[0]`` / ``m0[0]``: those of the elements with one window voxel); none left, or a
-    voxel set against them, prunes. ``forced[d]``: a lower bound on the ones among x[d..n-1] of
-    any assignment allowed by every constraint within x[d..n-1], from ones in ``cover[d]`` (see
-    polish); the voxels of m1 outside it add one each. Returns the cost found (the assignment
-    in ``best_x``), or ``best`` if none, and the nodes visited. The voxels after the current
-    depth stay 0 in ``x`` (reset on the way back), so a constraint's code is read with its
-    last voxel 0."""
+    assignment, in that order, of the fewest ones, if fewer than ``best``, allowed by every
+    constraint. ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one
+    window voxel). Constraint e < ``ne`` (an element with several window voxels ``e_loc[e,
+    :e_n[e]]``) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a of
+    ``e_forbid[e]`` set. Returns the cost found (the assignment in ``best_x``), or ``best`` if
+    none, and the nodes visited; the other arguments are scratch.
+
+    The search visits the assignments in the order of plain enumeration and only leaves out
+    those that cannot hold a better one, so what it finds does not depend on the bounds:
+    * a constraint is looked at once all its window voxels but the last, ``e_last[e]`` (bit
+      ``e_bit[e]`` of a), are set (``porder[pstart[d]:pstart[d + 1]]``: those at depth d): the
+      values it leaves the last voxel join ``m1[d + 1]`` / ``m0[d + 1]``, the masks of the
+      voxels that may only be 1 / 0; none left, or a voxel set against them, prunes;
+    * ``forced[d]``: a lower bound on the ones among x[d..n-1] of any assignment allowed by
+      every constraint within x[d..n-1], from ones in ``cover[d]`` (with every voxel before
+      d); the voxels of m1 outside it add one each;
+    * a voxel whose 0 never harms is 0 (m0[0]): an assignment of the fewest ones has it 0.
+    The voxels after the current depth stay 0 in ``x`` (reset on the way back), so a
+    constraint's code is read with its last voxel 0."""
+    # forced[d]: a lower bound on the ones among x[d..n-1]: the voxels that may only be 1,
+    # plus a packing of disjoint constraints within x[d..n-1] that forbid all their voxels 0
+    # and hold none of those (each needs a one of its own), grown from d = n - 1 down: at d,
+    # those whose first voxel is d, by size, if disjoint from the packing of d + 1
+    fix1 = 0
+    fix0 = 0
+    for d in range(n):
+        if allowed[d] == 2:
+            fix1 |= 1 << d
+        elif allowed[d] == 1:
+            fix0 |= 1 << d
+    # the constraints by their last voxel but one (counting sort); those that need a one by
+    # first voxel and size (zm: voxel masks, zlo: first voxels, zc: last voxel but one)
+    pstart[:n + 2] = 0
+    inany = 0
+    nz = 0
+    for e in range(ne):
+        hi = -1
+        sec = -1
+        vm = 0
+        for r in range(e_n[e]):
+            loc = e_loc[e, r]
+            vm |= 1 << loc
+            if loc > hi:
+                sec = hi
+                hi = loc
+                e_bit[e] = r
+            elif loc > sec:
+                sec = loc
+        e_last[e] = hi
+        zc[e] = sec
+        pstart[sec + 1] += 1
+        inany |= vm
+        if e_forbid[e] & 1:
+            lo = n
+            for r in range(e_n[e]):
+                lo = min(lo, e_loc[e, r])
+            # by first voxel descending, then size (insertion)
+            q = nz
+            while q > 0 and (zlo[q - 1] < lo or (zlo[q - 1] == lo and
+                                                  POPCOUNT8[zm[q - 1] & 255] + POPCOUNT8[zm[q - 1] >> 8] > e_n[e])):
+                zm[q] = zm[q - 1]
+                zlo[q] = zlo[q - 1]
+                q -= 1
+            zm[q] = vm
+            zlo[q] = lo
+            nz += 1
+    for d in range(n):
+        pstart[d + 1] += pstart[d]
+    fill[:n + 1] = pstart[:n + 1]
+    for e in range(ne):
+        porder[fill[zc[e]]] = e
+        fill[zc[e]] += 1
+    # a voxel in no constraint is 0 in every assignment of the fewest ones (if it may be 0)
+    fix0 |= ((1 << n) - 1) & ~inany & ~fix1
+    forced[n] = 0
+    cover[n] = (1 << n) - 1
+    used = 0
+    lb = 0
+    q = 0
+    for d in range(n - 1, -1, -1):
+        if (fix1 >> d) & 1:
+            used |= 1 << d
+            lb += 1
+        while q < nz and zlo[q] >= d:
+            if (zm[q] & used) == 0:
+                used |= zm[q]
+                lb += 1
+            q += 1
+        forced[d] = lb
+        cover[d] = used | ((1 << d) - 1)
+    m1[0] = fix1
+    m0[0] = fix0
     d = 0
     x[:n] = 0
     x[0] = -1
@@ -1018,76 +1102,9 @@ def polish(ranks, pool, lo, hi, window, stats):
             for e in range(ne):
                 order[fill[e_done[e]]] = e
                 fill[e_done[e]] += 1
-            # forced[d]: a lower bound on the ones among x[d..n-1]: the voxels that may only
-            # be 1, plus a greedy packing of disjoint constraints within x[d..n-1] that
-            # forbid all their voxels 0 and hold none of those (each needs a one of its own)
-            nz = 0
-            for e in range(ne):
-                if e_forbid[e] & 1:
-                    vm = 0
-                    lo = n
-                    for r in range(e_n[e]):
-                        vm |= 1 << e_loc[e, r]
-                        lo = min(lo, e_loc[e, r])
-                    # by size, smallest first (insertion)
-                    q = nz
-                    while q > 0 and e_n[zc[q - 1]] > e_n[e]:
-                        zc[q] = zc[q - 1]
-                        zm[q] = zm[q - 1]
-                        zlo[q] = zlo[q - 1]
-                        q -= 1
-                    zc[q] = e
-                    zm[q] = vm
-                    zlo[q] = lo
-                    nz += 1
-            forced[n] = 0
-            cover[n] = (1 << n) - 1
-            only1 = 0
-            for d in range(n - 1, -1, -1):
-                if allowed[d] == 2:
-                    only1 |= 1 << d
-                used = only1
-                lb = 0
-                for q in range(nz):
-                    if zlo[q] >= d and (zm[q] & used) == 0:
-                        used |= zm[q]
-                        lb += 1
-                forced[d] = lb
-                cover[d] = used | ((1 << d) - 1)
-                t = only1
-                while t:
-                    t &= t - 1
-                    forced[d] += 1
-            # the search's constraints by their last voxel but one (counting sort); the voxels
-            # that may only be 1 / 0
-            pstart[:n + 2] = 0
-            for e in range(ne):
-                hi = -1
-                sec = -1
-                for r in range(e_n[e]):
-                    loc = e_loc[e, r]
-                    if loc > hi:
-                        sec = hi
-                        hi = loc
-                        e_bit[e] = r
-                    elif loc > sec:
-                        sec = loc
-                e_last[e] = hi
-                zc[e] = sec
-                pstart[sec + 1] += 1
-            for d in range(n):
-                pstart[d + 1] += pstart[d]
-            fill[:n + 1] = pstart[:n + 1]
-            for e in range(ne):
-                porder[fill[zc[e]]] = e
-                fill[zc[e]] += 1
-            m1[0] = only1
-            m0[0] = 0
-            for d in range(n):
-                if allowed[d] == 1:
-                    m0[0] |= 1 << d
-            best, nodes = _solve_window(n, c0, forced, cover, e_forbid, e_n, e_loc, e_last,
-                                        e_bit, pstart, porder, m1, m0, x, best_x)
+            best, nodes = _solve_window(n, c0, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo,
+                                        e_last, e_bit, porder, pstart, fill, forced, cover,
+                                        m1, m0, x, best_x)
             stats[0] += 1
             if stats.shape[0] > 3:
                 stats[3] += nodes
