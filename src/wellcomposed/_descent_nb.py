@@ -781,8 +781,8 @@ def _critical20(e, pat):
 
 
 @njit(cache=True, nogil=True)
-def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, e_last, e_bit, porder,
-                  pstart, fill, forced, cover, m1, m0, x, best_x):
+def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask, rval, rset,
+                  rstart, fill, forced, cover, xs, ms, x, best_x):
     """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
     assignment, in that order, of the fewest ones, if fewer than ``best``, allowed by every
     constraint. ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one
@@ -814,32 +814,32 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, e_las
             fix1 |= 1 << d
         elif allowed[d] == 1:
             fix0 |= 1 << d
-    # the constraints by their last voxel but one (counting sort); those that need a one by
-    # first voxel and size (zm: voxel masks, zlo: first voxels, zc: last voxel but one)
-    pstart[:n + 2] = 0
+    # the constraints by their last voxel but one; those that need a one by first voxel and
+    # size (zm: voxel masks, zlo: first voxels)
+    rstart[:n + 2] = 0
     inany = 0
     nz = 0
     for e in range(ne):
         hi = -1
         sec = -1
+        lo = n
         vm = 0
+        rb = 0
         for r in range(e_n[e]):
             loc = e_loc[e, r]
             vm |= 1 << loc
+            lo = min(lo, loc)
             if loc > hi:
                 sec = hi
                 hi = loc
-                e_bit[e] = r
+                rb = r
             elif loc > sec:
                 sec = loc
-        e_last[e] = hi
-        zc[e] = sec
-        pstart[sec + 1] += 1
+        zc[e] = sec | (hi << 4) | (rb << 8) | (vm << 16)
+        for b8 in range(0, 1 << e_n[e], 8):  # (bytes: no overflow in pure Python)
+            rstart[sec + 1] += np.int64(POPCOUNT8[(e_forbid[e] >> b8) & 255])
         inany |= vm
         if e_forbid[e] & 1:
-            lo = n
-            for r in range(e_n[e]):
-                lo = min(lo, e_loc[e, r])
             # by first voxel descending, then size (insertion)
             q = nz
             while q > 0 and (zlo[q - 1] < lo or (zlo[q - 1] == lo and
@@ -850,12 +850,32 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, e_las
             zm[q] = vm
             zlo[q] = lo
             nz += 1
+    # the rules, by the depth they are looked at: forbidden assignment a of constraint e, with
+    # last voxel u = hi, gives: if the ones of x & rmask == rval, u may not be a's bit of u:
+    # rset |= 1 << u (u may only be 1) or 1 << (u + 16) (only 0)
     for d in range(n):
-        pstart[d + 1] += pstart[d]
-    fill[:n + 1] = pstart[:n + 1]
+        rstart[d + 1] += rstart[d]
+    fill[:n + 1] = rstart[:n + 1]
     for e in range(ne):
-        porder[fill[zc[e]]] = e
-        fill[zc[e]] += 1
+        sec = zc[e] & 15
+        hi = (zc[e] >> 4) & 15
+        rb = (zc[e] >> 8) & 7
+        m = (zc[e] >> 16) & ~(1 << hi)
+        k = e_n[e]
+        for b8 in range(0, 1 << k, 8):
+            t = (e_forbid[e] >> b8) & 255
+            while t:
+                a = b8 + np.int64(POPCOUNT8[(t & -t) - 1])
+                t &= t - 1
+                v = 0
+                for r in range(k):
+                    if r != rb:
+                        v |= ((a >> r) & 1) << e_loc[e, r]
+                q = fill[sec]
+                fill[sec] += 1
+                rmask[q] = m
+                rval[q] = v
+                rset[q] = (1 << (hi + 16)) if (a >> rb) & 1 else (1 << hi)
     # a voxel in no constraint is 0 in every assignment of the fewest ones (if it may be 0)
     fix0 |= ((1 << n) - 1) & ~inany & ~fix1
     forced[n] = 0
@@ -874,8 +894,10 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, e_las
             q += 1
         forced[d] = lb
         cover[d] = used | ((1 << d) - 1)
-    m1[0] = fix1
-    m0[0] = fix0
+    # xs[d]: the ones of x[0..d-1]; ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits
+    # 16-31) after depth d - 1
+    xs[0] = 0
+    ms[0] = fix1 | (fix0 << 16)
     d = 0
     x[:n] = 0
     x[0] = -1
@@ -888,41 +910,35 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, e_las
             cost -= 1
         x[d] += 1
         if x[d] > 1:
-            x[d] = 0
             d -= 1
             continue
-        M1 = m1[d]
-        M0 = m0[d]
+        ms_ = ms[d]
         if x[d] == 1:
             cost += 1
-            if (M0 >> d) & 1:
+            if (ms_ >> (d + 16)) & 1:
                 continue
-        elif (M1 >> d) & 1:
-            continue
+            xm = xs[d] | (1 << d)
+        else:
+            if (ms_ >> d) & 1:
+                continue
+            xm = xs[d]
         if cost + forced[d + 1] >= found:
             continue
-        for q in range(pstart[d], pstart[d + 1]):
-            e = porder[q]
-            a = 0
-            for r in range(e_n[e]):
-                a |= x[e_loc[e, r]] << r
-            f = e_forbid[e]
-            if (f >> a) & 1:
-                M1 |= 1 << e_last[e]
-            if (f >> (a | (1 << e_bit[e]))) & 1:
-                M0 |= 1 << e_last[e]
-        if M1 & M0:
+        for q in range(rstart[d], rstart[d + 1]):
+            if (xm & rmask[q]) == rval[q]:
+                ms_ |= rset[q]
+        if ms_ & (ms_ >> 16) & 0xFFFF:
             continue
-        t = M1 & ~cover[d + 1]
-        if cost + forced[d + 1] + np.int64(POPCOUNT8[t & 255]) + np.int64(POPCOUNT8[t >> 8]) \
+        t = ms_ & ~cover[d + 1]
+        if cost + forced[d + 1] + np.int64(POPCOUNT8[t & 255]) + np.int64(POPCOUNT8[(t >> 8) & 127]) \
                 >= found:
             continue
         if d == n - 1:
             found = cost
             best_x[:n] = x[:n]
             continue
-        m1[d + 1] = M1
-        m0[d + 1] = M0
+        ms[d + 1] = ms_
+        xs[d + 1] = xm
         d += 1
         x[d] = -1
     return found, nodes
@@ -963,13 +979,13 @@ def polish(ranks, pool, lo, hi, window, stats):
     zc = np.empty(me, np.int64)
     zm = np.empty(me, np.int64)
     zlo = np.empty(me, np.int64)
-    e_last = np.empty(me, np.int64)  # the search's constraints, by their last voxel but one
-    e_bit = np.empty(me, np.int64)
-    porder = np.empty(me, np.int64)
-    pstart = np.zeros(window + 2, np.int64)
+    rmask = np.empty(8 * me, np.int64)  # _solve_window's rules (8 per element at most)
+    rval = np.empty(8 * me, np.int64)
+    rset = np.empty(8 * me, np.int64)
+    rstart = np.zeros(window + 2, np.int64)
     cover = np.zeros(window + 1, np.int64)
-    m1 = np.zeros(window + 1, np.int64)
-    m0 = np.zeros(window + 1, np.int64)
+    xs = np.zeros(window + 1, np.int64)
+    ms = np.zeros(window + 1, np.int64)
     start = np.zeros(window + 2, np.int64)
     fill = np.zeros(window + 2, np.int64)
     allowed = np.empty(window, np.int64)
@@ -1103,8 +1119,8 @@ def polish(ranks, pool, lo, hi, window, stats):
                 order[fill[e_done[e]]] = e
                 fill[e_done[e]] += 1
             best, nodes = _solve_window(n, c0, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo,
-                                        e_last, e_bit, porder, pstart, fill, forced, cover,
-                                        m1, m0, x, best_x)
+                                        rmask, rval, rset, rstart, fill, forced, cover, xs, ms,
+                                        x, best_x)
             stats[0] += 1
             if stats.shape[0] > 3:
                 stats[3] += nodes
