@@ -756,11 +756,6 @@ for _w in range(256):
 del _w, _z
 FORBID_SQUARE = _forbid_table(4, CODES20[8])  # every square has the same local codes
 
-# ZR6[r]: the assignments a < 64 (of an element's window voxels) with bit r 0; FULL6[k]: all
-# 2^k assignments of k voxels
-ZR6 = np.array([sum(1 << a for a in range(64) if not (a >> r) & 1) for r in range(6)], np.int64)
-FULL6 = np.array([(1 << (1 << k)) - 1 for k in range(6)] + [-1], np.int64)
-
 WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
 POLISH_PASSES = 3
 # the polish's seeds by slabs of POLISH_SLAB planes (axis 0), slab t in phase t % POLISH_PHASES:
@@ -791,22 +786,24 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
     ``e_forbid[e]`` set. Returns the cost found (the assignment in ``best_x``), or ``best`` if
     none, and the nodes visited; the other arguments are scratch.
 
-    The search visits the assignments in the order of plain enumeration and only leaves out
-    those that cannot hold a better one, so what it finds does not depend on the bounds:
-    * a constraint is looked at once all its window voxels but the last, ``e_last[e]`` (bit
-      ``e_bit[e]`` of a), are set (``porder[pstart[d]:pstart[d + 1]]``: those at depth d): the
-      values it leaves the last voxel join ``m1[d + 1]`` / ``m0[d + 1]``, the masks of the
-      voxels that may only be 1 / 0; none left, or a voxel set against them, prunes;
+    The search visits the assignments in the order of plain enumeration and leaves out only
+    subtrees that hold no assignment allowed by every constraint with fewer ones than the best
+    found so far, so what it finds does not depend on the bounds (the first of the fewest
+    ones, as tests/reference_descent.py's ref_polish enumerates):
+    * each forbidden assignment a of a constraint, with last window voxel u, is a rule looked
+      at once the voxels before u are set, at the depth of the constraint's last voxel but one
+      (``rstart[d]:rstart[d + 1]``): if the ones set so far (``xs``) & ``rmask`` == ``rval``,
+      u may not take a's value: ``rset`` joins the voxels that may only be 1 (bits 0-15) / 0
+      (bits 16-31) (``ms``, one word per depth); a voxel that may be neither, or one set
+      against them, prunes;
     * ``forced[d]``: a lower bound on the ones among x[d..n-1] of any assignment allowed by
-      every constraint within x[d..n-1], from ones in ``cover[d]`` (with every voxel before
-      d); the voxels of m1 outside it add one each;
-    * a voxel whose 0 never harms is 0 (m0[0]): an assignment of the fewest ones has it 0.
-    The voxels after the current depth stay 0 in ``x`` (reset on the way back), so a
-    constraint's code is read with its last voxel 0."""
-    # forced[d]: a lower bound on the ones among x[d..n-1]: the voxels that may only be 1,
-    # plus a packing of disjoint constraints within x[d..n-1] that forbid all their voxels 0
-    # and hold none of those (each needs a one of its own), grown from d = n - 1 down: at d,
-    # those whose first voxel is d, by size, if disjoint from the packing of d + 1
+      the constraints within x[d..n-1]: the voxels that may only be 1 and a packing of
+      disjoint constraints that forbid all their voxels 0 (``cover[d]``: their voxels, with
+      every voxel before d); the voxels that may only be 1 outside ``cover[d + 1]`` add one
+      each; a window whose forced[0] reaches ``best`` is not searched;
+    * a voxel in no constraint is 0: every assignment of the fewest ones has it 0.
+    The window voxels come in increasing linear index, as the enumeration's order."""
+    # fix1 / fix0: the voxels that may only be 1 / 0
     fix1 = 0
     fix0 = 0
     for d in range(n):
@@ -814,8 +811,9 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
             fix1 |= 1 << d
         elif allowed[d] == 1:
             fix0 |= 1 << d
-    # the constraints by their last voxel but one; those that need a one by first voxel and
-    # size (zm: voxel masks, zlo: first voxels)
+    # per constraint (zc): its last voxel but one, its last voxel and its bit, its voxels; the
+    # rules per depth counted (rstart); those that forbid all their voxels 0 by first voxel
+    # and size (zm: voxel masks, zlo: sort keys)
     rstart[:n + 2] = 0
     inany = 0
     nz = 0
@@ -840,16 +838,41 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
             rstart[sec + 1] += np.int64(POPCOUNT8[(e_forbid[e] >> b8) & 255])
         inany |= vm
         if e_forbid[e] & 1:
-            # by first voxel descending, then size (insertion)
+            # by first voxel, then size descending (insertion; zlo[q] = first voxel << 3 |
+            # 7 - size: the constraints come about in order of first voxel)
+            key = (lo << 3) | (7 - e_n[e])
             q = nz
-            while q > 0 and (zlo[q - 1] < lo or (zlo[q - 1] == lo and
-                                                  POPCOUNT8[zm[q - 1] & 255] + POPCOUNT8[zm[q - 1] >> 8] > e_n[e])):
+            while q > 0 and zlo[q - 1] > key:
                 zm[q] = zm[q - 1]
                 zlo[q] = zlo[q - 1]
                 q -= 1
             zm[q] = vm
-            zlo[q] = lo
+            zlo[q] = key
             nz += 1
+    # a voxel in no constraint is 0 in every assignment of the fewest ones (if it may be 0)
+    fix0 |= ((1 << n) - 1) & ~inany & ~fix1
+    # forced[d]: the voxels of x[d..n-1] that may only be 1, plus a packing of disjoint
+    # constraints within x[d..n-1] that forbid all their voxels 0 and hold none of those (each
+    # needs a one of its own), grown from d = n - 1 down: at d, those whose first voxel is d,
+    # larger first, if disjoint from the packing of d + 1
+    forced[n] = 0
+    cover[n] = (1 << n) - 1
+    used = 0
+    lb = 0
+    q = nz - 1
+    for d in range(n - 1, -1, -1):
+        if (fix1 >> d) & 1:
+            used |= 1 << d
+            lb += 1
+        while q >= 0 and zlo[q] >= d << 3:
+            if (zm[q] & used) == 0:
+                used |= zm[q]
+                lb += 1
+            q -= 1
+        forced[d] = lb
+        cover[d] = used | ((1 << d) - 1)
+    if forced[0] >= best:  # no assignment has fewer ones
+        return best, 0
     # the rules, by the depth they are looked at: forbidden assignment a of constraint e, with
     # last voxel u = hi, gives: if the ones of x & rmask == rval, u may not be a's bit of u:
     # rset |= 1 << u (u may only be 1) or 1 << (u + 16) (only 0)
@@ -876,24 +899,6 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
                 rmask[q] = m
                 rval[q] = v
                 rset[q] = (1 << (hi + 16)) if (a >> rb) & 1 else (1 << hi)
-    # a voxel in no constraint is 0 in every assignment of the fewest ones (if it may be 0)
-    fix0 |= ((1 << n) - 1) & ~inany & ~fix1
-    forced[n] = 0
-    cover[n] = (1 << n) - 1
-    used = 0
-    lb = 0
-    q = 0
-    for d in range(n - 1, -1, -1):
-        if (fix1 >> d) & 1:
-            used |= 1 << d
-            lb += 1
-        while q < nz and zlo[q] >= d:
-            if (zm[q] & used) == 0:
-                used |= zm[q]
-                lb += 1
-            q += 1
-        forced[d] = lb
-        cover[d] = used | ((1 << d) - 1)
     # xs[d]: the ones of x[0..d-1]; ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits
     # 16-31) after depth d - 1
     xs[0] = 0
@@ -929,9 +934,9 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
                 ms_ |= rset[q]
         if ms_ & (ms_ >> 16) & 0xFFFF:
             continue
-        t = ms_ & ~cover[d + 1]
-        if cost + forced[d + 1] + np.int64(POPCOUNT8[t & 255]) + np.int64(POPCOUNT8[(t >> 8) & 127]) \
-                >= found:
+        t = ms_ & ~cover[d + 1]  # (bits 0-14: the voxels that may only be 1)
+        if cost + forced[d + 1] + np.int64(POPCOUNT8[t & 255]) + np.int64(
+                POPCOUNT8[(t >> 8) & 127]) >= found:
             continue
         if d == n - 1:
             found = cost
