@@ -854,7 +854,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
     # forced[d]: the voxels of x[d..n-1] that may only be 1, plus a packing of disjoint
     # constraints within x[d..n-1] that forbid all their voxels 0 and hold none of those (each
     # needs a one of its own), grown from d = n - 1 down: at d, those whose first voxel is d,
-    # larger first, if disjoint from the packing of d + 1
+    # smaller first, if disjoint from the packing of d + 1
     forced[n] = 0
     cover[n] = (1 << n) - 1
     used = 0
