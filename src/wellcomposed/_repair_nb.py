@@ -66,6 +66,7 @@ _CENTRE_BITS = np.array([(o[0] + 1) * 16 + (o[1] + 1) * 4 + (o[2] + 1) for o in 
 # the keep_topology helpers (and run's growth) walk these 8 instead of all 64 block voxels
 _CENTRE_SORTED = np.sort(_CENTRE_BITS)
 _LOW32 = (1 << 32) - 1
+_MASK64 = (1 << 64) - 1
 _U1 = np.uint64(1)
 _U0 = np.uint64(0)
 
@@ -2145,6 +2146,155 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                     _update_masks(before_t, after_t, t, s, i, j, k, n1, n2, buf, starts, tails,
                                   stats)
     return False, buf
+
+
+# --- binary "greedy": the paper's phase by slabs (repair._paper_slabs) -------------------------
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _room(a, n, need, head):
+    """``a`` with room for ``need`` more items after a[head:n] (moved to the start when that
+    frees enough, else copied to a buffer twice as big); returns (array, new head, new n)."""
+    if n + need <= a.shape[0]:
+        return a, head, n
+    live = n - head
+    if head > 0 and live + need <= a.shape[0] and head >= a.shape[0] // 2:
+        for u in range(live):
+            a[u] = a[head + u]
+        return a, 0, live
+    grown = np.empty(max(2 * a.shape[0], live + need, 64), np.int64)
+    grown[:live] = a[head:n]
+    return grown, 0, live
+
+
+def slab_stream(seed, slab, rnd):
+    """The splitmix64 state (a Python int) of slab ``slab`` in round ``rnd`` of the
+    slab-parallel paper phase (repair._paper_slabs): ``seed`` xor the splitmix64 finalizer of
+    ``slab << 32 | rnd``, which is 0 for slab 0 in round 0, whose stream is then the serial
+    phase's. Plain Python: called once per slab and round."""
+    z = ((int(slab) << 32) | int(rnd)) & _MASK64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+    return (int(seed) & _MASK64) ^ z ^ (z >> 31)
+
+
+@njit(cache=True, nogil=True)
+def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops):
+    """The paper's phase on a binary rank image (rank 0 grows, one queue, nothing locked: the
+    growth branch of ``run`` with keep = 1) for the origins of planes [lo, hi) of axis 0.
+
+    ``q[state[0]:state[1]]``: the slab's FIFO; ``out[:state[2]]``: the origins of the
+    configurations created outside [lo, hi) (in push order: the caller hands them to the slabs
+    that own them); ``log[:state[3]]``: the voxels changed (repeats impossible: each goes from
+    1 to 0 once). A pop reads planes [lo - 1, hi + 1] and writes [lo, hi] only, so slabs two
+    or more planes apart can run at the same time. Processes up to ``max_pops`` pops; returns
+    (True when the FIFO is empty, q, out, log), each possibly a new, bigger array. On a pop
+    that the rule cannot repair (impossible without locks) its origin goes to
+    stats[STUCK_ORIGIN] and the call returns True.
+    """
+    n0, n1, n2 = ranks.shape
+    plane = n1 * n2
+    q_lo = lo * plane
+    q_hi = hi * plane
+    vals = np.empty(64, np.int64)
+    choice_masks = np.empty(6, np.uint64)
+    cands = np.empty(6, np.int64)
+    head = state[0]
+    tail = state[1]
+    n_out = state[2]
+    n_log = state[3]
+    budget = max_pops
+    done = False
+    while True:
+        if head >= tail:
+            done = True
+            break
+        if budget <= 0:
+            break
+        p = q[head]
+        head += 1
+        budget -= 1
+        stats[POPS] += 1
+        i = p // plane
+        rem = p - i * plane
+        j = rem // n2
+        k = rem - j * n2
+        code = 0
+        for t in range(8):
+            ii = i + _OFF[t, 0]
+            jj = j + _OFF[t, 1]
+            kk = k + _OFF[t, 2]
+            if ii < n0 and jj < n1 and kk < n2 and ranks[ii, jj, kk] == 0:
+                code |= 1 << t
+        if not _CRITICAL[code]:
+            continue
+        if 0 < i and i + 2 < n0 and 0 < j and j + 2 < n1 and 0 < k and k + 2 < n2:
+            for x in range(4):
+                for y in range(4):
+                    for z in range(4):
+                        vals[x * 16 + y * 4 + z] = ranks[i - 1 + x, j - 1 + y, k - 1 + z]
+        else:
+            for x in range(4):
+                ii = i - 1 + x
+                for y in range(4):
+                    jj = j - 1 + y
+                    for z in range(4):
+                        kk = k - 1 + z
+                        b = x * 16 + y * 4 + z
+                        if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
+                            vals[b] = ranks[ii, jj, kk]
+                        else:
+                            vals[b] = -1
+        m = _block_mask(vals, 0)
+        free8 = 0
+        for t in range(8):
+            if vals[_CENTRE_BITS[t]] > 0:
+                free8 |= 1 << t
+        n_allowed = 0
+        for c in range(_N_CHOICES[code]):
+            cm = _CHOICES[code, c]
+            if (cm & ~free8) == 0:
+                choice_masks[n_allowed] = _CENTRE_TO_BLOCK[cm]
+                n_allowed += 1
+        if n_allowed == 0:
+            stats[STUCK_ORIGIN] = p
+            stats[STUCK_RANK] = 0
+            done = True
+            break
+        stats[_CASE[code]] += 1
+        s = choice_masks[_choose(m, choice_masks, n_allowed, False, rng, cands)]
+        log, _, n_log = _room(log, n_log, 8, 0)
+        for u in range(8):  # in increasing block bit, as run
+            b = _CENTRE_SORTED[u]
+            if (s >> np.uint64(b)) & _U1:
+                vals[b] = 0
+                ii, jj, kk = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
+                ranks[ii, jj, kk] = 0
+                log[n_log] = (ii * n1 + jj) * n2 + kk
+                n_log += 1
+        m_after = m | s
+        # run's _update_masks for rank 0, the pushes routed by owner
+        stats[ELIMINATED] += _count_touching(m, s)
+        q, head, tail = _room(q, tail, 27, head)
+        out, _, n_out = _room(out, n_out, 27, 0)
+        created = 0
+        for o in range(27):
+            n = _touching_in(m_after, s, o)
+            if n:
+                created += n
+                origin = ((i - 1 + o // 9) * n1 + (j - 1 + (o // 3) % 3)) * n2 + k - 1 + o % 3
+                if q_lo <= origin < q_hi:
+                    q[tail] = origin
+                    tail += 1
+                else:
+                    out[n_out] = origin
+                    n_out += 1
+        stats[CREATED] += created
+    state[0] = head
+    state[1] = tail
+    state[2] = n_out
+    state[3] = n_log
+    return done, q, out, log
 
 
 @njit(cache=True, nogil=True)

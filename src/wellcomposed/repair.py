@@ -205,9 +205,12 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
               and not (simple or topo.any() or frozen.any()))
     crit = None
     if polish:
-        # the polish pool's input part, read before the paper's phase changes anything
+        # the polish pool's input part, read before the paper's phase changes anything; then
+        # the paper's phase by slabs, on the scan threads (_paper_slabs)
         crit = _critical_voxels(ranks, queues[0])
-    elif method != "paper":
+        log = _paper_slabs(ranks, queues[0], seed, stats, progress)
+        return _polish(ranks, crit, log, stats, lazy)
+    if method != "paper":
         orig = ranks.copy()
         queues, origins, descended, mark = _descent_stage(ranks, orig, keep, frozen, queues,
                                                           method, seed, stats, simple)
@@ -230,9 +233,6 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     if unsafe is not None:
         seg = starts[keep + 1]
         unsafe.extend(buf[seg + heads[keep + 1]:seg + tails[keep + 1]].tolist())
-    if polish:
-        seg = starts[keep]
-        return _polish(ranks, crit, buf[seg + heads[keep]:seg + tails[keep]], stats, lazy)
     if orig is not None:
         # undo every change that is not needed any more (see _descent_nb.prune); the voxels
         # that differ from the input, in increasing linear index, from the two logs (the
@@ -256,6 +256,111 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         where = np.flatnonzero(changed)
         changed.reshape(-1)[where] = ranks.reshape(-1)[where] != first[where]
     return stats, changed
+
+
+# binary "greedy"'s paper phase by slabs (_paper_slabs): PAPER_SLAB planes along axis 0, slab t
+# in phase t % PAPER_PHASES. A pop reads one plane past its slab on each side and writes none,
+# so slabs of one phase (PAPER_SLAB planes apart) never read what another writes.
+PAPER_SLAB = 12
+PAPER_PHASES = 2
+
+
+def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None, threads=None,
+                 reverse=False):
+    """The paper's phase of binary "greedy" (rank 0 grows; one queue, nothing locked) by slabs
+    of ``slab`` planes along axis 0 (default PAPER_SLAB): slab t owns the origins of its
+    planes and is in phase t % ``phases``. Rounds until no queue holds anything; in a round
+    every phase in turn, and in a phase every slab of it whose queue is not empty runs
+    _repair_nb.run_slab (the paper's loop on its own FIFO) until its FIFO is empty, with the
+    splitmix64 stream _repair_nb.slab_stream(seed, t, round). The configurations a slab
+    creates at an origin of another slab are handed to that slab's queue when the phase ends,
+    slab by slab in increasing t, each slab's in the order it pushed them.
+
+    When (phases - 1) * slab >= 2, the slabs of one phase are far enough apart that none reads
+    a voxel another writes: they run on ``threads`` threads (_map_slabs; the kernel releases
+    the GIL) and the result is that of one thread in that order, whatever the threads or the
+    order the slabs of a phase run in (``reverse``: the last first, for tests). The layout
+    depends on the shape only; an image of one slab is the serial phase exactly (slab 0,
+    round 0 has the seed's own stream). It ends: every push is a configuration created, at
+    most four per origin (§5), and a round with a queue not empty pops something.
+
+    ``queue``: the initial queue (origins of rank 0), ``stats`` gains the phase's counts;
+    ``progress(pops, pops + remaining)`` is asked after every batch of about _BATCH_POPS pops
+    (False cancels: RepairCancelled). Returns the voxels changed (each once, in no order).
+    """
+    slab = PAPER_SLAB if slab is None else int(slab)
+    phases = PAPER_PHASES if phases is None else int(phases)
+    n0, n1, n2 = ranks.shape
+    plane = n1 * n2
+    n_slabs = max(1, -(-n0 // slab))
+    if (phases - 1) * slab < 2:
+        threads = 1
+    owner = np.minimum(np.asarray(queue, np.int64) // (plane * slab), n_slabs - 1)
+    order = np.argsort(owner, kind="stable")
+    cuts = np.searchsorted(owner[order], np.arange(n_slabs + 1))
+    pending = [[queue[order[cuts[t]:cuts[t + 1]]]] for t in range(n_slabs)]
+    sizes = [int(cuts[t + 1] - cuts[t]) for t in range(n_slabs)]  # items in pending[t]
+    logs = []
+    counted = _repair_nb.STUCK_ORIGIN  # the counters the kernel adds to: stats[:counted]
+    rnd = 0
+    while any(sizes):
+        for ph in range(phases):
+            members = [t for t in range(ph, n_slabs, phases) if sizes[t]]
+            if not members:
+                continue
+            state = {}
+            for t in members:
+                q = np.concatenate(pending[t]) if len(pending[t]) > 1 else pending[t][0]
+                q = np.concatenate([q, np.empty(max(64, len(q)), np.int64)])
+                pending[t] = []
+                st = np.zeros(_repair_nb.N_STATS, np.int64)
+                st[_repair_nb.STUCK_ORIGIN] = -1
+                state[t] = [q, np.array([0, sizes[t], 0, 0], np.int64),
+                            np.empty(256, np.int64), np.empty(256, np.int64),
+                            np.array([_repair_nb.slab_stream(seed, t, rnd)], np.uint64), st]
+                sizes[t] = 0
+            active = members[::-1] if reverse else members
+
+            def work(s, t, _):
+                q, ht, out, log, rng, st = state[t]
+                lo = t * slab
+                done, q, out, log = _repair_nb.run_slab(ranks, lo, lo + slab, q, ht, out, log,
+                                                        rng, st, budget)
+                state[t][0], state[t][2], state[t][3] = q, out, log
+                return done
+
+            while active:
+                budget = max(1, _BATCH_POPS // len(active))
+                finished = _map_slabs(work, [(t, t) for t in active], threads=threads,
+                                      progress=None)
+                for t in active:
+                    st = state[t][5]
+                    if st[_repair_nb.STUCK_ORIGIN] >= 0:  # pragma: no cover - needs locks
+                        raise RuntimeError("the binary paper phase met a configuration it "
+                                           "cannot repair")
+                    stats[:counted] += st[:counted]
+                    st[:counted] = 0
+                active = [t for t, done in zip(active, finished) if not done]
+                if progress is not None:
+                    pops = int(stats[_repair_nb.POPS])
+                    remaining = sum(sizes) + sum(int(s[1][1] - s[1][0] + s[1][2])
+                                                 for s in state.values())
+                    if progress(pops, pops + remaining) is False:
+                        raise RepairCancelled("repair cancelled by the progress callback")
+            # hand the configurations created outside each slab to their owners, in slab order
+            for t in members:
+                ht = state[t][1]
+                out = state[t][2][:ht[2]]
+                logs.append(state[t][3][:ht[3]])
+                if len(out):
+                    below = out < t * slab * plane
+                    for u, part in ((t - 1, out[below]), (t + 1, out[~below])):
+                        if len(part):
+                            u = min(max(u, 0), n_slabs - 1)
+                            pending[u].append(part)
+                            sizes[u] += len(part)
+        rnd += 1
+    return np.concatenate(logs) if logs else np.empty(0, np.int64)
 
 
 def _union(a, b):
