@@ -28,7 +28,10 @@ the *kept* ranks are all of them, or only rank 0 when k == 2, as in §6):
    (increasing linear index) that has a move is pushed with its priority.
 4. **Paper phase**: §6's algorithm (``reference.ref_repair_ranks``) on what is left, with a fresh
    splitmix64 generator from the same seed; its queues come from a full initial scan of the image
-   the descent left (its ``found`` is not reported: ``found`` is that of the input).
+   the descent left (its ``found`` is not reported: ``found`` is that of the input). "greedy"
+   on two ranks (no locks, no ``preserve``) takes §5's pops in the order of the slab-parallel
+   kernel instead: ``ref_paper_slabs`` (a FIFO and a splitmix64 stream per slab of
+   ``PAPER_SLAB`` planes, rounds of ``PAPER_PHASES`` phases).
 5. **Prune**: over the voxels that differ from the input, in increasing linear index, in
    repeated passes until a pass changes nothing: give a voxel back its input rank if that creates
    no critical configuration (of the kept ranks among the two involved).
@@ -467,6 +470,100 @@ def ref_paper_phase_locked(ranks, seed, k, frozen):
 
 
 # --------------------------------------------------------------------------------------------
+# paper phase of "greedy" on two ranks, by slabs
+# --------------------------------------------------------------------------------------------
+
+PAPER_SLAB = 12  # docs/algorithm.md "Slabs and threads"
+PAPER_PHASES = 2
+
+
+def slab_stream(seed, slab, rnd):
+    """The splitmix64 seed of slab ``slab`` in round ``rnd``: ``seed`` xor the splitmix64
+    output function of the 64-bit word ``slab << 32 | rnd``."""
+    z = ((slab << 32) | rnd) & MASK64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & MASK64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & MASK64
+    return (int(seed) & MASK64) ^ z ^ (z >> 31)
+
+
+def ref_paper_slabs(ranks, seed, slab=PAPER_SLAB, phases=PAPER_PHASES):
+    """§5's algorithm on a binary rank image (rank 0 grows) in the order of the slab-parallel
+    phase: slab t holds the origins p with ``p[0] // slab == t`` (the last slab the rest) and
+    is in phase t % ``phases``; each slab has its own FIFO, filled with its origins of the
+    initial scan in increasing linear index. Rounds r = 0, 1, ... until every FIFO is empty; in
+    a round, phase 0, 1, ...; in a phase, each of its slabs in increasing t whose FIFO is not
+    empty empties it with §5's loop and a fresh ``SplitMix64(slab_stream(seed, t, r))``: the
+    new origins of a change (increasing linear index) that slab t holds go to its FIFO, the
+    others to its outbox; when the phase ends, the outboxes of its slabs, in increasing t,
+    each in order, go to the FIFOs of the slabs that hold their origins.
+
+    Returns (ranks_out, stats) as ``ref_repair_ranks`` (``found``: of the input)."""
+    vol = as_volume(ranks)
+    shape = vol.shape
+    rank = {v: int(vol[v]) for v in grid_voxels(shape)}
+    n_slabs = max(1, -(-shape[0] // slab))
+
+    def owner(p):
+        return min(p[0] // slab, n_slabs - 1)
+
+    def member(v):
+        return rank[v] == 0
+
+    stats = {"cases": {c: 0 for c in CASES}, "found": 0, "created": 0, "eliminated": 0,
+             "pops": 0, "removals": 0}
+    fifo = [deque() for _ in range(n_slabs)]
+    for p in grid_voxels(shape):
+        if critical_in_J(p, member, shape):
+            fifo[owner(p)].append(p)
+    stats["found"] = sum(1 for c in all_configs(shape) if is_critical(c, member))
+    max_pops = 64 * max(1, len(rank)) + 64
+    rnd = 0
+    while any(fifo):
+        for phase in range(phases):
+            outboxes = []
+            for t in range(phase, n_slabs, phases):
+                if not fifo[t]:
+                    continue
+                rng = SplitMix64(slab_stream(seed, t, rnd))
+                outbox = []
+                while fifo[t]:
+                    q = fifo[t].popleft()
+                    stats["pops"] += 1
+                    if stats["pops"] > max_pops:
+                        raise RuntimeError("reference slab phase does not terminate")
+                    crit = critical_in_J(q, member, shape)
+                    if not crit:
+                        continue
+                    choices = [s for s in choices_B(crit, member, shape)
+                               if all(rank[v] == 1 for v in s)]
+                    assert choices, "a binary growth always has a choice"
+                    stats["cases"][classify(q, crit, member)] += 1
+                    news = [count_new(s, (lambda v, s=s: v in s or rank[v] == 0), shape)
+                            for s in choices]
+                    chosen, _ = rule_of_choice(choices, news, rng)
+                    configs = set()
+                    for v in chosen:
+                        configs.update(configs_containing(v, shape))
+                    stats["eliminated"] += sum(1 for c in configs if is_critical(c, member))
+                    for v in chosen:
+                        rank[v] = 0
+                    new_critical = [c for c in configs if is_critical(c, member)]
+                    stats["created"] += len(new_critical)
+                    for p in sorted({c[1] for c in new_critical},
+                                    key=lambda p: linear_index(p, shape)):
+                        (fifo[t] if owner(p) == t else outbox).append(p)
+                outboxes.append(outbox)
+            for outbox in outboxes:
+                for p in outbox:
+                    fifo[owner(p)].append(p)
+        rnd += 1
+    out = np.empty(shape, dtype=np.int64)
+    for v, t in rank.items():
+        out[v] = t
+    return out.reshape(np.asarray(ranks).shape), stats
+
+
+# --------------------------------------------------------------------------------------------
 # the whole run
 # --------------------------------------------------------------------------------------------
 
@@ -505,6 +602,8 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None,
         middle[v] = t
     if frozen:
         after, pstats = ref_paper_phase_locked(middle, seed, k, frozen)
+    elif polish:
+        after, pstats = ref_paper_slabs(middle, seed)
     else:
         after, pstats = ref_repair_ranks(middle, seed, k=k)
     rank = {v: int(after[v]) for v in grid_voxels(shape)}

@@ -319,7 +319,9 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
                             np.empty(256, np.int64), np.empty(256, np.int64),
                             np.array([_repair_nb.slab_stream(seed, t, rnd)], np.uint64), st]
                 sizes[t] = 0
-            active = members[::-1] if reverse else members
+            # the biggest queues first (the order within a phase does not change the result)
+            active = (members[::-1] if reverse
+                      else sorted(members, key=lambda t: -int(state[t][1][1])))
 
             def work(s, t, _):
                 q, ht, out, log, rng, st = state[t]
