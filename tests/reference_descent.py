@@ -31,7 +31,8 @@ the *kept* ranks are all of them, or only rank 0 when k == 2, as in §6):
    the descent left (its ``found`` is not reported: ``found`` is that of the input). "greedy"
    on two ranks (no locks, no ``preserve``) takes §5's pops in the order of the slab-parallel
    kernel instead: ``ref_paper_slabs`` (a FIFO and a splitmix64 stream per slab of
-   ``PAPER_SLAB`` planes, rounds of ``PAPER_PHASES`` phases).
+   ``PAPER_SLAB`` planes, rounds of ``PAPER_PHASES`` phases), the rule's ties broken by the
+   most face neighbours in the foreground first (``notch_choice``).
 5. **Prune**: over the voxels that differ from the input, in increasing linear index, in
    repeated passes until a pass changes nothing: give a voxel back its input rank if that creates
    no critical configuration (of the kept ranks among the two involved).
@@ -475,6 +476,24 @@ def ref_paper_phase_locked(ranks, seed, k, frozen):
 
 PAPER_SLAB = 12  # docs/algorithm.md "Slabs and threads"
 PAPER_PHASES = 2
+FACES = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
+
+
+def notch_choice(choices, news, rng, member, shape):
+    """§5's rule of choice, its ties (two or more candidates) broken first by the most face
+    neighbours in the set (``member``, before the change; summed over the choice's voxels),
+    then by ``rng.below`` over those left, in the candidates' order."""
+    _, candidates = rule_of_choice(choices, news, SplitMix64(0))  # the candidates only
+    if len(candidates) == 1:
+        return candidates[0]
+
+    def score(s):
+        return sum(1 for v in s for d in FACES
+                   if in_grid(add(v, d), shape) and member(add(v, d)))
+
+    top = max(score(s) for s in candidates)
+    best = [s for s in candidates if score(s) == top]
+    return best[0] if len(best) == 1 else best[rng.below(len(best))]
 
 
 def slab_stream(seed, slab, rnd):
@@ -486,7 +505,7 @@ def slab_stream(seed, slab, rnd):
     return (int(seed) & MASK64) ^ z ^ (z >> 31)
 
 
-def ref_paper_slabs(ranks, seed, slab=PAPER_SLAB, phases=PAPER_PHASES):
+def ref_paper_slabs(ranks, seed, slab=PAPER_SLAB, phases=PAPER_PHASES, notch=True):
     """§5's algorithm on a binary rank image (rank 0 grows) in the order of the slab-parallel
     phase: slab t holds the origins p with ``p[0] // slab == t`` (the last slab the rest) and
     is in phase t % ``phases``; each slab has its own FIFO, filled with its origins of the
@@ -495,7 +514,8 @@ def ref_paper_slabs(ranks, seed, slab=PAPER_SLAB, phases=PAPER_PHASES):
     empty empties it with §5's loop and a fresh ``SplitMix64(slab_stream(seed, t, r))``: the
     new origins of a change (increasing linear index) that slab t holds go to its FIFO, the
     others to its outbox; when the phase ends, the outboxes of its slabs, in increasing t,
-    each in order, go to the FIFOs of the slabs that hold their origins.
+    each in order, go to the FIFOs of the slabs that hold their origins. ``notch``: the rule's
+    ties are broken by ``notch_choice`` (else at random, as §5).
 
     Returns (ranks_out, stats) as ``ref_repair_ranks`` (``found``: of the input)."""
     vol = as_volume(ranks)
@@ -540,7 +560,10 @@ def ref_paper_slabs(ranks, seed, slab=PAPER_SLAB, phases=PAPER_PHASES):
                     stats["cases"][classify(q, crit, member)] += 1
                     news = [count_new(s, (lambda v, s=s: v in s or rank[v] == 0), shape)
                             for s in choices]
-                    chosen, _ = rule_of_choice(choices, news, rng)
+                    if notch:
+                        chosen = notch_choice(choices, news, rng, member, shape)
+                    else:
+                        chosen, _ = rule_of_choice(choices, news, rng)
                     configs = set()
                     for v in chosen:
                         configs.update(configs_containing(v, shape))

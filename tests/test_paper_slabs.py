@@ -41,6 +41,7 @@ def _stats_dict(stats):
 
 def test_constants_and_streams_match_the_reference():
     assert (repair_mod.PAPER_SLAB, repair_mod.PAPER_PHASES) == (PAPER_SLAB, PAPER_PHASES)
+    assert repair_mod.PAPER_NOTCH  # ref_repair_method's greedy path breaks ties by notch
     for seed in (0, 1, 12345, 2**63 + 7, 2**64 - 1):
         assert _repair_nb.slab_stream(seed, 0, 0) == seed  # one slab: the serial stream
         for t, r in ((1, 0), (0, 1), (5, 3), (40, 9)):
@@ -49,18 +50,21 @@ def test_constants_and_streams_match_the_reference():
     assert len(streams) == 100
 
 
+@pytest.mark.parametrize("notch", [True, False])
 @pytest.mark.parametrize("slab, phases", [(1, 2), (2, 2), (3, 3), (1, 3), (12, 2)])
 @pytest.mark.parametrize("case", range(6))
-def test_slab_phase_is_the_reference(case, slab, phases):
-    # every layout (slab=1, phases=2: too close to run together, one thread) against the slow
-    # reference, bit for bit, stats included, on 1 and 3 threads
+def test_slab_phase_is_the_reference(case, slab, phases, notch):
+    # every layout (slab=1, phases=2: too close to run together, one thread) and both tie
+    # rules against the slow reference, bit for bit, stats included, on 1 and 3 threads
     rng = np.random.default_rng(100 + case)
     shape = (int(rng.integers(3, 11)), int(rng.integers(2, 6)), int(rng.integers(2, 6)))
     mask = rng.random(shape) < (0.15, 0.3, 0.45, 0.6, 0.75, 0.9)[case]
     seed = int(rng.integers(0, 2**63))
-    want, want_stats = ref_paper_slabs(np.where(mask, 0, 1), seed, slab=slab, phases=phases)
+    want, want_stats = ref_paper_slabs(np.where(mask, 0, 1), seed, slab=slab, phases=phases,
+                                       notch=notch)
     for threads in (1, 3):
-        ranks, stats, log = _phase(mask, seed, threads=threads, slab=slab, phases=phases)
+        ranks, stats, log = _phase(mask, seed, threads=threads, slab=slab, phases=phases,
+                                   notch=notch)
         assert np.array_equal(ranks, want), (case, slab, phases, threads)
         assert _stats_dict(stats) == want_stats, (case, slab, phases, threads)
         assert sorted(log.tolist()) == np.flatnonzero(ranks != np.where(mask, 0, 1)).tolist()
@@ -81,11 +85,21 @@ def test_threads_and_slab_order_do_not_change_the_result(slab, phases):
         assert np.array_equal(s, stats) and np.array_equal(lg, log), (threads, reverse)
 
 
+def test_notch_ties_fill_notches():
+    # the tie rule changes the result, and on noise it grows fewer voxels than random ties
+    mask = _noisy((30, 30, 30), 0.4, seed=6)
+    grown = {}
+    for notch in (True, False):
+        grown[notch] = [int((_phase(mask, s, notch=notch)[0] == 0).sum() - mask.sum())
+                        for s in range(3)]
+    assert sum(grown[True]) < sum(grown[False]), grown
+
+
 def test_one_slab_is_the_serial_phase():
-    # an image of one slab (at most PAPER_SLAB planes): the pops, the stream and so the result
-    # of the serial kernel (_repair_nb.run, "paper"'s phase)
+    # an image of one slab (at most PAPER_SLAB planes) with the paper's tie rule: the pops,
+    # the stream and so the result of the serial kernel (_repair_nb.run, "paper"'s phase)
     mask = _noisy((PAPER_SLAB, 30, 27), 0.35, seed=4)
-    ranks, stats, log = _phase(mask, 77)
+    ranks, stats, log = _phase(mask, 77, notch=False)
     serial = np.where(mask, 0, 1).astype(np.uint8)
     sstats = repair_mod._new_stats()
     queues = repair_mod._initial_queues(serial, 2, 1, sstats)

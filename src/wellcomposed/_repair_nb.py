@@ -2178,10 +2178,79 @@ def slab_stream(seed, slab, rnd):
     return (int(seed) & _MASK64) ^ z ^ (z >> 31)
 
 
+def _face_masks():
+    out = np.zeros(64, np.uint64)
+    for b in range(64):
+        x, y, z = b // 16, (b // 4) % 4, b % 4
+        m = 0
+        for d in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)):
+            u, v, w = x + d[0], y + d[1], z + d[2]
+            if 0 <= u < 4 and 0 <= v < 4 and 0 <= w < 4:
+                m |= 1 << (u * 16 + v * 4 + w)
+        out[b] = m
+    return out
+
+
+_NB6 = _face_masks()  # block bits of the 6 face neighbours of block voxel b
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _popcount64(x):
+    n = 0
+    while x:
+        x &= x - _U1
+        n += 1
+    return n
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _choose_notch(m, choice_masks, n, rng, cands):
+    """_choose for growth with the rule's ties broken first by the most face neighbours in the
+    set (summed over the choice's voxels: a notch filled before a bump grows), then at
+    random (``cands``: scratch for 6)."""
+    n_c = 0
+    best = 99
+    for c in range(n):
+        s = choice_masks[c]
+        if _count_touching(m | s, s) == 0:
+            size = _popcount64(s)
+            if size < best:
+                best = size
+                n_c = 0
+            if size == best:
+                cands[n_c] = c
+                n_c += 1
+    if n_c == 0:
+        for c in range(n):
+            cands[c] = c
+        n_c = n
+    if n_c == 1:
+        return cands[0]
+    top = -1
+    n_t = 0
+    for u in range(n_c):
+        s = choice_masks[cands[u]]
+        score = 0
+        for w in range(8):
+            b = _CENTRE_SORTED[w]
+            if (s >> np.uint64(b)) & _U1:
+                score += _popcount64(m & _NB6[b])
+        if score > top:
+            top = score
+            n_t = 0
+        if score == top:
+            cands[n_t] = cands[u]
+            n_t += 1
+    if n_t == 1:
+        return cands[0]
+    return cands[below(rng, n_t)]
+
+
 @njit(cache=True, nogil=True)
-def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops):
+def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
     """The paper's phase on a binary rank image (rank 0 grows, one queue, nothing locked: the
     growth branch of ``run`` with keep = 1) for the origins of planes [lo, hi) of axis 0.
+    ``notch``: the rule's ties broken by _choose_notch (else at random, as ``run``).
 
     ``q[state[0]:state[1]]``: the slab's FIFO; ``out[:state[2]]``: the origins of the
     configurations created outside [lo, hi) (in push order: the caller hands them to the slabs
@@ -2262,7 +2331,10 @@ def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops):
             done = True
             break
         stats[_CASE[code]] += 1
-        s = choice_masks[_choose(m, choice_masks, n_allowed, False, rng, cands)]
+        if notch:
+            s = choice_masks[_choose_notch(m, choice_masks, n_allowed, rng, cands)]
+        else:
+            s = choice_masks[_choose(m, choice_masks, n_allowed, False, rng, cands)]
         log, _, n_log = _room(log, n_log, 8, 0)
         for u in range(8):  # in increasing block bit, as run
             b = _CENTRE_SORTED[u]

@@ -259,20 +259,24 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
 
 
 # binary "greedy"'s paper phase by slabs (_paper_slabs): PAPER_SLAB planes along axis 0, slab t
-# in phase t % PAPER_PHASES. A pop reads one plane past its slab on each side and writes none,
-# so slabs of one phase (PAPER_SLAB planes apart) never read what another writes.
+# in phase t % PAPER_PHASES. The pops of the origins of planes [lo, hi) read planes
+# [lo - 1, hi + 1] and write [lo, hi], so slabs of one phase (PAPER_SLAB planes apart) never
+# read what another writes.
 PAPER_SLAB = 12
 PAPER_PHASES = 2
+PAPER_NOTCH = True  # the rule's ties: most face neighbours in the set first (_choose_notch)
 
 
-def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None, threads=None,
-                 reverse=False):
+def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None, notch=None,
+                 threads=None, reverse=False):
     """The paper's phase of binary "greedy" (rank 0 grows; one queue, nothing locked) by slabs
     of ``slab`` planes along axis 0 (default PAPER_SLAB): slab t owns the origins of its
     planes and is in phase t % ``phases``. Rounds until no queue holds anything; in a round
     every phase in turn, and in a phase every slab of it whose queue is not empty runs
     _repair_nb.run_slab (the paper's loop on its own FIFO) until its FIFO is empty, with the
-    splitmix64 stream _repair_nb.slab_stream(seed, t, round). The configurations a slab
+    splitmix64 stream _repair_nb.slab_stream(seed, t, round); with ``notch`` (default
+    PAPER_NOTCH) the rule's ties go first to the choice with the most face neighbours in the
+    foreground (_repair_nb._choose_notch), then at random. The configurations a slab
     creates at an origin of another slab are handed to that slab's queue when the phase ends,
     slab by slab in increasing t, each slab's in the order it pushed them.
 
@@ -280,9 +284,10 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
     a voxel another writes: they run on ``threads`` threads (_map_slabs; the kernel releases
     the GIL) and the result is that of one thread in that order, whatever the threads or the
     order the slabs of a phase run in (``reverse``: the last first, for tests). The layout
-    depends on the shape only; an image of one slab is the serial phase exactly (slab 0,
-    round 0 has the seed's own stream). It ends: every push is a configuration created, at
-    most four per origin (§5), and a round with a queue not empty pops something.
+    depends on the shape only; without ``notch``, an image of one slab is the serial phase
+    exactly (slab 0, round 0 has the seed's own stream). It ends: every push is a
+    configuration created, at most four per origin (§5), and a round with a queue not empty
+    pops something.
 
     ``queue``: the initial queue (origins of rank 0), ``stats`` gains the phase's counts;
     ``progress(pops, pops + remaining)`` is asked after every batch of about _BATCH_POPS pops
@@ -290,6 +295,7 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
     """
     slab = PAPER_SLAB if slab is None else int(slab)
     phases = PAPER_PHASES if phases is None else int(phases)
+    notch = PAPER_NOTCH if notch is None else bool(notch)
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
     n_slabs = max(1, -(-n0 // slab))
@@ -327,7 +333,7 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
                 q, ht, out, log, rng, st = state[t]
                 lo = t * slab
                 done, q, out, log = _repair_nb.run_slab(ranks, lo, lo + slab, q, ht, out, log,
-                                                        rng, st, budget)
+                                                        rng, st, budget, notch)
                 state[t][0], state[t][2], state[t][3] = q, out, log
                 return done
 
