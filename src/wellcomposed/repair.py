@@ -1063,9 +1063,11 @@ def repair(mask, *, seed=None, method="paper", direction=None, min_component=Non
         platform; None draws a fresh seed (recorded in ``result.stats.seed``).
     method : {"paper", "greedy", "minimal"}, keyword-only
         ``"paper"``: the randomized queue algorithm of §5 (grow-only). ``"greedy"``:
-        grow-only and deterministic for a seed; on a binary image ``"paper"``, then undo what
-        is not needed, then re-solve windows of 15 candidate voxels exactly
-        (``stats.polished``); with ``preserve_topology`` or ``keep_topology`` §8's descent
+        grow-only and deterministic for a seed; on a binary image §5's algorithm by slabs of
+        the volume on the scan threads (ties of its rule to the choice with the most face
+        neighbours in the foreground first; the output depends on the seed only, not on the
+        threads), then undo what is not needed, then re-solve windows of 15 candidate voxels
+        exactly (``stats.polished``); with ``preserve_topology`` or ``keep_topology`` §8's descent
         instead: first flip, best first, the background voxels that remove the most
         configurations while creating none, then ``"paper"`` on the rest, then the undo.
         ``"minimal"``: voxels may flip either way; first take, best first, every flip that
