@@ -564,19 +564,30 @@ def test_critical_voxels_are_the_background_of_the_critical_elements(density):
     assert got.tolist() == flat
 
 
-def test_binary_greedy_starts_from_paper_and_only_saves():
-    # binary greedy = paper (same seed) + undo + exact windows: no descent moves, never more
-    # voxels than paper with the same seed, grow-only, well-composed
+@pytest.mark.parametrize("notch", [False, True])
+def test_binary_greedy_starts_from_paper_and_only_saves(monkeypatch, notch):
+    # binary greedy = its paper phase (repair._paper_slabs) + undo + exact windows: no descent
+    # moves, never more voxels than that phase, grow-only, well-composed. With random ties
+    # (PAPER_NOTCH off) an image of one slab (12 planes) gets "paper" itself, same seed.
+    import importlib
+
+    repair_mod = importlib.import_module("wellcomposed.repair")
+    monkeypatch.setattr(repair_mod, "PAPER_NOTCH", notch)
     rng = np.random.default_rng(21)
     for trial in range(6):
         mask = np.zeros((12, 13, 14), bool)
         mask[2:-2, 2:-2, 2:-2] = rng.random((8, 9, 10)) < 0.3 + 0.1 * trial
+        ranks = np.where(mask, 0, 1).astype(np.uint8)
+        st = repair_mod._new_stats()
+        queue = repair_mod._initial_queues(ranks, 2, 1, st)[0]
+        phase = len(repair_mod._paper_slabs(ranks, queue, trial, st, None))
         p = wc.repair(mask, seed=trial, method="paper")
         g = wc.repair(mask, seed=trial, method="greedy")
         assert g.stats.moves == 0
-        assert g.stats.changed <= p.stats.changed
         assert (g.image >= mask).all() and wc.count_critical(g.image).total == 0
-        assert g.stats.changed == p.stats.changed - g.stats.pruned - g.stats.polished
+        assert g.stats.changed == phase - g.stats.pruned - g.stats.polished
+        if not notch:
+            assert phase == p.stats.changed
 
 
 def test_polish_tables_are_the_elements_critical_patterns():
