@@ -776,17 +776,135 @@ def _critical20(e, pat):
 
 
 @njit(cache=True, nogil=True)
-def _solve_window(n, best, allowed, forced, e_forbid, e_n, e_loc, start, order, x, best_x):
+def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask, rval, rset,
+                  rstart, fill, forced, cover, xs, ms, x, best_x):
     """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
-    assignment, in that order, of fewer than ``best`` ones allowed by every constraint.
-    ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one window
-    voxel). Constraint e (an element with several window voxels ``e_loc[e, :e_n[e]]``) forbids
-    the assignments a = sum x[e_loc[e, r]] << r with bit a of ``e_forbid[e]`` set; it is tested
-    once its last window voxel is set (``order[start[d]:start[d + 1]]``: those completed at
-    depth d). ``forced[d]``: a lower bound on the ones among x[d..n-1] of any assignment
-    allowed by every constraint (see polish). Returns the cost found (the assignment in
-    ``best_x``), or ``best`` if none, and the nodes visited."""
+    assignment, in that order, of the fewest ones, if fewer than ``best``, allowed by every
+    constraint. ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one
+    window voxel). Constraint e < ``ne`` (an element with several window voxels ``e_loc[e,
+    :e_n[e]]``) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a of
+    ``e_forbid[e]`` set. Returns the cost found (the assignment in ``best_x``), or ``best`` if
+    none, and the nodes visited; the other arguments are scratch.
+
+    The search visits the assignments in the order of plain enumeration and leaves out only
+    subtrees that hold no assignment allowed by every constraint with fewer ones than the best
+    found so far, so what it finds does not depend on the bounds (the first of the fewest
+    ones, as tests/reference_descent.py's ref_polish enumerates):
+    * each forbidden assignment a of a constraint, with last window voxel u, is a rule looked
+      at once the voxels before u are set, at the depth of the constraint's last voxel but one
+      (``rstart[d]:rstart[d + 1]``): if the ones set so far (``xs``) & ``rmask`` == ``rval``,
+      u may not take a's value: ``rset`` joins the voxels that may only be 1 (bits 0-15) / 0
+      (bits 16-31) (``ms``, one word per depth); a voxel that may be neither, or one set
+      against them, prunes;
+    * ``forced[d]``: a lower bound on the ones among x[d..n-1] of any assignment allowed by
+      the constraints within x[d..n-1]: the voxels that may only be 1 and a packing of
+      disjoint constraints that forbid all their voxels 0 (``cover[d]``: their voxels, with
+      every voxel before d); the voxels that may only be 1 outside ``cover[d + 1]`` add one
+      each; a window whose forced[0] reaches ``best`` is not searched;
+    * a voxel in no constraint is 0: every assignment of the fewest ones has it 0.
+    The window voxels come in increasing linear index, as the enumeration's order."""
+    # fix1 / fix0: the voxels that may only be 1 / 0
+    fix1 = 0
+    fix0 = 0
+    for d in range(n):
+        if allowed[d] == 2:
+            fix1 |= 1 << d
+        elif allowed[d] == 1:
+            fix0 |= 1 << d
+    # per constraint (zc): its last voxel but one, its last voxel and its bit, its voxels; the
+    # rules per depth counted (rstart); those that forbid all their voxels 0 by first voxel
+    # and size (zm: voxel masks, zlo: sort keys)
+    rstart[:n + 2] = 0
+    inany = 0
+    nz = 0
+    for e in range(ne):
+        hi = -1
+        sec = -1
+        lo = n
+        vm = 0
+        rb = 0
+        for r in range(e_n[e]):
+            loc = e_loc[e, r]
+            vm |= 1 << loc
+            lo = min(lo, loc)
+            if loc > hi:
+                sec = hi
+                hi = loc
+                rb = r
+            elif loc > sec:
+                sec = loc
+        zc[e] = sec | (hi << 4) | (rb << 8) | (vm << 16)
+        for b8 in range(0, 1 << e_n[e], 8):  # (bytes: no overflow in pure Python)
+            rstart[sec + 1] += np.int64(POPCOUNT8[(e_forbid[e] >> b8) & 255])
+        inany |= vm
+        if e_forbid[e] & 1:
+            # by first voxel, then size descending (insertion; zlo[q] = first voxel << 3 |
+            # 7 - size: the constraints come about in order of first voxel)
+            key = (lo << 3) | (7 - e_n[e])
+            q = nz
+            while q > 0 and zlo[q - 1] > key:
+                zm[q] = zm[q - 1]
+                zlo[q] = zlo[q - 1]
+                q -= 1
+            zm[q] = vm
+            zlo[q] = key
+            nz += 1
+    # a voxel in no constraint is 0 in every assignment of the fewest ones (if it may be 0)
+    fix0 |= ((1 << n) - 1) & ~inany & ~fix1
+    # forced[d]: the voxels of x[d..n-1] that may only be 1, plus a packing of disjoint
+    # constraints within x[d..n-1] that forbid all their voxels 0 and hold none of those (each
+    # needs a one of its own), grown from d = n - 1 down: at d, those whose first voxel is d,
+    # smaller first, if disjoint from the packing of d + 1
+    forced[n] = 0
+    cover[n] = (1 << n) - 1
+    used = 0
+    lb = 0
+    q = nz - 1
+    for d in range(n - 1, -1, -1):
+        if (fix1 >> d) & 1:
+            used |= 1 << d
+            lb += 1
+        while q >= 0 and zlo[q] >= d << 3:
+            if (zm[q] & used) == 0:
+                used |= zm[q]
+                lb += 1
+            q -= 1
+        forced[d] = lb
+        cover[d] = used | ((1 << d) - 1)
+    if forced[0] >= best:  # no assignment has fewer ones
+        return best, 0
+    # the rules, by the depth they are looked at: forbidden assignment a of constraint e, with
+    # last voxel u = hi, gives: if the ones of x & rmask == rval, u may not be a's bit of u:
+    # rset |= 1 << u (u may only be 1) or 1 << (u + 16) (only 0)
+    for d in range(n):
+        rstart[d + 1] += rstart[d]
+    fill[:n + 1] = rstart[:n + 1]
+    for e in range(ne):
+        sec = zc[e] & 15
+        hi = (zc[e] >> 4) & 15
+        rb = (zc[e] >> 8) & 7
+        m = (zc[e] >> 16) & ~(1 << hi)
+        k = e_n[e]
+        for b8 in range(0, 1 << k, 8):
+            t = (e_forbid[e] >> b8) & 255
+            while t:
+                a = b8 + np.int64(POPCOUNT8[(t & -t) - 1])
+                t &= t - 1
+                v = 0
+                for r in range(k):
+                    if r != rb:
+                        v |= ((a >> r) & 1) << e_loc[e, r]
+                q = fill[sec]
+                fill[sec] += 1
+                rmask[q] = m
+                rval[q] = v
+                rset[q] = (1 << (hi + 16)) if (a >> rb) & 1 else (1 << hi)
+    # xs[d]: the ones of x[0..d-1]; ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits
+    # 16-31) after depth d - 1
+    xs[0] = 0
+    ms[0] = fix1 | (fix0 << 16)
     d = 0
+    x[:n] = 0
     x[0] = -1
     cost = 0
     found = best
@@ -799,25 +917,33 @@ def _solve_window(n, best, allowed, forced, e_forbid, e_n, e_loc, start, order, 
         if x[d] > 1:
             d -= 1
             continue
+        ms_ = ms[d]
         if x[d] == 1:
             cost += 1
-        if cost + forced[d + 1] >= found or ((allowed[d] >> x[d]) & 1) == 0:
+            if (ms_ >> (d + 16)) & 1:
+                continue
+            xm = xs[d] | (1 << d)
+        else:
+            if (ms_ >> d) & 1:
+                continue
+            xm = xs[d]
+        if cost + forced[d + 1] >= found:
             continue
-        good = True
-        for q in range(start[d], start[d + 1]):
-            e = order[q]
-            a = 0
-            for r in range(e_n[e]):
-                a |= x[e_loc[e, r]] << r
-            if (e_forbid[e] >> a) & 1:
-                good = False
-                break
-        if not good:
+        for q in range(rstart[d], rstart[d + 1]):
+            if (xm & rmask[q]) == rval[q]:
+                ms_ |= rset[q]
+        if ms_ & (ms_ >> 16) & 0xFFFF:
+            continue
+        t = ms_ & ~cover[d + 1]  # (bits 0-14: the voxels that may only be 1)
+        if cost + forced[d + 1] + np.int64(POPCOUNT8[t & 255]) + np.int64(
+                POPCOUNT8[(t >> 8) & 127]) >= found:
             continue
         if d == n - 1:
             found = cost
             best_x[:n] = x[:n]
             continue
+        ms[d + 1] = ms_
+        xs[d + 1] = xm
         d += 1
         x[d] = -1
     return found, nodes
@@ -858,6 +984,13 @@ def polish(ranks, pool, lo, hi, window, stats):
     zc = np.empty(me, np.int64)
     zm = np.empty(me, np.int64)
     zlo = np.empty(me, np.int64)
+    rmask = np.empty(8 * me, np.int64)  # _solve_window's rules (8 per element at most)
+    rval = np.empty(8 * me, np.int64)
+    rset = np.empty(8 * me, np.int64)
+    rstart = np.zeros(window + 2, np.int64)
+    cover = np.zeros(window + 1, np.int64)
+    xs = np.zeros(window + 1, np.int64)
+    ms = np.zeros(window + 1, np.int64)
     start = np.zeros(window + 2, np.int64)
     fill = np.zeros(window + 2, np.int64)
     allowed = np.empty(window, np.int64)
@@ -990,46 +1123,9 @@ def polish(ranks, pool, lo, hi, window, stats):
             for e in range(ne):
                 order[fill[e_done[e]]] = e
                 fill[e_done[e]] += 1
-            # forced[d]: a lower bound on the ones among x[d..n-1]: the voxels that may only
-            # be 1, plus a greedy packing of disjoint constraints within x[d..n-1] that
-            # forbid all their voxels 0 and hold none of those (each needs a one of its own)
-            nz = 0
-            for e in range(ne):
-                if e_forbid[e] & 1:
-                    vm = 0
-                    lo = n
-                    for r in range(e_n[e]):
-                        vm |= 1 << e_loc[e, r]
-                        lo = min(lo, e_loc[e, r])
-                    # by size, smallest first (insertion)
-                    q = nz
-                    while q > 0 and e_n[zc[q - 1]] > e_n[e]:
-                        zc[q] = zc[q - 1]
-                        zm[q] = zm[q - 1]
-                        zlo[q] = zlo[q - 1]
-                        q -= 1
-                    zc[q] = e
-                    zm[q] = vm
-                    zlo[q] = lo
-                    nz += 1
-            forced[n] = 0
-            only1 = 0
-            for d in range(n - 1, -1, -1):
-                if allowed[d] == 2:
-                    only1 |= 1 << d
-                used = only1
-                lb = 0
-                for q in range(nz):
-                    if zlo[q] >= d and (zm[q] & used) == 0:
-                        used |= zm[q]
-                        lb += 1
-                forced[d] = lb
-                t = only1
-                while t:
-                    t &= t - 1
-                    forced[d] += 1
-            best, nodes = _solve_window(n, c0, allowed, forced, e_forbid, e_n, e_loc, start,
-                                        order, x, best_x)
+            best, nodes = _solve_window(n, c0, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo,
+                                        rmask, rval, rset, rstart, fill, forced, cover, xs, ms,
+                                        x, best_x)
             stats[0] += 1
             if stats.shape[0] > 3:
                 stats[3] += nodes
