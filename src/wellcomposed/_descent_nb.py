@@ -24,6 +24,7 @@ validation here.
 import numpy as np
 from numba import njit
 
+from ._detect_nb import _cttz, _nonzero64, _other64
 from ._tables import (ADJ6_IN18, ADJ26, FACES6_MASK, NEIGHBOURS18_MASK, NEIGHBOURS26_MASK, SUB9,
                       THROUGH_CENTRE)
 
@@ -766,6 +767,140 @@ POLISH_PHASES = 3
 _POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index << _LOC
 
 
+# --- which elements can ever constrain a window (polish_live) ---------------------------------
+#
+# Only pool voxels change during the polish, so an element (cube or square) whose pool corners
+# can take no assignment that makes it critical, given its other corners, never constrains a
+# window: its forbidden assignments are always none. polish_live finds the others ("live") once
+# per polish, 64 origins at a time, and the window build looks only at those. An element is
+# named by its family (0: cube, 1 + d: square with normal axis d) and its origin, the corner of
+# least linear index; LIVE20_ORIGIN[e] is the origin of element e of ELEMENTS20 relative to the
+# centre voxel, as (plane, row, column) multiples.
+_UNION_CUBES = np.array([np.bitwise_or.reduce(ELEMENTS20[:8][[(m >> c) & 1 == 1
+                                                               for c in range(8)]])
+                         if m else 0 for m in range(256)], np.int64)
+_UNION_SQUARES = np.array([np.bitwise_or.reduce(ELEMENTS20[8:][[(m >> c) & 1 == 1
+                                                                 for c in range(12)]])
+                           if m else 0 for m in range(4096)], np.int64)
+_U1 = np.uint64(1)
+_LIVE_FAMILIES = 4
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lowbit(t):
+    """Index of the lowest set bit of a nonzero int64 below 2^63."""
+    return _cttz(np.uint64(t))
+
+
+@njit(cache=True, nogil=True)
+def _corner_words(flat, start, size):
+    """(rank 1 or pool, pool) bits of flat[start + b], b < 64: flat != 0 and flat >= 2 (pool
+    voxels carry polish's flags; the others are 0 / 1); past the end: rank 1, not pool."""
+    if start + 64 <= size:
+        return _nonzero64(flat, start), _other64(flat, start, np.uint8(1))
+    nz = np.uint64(0)
+    pl = np.uint64(0)
+    for b in range(64):
+        if start + b >= size:
+            nz |= _U1 << np.uint64(b)
+        else:
+            g = flat[start + b]
+            if g != 0:
+                nz |= _U1 << np.uint64(b)
+            if g >= 2:
+                pl |= _U1 << np.uint64(b)
+    return nz, pl
+
+
+@njit(cache=True, nogil=True)
+def _live_word(flat, live, w, corner, size, can0, can1):
+    """live[4 w .. 4 w + 3]: bit b set if the cube / the squares of normal axis 0, 1, 2 with
+    the origin 64 w + b can be made critical by some assignment of their pool corners.
+    ``can0`` / ``can1`` (8 uint64, scratch): corner c may be rank 0 (pool, or not pool and
+    of rank 0) / rank 1 (pool, or of rank 1)."""
+    for c in range(8):
+        nz, pl = _corner_words(flat, 64 * w + corner[c], size)
+        can1[c] = nz
+        can0[c] = pl | ~nz
+    cube = np.uint64(0)
+    for t in range(4):
+        o = 7 - t
+        a0 = can0[t] & can0[o]
+        a1 = can1[t] & can1[o]
+        for u in range(8):
+            if u != t and u != o:
+                a0 &= can1[u]
+                a1 &= can0[u]
+        cube |= a0 | a1
+    live[4 * w] = cube
+    # a square: one diagonal of rank 0, the other of rank 1 (corners in cube-corner bits)
+    live[4 * w + 1] = ((can0[0] & can0[3] & can1[1] & can1[2])
+                       | (can1[0] & can1[3] & can0[1] & can0[2]))
+    live[4 * w + 2] = ((can0[0] & can0[5] & can1[1] & can1[4])
+                       | (can1[0] & can1[5] & can0[1] & can0[4]))
+    live[4 * w + 3] = ((can0[0] & can0[6] & can1[2] & can1[4])
+                       | (can1[0] & can1[6] & can0[2] & can0[4]))
+
+
+@njit(cache=True, nogil=True)
+def polish_live(ranks, pool):
+    """The live elements of :func:`polish` (see above) through the voxels ``pool`` of
+    ``ranks`` (its flag bits set up by :func:`polish_flags`): bit o % 64 of ``live[4 * (o //
+    64) + f]`` for the element of family f with origin o. Only the words holding the origins
+    of the elements through pool voxels are computed (the others are left undefined)."""
+    n0, n1, n2 = ranks.shape
+    flat = ranks.reshape(-1)
+    size = flat.size
+    plane = n1 * n2
+    nw = size // 64 + 2
+    live = np.empty(_LIVE_FAMILIES * nw, np.uint64)
+    mark = np.zeros(nw, np.uint8)
+    corner = np.empty(8, np.int64)
+    can0 = np.empty(8, np.uint64)
+    can1 = np.empty(8, np.uint64)
+    for c in range(8):
+        corner[c] = (c >> 2) * plane + ((c >> 1) & 1) * n2 + (c & 1)
+    for v in pool:
+        for oa in range(2):
+            for ob in range(2):
+                q = v - oa * plane - ob * n2 - 1  # the origins q and q + 1
+                w = q >> 6
+                if mark[w] == 0:
+                    mark[w] = 1
+                    _live_word(flat, live, w, corner, size, can0, can1)
+                w = (q + 1) >> 6
+                if mark[w] == 0:
+                    mark[w] = 1
+                    _live_word(flat, live, w, corner, size, can0, can1)
+    return live
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _live2(live, f, q):
+    """Bits q and q + 1 of family f of polish_live's ``live`` (the second from the next word
+    when q % 64 == 63; without a branch)."""
+    w = q >> 6
+    s = np.uint64(q & 63)
+    x = (live[4 * w + f] >> s) | ((live[4 * w + 4 + f] << _U1) << (np.uint64(63) - s))
+    return np.int64(x & np.uint64(3))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _live20(live, v, plane, n2):
+    """Bit e set if element e of ELEMENTS20 through voxel v is live (polish_live)."""
+    m = 0
+    for oa in range(2):  # cubes (oa - 1, ob - 1, oc - 1): bits oa * 4 + ob * 2 + oc
+        for ob in range(2):
+            m |= _live2(live, 0, v - (1 - oa) * plane - (1 - ob) * n2 - 1) << (oa * 4 + ob * 2)
+    for p in range(2):  # squares 8 + d * 4 + p * 2 + q, origins p - 1, q - 1 along the axes
+        m |= _live2(live, 1, v - (1 - p) * n2 - 1) << (8 + p * 2)
+        m |= _live2(live, 2, v - (1 - p) * plane - 1) << (12 + p * 2)
+        for q in range(2):
+            o = v - (1 - p) * plane - (1 - q) * n2
+            m |= np.int64((live[4 * (o >> 6) + 3] >> np.uint64(o & 63)) & _U1) << (16 + p * 2 + q)
+    return m
+
+
 @njit(cache=True, nogil=True)
 def _critical20(e, pat):
     """Whether the pattern ``pat`` (27-bit, within ELEMENTS20[e]) makes element e critical."""
@@ -824,7 +959,7 @@ def _solve_window(n, best, allowed, forced, e_forbid, e_n, e_loc, start, order, 
 
 
 @njit(cache=True, nogil=True)
-def polish(ranks, pool, lo, hi, window, stats):
+def polish(ranks, pool, lo, hi, window, stats, live):
     """One pass of the exact re-solve of windows of the well-composed two-rank image ``ranks``
     (uint8 0/1, its flag bits set by :func:`polish_flags`) over the seeds ``pool[lo:hi]``.
 
@@ -916,23 +1051,30 @@ def polish(ranks, pool, lo, hi, window, stats):
             wide = False
             for p in range(n):
                 v = W[p]
+                lv = _live20(live, v, plane, n2)  # the elements that may constrain
+                if lv == 0:
+                    continue
+                # the voxels of those elements: in the window (and where), or fixed of rank 0
                 wm = 0
                 z0 = 0
                 earlier = 0
-                for b in range(27):
+                todo = _UNION_CUBES[lv & 255] | _UNION_SQUARES[lv >> 8]
+                while todo:
+                    b = _lowbit(todo)
+                    todo &= todo - 1
                     g = np.int64(flat[v + offs[b]])
                     loc = (g >> _LOC) - 1
-                    if loc >= 0:
-                        wm |= 1 << b
-                        locb[b] = loc
-                        if loc < p:
-                            earlier |= 1 << b
-                    elif (g & 1) == 0:
-                        z0 |= 1 << b
+                    inw = (g + 240) >> 8  # in the window (g >= 16); no branches here
+                    wm |= inw << b
+                    locb[b] = loc
+                    earlier |= (np.int64(loc < p) & inw) << b
+                    z0 |= ((1 - (g & 1)) & (1 - inw)) << b
                 # the local codes of the cubes (those of the squares: from a cube's, EXT), then
                 # the forbidden assignments of each element by one table look-up
                 done = 0  # the cubes whose codes are computed (only those of needed elements)
-                for e in range(20):
+                while lv:
+                    e = _lowbit(lv)
+                    lv &= lv - 1
                     if ELEMENTS20[e] & earlier:
                         continue
                     c = e if e < 8 else SQC[e - 8]

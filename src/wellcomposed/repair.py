@@ -359,7 +359,7 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
         part = [np.zeros(len(stats), np.int64) for _ in group]
 
         def work(t, lo, hi):
-            return _descent_nb.polish(ranks, pool, lo, hi, window, part[t])
+            return _descent_nb.polish(ranks, pool, lo, hi, window, part[t], live)
 
         gain = sum(_map_slabs(work, group, threads=threads, progress=None))
         for p in part:
@@ -370,6 +370,7 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
     flags(0)
     saved = 0
     try:
+        live = _descent_nb.polish_live(ranks, pool)  # what never changes during the passes
         for _ in range(passes):
             gain = sum(run(g) for g in groups)
             flags(1)
