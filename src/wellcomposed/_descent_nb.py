@@ -774,14 +774,16 @@ _POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index <
 # window: its forbidden assignments are always none. polish_live finds the others ("live") once
 # per polish, 64 origins at a time, and the window build looks only at those. An element is
 # named by its family (0: cube, 1 + d: square with normal axis d) and its origin, the corner of
-# least linear index; LIVE20_ORIGIN[e] is the origin of element e of ELEMENTS20 relative to the
-# centre voxel, as (plane, row, column) multiples.
+# least linear index (see _live20 for those of the elements of ELEMENTS20).
 _UNION_CUBES = np.array([np.bitwise_or.reduce(ELEMENTS20[:8][[(m >> c) & 1 == 1
                                                                for c in range(8)]])
                          if m else 0 for m in range(256)], np.int64)
 _UNION_SQUARES = np.array([np.bitwise_or.reduce(ELEMENTS20[8:][[(m >> c) & 1 == 1
                                                                  for c in range(12)]])
                            if m else 0 for m in range(4096)], np.int64)
+# _HITS[a, m]: the elements of ELEMENTS20 with a voxel among the bits 9 a + (bits of m)
+_HITS = np.array([[sum(1 << e for e in range(20) if (int(ELEMENTS20[e]) >> (9 * a)) & m)
+                   for m in range(512)] for a in range(3)], np.int64)
 _U1 = np.uint64(1)
 _LIVE_FAMILIES = 4
 
@@ -1072,11 +1074,11 @@ def polish(ranks, pool, lo, hi, window, stats, live):
                 # the local codes of the cubes (those of the squares: from a cube's, EXT), then
                 # the forbidden assignments of each element by one table look-up
                 done = 0  # the cubes whose codes are computed (only those of needed elements)
+                lv &= ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
+                        | _HITS[2, earlier >> 18])  # those with an earlier window voxel: done
                 while lv:
                     e = _lowbit(lv)
                     lv &= lv - 1
-                    if ELEMENTS20[e] & earlier:
-                        continue
                     c = e if e < 8 else SQC[e - 8]
                     if not (done >> c) & 1:
                         done |= 1 << c
