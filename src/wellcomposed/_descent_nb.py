@@ -22,7 +22,9 @@ validation here.
 """
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import config, njit, types
+from numba.extending import intrinsic
 
 from ._detect_nb import _cttz, _nonzero64, _other64
 from ._tables import (ADJ6_IN18, ADJ26, FACES6_MASK, NEIGHBOURS18_MASK, NEIGHBOURS26_MASK, SUB9,
@@ -903,6 +905,116 @@ def _live20(live, v, plane, n2):
     return m
 
 
+# --- the 3x3x3 block of a window voxel in one go (polish's window build) ---------------------
+#
+# _gather27 copies the nine rows of 3 (+1) bytes of a 3x3x3 block to the bytes 4 j .. 4 j + 3 of
+# a 64-byte scratch array (j = 3 a + b: row (a, b)); _masks27 turns them into bit masks (bit 4 j
+# + c, one vector compare each), _compact27 into the 27-bit masks of OFFSETS27 (bit 3 j + c).
+
+_V64 = ir.VectorType(ir.IntType(8), 64)
+_I32P = ir.IntType(32).as_pointer()
+
+
+@intrinsic
+def _gather27(typingctx, arr, start, n2, plane, out):
+    """out[4 (3 a + b) + c] = arr.flat[start + a * plane + b * n2 + c] for a, b < 3, c < 4
+    (C-contiguous one-byte arrays; nine unaligned 4-byte copies; every byte read must be in
+    the array)."""
+    sig = types.void(arr, types.intp, types.intp, types.intp, out)
+
+    def codegen(context, builder, signature, args):
+        src = context.make_array(signature.args[0])(context, builder, args[0]).data
+        dst = context.make_array(signature.args[4])(context, builder, args[4]).data
+        intp = ir.IntType(64)
+        for a in range(3):
+            for b in range(3):
+                off = builder.add(args[1], builder.add(
+                    builder.mul(args[3], ir.Constant(intp, a)),
+                    builder.mul(args[2], ir.Constant(intp, b))))
+                val = builder.load(builder.bitcast(builder.gep(src, [off]), _I32P), align=1)
+                slot = builder.gep(dst, [ir.Constant(intp, 4 * (3 * a + b))])
+                builder.store(val, builder.bitcast(slot, _I32P), align=1)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _masks27(typingctx, out, p):
+    """Bit masks (bit i for the byte g = out[i], i < 64) of a window build: g >= 16 (in the
+    window), its window index g >> 4 in 1..p (before window voxel p), (g & 0xF1) == 0 (of
+    rank 0, not in the window), (g & 0xF2) == 2 (in the pool, not in the window)."""
+    sig = types.UniTuple(types.int64, 4)(out, types.intp)
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        v = builder.load(builder.bitcast(data, _V64.as_pointer()), align=1)
+
+        def splat(x):
+            return ir.Constant(_V64, [x] * 64)
+
+        pv = builder.insert_element(ir.Constant(_V64, ir.Undefined),
+                                    builder.trunc(args[1], ir.IntType(8)),
+                                    ir.Constant(ir.IntType(32), 0))
+        pv = builder.shuffle_vector(pv, ir.Constant(_V64, ir.Undefined),
+                                    ir.Constant(ir.VectorType(ir.IntType(32), 64), None))
+        win = builder.icmp_unsigned(">=", v, splat(16))
+        early = builder.icmp_unsigned("<", builder.sub(builder.lshr(v, splat(4)), splat(1)), pv)
+        zero = builder.icmp_unsigned("==", builder.and_(v, splat(0xF1)), splat(0))
+        cand = builder.icmp_unsigned("==", builder.and_(v, splat(0xF2)), splat(2))
+        i64 = ir.IntType(64)
+        vals = [builder.bitcast(m, i64) for m in (win, early, zero, cand)]
+        return context.make_tuple(builder, signature.return_type, vals)
+
+    return sig, codegen
+
+
+if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from numpy
+
+    def _gather27(arr, start, n2, plane, out):  # noqa: F811
+        f = arr.reshape(-1)
+        for a in range(3):
+            for b in range(3):
+                o = start + a * plane + b * n2
+                out[4 * (3 * a + b):4 * (3 * a + b) + 4] = f[o:o + 4]
+
+    def _masks27(out, p):  # noqa: F811
+        g = out.astype(np.int64)
+        w = 1 << np.arange(64, dtype=object)
+        return tuple(int(w[m].sum()) for m in (g >= 16, ((g >> 4) >= 1) & ((g >> 4) <= p),
+                                               (g & 0xF1) == 0, (g & 0xF2) == 2))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _compact27(x):
+    """The bits 4 j + c (j < 9, c < 3) of x as the bits 3 j + c."""
+    x &= 0x777777777
+    x = (x & 0x0707070707) | ((x >> 1) & 0x3838383838)
+    x = (x & 0x003F003F003F003F) | ((x >> 2) & 0x0FC00FC00FC00FC0)
+    x = (x & 0x00000FFF00000FFF) | ((x >> 4) & 0x00FFF00000FFF000)
+    return (x & 0xFFFFFF) | ((x >> 8) & 0xFFFFFF000000)
+
+
+@njit(cache=True, nogil=True)
+def _block27(flat, v, n2, plane, out):
+    """_gather27 of the 3x3x3 block around v (out[36:] stays as it was); the last block of the
+    array, whose fourth bytes would be past its end, byte by byte."""
+    start = v - plane - n2 - 1
+    if v + plane + n2 + 2 < flat.size:
+        _gather27(flat, start, n2, plane, out)
+    else:
+        for j in range(9):
+            for c in range(3):
+                out[4 * j + c] = flat[start + (j // 3) * plane + (j % 3) * n2 + c]
+            out[4 * j + 3] = 0
+
+
+# byte of _gather27's scratch of each bit b of OFFSETS27
+NIBBLE27 = np.array([4 * (b // 3) + b % 3 for b in range(27)], np.int64)
+# CORNERS20 as those bytes (-1 padded)
+CORNERS20_NIB = np.where(CORNERS20 >= 0, NIBBLE27[np.maximum(CORNERS20, 0)], -1)
+
+
 @njit(cache=True, nogil=True)
 def _critical20(e, pat):
     """Whether the pattern ``pat`` (27-bit, within ELEMENTS20[e]) makes element e critical."""
@@ -1001,7 +1113,7 @@ def polish(ranks, pool, lo, hi, window, stats, live):
     forced = np.zeros(window + 1, np.int64)
     x = np.zeros(window, np.int64)
     best_x = np.zeros(window, np.int64)
-    locb = np.empty(27, np.int64)
+    locb = np.zeros(64, np.uint8)  # the bytes of a window voxel's 3x3x3 block (_block27)
     ci = np.empty(8, np.int64)  # the 8 cubes' local codes of the window voxels
     cb = np.empty(8, np.int64)  # ... and of the fixed rank-0 voxels
     gain = 0
@@ -1022,16 +1134,18 @@ def polish(ranks, pool, lo, hi, window, stats, live):
             while head < n and n < window:
                 v = W[head]
                 head += 1
-                for b in range(27):
+                _block27(flat, v, n2, plane, locb)
+                _, _, _, todo = _masks27(locb, 0)
+                todo = _compact27(todo)  # its pool neighbours not in the window yet
+                while todo and n < window:
+                    b = _lowbit(todo)
+                    todo &= todo - 1
                     u = v + offs[b]
                     g = np.int64(flat[u])
-                    if (g >> _LOC) != 0 or (g & _POOL) == 0 or n == window:
-                        continue
                     n += 1
                     flat[u] = g | (n << _LOC)
                     W[n - 1] = u
-                    if (g & 1) == 0:
-                        c0 += 1
+                    c0 += 1 - (g & 1)
             if c0 <= 1:
                 for p in range(n):
                     flat[W[p]] &= 15
@@ -1056,21 +1170,13 @@ def polish(ranks, pool, lo, hi, window, stats, live):
                 lv = _live20(live, v, plane, n2)  # the elements that may constrain
                 if lv == 0:
                     continue
-                # the voxels of those elements: in the window (and where), or fixed of rank 0
-                wm = 0
-                z0 = 0
-                earlier = 0
-                todo = _UNION_CUBES[lv & 255] | _UNION_SQUARES[lv >> 8]
-                while todo:
-                    b = _lowbit(todo)
-                    todo &= todo - 1
-                    g = np.int64(flat[v + offs[b]])
-                    loc = (g >> _LOC) - 1
-                    inw = (g + 240) >> 8  # in the window (g >= 16); no branches here
-                    wm |= inw << b
-                    locb[b] = loc
-                    earlier |= (np.int64(loc < p) & inw) << b
-                    z0 |= ((1 - (g & 1)) & (1 - inw)) << b
+                # its 3x3x3 block: in the window (window index - 1 of bit b: locb[NIBBLE27[b]]
+                # >> 4, minus 1), before p in it, or of rank 0 outside it
+                _block27(flat, v, n2, plane, locb)
+                wm, earlier, z0, _ = _masks27(locb, p)
+                wm = _compact27(wm)
+                earlier = _compact27(earlier)
+                z0 = _compact27(z0)
                 # the local codes of the cubes (those of the squares: from a cube's, EXT), then
                 # the forbidden assignments of each element by one table look-up
                 done = 0  # the cubes whose codes are computed (only those of needed elements)
@@ -1109,7 +1215,7 @@ def polish(ranks, pool, lo, hi, window, stats, live):
                     while t:
                         i = np.int64(POPCOUNT8[(t & -t) - 1])
                         t &= t - 1
-                        loc = locb[CORNERS20[e, i]]
+                        loc = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
                         e_loc[ne, r] = loc
                         r += 1
                         if loc > last:
