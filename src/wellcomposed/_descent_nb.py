@@ -1009,6 +1009,10 @@ def _block27(flat, v, n2, plane, out):
             out[4 * j + 3] = 0
 
 
+# _SQC_CUBES[m]: the cubes SQC of the squares 8 + s of ELEMENTS20, s the bits of m
+_SQC_CUBES = np.array([np.bitwise_or.reduce([1 << int(SQC[q]) for q in range(12)
+                                               if (m >> q) & 1] + [0]) for m in range(4096)],
+                      np.int64)
 # byte of _gather27's scratch of each bit b of OFFSETS27
 NIBBLE27 = np.array([4 * (b // 3) + b % 3 for b in range(27)], np.int64)
 # CORNERS20 as those bytes (-1 padded)
@@ -1179,21 +1183,22 @@ def polish(ranks, pool, lo, hi, window, stats, live):
                 z0 = _compact27(z0)
                 # the local codes of the cubes (those of the squares: from a cube's, EXT), then
                 # the forbidden assignments of each element by one table look-up
-                done = 0  # the cubes whose codes are computed (only those of needed elements)
                 lv &= ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
                         | _HITS[2, earlier >> 18])  # those with an earlier window voxel: done
+                todo = (lv & 255) | _SQC_CUBES[lv >> 8]
+                while todo:
+                    c = _lowbit(todo)
+                    todo &= todo - 1
+                    lo = 9 * (c >> 2)
+                    sq = c & 3
+                    ci[c] = np.int64(Q9[(wm >> lo) & 511, sq]) | (
+                        np.int64(Q9[(wm >> (lo + 9)) & 511, sq]) << 4)
+                    cb[c] = np.int64(Q9[(z0 >> lo) & 511, sq]) | (
+                        np.int64(Q9[(z0 >> (lo + 9)) & 511, sq]) << 4)
                 while lv:
                     e = _lowbit(lv)
                     lv &= lv - 1
                     c = e if e < 8 else SQC[e - 8]
-                    if not (done >> c) & 1:
-                        done |= 1 << c
-                        lo = 9 * (c >> 2)
-                        sq = c & 3
-                        ci[c] = np.int64(Q9[(wm >> lo) & 511, sq]) | (
-                            np.int64(Q9[(wm >> (lo + 9)) & 511, sq]) << 4)
-                        cb[c] = np.int64(Q9[(z0 >> lo) & 511, sq]) | (
-                            np.int64(Q9[(z0 >> (lo + 9)) & 511, sq]) << 4)
                     if e < 8:
                         inw = ci[c]
                         forbid = FORBID_CUBE[TERNARY8[inw] + 2 * TERNARY8[cb[c]]]
