@@ -1218,7 +1218,7 @@ def polish(ranks, pool, lo, hi, window, stats, live):
                     r = 0
                     t = inw
                     while t:
-                        i = np.int64(POPCOUNT8[(t & -t) - 1])
+                        i = _lowbit(t)
                         t &= t - 1
                         loc = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
                         e_loc[ne, r] = loc
