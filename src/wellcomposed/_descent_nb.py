@@ -1009,10 +1009,19 @@ def _block27(flat, v, n2, plane, out):
             out[4 * j + 3] = 0
 
 
-# _SQC_CUBES[m]: the cubes SQC of the squares 8 + s of ELEMENTS20, s the bits of m
-_SQC_CUBES = np.array([np.bitwise_or.reduce([1 << int(SQC[q]) for q in range(12)
-                                               if (m >> q) & 1] + [0]) for m in range(4096)],
-                      np.int64)
+# Q9B[s]: the four codes Q9[s, sq] of a 3x3 slab mask s, in bytes sq (their low 4 bits)
+Q9B = np.array([sum(int(Q9[m, q]) << (8 * q) for q in range(4)) for m in range(512)], np.int64)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cube_codes(m):
+    """The local codes of the 8 cubes of ELEMENTS20 in the voxels of the 27-bit mask m, cube c
+    in byte c (Q9: the low 4 bits from its first slab, the high 4 from the next)."""
+    a = Q9B[m & 511]
+    b = Q9B[(m >> 9) & 511]
+    return a | (b << 32) | ((b | (Q9B[m >> 18] << 32)) << 4)
+
+
 # byte of _gather27's scratch of each bit b of OFFSETS27
 NIBBLE27 = np.array([4 * (b // 3) + b % 3 for b in range(27)], np.int64)
 # CORNERS20 as those bytes (-1 padded)
@@ -1118,8 +1127,6 @@ def polish(ranks, pool, lo, hi, window, stats, live):
     x = np.zeros(window, np.int64)
     best_x = np.zeros(window, np.int64)
     locb = np.zeros(64, np.uint8)  # the bytes of a window voxel's 3x3x3 block (_block27)
-    ci = np.empty(8, np.int64)  # the 8 cubes' local codes of the window voxels
-    cb = np.empty(8, np.int64)  # ... and of the fixed rank-0 voxels
     gain = 0
     if lo < hi:  # (the window body keeps the indentation it had inside the pass loop)
         for s in pool[lo:hi]:
@@ -1185,26 +1192,19 @@ def polish(ranks, pool, lo, hi, window, stats, live):
                 # the forbidden assignments of each element by one table look-up
                 lv &= ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
                         | _HITS[2, earlier >> 18])  # those with an earlier window voxel: done
-                todo = (lv & 255) | _SQC_CUBES[lv >> 8]
-                while todo:
-                    c = _lowbit(todo)
-                    todo &= todo - 1
-                    lo = 9 * (c >> 2)
-                    sq = c & 3
-                    ci[c] = np.int64(Q9[(wm >> lo) & 511, sq]) | (
-                        np.int64(Q9[(wm >> (lo + 9)) & 511, sq]) << 4)
-                    cb[c] = np.int64(Q9[(z0 >> lo) & 511, sq]) | (
-                        np.int64(Q9[(z0 >> (lo + 9)) & 511, sq]) << 4)
+                cw = _cube_codes(wm)
+                cz = _cube_codes(z0)
                 while lv:
                     e = _lowbit(lv)
                     lv &= lv - 1
                     c = e if e < 8 else SQC[e - 8]
                     if e < 8:
-                        inw = ci[c]
-                        forbid = FORBID_CUBE[TERNARY8[inw] + 2 * TERNARY8[cb[c]]]
+                        inw = (cw >> (8 * c)) & 255
+                        forbid = FORBID_CUBE[TERNARY8[inw] + 2 * TERNARY8[(cz >> (8 * c)) & 255]]
                     else:
-                        inw = np.int64(EXT[e - 8, ci[c]])
-                        forbid = FORBID_SQUARE[(inw << 4) | np.int64(EXT[e - 8, cb[c]])]
+                        inw = np.int64(EXT[e - 8, (cw >> (8 * c)) & 255])
+                        forbid = FORBID_SQUARE[(inw << 4)
+                                               | np.int64(EXT[e - 8, (cz >> (8 * c)) & 255])]
                     k = np.int64(POPCOUNT8[inw])
                     if k > 6:  # 2^k assignments do not fit the mask: leave the window
                         wide = True
