@@ -1,0 +1,104 @@
+"""The window build of _descent_nb.polish: what it precomputes per polish (polish_live) and how
+it reads a window voxel's 3x3x3 block (_block27 / _masks27 / _compact27), against direct,
+obviously correct computations. (The windows, constraints and results as a whole are pinned
+by tests/test_descent_reference.py against reference_descent.ref_polish.)"""
+
+import numpy as np
+import pytest
+from numba import njit
+
+from wellcomposed import _descent_nb as D
+
+
+@njit(cache=True)
+def _masks27(out, p):  # (an intrinsic: callable from compiled code only)
+    return D._masks27(out, p)
+
+
+def _offsets(shape):
+    n0, n1, n2 = shape
+    return [int(a) * n1 * n2 + int(b) * n2 + int(c) for a, b, c in D.OFFSETS27]
+
+
+def _random_pool(rng, shape, density):
+    """Random two-rank image (uint8 0/1) and a sorted pool of off-border voxels."""
+    ranks = (rng.random(shape) < rng.uniform(0.2, 0.8)).astype(np.uint8)
+    inner = np.zeros(shape, bool)
+    inner[1:-1, 1:-1, 1:-1] = True
+    pool = np.flatnonzero(inner.reshape(-1) & (rng.random(ranks.size) < density))
+    return ranks, pool.astype(np.int64)
+
+
+@pytest.mark.parametrize("shape, density, seed", [((6, 7, 8), 0.3, 0), ((7, 6, 9), 0.7, 1),
+                                                  ((5, 4, 70), 0.4, 2), ((4, 3, 130), 0.2, 3),
+                                                  ((3, 3, 3), 1.0, 4)])
+def test_polish_live_is_exactly_the_elements_some_assignment_makes_critical(shape, density,
+                                                                            seed):
+    # an element (cube / square of ELEMENTS20 through a pool voxel) is live iff some
+    # assignment of its pool corners, its other corners as they are, makes it critical; the
+    # window build skips the others. Rows longer than 64 voxels cross polish_live's words.
+    rng = np.random.default_rng(seed)
+    ranks, pool = _random_pool(rng, shape, density)
+    if pool.size == 0:
+        pool = np.array([np.ravel_multi_index((1, 1, 1), shape)], np.int64)
+    flat0 = ranks.reshape(-1).copy()
+    D.polish_flags(ranks, pool, 0, len(pool), 0)
+    live = D.polish_live(ranks, pool)
+    offs = _offsets(shape)
+    in_pool = set(int(v) for v in pool)
+    plane = shape[1] * shape[2]
+    seen = set()
+    for v in pool:
+        got = int(D._live20(live, int(v), plane, shape[2]))
+        for e in range(20):
+            bits = [b for b in range(27) if (int(D.ELEMENTS20[e]) >> b) & 1]
+            free = [b for b in bits if int(v) + offs[b] in in_pool]
+            fixed0 = sum(1 << b for b in bits
+                         if int(v) + offs[b] not in in_pool and flat0[int(v) + offs[b]] == 0)
+            crit = set(int(p) for p in D.CRITICAL20[e] if p >= 0)
+            want = any((fixed0 | sum(1 << b for r, b in enumerate(free) if (a >> r) & 1))
+                       in crit for a in range(1 << len(free)))
+            assert bool((got >> e) & 1) == want, (shape, int(v), e)
+            seen.add(want)
+    assert seen == {True, False} or shape == (3, 3, 3)  # both kinds occur in these cases
+    D.polish_flags(ranks, pool, 0, len(pool), 2)
+    assert np.array_equal(ranks.reshape(-1), flat0)
+
+
+@pytest.mark.parametrize("shape", [(3, 3, 3), (5, 6, 7), (4, 4, 70)])
+def test_block27_reads_the_flags_of_the_3x3x3_block(shape):
+    # _block27 copies a voxel's 3x3x3 block (the last block of the array byte by byte: its
+    # fourth bytes would be past the end); _masks27 / _compact27 give the window build's
+    # masks over OFFSETS27: in the window (flag byte >= 16), in it before voxel p (window
+    # index 1..p), of rank 0 outside it, in the pool outside it
+    rng = np.random.default_rng(len(shape) + shape[2])
+    flat = rng.integers(0, 256, size=int(np.prod(shape)), dtype=np.uint8)
+    offs = _offsets(shape)
+    n0, n1, n2 = shape
+    voxels = [(n0 - 2, n1 - 2, n2 - 2), (1, 1, 1)]
+    voxels += [tuple(int(rng.integers(1, n - 1)) for n in shape) for _ in range(20)]
+    out = np.zeros(64, np.uint8)
+    for vox in voxels:
+        v = int(np.ravel_multi_index(vox, shape))
+        D._block27(flat, v, n2, n1 * n2, out)
+        g = [int(flat[v + offs[b]]) for b in range(27)]
+        assert [int(out[D.NIBBLE27[b]]) for b in range(27)] == g
+        for p in (0, 3, 14):
+            masks = [int(D._compact27(m)) for m in _masks27(out, p)]
+            want = [sum(1 << b for b in range(27) if cond(g[b])) for cond in (
+                lambda x: x >= 16, lambda x: 1 <= x >> 4 <= p, lambda x: (x & 0xF1) == 0,
+                lambda x: (x & 0xF2) == 2)]
+            assert masks == want, (vox, p)
+
+
+def test_cube_codes_are_q9_of_both_slabs():
+    # _cube_codes: the 8 cubes' local codes of a 27-bit mask in one word (byte c: cube c),
+    # as the window build used to compute them one by one from Q9
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        m = int(rng.integers(0, 1 << 27))
+        codes = int(D._cube_codes(m))
+        for c in range(8):
+            lo, sq = 9 * (c >> 2), c & 3
+            want = int(D.Q9[(m >> lo) & 511, sq]) | (int(D.Q9[(m >> (lo + 9)) & 511, sq]) << 4)
+            assert (codes >> (8 * c)) & 255 == want
