@@ -777,12 +777,7 @@ _POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index <
 # per polish, 64 origins at a time, and the window build looks only at those. An element is
 # named by its family (0: cube, 1 + d: square with normal axis d) and its origin, the corner of
 # least linear index (see _live20 for those of the elements of ELEMENTS20).
-_UNION_CUBES = np.array([np.bitwise_or.reduce(ELEMENTS20[:8][[(m >> c) & 1 == 1
-                                                               for c in range(8)]])
-                         if m else 0 for m in range(256)], np.int64)
-_UNION_SQUARES = np.array([np.bitwise_or.reduce(ELEMENTS20[8:][[(m >> c) & 1 == 1
-                                                                 for c in range(12)]])
-                           if m else 0 for m in range(4096)], np.int64)
+
 # _HITS[a, m]: the elements of ELEMENTS20 with a voxel among the bits 9 a + (bits of m)
 _HITS = np.array([[sum(1 << e for e in range(20) if (int(ELEMENTS20[e]) >> (9 * a)) & m)
                    for m in range(512)] for a in range(3)], np.int64)
@@ -1102,7 +1097,9 @@ def polish(ranks, pool, lo, hi, window, stats, live):
     axis 0) of its seed and writes those within ``window - 1``: calls whose seeds are
     ``2 * window - 1`` planes apart or more may run at the same time (nogil; see
     repair._polish_windows). ``stats``: windows solved (+= ), and with a 4th entry the search
-    nodes. Returns the voxels saved.
+    nodes. ``live``: :func:`polish_live` of ``ranks`` and the whole ``pool`` (computed once
+    per polish: only pool voxels change); the window build looks only at those elements and
+    reads each window voxel's 3x3x3 block in one go (_block27). Returns the voxels saved.
     """
     n0, n1, n2 = ranks.shape
     flat = ranks.reshape(-1)
