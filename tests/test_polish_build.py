@@ -43,7 +43,10 @@ def test_polish_live_is_exactly_the_elements_some_assignment_makes_critical(shap
         pool = np.array([np.ravel_multi_index((1, 1, 1), shape)], np.int64)
     flat0 = ranks.reshape(-1).copy()
     D.polish_flags(ranks, pool, 0, len(pool), 0)
-    live = D.polish_live(ranks, pool)
+    live, mark = D.polish_live_arrays(ranks.size)
+    half = len(pool) // 2  # in two calls, as on two slabs
+    D.polish_live(ranks, pool, half, len(pool), live, mark)
+    D.polish_live(ranks, pool, 0, half, live, mark)
     offs = _offsets(shape)
     in_pool = set(int(v) for v in pool)
     plane = shape[1] * shape[2]

@@ -841,25 +841,32 @@ def _live_word(flat, live, w, corner, size, can0, can1):
                        | (can1[0] & can1[6] & can0[2] & can0[4]))
 
 
+def polish_live_arrays(size):
+    """The arrays of :func:`polish_live` for a grid of ``size`` voxels: ``live`` (undefined
+    where not computed) and ``mark`` (the words computed: none yet)."""
+    nw = size // 64 + 2
+    return np.empty(_LIVE_FAMILIES * nw, np.uint64), np.zeros(nw, np.uint8)
+
+
 @njit(cache=True, nogil=True)
-def polish_live(ranks, pool):
-    """The live elements of :func:`polish` (see above) through the voxels ``pool`` of
-    ``ranks`` (its flag bits set up by :func:`polish_flags`): bit o % 64 of ``live[4 * (o //
-    64) + f]`` for the element of family f with origin o. Only the words holding the origins
-    of the elements through pool voxels are computed (the others are left undefined)."""
+def polish_live(ranks, pool, lo, hi, live, mark):
+    """The live elements of :func:`polish` (see above) through the voxels ``pool[lo:hi]`` of
+    ``ranks`` (its flag bits set up by :func:`polish_flags` on the whole pool), into the arrays
+    of :func:`polish_live_arrays`: bit o % 64 of ``live[4 * (o // 64) + f]`` for the element of
+    family f with origin o. Only the words holding the origins of the elements through those
+    voxels are computed (``mark``: 1 once computed; words computed already are not again).
+    The words of a voxel lie in its plane and the one before: calls over voxels two planes
+    apart or more write disjoint words and may run at the same time (nogil)."""
     n0, n1, n2 = ranks.shape
     flat = ranks.reshape(-1)
     size = flat.size
     plane = n1 * n2
-    nw = size // 64 + 2
-    live = np.empty(_LIVE_FAMILIES * nw, np.uint64)
-    mark = np.zeros(nw, np.uint8)
     corner = np.empty(8, np.int64)
     can0 = np.empty(8, np.uint64)
     can1 = np.empty(8, np.uint64)
     for c in range(8):
         corner[c] = (c >> 2) * plane + ((c >> 1) & 1) * n2 + (c & 1)
-    for v in pool:
+    for v in pool[lo:hi]:
         for oa in range(2):
             for ob in range(2):
                 q = v - oa * plane - ob * n2 - 1  # the origins q and q + 1
@@ -1097,7 +1104,7 @@ def polish(ranks, pool, lo, hi, window, stats, live):
     axis 0) of its seed and writes those within ``window - 1``: calls whose seeds are
     ``2 * window - 1`` planes apart or more may run at the same time (nogil; see
     repair._polish_windows). ``stats``: windows solved (+= ), and with a 4th entry the search
-    nodes. ``live``: :func:`polish_live` of ``ranks`` and the whole ``pool`` (computed once
+    nodes. ``live``: :func:`polish_live` of ``ranks`` over the whole ``pool`` (computed once
     per polish: only pool voxels change); the window build looks only at those elements and
     reads each window voxel's 3x3x3 block in one go (_block27). Returns the voxels saved.
     """

@@ -331,6 +331,25 @@ def _prune_grown(ranks, candidates, mark, *, slab=None, threads=None):
     return reverts
 
 
+def _polish_live(ranks, pool, slab, threads):
+    """_descent_nb.polish_live over ``pool`` (its flags set up) on the scan threads: slabs of
+    ``slab`` planes, the even ones then the odd ones. A voxel's words (64 origins each) hold
+    origins from (its plane - 1, row - 1, column - 1) to itself, so the slabs of one parity
+    write disjoint words once (slab - 1) planes minus a row and a voxel span 64 voxels;
+    otherwise one thread. Returns ``live``."""
+    live, mark = _descent_nb.polish_live_arrays(ranks.size)
+
+    def work(t, lo, hi):
+        _descent_nb.polish_live(ranks, pool, lo, hi, live, mark)
+
+    n0, n1, n2 = ranks.shape
+    if (slab - 1) * n1 * n2 - n2 - 1 < 64:
+        threads = 1
+    for group in _slab_groups(pool, ranks.shape, slab, 2, True):
+        _map_slabs(work, group, threads=threads, progress=None)
+    return live
+
+
 def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=None,
                     threads=None):
     """_descent_nb.polish's exact windows over ``pool`` (increasing linear indices): at most
@@ -370,7 +389,7 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
     flags(0)
     saved = 0
     try:
-        live = _descent_nb.polish_live(ranks, pool)  # what never changes during the passes
+        live = _polish_live(ranks, pool, slab, threads)  # what never changes in the passes
         for _ in range(passes):
             gain = sum(run(g) for g in groups)
             flags(1)
