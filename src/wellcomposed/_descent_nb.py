@@ -22,9 +22,11 @@ validation here.
 """
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import config, njit, types
+from numba.extending import intrinsic
 
-from ._detect_nb import _cttz
+from ._detect_nb import _cttz, _nonzero64, _other64
 from ._tables import (ADJ6_IN18, ADJ26, FACES6_MASK, NEIGHBOURS18_MASK, NEIGHBOURS26_MASK, SUB9,
                       THROUGH_CENTRE)
 
@@ -768,6 +770,267 @@ POLISH_PHASES = 3
 _POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index << _LOC
 
 
+# --- which elements can ever constrain a window (polish_live) ---------------------------------
+#
+# Only pool voxels change during the polish, so an element (cube or square) whose pool corners
+# can take no assignment that makes it critical, given its other corners, never constrains a
+# window: its forbidden assignments are always none. polish_live finds the others ("live") once
+# per polish, 64 origins at a time, and the window build looks only at those. An element is
+# named by its family (0: cube, 1 + d: square with normal axis d) and its origin, the corner of
+# least linear index (see _live20 for those of the elements of ELEMENTS20).
+
+# _HITS[a, m]: the elements of ELEMENTS20 with a voxel among the bits 9 a + (bits of m)
+_HITS = np.array([[sum(1 << e for e in range(20) if (int(ELEMENTS20[e]) >> (9 * a)) & m)
+                   for m in range(512)] for a in range(3)], np.int64)
+_U1 = np.uint64(1)
+_LIVE_FAMILIES = 4
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lowbit(t):
+    """Index of the lowest set bit of a nonzero int64 below 2^63."""
+    return _cttz(np.uint64(t))
+
+
+@njit(cache=True, nogil=True)
+def _corner_words(flat, start, size):
+    """(rank 1 or pool, pool) bits of flat[start + b], b < 64: flat != 0 and flat >= 2 (pool
+    voxels carry polish's flags; the others are 0 / 1); past the end: rank 1, not pool."""
+    if start + 64 <= size:
+        return _nonzero64(flat, start), _other64(flat, start, np.uint8(1))
+    nz = np.uint64(0)
+    pl = np.uint64(0)
+    for b in range(64):
+        if start + b >= size:
+            nz |= _U1 << np.uint64(b)
+        else:
+            g = flat[start + b]
+            if g != 0:
+                nz |= _U1 << np.uint64(b)
+            if g >= 2:
+                pl |= _U1 << np.uint64(b)
+    return nz, pl
+
+
+@njit(cache=True, nogil=True)
+def _live_word(flat, live, w, corner, size, can0, can1):
+    """live[4 w .. 4 w + 3]: bit b set if the cube / the squares of normal axis 0, 1, 2 with
+    the origin 64 w + b can be made critical by some assignment of their pool corners.
+    ``can0`` / ``can1`` (8 uint64, scratch): corner c may be rank 0 (pool, or not pool and
+    of rank 0) / rank 1 (pool, or of rank 1)."""
+    for c in range(8):
+        nz, pl = _corner_words(flat, 64 * w + corner[c], size)
+        can1[c] = nz
+        can0[c] = pl | ~nz
+    cube = np.uint64(0)
+    for t in range(4):
+        o = 7 - t
+        a0 = can0[t] & can0[o]
+        a1 = can1[t] & can1[o]
+        for u in range(8):
+            if u != t and u != o:
+                a0 &= can1[u]
+                a1 &= can0[u]
+        cube |= a0 | a1
+    live[4 * w] = cube
+    # a square: one diagonal of rank 0, the other of rank 1 (corners in cube-corner bits)
+    live[4 * w + 1] = ((can0[0] & can0[3] & can1[1] & can1[2])
+                       | (can1[0] & can1[3] & can0[1] & can0[2]))
+    live[4 * w + 2] = ((can0[0] & can0[5] & can1[1] & can1[4])
+                       | (can1[0] & can1[5] & can0[1] & can0[4]))
+    live[4 * w + 3] = ((can0[0] & can0[6] & can1[2] & can1[4])
+                       | (can1[0] & can1[6] & can0[2] & can0[4]))
+
+
+def polish_live_arrays(size):
+    """The arrays of :func:`polish_live` for a grid of ``size`` voxels: ``live`` (undefined
+    where not computed) and ``mark`` (the words computed: none yet)."""
+    nw = size // 64 + 2
+    return np.empty(_LIVE_FAMILIES * nw, np.uint64), np.zeros(nw, np.uint8)
+
+
+@njit(cache=True, nogil=True)
+def polish_live(ranks, pool, lo, hi, live, mark):
+    """The live elements of :func:`polish` (see above) through the voxels ``pool[lo:hi]`` of
+    ``ranks`` (its flag bits set up by :func:`polish_flags` on the whole pool), into the arrays
+    of :func:`polish_live_arrays`: bit o % 64 of ``live[4 * (o // 64) + f]`` for the element of
+    family f with origin o. Only the words holding the origins of the elements through those
+    voxels are computed (``mark``: 1 once computed; words computed already are not again).
+    The words of a voxel lie in its plane and the one before: calls over voxels two planes
+    apart or more write disjoint words and may run at the same time (nogil)."""
+    n0, n1, n2 = ranks.shape
+    flat = ranks.reshape(-1)
+    size = flat.size
+    plane = n1 * n2
+    corner = np.empty(8, np.int64)
+    can0 = np.empty(8, np.uint64)
+    can1 = np.empty(8, np.uint64)
+    for c in range(8):
+        corner[c] = (c >> 2) * plane + ((c >> 1) & 1) * n2 + (c & 1)
+    for v in pool[lo:hi]:
+        for oa in range(2):
+            for ob in range(2):
+                q = v - oa * plane - ob * n2 - 1  # the origins q and q + 1
+                w = q >> 6
+                if mark[w] == 0:
+                    mark[w] = 1
+                    _live_word(flat, live, w, corner, size, can0, can1)
+                w = (q + 1) >> 6
+                if mark[w] == 0:
+                    mark[w] = 1
+                    _live_word(flat, live, w, corner, size, can0, can1)
+    return live
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _live2(live, f, q):
+    """Bits q and q + 1 of family f of polish_live's ``live`` (the second from the next word
+    when q % 64 == 63; without a branch)."""
+    w = q >> 6
+    s = np.uint64(q & 63)
+    x = (live[4 * w + f] >> s) | ((live[4 * w + 4 + f] << _U1) << (np.uint64(63) - s))
+    return np.int64(x & np.uint64(3))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _live20(live, v, plane, n2):
+    """Bit e set if element e of ELEMENTS20 through voxel v is live (polish_live)."""
+    m = 0
+    for oa in range(2):  # cubes (oa - 1, ob - 1, oc - 1): bits oa * 4 + ob * 2 + oc
+        for ob in range(2):
+            m |= _live2(live, 0, v - (1 - oa) * plane - (1 - ob) * n2 - 1) << (oa * 4 + ob * 2)
+    for p in range(2):  # squares 8 + d * 4 + p * 2 + q, origins p - 1, q - 1 along the axes
+        m |= _live2(live, 1, v - (1 - p) * n2 - 1) << (8 + p * 2)
+        m |= _live2(live, 2, v - (1 - p) * plane - 1) << (12 + p * 2)
+        for q in range(2):
+            o = v - (1 - p) * plane - (1 - q) * n2
+            m |= np.int64((live[4 * (o >> 6) + 3] >> np.uint64(o & 63)) & _U1) << (16 + p * 2 + q)
+    return m
+
+
+# --- the 3x3x3 block of a window voxel in one go (polish's window build) ---------------------
+#
+# _gather27 copies the nine rows of 3 (+1) bytes of a 3x3x3 block to the bytes 4 j .. 4 j + 3 of
+# a 64-byte scratch array (j = 3 a + b: row (a, b)); _masks27 turns them into bit masks (bit 4 j
+# + c, one vector compare each), _compact27 into the 27-bit masks of OFFSETS27 (bit 3 j + c).
+
+_V64 = ir.VectorType(ir.IntType(8), 64)
+_I32P = ir.IntType(32).as_pointer()
+
+
+@intrinsic
+def _gather27(typingctx, arr, start, n2, plane, out):
+    """out[4 (3 a + b) + c] = arr.flat[start + a * plane + b * n2 + c] for a, b < 3, c < 4
+    (C-contiguous one-byte arrays; nine unaligned 4-byte copies; every byte read must be in
+    the array)."""
+    sig = types.void(arr, types.intp, types.intp, types.intp, out)
+
+    def codegen(context, builder, signature, args):
+        src = context.make_array(signature.args[0])(context, builder, args[0]).data
+        dst = context.make_array(signature.args[4])(context, builder, args[4]).data
+        intp = ir.IntType(64)
+        for a in range(3):
+            for b in range(3):
+                off = builder.add(args[1], builder.add(
+                    builder.mul(args[3], ir.Constant(intp, a)),
+                    builder.mul(args[2], ir.Constant(intp, b))))
+                val = builder.load(builder.bitcast(builder.gep(src, [off]), _I32P), align=1)
+                slot = builder.gep(dst, [ir.Constant(intp, 4 * (3 * a + b))])
+                builder.store(val, builder.bitcast(slot, _I32P), align=1)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _masks27(typingctx, out, p):
+    """Bit masks (bit i for the byte g = out[i], i < 64) of a window build: g >= 16 (in the
+    window), its window index g >> 4 in 1..p (before window voxel p), (g & 0xF1) == 0 (of
+    rank 0, not in the window), (g & 0xF2) == 2 (in the pool, not in the window)."""
+    sig = types.UniTuple(types.int64, 4)(out, types.intp)
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        v = builder.load(builder.bitcast(data, _V64.as_pointer()), align=1)
+
+        def splat(x):
+            return ir.Constant(_V64, [x] * 64)
+
+        pv = builder.insert_element(ir.Constant(_V64, ir.Undefined),
+                                    builder.trunc(args[1], ir.IntType(8)),
+                                    ir.Constant(ir.IntType(32), 0))
+        pv = builder.shuffle_vector(pv, ir.Constant(_V64, ir.Undefined),
+                                    ir.Constant(ir.VectorType(ir.IntType(32), 64), None))
+        win = builder.icmp_unsigned(">=", v, splat(16))
+        early = builder.icmp_unsigned("<", builder.sub(builder.lshr(v, splat(4)), splat(1)), pv)
+        zero = builder.icmp_unsigned("==", builder.and_(v, splat(0xF1)), splat(0))
+        cand = builder.icmp_unsigned("==", builder.and_(v, splat(0xF2)), splat(2))
+        i64 = ir.IntType(64)
+        vals = [builder.bitcast(m, i64) for m in (win, early, zero, cand)]
+        return context.make_tuple(builder, signature.return_type, vals)
+
+    return sig, codegen
+
+
+if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from numpy
+
+    def _gather27(arr, start, n2, plane, out):  # noqa: F811
+        f = arr.reshape(-1)
+        for a in range(3):
+            for b in range(3):
+                o = start + a * plane + b * n2
+                out[4 * (3 * a + b):4 * (3 * a + b) + 4] = f[o:o + 4]
+
+    def _masks27(out, p):  # noqa: F811
+        g = out.astype(np.int64)
+        w = 1 << np.arange(64, dtype=object)
+        return tuple(int(w[m].sum()) for m in (g >= 16, ((g >> 4) >= 1) & ((g >> 4) <= p),
+                                               (g & 0xF1) == 0, (g & 0xF2) == 2))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _compact27(x):
+    """The bits 4 j + c (j < 9, c < 3) of x as the bits 3 j + c."""
+    x &= 0x777777777
+    x = (x & 0x0707070707) | ((x >> 1) & 0x3838383838)
+    x = (x & 0x003F003F003F003F) | ((x >> 2) & 0x0FC00FC00FC00FC0)
+    x = (x & 0x00000FFF00000FFF) | ((x >> 4) & 0x00FFF00000FFF000)
+    return (x & 0xFFFFFF) | ((x >> 8) & 0xFFFFFF000000)
+
+
+@njit(cache=True, nogil=True)
+def _block27(flat, v, n2, plane, out):
+    """_gather27 of the 3x3x3 block around v (out[36:] stays as it was); the last block of the
+    array, whose fourth bytes would be past its end, byte by byte."""
+    start = v - plane - n2 - 1
+    if v + plane + n2 + 2 < flat.size:
+        _gather27(flat, start, n2, plane, out)
+    else:
+        for j in range(9):
+            for c in range(3):
+                out[4 * j + c] = flat[start + (j // 3) * plane + (j % 3) * n2 + c]
+            out[4 * j + 3] = 0
+
+
+# Q9B[s]: the four codes Q9[s, sq] of a 3x3 slab mask s, in bytes sq (their low 4 bits)
+Q9B = np.array([sum(int(Q9[m, q]) << (8 * q) for q in range(4)) for m in range(512)], np.int64)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cube_codes(m):
+    """The local codes of the 8 cubes of ELEMENTS20 in the voxels of the 27-bit mask m, cube c
+    in byte c (Q9: the low 4 bits from its first slab, the high 4 from the next)."""
+    a = Q9B[m & 511]
+    b = Q9B[(m >> 9) & 511]
+    return a | (b << 32) | ((b | (Q9B[m >> 18] << 32)) << 4)
+
+
+# byte of _gather27's scratch of each bit b of OFFSETS27
+NIBBLE27 = np.array([4 * (b // 3) + b % 3 for b in range(27)], np.int64)
+# CORNERS20 as those bytes (-1 padded)
+CORNERS20_NIB = np.where(CORNERS20 >= 0, NIBBLE27[np.maximum(CORNERS20, 0)], -1)
+
+
 @njit(cache=True, nogil=True)
 def _critical20(e, pat):
     """Whether the pattern ``pat`` (27-bit, within ELEMENTS20[e]) makes element e critical."""
@@ -952,7 +1215,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
 
 
 @njit(cache=True, nogil=True)
-def polish(ranks, pool, lo, hi, window, stats):
+def polish(ranks, pool, lo, hi, window, stats, live):
     """One pass of the exact re-solve of windows of the well-composed two-rank image ``ranks``
     (uint8 0/1, its flag bits set by :func:`polish_flags`) over the seeds ``pool[lo:hi]``.
 
@@ -968,7 +1231,9 @@ def polish(ranks, pool, lo, hi, window, stats):
     axis 0) of its seed and writes those within ``window - 1``: calls whose seeds are
     ``2 * window - 1`` planes apart or more may run at the same time (nogil; see
     repair._polish_windows). ``stats``: windows solved (+= ), and with a 4th entry the search
-    nodes. Returns the voxels saved.
+    nodes. ``live``: :func:`polish_live` of ``ranks`` over the whole ``pool`` (computed once
+    per polish: only pool voxels change); the window build looks only at those elements and
+    reads each window voxel's 3x3x3 block in one go (_block27). Returns the voxels saved.
     """
     n0, n1, n2 = ranks.shape
     flat = ranks.reshape(-1)
@@ -999,9 +1264,7 @@ def polish(ranks, pool, lo, hi, window, stats):
     forced = np.zeros(window + 1, np.int64)
     x = np.zeros(window, np.int64)
     best_x = np.zeros(window, np.int64)
-    locb = np.empty(27, np.int64)
-    ci = np.empty(8, np.int64)  # the 8 cubes' local codes of the window voxels
-    cb = np.empty(8, np.int64)  # ... and of the fixed rank-0 voxels
+    locb = np.zeros(64, np.uint8)  # the bytes of a window voxel's 3x3x3 block (_block27)
     gain = 0
     if lo < hi:  # (the window body keeps the indentation it had inside the pass loop)
         for s in pool[lo:hi]:
@@ -1020,16 +1283,18 @@ def polish(ranks, pool, lo, hi, window, stats):
             while head < n and n < window:
                 v = W[head]
                 head += 1
-                for b in range(27):
+                _block27(flat, v, n2, plane, locb)
+                _, _, _, todo = _masks27(locb, 0)
+                todo = _compact27(todo)  # its pool neighbours not in the window yet
+                while todo and n < window:
+                    b = _lowbit(todo)
+                    todo &= todo - 1
                     u = v + offs[b]
                     g = np.int64(flat[u])
-                    if (g >> _LOC) != 0 or (g & _POOL) == 0 or n == window:
-                        continue
                     n += 1
                     flat[u] = g | (n << _LOC)
                     W[n - 1] = u
-                    if (g & 1) == 0:
-                        c0 += 1
+                    c0 += 1 - (g & 1)
             if c0 <= 1:
                 for p in range(n):
                     flat[W[p]] &= 15
@@ -1051,40 +1316,33 @@ def polish(ranks, pool, lo, hi, window, stats):
             wide = False
             for p in range(n):
                 v = W[p]
-                wm = 0
-                z0 = 0
-                earlier = 0
-                for b in range(27):
-                    g = np.int64(flat[v + offs[b]])
-                    loc = (g >> _LOC) - 1
-                    if loc >= 0:
-                        wm |= 1 << b
-                        locb[b] = loc
-                        if loc < p:
-                            earlier |= 1 << b
-                    elif (g & 1) == 0:
-                        z0 |= 1 << b
+                lv = _live20(live, v, plane, n2)  # the elements that may constrain
+                if lv == 0:
+                    continue
+                # its 3x3x3 block: in the window (window index - 1 of bit b: locb[NIBBLE27[b]]
+                # >> 4, minus 1), before p in it, or of rank 0 outside it
+                _block27(flat, v, n2, plane, locb)
+                wm, earlier, z0, _ = _masks27(locb, p)
+                wm = _compact27(wm)
+                earlier = _compact27(earlier)
+                z0 = _compact27(z0)
                 # the local codes of the cubes (those of the squares: from a cube's, EXT), then
                 # the forbidden assignments of each element by one table look-up
-                done = 0  # the cubes whose codes are computed (only those of needed elements)
-                for e in range(20):
-                    if ELEMENTS20[e] & earlier:
-                        continue
+                lv &= ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
+                        | _HITS[2, earlier >> 18])  # those with an earlier window voxel: done
+                cw = _cube_codes(wm)
+                cz = _cube_codes(z0)
+                while lv:
+                    e = _lowbit(lv)
+                    lv &= lv - 1
                     c = e if e < 8 else SQC[e - 8]
-                    if not (done >> c) & 1:
-                        done |= 1 << c
-                        lo = 9 * (c >> 2)
-                        sq = c & 3
-                        ci[c] = np.int64(Q9[(wm >> lo) & 511, sq]) | (
-                            np.int64(Q9[(wm >> (lo + 9)) & 511, sq]) << 4)
-                        cb[c] = np.int64(Q9[(z0 >> lo) & 511, sq]) | (
-                            np.int64(Q9[(z0 >> (lo + 9)) & 511, sq]) << 4)
                     if e < 8:
-                        inw = ci[c]
-                        forbid = FORBID_CUBE[TERNARY8[inw] + 2 * TERNARY8[cb[c]]]
+                        inw = (cw >> (8 * c)) & 255
+                        forbid = FORBID_CUBE[TERNARY8[inw] + 2 * TERNARY8[(cz >> (8 * c)) & 255]]
                     else:
-                        inw = np.int64(EXT[e - 8, ci[c]])
-                        forbid = FORBID_SQUARE[(inw << 4) | np.int64(EXT[e - 8, cb[c]])]
+                        inw = np.int64(EXT[e - 8, (cw >> (8 * c)) & 255])
+                        forbid = FORBID_SQUARE[(inw << 4)
+                                               | np.int64(EXT[e - 8, (cz >> (8 * c)) & 255])]
                     k = np.int64(POPCOUNT8[inw])
                     if k > 6:  # 2^k assignments do not fit the mask: leave the window
                         wide = True
@@ -1098,9 +1356,9 @@ def polish(ranks, pool, lo, hi, window, stats):
                     r = 0
                     t = inw
                     while t:
-                        i = np.int64(POPCOUNT8[(t & -t) - 1])
+                        i = _lowbit(t)
                         t &= t - 1
-                        loc = locb[CORNERS20[e, i]]
+                        loc = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
                         e_loc[ne, r] = loc
                         r += 1
                         if loc > last:
