@@ -782,7 +782,6 @@ _POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index <
 # _HITS[a, m]: the elements of ELEMENTS20 with a voxel among the bits 9 a + (bits of m)
 _HITS = np.array([[sum(1 << e for e in range(20) if (int(ELEMENTS20[e]) >> (9 * a)) & m)
                    for m in range(512)] for a in range(3)], np.int64)
-_U1 = np.uint64(1)
 _LIVE_FAMILIES = 4
 
 
