@@ -210,6 +210,31 @@ def _count_touching(m, s):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _block64(ranks, i, j, k, vals):
+    """vals[x * 16 + y * 4 + z] = the rank at (i - 1 + x, j - 1 + y, k - 1 + z), x, y, z in
+    0..3: the 4x4x4 block around the cube of origin (i, j, k), -1 outside the grid (the pops
+    of ``run`` and ``run_slab``)."""
+    n0, n1, n2 = ranks.shape
+    if 0 < i and i + 2 < n0 and 0 < j and j + 2 < n1 and 0 < k and k + 2 < n2:
+        for x in range(4):
+            for y in range(4):
+                for z in range(4):
+                    vals[x * 16 + y * 4 + z] = ranks[i - 1 + x, j - 1 + y, k - 1 + z]
+    else:
+        for x in range(4):
+            ii = i - 1 + x
+            for y in range(4):
+                jj = j - 1 + y
+                for z in range(4):
+                    kk = k - 1 + z
+                    b = x * 16 + y * 4 + z
+                    if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
+                        vals[b] = ranks[ii, jj, kk]
+                    else:
+                        vals[b] = -1
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _block_mask(vals, r):
     m = _U0
     for b in range(64):
@@ -2010,24 +2035,7 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
                 code |= 1 << t
         if not _CRITICAL[code]:
             continue
-        # ranks of the 4x4x4 block, -1 outside the grid
-        if 0 < i and i + 2 < n0 and 0 < j and j + 2 < n1 and 0 < k and k + 2 < n2:
-            for x in range(4):
-                for y in range(4):
-                    for z in range(4):
-                        vals[x * 16 + y * 4 + z] = ranks[i - 1 + x, j - 1 + y, k - 1 + z]
-        else:
-            for x in range(4):
-                ii = i - 1 + x
-                for y in range(4):
-                    jj = j - 1 + y
-                    for z in range(4):
-                        kk = k - 1 + z
-                        b = x * 16 + y * 4 + z
-                        if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
-                            vals[b] = ranks[ii, jj, kk]
-                        else:
-                            vals[b] = -1
+        _block64(ranks, i, j, k, vals)
         if use_topo:
             for b in range(64):
                 before[b] = vals[b]
@@ -2297,23 +2305,7 @@ def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
                 code |= 1 << t
         if not _CRITICAL[code]:
             continue
-        if 0 < i and i + 2 < n0 and 0 < j and j + 2 < n1 and 0 < k and k + 2 < n2:
-            for x in range(4):
-                for y in range(4):
-                    for z in range(4):
-                        vals[x * 16 + y * 4 + z] = ranks[i - 1 + x, j - 1 + y, k - 1 + z]
-        else:
-            for x in range(4):
-                ii = i - 1 + x
-                for y in range(4):
-                    jj = j - 1 + y
-                    for z in range(4):
-                        kk = k - 1 + z
-                        b = x * 16 + y * 4 + z
-                        if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
-                            vals[b] = ranks[ii, jj, kk]
-                        else:
-                            vals[b] = -1
+        _block64(ranks, i, j, k, vals)
         m = _block_mask(vals, 0)
         free8 = 0
         for t in range(8):
