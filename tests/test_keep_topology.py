@@ -279,6 +279,53 @@ def test_label_intact_matches_the_reference(case):
         assert got == (split_or_new(a, b, label) is None), (case, label)
 
 
+@pytest.mark.parametrize("case", range(40))
+def test_run_components_match_scipy(case):
+    """label_intact's components (union-find over the runs along the last axis of a box of the
+    grid, _repair_nb._run_components) and its complement's (_gap_runs): the counts and the
+    count touching the box's faces are scipy's (26-adjacency for the set, 6 for the
+    complement), with a run per voxel, one per row, boxes at the grid's edge and inside it."""
+    from wellcomposed import _repair_nb as r
+
+    rng = np.random.default_rng(4100 + case)
+    shape = tuple(int(x) for x in rng.integers(3, 14, 3))
+    density = rng.uniform(0.05, 0.95)
+    a = (rng.random(shape) < density).astype(np.uint8)
+    if case % 4 == 1:
+        a = (_blocky(rng, shape, 3) == 1).astype(np.uint8)
+    lo = np.array([int(rng.integers(0, n)) for n in shape], np.int64)
+    hi = np.array([int(rng.integers(l + 1, n + 1)) for l, n in zip(lo, shape)], np.int64)
+    if case % 4 == 2:
+        lo[:], hi[:] = 0, shape
+    box = a[tuple(slice(l, h) for l, h in zip(lo, hi))] == 1
+    b0, b1, b2 = (hi - lo).tolist()
+    cap = b0 * b1 * ((b2 + 2) // 2)
+    rs, re, row0 = (np.empty(cap, np.int64), np.empty(cap, np.int64),
+                    np.empty(b0 * b1 + 1, np.int64))
+    cs, ce, crow = (np.empty(cap, np.int64), np.empty(cap, np.int64),
+                    np.empty(b0 * b1 + 1, np.int64))
+    parent, root = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    r._box_runs(a.reshape(-1), np.uint8(1), shape, lo, hi, rs, re, row0)
+    r._gap_runs(rs, re, row0, b0 * b1, b2, cs, ce, crow)
+    face = np.zeros(box.shape, bool)
+    face[[0, -1]] = face[:, [0, -1]] = face[:, :, [0, -1]] = True
+    for runs, want, conn in (((rs, re, row0), box, FULL), ((cs, ce, crow), ~box, FACE)):
+        lab, n = ndimage.label(want, conn)
+        touching = len(np.setdiff1d(np.unique(lab[face & want]), [0]))
+        got = r._run_components(*runs, b0, b1, b2, conn is FACE, parent, root)
+        assert got == (n, touching), (case, conn is FACE)
+        # every run's component is its voxels' scipy component, one to one
+        pairs = set()
+        for row in range(b0 * b1):
+            x, y = divmod(row, b1)
+            for u in range(runs[2][row], runs[2][row + 1]):
+                z0, z1 = runs[0][u], runs[1][u]
+                assert want[x, y, z0:z1 + 1].all()
+                assert len(np.unique(lab[x, y, z0:z1 + 1])) == 1
+                pairs.add((int(root[u]), int(lab[x, y, z0])))
+        assert len(pairs) == n == len({p[0] for p in pairs}) == len({p[1] for p in pairs})
+
+
 @pytest.mark.parametrize("case", range(30))
 def test_change_box_check_matches_the_reference(case):
     """The report's check on the box of _repair_nb.change_box (grown from the changed voxels

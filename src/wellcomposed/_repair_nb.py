@@ -1810,60 +1810,120 @@ def piece_size(ranks, L, seed, budget, visited, comp):
 
 
 @njit(cache=True, nogil=True)
-def _box_components(arr, value, dims, lo, hi, inside, six, comp, queue):
-    """Components of {arr == value} (``inside``) or of its complement in the box [lo, hi) of
-    the flat grid ``arr`` (26- or, ``six``, 6-adjacency). ``comp``: int32 work space of the
-    box padded by one voxel (afterwards: component 1.. of each voxel, -2 not in the set, -1 the
-    padding); returns (count, count of those touching the box's faces)."""
+def _box_runs(arr, value, dims, lo, hi, rs, re, row0):
+    """The runs along axis 2 of {arr == value} in the box [lo, hi) of the flat grid ``arr``:
+    row x * b1 + y of the box (b = hi - lo) holds runs row0[row] .. row0[row + 1] - 1, run u
+    the box z range rs[u] .. re[u] (inclusive), in increasing z. Returns the number of runs."""
     n0, n1, n2 = dims
     b0, b1, b2 = hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]
-    p1, p2 = b1 + 2, b2 + 2
-    comp[:(b0 + 2) * p1 * p2] = -1
-    for x in range(b0):
-        for y in range(b1):
-            g = ((lo[0] + x) * n1 + lo[1] + y) * n2 + lo[2]
-            u = ((x + 1) * p1 + y + 1) * p2 + 1
-            for z in range(b2):
-                comp[u + z] = 0 if (arr[g + z] == value) == inside else -2
-    offs = np.empty(26, np.int64)
-    n_off = 0
-    for dx in range(-1, 2):
-        for dy in range(-1, 2):
-            for dz in range(-1, 2):
-                d = abs(dx) + abs(dy) + abs(dz)
-                if d == 0 or (six and d != 1):
-                    continue
-                offs[n_off] = (dx * p1 + dy) * p2 + dz
-                n_off += 1
     n = 0
-    touching = 0
     for x in range(b0):
         for y in range(b1):
-            u0 = ((x + 1) * p1 + y + 1) * p2 + 1
-            for z in range(b2):
-                start = u0 + z
-                if comp[start] != 0:
-                    continue
+            row0[x * b1 + y] = n
+            g = ((lo[0] + x) * n1 + lo[1] + y) * n2 + lo[2]
+            z = 0
+            while z < b2:
+                if arr[g + z] == value:
+                    rs[n] = z
+                    z += 1
+                    while z < b2 and arr[g + z] == value:
+                        z += 1
+                    re[n] = z - 1
+                    n += 1
+                else:
+                    z += 1
+    row0[b0 * b1] = n
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _gap_runs(rs, re, row0, n_rows, b2, cs, ce, crow0):
+    """The runs of the complement (in the box rows of _box_runs) of the runs rs/re/row0."""
+    n = 0
+    for r in range(n_rows):
+        crow0[r] = n
+        z = 0
+        for u in range(row0[r], row0[r + 1]):
+            if rs[u] > z:
+                cs[n] = z
+                ce[n] = rs[u] - 1
                 n += 1
-                comp[start] = n
-                queue[0] = start
-                head, tail = 0, 1
-                border = False
-                while head < tail:
-                    u = queue[head]
-                    head += 1
-                    for t in range(n_off):
-                        w = u + offs[t]
-                        c = comp[w]
-                        if c == 0:
-                            comp[w] = n
-                            queue[tail] = w
-                            tail += 1
-                        elif c == -1:
-                            border = True
-                if border:
-                    touching += 1
-    return n, touching
+            z = re[u] + 1
+        if z < b2:
+            cs[n] = z
+            ce[n] = b2 - 1
+            n += 1
+    crow0[n_rows] = n
+    return n
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _find(parent, u):
+    while parent[u] != u:
+        parent[u] = parent[parent[u]]
+        u = parent[u]
+    return u
+
+
+@njit(cache=True, nogil=True)
+def _run_components(rs, re, row0, b0, b1, b2, six, parent, root):
+    """Components of the set of runs of _box_runs (26- or, ``six``, 6-adjacency) by union-find
+    over the runs: root[u] the component (0 ..) of run u; returns (count, count of those with a
+    voxel on a face of the box, i.e. 6-adjacent to the voxels around it)."""
+    n = row0[b0 * b1]
+    for u in range(n):
+        parent[u] = u
+    ext = 0 if six else 1
+    for x in range(b0):
+        for y in range(b1):
+            r = x * b1 + y
+            a0, a1 = row0[r], row0[r + 1]
+            if a0 == a1:
+                continue
+            # the rows before this one (raster order) that may touch it
+            for t in range(2 if six else 4):
+                if six:
+                    dx, dy = (-1, 0) if t == 0 else (0, -1)
+                else:
+                    dx, dy = (0, -1) if t == 3 else (-1, t - 1)
+                xx, yy = x + dx, y + dy
+                if xx < 0 or yy < 0 or yy >= b1:
+                    continue
+                q = xx * b1 + yy
+                i, j, c1 = a0, row0[q], row0[q + 1]
+                while i < a1 and j < c1:
+                    if rs[j] <= re[i] + ext and re[j] + ext >= rs[i]:
+                        ri = _find(parent, i)
+                        rj = _find(parent, j)
+                        if ri < rj:
+                            parent[rj] = ri
+                        elif rj < ri:
+                            parent[ri] = rj
+                    # the run that ends first touches nothing after the other one
+                    if re[j] < re[i]:
+                        j += 1
+                    else:
+                        i += 1
+    count = 0
+    for u in range(n):
+        ru = _find(parent, u)
+        if ru == u:
+            root[u] = count
+            count += 1
+        else:
+            root[u] = root[ru]  # ru < u: numbered already
+    face = np.zeros(count, np.uint8)
+    for x in range(b0):
+        for y in range(b1):
+            r = x * b1 + y
+            edge = x == 0 or x == b0 - 1 or y == 0 or y == b1 - 1
+            for u in range(row0[r], row0[r + 1]):
+                if edge or rs[u] == 0 or re[u] == b2 - 1:
+                    face[root[u]] = 1
+    touching = 0
+    for c in range(count):
+        touching += face[c]
+    return count, touching
 
 
 @njit(cache=True, nogil=True)
@@ -1923,6 +1983,9 @@ def change_box(a_flat, a_value, b_flat, b_value, dims, where, max_size, lo, hi):
     for t in range(3):
         lo[t] = max(lo[t] - 1, 0)
         hi[t] = min(hi[t] + 1, dims[t])
+    # the box only grows: already too big (changes all over a large label), no slab is read
+    if (hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2]) > max_size:
+        return -1
     grown = True
     while grown:
         grown = False
@@ -1946,26 +2009,46 @@ def label_intact(a_flat, a_value, b_flat, b_value, dims, lo, hi):
     its components and cavities: every input component's voxels left lie in one output
     component, no more components, no more cavities (complement components, 6-adjacent, that
     do not reach the outside). [lo, hi): a box holding the label with one voxel of margin
-    where the grid allows, so that its faces belong to the outside."""
-    size = (hi[0] - lo[0] + 2) * (hi[1] - lo[1] + 2) * (hi[2] - lo[2] + 2)
-    ca = np.empty(size, np.int32)
-    cb = np.empty(size, np.int32)
-    queue = np.empty(size, np.int64)
-    na, _ = _box_components(a_flat, a_value, dims, lo, hi, True, False, ca, queue)
-    nb, _ = _box_components(b_flat, b_value, dims, lo, hi, True, False, cb, queue)
+    where the grid allows, so that its faces belong to the outside. Components by union-find
+    over the runs along axis 2 (_run_components), not voxel by voxel."""
+    b0, b1, b2 = hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]
+    n_rows = b0 * b1
+    cap = n_rows * ((b2 + 2) // 2)  # runs of a set or its complement: at most this many
+    ars, are_ = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    brs, bre = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    arow, brow = np.empty(n_rows + 1, np.int64), np.empty(n_rows + 1, np.int64)
+    parent = np.empty(cap, np.int64)
+    aroot, broot = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    _box_runs(a_flat, a_value, dims, lo, hi, ars, are_, arow)
+    _box_runs(b_flat, b_value, dims, lo, hi, brs, bre, brow)
+    na, _ = _run_components(ars, are_, arow, b0, b1, b2, False, parent, aroot)
+    nb, _ = _run_components(brs, bre, brow, b0, b1, b2, False, parent, broot)
     if nb > na:
         return False
-    first = np.zeros(na + 1, np.int32)
-    for u in range(size):
-        if ca[u] > 0 and cb[u] > 0:
-            if first[ca[u]] == 0:
-                first[ca[u]] = cb[u]
-            elif first[ca[u]] != cb[u]:
-                return False
-    mb, tb = _box_components(b_flat, b_value, dims, lo, hi, False, True, cb, queue)
+    # the voxels in both: each input component's in one output component
+    first = np.full(na, -1, np.int64)
+    for r in range(n_rows):
+        i, i1 = arow[r], arow[r + 1]
+        j, j1 = brow[r], brow[r + 1]
+        while i < i1 and j < j1:
+            if ars[i] <= bre[j] and brs[j] <= are_[i]:
+                ca, cb = aroot[i], broot[j]
+                if first[ca] < 0:
+                    first[ca] = cb
+                elif first[ca] != cb:
+                    return False
+            if bre[j] < are_[i]:
+                j += 1
+            else:
+                i += 1
+    crs, cre = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    crow = np.empty(n_rows + 1, np.int64)
+    _gap_runs(brs, bre, brow, n_rows, b2, crs, cre, crow)
+    mb, tb = _run_components(crs, cre, crow, b0, b1, b2, True, parent, broot)
     if mb == tb:
         return True  # no cavity at all
-    ma, ta = _box_components(a_flat, a_value, dims, lo, hi, False, True, ca, queue)
+    _gap_runs(ars, are_, arow, n_rows, b2, crs, cre, crow)
+    ma, ta = _run_components(crs, cre, crow, b0, b1, b2, True, parent, aroot)
     return mb - tb <= ma - ta
 
 
