@@ -1000,6 +1000,18 @@ def _config_ranks(code, t, before, out):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _flag_at(flags, lin):
+    """keep_topology's ``demoted`` flags: one bit per voxel (voxel lin is bit lin % 8 of byte
+    lin // 8; a volume-sized uint8 array of one flag per voxel cost a memset of the volume)."""
+    return (flags[lin >> 3] >> (lin & 7)) & 1 != 0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _flag_set(flags, lin):
+    flags[lin >> 3] |= np.uint8(1 << (lin & 7))
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j, k, dims,
                      tmp, targets, ranks, mark, stack, big, cands):
     """keep_topology's removal of the voxels of ``cm`` (cube bits) from rank r: the rank each
@@ -1007,7 +1019,7 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
     (unlocked). First the ranks below r, largest first (§6's l(v) is the first of them):
     the first whose step keeps both labels' topology. Failing that, a *demotion* to a less
     important rank (nearest first) when r is not rank 0, the target is not the last rank and
-    the voxel was never demoted (``demoted``, one flag per voxel: so each voxel moves up at
+    the voxel was never demoted (``demoted``, one bit per voxel: so each voxel moves up at
     most once and the run still ends). Failing all, §6's l(v) (an unsafe step) if it exists.
     Writes targets[b]; targets[64] = 1 if every step keeps the topology, targets[65] = 1 if a
     demotion is used, targets[66] = 1 if every step is a simple point for both labels, in the
@@ -1042,7 +1054,7 @@ def _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, 
                 break
         if chosen < 0 and r > 0:
             lin = ((i + _OFF[t, 0]) * n1 + (j + _OFF[t, 1])) * n2 + (k + _OFF[t, 2])
-            if not demoted[lin]:
+            if not _flag_at(demoted, lin):
                 for u in range(n_c):  # above r, nearest first
                     cand = cands[u]
                     if cand <= r or cand >= n_ranks - 1 or frozen[cand]:
@@ -1164,7 +1176,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                         if v < r:
                             lin = ((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2 + (
                                 k - 1 + b % 4)
-                            if v == 0 or demoted[lin]:
+                            if v == 0 or _flag_at(demoted, lin):
                                 ok = False
                                 break
                             up = True
@@ -1245,8 +1257,8 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
         for w in range(8):
             b = _CENTRE_SORTED[w]
             if (s >> np.uint64(b)) & _U1 and cand_t[c, b] > vals[b]:
-                demoted[((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2
-                        + (k - 1 + b % 4)] = 1
+                _flag_set(demoted, ((i - 1 + b // 16) * n1 + (j - 1 + (b // 4) % 4)) * n2
+                          + (k - 1 + b % 4))
         stats[DEMOTIONS] += 1
     if (best >> 13) & 1:
         _log_breaks(vals, tmp, s, cand_t[c], topo, n_ranks, i, j, k, dims, buf, starts, caps,
@@ -2064,8 +2076,9 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
     configuration cannot be repaired under that constraint, its origin and rank are written to
     stats[STUCK_ORIGIN], stats[STUCK_RANK] and the run stops (returns True).
     ``topo[r]`` (uint8 per rank) non-zero anywhere: keep_topology, see _repair_topo; the
-    unsafe steps are logged in segment ``keep + 1``; ``demoted`` (uint8, one per voxel when
-    keep_topology is on, else any) flags the voxels already demoted. All zero: the paper's
+    unsafe steps are logged in segment ``keep + 1``; ``demoted`` (uint8, one bit per voxel,
+    see _flag_at, when keep_topology is on, else any) flags the voxels already demoted. All
+    zero: the paper's
     rule, exactly.
     """
     n0, n1, n2 = ranks.shape

@@ -1,5 +1,6 @@
 """Repair binary and multi-label images so that they become well-composed (paper §5, §6)."""
 
+import mmap
 import secrets
 import time
 from dataclasses import dataclass, field
@@ -222,7 +223,7 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
     rng = np.array([seed], np.uint64)
     # keep_topology: one flag per voxel, set once it was demoted (all set: ``monotone``, no
     # demotion at all, every change moves a voxel to a more important rank)
-    demoted = (np.ones if monotone else np.zeros)(ranks.size if topo.any() else 1, np.uint8)
+    demoted = _demoted_flags(ranks.size if topo.any() else 1, monotone)
     done = False
     while not done:
         done, buf = _repair_nb.run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads,
@@ -637,6 +638,12 @@ def _pack_queues(queues):
     return buf, starts, caps, heads, tails
 
 
+def _demoted_flags(n_voxels, monotone):
+    """keep_topology's ``demoted`` flags for _repair_nb.run: one bit per voxel (_flag_at), all
+    set when ``monotone`` (no demotion at all), else none."""
+    return np.full((n_voxels + 7) >> 3, 255 if monotone else 0, np.uint8)
+
+
 def _split_by_rank(found, keep):
     """Scan output ``origin * keep + rank`` -> one array of origins per rank, order kept."""
     if keep == 1:
@@ -793,6 +800,20 @@ _RERUN_POPS = 20000
 _RERUN_MAX = _FIX_BUDGET
 
 
+def _lazy_zeros(n):
+    """n uint8 zeros whose pages the system maps on first touch (an anonymous private mapping)
+    instead of setting them all up front: the fix-up's volume-sized flags, of which its floods
+    touch a few pages (np.zeros of a 197x233x189 volume took about 0.9 ms inside a repair)."""
+    if n >= 1 << 20 and hasattr(mmap, "MAP_PRIVATE"):
+        try:
+            buf = mmap.mmap(-1, n, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        except (OSError, ValueError):
+            pass
+        else:
+            return np.frombuffer(buf, np.uint8)
+    return np.zeros(n, np.uint8)
+
+
 def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
     """keep_topology's fix-up pass on ``ranks`` in place, after the run: returns (linear
     indices of the voxels it moved, pieces reconnected, pieces dissolved).
@@ -806,7 +827,7 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
     codes = np.asarray(unsafe, np.int64)
     vals = (values.view(np.uint8) if values.dtype == np.bool_ else values).astype(flat.dtype)
     moved = np.empty(2 * _FIX_BUDGET * (len(codes) + 1), np.int64)
-    visited = np.zeros(ranks.size, np.uint8)
+    visited = _lazy_zeros(ranks.size)
     left = np.empty(len(codes) * 4 + 4, np.int64)
     n_moved, bridged, dissolved, n_left = _repair_nb.fix_splits(
         ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left, monotone,
@@ -991,7 +1012,7 @@ def _rerun_from(ranks, n, keep, frozen, topo, voxels, monotone=False, work=None)
         work = {}
     demoted = work.get("demoted")
     if demoted is None:  # every voxel flagged: no demotion (``monotone``), else none yet
-        demoted = work["demoted"] = (np.ones if monotone else np.zeros)(ranks.size, np.uint8)
+        demoted = work["demoted"] = _demoted_flags(ranks.size, monotone)
     done = False
     while not done and stats[_repair_nb.POPS] < _RERUN_POPS:
         done, buf = _repair_nb.run(ranks, n, keep, frozen, buf, starts, caps, heads, tails,
@@ -1000,7 +1021,9 @@ def _rerun_from(ranks, n, keep, frozen, topo, voxels, monotone=False, work=None)
     seg = starts[keep]
     log = buf[seg + heads[keep]:seg + tails[keep]].copy()
     if not monotone:
-        demoted[log] = 0  # (a demoted voxel is a changed one: the flags are zeros again)
+        # (a demoted voxel is a changed one: clearing the bytes of the changed voxels' bits
+        # clears every flag set, the flags are zeros again)
+        demoted[log >> 3] = 0
     ok = done and not stats[_repair_nb.UNSAFE] and stats[_repair_nb.STUCK_ORIGIN] < 0
     return bool(ok), log
 
