@@ -326,6 +326,35 @@ def test_run_components_match_scipy(case):
         assert len(pairs) == n == len({p[0] for p in pairs}) == len({p[1] for p in pairs})
 
 
+@pytest.mark.parametrize("case", range(20))
+def test_box_reach_is_the_components_holding_a_seed(case):
+    """The path bridges' target (_repair_nb.box_reach): the union of the 26-components of a set
+    that hold a seed voxel, as scipy labels them; the fix-up's flood (_fix_flood, with its
+    fast neighbour walk away from the grid's faces) finds each component whole, and only it."""
+    from wellcomposed import _repair_nb as r
+
+    rng = np.random.default_rng(5100 + case)
+    shape = tuple(int(x) for x in rng.integers(2, 13, 3))
+    within = rng.random(shape) < rng.uniform(0.1, 0.6)
+    seeds = rng.random(shape) < 0.03
+    out = np.empty(shape, np.uint8)
+    n = r.box_reach(within.view(np.uint8), seeds.view(np.uint8), out)
+    lab, _ = ndimage.label(within, FULL)
+    ids = np.setdiff1d(np.unique(lab[seeds & within]), [0])
+    want = np.isin(lab, ids)
+    np.testing.assert_array_equal(out.view(bool), want)
+    assert n == want.sum()
+    visited = np.zeros(within.size, np.uint8)
+    comp = np.empty(within.size + 2, np.int64)
+    flat = within.reshape(-1).view(np.uint8)
+    for seed in np.flatnonzero(within)[:5]:
+        size = r._fix_flood(flat, 1, shape, seed, within.size, visited, comp)
+        got = np.zeros(within.size, bool)
+        got[comp[:size]] = True
+        np.testing.assert_array_equal(got, (lab == lab.reshape(-1)[seed]).reshape(-1))
+        visited[comp[:size]] = 0
+
+
 @pytest.mark.parametrize("case", range(30))
 def test_change_box_check_matches_the_reference(case):
     """The report's check on the box of _repair_nb.change_box (grown from the changed voxels

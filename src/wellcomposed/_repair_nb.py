@@ -1391,12 +1391,44 @@ def _around26(p, dims, nb):
     return n
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _offsets26(dims, offs):
+    """offs[:26]: the linear offsets of the 26 neighbours, in _around26's order."""
+    n0, n1, n2 = dims
+    t = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                if dx != 0 or dy != 0 or dz != 0:
+                    offs[t] = (dx * n1 + dy) * n2 + dz
+                    t += 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _around26_fast(p, dims, offs, nb):
+    """_around26: the same neighbours in the same order; off the grid's faces read off the
+    offsets of _offsets26 (two divisions, no bounds test per neighbour)."""
+    n0, n1, n2 = dims
+    plane = n1 * n2
+    i = p // plane
+    rem = p - i * plane
+    j = rem // n2
+    k = rem - j * n2
+    if 0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1:
+        for t in range(26):
+            nb[t] = p + offs[t]
+        return 26
+    return _around26(p, dims, nb)
+
+
 @njit(cache=True, nogil=True)
 def _fix_flood(arr, value, dims, seed, budget, visited, out):
     """The 26-component of ``seed`` in {arr == value} (``arr`` flat): its voxels in out[:n],
     flagged in ``visited``; stops past ``budget`` voxels (returns budget + 1). The caller
     clears ``visited`` at out[:n]."""
     nb = np.empty(26, np.int64)
+    offs = np.empty(26, np.int64)
+    _offsets26(dims, offs)
     n = 0
     out[n] = seed
     n += 1
@@ -1405,7 +1437,7 @@ def _fix_flood(arr, value, dims, seed, budget, visited, out):
     while head < n:
         p = out[head]
         head += 1
-        for t in range(_around26(p, dims, nb)):
+        for t in range(_around26_fast(p, dims, offs, nb)):
             q = nb[t]
             if visited[q] or arr[q] != value:
                 continue
@@ -1447,6 +1479,8 @@ def _input_partner(vol_flat, value, flat, rank, dims, seed, budget, visited, out
     voxels: whether it reaches a voxel of ``rank`` in ``flat`` not flagged (bit 1) in
     ``visited`` (the piece). Uses and clears bit 2 of ``visited``."""
     nb = np.empty(26, np.int64)
+    offs = np.empty(26, np.int64)
+    _offsets26(dims, offs)
     n = 1
     out[0] = seed
     visited[seed] |= 2
@@ -1455,7 +1489,7 @@ def _input_partner(vol_flat, value, flat, rank, dims, seed, budget, visited, out
     while head < n and not found:
         p = out[head]
         head += 1
-        for t in range(_around26(p, dims, nb)):
+        for t in range(_around26_fast(p, dims, offs, nb)):
             q = nb[t]
             if visited[q] & 2 or vol_flat[q] != value:
                 continue
@@ -1734,6 +1768,48 @@ def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, ou
     for u in range(min(size, budget + 1)):
         visited[comp[u]] = 0
     return n
+
+
+@njit(cache=True, nogil=True)
+def box_reach(within, seeds, out):
+    """out (3D uint8, the box's shape) = the voxels of ``within`` 26-connected inside the box
+    to a voxel of ``seeds`` & ``within``: the union of the components of ``within`` (in the
+    box) that hold a seed (the path bridges' input components of a piece). Returns how many."""
+    b0, b1, b2 = within.shape
+    w = within.reshape(-1)
+    sd = seeds.reshape(-1)
+    o = out.reshape(-1)
+    o[:] = 0
+    queue = np.empty(w.size, np.int64)
+    tail = 0
+    for p in range(w.size):
+        if sd[p] and w[p]:
+            o[p] = 1
+            queue[tail] = p
+            tail += 1
+    head = 0
+    while head < tail:
+        p = queue[head]
+        head += 1
+        i, j, k = p // (b1 * b2), (p // b2) % b1, p % b2
+        for dx in range(-1, 2):
+            ii = i + dx
+            if not 0 <= ii < b0:
+                continue
+            for dy in range(-1, 2):
+                jj = j + dy
+                if not 0 <= jj < b1:
+                    continue
+                for dz in range(-1, 2):
+                    kk = k + dz
+                    if not 0 <= kk < b2:
+                        continue
+                    q = (ii * b1 + jj) * b2 + kk
+                    if w[q] and not o[q]:
+                        o[q] = 1
+                        queue[tail] = q
+                        tail += 1
+    return tail
 
 
 @njit(cache=True, nogil=True)

@@ -905,8 +905,6 @@ def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, mono
     of the voxels changed, or None. ``flat``: the input labels, ``value`` L's value there;
     ``snap``: a flat copy of ``ranks`` (what a failed try is undone from); ``work``: as for
     _rerun_from."""
-    from scipy import ndimage as ndi
-
     shape = ranks.shape
     flat_ranks = ranks.reshape(-1)
     # the box around the seed (next to the cut, see fix_splits) in which paths are looked for
@@ -923,10 +921,11 @@ def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, mono
     rest = (R == L) & ~F
     if not rest.any():
         return None  # nothing of L to join in the box (or the piece was joined already)
-    # the rest of L that the piece belonged with in the input (within the box)
-    inp, _ = ndi.label(A == value, np.ones((3, 3, 3), bool))
-    ids = np.unique(inp[F & (inp > 0)])
-    target = rest & np.isin(inp, ids[ids > 0])
+    # the rest of L that the piece belonged with in the input (within the box): the input
+    # components of L in the box that hold a voxel of the piece
+    reach = np.empty(R.shape, np.uint8)
+    _repair_nb.box_reach((A == value).view(np.uint8), F.view(np.uint8), reach)
+    target = rest & reach.view(bool)
     if not target.any():
         return None
     free = (R != L) & (R != 0) & ~np.asarray(frozen, bool)[R]
