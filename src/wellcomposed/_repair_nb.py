@@ -1715,17 +1715,19 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
 
 
 @njit(cache=True, nogil=True)
-def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, out, monotone):
+def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, out, monotone,
+                      comp):
     """For the piece of rank L holding voxel ``seed`` (at most ``budget`` voxels): the voxels
     next to it and to L outside it whose move to L keeps the topology of both labels (critical
-    configurations not checked), in out[:n]; returns n (0 if the piece is not small)."""
+    configurations not checked), in out[:n]; returns (n, the piece's size as piece_size gives
+    it, up to budget + 1), n = 0 if the piece is not small. ``comp`` (budget + 2): the piece's
+    voxels afterwards, as piece_size leaves them."""
     n0, n1, n2 = ranks.shape
     dims = (n0, n1, n2)
     flat = ranks.reshape(-1)
     vals = np.empty(64, np.int64)
     mark = np.zeros(_WMAX + 1, np.int64)
     stack = np.empty(_WMAX, np.int64)
-    comp = np.empty(budget + 2, np.int64)
     around = np.empty(26, np.int64)
     size = _fix_flood(flat, L, dims, seed, budget, visited, comp)
     n = 0
@@ -1767,7 +1769,14 @@ def bridge_candidates(ranks, n_ranks, frozen, topo, seed, L, budget, visited, ou
         visited[refused[u]] = 0
     for u in range(min(size, budget + 1)):
         visited[comp[u]] = 0
-    return n
+    return n, size
+
+
+@njit(cache=True, nogil=True)
+def copy_flat(a, out):
+    """out[:] = a (1-D), without the GIL (repair._copy_soon's copy on a worker thread)."""
+    for p in range(a.shape[0]):
+        out[p] = a[p]
 
 
 @njit(cache=True, nogil=True)

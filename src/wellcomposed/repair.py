@@ -814,6 +814,30 @@ def _lazy_zeros(n):
     return np.zeros(n, np.uint8)
 
 
+def _copy_soon(a):
+    """A copy of the 1-D array ``a`` started on a worker of the scan pool; returns a function
+    that gives it (waiting for it, or making it in the calling thread if no worker has taken
+    it yet, or with one thread). ``a`` must not be written before that function is called.
+    The same copy either way, whatever the threads."""
+    out = np.empty_like(a)
+    job = None
+    if _n_threads(None) > 1:
+        from .detection import _workers
+
+        job = _workers(_n_threads(None)).submit(_repair_nb.copy_flat, a, out)
+    done = []
+
+    def get():
+        if not done:
+            if job is None or job.cancel():
+                _repair_nb.copy_flat(a, out)
+            else:
+                job.result()
+            done.append(True)
+        return out
+    return get
+
+
 def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
     """keep_topology's fix-up pass on ``ranks`` in place, after the run: returns (linear
     indices of the voxels it moved, pieces reconnected, pieces dissolved).
@@ -833,6 +857,10 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
         ranks, n, frozen, topo, codes, flat, vals, _FIX_BUDGET, moved, visited, left, monotone,
         _DISSOLVE_MAX)
     moved = [moved[:n_moved]]
+    # a flat copy of ranks, what a failed try is undone from, kept up to date with the tries
+    # kept: made on a worker thread while the first pieces are looked at (nothing writes
+    # ranks before the first try asks for it)
+    snapshot = _copy_soon(ranks.reshape(-1)) if n_left else None
     snap = None
     work = {}
     paths_tried = 0
@@ -845,15 +873,14 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
         seed, L = divmod(code, n)
         if flat_ranks[seed] != L:
             continue
-        size = _repair_nb.piece_size(ranks, L, seed, _RERUN_MAX, visited, comp)
+        # (the piece's flood, as piece_size(..., _RERUN_MAX, ...) would make it, in comp)
+        nc, size = _repair_nb.bridge_candidates(ranks, n, frozen, topo, seed, L, _FIX_BUDGET,
+                                                visited, cands, monotone, comp)
         if size > _RERUN_MAX:
             continue  # joined by an earlier bridge, or too big for these tries
-        nc = _repair_nb.bridge_candidates(ranks, n, frozen, topo, seed, L, _FIX_BUDGET, visited,
-                                          cands, monotone)
         joined = False
         for w in cands[:min(nc, _RERUN_TRIES)].tolist():
-            if snap is None:
-                snap = ranks.copy().reshape(-1)
+            snap = snapshot()
             flat_ranks[w] = L
             ok, log = _rerun_from(ranks, n, keep, frozen, topo, [w], monotone, work)
             where = np.concatenate([[w], log]).astype(np.int64)
@@ -871,11 +898,10 @@ def _fix_splits(ranks, n, frozen, topo, unsafe, flat, values, monotone=False):
         if paths_tried >= _PATH_PIECES:
             continue  # (a noisy image: thousands of pieces, almost none joined this way)
         paths_tried += 1
-        if snap is None:
-            snap = ranks.copy().reshape(-1)
         where = _path_bridge(ranks, n, keep, frozen, topo, seed, L, comp[:size].copy(), flat,
-                             vals[L], monotone, visited, comp, snap, work)
+                             vals[L], monotone, visited, comp, snapshot, work)
         if where is not None:
+            snap = snapshot()
             snap[where] = flat_ranks[where]
             moved.append(where)
             bridged += 1
@@ -903,7 +929,8 @@ def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, mono
     run of the paper's loop from the cubes around the path (_rerun_from). Kept when that run
     makes no unsafe step and the piece is joined; undone otherwise. Returns the linear indices
     of the voxels changed, or None. ``flat``: the input labels, ``value`` L's value there;
-    ``snap``: a flat copy of ``ranks`` (what a failed try is undone from); ``work``: as for
+    ``snap``: a flat copy of ``ranks`` (what a failed try is undone from), or a function
+    giving it (_copy_soon: asked for before the first write); ``work``: as for
     _rerun_from."""
     shape = ranks.shape
     flat_ranks = ranks.reshape(-1)
@@ -950,6 +977,8 @@ def _path_bridge(ranks, n, keep, frozen, topo, seed, L, piece, flat, value, mono
             path = np.stack(np.unravel_index(out[:d], R.shape), axis=1)
             # the voxels of the path, from the piece outwards, as grid linear indices
             lin = np.ravel_multi_index(tuple((path + lo).T), shape)
+            if callable(snap):
+                snap = snap()  # (the snapshot, before the first write)
             old = flat_ranks[lin].copy()
             ban = d // 2  # the next path avoids the middle of this one, or the voxel that fails
             ok = True
