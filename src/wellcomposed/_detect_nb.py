@@ -418,6 +418,10 @@ def scan_values_slab(vol, lo, i0, i1, pos, seen, c1, c2, dist, stop, sites,
                                 n_crit += 1
                         if n_crit == 0:
                             continue
+                    # the tally and the sites below repeat scan_labels_slab's on purpose: the
+                    # same code as two shared helpers (inlined or not) made this scan 1.09-1.23x
+                    # slower (same-process A/B, thread time, parcellation(200) and the tissue,
+                    # 2026-12-16), though it runs at critical cubes only
                     face_n[0] = 0
                     face_n[1] = 0
                     face_n[2] = 0
