@@ -790,17 +790,16 @@ def test_greedy_polish_is_the_same_with_any_threads(monkeypatch, seed):
         assert ranks.max() <= 1 and saved == stats[2]
         got.append((ranks.tobytes(), saved, tuple(stats)))
     assert len(set(got)) == 1 and got[0][1] > 0
-    # the slabs of a phase do not interact: in reverse order, one after another, the same
-    def backwards(work, slabs, **kwargs):
-        out = [work(t, *slabs[t]) for t in reversed(range(len(slabs)))]
-        return out[::-1]
-
-    monkeypatch.setattr(repair_mod, "_map_slabs", backwards)
-    ranks = np.where(out, 0, 1).astype(np.uint8)
-    stats = np.zeros(4, np.int64)
-    saved = repair_mod._polish_windows(ranks, pool, _descent_nb.WINDOW,
-                                       _descent_nb.POLISH_PASSES, stats)
-    assert (ranks.tobytes(), saved, tuple(stats)) == got[0]
+    # the tasks wait only for the earlier ones they touch: taking the latest ready task first
+    # (the slabs of a phase backwards, the phases and passes overlapping as far as the tasks'
+    # predecessors allow), one after another, gives the same
+    monkeypatch.setattr(repair_mod, "_TASKS_LATEST_FIRST", True)
+    for threads in (1, 2):
+        ranks = np.where(out, 0, 1).astype(np.uint8)
+        stats = np.zeros(4, np.int64)
+        saved = repair_mod._polish_windows(ranks, pool, _descent_nb.WINDOW,
+                                           _descent_nb.POLISH_PASSES, stats, threads=threads)
+        assert (ranks.tobytes(), saved, tuple(stats)) == got[0]
 
 
 @pytest.mark.parametrize("shape", [(1, 9, 12), (2, 8, 9), (3, 9, 8), (15, 8, 7), (16, 8, 7),

@@ -1214,7 +1214,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
 
 
 @njit(cache=True, nogil=True)
-def polish(ranks, pool, lo, hi, window, stats, live):
+def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
     """One pass of the exact re-solve of windows of the well-composed two-rank image ``ranks``
     (uint8 0/1, its flag bits set by :func:`polish_flags`) over the seeds ``pool[lo:hi]``.
 
@@ -1230,7 +1230,14 @@ def polish(ranks, pool, lo, hi, window, stats, live):
     axis 0) of its seed and writes those within ``window - 1``: calls whose seeds are
     ``2 * window - 1`` planes apart or more may run at the same time (nogil; see
     repair._polish_windows). ``stats``: windows solved (+= ), and with a 4th entry the search
-    nodes. ``live``: :func:`polish_live` of ``ranks`` over the whole ``pool`` (computed once
+    nodes.
+
+    The seeds' order of a pass (repair._polish_windows): by slabs of ``slab`` planes along
+    axis 0, slab t in phase t % ``phases``, phase by phase, then slab by slab, then in pool
+    order; ``pool[lo:hi]``: whole slabs. A seed in a window solved without gain since it last
+    changed is skipped (its turn is then taken: the window clears its "to revisit" flag if
+    its turn in that order is still to come this pass; one whose turn is past seeds in the
+    next pass), so nothing is left to clear between passes. ``live``: :func:`polish_live` of ``ranks`` over the whole ``pool`` (computed once
     per polish: only pool voxels change); the window build looks only at those elements and
     reads each window voxel's 3x3x3 block in one go (_block27). Returns the voxels saved.
     """
@@ -1265,14 +1272,17 @@ def polish(ranks, pool, lo, hi, window, stats, live):
     best_x = np.zeros(window, np.int64)
     locb = np.zeros(64, np.uint8)  # the bytes of a window voxel's 3x3x3 block (_block27)
     gain = 0
+    span = slab * plane  # voxels per slab of the seeds' order
     if lo < hi:  # (the window body keeps the indentation it had inside the pass loop)
         for s in pool[lo:hi]:
             f = np.int64(flat[s])  # int64: pure Python (NUMBA_DISABLE_JIT) must not wrap
             if (f & 1) != 0 or (f & _DIRTY) == 0:
                 continue
             flat[s] = f & (255 ^ _DIRTY)
-            if (f & _COVERED) != 0:  # in a window solved without gain since it changed
-                continue
+            ts = s // span  # the seed's slab: its voxels are ts * span .. t1 - 1
+            t0 = ts * span
+            t1 = t0 + span
+            ks = (ts % phases) * n0 + ts  # the slab's rank in the order
             # the window: breadth-first over pool voxels
             flat[s] |= 1 << _LOC
             W[0] = s
@@ -1396,9 +1406,19 @@ def polish(ranks, pool, lo, hi, window, stats, live):
                     if (g & 1) == best_x[p]:  # changed: seeds again
                         flat[W[p]] = (g & (14 & (255 ^ _COVERED))) | (1 - best_x[p]) | _DIRTY
                 gain += c0 - best
-            else:
+            else:  # solved without gain: its voxels whose turn is still to come are done
                 for p in range(n):
-                    flat[W[p]] |= _COVERED
+                    u = W[p]
+                    g = np.int64(flat[u])
+                    if (g & _DIRTY) == 0:
+                        continue
+                    if t0 <= u < t1:
+                        ahead = u > s
+                    else:
+                        tu = u // span
+                        ahead = (tu % phases) * n0 + tu > ks
+                    if ahead:
+                        flat[u] = g & (255 ^ _DIRTY)
     return gain
 
 

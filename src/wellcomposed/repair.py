@@ -1,6 +1,8 @@
 """Repair binary and multi-label images so that they become well-composed (paper §5, §6)."""
 
+import heapq
 import secrets
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
@@ -11,7 +13,7 @@ from . import _descent_nb, _labels_nb, _repair_nb
 from ._labels import from_ranks, label_values, to_ranks
 from ._tables import CASE_NAMES
 from ._validation import as_volume, native_c_contiguous
-from .detection import _map_slabs, _n_threads, count_critical_labels
+from .detection import _map_slabs, _n_threads, _workers, count_critical_labels
 
 __all__ = [
     "METHODS",
@@ -500,6 +502,76 @@ def _polish_live(ranks, pool, slab, threads):
     return live
 
 
+_TASKS_LATEST_FIRST = False  # tests: _run_tasks takes the latest ready task first
+
+
+def _run_tasks(tasks, preds, threads):
+    """``tasks[i]()`` for every i, each once every task of ``preds[i]`` (indices below i) has
+    returned, on ``threads`` threads (the calling one and pool workers; the tasks release the
+    GIL), the earliest ready task first. Returns the results in task order. Tasks that read
+    what another writes must be ordered by ``preds`` (directly or through others): the results
+    are then those of one thread running them in order, whatever the threads. One thread:
+    in order (``_TASKS_LATEST_FIRST``: the latest ready task first, another order ``preds``
+    allows)."""
+    n = len(tasks)
+    out = [None] * n
+    n_threads = min(_n_threads(threads), n)
+    if n_threads <= 1 and not _TASKS_LATEST_FIRST:
+        for i in range(n):
+            out[i] = tasks[i]()
+        return out
+    sign = -1 if _TASKS_LATEST_FIRST else 1
+    waiting = [len(p) for p in preds]
+    after = [[] for _ in range(n)]
+    for i, p in enumerate(preds):
+        for j in p:
+            after[j].append(i)
+    ready = [sign * i for i in range(n) if waiting[i] == 0]
+    heapq.heapify(ready)
+    cond = threading.Condition()
+    left = [n]
+    errors = []
+
+    def drain():
+        while True:
+            with cond:
+                while not ready and left[0] and not errors:
+                    cond.wait()
+                if errors or not ready:
+                    return
+                i = sign * heapq.heappop(ready)
+            try:
+                r = tasks[i]()
+            except BaseException as exc:  # re-raised in the calling thread
+                with cond:
+                    errors.append(exc)
+                    cond.notify_all()
+                return
+            with cond:
+                out[i] = r
+                left[0] -= 1
+                for j in after[i]:
+                    waiting[j] -= 1
+                    if waiting[j] == 0:
+                        heapq.heappush(ready, sign * j)
+                cond.notify_all()
+
+    futures = [_workers(n_threads - 1).submit(drain) for _ in range(n_threads - 1)]
+    try:
+        drain()
+    finally:
+        with cond:
+            if left[0] and not errors:  # (an exception out of the calling thread's drain)
+                errors.append(None)
+            cond.notify_all()
+        for f in futures:  # one not started has nothing left to take; a running one returns
+            if not f.cancel():
+                f.result()
+    if errors and errors[0] is not None:
+        raise errors[0]
+    return out
+
+
 def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=None,
                     threads=None):
     """_descent_nb.polish's exact windows over ``pool`` (increasing linear indices): at most
@@ -510,45 +582,101 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
     _descent_nb.POLISH_SLAB): first every slab of phase 0 (slab t is in phase t % ``phases``),
     then phase 1, ..., each slab's seeds in pool order. The slabs of one phase are at least
     (phases - 1) * slab >= 2 * window - 1 planes apart, so none reads a voxel another writes
-    (see _descent_nb.polish): they run on ``threads`` threads (_map_slabs; the kernel releases
-    the GIL) and the result is that of one thread, in that order, whatever the threads. The
-    layout depends on the shape only; an image thinner than a slab has one. With a thinner
-    spacing (tests of the order) the slabs run one after another."""
+    (see _descent_nb.polish), and a slab's windows touch only the slabs within ``reach``
+    (below) of it. So the work is tasks, one per slab and pass (and one per slab for
+    polish_live, first), each waiting only for the earlier tasks it touches (_run_tasks):
+    they run on ``threads`` threads (the kernels release the GIL), the phases and passes
+    overlapping where the slabs are far enough apart, and the result is that of one thread,
+    in that order, whatever the threads. A slab's task in a pass after one where the slabs
+    within ``reach`` gained nothing has no seed (only windows with gain leave voxels to
+    revisit): it is skipped, and a pass without gain ends the polish as it would one pass
+    after another. The layout depends on the shape only; an image thinner than a slab has
+    one. With a thinner spacing (tests of the order) the tasks run in order on one thread."""
     slab = _descent_nb.POLISH_SLAB if slab is None else int(slab)
     phases = _descent_nb.POLISH_PHASES if phases is None else int(phases)
+    n0, n1, n2 = ranks.shape
     apart = (phases - 1) * slab >= 2 * window - 1
-    groups = _slab_groups(pool, ranks.shape, slab, phases, apart)
     if not apart:
         threads = 1
+    # slabs t, u whose seeds are closer than 2 * window - 1 planes: |t - u| <= reach
+    reach = -(-(2 * window - 2) // slab)
+    cuts = np.searchsorted(pool, np.arange(0, n0 + slab, slab, dtype=np.int64) * (n1 * n2))
+    bounds = {t: (int(cuts[t]), int(cuts[t + 1])) for t in range(len(cuts) - 1)
+              if cuts[t + 1] > cuts[t]}
+    # a phase's slabs: the most seeds first (the order does not matter when they are apart)
+    order = sorted(bounds, key=lambda t: bounds[t][0] - bounds[t][1]) if apart else sorted(bounds)
+    live, mark = _descent_nb.polish_live_arrays(ranks.size)
+    # polish_live's words of a slab's voxels lie in its planes and the one before (minus a
+    # row and a voxel): slabs two apart write disjoint words when those span 64 voxels
+    live_apart = (slab - 1) * n1 * n2 - n2 - 1 >= 64
+    tasks, preds = [], []
+    index = {}
 
-    def flags(mode):
-        _descent_nb.polish_flags(ranks, pool, 0, len(pool), mode)
+    def live_task(lo, hi):
+        return lambda: _descent_nb.polish_live(ranks, pool, lo, hi, live, mark) is None
 
-    def run(group):
-        part = [np.zeros(len(stats), np.int64) for _ in group]
+    for parity in (0, 1):  # the even slabs, then the odd ones
+        for t in order:
+            if t % 2 == parity:
+                index["L", t] = len(tasks)
+                tasks.append(live_task(*bounds[t]))
+                preds.append([index["L", u] for u in (t - 1, t + 1) if ("L", u) in index]
+                             if live_apart else list(range(len(tasks) - 1)))
+    part = {}
 
-        def work(t, lo, hi):
-            return _descent_nb.polish(ranks, pool, lo, hi, window, part[t], live)
+    def window_task(p, t):
+        lo, hi = bounds[t]
+        near = [index["W", p - 1, u] for u in range(t - reach, t + reach + 1)
+                if ("W", p - 1, u) in index]
+        st = part[p, t] = np.zeros(len(stats), np.int64)
 
-        gain = sum(_map_slabs(work, group, threads=threads, progress=None))
-        for p in part:
-            stats[0] += p[0]
-            stats[3:] += p[3:]
-        return gain
+        def work():
+            if p and not any(gains[k] for k in near):
+                return 0  # no seed: the slabs near it gained nothing in the pass before
+            return _descent_nb.polish(ranks, pool, lo, hi, window, st, live, slab, phases)
 
-    flags(0)
-    saved = 0
+        return work, near
+
+    for p in range(passes):
+        for phase in range(phases):
+            for t in order:
+                if t % phases != phase:
+                    continue
+                work, near = window_task(p, t)
+                before = [index["W", p, u] for u in range(t - reach, t + reach + 1)
+                          if ("W", p, u) in index]
+                if p == 0:
+                    before += [index["L", u] for u in range(t - reach - 1, t + reach + 2)
+                               if ("L", u) in index]
+                index["W", p, t] = len(tasks)
+                tasks.append(work)
+                preds.append(near + before)
+    gains = [0] * len(tasks)  # (the window tasks read their predecessors' gains)
+
+    def record(i, task):
+        def run():
+            gains[i] = task()
+            return gains[i]
+        return run
+
+    tasks = [record(i, task) for i, task in enumerate(tasks)]
+    if not apart:  # one after another
+        preds = [[i - 1] if i else [] for i in range(len(tasks))]
+    _descent_nb.polish_flags(ranks, pool, 0, len(pool), 0)
     try:
-        live = _polish_live(ranks, pool, slab, threads)  # what never changes in the passes
-        for _ in range(passes):
-            gain = sum(run(g) for g in groups)
-            flags(1)
-            saved += gain
-            stats[1] += 1
-            if gain == 0:
-                break
+        _run_tasks(tasks, preds, threads)
     finally:
-        flags(2)
+        _descent_nb.polish_flags(ranks, pool, 0, len(pool), 2)
+    saved = 0
+    for p in range(passes):
+        gain = sum(gains[index["W", p, t]] for t in bounds)
+        for t in bounds:
+            stats[0] += part[p, t][0]
+            stats[3:] += part[p, t][3:]
+        saved += gain
+        stats[1] += 1
+        if gain == 0:
+            break
     stats[2] += saved
     return saved
 
