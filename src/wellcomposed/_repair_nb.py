@@ -2054,29 +2054,72 @@ def change_box(a_flat, a_value, b_flat, b_value, dims, where, max_size, lo, hi):
     label that meets the box then lies in it, and every one outside it is unchanged, so
     label_intact on the box answers for the whole label. Returns 0 when no changed voxel holds
     the label (nothing of it changed), -1 when the box grew past ``max_size`` voxels, else 1."""
-    n0, n1, n2 = dims
-    m = 0
+    a_keys = np.empty(1, a_flat.dtype)
+    b_keys = np.empty(1, b_flat.dtype)
+    a_keys[0] = a_value
+    b_keys[0] = b_value
+    l2 = np.empty((1, 3), np.int64)
+    h2 = np.empty((1, 3), np.int64)
+    found = np.empty(1, np.int64)
+    change_boxes(a_flat, a_keys, b_flat, b_keys, dims, where, max_size, l2, h2, found)
     for t in range(3):
-        lo[t] = dims[t]
-        hi[t] = 0
+        lo[t] = l2[0, t]
+        hi[t] = h2[0, t]
+    return found[0]
+
+
+@njit(cache=True, nogil=True)
+def change_boxes(a_flat, a_keys, b_flat, b_keys, dims, where, max_size, lo, hi, found):
+    """change_box for several labels at once (label u: ``a_keys[u]`` in the input,
+    ``b_keys[u]`` in the output; its box in lo[u], hi[u], its answer in found[u]), with one
+    pass over ``where`` for all of them."""
+    n0, n1, n2 = dims
+    n_k = a_keys.shape[0]
+    m = np.zeros(n_k, np.int64)
+    for u in range(n_k):
+        for t in range(3):
+            lo[u, t] = dims[t]
+            hi[u, t] = 0
     for p in where:
-        if a_flat[p] == a_value or b_flat[p] == b_value:
-            m += 1
-            c0, c1, c2 = p // (n1 * n2), (p // n2) % n1, p % n2
-            if c0 < lo[0]:
-                lo[0] = c0
-            if c1 < lo[1]:
-                lo[1] = c1
-            if c2 < lo[2]:
-                lo[2] = c2
-            if c0 + 1 > hi[0]:
-                hi[0] = c0 + 1
-            if c1 + 1 > hi[1]:
-                hi[1] = c1 + 1
-            if c2 + 1 > hi[2]:
-                hi[2] = c2 + 1
-    if m == 0:
-        return 0
+        av = a_flat[p]
+        bv = b_flat[p]
+        c0 = -1
+        c1 = c2 = 0
+        for u in range(n_k):
+            if av == a_keys[u] or bv == b_keys[u]:
+                m[u] += 1
+                if c0 < 0:
+                    c0, c1, c2 = p // (n1 * n2), (p // n2) % n1, p % n2
+                if c0 < lo[u, 0]:
+                    lo[u, 0] = c0
+                if c1 < lo[u, 1]:
+                    lo[u, 1] = c1
+                if c2 < lo[u, 2]:
+                    lo[u, 2] = c2
+                if c0 + 1 > hi[u, 0]:
+                    hi[u, 0] = c0 + 1
+                if c1 + 1 > hi[u, 1]:
+                    hi[u, 1] = c1 + 1
+                if c2 + 1 > hi[u, 2]:
+                    hi[u, 2] = c2 + 1
+    l1 = np.empty(3, np.int64)
+    h1 = np.empty(3, np.int64)
+    for u in range(n_k):
+        if m[u] == 0:
+            found[u] = 0
+            continue
+        for t in range(3):
+            l1[t] = lo[u, t]
+            h1[t] = hi[u, t]
+        found[u] = _grow_box(a_flat, a_keys[u], b_flat, b_keys[u], dims, max_size, l1, h1)
+        for t in range(3):
+            lo[u, t] = l1[t]
+            hi[u, t] = h1[t]
+
+
+@njit(cache=True, nogil=True)
+def _grow_box(a_flat, a_value, b_flat, b_value, dims, max_size, lo, hi):
+    """change_box's box from the changed voxels' bounding box [lo, hi): -1 or 1 (see there)."""
     for t in range(3):
         lo[t] = max(lo[t] - 1, 0)
         hi[t] = min(hi[t] + 1, dims[t])

@@ -1202,14 +1202,14 @@ def _verify_breaks(breaks, image, ranks, flat, values, used, where):
         out_flat = out_flat.view(np.uint8)
     where = np.asarray(where, np.int64)
     labels = list(breaks)
-    boxes = []  # (found, lo, hi) per label: change_box is cheap next to label_intact
-    for label in labels:
-        value = vals[rank_of[label]]
-        lo = np.empty(3, np.int64)
-        hi = np.empty(3, np.int64)
-        found = _repair_nb.change_box(flat, value, out_flat, out_flat.dtype.type(value),
-                                      ranks.shape, where, _VERIFY_MAX, lo, hi)
-        boxes.append((found, lo, hi))
+    # (found, lo, hi) per label (_repair_nb.change_box), one pass over ``where`` for all
+    a_keys = np.array([vals[rank_of[label]] for label in labels], flat.dtype)
+    los = np.empty((len(labels), 3), np.int64)
+    his = np.empty((len(labels), 3), np.int64)
+    found = np.empty(len(labels), np.int64)
+    _repair_nb.change_boxes(flat, a_keys, out_flat, a_keys.astype(out_flat.dtype), ranks.shape,
+                            where, _VERIFY_MAX, los, his, found)
+    boxes = [(int(f), lo, hi) for f, lo, hi in zip(found, los, his)]
     # the boxes to check, biggest first, one per task on the scan's threads (the kernel is
     # nogil; each label's answer is its own, whatever the threads and the order they finish)
     todo = sorted((i for i, b in enumerate(boxes) if b[0] == 1),
