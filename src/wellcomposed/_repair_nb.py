@@ -1505,17 +1505,19 @@ def _input_partner(vol_flat, value, flat, rank, dims, seed, budget, visited, out
 
 
 @njit(cache=True, nogil=True)
-def _sort_pieces(size, seed, n):
-    """Sort size[:n] (and seed[:n] with it) in increasing order."""
+def _sort_pieces(size, seed, n, off):
+    """Sort size[:n] (and seed[:n] and off[:n] with it) in increasing order (stable)."""
     for u in range(1, n):
-        x, y = size[u], seed[u]
+        x, y, z = size[u], seed[u], off[u]
         w = u - 1
         while w >= 0 and size[w] > x:
             size[w + 1] = size[w]
             seed[w + 1] = seed[w]
+            off[w + 1] = off[w]
             w -= 1
         size[w + 1] = x
         seed[w + 1] = y
+        off[w + 1] = z
 
 
 #: the pieces of L that fix_splits looks at around an unsafe step: those within this many
@@ -1546,6 +1548,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
     seeds = np.empty(n_near, np.int64)
     g_seed = np.empty(n_near, np.int64)
     g_size = np.empty(n_near, np.int64)
+    g_off = np.empty(n_near, np.int64)
     flagged = np.empty(n_near * (budget + 2), np.int64)
     around = np.empty(26, np.int64)
     undo_at = np.empty(budget + 1, np.int64)
@@ -1571,6 +1574,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
             size = _fix_flood(flat, L, dims, s, budget, visited, comp)
             g_seed[n_g] = s
             g_size[n_g] = size
+            g_off[n_g] = n_f
             n_g += 1
             # left flagged (so that the other seeds of this piece are skipped) until all are seen
             for u in range(min(size, budget + 1)):
@@ -1578,10 +1582,10 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
                 n_f += 1
         for u in range(n_f):
             visited[flagged[u]] = 0
-        n_f = 0
         # smallest first: a piece is cut off while some voxel of L outside it was connected to
         # it in the input (so the last of two pieces, once the other is dissolved, stays)
-        _sort_pieces(g_size, g_seed, n_g)
+        _sort_pieces(g_size, g_seed, n_g, g_off)
+        grouped = n_moved  # the moves when the pieces were flooded (see below)
         for a in range(n_g):
             s = g_seed[a]
             if flat[s] != L:
@@ -1590,7 +1594,16 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
                 # too big (and still so: since the grouping, L only gained voxels, by bridges,
                 # or lost whole pieces of at most ``budget`` voxels): no second flood
                 continue
-            size = _fix_flood(flat, L, dims, s, budget, visited, comp)
+            if n_moved == grouped:
+                # nothing moved since the grouping's flood from s (a dissolution that fails is
+                # undone): the same flood, the same voxels in the same order (it met no other
+                # piece), so no second flood
+                size = g_size[a]
+                for u in range(size):
+                    comp[u] = flagged[g_off[a] + u]
+                    visited[comp[u]] = 1
+            else:
+                size = _fix_flood(flat, L, dims, s, budget, visited, comp)
             if size > budget:
                 for u in range(budget + 1):
                     visited[comp[u]] = 0
