@@ -893,7 +893,22 @@ the lead, load 1.8-2.5): tissue 1.94 / 2.18, parcellation(84) 1.55 / 1.45, Voron
 parcellation(200) 1.93 / 1.91. On the idle machine after merging all of session 5 (the lead's three runs, 19:45-19:50 UTC, load 0.8-1.0): tissue 1.86 / 1.87 / 1.91, parcellation(84) 1.55 / 1.45 / 1.66, Voronoi 1.85 / 1.80 / 1.85, parcellation(200) 1.85 / 1.88 / 1.84: the ≤ 2× target holds on every data set in every run, with a margin of 0.09 or more (this table is a fourth run). What is left: the kernel's keep_topology work (≈ 2.3× `paper`'s kernel), the fix-up on
 parcellation(200) (≈ 18 ms thread time: the `fix_splits` kernel 5.4, path bridges 6.5,
 `bridge_candidates` 2.6) and the report check on Voronoi (8-10 ms), all on one thread; ≤ 1.7×
-everywhere is not reached (only parcellation(84)).
+everywhere is not reached (only parcellation(84)). Session 7 (kt7; docs/benchmarks.md, "Session 7
+(kt7)"; the same output and stats on every data set, seeds 0-3, and on 150 random label images,
+against main): the report check's `label_intact` labels the runs along one axis by union-find
+instead of flooding voxel by voxel (about 4× faster: thread time of all its calls, Voronoi
+13.9 → 4.2 ms, parcellation(84) 6.0 → 2.3, parcellation(200) 4.5 → 1.9), and the boxes of every
+reported label come from one pass over the changed voxels, given up before reading the volume
+when the first box is already too big (the tissue's grey and white matter); the fix-up's
+volume-sized flags are lazily zeroed pages, the kernel's `demoted` flags one bit per voxel (each
+was a memset of the volume, up to 0.9 ms), its floods walk neighbours by offsets, a piece is not
+flooded twice when nothing moved, the path bridges find the piece's input component by one flood
+instead of scipy labelling, and the undo copy of the volume is made on the second core while the
+first pieces are looked at (fix-up on parcellation(200) 18.0 → 13.0 ms thread time). The caller's
+thread time of the whole call (same process, main interleaved, load 2.2): tissue 30.4 → 29.6 ms,
+parcellation(84) 53.5 → 51.3, Voronoi 67.2 → 61.8, parcellation(200) 71.6 → 65.7 (`paper` 16-36,
+unchanged). The `run` kernel's keep_topology work is not changed (18-25 ms, ≈ 2.3× `paper`'s
+kernel): it is now most of what is left everywhere, with the fix-up on parcellation(200).
 """
 
 #: the fix-up's path bridges: what they cost, measured by hand (2026-12-16, shared machine)

@@ -457,3 +457,29 @@ def test_report_check_does_not_depend_on_the_threads(monkeypatch):
             if label not in one.stats.topology_breaks:
                 assert split_or_new(a, one.image, label) is None, (case, label)
     assert several  # some repair had several labels to check
+
+
+def test_fix_splits_never_takes_part_of_a_big_piece_for_a_small_one():
+    """fix_splits floods the pieces of L around an unsafe step once, and skips a piece's second
+    flood when nothing moved since. A flood that stops early (a piece bigger than the budget)
+    leaves flags on part of it, and the next seed's flood of the same piece is cut short by
+    them: that flood must not stand for the piece. Here L is one U of 31 voxels (budget 20):
+    no piece is small, nothing may move (the fix-up reused the short flood once and bridged)."""
+    from wellcomposed import _repair_nb as r
+
+    ranks = np.full((9, 9, 40), 2, np.uint8)
+    ranks[0, 0, 0] = 0
+    ranks[4, 3, 2:17] = 1  # two arms along z, joined at z = 2
+    ranks[4, 5, 2:17] = 1
+    ranks[4, 4, 2] = 1
+    before = ranks.copy()
+    lin = np.ravel_multi_index((4, 4, 10), ranks.shape)  # between the arms, not of L
+    moved = np.empty(1000, np.int64)
+    visited = np.zeros(ranks.size, np.uint8)
+    left = np.empty(8, np.int64)
+    got = r.fix_splits(ranks, 3, np.zeros(3, np.uint8), np.ones(3, np.uint8),
+                       np.array([lin * 3 + 1], np.int64), before.reshape(-1),
+                       np.arange(3).astype(np.uint8), 20, moved, visited, left, False, 128)
+    assert tuple(got) == (0, 0, 0, 0)
+    np.testing.assert_array_equal(ranks, before)
+    assert not visited.any()

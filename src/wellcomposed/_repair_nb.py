@@ -1567,6 +1567,7 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
         # the pieces of L around lin: one seed and the size (up to budget + 1) of each
         n_g = 0
         n_f = 0
+        clean = True
         for a in range(n_s):
             s = seeds[a]
             if visited[s]:
@@ -1574,7 +1575,11 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
             size = _fix_flood(flat, L, dims, s, budget, visited, comp)
             g_seed[n_g] = s
             g_size[n_g] = size
-            g_off[n_g] = n_f
+            # the flood is the one from s alone unless a flood before it stopped early (its
+            # flags, left on part of a big piece, may have cut this one short): then -1
+            g_off[n_g] = n_f if clean else -1
+            if size > budget:
+                clean = False
             n_g += 1
             # left flagged (so that the other seeds of this piece are skipped) until all are seen
             for u in range(min(size, budget + 1)):
@@ -1594,10 +1599,10 @@ def fix_splits(ranks, n_ranks, frozen, topo, codes, vol_flat, values, budget, mo
                 # too big (and still so: since the grouping, L only gained voxels, by bridges,
                 # or lost whole pieces of at most ``budget`` voxels): no second flood
                 continue
-            if n_moved == grouped:
+            if n_moved == grouped and g_off[a] >= 0:
                 # nothing moved since the grouping's flood from s (a dissolution that fails is
-                # undone): the same flood, the same voxels in the same order (it met no other
-                # piece), so no second flood
+                # undone) and no flood before it stopped early: the same flood, the same voxels
+                # in the same order (it met no other piece), so no second flood
                 size = g_size[a]
                 for u in range(size):
                     comp[u] = flagged[g_off[a] + u]
