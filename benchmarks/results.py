@@ -894,8 +894,9 @@ parcellation(200) 1.93 / 1.91. On the idle machine after merging all of session 
 parcellation(200) (≈ 18 ms thread time: the `fix_splits` kernel 5.4, path bridges 6.5,
 `bridge_candidates` 2.6) and the report check on Voronoi (8-10 ms), all on one thread; ≤ 1.7×
 everywhere is not reached (only parcellation(84)). Session 7 (kt7; docs/benchmarks.md, "Session 7
-(kt7)"; the same output and stats on every data set, seeds 0-3, and on 150 random label images,
-against main): the report check's `label_intact` labels the runs along one axis by union-find
+(kt7)"; the same output and stats as main on every data set for `paper+keep`, seeds 0-3, and
+`greedy+keep` / `minimal+keep`, seeds 0-1, and on 120 random label images with all three): the
+report check's `label_intact` labels the runs along one axis by union-find
 instead of flooding voxel by voxel (about 4× faster: thread time of all its calls, Voronoi
 13.9 → 4.2 ms, parcellation(84) 6.0 → 2.3, parcellation(200) 4.5 → 1.9), and the boxes of every
 reported label come from one pass over the changed voxels, given up before reading the volume
@@ -908,7 +909,9 @@ first pieces are looked at (fix-up on parcellation(200) 18.0 → 13.0 ms thread 
 thread time of the whole call (same process, main interleaved, load 2.2): tissue 30.4 → 29.6 ms,
 parcellation(84) 53.5 → 51.3, Voronoi 67.2 → 61.8, parcellation(200) 71.6 → 65.7 (`paper` 16-36,
 unchanged). The `run` kernel's keep_topology work is not changed (18-25 ms, ≈ 2.3× `paper`'s
-kernel): it is now most of what is left everywhere, with the fix-up on parcellation(200).
+kernel): it is now most of what is left everywhere, with the fix-up on parcellation(200). The
+table above was re-run then on the shared machine (the load is in the section's header): its
+time column is not an idle measurement; ≤ 1.85× on the idle machine is still to be checked.
 """
 
 #: the fix-up's path bridges: what they cost, measured by hand (2026-12-16, shared machine)
