@@ -1720,17 +1720,54 @@ def prune_marks_near(mark, near, shape):
                         _set_mark(mark, u, 3)
 
 
+def _keeps_table():
+    """KEEPS18[ox]: bit x (word x // 64, bit x % 64) set when the 18-bit mask x of the block
+    planes ox and ox + 1 (bits 9 ox .. 9 ox + 17 of a 27-bit block mask, the centre bit
+    ignored) holds a critical configuration of its four cubes around the centre with the
+    centre out of the set: _through_centre(m, False) == 0 exactly when bit m & 0x3FFFF of
+    KEEPS18[0] and bit m >> 9 of KEEPS18[1] are both clear (the same SUB9 / THROUGH_CENTRE
+    lookups, made once for every mask; 64 KB)."""
+    nz = (THROUGH_CENTRE != 0).astype(np.uint8)
+    sub = SUB9.astype(np.uint8)
+    every = np.arange(512)
+    out = np.zeros((2, 512, 512), np.uint8)  # [ox, plane ox + 1 (hi), plane ox (lo)]
+    for ox in range(2):
+        lo = every & ~16 if ox == 1 else every  # the centre (bit 13) out of the set
+        hi = every & ~16 if ox == 0 else every
+        for sq in range(4):
+            code = sub[lo, sq][None, :] | (sub[hi, sq][:, None] << 2)
+            out[ox] |= np.take(nz[:, ox * 4 + sq], code)
+    return np.packbits(out.reshape(2, -1), axis=-1, bitorder="little").view(np.uint64)
+
+
+KEEPS18 = _keeps_table()
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _revert_ok(m):
+    """_through_centre(m, False) == 0 for a 27-bit block mask m (KEEPS18: two lookups)."""
+    a = m & 0x3FFFF
+    b = (m >> 9) & 0x3FFFF
+    return ((KEEPS18[0, a >> 6] >> np.uint64(a & 63)) | (KEEPS18[1, b >> 6] >> np.uint64(b & 63))
+            ) & _U1 == 0
+
+
 @njit(cache=True, nogil=True)
 def prune_grown_part(ranks, candidates, lo, hi, mark):
     """:func:`prune_grown`'s passes over ``candidates[lo:hi]`` only, until one makes no revert,
     the marks set beforehand (:func:`prune_marks`) and left as they are: a revert marks its
     neighbours (other parts' candidates too) to test again. Reads and writes the planes within
     2 of the part's (along axis 0; the marks: their bytes): parts 3 planes apart may run at
-    the same time (nogil; see repair._prune_grown). Returns the reverts."""
+    the same time (nogil; see repair._prune_grown). Returns the reverts.
+
+    The test: the voxel's 3x3x3 block read in one go (_block27, off the grid's border) and
+    _through_centre's count looked up at once (_revert_ok); ``ranks`` holds 0 and 1 only."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
     size = ranks.size
+    flat = ranks.reshape(-1)
     vals = np.empty(27, np.int64)
+    locb = np.zeros(64, np.uint8)
     reverts = 0
     again = True
     while again:
@@ -1740,20 +1777,27 @@ def prune_grown_part(ranks, candidates, lo, hi, mark):
             if _mark_of(mark, v) != 3:
                 continue
             _set_mark(mark, v, 2)
-            i = v // plane
-            j = (v // n2) % n1
-            k = v % n2
-            if ranks[i, j, k] != 0:
+            if flat[v] != 0:
                 continue
-            _block(ranks, i, j, k, vals)
-            if _through_centre(_mask27(vals, 0), False) == 0:
-                ranks[i, j, k] = 1
+            i = v // plane
+            r = v - i * plane
+            j = r // n2
+            k = r - j * n2
+            if 0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1:
+                _block27(flat, v, n2, plane, locb)
+                m = _compact27(_masks27(locb, 0)[2])  # rank 0 (no flag bits here)
+            else:
+                _block(ranks, i, j, k, vals)
+                m = _mask27(vals, 0)
+            if _revert_ok(m):
+                flat[v] = 1
                 reverts += 1
                 again = True
                 for a in range(-1, 2):
                     for b in range(-1, 2):
+                        w = v + a * plane + b * n2
                         for c in range(-1, 2):
-                            u = v + a * plane + b * n2 + c
+                            u = w + c
                             if 0 <= u < size and _mark_of(mark, u) == 2:
                                 _set_mark(mark, u, 3)
     return reverts

@@ -1,6 +1,8 @@
 """Repair binary and multi-label images so that they become well-composed (paper §5, §6)."""
 
+import heapq
 import secrets
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
@@ -11,7 +13,7 @@ from . import _descent_nb, _labels_nb, _repair_nb
 from ._labels import from_ranks, label_values, to_ranks
 from ._tables import CASE_NAMES
 from ._validation import as_volume, native_c_contiguous
-from .detection import _map_slabs, _n_threads, count_critical_labels
+from .detection import _map_slabs, _n_threads, _workers, count_critical_labels
 
 __all__ = [
     "METHODS",
@@ -307,6 +309,10 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
     order = np.argsort(owner, kind="stable")
     cuts = np.searchsorted(owner[order], np.arange(n_slabs + 1))
     pending = [[queue[order[cuts[t]:cuts[t + 1]]]] for t in range(n_slabs)]
+    n = min(_n_threads(threads), n_slabs)
+    if n > 1 and slab >= 2 and phases >= 2:
+        return _paper_flow(ranks, [p[0] for p in pending], seed, stats, progress, slab, phases,
+                           notch, n, reverse)
     sizes = [int(cuts[t + 1] - cuts[t]) for t in range(n_slabs)]  # items in pending[t]
     logs = []
     counted = _repair_nb.STUCK_ORIGIN  # the counters the kernel adds to: stats[:counted]
@@ -371,6 +377,149 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
                             sizes[u] += len(part)
         rnd += 1
     return np.concatenate(logs) if logs else np.empty(0, np.int64)
+
+
+def _paper_flow(ranks, initial, seed, stats, progress, slab, phases, notch, n_threads,
+                reverse):
+    """_paper_slabs on ``n_threads`` threads (the calling one included) without a barrier
+    between phases: the same result, stats and log as the phases one after another.
+
+    Slab t's run of round r is the task (t, step s = r * phases + t % phases). Only the
+    neighbour slabs t - 1 and t + 1 read or write what slab t does (slab >= 2 planes), and
+    its queue for step s is what they handed it at their steps between its steps s - phases
+    and s (in the order of those steps, then of the slabs, as the phases would hand it): so
+    the task may run as soon as both neighbours have done every step before s, whatever the
+    other slabs do. A slab whose queue is empty when its task is due skips it. The tasks are
+    taken lowest step first (then the biggest queue; ``reverse``: the last slab first), by
+    the first free thread; a thread with nothing to take waits for a task to end. The logs
+    are joined in (step, slab) order, as the phases join them. ``initial[t]``: slab t's
+    initial queue."""
+    n0, n1, n2 = ranks.shape
+    plane = n1 * n2
+    n_slabs = len(initial)
+    counted = _repair_nb.STUCK_ORIGIN
+    nxt = [t % phases for t in range(n_slabs)]  # the next step of each slab
+    inbox = [[(-1, t, q)] if len(q) else [] for t, q in enumerate(initial)]
+    items = [len(q) for q in initial]  # in inbox[t]
+    queued = [False] * n_slabs  # in ``ready``
+    ready = []  # heap of (step, -items, +-slab)
+    busy = {}  # slab -> its task's (head, tail, ...) state, while it runs
+    logs = []  # (step, slab, log)
+    total = [sum(items)]
+    failed = []
+    cond = threading.Condition()
+
+    def settle(todo):  # under cond: due tasks to ``ready``, empty ones skipped
+        while todo:
+            t = todo.pop()
+            if queued[t] or t in busy:
+                continue
+            s = nxt[t]
+            if (t > 0 and nxt[t - 1] <= s) or (t + 1 < n_slabs and nxt[t + 1] <= s):
+                continue
+            if items[t]:
+                heapq.heappush(ready, (s, -items[t], -t if reverse else t))
+                queued[t] = True
+            elif total[0] or busy:  # nothing left anywhere: the phase is over
+                nxt[t] = s + phases
+                todo.extend(u for u in (t - 1, t, t + 1) if 0 <= u < n_slabs)
+
+    def take():
+        with cond:
+            while not failed:
+                if ready:
+                    s, _, t = heapq.heappop(ready)
+                    t = abs(t)
+                    queued[t] = False
+                    parts = sorted(inbox[t], key=lambda x: (x[0], x[1]))
+                    inbox[t] = []
+                    total[0] -= items[t]
+                    items[t] = 0
+                    busy[t] = None
+                    return t, s, [x[2] for x in parts]
+                if not busy:
+                    return None
+                cond.wait()
+            return None
+
+    def run(t, s, parts, main):
+        n = sum(len(x) for x in parts)
+        q = np.empty(n + max(64, n), np.int64)
+        np.concatenate(parts, out=q[:n])
+        ht = np.array([0, n, 0, 0], np.int64)
+        out = np.empty(256, np.int64)
+        log = np.empty(256, np.int64)
+        rng = np.array([_repair_nb.slab_stream(seed, t, s // phases)], np.uint64)
+        st = np.zeros(_repair_nb.N_STATS, np.int64)
+        st[_repair_nb.STUCK_ORIGIN] = -1
+        busy[t] = ht
+        lo = t * slab
+        while True:
+            done, q, out, log = _repair_nb.run_slab(ranks, lo, lo + slab, q, ht, out, log, rng,
+                                                    st, _BATCH_POPS, notch)
+            if st[_repair_nb.STUCK_ORIGIN] >= 0:  # pragma: no cover - needs locks
+                raise RuntimeError("the binary paper phase met a configuration it cannot "
+                                   "repair")
+            with cond:
+                stats[:counted] += st[:counted]
+            st[:counted] = 0
+            if done or failed:
+                break
+            if main and progress is not None:
+                ask()
+        out = out[:ht[2]]
+        below = out < lo * plane
+        with cond:
+            logs.append((s, t, log[:ht[3]]))
+            for u, part in ((t - 1, out[below]), (t + 1, out[~below])):
+                if len(part):
+                    u = min(max(u, 0), n_slabs - 1)
+                    inbox[u].append((s, t, part))
+                    items[u] += len(part)
+                    total[0] += len(part)
+            del busy[t]
+            nxt[t] = s + phases
+            settle([u for u in (t - 1, t, t + 1) if 0 <= u < n_slabs])
+            cond.notify_all()
+        if main and progress is not None:
+            ask()
+
+    def ask():
+        with cond:
+            pops = int(stats[_repair_nb.POPS])
+            remaining = total[0] + sum(int(h[1] - h[0] + h[2]) for h in busy.values()
+                                       if h is not None)
+        if progress(pops, pops + remaining) is False:
+            raise RepairCancelled("repair cancelled by the progress callback")
+
+    def loop(main):
+        try:
+            while True:
+                task = take()
+                if task is None:
+                    return
+                run(*task, main)
+        except BaseException as exc:
+            with cond:
+                failed.append(exc)
+                cond.notify_all()
+            if main:
+                raise
+
+    with cond:
+        settle(list(range(n_slabs)))
+    pool = _workers(n_threads - 1)
+    futures = [pool.submit(loop, False) for _ in range(n_threads - 1)]
+    try:
+        loop(True)
+    finally:
+        for f in futures:
+            if not f.cancel():
+                f.result()
+    if failed:
+        raise failed[0]
+    logs.sort(key=lambda x: (x[0], x[1]))
+    return np.concatenate([x[2] for x in logs]) if logs else np.empty(0, np.int64)
 
 
 def _union(a, b):
