@@ -653,13 +653,9 @@ def test_sorted_union_is_the_union_of_sorted_indices(n):
 @pytest.mark.parametrize("n", [0, 5, 400, 3000])
 def test_bits_union_and_interior_are_the_sorted_union(n):
     # the polish's index sets from one scratch bit per voxel (_descent_nb.bits_union, the
-    # border left out by _descent_nb.interior) and repair._sorted_distinct (numpy's sort for
-    # few values, the bits for many: both paths): np.union1d, the scratch zero again
-    import importlib
-
+    # border left out by _descent_nb.interior; bits_with): np.union1d, the scratch zero again
     from wellcomposed import _descent_nb
 
-    repair_mod = importlib.import_module("wellcomposed.repair")
     shape = (6, 7, 70)
     size = int(np.prod(shape))
     rng = np.random.default_rng(n)
@@ -672,8 +668,9 @@ def test_bits_union_and_interior_are_the_sorted_union(n):
     i, j, k = np.unravel_index(got, shape)
     off = (i > 0) & (i < 5) & (j > 0) & (j < 6) & (k > 0) & (k < 69)
     assert np.array_equal(_descent_nb.interior(got, shape), got[off])
-    got = repair_mod._sorted_distinct(a, bits)
-    assert np.array_equal(got, np.unique(a)) and got.dtype == np.int64
+    np.bitwise_or.at(bits, b >> 6, np.left_shift(np.uint64(1), (b & 63).astype(np.uint64)))
+    got = _descent_nb.bits_with(bits, a, len(b))
+    assert np.array_equal(got, np.union1d(a, b)) and got.dtype == np.int64
     assert not bits.any()
 
 

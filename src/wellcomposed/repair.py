@@ -269,6 +269,8 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
 PAPER_SLAB = 12
 PAPER_PHASES = 2
 PAPER_NOTCH = True  # the rule's ties: most face neighbours in the set first (_choose_notch)
+PAPER_FLOW = True  # on 2+ threads, no barrier between the phases (_paper_flow)
+_PAPER_INLINE = 1024  # a phase's queues hold fewer: its slabs on the calling thread
 
 
 def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None, notch=None,
@@ -305,15 +307,11 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
     n_slabs = max(1, -(-n0 // slab))
     if (phases - 1) * slab < 2:
         threads = 1
-    owner = np.minimum(np.asarray(queue, np.int64) // (plane * slab), n_slabs - 1)
-    order = np.argsort(owner, kind="stable")
-    cuts = np.searchsorted(owner[order], np.arange(n_slabs + 1))
-    pending = [[queue[order[cuts[t]:cuts[t + 1]]]] for t in range(n_slabs)]
     n = min(_n_threads(threads), n_slabs)
-    if n > 1 and slab >= 2 and phases >= 2:
-        return _paper_flow(ranks, [p[0] for p in pending], seed, stats, progress, slab, phases,
-                           notch, n, reverse)
-    sizes = [int(cuts[t + 1] - cuts[t]) for t in range(n_slabs)]  # items in pending[t]
+    if n > 1 and slab >= 2 and phases >= 2 and PAPER_FLOW:
+        return _paper_flow(ranks, queue, seed, stats, progress, slab, phases, notch, n, reverse)
+    pending = [[q] for q in _slab_queues(queue, n_slabs, plane * slab)]
+    sizes = [len(p[0]) for p in pending]  # items in pending[t]
     logs = []
     counted = _repair_nb.STUCK_ORIGIN  # the counters the kernel adds to: stats[:counted]
     rnd = 0
@@ -345,10 +343,13 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
                 state[t][0], state[t][2], state[t][3] = q, out, log
                 return done
 
+            # a phase of few pops: on the calling thread (a hand-off costs more)
+            few = sum(sizes_in) < _PAPER_INLINE if (sizes_in := [int(state[t][1][1])
+                                                                 for t in active]) else True
             while active:
                 budget = max(1, _BATCH_POPS // len(active))
-                finished = _map_slabs(work, [(t, t) for t in active], threads=threads,
-                                      progress=None)
+                finished = _map_slabs(work, [(t, t) for t in active],
+                                      threads=1 if few else threads, progress=None)
                 for t in active:
                     st = state[t][5]
                     if st[_repair_nb.STUCK_ORIGIN] >= 0:  # pragma: no cover - needs locks
@@ -379,7 +380,21 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
     return np.concatenate(logs) if logs else np.empty(0, np.int64)
 
 
-def _paper_flow(ranks, initial, seed, stats, progress, slab, phases, notch, n_threads,
+def _slab_queues(queue, n_slabs, size):
+    """``queue`` (linear indices) cut by slab (slab t: the indices in [t * size, (t + 1) *
+    size), the last one also those above), each part in queue order."""
+    queue = np.asarray(queue, np.int64)
+    if len(queue) < 2 or (queue[1:] >= queue[:-1]).all():  # the scan's queue: no sort needed
+        cuts = np.searchsorted(queue, np.arange(n_slabs + 1, dtype=np.int64) * size)
+        cuts[-1] = len(queue)
+        return [queue[cuts[t]:cuts[t + 1]] for t in range(n_slabs)]
+    owner = np.minimum(queue // size, n_slabs - 1)
+    order = np.argsort(owner, kind="stable")
+    cuts = np.searchsorted(owner[order], np.arange(n_slabs + 1))
+    return [queue[order[cuts[t]:cuts[t + 1]]] for t in range(n_slabs)]
+
+
+def _paper_flow(ranks, queue, seed, stats, progress, slab, phases, notch, n_threads,
                 reverse):
     """_paper_slabs on ``n_threads`` threads (the calling one included) without a barrier
     between phases: the same result, stats and log as the phases one after another.
@@ -392,20 +407,20 @@ def _paper_flow(ranks, initial, seed, stats, progress, slab, phases, notch, n_th
     other slabs do. A slab whose queue is empty when its task is due skips it. The tasks are
     taken lowest step first (then the biggest queue; ``reverse``: the last slab first), by
     the first free thread; a thread with nothing to take waits for a task to end. The logs
-    are joined in (step, slab) order, as the phases join them. ``initial[t]``: slab t's
-    initial queue."""
+    are joined in (step, slab) order, as the phases join them. The other threads are asked
+    first, so that their wake-up overlaps the cutting of ``queue`` by slab."""
     n0, n1, n2 = ranks.shape
     plane = n1 * n2
-    n_slabs = len(initial)
+    n_slabs = max(1, -(-n0 // slab))
     counted = _repair_nb.STUCK_ORIGIN
     nxt = [t % phases for t in range(n_slabs)]  # the next step of each slab
-    inbox = [[(-1, t, q)] if len(q) else [] for t, q in enumerate(initial)]
-    items = [len(q) for q in initial]  # in inbox[t]
+    inbox = [[] for _ in range(n_slabs)]  # (step, slab, part) handed to each slab
+    items = [0] * n_slabs  # in inbox[t]
     queued = [False] * n_slabs  # in ``ready``
     ready = []  # heap of (step, -items, +-slab)
-    busy = {}  # slab -> its task's (head, tail, ...) state, while it runs
-    logs = []  # (step, slab, log)
-    total = [sum(items)]
+    busy = {None: None}  # slab -> its task's (head, tail, ...) state, while it runs; None:
+    logs = []  # (step, slab, log)                   the set-up, until the tasks are known
+    total = [0]
     failed = []
     cond = threading.Condition()
 
@@ -506,11 +521,21 @@ def _paper_flow(ranks, initial, seed, stats, progress, slab, phases, notch, n_th
             if main:
                 raise
 
-    with cond:
-        settle(list(range(n_slabs)))
     pool = _workers(n_threads - 1)
     futures = [pool.submit(loop, False) for _ in range(n_threads - 1)]
     try:
+        try:
+            initial = _slab_queues(queue, n_slabs, plane * slab)
+        finally:  # (on an error too: the other threads then stop)
+            with cond:
+                for t, q in enumerate(initial if "initial" in locals() else ()):
+                    if len(q):
+                        inbox[t].append((-1, t, q))
+                        items[t] = len(q)
+                        total[0] += len(q)
+                del busy[None]
+                settle(list(range(n_slabs)))
+                cond.notify_all()
         loop(True)
     finally:
         for f in futures:
@@ -702,18 +727,6 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
     return saved
 
 
-def _sorted_distinct(values, bits):
-    """The distinct ``values`` (linear indices) in increasing order: numpy's sort when they
-    are fewer than the words of ``bits`` (a zero scratch bit per voxel, see
-    _descent_nb.bits_union), else the bits."""
-    if len(values) >= len(bits):
-        return _descent_nb.bits_union(values, values[:0], bits)
-    out = np.sort(values)
-    if len(out) > 1 and not (out[1:] != out[:-1]).all():
-        out = out[np.concatenate(([True], out[1:] != out[:-1]))]
-    return out
-
-
 def _polish(ranks, crit, log, stats, lazy):
     """The end of "greedy" on two ranks (no locks, no topology options), after the paper's
     phase: the prune (_prune_grown: every voxel the phase logged was of rank 1 and
@@ -723,12 +736,14 @@ def _polish(ranks, crit, log, stats, lazy):
     only the candidates next to a voxel the windows changed (the others failed the first
     prune's test with the block they have). ``crit``: (the first set, one bit per voxel, see
     _descent_nb.bits_union; how many). Returns what _run returns; the stats gain POLISHED
-    (see _make_stats). The sorted index sets come from the bits or numpy's sort."""
+    (see _make_stats). The sorted index sets come from the bits."""
     bits, n_crit = crit
     # every voxel that may differ from the input at the end (a crit voxel on the border that
     # the phase did not change keeps rank 1: the windows change pool voxels only)
     every = _descent_nb.bits_with(bits, log, n_crit)
-    moved = _sorted_distinct(log, bits)
+    # the voxels the phase changed, each once, in order: those of ``every`` of rank 0 now
+    # (every voxel there was of rank 1 in the input, and the phase only grows rank 0)
+    moved = _descent_nb.rank0_at(every, ranks)
     mark = np.zeros((ranks.size + 3) // 4, np.uint8)  # the prunes' (two bits per voxel)
     stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
