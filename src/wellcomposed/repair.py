@@ -269,7 +269,6 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
 PAPER_SLAB = 12
 PAPER_PHASES = 2
 PAPER_NOTCH = True  # the rule's ties: most face neighbours in the set first (_choose_notch)
-PAPER_FLOW = True  # on 2+ threads, no barrier between the phases (_paper_flow)
 _PAPER_INLINE = 1024  # a phase's queues hold fewer: its slabs on the calling thread
 
 
@@ -288,8 +287,10 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
 
     When (phases - 1) * slab >= 2, the slabs of one phase are far enough apart that none reads
     a voxel another writes: they run on ``threads`` threads (_map_slabs; the kernel releases
-    the GIL) and the result is that of one thread in that order, whatever the threads or the
-    order the slabs of a phase run in (``reverse``: the last first, for tests). The layout
+    the GIL; a phase whose queues hold fewer than _PAPER_INLINE origins on the calling thread,
+    a hand-off to another costs more) and the result is that of one thread in that order,
+    whatever the threads or the order the slabs of a phase run in (``reverse``: the last
+    first, for tests). The layout
     depends on the shape only; without ``notch``, an image of one slab is the serial phase
     exactly (slab 0, round 0 has the seed's own stream). It ends: every push is a
     configuration created, at most four per origin (§5), and a round with a queue not empty
@@ -307,9 +308,6 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
     n_slabs = max(1, -(-n0 // slab))
     if (phases - 1) * slab < 2:
         threads = 1
-    n = min(_n_threads(threads), n_slabs)
-    if n > 1 and slab >= 2 and phases >= 2 and PAPER_FLOW:
-        return _paper_flow(ranks, queue, seed, stats, progress, slab, phases, notch, n, reverse)
     pending = [[q] for q in _slab_queues(queue, n_slabs, plane * slab)]
     sizes = [len(p[0]) for p in pending]  # items in pending[t]
     logs = []
@@ -344,8 +342,7 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
                 return done
 
             # a phase of few pops: on the calling thread (a hand-off costs more)
-            few = sum(sizes_in) < _PAPER_INLINE if (sizes_in := [int(state[t][1][1])
-                                                                 for t in active]) else True
+            few = sum(int(state[t][1][1]) for t in active) < _PAPER_INLINE
             while active:
                 budget = max(1, _BATCH_POPS // len(active))
                 finished = _map_slabs(work, [(t, t) for t in active],
@@ -392,159 +389,6 @@ def _slab_queues(queue, n_slabs, size):
     order = np.argsort(owner, kind="stable")
     cuts = np.searchsorted(owner[order], np.arange(n_slabs + 1))
     return [queue[order[cuts[t]:cuts[t + 1]]] for t in range(n_slabs)]
-
-
-def _paper_flow(ranks, queue, seed, stats, progress, slab, phases, notch, n_threads,
-                reverse):
-    """_paper_slabs on ``n_threads`` threads (the calling one included) without a barrier
-    between phases: the same result, stats and log as the phases one after another.
-
-    Slab t's run of round r is the task (t, step s = r * phases + t % phases). Only the
-    neighbour slabs t - 1 and t + 1 read or write what slab t does (slab >= 2 planes), and
-    its queue for step s is what they handed it at their steps between its steps s - phases
-    and s (in the order of those steps, then of the slabs, as the phases would hand it): so
-    the task may run as soon as both neighbours have done every step before s, whatever the
-    other slabs do. A slab whose queue is empty when its task is due skips it. The tasks are
-    taken lowest step first (then the biggest queue; ``reverse``: the last slab first), by
-    the first free thread; a thread with nothing to take waits for a task to end. The logs
-    are joined in (step, slab) order, as the phases join them. The other threads are asked
-    first, so that their wake-up overlaps the cutting of ``queue`` by slab."""
-    n0, n1, n2 = ranks.shape
-    plane = n1 * n2
-    n_slabs = max(1, -(-n0 // slab))
-    counted = _repair_nb.STUCK_ORIGIN
-    nxt = [t % phases for t in range(n_slabs)]  # the next step of each slab
-    inbox = [[] for _ in range(n_slabs)]  # (step, slab, part) handed to each slab
-    items = [0] * n_slabs  # in inbox[t]
-    queued = [False] * n_slabs  # in ``ready``
-    ready = []  # heap of (step, -items, +-slab)
-    busy = {None: None}  # slab -> its task's (head, tail, ...) state, while it runs; None:
-    logs = []  # (step, slab, log)                   the set-up, until the tasks are known
-    total = [0]
-    failed = []
-    cond = threading.Condition()
-
-    def settle(todo):  # under cond: due tasks to ``ready``, empty ones skipped
-        while todo:
-            t = todo.pop()
-            if queued[t] or t in busy:
-                continue
-            s = nxt[t]
-            if (t > 0 and nxt[t - 1] <= s) or (t + 1 < n_slabs and nxt[t + 1] <= s):
-                continue
-            if items[t]:
-                heapq.heappush(ready, (s, -items[t], -t if reverse else t))
-                queued[t] = True
-            elif total[0] or busy:  # nothing left anywhere: the phase is over
-                nxt[t] = s + phases
-                todo.extend(u for u in (t - 1, t, t + 1) if 0 <= u < n_slabs)
-
-    def take():
-        with cond:
-            while not failed:
-                if ready:
-                    s, _, t = heapq.heappop(ready)
-                    t = abs(t)
-                    queued[t] = False
-                    parts = sorted(inbox[t], key=lambda x: (x[0], x[1]))
-                    inbox[t] = []
-                    total[0] -= items[t]
-                    items[t] = 0
-                    busy[t] = None
-                    return t, s, [x[2] for x in parts]
-                if not busy:
-                    return None
-                cond.wait()
-            return None
-
-    def run(t, s, parts, main):
-        n = sum(len(x) for x in parts)
-        q = np.empty(n + max(64, n), np.int64)
-        np.concatenate(parts, out=q[:n])
-        ht = np.array([0, n, 0, 0], np.int64)
-        out = np.empty(256, np.int64)
-        log = np.empty(256, np.int64)
-        rng = np.array([_repair_nb.slab_stream(seed, t, s // phases)], np.uint64)
-        st = np.zeros(_repair_nb.N_STATS, np.int64)
-        st[_repair_nb.STUCK_ORIGIN] = -1
-        busy[t] = ht
-        lo = t * slab
-        while True:
-            done, q, out, log = _repair_nb.run_slab(ranks, lo, lo + slab, q, ht, out, log, rng,
-                                                    st, _BATCH_POPS, notch)
-            if st[_repair_nb.STUCK_ORIGIN] >= 0:  # pragma: no cover - needs locks
-                raise RuntimeError("the binary paper phase met a configuration it cannot "
-                                   "repair")
-            with cond:
-                stats[:counted] += st[:counted]
-            st[:counted] = 0
-            if done or failed:
-                break
-            if main and progress is not None:
-                ask()
-        out = out[:ht[2]]
-        below = out < lo * plane
-        with cond:
-            logs.append((s, t, log[:ht[3]]))
-            for u, part in ((t - 1, out[below]), (t + 1, out[~below])):
-                if len(part):
-                    u = min(max(u, 0), n_slabs - 1)
-                    inbox[u].append((s, t, part))
-                    items[u] += len(part)
-                    total[0] += len(part)
-            del busy[t]
-            nxt[t] = s + phases
-            settle([u for u in (t - 1, t, t + 1) if 0 <= u < n_slabs])
-            cond.notify_all()
-        if main and progress is not None:
-            ask()
-
-    def ask():
-        with cond:
-            pops = int(stats[_repair_nb.POPS])
-            remaining = total[0] + sum(int(h[1] - h[0] + h[2]) for h in busy.values()
-                                       if h is not None)
-        if progress(pops, pops + remaining) is False:
-            raise RepairCancelled("repair cancelled by the progress callback")
-
-    def loop(main):
-        try:
-            while True:
-                task = take()
-                if task is None:
-                    return
-                run(*task, main)
-        except BaseException as exc:
-            with cond:
-                failed.append(exc)
-                cond.notify_all()
-            if main:
-                raise
-
-    pool = _workers(n_threads - 1)
-    futures = [pool.submit(loop, False) for _ in range(n_threads - 1)]
-    try:
-        try:
-            initial = _slab_queues(queue, n_slabs, plane * slab)
-        finally:  # (on an error too: the other threads then stop)
-            with cond:
-                for t, q in enumerate(initial if "initial" in locals() else ()):
-                    if len(q):
-                        inbox[t].append((-1, t, q))
-                        items[t] = len(q)
-                        total[0] += len(q)
-                del busy[None]
-                settle(list(range(n_slabs)))
-                cond.notify_all()
-        loop(True)
-    finally:
-        for f in futures:
-            if not f.cancel():
-                f.result()
-    if failed:
-        raise failed[0]
-    logs.sort(key=lambda x: (x[0], x[1]))
-    return np.concatenate([x[2] for x in logs]) if logs else np.empty(0, np.int64)
 
 
 def _union(a, b):
