@@ -672,6 +672,13 @@ def test_bits_union_and_interior_are_the_sorted_union(n):
     got = _descent_nb.bits_with(bits, a, len(b))
     assert np.array_equal(got, np.union1d(a, b)) and got.dtype == np.int64
     assert not bits.any()
+    # bits_sets: bits_with, and from the same pass interior and rank0_at
+    ranks = (rng.random(shape) < 0.5).astype(np.uint8)
+    np.bitwise_or.at(bits, b >> 6, np.left_shift(np.uint64(1), (b & 63).astype(np.uint64)))
+    every, pool, moved = _descent_nb.bits_sets(bits, a, len(b), ranks)
+    assert np.array_equal(every, got) and not bits.any()
+    assert np.array_equal(pool, _descent_nb.interior(got, shape))
+    assert np.array_equal(moved, got[ranks.reshape(-1)[got] == 0])
 
 
 @pytest.mark.parametrize("slab", [2, 3, 15])

@@ -1624,6 +1624,47 @@ def bits_with(bits, a, n):
 
 
 @njit(cache=True, nogil=True)
+def bits_sets(bits, a, n, ranks):
+    """(every, pool, moved): ``every`` = :func:`bits_with` (bits, a, n), and from the same pass
+    over the bits ``pool`` = :func:`interior` (every, ranks.shape) and ``moved`` =
+    :func:`rank0_at` (every, ranks); ``bits`` is zero again on return."""
+    for v in a:
+        bits[v >> 6] |= _U1 << np.uint64(v & 63)
+    n0, n1, n2 = ranks.shape
+    flat = ranks.reshape(-1)
+    m = n + a.shape[0]
+    every = np.empty(m, np.int64)
+    pool = np.empty(m, np.int64)
+    moved = np.empty(m, np.int64)
+    n_every = n_pool = n_moved = 0
+    row_lo = 0
+    row_end = -1
+    ok = False
+    for w in range(bits.shape[0]):
+        x = bits[w]
+        if x == 0:
+            continue
+        bits[w] = 0
+        while x != 0:
+            v = 64 * w + _cttz(x)
+            x &= x - _U1
+            every[n_every] = v
+            n_every += 1
+            moved[n_moved] = v
+            n_moved += flat[v] == 0
+            if v >= row_end:  # a new grid row (v increases): one division per row
+                r = v // n2
+                row_lo = r * n2
+                row_end = row_lo + n2
+                i = r // n1
+                j = r - i * n1
+                ok = 0 < i < n0 - 1 and 0 < j < n1 - 1
+            pool[n_pool] = v
+            n_pool += ok and 0 < v - row_lo < n2 - 1
+    return every[:n_every], pool[:n_pool], moved[:n_moved]
+
+
+@njit(cache=True, nogil=True)
 def rank0_at(indices, ranks):
     """The ``indices`` (linear) of the voxels of rank 0, in order (one pass, no branch)."""
     flat = ranks.reshape(-1)

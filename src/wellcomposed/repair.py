@@ -710,14 +710,13 @@ def _polish(ranks, crit, log, stats, lazy):
     bits, n_crit = crit
     # every voxel that may differ from the input at the end (a crit voxel on the border that
     # the phase did not change keeps rank 1: the windows change pool voxels only)
-    every = _descent_nb.bits_with(bits, log, n_crit)
-    # the voxels the phase changed, each once, in order: those of ``every`` of rank 0 now
-    # (every voxel there was of rank 1 in the input, and the phase only grows rank 0)
-    moved = _descent_nb.rank0_at(every, ranks)
+    # and, from the same pass over the bits, the pool (those off the border) and the voxels
+    # the phase changed, each once, in order: those of ``every`` of rank 0 now (every voxel
+    # there was of rank 1 in the input, and the phase only grows rank 0)
+    every, pool, moved = _descent_nb.bits_sets(bits, log, n_crit, ranks)
     mark = np.zeros((ranks.size + 3) // 4, np.uint8)  # the prunes' (two bits per voxel)
     stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
-    pool = _descent_nb.interior(every, ranks.shape)
     before = ranks.reshape(-1)[pool]
     pstats = np.zeros(3, np.int64)
     stats[-1] = _polish_windows(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
