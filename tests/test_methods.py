@@ -494,6 +494,27 @@ def test_greedy_is_the_optimum_on_tiny_images():
         assert g.stats.changed == x.stats.changed
 
 
+def test_prune_test_table_is_through_centre():
+    # the prune's revert test by two KEEPS18 look-ups is _through_centre(m, False) == 0, on
+    # random 27-bit block masks of every density and on every mask of the two planes that one
+    # look-up reads with the third plane empty or full
+    from wellcomposed import _descent_nb
+
+    rng = np.random.default_rng(7)
+    masks = [int(m) for m in rng.integers(0, 1 << 27, 6000)]
+    for p in (0.1, 0.3, 0.7, 0.9):
+        bits = rng.random((3000, 27)) < p
+        masks += [int(m) for m in (bits * (1 << np.arange(27))).sum(axis=1)]
+    low = np.arange(1 << 18)
+    for third in (0, 511):
+        masks += [int(m) for m in rng.choice(low, 3000) | (third << 18)]
+        masks += [int(m) for m in (rng.choice(low, 3000) << 9) | third]
+    got = [_descent_nb._revert_ok(m) for m in masks]
+    want = [_descent_nb._through_centre(m, False) == 0 for m in masks]
+    assert got == want
+    assert 0.05 < np.mean(want) < 0.95  # both outcomes are exercised
+
+
 @pytest.mark.parametrize("density", [0.1, 0.3, 0.5, 0.7])
 def test_prune_grown_is_the_prune_of_a_grown_image(density):
     # prune_grown (no copy of the input; later passes re-test only the voxels next to an undo)

@@ -74,6 +74,30 @@ def _noisy(shape, density, seed):
     return np.random.default_rng(seed).random(shape) < density
 
 
+@pytest.mark.parametrize("inline", [0, 10**9])
+def test_small_phases_on_the_calling_thread_do_not_change_the_result(monkeypatch, inline):
+    # a phase whose queues hold fewer than _PAPER_INLINE origins runs on the calling thread:
+    # none so (0) or every phase so (10**9), on 1 and 2 threads, is the default's result
+    mask = _noisy((61, 23, 19), 0.4, seed=3)
+    want = _phase(mask, 5, threads=1)
+    monkeypatch.setattr(repair_mod, "_PAPER_INLINE", inline)
+    for threads in (1, 2):
+        got = _phase(mask, 5, threads=threads)
+        assert all(np.array_equal(a, b) for a, b in zip(got, want)), (inline, threads)
+
+
+def test_slab_queues_cut_sorted_and_unsorted_queues_alike():
+    # _slab_queues: the scan's increasing queue by searchsorted, any other by a stable sort
+    rng = np.random.default_rng(1)
+    queue = np.sort(rng.choice(5000, 700, replace=False)).astype(np.int64)
+    for q in (queue, rng.permutation(queue), queue[:0], queue[:1]):
+        parts = repair_mod._slab_queues(q, 7, 600)
+        assert len(parts) == 7
+        for t, part in enumerate(parts):
+            hi = np.inf if t == 6 else (t + 1) * 600
+            assert np.array_equal(part, q[(q >= t * 600) & (q < hi)])
+
+
 @pytest.mark.parametrize("slab, phases", [(2, 2), (5, 2), (12, 2), (4, 3)])
 def test_threads_and_slab_order_do_not_change_the_result(slab, phases):
     mask = _noisy((61, 23, 19), 0.4, seed=slab)
