@@ -290,11 +290,10 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
     the GIL; a phase whose queues hold fewer than _PAPER_INLINE origins on the calling thread,
     a hand-off to another costs more) and the result is that of one thread in that order,
     whatever the threads or the order the slabs of a phase run in (``reverse``: the last
-    first, for tests). The layout
-    depends on the shape only; without ``notch``, an image of one slab is the serial phase
-    exactly (slab 0, round 0 has the seed's own stream). It ends: every push is a
-    configuration created, at most four per origin (§5), and a round with a queue not empty
-    pops something.
+    first, for tests). The layout depends on the shape only; without ``notch``, an image of
+    one slab is the serial phase exactly (slab 0, round 0 has the seed's own stream). It
+    ends: every push is a configuration created, at most four per origin (§5), and a round
+    with a queue not empty pops something.
 
     ``queue``: the initial queue (origins of rank 0), ``stats`` gains the phase's counts;
     ``progress(pops, pops + remaining)`` is asked after every batch of about _BATCH_POPS pops
