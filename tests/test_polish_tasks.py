@@ -38,7 +38,7 @@ def test_run_tasks_respects_predecessors(monkeypatch, threads, latest):
     monkeypatch.setattr(repair_mod, "_TASKS_LATEST_FIRST", latest)
     for seed in range(5):
         tasks, preds, log = _chain_case(40, seed)
-        out = repair_mod._run_tasks(tasks, preds, threads)
+        out = repair_mod._run_tasks(lambda i: tasks[i](), preds, threads)
         assert out == [i * i for i in range(40)]
         starts = [i for kind, i in log if kind == "start"]
         assert sorted(starts) == list(range(40))  # each once
@@ -52,7 +52,7 @@ def test_run_tasks_latest_first_is_another_order(monkeypatch):
     # (so the polish test that uses it checks a different order)
     tasks, preds, log = _chain_case(30, 1)
     monkeypatch.setattr(repair_mod, "_TASKS_LATEST_FIRST", True)
-    repair_mod._run_tasks(tasks, [[] for _ in preds], 1)
+    repair_mod._run_tasks(lambda i: tasks[i](), [[] for _ in preds], 1)
     assert [i for kind, i in log if kind == "start"] == list(range(29, -1, -1))
 
 
@@ -69,5 +69,5 @@ def test_run_tasks_raises_a_tasks_exception(threads):
     tasks = [ok(0), ok(1), ok(2), bad] + [ok(i) for i in range(4, 10)]
     preds = [[]] + [[i - 1] for i in range(1, 10)]  # a chain: nothing after 3 runs
     with pytest.raises(ValueError, match="task 3"):
-        repair_mod._run_tasks(tasks, preds, threads)
+        repair_mod._run_tasks(lambda i: tasks[i](), preds, threads)
     assert ran == [0, 1, 2]

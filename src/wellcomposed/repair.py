@@ -1,5 +1,6 @@
 """Repair binary and multi-label images so that they become well-composed (paper §5, §6)."""
 
+import functools
 import heapq
 import secrets
 import threading
@@ -505,27 +506,28 @@ def _polish_live(ranks, pool, slab, threads):
 _TASKS_LATEST_FIRST = False  # tests: _run_tasks takes the latest ready task first
 
 
-def _run_tasks(tasks, preds, threads):
-    """``tasks[i]()`` for every i, each once every task of ``preds[i]`` (indices below i) has
-    returned, on ``threads`` threads (the calling one and pool workers; the tasks release the
-    GIL), the earliest ready task first. Returns the results in task order. Tasks that read
-    what another writes must be ordered by ``preds`` (directly or through others): the results
-    are then those of one thread running them in order, whatever the threads. One thread:
-    in order (``_TASKS_LATEST_FIRST``: the latest ready task first, another order ``preds``
-    allows)."""
-    n = len(tasks)
+def _run_tasks(run, preds, threads, after=None):
+    """``run(i)`` for every task i < len(preds), each once every task of ``preds[i]`` (indices
+    below i) has returned, on ``threads`` threads (the calling one and pool workers; the tasks
+    release the GIL), the earliest ready task first. Returns the results in task order. Tasks
+    that read what another writes must be ordered by ``preds`` (directly or through others):
+    the results are then those of one thread running them in order, whatever the threads.
+    One thread: in order (``_TASKS_LATEST_FIRST``: the latest ready task first, another order
+    ``preds`` allows). ``after``: the tasks waiting for each (from ``preds`` if not given)."""
+    n = len(preds)
     out = [None] * n
     n_threads = min(_n_threads(threads), n)
     if n_threads <= 1 and not _TASKS_LATEST_FIRST:
         for i in range(n):
-            out[i] = tasks[i]()
+            out[i] = run(i)
         return out
     sign = -1 if _TASKS_LATEST_FIRST else 1
     waiting = [len(p) for p in preds]
-    after = [[] for _ in range(n)]
-    for i, p in enumerate(preds):
-        for j in p:
-            after[j].append(i)
+    if after is None:
+        after = [[] for _ in range(n)]
+        for i, p in enumerate(preds):
+            for j in p:
+                after[j].append(i)
     ready = [sign * i for i in range(n) if waiting[i] == 0]
     heapq.heapify(ready)
     cond = threading.Condition()
@@ -541,7 +543,7 @@ def _run_tasks(tasks, preds, threads):
                     return
                 i = sign * heapq.heappop(ready)
             try:
-                r = tasks[i]()
+                r = run(i)
             except BaseException as exc:  # re-raised in the calling thread
                 with cond:
                     errors.append(exc)
@@ -572,6 +574,49 @@ def _run_tasks(tasks, preds, threads):
     return out
 
 
+@functools.lru_cache(maxsize=64)
+def _polish_plan(slabs, reach, phases, passes, apart, live_apart):
+    """The tasks of _polish_windows over the slabs ``slabs`` (those holding pool voxels, the
+    most first when ``apart``, else in order): ``(task, preds, after, near)``, ``task[i]`` =
+    (-1, t) for polish_live over slab t (the even slabs first, then the odd ones; slabs next
+    to each other share words unless ``live_apart`` is false, then one after another), (p, t)
+    for the windows of pass p over slab t (pass by pass, phase by phase); ``near[i]``: the
+    tasks of the pass before over the slabs within ``reach`` of t (their gains decide whether
+    slab t has seeds). Not ``apart``: every task after the one before."""
+    task, preds, near = [], [], []
+    index = {}
+    for parity in (0, 1):
+        for t in slabs:
+            if t % 2 == parity:
+                index[-1, t] = len(task)
+                preds.append(tuple(index[-1, u] for u in (t - 1, t + 1) if (-1, u) in index)
+                             if live_apart else tuple(range(len(task))))
+                task.append((-1, t))
+                near.append(())
+    for p in range(passes):
+        for phase in range(phases):
+            for t in slabs:
+                if t % phases != phase:
+                    continue
+                around = range(t - reach, t + reach + 1)
+                before = tuple(index[p - 1, u] for u in around if (p - 1, u) in index)
+                near.append(before)
+                before += tuple(index[p, u] for u in around if (p, u) in index)
+                if p == 0:
+                    before += tuple(index[-1, u] for u in range(t - reach - 1, t + reach + 2)
+                                    if (-1, u) in index)
+                index[p, t] = len(task)
+                preds.append(before)
+                task.append((p, t))
+    if not apart:
+        preds = [(i - 1,) if i else () for i in range(len(task))]
+    after = [[] for _ in task]
+    for i, pr in enumerate(preds):
+        for j in pr:
+            after[j].append(i)
+    return tuple(task), tuple(preds), tuple(map(tuple, after)), tuple(near)
+
+
 def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=None,
                     threads=None):
     """_descent_nb.polish's exact windows over ``pool`` (increasing linear indices): at most
@@ -584,99 +629,60 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
     (phases - 1) * slab >= 2 * window - 1 planes apart, so none reads a voxel another writes
     (see _descent_nb.polish), and a slab's windows touch only the slabs within ``reach``
     (below) of it. So the work is tasks, one per slab and pass (and one per slab for
-    polish_live, first), each waiting only for the earlier tasks it touches (_run_tasks):
-    they run on ``threads`` threads (the kernels release the GIL), the phases and passes
-    overlapping where the slabs are far enough apart, and the result is that of one thread,
-    in that order, whatever the threads. A slab's task in a pass after one where the slabs
-    within ``reach`` gained nothing has no seed (only windows with gain leave voxels to
-    revisit): it is skipped, and a pass without gain ends the polish as it would one pass
-    after another. The layout depends on the shape only; an image thinner than a slab has
-    one. With a thinner spacing (tests of the order) the tasks run in order on one thread."""
+    polish_live, first), each waiting only for the earlier tasks it touches (_polish_plan,
+    _run_tasks): they run on ``threads`` threads (the kernels release the GIL), the phases
+    and passes overlapping where the slabs are far enough apart, and the result is that of
+    one thread, in that order, whatever the threads. A slab's task in a pass after one where
+    the slabs within ``reach`` gained nothing has no seed (only windows with gain leave
+    voxels to revisit): it is skipped, and a pass without gain ends the polish as it would
+    one pass after another. The layout depends on the shape only; an image thinner than a
+    slab has one. With a thinner spacing (tests of the order) the tasks run in order on one
+    thread."""
     slab = _descent_nb.POLISH_SLAB if slab is None else int(slab)
     phases = _descent_nb.POLISH_PHASES if phases is None else int(phases)
     n0, n1, n2 = ranks.shape
     apart = (phases - 1) * slab >= 2 * window - 1
     if not apart:
         threads = 1
-    # slabs t, u whose seeds are closer than 2 * window - 1 planes: |t - u| <= reach
-    reach = -(-(2 * window - 2) // slab)
+    reach = -(-(2 * window - 2) // slab)  # slabs whose seeds are < 2 window - 1 planes apart
     cuts = np.searchsorted(pool, np.arange(0, n0 + slab, slab, dtype=np.int64) * (n1 * n2))
-    bounds = {t: (int(cuts[t]), int(cuts[t + 1])) for t in range(len(cuts) - 1)
-              if cuts[t + 1] > cuts[t]}
-    # a phase's slabs: the most seeds first (the order does not matter when they are apart)
-    order = sorted(bounds, key=lambda t: bounds[t][0] - bounds[t][1]) if apart else sorted(bounds)
-    live, mark = _descent_nb.polish_live_arrays(ranks.size)
+    cuts = cuts.tolist()
+    slabs = [t for t in range(len(cuts) - 1) if cuts[t + 1] > cuts[t]]
+    if apart:  # a phase's slabs: the most seeds first (their order does not matter)
+        slabs.sort(key=lambda t: cuts[t] - cuts[t + 1])
     # polish_live's words of a slab's voxels lie in its planes and the one before (minus a
     # row and a voxel): slabs two apart write disjoint words when those span 64 voxels
     live_apart = (slab - 1) * n1 * n2 - n2 - 1 >= 64
-    tasks, preds = [], []
-    index = {}
+    task, preds, after, near = _polish_plan(tuple(slabs), reach, phases, passes, apart,
+                                            live_apart)
+    live, mark = _descent_nb.polish_live_arrays(ranks.size)
+    part = np.zeros((len(task), len(stats)), np.int64)
+    gains = [0] * len(task)
 
-    def live_task(lo, hi):
-        return lambda: _descent_nb.polish_live(ranks, pool, lo, hi, live, mark) is None
+    def run(i):
+        p, t = task[i]
+        lo, hi = cuts[t], cuts[t + 1]
+        if p < 0:
+            _descent_nb.polish_live(ranks, pool, lo, hi, live, mark)
+        elif p == 0 or any(gains[k] for k in near[i]):  # else no seed: nothing near gained
+            gains[i] = _descent_nb.polish(ranks, pool, lo, hi, window, part[i], live, slab,
+                                          phases)
 
-    for parity in (0, 1):  # the even slabs, then the odd ones
-        for t in order:
-            if t % 2 == parity:
-                index["L", t] = len(tasks)
-                tasks.append(live_task(*bounds[t]))
-                preds.append([index["L", u] for u in (t - 1, t + 1) if ("L", u) in index]
-                             if live_apart else list(range(len(tasks) - 1)))
-    part = {}
-
-    def window_task(p, t):
-        lo, hi = bounds[t]
-        near = [index["W", p - 1, u] for u in range(t - reach, t + reach + 1)
-                if ("W", p - 1, u) in index]
-        st = part[p, t] = np.zeros(len(stats), np.int64)
-
-        def work():
-            if p and not any(gains[k] for k in near):
-                return 0  # no seed: the slabs near it gained nothing in the pass before
-            return _descent_nb.polish(ranks, pool, lo, hi, window, st, live, slab, phases)
-
-        return work, near
-
-    for p in range(passes):
-        for phase in range(phases):
-            for t in order:
-                if t % phases != phase:
-                    continue
-                work, near = window_task(p, t)
-                before = [index["W", p, u] for u in range(t - reach, t + reach + 1)
-                          if ("W", p, u) in index]
-                if p == 0:
-                    before += [index["L", u] for u in range(t - reach - 1, t + reach + 2)
-                               if ("L", u) in index]
-                index["W", p, t] = len(tasks)
-                tasks.append(work)
-                preds.append(near + before)
-    gains = [0] * len(tasks)  # (the window tasks read their predecessors' gains)
-
-    def record(i, task):
-        def run():
-            gains[i] = task()
-            return gains[i]
-        return run
-
-    tasks = [record(i, task) for i, task in enumerate(tasks)]
-    if not apart:  # one after another
-        preds = [[i - 1] if i else [] for i in range(len(tasks))]
     _descent_nb.polish_flags(ranks, pool, 0, len(pool), 0)
     try:
-        _run_tasks(tasks, preds, threads)
+        _run_tasks(run, preds, threads, after)
     finally:
         _descent_nb.polish_flags(ranks, pool, 0, len(pool), 2)
     saved = 0
     for p in range(passes):
-        gain = sum(gains[index["W", p, t]] for t in bounds)
-        for t in bounds:
-            stats[0] += part[p, t][0]
-            stats[3:] += part[p, t][3:]
+        gain = sum(g for g, (q, _) in zip(gains, task) if q == p)
         saved += gain
         stats[1] += 1
         if gain == 0:
             break
+    total = part.sum(axis=0)
+    stats[0] += total[0]
+    stats[3:] += total[3:]
     stats[2] += saved
     return saved
 
