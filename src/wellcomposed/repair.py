@@ -484,25 +484,6 @@ def _prune_grown(ranks, candidates, mark, *, slab=None, threads=None, near=None)
         _descent_nb.prune_marks(mark, candidates, 0)
 
 
-def _polish_live(ranks, pool, slab, threads):
-    """_descent_nb.polish_live over ``pool`` (its flags set up) on the scan threads: slabs of
-    ``slab`` planes, the even ones then the odd ones. A voxel's words (64 origins each) hold
-    origins from (its plane - 1, row - 1, column - 1) to itself, so the slabs of one parity
-    write disjoint words once (slab - 1) planes minus a row and a voxel span 64 voxels;
-    otherwise one thread. Returns ``live``."""
-    live, mark = _descent_nb.polish_live_arrays(ranks.size)
-
-    def work(t, lo, hi):
-        _descent_nb.polish_live(ranks, pool, lo, hi, live, mark)
-
-    n0, n1, n2 = ranks.shape
-    if (slab - 1) * n1 * n2 - n2 - 1 < 64:
-        threads = 1
-    for group in _slab_groups(pool, ranks.shape, slab, 2, True):
-        _map_slabs(work, group, threads=threads, progress=None)
-    return live
-
-
 _TASKS_LATEST_FIRST = False  # tests: _run_tasks takes the latest ready task first
 
 
