@@ -1332,15 +1332,15 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                 # >> 4, minus 1), before p in it, or of rank 0 outside it
                 _block27(flat, v, n2, plane, locb)
                 wm, earlier, z0, _ = _masks27(locb, p)
-                wm = _compact27(wm)
                 earlier = _compact27(earlier)
-                z0 = _compact27(z0)
-                # the local codes of the cubes (those of the squares: from a cube's, EXT), then
-                # the forbidden assignments of each element by one table look-up
                 lv &= ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
                         | _HITS[2, earlier >> 18])  # those with an earlier window voxel: done
-                cw = _cube_codes(wm)
-                cz = _cube_codes(z0)
+                if lv == 0:
+                    continue
+                # the local codes of the cubes (those of the squares: from a cube's, EXT), then
+                # the forbidden assignments of each element by one table look-up
+                cw = _cube_codes(_compact27(wm))
+                cz = _cube_codes(_compact27(z0))
                 while lv:
                     e = _lowbit(lv)
                     lv &= lv - 1
