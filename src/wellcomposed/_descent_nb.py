@@ -1325,16 +1325,16 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
             wide = False
             for p in range(n):
                 v = W[p]
-                lv = _live20(live, v, plane, n2)  # the elements that may constrain
-                if lv == 0:
-                    continue
                 # its 3x3x3 block: in the window (window index - 1 of bit b: locb[NIBBLE27[b]]
                 # >> 4, minus 1), before p in it, or of rank 0 outside it
                 _block27(flat, v, n2, plane, locb)
                 wm, earlier, z0, _ = _masks27(locb, p)
                 earlier = _compact27(earlier)
-                lv &= ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
-                        | _HITS[2, earlier >> 18])  # those with an earlier window voxel: done
+                lv = 0xFFFFF & ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
+                                 | _HITS[2, earlier >> 18])  # with an earlier window voxel: done
+                if lv == 0:
+                    continue
+                lv &= _live20(live, v, plane, n2)  # the elements that may constrain
                 if lv == 0:
                     continue
                 # the local codes of the cubes (those of the squares: from a cube's, EXT), then
