@@ -1252,8 +1252,6 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
     e_forbid = np.empty(me, np.int64)
     e_n = np.empty(me, np.int64)
     e_loc = np.empty((me, 8), np.int64)
-    e_done = np.empty(me, np.int64)
-    order = np.empty(me, np.int64)
     zc = np.empty(me, np.int64)
     zm = np.empty(me, np.int64)
     zlo = np.empty(me, np.int64)
@@ -1264,7 +1262,6 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
     cover = np.zeros(window + 1, np.int64)
     xs = np.zeros(window + 1, np.int64)
     ms = np.zeros(window + 1, np.int64)
-    start = np.zeros(window + 2, np.int64)
     fill = np.zeros(window + 2, np.int64)
     allowed = np.empty(window, np.int64)
     forced = np.zeros(window + 1, np.int64)
@@ -1361,20 +1358,15 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                     if k == 1:
                         allowed[p] &= ~forbid
                         continue
-                    last = p
                     r = 0
                     t = inw
                     while t:
                         i = _lowbit(t)
                         t &= t - 1
-                        loc = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
-                        e_loc[ne, r] = loc
+                        e_loc[ne, r] = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
                         r += 1
-                        if loc > last:
-                            last = loc
                     e_forbid[ne] = forbid
                     e_n[ne] = k
-                    e_done[ne] = last
                     ne += 1
                 if wide:
                     break
@@ -1382,16 +1374,6 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                 for p in range(n):
                     flat[W[p]] &= 15
                 continue
-            # elements grouped by the window voxel that completes them
-            start[:n + 2] = 0
-            for e in range(ne):
-                start[e_done[e] + 1] += 1
-            for d in range(n):
-                start[d + 1] += start[d]
-            fill[:n + 1] = start[:n + 1]
-            for e in range(ne):
-                order[fill[e_done[e]]] = e
-                fill[e_done[e]] += 1
             best, nodes = _solve_window(n, c0, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo,
                                         rmask, rval, rset, rstart, fill, forced, cover, xs, ms,
                                         x, best_x)
