@@ -971,7 +971,21 @@ def _masks27(typingctx, out, p):
     return sig, codegen
 
 
+@intrinsic
+def _popcount64(typingctx, x):
+    """The set bits of an int64 (all 64, the sign bit too)."""
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.ctpop(args[0])
+
+    return sig, codegen
+
+
 if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from numpy
+
+    def _popcount64(x):  # noqa: F811
+        return bin(int(x) & 0xFFFFFFFFFFFFFFFF).count("1")
 
     def _gather27(arr, start, n2, plane, out):  # noqa: F811
         f = arr.reshape(-1)
@@ -1046,7 +1060,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
     assignment, in that order, of the fewest ones, if fewer than ``best``, allowed by every
     constraint. ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one
     window voxel). Constraint e < ``ne`` (an element with several window voxels ``e_loc[e,
-    :e_n[e]]``) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a of
+    :e_n[e]]``, increasing) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a of
     ``e_forbid[e]`` set. Returns the cost found (the assignment in ``best_x``), or ``best`` if
     none, and the nodes visited; the other arguments are scratch.
 
@@ -1082,24 +1096,15 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
     inany = 0
     nz = 0
     for e in range(ne):
-        hi = -1
-        sec = -1
-        lo = n
+        k = e_n[e]
+        lo = e_loc[e, 0]
+        sec = e_loc[e, k - 2]
+        hi = e_loc[e, k - 1]
         vm = 0
-        rb = 0
-        for r in range(e_n[e]):
-            loc = e_loc[e, r]
-            vm |= 1 << loc
-            lo = min(lo, loc)
-            if loc > hi:
-                sec = hi
-                hi = loc
-                rb = r
-            elif loc > sec:
-                sec = loc
-        zc[e] = sec | (hi << 4) | (rb << 8) | (vm << 16)
-        for b8 in range(0, 1 << e_n[e], 8):  # (bytes: no overflow in pure Python)
-            rstart[sec + 1] += np.int64(POPCOUNT8[(e_forbid[e] >> b8) & 255])
+        for r in range(k):
+            vm |= 1 << e_loc[e, r]
+        zc[e] = sec | (hi << 4) | ((k - 1) << 8) | (vm << 16)
+        rstart[sec + 1] += _popcount64(e_forbid[e])
         inany |= vm
         if e_forbid[e] & 1:
             # by first voxel, then size descending (insertion; zlo[q] = first voxel << 3 |
