@@ -1089,7 +1089,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
             fix1 |= 1 << d
         elif allowed[d] == 1:
             fix0 |= 1 << d
-    # per constraint (zc): its last voxel but one, its last voxel and its bit, its voxels; the
+    # per constraint (zc): its last voxel but one, its last voxel, its voxels; the
     # rules per depth counted (rstart); those that forbid all their voxels 0 by first voxel
     # and size (zm: voxel masks, zlo: sort keys)
     rstart[:n + 2] = 0
@@ -1103,7 +1103,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
         vm = 0
         for r in range(k):
             vm |= 1 << e_loc[e, r]
-        zc[e] = sec | (hi << 4) | ((k - 1) << 8) | (vm << 16)
+        zc[e] = sec | (hi << 4) | (vm << 16)
         rstart[sec + 1] += _popcount64(e_forbid[e])
         inany |= vm
         if e_forbid[e] & 1:
@@ -1151,23 +1151,22 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
     for e in range(ne):
         sec = zc[e] & 15
         hi = (zc[e] >> 4) & 15
-        rb = (zc[e] >> 8) & 7
         m = (zc[e] >> 16) & ~(1 << hi)
-        k = e_n[e]
-        for b8 in range(0, 1 << k, 8):
-            t = (e_forbid[e] >> b8) & 255
+        k = e_n[e]  # (its last voxel: r = k - 1)
+        f = e_forbid[e]
+        for b8 in range(0, 1 << k, 8):  # (bytes: no overflow in pure Python)
+            t = (f >> b8) & 255
             while t:
-                a = b8 + np.int64(POPCOUNT8[(t & -t) - 1])
+                a = b8 + _popcount64((t & -t) - 1)
                 t &= t - 1
                 v = 0
-                for r in range(k):
-                    if r != rb:
-                        v |= ((a >> r) & 1) << e_loc[e, r]
+                for r in range(k - 1):
+                    v |= ((a >> r) & 1) << e_loc[e, r]
                 q = fill[sec]
                 fill[sec] += 1
                 rmask[q] = m
                 rval[q] = v
-                rset[q] = (1 << (hi + 16)) if (a >> rb) & 1 else (1 << hi)
+                rset[q] = (1 << (hi + 16)) if (a >> (k - 1)) & 1 else (1 << hi)
     # xs[d]: the ones of x[0..d-1]; ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits
     # 16-31) after depth d - 1
     xs[0] = 0
@@ -1204,8 +1203,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
         if ms_ & (ms_ >> 16) & 0xFFFF:
             continue
         t = ms_ & ~cover[d + 1]  # (bits 0-14: the voxels that may only be 1)
-        if cost + forced[d + 1] + np.int64(POPCOUNT8[t & 255]) + np.int64(
-                POPCOUNT8[(t >> 8) & 127]) >= found:
+        if cost + forced[d + 1] + _popcount64(t & 0x7FFF) >= found:
             continue
         if d == n - 1:
             found = cost
