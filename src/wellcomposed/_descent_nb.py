@@ -767,7 +767,7 @@ POLISH_PASSES = 3
 # so they may run at the same time (see polish); the result does not depend on the threads
 POLISH_SLAB = 15
 POLISH_PHASES = 3
-_POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index << _LOC
+_POOL, _DIRTY, _LOC = 2, 4, 4  # flag bits of ranks (bit 3 unused); window index << _LOC
 
 
 # --- which elements can ever constrain a window (polish_live) ---------------------------------
@@ -1389,7 +1389,7 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                 for p in range(n):
                     g = np.int64(flat[W[p]])
                     if (g & 1) == best_x[p]:  # changed: seeds again
-                        flat[W[p]] = (g & (14 & (255 ^ _COVERED))) | (1 - best_x[p]) | _DIRTY
+                        flat[W[p]] = (g & _POOL) | (1 - best_x[p]) | _DIRTY
                 gain += c0 - best
             else:  # solved without gain: its voxels whose turn is still to come are done
                 for p in range(n):
@@ -1410,14 +1410,11 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
 @njit(cache=True, nogil=True)
 def polish_flags(ranks, pool, lo, hi, mode):
     """The flag bits of :func:`polish` on the voxels ``pool[lo:hi]``: ``mode`` 0 sets them up
-    (in the pool; to revisit if of rank 0), 1 clears "in a window solved without gain" (the end
-    of a pass), 2 clears every flag (the end)."""
+    (in the pool; to revisit if of rank 0), 2 clears every flag (the end)."""
     flat = ranks.reshape(-1)
     for s in pool[lo:hi]:
         if mode == 0:
             flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0)
-        elif mode == 1:
-            flat[s] &= 255 ^ _COVERED
         else:
             flat[s] &= 1
 
