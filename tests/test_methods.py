@@ -494,6 +494,27 @@ def test_greedy_is_the_optimum_on_tiny_images():
         assert g.stats.changed == x.stats.changed
 
 
+def test_prune_test_table_is_through_centre():
+    # the prune's revert test by two KEEPS18 look-ups is _through_centre(m, False) == 0, on
+    # random 27-bit block masks of every density and on every mask of the two planes that one
+    # look-up reads with the third plane empty or full
+    from wellcomposed import _descent_nb
+
+    rng = np.random.default_rng(7)
+    masks = [int(m) for m in rng.integers(0, 1 << 27, 6000)]
+    for p in (0.1, 0.3, 0.7, 0.9):
+        bits = rng.random((3000, 27)) < p
+        masks += [int(m) for m in (bits * (1 << np.arange(27))).sum(axis=1)]
+    low = np.arange(1 << 18)
+    for third in (0, 511):
+        masks += [int(m) for m in rng.choice(low, 3000) | (third << 18)]
+        masks += [int(m) for m in (rng.choice(low, 3000) << 9) | third]
+    got = [_descent_nb._revert_ok(m) for m in masks]
+    want = [_descent_nb._through_centre(m, False) == 0 for m in masks]
+    assert got == want
+    assert 0.05 < np.mean(want) < 0.95  # both outcomes are exercised
+
+
 @pytest.mark.parametrize("density", [0.1, 0.3, 0.5, 0.7])
 def test_prune_grown_is_the_prune_of_a_grown_image(density):
     # prune_grown (no copy of the input; later passes re-test only the voxels next to an undo)
@@ -653,13 +674,9 @@ def test_sorted_union_is_the_union_of_sorted_indices(n):
 @pytest.mark.parametrize("n", [0, 5, 400, 3000])
 def test_bits_union_and_interior_are_the_sorted_union(n):
     # the polish's index sets from one scratch bit per voxel (_descent_nb.bits_union, the
-    # border left out by _descent_nb.interior) and repair._sorted_distinct (numpy's sort for
-    # few values, the bits for many: both paths): np.union1d, the scratch zero again
-    import importlib
-
+    # border left out by _descent_nb.interior; bits_with): np.union1d, the scratch zero again
     from wellcomposed import _descent_nb
 
-    repair_mod = importlib.import_module("wellcomposed.repair")
     shape = (6, 7, 70)
     size = int(np.prod(shape))
     rng = np.random.default_rng(n)
@@ -672,9 +689,17 @@ def test_bits_union_and_interior_are_the_sorted_union(n):
     i, j, k = np.unravel_index(got, shape)
     off = (i > 0) & (i < 5) & (j > 0) & (j < 6) & (k > 0) & (k < 69)
     assert np.array_equal(_descent_nb.interior(got, shape), got[off])
-    got = repair_mod._sorted_distinct(a, bits)
-    assert np.array_equal(got, np.unique(a)) and got.dtype == np.int64
+    np.bitwise_or.at(bits, b >> 6, np.left_shift(np.uint64(1), (b & 63).astype(np.uint64)))
+    got = _descent_nb.bits_with(bits, a, len(b))
+    assert np.array_equal(got, np.union1d(a, b)) and got.dtype == np.int64
     assert not bits.any()
+    # bits_sets: bits_with, and from the same pass interior and rank0_at
+    ranks = (rng.random(shape) < 0.5).astype(np.uint8)
+    np.bitwise_or.at(bits, b >> 6, np.left_shift(np.uint64(1), (b & 63).astype(np.uint64)))
+    every, pool, moved = _descent_nb.bits_sets(bits, a, len(b), ranks)
+    assert np.array_equal(every, got) and not bits.any()
+    assert np.array_equal(pool, _descent_nb.interior(got, shape))
+    assert np.array_equal(moved, got[ranks.reshape(-1)[got] == 0])
 
 
 @pytest.mark.parametrize("slab", [2, 3, 15])

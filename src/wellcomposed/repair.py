@@ -270,6 +270,7 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
 PAPER_SLAB = 12
 PAPER_PHASES = 2
 PAPER_NOTCH = True  # the rule's ties: most face neighbours in the set first (_choose_notch)
+_PAPER_INLINE = 1024  # a phase's queues hold fewer: its slabs on the calling thread
 
 
 def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None, notch=None,
@@ -287,12 +288,13 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
 
     When (phases - 1) * slab >= 2, the slabs of one phase are far enough apart that none reads
     a voxel another writes: they run on ``threads`` threads (_map_slabs; the kernel releases
-    the GIL) and the result is that of one thread in that order, whatever the threads or the
-    order the slabs of a phase run in (``reverse``: the last first, for tests). The layout
-    depends on the shape only; without ``notch``, an image of one slab is the serial phase
-    exactly (slab 0, round 0 has the seed's own stream). It ends: every push is a
-    configuration created, at most four per origin (§5), and a round with a queue not empty
-    pops something.
+    the GIL; a phase whose queues hold fewer than _PAPER_INLINE origins on the calling thread,
+    a hand-off to another costs more) and the result is that of one thread in that order,
+    whatever the threads or the order the slabs of a phase run in (``reverse``: the last
+    first, for tests). The layout depends on the shape only; without ``notch``, an image of
+    one slab is the serial phase exactly (slab 0, round 0 has the seed's own stream). It
+    ends: every push is a configuration created, at most four per origin (§5), and a round
+    with a queue not empty pops something.
 
     ``queue``: the initial queue (origins of rank 0), ``stats`` gains the phase's counts;
     ``progress(pops, pops + remaining)`` is asked after every batch of about _BATCH_POPS pops
@@ -306,11 +308,8 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
     n_slabs = max(1, -(-n0 // slab))
     if (phases - 1) * slab < 2:
         threads = 1
-    owner = np.minimum(np.asarray(queue, np.int64) // (plane * slab), n_slabs - 1)
-    order = np.argsort(owner, kind="stable")
-    cuts = np.searchsorted(owner[order], np.arange(n_slabs + 1))
-    pending = [[queue[order[cuts[t]:cuts[t + 1]]]] for t in range(n_slabs)]
-    sizes = [int(cuts[t + 1] - cuts[t]) for t in range(n_slabs)]  # items in pending[t]
+    pending = [[q] for q in _slab_queues(queue, n_slabs, plane * slab)]
+    sizes = [len(p[0]) for p in pending]  # items in pending[t]
     logs = []
     counted = _repair_nb.STUCK_ORIGIN  # the counters the kernel adds to: stats[:counted]
     rnd = 0
@@ -342,10 +341,12 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
                 state[t][0], state[t][2], state[t][3] = q, out, log
                 return done
 
+            # a phase of few pops: on the calling thread (a hand-off costs more)
+            few = sum(int(state[t][1][1]) for t in active) < _PAPER_INLINE
             while active:
                 budget = max(1, _BATCH_POPS // len(active))
-                finished = _map_slabs(work, [(t, t) for t in active], threads=threads,
-                                      progress=None)
+                finished = _map_slabs(work, [(t, t) for t in active],
+                                      threads=1 if few else threads, progress=None)
                 for t in active:
                     st = state[t][5]
                     if st[_repair_nb.STUCK_ORIGIN] >= 0:  # pragma: no cover - needs locks
@@ -374,6 +375,20 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
                             sizes[u] += len(part)
         rnd += 1
     return np.concatenate(logs) if logs else np.empty(0, np.int64)
+
+
+def _slab_queues(queue, n_slabs, size):
+    """``queue`` (linear indices) cut by slab (slab t: the indices in [t * size, (t + 1) *
+    size), the last one also those above), each part in queue order."""
+    queue = np.asarray(queue, np.int64)
+    if len(queue) < 2 or (queue[1:] >= queue[:-1]).all():  # the scan's queue: no sort needed
+        cuts = np.searchsorted(queue, np.arange(n_slabs + 1, dtype=np.int64) * size)
+        cuts[-1] = len(queue)
+        return [queue[cuts[t]:cuts[t + 1]] for t in range(n_slabs)]
+    owner = np.minimum(queue // size, n_slabs - 1)
+    order = np.argsort(owner, kind="stable")
+    cuts = np.searchsorted(owner[order], np.arange(n_slabs + 1))
+    return [queue[order[cuts[t]:cuts[t + 1]]] for t in range(n_slabs)]
 
 
 def _union(a, b):
@@ -668,18 +683,6 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
     return saved
 
 
-def _sorted_distinct(values, bits):
-    """The distinct ``values`` (linear indices) in increasing order: numpy's sort when they
-    are fewer than the words of ``bits`` (a zero scratch bit per voxel, see
-    _descent_nb.bits_union), else the bits."""
-    if len(values) >= len(bits):
-        return _descent_nb.bits_union(values, values[:0], bits)
-    out = np.sort(values)
-    if len(out) > 1 and not (out[1:] != out[:-1]).all():
-        out = out[np.concatenate(([True], out[1:] != out[:-1]))]
-    return out
-
-
 def _polish(ranks, crit, log, stats, lazy):
     """The end of "greedy" on two ranks (no locks, no topology options), after the paper's
     phase: the prune (_prune_grown: every voxel the phase logged was of rank 1 and
@@ -689,16 +692,17 @@ def _polish(ranks, crit, log, stats, lazy):
     only the candidates next to a voxel the windows changed (the others failed the first
     prune's test with the block they have). ``crit``: (the first set, one bit per voxel, see
     _descent_nb.bits_union; how many). Returns what _run returns; the stats gain POLISHED
-    (see _make_stats). The sorted index sets come from the bits or numpy's sort."""
+    (see _make_stats). The sorted index sets come from the bits."""
     bits, n_crit = crit
     # every voxel that may differ from the input at the end (a crit voxel on the border that
     # the phase did not change keeps rank 1: the windows change pool voxels only)
-    every = _descent_nb.bits_with(bits, log, n_crit)
-    moved = _sorted_distinct(log, bits)
+    # and, from the same pass over the bits, the pool (those off the border) and the voxels
+    # the phase changed, each once, in order: those of ``every`` of rank 0 now (every voxel
+    # there was of rank 1 in the input, and the phase only grows rank 0)
+    every, pool, moved = _descent_nb.bits_sets(bits, log, n_crit, ranks)
     mark = np.zeros((ranks.size + 3) // 4, np.uint8)  # the prunes' (two bits per voxel)
     stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
-    pool = _descent_nb.interior(every, ranks.shape)
     before = ranks.reshape(-1)[pool]
     pstats = np.zeros(3, np.int64)
     stats[-1] = _polish_windows(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
