@@ -767,7 +767,7 @@ POLISH_PASSES = 3
 # so they may run at the same time (see polish); the result does not depend on the threads
 POLISH_SLAB = 15
 POLISH_PHASES = 3
-_POOL, _DIRTY, _COVERED, _LOC = 2, 4, 8, 4  # flag bits of ranks; window index << _LOC
+_POOL, _DIRTY, _LOC = 2, 4, 4  # flag bits of ranks (bit 3 unused); window index << _LOC
 
 
 # --- which elements can ever constrain a window (polish_live) ---------------------------------
@@ -971,7 +971,21 @@ def _masks27(typingctx, out, p):
     return sig, codegen
 
 
+@intrinsic
+def _popcount64(typingctx, x):
+    """The set bits of an int64 (all 64, the sign bit too)."""
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.ctpop(args[0])
+
+    return sig, codegen
+
+
 if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from numpy
+
+    def _popcount64(x):  # noqa: F811
+        return bin(int(x) & 0xFFFFFFFFFFFFFFFF).count("1")
 
     def _gather27(arr, start, n2, plane, out):  # noqa: F811
         f = arr.reshape(-1)
@@ -1046,7 +1060,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
     assignment, in that order, of the fewest ones, if fewer than ``best``, allowed by every
     constraint. ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one
     window voxel). Constraint e < ``ne`` (an element with several window voxels ``e_loc[e,
-    :e_n[e]]``) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a of
+    :e_n[e]]``, increasing) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a of
     ``e_forbid[e]`` set. Returns the cost found (the assignment in ``best_x``), or ``best`` if
     none, and the nodes visited; the other arguments are scratch.
 
@@ -1075,31 +1089,22 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
             fix1 |= 1 << d
         elif allowed[d] == 1:
             fix0 |= 1 << d
-    # per constraint (zc): its last voxel but one, its last voxel and its bit, its voxels; the
+    # per constraint (zc): its last voxel but one, its last voxel, its voxels; the
     # rules per depth counted (rstart); those that forbid all their voxels 0 by first voxel
     # and size (zm: voxel masks, zlo: sort keys)
     rstart[:n + 2] = 0
     inany = 0
     nz = 0
     for e in range(ne):
-        hi = -1
-        sec = -1
-        lo = n
+        k = e_n[e]
+        lo = e_loc[e, 0]
+        sec = e_loc[e, k - 2]
+        hi = e_loc[e, k - 1]
         vm = 0
-        rb = 0
-        for r in range(e_n[e]):
-            loc = e_loc[e, r]
-            vm |= 1 << loc
-            lo = min(lo, loc)
-            if loc > hi:
-                sec = hi
-                hi = loc
-                rb = r
-            elif loc > sec:
-                sec = loc
-        zc[e] = sec | (hi << 4) | (rb << 8) | (vm << 16)
-        for b8 in range(0, 1 << e_n[e], 8):  # (bytes: no overflow in pure Python)
-            rstart[sec + 1] += np.int64(POPCOUNT8[(e_forbid[e] >> b8) & 255])
+        for r in range(k):
+            vm |= 1 << e_loc[e, r]
+        zc[e] = sec | (hi << 4) | (vm << 16)
+        rstart[sec + 1] += _popcount64(e_forbid[e])
         inany |= vm
         if e_forbid[e] & 1:
             # by first voxel, then size descending (insertion; zlo[q] = first voxel << 3 |
@@ -1146,23 +1151,22 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
     for e in range(ne):
         sec = zc[e] & 15
         hi = (zc[e] >> 4) & 15
-        rb = (zc[e] >> 8) & 7
         m = (zc[e] >> 16) & ~(1 << hi)
-        k = e_n[e]
-        for b8 in range(0, 1 << k, 8):
-            t = (e_forbid[e] >> b8) & 255
+        k = e_n[e]  # (its last voxel: r = k - 1)
+        f = e_forbid[e]
+        for b8 in range(0, 1 << k, 8):  # (bytes: no overflow in pure Python)
+            t = (f >> b8) & 255
             while t:
-                a = b8 + np.int64(POPCOUNT8[(t & -t) - 1])
+                a = b8 + _popcount64((t & -t) - 1)
                 t &= t - 1
                 v = 0
-                for r in range(k):
-                    if r != rb:
-                        v |= ((a >> r) & 1) << e_loc[e, r]
+                for r in range(k - 1):
+                    v |= ((a >> r) & 1) << e_loc[e, r]
                 q = fill[sec]
                 fill[sec] += 1
                 rmask[q] = m
                 rval[q] = v
-                rset[q] = (1 << (hi + 16)) if (a >> rb) & 1 else (1 << hi)
+                rset[q] = (1 << (hi + 16)) if (a >> (k - 1)) & 1 else (1 << hi)
     # xs[d]: the ones of x[0..d-1]; ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits
     # 16-31) after depth d - 1
     xs[0] = 0
@@ -1199,8 +1203,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
         if ms_ & (ms_ >> 16) & 0xFFFF:
             continue
         t = ms_ & ~cover[d + 1]  # (bits 0-14: the voxels that may only be 1)
-        if cost + forced[d + 1] + np.int64(POPCOUNT8[t & 255]) + np.int64(
-                POPCOUNT8[(t >> 8) & 127]) >= found:
+        if cost + forced[d + 1] + _popcount64(t & 0x7FFF) >= found:
             continue
         if d == n - 1:
             found = cost
@@ -1252,8 +1255,6 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
     e_forbid = np.empty(me, np.int64)
     e_n = np.empty(me, np.int64)
     e_loc = np.empty((me, 8), np.int64)
-    e_done = np.empty(me, np.int64)
-    order = np.empty(me, np.int64)
     zc = np.empty(me, np.int64)
     zm = np.empty(me, np.int64)
     zlo = np.empty(me, np.int64)
@@ -1264,7 +1265,6 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
     cover = np.zeros(window + 1, np.int64)
     xs = np.zeros(window + 1, np.int64)
     ms = np.zeros(window + 1, np.int64)
-    start = np.zeros(window + 2, np.int64)
     fill = np.zeros(window + 2, np.int64)
     allowed = np.empty(window, np.int64)
     forced = np.zeros(window + 1, np.int64)
@@ -1325,22 +1325,22 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
             wide = False
             for p in range(n):
                 v = W[p]
-                lv = _live20(live, v, plane, n2)  # the elements that may constrain
-                if lv == 0:
-                    continue
                 # its 3x3x3 block: in the window (window index - 1 of bit b: locb[NIBBLE27[b]]
                 # >> 4, minus 1), before p in it, or of rank 0 outside it
                 _block27(flat, v, n2, plane, locb)
                 wm, earlier, z0, _ = _masks27(locb, p)
-                wm = _compact27(wm)
                 earlier = _compact27(earlier)
-                z0 = _compact27(z0)
+                lv = 0xFFFFF & ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
+                                 | _HITS[2, earlier >> 18])  # with an earlier window voxel: done
+                if lv == 0:
+                    continue
+                lv &= _live20(live, v, plane, n2)  # the elements that may constrain
+                if lv == 0:
+                    continue
                 # the local codes of the cubes (those of the squares: from a cube's, EXT), then
                 # the forbidden assignments of each element by one table look-up
-                lv &= ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
-                        | _HITS[2, earlier >> 18])  # those with an earlier window voxel: done
-                cw = _cube_codes(wm)
-                cz = _cube_codes(z0)
+                cw = _cube_codes(_compact27(wm))
+                cz = _cube_codes(_compact27(z0))
                 while lv:
                     e = _lowbit(lv)
                     lv &= lv - 1
@@ -1361,20 +1361,15 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                     if k == 1:
                         allowed[p] &= ~forbid
                         continue
-                    last = p
                     r = 0
                     t = inw
                     while t:
                         i = _lowbit(t)
                         t &= t - 1
-                        loc = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
-                        e_loc[ne, r] = loc
+                        e_loc[ne, r] = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
                         r += 1
-                        if loc > last:
-                            last = loc
                     e_forbid[ne] = forbid
                     e_n[ne] = k
-                    e_done[ne] = last
                     ne += 1
                 if wide:
                     break
@@ -1382,16 +1377,6 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                 for p in range(n):
                     flat[W[p]] &= 15
                 continue
-            # elements grouped by the window voxel that completes them
-            start[:n + 2] = 0
-            for e in range(ne):
-                start[e_done[e] + 1] += 1
-            for d in range(n):
-                start[d + 1] += start[d]
-            fill[:n + 1] = start[:n + 1]
-            for e in range(ne):
-                order[fill[e_done[e]]] = e
-                fill[e_done[e]] += 1
             best, nodes = _solve_window(n, c0, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo,
                                         rmask, rval, rset, rstart, fill, forced, cover, xs, ms,
                                         x, best_x)
@@ -1404,7 +1389,7 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                 for p in range(n):
                     g = np.int64(flat[W[p]])
                     if (g & 1) == best_x[p]:  # changed: seeds again
-                        flat[W[p]] = (g & (14 & (255 ^ _COVERED))) | (1 - best_x[p]) | _DIRTY
+                        flat[W[p]] = (g & _POOL) | (1 - best_x[p]) | _DIRTY
                 gain += c0 - best
             else:  # solved without gain: its voxels whose turn is still to come are done
                 for p in range(n):
@@ -1425,14 +1410,11 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
 @njit(cache=True, nogil=True)
 def polish_flags(ranks, pool, lo, hi, mode):
     """The flag bits of :func:`polish` on the voxels ``pool[lo:hi]``: ``mode`` 0 sets them up
-    (in the pool; to revisit if of rank 0), 1 clears "in a window solved without gain" (the end
-    of a pass), 2 clears every flag (the end)."""
+    (in the pool; to revisit if of rank 0), 2 clears every flag (the end)."""
     flat = ranks.reshape(-1)
     for s in pool[lo:hi]:
         if mode == 0:
             flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0)
-        elif mode == 1:
-            flat[s] &= 255 ^ _COVERED
         else:
             flat[s] &= 1
 
