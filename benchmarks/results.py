@@ -200,6 +200,13 @@ def images(labels, quick):
     return out
 
 
+def _rotated(methods, rep):
+    """``methods`` in the order of repetition ``rep``: rotated by ``rep``, so that each method
+    follows each other one as often (see run_binary)."""
+    k = rep % len(methods)
+    return tuple(methods[k:]) + tuple(methods[:k])
+
+
 def seeds_for(sigma, quick):
     if quick:
         return 2 if sigma is None or sigma <= 0.2 else 1
@@ -215,9 +222,13 @@ def run_binary(imgs, quick, log):
         nseeds = seeds_for(sigma, quick)
         rows_of = {method: [] for method in HEURISTICS}
         # methods interleaved seed by seed: a burst of load from other jobs then hits every
-        # method, not just one, so the time ratios stay fair on a shared machine
+        # method, not just one, so the time ratios stay fair on a shared machine; their order
+        # rotates from seed to seed, because a call's time depends on the one before it (while
+        # the previous result is still held, the next call's volume-sized buffers may come
+        # from fresh pages: measured, 0 page faults for paper and ~1,270 for greedy per call
+        # on G2 WM in the fixed order paper, greedy, ...; the order reversed, the reverse)
         for seed in range(nseeds):
-            for method in HEURISTICS:
+            for method in _rotated(HEURISTICS, seed):
                 rows = rows_of[method]
                 t = time.perf_counter()
                 r = wc.repair(mask, seed=seed, **KWARGS[method])
@@ -323,7 +334,8 @@ def binary_sections(imgs, configs, runs, ttab):
         f"5.1 bounds `paper`'s expectation by 1.5 per configuration; the largest ratio here is "
         f"{worst:.2f}.\n\n" + sec_table3(imgs, configs, runs),
         "`paper` and `greedy` only add voxels; `minimal` also removes them. Times are "
-        "wall-clock medians of one `wc.repair` call (compiled; Hausdorff not included).\n\n"
+        "wall-clock medians of one `wc.repair` call (compiled; Hausdorff not included; the "
+        "methods interleaved seed by seed, in an order rotated from one seed to the next).\n\n"
         + sec_table4(imgs, runs),
         "Mean number of queue pops and the share of pops that applied each case of the rule of "
         "choice (§5; A3 split into its two sub-cases); the other pops found their cube no "
@@ -1006,8 +1018,8 @@ def run_keep_topology(labels, quick, log):
         times = {m: [] for m, _ in KT_METHODS}
         changed = {m: [] for m, _ in KT_METHODS}
         first = {}
-        for rep in range(nrep):  # interleaved: every method once per repetition
-            for m, kw in KT_METHODS:
+        for rep in range(nrep):  # interleaved: every method once per repetition, the order
+            for m, kw in _rotated(KT_METHODS, rep):  # rotated (see run_binary)
                 t = time.perf_counter()
                 r = wc.repair_labels(a, order=order, seed=rep, **kw)
                 times[m].append(time.perf_counter() - t)
@@ -1066,8 +1078,8 @@ def sec_keep_topology(kt):
       "b0/b1/b2 are `wc.topology` (26-connected labels, 6-connected complements) of every "
       "non-zero label; *split* = labels whose b0 grew, *+comp* the components added, *cav* "
       "labels whose b2 grew. Voxels: mean over seeds; s: median; × paper time: median over the "
-      "interleaved repetitions (seeds 0, 1, …) of the ratio to `paper` in the same "
-      "repetition.\n")
+      "interleaved repetitions (seeds 0, 1, …; the methods' order rotated from one to the "
+      "next) of the ratio to `paper` in the same repetition.\n")
     summary = []
     for d in kt:
         rows = d["rows"]
@@ -1167,7 +1179,7 @@ def run_grow_optimum(imgs, quick, log):
         for m in ("paper", "greedy"):
             runs[k, m] = []
         for seed in range(min(3, seeds_for(sigma, quick))):
-            for m in ("paper", "greedy"):
+            for m in _rotated(("paper", "greedy"), seed):  # (see run_binary)
                 t = time.perf_counter()
                 r = wc.repair(mask, seed=seed, method=m)
                 dt = time.perf_counter() - t
