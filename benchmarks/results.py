@@ -921,9 +921,12 @@ first pieces are looked at (fix-up on parcellation(200) 18.0 → 13.0 ms thread 
 thread time of the whole call (same process, main interleaved, load 2.2): tissue 30.4 → 29.6 ms,
 parcellation(84) 53.5 → 51.3, Voronoi 67.2 → 61.8, parcellation(200) 71.6 → 65.7 (`paper` 16-36,
 unchanged). The `run` kernel's keep_topology work is not changed (18-25 ms, ≈ 2.3× `paper`'s
-kernel): it is now most of what is left everywhere, with the fix-up on parcellation(200). The
-table above was re-run then on the shared machine (the load is in the section's header): its
-time column is not an idle measurement; ≤ 1.85× on the idle machine is still to be checked.
+kernel): it is now most of what is left everywhere, with the fix-up on parcellation(200). On
+the idle machine after merging all of session 7 (the lead's five runs, 01:29–01:58 UTC, load
+0.7–1.1; the last two with the methods' order rotated, which removed a bias against the call
+right after `paper`, docs/benchmarks.md "Session 7, the lead's idle runs"): paper+keep ÷ paper
+1.34–1.83× (tissue 1.70–1.78, parcellation(84) 1.34–1.45, Voronoi 1.61–1.83, parcellation(200)
+1.69–1.74; session 6's two idle runs: 1.52–2.08). The table above is the last of those runs.
 """
 
 #: the fix-up's path bridges: what they cost, measured by hand (2026-12-16, shared machine)
