@@ -648,29 +648,6 @@ def test_polish_tables_are_the_elements_critical_patterns():
             assert forbid & ((1 << (1 << len(window))) - 1) == want, (e, wm, z0)
 
 
-@pytest.mark.parametrize("n", [5, 400])
-def test_sorted_union_is_the_union_of_sorted_indices(n):
-    # _descent_nb.sorted_union (the polish's index sets): np.union1d, optionally without the
-    # grid's border voxels; few indices are sorted, many read back from the marks (both paths)
-    from wellcomposed import _descent_nb
-
-    shape = (6, 7, 8)
-    size = int(np.prod(shape))
-    rng = np.random.default_rng(n)
-    a = rng.integers(0, size, n)  # repeats, unsorted
-    b = np.sort(rng.choice(size, min(n, size), replace=False))
-    i, j, k = np.unravel_index(np.arange(size), shape)
-    inner = np.flatnonzero((i > 0) & (i < 5) & (j > 0) & (j < 6) & (k > 0) & (k < 7))
-    for interior in (False, True):
-        mark = np.zeros(size, np.uint8)
-        got = _descent_nb.sorted_union(a, b, shape, interior, mark)
-        want = np.union1d(a, b)
-        if interior:
-            want = np.intersect1d(want, inner)
-        assert np.array_equal(got, want) and got.dtype == np.int64
-        assert not mark.any()
-
-
 @pytest.mark.parametrize("n", [0, 5, 400, 3000])
 def test_bits_union_and_interior_are_the_sorted_union(n):
     # the polish's index sets from one scratch bit per voxel (_descent_nb.bits_union, the

@@ -1536,31 +1536,6 @@ def critical_voxels_bits(ranks, origins, bits):
 
 
 @njit(cache=True, nogil=True)
-def sorted_union(a, b, shape, interior, mark):
-    """The distinct linear indices of ``a`` and ``b`` in increasing order (``interior``: only
-    those off the grid's border). ``mark``: one zero byte per voxel, zero again on return; the
-    indices are sorted when few, else read back from the marks in order (as :func:`around`)."""
-    n0, n1, n2 = shape
-    out = np.empty(a.shape[0] + b.shape[0], np.int64)
-    n = 0
-    na = a.shape[0]
-    for t in range(out.shape[0]):
-        v = a[t] if t < na else b[t - na]
-        if mark[v]:
-            continue
-        if interior:
-            i = v // (n1 * n2)
-            j = (v // n2) % n1
-            k = v % n2
-            if not (0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1):
-                continue
-        mark[v] = 1
-        out[n] = v
-        n += 1
-    return out[:_marked_in_order(mark, out, n)]
-
-
-@njit(cache=True, nogil=True)
 def bits_take(bits, lo, hi, n):
     """The voxels set in the words ``lo`` to ``hi`` of ``bits``, at most ``n``, in increasing
     linear index; those words are zero again on return."""
@@ -1583,7 +1558,8 @@ def bits_union(a, b, bits):
     increasing order, from one scratch bit per voxel: ``bits`` (uint64, zero, one bit per
     voxel) is set at every value, then read back word by word between the lowest and the
     highest word set, and is zero again on return. An eighth of the memory of a byte per voxel
-    (it stays in cache) and no sort: several times faster than :func:`sorted_union`."""
+    (it stays in cache) and no sort: several times faster than a byte per voxel and a sort
+    (session 6)."""
     lo = bits.shape[0]
     hi = -1
     for t in range(a.shape[0] + b.shape[0]):
