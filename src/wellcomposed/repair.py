@@ -503,6 +503,16 @@ def _prune_grown(ranks, candidates, mark, *, slab=None, threads=None, near=None)
 _TASKS_LATEST_FIRST = False  # tests: _run_tasks takes the latest ready task first
 
 
+def _followers(preds):
+    """The inverse of ``preds`` (``preds[i]``: the tasks task i waits for): per task, the tasks
+    that wait for it, in increasing order."""
+    after = [[] for _ in preds]
+    for i, p in enumerate(preds):
+        for j in p:
+            after[j].append(i)
+    return tuple(map(tuple, after))
+
+
 def _run_tasks(run, preds, threads, after=None):
     """``run(i)`` for every task i < len(preds), each once every task of ``preds[i]`` (indices
     below i) has returned, on ``threads`` threads (the calling one and pool workers; the tasks
@@ -521,10 +531,7 @@ def _run_tasks(run, preds, threads, after=None):
     sign = -1 if _TASKS_LATEST_FIRST else 1
     waiting = [len(p) for p in preds]
     if after is None:
-        after = [[] for _ in range(n)]
-        for i, p in enumerate(preds):
-            for j in p:
-                after[j].append(i)
+        after = _followers(preds)
     ready = [sign * i for i in range(n) if waiting[i] == 0]
     heapq.heapify(ready)
     cond = threading.Condition()
@@ -607,11 +614,7 @@ def _polish_plan(slabs, reach, phases, passes, apart, live_apart):
                 task.append((p, t))
     if not apart:
         preds = [(i - 1,) if i else () for i in range(len(task))]
-    after = [[] for _ in task]
-    for i, pr in enumerate(preds):
-        for j in pr:
-            after[j].append(i)
-    return tuple(task), tuple(preds), tuple(map(tuple, after)), tuple(near)
+    return tuple(task), tuple(preds), _followers(preds), tuple(near)
 
 
 def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=None,
