@@ -26,6 +26,7 @@ from llvmlite import ir
 from numba import config, njit, types
 from numba.extending import intrinsic
 
+from . import _scratch
 from ._detect_nb import _cttz, _nonzero64, _other64
 from ._tables import (ADJ6_IN18, ADJ26, FACES6_MASK, NEIGHBOURS18_MASK, NEIGHBOURS26_MASK, SUB9,
                       THROUGH_CENTRE)
@@ -843,9 +844,18 @@ def _live_word(flat, live, w, corner, size, can0, can1):
 
 def polish_live_arrays(size):
     """The arrays of :func:`polish_live` for a grid of ``size`` voxels: ``live`` (undefined
-    where not computed) and ``mark`` (the words computed: none yet)."""
+    where not computed) and ``mark`` (the words computed: none yet); kept ones from
+    _scratch when :func:`polish_live_free` gave them back."""
     nw = size // 64 + 2
-    return np.empty(_LIVE_FAMILIES * nw, np.uint64), np.zeros(nw, np.uint8)
+    mark = _scratch.take(nw, np.uint8, False)
+    mark.fill(0)
+    return _scratch.take(_LIVE_FAMILIES * nw, np.uint64, False), mark
+
+
+def polish_live_free(live, mark):
+    """Keep the arrays of :func:`polish_live_arrays` for the next call (no longer used)."""
+    _scratch.give(live, False)
+    _scratch.give(mark, False)
 
 
 @njit(cache=True, nogil=True)

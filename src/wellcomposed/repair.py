@@ -11,7 +11,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import _descent_nb, _labels_nb, _repair_nb
+from . import _descent_nb, _labels_nb, _repair_nb, _scratch
 from ._labels import from_ranks, label_values, to_ranks
 from ._tables import CASE_NAMES
 from ._validation import as_volume, native_c_contiguous
@@ -212,7 +212,7 @@ def _run(ranks, n_ranks, keep, seed, progress, frozen=None, method="paper", simp
         # the polish pool's input part, read before the paper's phase changes anything: one
         # bit per voxel, and how many are set; then the paper's phase by slabs, on the scan
         # threads (_paper_slabs)
-        crit = np.zeros((ranks.size + 63) // 64, np.uint64)
+        crit = _scratch.take((ranks.size + 63) // 64, np.uint64, True)
         crit = (crit, _critical_voxels(ranks, queues[0], bits=crit))
         log = _paper_slabs(ranks, queues[0], seed, stats, progress)
         return _polish(ranks, crit, log, stats, lazy)
@@ -673,6 +673,7 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
         _run_tasks(run, preds, threads, after)
     finally:
         _descent_nb.polish_flags(ranks, pool, 0, len(pool), 2)
+    _descent_nb.polish_live_free(live, mark)
     saved = 0
     for p in range(passes):
         gain = sum(g for g, (q, _) in zip(gains, task) if q == p)
@@ -696,7 +697,8 @@ def _polish(ranks, crit, log, stats, lazy):
     only the candidates next to a voxel the windows changed (the others failed the first
     prune's test with the block they have). ``crit``: (the first set, one bit per voxel, see
     _descent_nb.bits_union; how many). Returns what _run returns; the stats gain POLISHED
-    (see _make_stats). The sorted index sets come from the bits."""
+    (see _make_stats). The sorted index sets come from the bits. The bits and the prunes'
+    marks are zero again at the end: they go back to _scratch for the next call."""
     bits, n_crit = crit
     # every voxel that may differ from the input at the end (a crit voxel on the border that
     # the phase did not change keeps rank 1: the windows change pool voxels only)
@@ -704,7 +706,8 @@ def _polish(ranks, crit, log, stats, lazy):
     # the phase changed, each once, in order: those of ``every`` of rank 0 now (every voxel
     # there was of rank 1 in the input, and the phase only grows rank 0)
     every, pool, moved = _descent_nb.bits_sets(bits, log, n_crit, ranks)
-    mark = np.zeros((ranks.size + 3) // 4, np.uint8)  # the prunes' (two bits per voxel)
+    _scratch.give(bits, True)  # (zero again)
+    mark = _scratch.take((ranks.size + 3) // 4, np.uint8, True)  # the prunes' (2 bits a voxel)
     stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
     before = ranks.reshape(-1)[pool]
@@ -714,6 +717,7 @@ def _polish(ranks, crit, log, stats, lazy):
     still = _descent_nb.rank0_at(every, ranks)
     stats[_repair_nb.PRUNED] += _prune_grown(ranks, still, mark,
                                              near=_descent_nb.changed_at(pool, before, ranks))
+    _scratch.give(mark, True)  # (zero again)
     still = _descent_nb.rank0_at(still, ranks)
     if lazy:
         return stats, None, still
