@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from ._descent_nb import _N26
+from ._detect_nb import _cttz
 from ._tables import (
     C1_FACES,
     C2,
@@ -2496,6 +2497,98 @@ def _choose_notch(m, choice_masks, n, rng, cands):
     return cands[below(rng, n_t)]
 
 
+def _cubes_of_centre():
+    out = np.zeros(256, np.int64)
+    for cm in range(256):
+        s = int(CENTRE_TO_BLOCK[cm])
+        out[cm] = sum(1 << o for o in range(27) if int(CUBE_BLOCK_MASKS[o]) & s)
+    return out
+
+
+# the cubes (bit o, o = ox * 9 + oy * 3 + oz as _cube_code) holding a voxel of the centre-cube
+# pattern cm (bit t: cube bit t, CENTRE_TO_BLOCK): those whose count a change of cm can alter
+_CUBES_OF_CENTRE = _cubes_of_centre()
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _touching_at(m, s, o):
+    """_touching_in(m, s, o) for a cube o known to hold a voxel of ``s``."""
+    code = _cube_code(m, o)
+    n = np.int64(_C2[code])
+    f = _C1_FACES[code]
+    if f:
+        for d in range(3):
+            if (f >> d) & 1 and (_FACE_BLOCK[o, d] & s) != _U0:
+                n += 1
+    return n
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _count_cubes(m, s, cubes):
+    """_count_touching(m, s) when ``cubes`` (27 bits) holds every cube o that holds a voxel of
+    s and no other: those only, in increasing o."""
+    n = 0
+    c = np.uint64(cubes)
+    while c != _U0:
+        n += _touching_at(m, s, _cttz(c))
+        c &= c - _U1
+    return n
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _creates_any(m, s, cubes):
+    """_count_cubes(m, s, cubes) > 0, the search ended at the first configuration found."""
+    c = np.uint64(cubes)
+    while c != _U0:
+        if _touching_at(m, s, _cttz(c)):
+            return True
+        c &= c - _U1
+    return False
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _choose_notch_cubes(m, choice_masks, choice_cubes, n, rng, cands):
+    """_choose_notch(m, choice_masks, n, rng, cands) given the cubes of each choice
+    (``choice_cubes``, see _count_cubes): the same choice and the same draws, fewer cubes
+    looked at."""
+    n_c = 0
+    best = 99
+    for c in range(n):
+        s = choice_masks[c]
+        if not _creates_any(m | s, s, choice_cubes[c]):
+            size = _popcount64(s)
+            if size < best:
+                best = size
+                n_c = 0
+            if size == best:
+                cands[n_c] = c
+                n_c += 1
+    if n_c == 0:
+        for c in range(n):
+            cands[c] = c
+        n_c = n
+    if n_c == 1:
+        return cands[0]
+    top = -1
+    n_t = 0
+    for u in range(n_c):
+        s = choice_masks[cands[u]]
+        score = 0
+        x = s
+        while x != _U0:
+            score += _popcount64(m & _NB6[_cttz(x)])
+            x &= x - _U1
+        if score > top:
+            top = score
+            n_t = 0
+        if score == top:
+            cands[n_t] = cands[u]
+            n_t += 1
+    if n_t == 1:
+        return cands[0]
+    return cands[below(rng, n_t)]
+
+
 @njit(cache=True, nogil=True)
 def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
     """The paper's phase on a binary rank image (rank 0 grows, one queue, nothing locked: the
@@ -2517,7 +2610,9 @@ def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
     q_hi = hi * plane
     vals = np.empty(64, np.int64)
     choice_masks = np.empty(6, np.uint64)
+    choice_cubes = np.empty(6, np.int64)
     cands = np.empty(6, np.int64)
+    flat = ranks.reshape(-1)
     head = state[0]
     tail = state[1]
     n_out = state[2]
@@ -2547,17 +2642,32 @@ def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
                 code |= 1 << t
         if not _CRITICAL[code]:
             continue
-        _block64(ranks, i, j, k, vals)
-        m = _block_mask(vals, 0)
-        free8 = 0
-        for t in range(8):
-            if vals[_CENTRE_BITS[t]] > 0:
-                free8 |= 1 << t
+        if 0 < i and i + 2 < n0 and 0 < j and j + 2 < n1 and 0 < k and k + 2 < n2:
+            # the block's rank-0 set straight from the grid; its centre cube is inside
+            m = _U0
+            base = p - plane - n2 - 1
+            for x in range(4):
+                for y in range(4):
+                    r0 = base + x * plane + y * n2
+                    for z in range(4):
+                        m |= np.uint64(flat[r0 + z] == 0) << np.uint64(x * 16 + y * 4 + z)
+            free8 = 0
+            for t in range(8):
+                if not (m >> np.uint64(_CENTRE_BITS[t])) & _U1:
+                    free8 |= 1 << t
+        else:
+            _block64(ranks, i, j, k, vals)
+            m = _block_mask(vals, 0)
+            free8 = 0
+            for t in range(8):
+                if vals[_CENTRE_BITS[t]] > 0:
+                    free8 |= 1 << t
         n_allowed = 0
         for c in range(_N_CHOICES[code]):
             cm = _CHOICES[code, c]
             if (cm & ~free8) == 0:
                 choice_masks[n_allowed] = _CENTRE_TO_BLOCK[cm]
+                choice_cubes[n_allowed] = _CUBES_OF_CENTRE[cm]
                 n_allowed += 1
         if n_allowed == 0:
             stats[STUCK_ORIGIN] = p
@@ -2566,29 +2676,35 @@ def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
             break
         stats[_CASE[code]] += 1
         if notch:
-            s = choice_masks[_choose_notch(m, choice_masks, n_allowed, rng, cands)]
+            c = _choose_notch_cubes(m, choice_masks, choice_cubes, n_allowed, rng, cands)
         else:
-            s = choice_masks[_choose(m, choice_masks, n_allowed, False, rng, cands)]
+            c = _choose(m, choice_masks, n_allowed, False, rng, cands)
+        s = choice_masks[c]
+        cubes = choice_cubes[c]
         log, _, n_log = _room(log, n_log, 8, 0)
-        for u in range(8):  # in increasing block bit, as run
-            b = _CENTRE_SORTED[u]
-            if (s >> np.uint64(b)) & _U1:
-                vals[b] = 0
-                ii, jj, kk = i - 1 + b // 16, j - 1 + (b // 4) % 4, k - 1 + b % 4
-                ranks[ii, jj, kk] = 0
-                log[n_log] = (ii * n1 + jj) * n2 + kk
-                n_log += 1
+        x = s
+        while x != _U0:  # in increasing block bit, as run
+            b = _cttz(x)
+            x &= x - _U1
+            v = p + (b // 16 - 1) * plane + ((b // 4) % 4 - 1) * n2 + b % 4 - 1
+            flat[v] = 0
+            log[n_log] = v
+            n_log += 1
         m_after = m | s
-        # run's _update_masks for rank 0, the pushes routed by owner
-        stats[ELIMINATED] += _count_touching(m, s)
+        # run's _update_masks for rank 0 (only the cubes through s can change), the pushes
+        # routed by owner, in increasing o
+        stats[ELIMINATED] += _count_cubes(m, s, cubes)
         q, head, tail = _room(q, tail, 27, head)
         out, _, n_out = _room(out, n_out, 27, 0)
         created = 0
-        for o in range(27):
-            n = _touching_in(m_after, s, o)
+        cc = np.uint64(cubes)
+        while cc != _U0:
+            o = _cttz(cc)
+            cc &= cc - _U1
+            n = _touching_at(m_after, s, o)
             if n:
                 created += n
-                origin = ((i - 1 + o // 9) * n1 + (j - 1 + (o // 3) % 3)) * n2 + k - 1 + o % 3
+                origin = p + (o // 9 - 1) * plane + ((o // 3) % 3 - 1) * n2 + o % 3 - 1
                 if q_lo <= origin < q_hi:
                     q[tail] = origin
                     tail += 1
