@@ -212,3 +212,22 @@ def test_progress_and_cancellation(monkeypatch):
                   progress=lambda done, total: (seen.append(done), len(seen) < 3)[1])
     assert len(seen) == 3
     assert np.array_equal(mask, original)
+
+
+def test_run_slab_choice_helpers_agree_with_the_cube_counts():
+    # run_slab's rule of choice looks at fewer cubes (_CUBES_OF_CENTRE, _count_cubes) and
+    # answers "creates a configuration" from a 3x3x3 table (_grow_creates, GROWS18): the same
+    # answers as the 27 cubes' counts (_count_touching), for random blocks and every choice
+    rng = np.random.default_rng(12)
+    blocks = rng.integers(0, 2**63, 3000, dtype=np.uint64) ^ rng.integers(0, 2, 3000,
+                                                                          dtype=np.uint64)
+    centre = _repair_nb._CENTRE_TO_BLOCK
+    for m in blocks.tolist() + [0, 2**64 - 1]:
+        m = np.uint64(m)
+        for cm in rng.integers(1, 256, 6).tolist() + [1, 128, 255]:
+            s = centre[cm]
+            cubes = _repair_nb._CUBES_OF_CENTRE[cm]
+            want = _repair_nb._count_touching(m | s, s)
+            assert _repair_nb._grow_creates(m, s) == (want > 0)
+            assert _repair_nb._count_cubes(m | s, s, cubes) == want
+            assert _repair_nb._count_cubes(m, s, cubes) == _repair_nb._count_touching(m, s)

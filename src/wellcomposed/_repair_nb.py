@@ -35,6 +35,8 @@ from ._tables import (
     FACE_MASKS,
     N_CHOICES,
     PACKED_COUNTS,
+    SUB9,
+    THROUGH_CENTRE,
 )
 
 # stats layout
@@ -2546,6 +2548,60 @@ def _creates_any(m, s, cubes):
     return False
 
 
+def _grows_table():
+    """GROWS18[ox]: bit x (word x // 64, bit x % 64) set when the 18-bit mask x of the planes
+    ox and ox + 1 of a 3x3x3 block (bits 9 ox .. 9 ox + 17 of a 27-bit mask, bit x * 9 + y * 3
+    + z, the centre bit 13 taken as set) holds a critical configuration of its four cubes
+    around the centre that holds the centre (_descent_nb._through_centre(m, True) != 0 exactly
+    when bit m & 0x3FFFF of GROWS18[0] or bit m >> 9 of GROWS18[1] is set; 64 KB)."""
+    nz = (THROUGH_CENTRE != 0).astype(np.uint8)
+    sub = SUB9.astype(np.uint8)
+    every = np.arange(512)
+    out = np.zeros((2, 512, 512), np.uint8)  # [ox, plane ox + 1 (hi), plane ox (lo)]
+    for ox in range(2):
+        lo = every | 16 if ox == 1 else every  # the centre (bit 13) in the set
+        hi = every | 16 if ox == 0 else every
+        for sq in range(4):
+            code = sub[lo, sq][None, :] | (sub[hi, sq][:, None] << 2)
+            out[ox] |= np.take(nz[:, ox * 4 + sq], code)
+    return np.packbits(out.reshape(2, -1), axis=-1, bitorder="little").view(np.uint64)
+
+
+GROWS18 = _grows_table()
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _grows_through(m, b):
+    """A critical configuration of the 4x4x4 block set ``m`` holds block voxel b (of the
+    centre cube, in m): its 3x3x3 neighbourhood gathered (bit dx * 9 + dy * 3 + dz) and
+    looked up in GROWS18 (the same answer as the cubes' count through b)."""
+    x0 = b // 16 - 1
+    y0 = (b // 4) % 4 - 1
+    z0 = b % 4 - 1
+    w = _U0
+    for dx in range(3):
+        for dy in range(3):
+            row = (m >> np.uint64((x0 + dx) * 16 + (y0 + dy) * 4 + z0)) & np.uint64(7)
+            w |= row << np.uint64(dx * 9 + dy * 3)
+    a = w & np.uint64(0x3FFFF)
+    c = (w >> np.uint64(9)) & np.uint64(0x3FFFF)
+    return ((GROWS18[0, a >> np.uint64(6)] >> (a & np.uint64(63)))
+            | (GROWS18[1, c >> np.uint64(6)] >> (c & np.uint64(63)))) & _U1 != _U0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _grow_creates(m, s):
+    """_count_touching(m | s, s) > 0 for a set ``s`` of the centre cube: a configuration of
+    m | s through one of its voxels (_grows_through each, the first found ends it)."""
+    after = m | s
+    x = s
+    while x != _U0:
+        if _grows_through(after, _cttz(x)):
+            return True
+        x &= x - _U1
+    return False
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _choose_notch_cubes(m, choice_masks, choice_cubes, n, rng, cands):
     """_choose_notch(m, choice_masks, n, rng, cands) given the cubes of each choice
@@ -2555,7 +2611,7 @@ def _choose_notch_cubes(m, choice_masks, choice_cubes, n, rng, cands):
     best = 99
     for c in range(n):
         s = choice_masks[c]
-        if not _creates_any(m | s, s, choice_cubes[c]):
+        if not _grow_creates(m, s):
             size = _popcount64(s)
             if size < best:
                 best = size

@@ -309,73 +309,79 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
     n_slabs = max(1, -(-n0 // slab))
     if (phases - 1) * slab < 2:
         threads = 1
-    pending = [[q] for q in _slab_queues(queue, n_slabs, plane * slab)]
-    sizes = [len(p[0]) for p in pending]  # items in pending[t]
-    logs = []
+    # per slab: its FIFO q[t][head:tail] (the hand-offs of other slabs appended at its tail
+    # between its runs, in the order they come), the origins it hands to others out[t][:n_out]
+    # and its log log[t][:n_log] (both kept from run to run), in ht[t] = (head, tail, n_out,
+    # n_log); its counters st[t] (summed into ``stats`` after every batch) and stream rng[t]
+    parts = _slab_queues(queue, n_slabs, plane * slab)
+    q = [np.concatenate([part, np.empty(max(64, len(part)), np.int64)]) for part in parts]
+    ht = np.zeros((n_slabs, 4), np.int64)
+    ht[:, 1] = [len(part) for part in parts]
+    out = [np.empty(256, np.int64) for _ in range(n_slabs)]
+    log = [np.empty(256, np.int64) for _ in range(n_slabs)]
+    st = np.zeros((n_slabs, _repair_nb.N_STATS), np.int64)
+    st[:, _repair_nb.STUCK_ORIGIN] = -1
+    rng = np.zeros(n_slabs, np.uint64)
     counted = _repair_nb.STUCK_ORIGIN  # the counters the kernel adds to: stats[:counted]
     rnd = 0
-    while any(sizes):
+    while (ht[:, 1] > ht[:, 0]).any():
         for ph in range(phases):
-            members = [t for t in range(ph, n_slabs, phases) if sizes[t]]
+            sizes = (ht[ph::phases, 1] - ht[ph::phases, 0]).tolist()
+            members = [t for t, n in zip(range(ph, n_slabs, phases), sizes) if n]
             if not members:
                 continue
-            state = {}
             for t in members:
-                q = np.concatenate(pending[t]) if len(pending[t]) > 1 else pending[t][0]
-                q = np.concatenate([q, np.empty(max(64, len(q)), np.int64)])
-                pending[t] = []
-                st = np.zeros(_repair_nb.N_STATS, np.int64)
-                st[_repair_nb.STUCK_ORIGIN] = -1
-                state[t] = [q, np.array([0, sizes[t], 0, 0], np.int64),
-                            np.empty(256, np.int64), np.empty(256, np.int64),
-                            np.array([_repair_nb.slab_stream(seed, t, rnd)], np.uint64), st]
-                sizes[t] = 0
+                rng[t] = _repair_nb.slab_stream(seed, t, rnd)
             # the biggest queues first (the order within a phase does not change the result)
             active = (members[::-1] if reverse
-                      else sorted(members, key=lambda t: -int(state[t][1][1])))
+                      else sorted(members, key=lambda t: -sizes[(t - ph) // phases]))
 
-            def work(s, t, _):
-                q, ht, out, log, rng, st = state[t]
+            def work(_, t, __):
                 lo = t * slab
-                done, q, out, log = _repair_nb.run_slab(ranks, lo, lo + slab, q, ht, out, log,
-                                                        rng, st, budget, notch)
-                state[t][0], state[t][2], state[t][3] = q, out, log
+                done, q[t], out[t], log[t] = _repair_nb.run_slab(
+                    ranks, lo, lo + slab, q[t], ht[t], out[t], log[t], rng[t:t + 1], st[t],
+                    budget, notch)
                 return done
 
             # a phase of few pops: on the calling thread (a hand-off costs more)
-            few = sum(int(state[t][1][1]) for t in active) < _PAPER_INLINE
+            few = sum(sizes) < _PAPER_INLINE
             while active:
                 budget = max(1, _BATCH_POPS // len(active))
                 finished = _map_slabs(work, [(t, t) for t in active],
                                       threads=1 if few else threads, progress=None)
-                for t in active:
-                    st = state[t][5]
-                    if st[_repair_nb.STUCK_ORIGIN] >= 0:  # pragma: no cover - needs locks
-                        raise RuntimeError("the binary paper phase met a configuration it "
-                                           "cannot repair")
-                    stats[:counted] += st[:counted]
-                    st[:counted] = 0
+                if (st[:, _repair_nb.STUCK_ORIGIN] >= 0).any():  # pragma: no cover - locks
+                    raise RuntimeError("the binary paper phase met a configuration it cannot "
+                                       "repair")
+                stats[:counted] += st[:, :counted].sum(axis=0)
+                st[:, :counted] = 0
                 active = [t for t, done in zip(active, finished) if not done]
                 if progress is not None:
                     pops = int(stats[_repair_nb.POPS])
-                    remaining = sum(sizes) + sum(int(s[1][1] - s[1][0] + s[1][2])
-                                                 for s in state.values())
+                    remaining = int((ht[:, 1] - ht[:, 0] + ht[:, 2]).sum())
                     if progress(pops, pops + remaining) is False:
                         raise RepairCancelled("repair cancelled by the progress callback")
             # hand the configurations created outside each slab to their owners, in slab order
             for t in members:
-                ht = state[t][1]
-                out = state[t][2][:ht[2]]
-                logs.append(state[t][3][:ht[3]])
-                if len(out):
-                    below = out < t * slab * plane
-                    for u, part in ((t - 1, out[below]), (t + 1, out[~below])):
-                        if len(part):
-                            u = min(max(u, 0), n_slabs - 1)
-                            pending[u].append(part)
-                            sizes[u] += len(part)
+                n_out = int(ht[t, 2])
+                if not n_out:
+                    continue
+                ht[t, 2] = 0
+                part = out[t][:n_out]
+                below = part < t * slab * plane
+                for u, items in ((t - 1, part[below]), (t + 1, part[~below])):
+                    if len(items):
+                        u = min(max(u, 0), n_slabs - 1)
+                        head, tail = int(ht[u, 0]), int(ht[u, 1])
+                        if tail + len(items) > len(q[u]):
+                            q[u] = np.concatenate([q[u][head:tail], items,
+                                                   np.empty(tail - head + len(items),
+                                                            np.int64)])
+                            ht[u, 0], ht[u, 1] = 0, tail - head + len(items)
+                        else:
+                            q[u][tail:tail + len(items)] = items
+                            ht[u, 1] = tail + len(items)
         rnd += 1
-    return np.concatenate(logs) if logs else np.empty(0, np.int64)
+    return np.concatenate([lg[:n] for lg, n in zip(log, ht[:, 3].tolist())])
 
 
 def _slab_queues(queue, n_slabs, size):
