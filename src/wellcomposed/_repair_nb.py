@@ -2512,10 +2512,17 @@ def _cubes_of_centre():
 _CUBES_OF_CENTRE = _cubes_of_centre()
 
 
+# the block bit of the first voxel of cube o (as _cube_code)
+_CUBE_SHIFT = np.array([(o // 9) * 16 + ((o // 3) % 3) * 4 + o % 3 for o in range(27)],
+                       np.uint64)
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _touching_at(m, s, o):
     """_touching_in(m, s, o) for a cube o known to hold a voxel of ``s``."""
-    code = _cube_code(m, o)
+    w = np.int64((m >> _CUBE_SHIFT[o]) & np.uint64(0x3FFFFF))  # _cube_code(m, o)
+    code = ((w & 33) | ((w >> 3) & 2) | ((w << 3) & 16) | ((w >> 14) & 132) | ((w >> 17) & 8)
+            | ((w >> 11) & 64))
     n = np.int64(_C2[code])
     f = _C1_FACES[code]
     if f:
