@@ -2499,6 +2499,16 @@ def _choose_notch(m, choice_masks, n, rng, cands):
     return cands[below(rng, n_t)]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _row4_rank0(flat, r):
+    """The 4 bits (bit z: flat[r + z] == 0) of a row of 4 voxels of rank 0 or 1: the bytes'
+    low bits inverted and gathered by one multiply (bits 0, 8, 16, 24 to 21..24)."""
+    x = (np.uint64(flat[r]) | (np.uint64(flat[r + 1]) << np.uint64(8))
+         | (np.uint64(flat[r + 2]) << np.uint64(16)) | (np.uint64(flat[r + 3]) << np.uint64(24)))
+    return ((((x ^ np.uint64(0x01010101)) & np.uint64(0x01010101)) * np.uint64(0x204081))
+            >> np.uint64(21)) & np.uint64(15)
+
+
 def _cubes_of_centre():
     out = np.zeros(256, np.int64)
     for cm in range(256):
@@ -2654,8 +2664,9 @@ def _choose_notch_cubes(m, choice_masks, choice_cubes, n, rng, cands):
 
 @njit(cache=True, nogil=True)
 def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
-    """The paper's phase on a binary rank image (rank 0 grows, one queue, nothing locked: the
-    growth branch of ``run`` with keep = 1) for the origins of planes [lo, hi) of axis 0.
+    """The paper's phase on a binary rank image (ranks 0 and 1 only; rank 0 grows, one queue,
+    nothing locked: the growth branch of ``run`` with keep = 1) for the origins of planes
+    [lo, hi) of axis 0.
     ``notch``: the rule's ties broken by _choose_notch (else at random, as ``run``).
 
     ``q[state[0]:state[1]]``: the slab's FIFO; ``out[:state[2]]``: the origins of the
@@ -2711,9 +2722,7 @@ def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
             base = p - plane - n2 - 1
             for x in range(4):
                 for y in range(4):
-                    r0 = base + x * plane + y * n2
-                    for z in range(4):
-                        m |= np.uint64(flat[r0 + z] == 0) << np.uint64(x * 16 + y * 4 + z)
+                    m |= _row4_rank0(flat, base + x * plane + y * n2) << np.uint64(x * 16 + y * 4)
             free8 = 0
             for t in range(8):
                 if not (m >> np.uint64(_CENTRE_BITS[t])) & _U1:
