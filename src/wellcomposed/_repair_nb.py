@@ -2707,27 +2707,31 @@ def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
         rem = p - i * plane
         j = rem // n2
         k = rem - j * n2
-        code = 0
-        for t in range(8):
-            ii = i + _OFF[t, 0]
-            jj = j + _OFF[t, 1]
-            kk = k + _OFF[t, 2]
-            if ii < n0 and jj < n1 and kk < n2 and ranks[ii, jj, kk] == 0:
-                code |= 1 << t
-        if not _CRITICAL[code]:
-            continue
         if 0 < i and i + 2 < n0 and 0 < j and j + 2 < n1 and 0 < k and k + 2 < n2:
-            # the block's rank-0 set straight from the grid; its centre cube is inside
+            # the block's rank-0 set straight from the grid, J(p)'s pattern from it (the
+            # centre cube, o = 13); the centre cube is inside
             m = _U0
             base = p - plane - n2 - 1
             for x in range(4):
                 for y in range(4):
                     m |= _row4_rank0(flat, base + x * plane + y * n2) << np.uint64(x * 16 + y * 4)
+            code = _cube_code(m, 13)
+            if not _CRITICAL[code]:
+                continue
             free8 = 0
             for t in range(8):
                 if not (m >> np.uint64(_CENTRE_BITS[t])) & _U1:
                     free8 |= 1 << t
         else:
+            code = 0
+            for t in range(8):
+                ii = i + _OFF[t, 0]
+                jj = j + _OFF[t, 1]
+                kk = k + _OFF[t, 2]
+                if ii < n0 and jj < n1 and kk < n2 and ranks[ii, jj, kk] == 0:
+                    code |= 1 << t
+            if not _CRITICAL[code]:
+                continue
             _block64(ranks, i, j, k, vals)
             m = _block_mask(vals, 0)
             free8 = 0
