@@ -1053,16 +1053,21 @@ def _critical20(e, pat):
     return False
 
 
-@njit(cache=True, nogil=True)
-def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask, rval, rset,
-                  rstart, fill, forced, cover, xs, ms, x, best_x):
+@njit(cache=True, nogil=True, inline="always")
+def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, inany, rmask,
+                  rval, rset, rstart, fill, forced, cover, xs, ms, x, best_x):
     """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
     assignment, in that order, of the fewest ones, if fewer than ``best``, allowed by every
     constraint. ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one
     window voxel). Constraint e < ``ne`` (an element with several window voxels ``e_loc[e,
     :e_n[e]]``, increasing) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a of
-    ``e_forbid[e]`` set. Returns the cost found (the assignment in ``best_x``), or ``best`` if
-    none, and the nodes visited; the other arguments are scratch.
+    ``e_forbid[e]`` set. The caller lists with them (polish's window build): ``zc[e]`` =
+    its last voxel but one | its last voxel << 4 | its voxel mask << 16; ``inany``: the union
+    of those masks; the ``nz`` constraints that forbid all their voxels 0 (bit 0 of
+    ``e_forbid``) as voxel masks ``zm[:nz]`` ordered by ``zlo[:nz]`` = first voxel << 3 |
+    7 - voxels (increasing; equal keys in listing order). Returns the cost found (the
+    assignment in ``best_x``), or ``best`` if none, and the nodes visited; the other arguments
+    are scratch.
 
     The search visits the assignments in the order of plain enumeration and leaves out only
     subtrees that hold no assignment allowed by every constraint with fewer ones than the best
@@ -1089,35 +1094,6 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
             fix1 |= 1 << d
         elif allowed[d] == 1:
             fix0 |= 1 << d
-    # per constraint (zc): its last voxel but one, its last voxel, its voxels; the
-    # rules per depth counted (rstart); those that forbid all their voxels 0 by first voxel
-    # and size (zm: voxel masks, zlo: sort keys)
-    rstart[:n + 2] = 0
-    inany = 0
-    nz = 0
-    for e in range(ne):
-        k = e_n[e]
-        lo = e_loc[e, 0]
-        sec = e_loc[e, k - 2]
-        hi = e_loc[e, k - 1]
-        vm = 0
-        for r in range(k):
-            vm |= 1 << e_loc[e, r]
-        zc[e] = sec | (hi << 4) | (vm << 16)
-        rstart[sec + 1] += _popcount64(e_forbid[e])
-        inany |= vm
-        if e_forbid[e] & 1:
-            # by first voxel, then size descending (insertion; zlo[q] = first voxel << 3 |
-            # 7 - size: the constraints come about in order of first voxel)
-            key = (lo << 3) | (7 - e_n[e])
-            q = nz
-            while q > 0 and zlo[q - 1] > key:
-                zm[q] = zm[q - 1]
-                zlo[q] = zlo[q - 1]
-                q -= 1
-            zm[q] = vm
-            zlo[q] = key
-            nz += 1
     # a voxel in no constraint is 0 in every assignment of the fewest ones (if it may be 0)
     fix0 |= ((1 << n) - 1) & ~inany & ~fix1
     # forced[d]: the voxels of x[d..n-1] that may only be 1, plus a packing of disjoint
@@ -1145,6 +1121,10 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
     # the rules, by the depth they are looked at: forbidden assignment a of constraint e, with
     # last voxel u = hi, gives: if the ones of x & rmask == rval, u may not be a's bit of u:
     # rset |= 1 << u (u may only be 1) or 1 << (u + 16) (only 0)
+    # (the rules per depth counted)
+    rstart[:n + 2] = 0
+    for e in range(ne):
+        rstart[(zc[e] & 15) + 1] += _popcount64(e_forbid[e])
     for d in range(n):
         rstart[d + 1] += rstart[d]
     fill[:n + 1] = rstart[:n + 1]
@@ -1321,6 +1301,8 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
             # the elements through window voxels, each listed by its first window voxel, as
             # the assignments of its window voxels that make it critical
             ne = 0
+            nz = 0
+            inany = 0
             allowed[:n] = 3
             wide = False
             for p in range(n):
@@ -1363,13 +1345,34 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                         continue
                     r = 0
                     t = inw
+                    vm = 0
+                    sec = 0
+                    u = 0
                     while t:
                         i = _lowbit(t)
                         t &= t - 1
-                        e_loc[ne, r] = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
+                        sec = u
+                        u = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
+                        e_loc[ne, r] = u
+                        vm |= 1 << u
                         r += 1
                     e_forbid[ne] = forbid
                     e_n[ne] = k
+                    # for _solve_window: last voxel but one, last voxel, voxels; those that
+                    # forbid all their voxels 0 by first voxel, then size descending
+                    # (insertion: they come in order of first voxel)
+                    zc[ne] = sec | (u << 4) | (vm << 16)
+                    inany |= vm
+                    if forbid & 1:
+                        key = (e_loc[ne, 0] << 3) | (7 - k)
+                        q = nz
+                        while q > 0 and zlo[q - 1] > key:
+                            zm[q] = zm[q - 1]
+                            zlo[q] = zlo[q - 1]
+                            q -= 1
+                        zm[q] = vm
+                        zlo[q] = key
+                        nz += 1
                     ne += 1
                 if wide:
                     break
@@ -1377,9 +1380,9 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                 for p in range(n):
                     flat[W[p]] &= 15
                 continue
-            best, nodes = _solve_window(n, c0, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo,
-                                        rmask, rval, rset, rstart, fill, forced, cover, xs, ms,
-                                        x, best_x)
+            best, nodes = _solve_window(n, c0, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm,
+                                        zlo, inany, rmask, rval, rset, rstart, fill, forced,
+                                        cover, xs, ms, x, best_x)
             stats[0] += 1
             if stats.shape[0] > 3:
                 stats[3] += nodes
