@@ -1066,7 +1066,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, i
     of those masks; the ``nz`` constraints that forbid all their voxels 0 (bit 0 of
     ``e_forbid``) as voxel masks ``zm[:nz]`` ordered by ``zlo[:nz]`` = first voxel << 3 |
     7 - voxels (increasing; equal keys in listing order). Returns the cost found (the
-    assignment in ``best_x``), or ``best`` if none, and the nodes visited; the other arguments
+    assignment in ``best_x``), or ``best`` if none, and the nodes visited (values tried); the others
     are scratch.
 
     The search visits the assignments in the order of plain enumeration and leaves out only
@@ -1152,48 +1152,41 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, i
     xs[0] = 0
     ms[0] = fix1 | (fix0 << 16)
     d = 0
-    x[:n] = 0
-    x[0] = -1
-    cost = 0
+    x[0] = 0  # the value tried at depth d
+    cost = 0  # the ones of x[0..d-1]
     found = best
     nodes = 0
-    while d >= 0:
+    while True:
         nodes += 1
-        if x[d] == 1:
-            cost -= 1
-        x[d] += 1
-        if x[d] > 1:
-            d -= 1
-            continue
+        v = x[d]
         ms_ = ms[d]
-        if x[d] == 1:
-            cost += 1
-            if (ms_ >> (d + 16)) & 1:
-                continue
-            xm = xs[d] | (1 << d)
-        else:
-            if (ms_ >> d) & 1:
-                continue
-            xm = xs[d]
-        if cost + forced[d + 1] >= found:
-            continue
-        for q in range(rstart[d], rstart[d + 1]):
-            if (xm & rmask[q]) == rval[q]:
-                ms_ |= rset[q]
-        if ms_ & (ms_ >> 16) & 0xFFFF:
-            continue
-        t = ms_ & ~cover[d + 1]  # (bits 0-14: the voxels that may only be 1)
-        if cost + forced[d + 1] + _popcount64(t & 0x7FFF) >= found:
-            continue
-        if d == n - 1:
-            found = cost
-            best_x[:n] = x[:n]
-            continue
-        ms[d + 1] = ms_
-        xs[d + 1] = xm
-        d += 1
-        x[d] = -1
-    return found, nodes
+        c = cost + v
+        # v allowed (bit d: x[d] may only be 1, bit d + 16: only 0), and the bound
+        if ((ms_ >> (d + 16 * v)) & 1) == 0 and c + forced[d + 1] < found:
+            xm = xs[d] | (v << d)
+            for q in range(rstart[d], rstart[d + 1]):
+                if (xm & rmask[q]) == rval[q]:
+                    ms_ |= rset[q]
+            t = ms_ & ~cover[d + 1]  # (bits 0-14: the voxels that may only be 1)
+            if ((ms_ & (ms_ >> 16) & 0xFFFF) == 0
+                    and c + forced[d + 1] + _popcount64(t & 0x7FFF) < found):
+                if d == n - 1:
+                    found = c
+                    best_x[:n] = x[:n]
+                else:
+                    ms[d + 1] = ms_
+                    xs[d + 1] = xm
+                    cost = c
+                    d += 1
+                    x[d] = 0
+                    continue
+        # the next value: 1 after 0, else back up to the last depth still at 0
+        while x[d] == 1:
+            d -= 1
+            if d < 0:
+                return found, nodes
+            cost -= x[d]
+        x[d] = 1
 
 
 @njit(cache=True, nogil=True)
