@@ -982,7 +982,22 @@ def _popcount64(typingctx, x):
     return sig, codegen
 
 
+@intrinsic
+def _highbit64(typingctx, x):
+    """Index of the highest set bit of a nonzero int64."""
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        lz = builder.ctlz(args[0], ir.Constant(ir.IntType(1), 1))
+        return builder.sub(ir.Constant(ir.IntType(64), 63), lz)
+
+    return sig, codegen
+
+
 if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from numpy
+
+    def _highbit64(x):  # noqa: F811
+        return int(x).bit_length() - 1
 
     def _popcount64(x):  # noqa: F811
         return bin(int(x) & 0xFFFFFFFFFFFFFFFF).count("1")
@@ -1055,7 +1070,7 @@ def _critical20(e, pat):
 
 @njit(cache=True, nogil=True, inline="always")
 def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, inany, rmask,
-                  rval, rset, rstart, fill, forced, cover, xs, ms, x, best_x):
+                  rval, rset, rstart, fill, forced, cover, ms):
     """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
     assignment, in that order, of the fewest ones, if fewer than ``best``, allowed by every
     constraint. ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one
@@ -1065,9 +1080,9 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, i
     its last voxel but one | its last voxel << 4 | its voxel mask << 16; ``inany``: the union
     of those masks; the ``nz`` constraints that forbid all their voxels 0 (bit 0 of
     ``e_forbid``) as voxel masks ``zm[:nz]`` ordered by ``zlo[:nz]`` = first voxel << 3 |
-    7 - voxels (increasing; equal keys in listing order). Returns the cost found (the
-    assignment in ``best_x``), or ``best`` if none, and the nodes visited (values tried); the others
-    are scratch.
+    7 - voxels (increasing; equal keys in listing order). Returns the cost found, or ``best``
+    if none, the nodes visited (values tried) and the assignment found (bit d: x[d]; 0 if
+    none); the other arguments are scratch.
 
     The search visits the assignments in the order of plain enumeration and leaves out only
     subtrees that hold no assignment allowed by every constraint with fewer ones than the best
@@ -1075,7 +1090,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, i
     ones, as tests/reference_descent.py's ref_polish enumerates):
     * each forbidden assignment a of a constraint, with last window voxel u, is a rule looked
       at once the voxels before u are set, at the depth of the constraint's last voxel but one
-      (``rstart[d]:rstart[d + 1]``): if the ones set so far (``xs``) & ``rmask`` == ``rval``,
+      (``rstart[d]:rstart[d + 1]``): if the ones set so far & ``rmask`` == ``rval``,
       u may not take a's value: ``rset`` joins the voxels that may only be 1 (bits 0-15) / 0
       (bits 16-31) (``ms``, one word per depth); a voxel that may be neither, or one set
       against them, prunes;
@@ -1117,7 +1132,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, i
         forced[d] = lb
         cover[d] = used | ((1 << d) - 1)
     if forced[0] >= best:  # no assignment has fewer ones
-        return best, 0
+        return best, 0, 0
     # the rules, by the depth they are looked at: forbidden assignment a of constraint e, with
     # last voxel u = hi, gives: if the ones of x & rmask == rval, u may not be a's bit of u:
     # rset |= 1 << u (u may only be 1) or 1 << (u + 16) (only 0)
@@ -1147,23 +1162,22 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, i
                 rmask[q] = m
                 rval[q] = v
                 rset[q] = (1 << (hi + 16)) if (a >> (k - 1)) & 1 else (1 << hi)
-    # xs[d]: the ones of x[0..d-1]; ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits
-    # 16-31) after depth d - 1
-    xs[0] = 0
+    # the assignment as a bit mask X (bit d: x[d]; those past the depth d tried are 0);
+    # ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits 16-31) after depth d - 1
     ms[0] = fix1 | (fix0 << 16)
     d = 0
-    x[0] = 0  # the value tried at depth d
-    cost = 0  # the ones of x[0..d-1]
+    X = 0
     found = best
+    found_x = 0
     nodes = 0
     while True:
         nodes += 1
-        v = x[d]
+        v = (X >> d) & 1  # the value tried at depth d
+        xm = X & ((2 << d) - 1)  # the ones of x[0..d]
+        c = _popcount64(xm)
         ms_ = ms[d]
-        c = cost + v
         # v allowed (bit d: x[d] may only be 1, bit d + 16: only 0), and the bound
         if ((ms_ >> (d + 16 * v)) & 1) == 0 and c + forced[d + 1] < found:
-            xm = xs[d] | (v << d)
             for q in range(rstart[d], rstart[d + 1]):
                 if (xm & rmask[q]) == rval[q]:
                     ms_ |= rset[q]
@@ -1172,21 +1186,17 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, i
                     and c + forced[d + 1] + _popcount64(t & 0x7FFF) < found):
                 if d == n - 1:
                     found = c
-                    best_x[:n] = x[:n]
+                    found_x = xm
                 else:
                     ms[d + 1] = ms_
-                    xs[d + 1] = xm
-                    cost = c
                     d += 1
-                    x[d] = 0
                     continue
-        # the next value: 1 after 0, else back up to the last depth still at 0
-        while x[d] == 1:
-            d -= 1
-            if d < 0:
-                return found, nodes
-            cost -= x[d]
-        x[d] = 1
+        # the next value: 1 at the last depth up to d still at 0, the depths past it cleared
+        z = ~X & ((2 << d) - 1)
+        if z == 0:
+            return found, nodes, found_x
+        d = _highbit64(z)
+        X = (X & ((1 << d) - 1)) | (1 << d)
 
 
 @njit(cache=True, nogil=True)
@@ -1236,13 +1246,10 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
     rset = np.empty(8 * me, np.int64)
     rstart = np.zeros(window + 2, np.int64)
     cover = np.zeros(window + 1, np.int64)
-    xs = np.zeros(window + 1, np.int64)
     ms = np.zeros(window + 1, np.int64)
     fill = np.zeros(window + 2, np.int64)
     allowed = np.empty(window, np.int64)
     forced = np.zeros(window + 1, np.int64)
-    x = np.zeros(window, np.int64)
-    best_x = np.zeros(window, np.int64)
     locb = np.zeros(64, np.uint8)  # the bytes of a window voxel's 3x3x3 block (_block27)
     gain = 0
     span = slab * plane  # voxels per slab of the seeds' order
@@ -1373,9 +1380,9 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                 for p in range(n):
                     flat[W[p]] &= 15
                 continue
-            best, nodes = _solve_window(n, c0, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm,
-                                        zlo, inany, rmask, rval, rset, rstart, fill, forced,
-                                        cover, xs, ms, x, best_x)
+            best, nodes, best_x = _solve_window(n, c0, allowed, ne, e_forbid, e_n, e_loc, zc,
+                                                nz, zm, zlo, inany, rmask, rval, rset, rstart,
+                                                fill, forced, cover, ms)
             stats[0] += 1
             if stats.shape[0] > 3:
                 stats[3] += nodes
@@ -1384,8 +1391,9 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
             if best < c0:
                 for p in range(n):
                     g = np.int64(flat[W[p]])
-                    if (g & 1) == best_x[p]:  # changed: seeds again
-                        flat[W[p]] = (g & _POOL) | (1 - best_x[p]) | _DIRTY
+                    b = (best_x >> p) & 1
+                    if (g & 1) == b:  # changed: seeds again
+                        flat[W[p]] = (g & _POOL) | (1 - b) | _DIRTY
                 gain += c0 - best
             else:  # solved without gain: its voxels whose turn is still to come are done
                 for p in range(n):
