@@ -1163,21 +1163,23 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, i
                 rval[q] = v
                 rset[q] = (1 << (hi + 16)) if (a >> (k - 1)) & 1 else (1 << hi)
     # the assignment as a bit mask X (bit d: x[d]; those past the depth d tried are 0);
-    # ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits 16-31) after depth d - 1
-    ms[0] = fix1 | (fix0 << 16)
+    # ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits 16-31) after depth d - 1;
+    # a depth whose voxel may take one value only tries that one (``one``: the depths up to d
+    # with no other value left)
+    m = fix1 | (fix0 << 16)
+    ms[0] = m
     d = 0
-    X = 0
+    X = m & 1
+    one = (m | (m >> 16)) & 1
     found = best
     found_x = 0
     nodes = 0
     while True:
         nodes += 1
-        v = (X >> d) & 1  # the value tried at depth d
-        xm = X & ((2 << d) - 1)  # the ones of x[0..d]
+        xm = X & ((2 << d) - 1)  # the ones of x[0..d] (x[d]: a value it may take)
         c = _popcount64(xm)
-        ms_ = ms[d]
-        # v allowed (bit d: x[d] may only be 1, bit d + 16: only 0), and the bound
-        if ((ms_ >> (d + 16 * v)) & 1) == 0 and c + forced[d + 1] < found:
+        if c + forced[d + 1] < found:
+            ms_ = ms[d]
             for q in range(rstart[d], rstart[d + 1]):
                 if (xm & rmask[q]) == rval[q]:
                     ms_ |= rset[q]
@@ -1190,13 +1192,18 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, i
                 else:
                     ms[d + 1] = ms_
                     d += 1
+                    m1 = (ms_ >> d) & 1
+                    X |= m1 << d
+                    one |= (m1 | ((ms_ >> (d + 16)) & 1)) << d
                     continue
-        # the next value: 1 at the last depth up to d still at 0, the depths past it cleared
-        z = ~X & ((2 << d) - 1)
+        # the next value: 1 at the last depth up to d still at 0 with 1 left, the depths past
+        # it cleared
+        z = ~(X | one) & ((2 << d) - 1)
         if z == 0:
             return found, nodes, found_x
         d = _highbit64(z)
         X = (X & ((1 << d) - 1)) | (1 << d)
+        one &= (1 << d) - 1
 
 
 @njit(cache=True, nogil=True)
