@@ -972,6 +972,37 @@ def _masks27(typingctx, out, p):
 
 
 @intrinsic
+def _masks27_live(typingctx, out, p):
+    """_masks27(out, p)'s first three masks, then those of g != 0 (pool, or of rank 1: may be
+    rank 1) and g != 1 (pool, or of rank 0: may be rank 0); off the pool g is 0 / 1, a pool
+    voxel's flags make it >= 2."""
+    sig = types.UniTuple(types.int64, 5)(out, types.intp)
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        v = builder.load(builder.bitcast(data, _V64.as_pointer()), align=1)
+
+        def splat(x):
+            return ir.Constant(_V64, [x] * 64)
+
+        pv = builder.insert_element(ir.Constant(_V64, ir.Undefined),
+                                    builder.trunc(args[1], ir.IntType(8)),
+                                    ir.Constant(ir.IntType(32), 0))
+        pv = builder.shuffle_vector(pv, ir.Constant(_V64, ir.Undefined),
+                                    ir.Constant(ir.VectorType(ir.IntType(32), 64), None))
+        win = builder.icmp_unsigned(">=", v, splat(16))
+        early = builder.icmp_unsigned("<", builder.sub(builder.lshr(v, splat(4)), splat(1)), pv)
+        zero = builder.icmp_unsigned("==", builder.and_(v, splat(0xF1)), splat(0))
+        can1 = builder.icmp_unsigned("!=", v, splat(0))
+        can0 = builder.icmp_unsigned("!=", v, splat(1))
+        i64 = ir.IntType(64)
+        vals = [builder.bitcast(m, i64) for m in (win, early, zero, can1, can0)]
+        return context.make_tuple(builder, signature.return_type, vals)
+
+    return sig, codegen
+
+
+@intrinsic
 def _popcount64(typingctx, x):
     """The set bits of an int64 (all 64, the sign bit too)."""
     sig = types.int64(types.int64)
@@ -1008,6 +1039,12 @@ if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from nu
             for b in range(3):
                 o = start + a * plane + b * n2
                 out[4 * (3 * a + b):4 * (3 * a + b) + 4] = f[o:o + 4]
+
+    def _masks27_live(out, p):  # noqa: F811
+        g = out.astype(np.int64)
+        w = 1 << np.arange(64, dtype=object)
+        return tuple(int(w[m].sum()) for m in (g >= 16, ((g >> 4) >= 1) & ((g >> 4) <= p),
+                                               (g & 0xF1) == 0, g != 0, g != 1))
 
     def _masks27(out, p):  # noqa: F811
         g = out.astype(np.int64)
@@ -1051,6 +1088,88 @@ def _cube_codes(m):
     a = Q9B[m & 511]
     b = Q9B[(m >> 9) & 511]
     return a | (b << 32) | ((b | (Q9B[m >> 18] << 32)) << 4)
+
+
+# --- which elements through a window voxel can ever be critical, from its block -------------
+#
+# An element whose pool corners can take no assignment that makes it critical (its other
+# corners as they are) never constrains a window (only pool voxels change). _live20_block finds
+# the others among the 20 elements through a voxel from the local codes (_cube_codes) of its
+# corners that may be rank 0 / rank 1, 8 cubes at a time (one byte each): cube c is live if
+# some pattern of it (two opposite corners of one rank, the other six of the other) is
+# allowed; the square of normal d through the centre that is a face of cube c, at the cube's
+# corners _SQ_DIAG1 / _SQ_DIAG2 (its diagonals), if one diagonal may be rank 0 and the other
+# rank 1. The squares of normal d are the faces of the cubes _SQ_CUBES[d] (in square order).
+
+_B7 = np.uint64(0x7F7F7F7F7F7F7F7F)
+_B8 = np.uint64(0x8080808080808080)
+_BYTE_BITS = np.uint64(0x0102040810204080)  # bit 7 of byte i -> bit 56 + i (see _byte_flags)
+_CUBE_OPP = np.array([sum(((1 << t) | (1 << (7 - t))) << (8 * c) for c in range(8))
+                      for t in range(4)], np.uint64)
+
+
+def _square_diagonals():
+    d1 = np.zeros(3, np.uint64)
+    d2 = np.zeros(3, np.uint64)
+    for d in range(3):
+        ea, eb = [4 >> a for a in range(3) if a != d]
+        m1 = m2 = 0
+        for c in range(8):
+            centre = 7 - c  # the centre voxel's corner in cube c
+            m1 |= ((1 << centre) | (1 << (centre ^ ea ^ eb))) << (8 * c)
+            m2 |= ((1 << (centre ^ ea)) | (1 << (centre ^ eb))) << (8 * c)
+        d1[d], d2[d] = m1, m2
+    return d1, d2
+
+
+_SQ_DIAG1, _SQ_DIAG2 = _square_diagonals()
+# _SQ_CUBES[d, s]: the cube (its offset + 1 along d is 1) whose face is square 8 + 4 d + s
+_SQ_CUBES = np.array([[4 + s for s in range(4)], [(s >> 1) * 4 + 2 + (s & 1) for s in range(4)],
+                      [(s >> 1) * 4 + (s & 1) * 2 + 1 for s in range(4)]], np.int64)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _byte_flags(y):
+    """Bit i set if byte i of the uint64 y is 0."""
+    f = ~(((y & _B7) + _B7) | y) & _B8
+    return np.int64(((f >> np.uint64(7)) * _BYTE_BITS) >> np.uint64(56))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _live20_block(may0, may1):
+    """Bit e set if element e of ELEMENTS20 can be made critical by some assignment of its
+    pool corners: ``may0`` / ``may1`` the cube codes (_cube_codes) of the block's voxels that
+    may be rank 0 (pool, or of rank 0) / rank 1 (pool, or of rank 1)."""
+    n0 = ~np.uint64(may0)  # (the corners that may not be rank 0)
+    n1 = ~np.uint64(may1)
+    m = 0
+    for t in range(4):
+        o = _CUBE_OPP[t]
+        m |= _byte_flags((n0 & o) | (n1 & ~o)) | _byte_flags((n1 & o) | (n0 & ~o))
+    for d in range(3):
+        a = _SQ_DIAG1[d]
+        b = _SQ_DIAG2[d]
+        f = _byte_flags((n0 & a) | (n1 & b)) | _byte_flags((n1 & a) | (n0 & b))
+        for s in range(4):
+            m |= ((f >> _SQ_CUBES[d, s]) & 1) << (8 + 4 * d + s)
+    return m
+
+
+if config.DISABLE_JIT:  # pure Python (coverage runs): from the definition
+
+    def _live20_block(may0, may1):  # noqa: F811
+        m = 0
+        for e in range(20):
+            c = e if e < 8 else int(SQC[e - 8])
+            c0, c1 = (int(may0) >> (8 * c)) & 255, (int(may1) >> (8 * c)) & 255
+            if e >= 8:
+                c0, c1 = int(EXT[e - 8, c0]), int(EXT[e - 8, c1])
+            k = 8 if e < 8 else 4
+            for code in CODES20[e]:
+                code = int(code)
+                if code >= 0 and (code & ~c0) == 0 and (~code & ((1 << k) - 1) & ~c1) == 0:
+                    m |= 1 << e
+        return m
 
 
 # byte of _gather27's scratch of each bit b of OFFSETS27
@@ -1207,7 +1326,7 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, i
 
 
 @njit(cache=True, nogil=True)
-def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
+def polish(ranks, pool, lo, hi, window, stats, slab, phases):
     """One pass of the exact re-solve of windows of the well-composed two-rank image ``ranks``
     (uint8 0/1, its flag bits set by :func:`polish_flags`) over the seeds ``pool[lo:hi]``.
 
@@ -1230,9 +1349,10 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
     order; ``pool[lo:hi]``: whole slabs. A seed in a window solved without gain since it last
     changed is skipped (its turn is then taken: the window clears its "to revisit" flag if
     its turn in that order is still to come this pass; one whose turn is past seeds in the
-    next pass), so nothing is left to clear between passes. ``live``: :func:`polish_live` of ``ranks`` over the whole ``pool`` (computed once
-    per polish: only pool voxels change); the window build looks only at those elements and
-    reads each window voxel's 3x3x3 block in one go (_block27). Returns the voxels saved.
+    next pass), so nothing is left to clear between passes. The window build reads each
+    window voxel's 3x3x3 block in one go (_block27) and looks only at the elements through it
+    that some assignment of their pool corners makes critical (_live20_block, from that
+    block: only pool voxels change). Returns the voxels saved.
     """
     n0, n1, n2 = ranks.shape
     flat = ranks.reshape(-1)
@@ -1317,13 +1437,15 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                 # its 3x3x3 block: in the window (window index - 1 of bit b: locb[NIBBLE27[b]]
                 # >> 4, minus 1), before p in it, or of rank 0 outside it
                 _block27(flat, v, n2, plane, locb)
-                wm, earlier, z0, _ = _masks27(locb, p)
+                wm, earlier, z0, may1, may0 = _masks27_live(locb, p)
                 earlier = _compact27(earlier)
                 lv = 0xFFFFF & ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
                                  | _HITS[2, earlier >> 18])  # with an earlier window voxel: done
                 if lv == 0:
                     continue
-                lv &= _live20(live, v, plane, n2)  # the elements that may constrain
+                # the elements that may constrain (some assignment of their pool corners makes
+                # them critical)
+                lv &= _live20_block(_cube_codes(_compact27(may0)), _cube_codes(_compact27(may1)))
                 if lv == 0:
                     continue
                 # the local codes of the cubes (those of the squares: from a cube's, EXT), then

@@ -579,24 +579,14 @@ def _run_tasks(run, preds, threads, after=None):
 
 
 @functools.lru_cache(maxsize=64)
-def _polish_plan(slabs, reach, phases, passes, apart, live_apart):
+def _polish_plan(slabs, reach, phases, passes, apart):
     """The tasks of _polish_windows over the slabs ``slabs`` (those holding pool voxels, the
     most first when ``apart``, else in order): ``(task, preds, after, near)``, ``task[i]`` =
-    (-1, t) for polish_live over slab t (the even slabs first, then the odd ones; slabs next
-    to each other share words unless ``live_apart`` is false, then one after another), (p, t)
-    for the windows of pass p over slab t (pass by pass, phase by phase); ``near[i]``: the
-    tasks of the pass before over the slabs within ``reach`` of t (their gains decide whether
-    slab t has seeds). Not ``apart``: every task after the one before."""
+    (p, t) for the windows of pass p over slab t (pass by pass, phase by phase); ``near[i]``:
+    the tasks of the pass before over the slabs within ``reach`` of t (their gains decide
+    whether slab t has seeds). Not ``apart``: every task after the one before."""
     task, preds, near = [], [], []
     index = {}
-    for parity in (0, 1):
-        for t in slabs:
-            if t % 2 == parity:
-                index[-1, t] = len(task)
-                preds.append(tuple(index[-1, u] for u in (t - 1, t + 1) if (-1, u) in index)
-                             if live_apart else tuple(range(len(task))))
-                task.append((-1, t))
-                near.append(())
     for p in range(passes):
         for phase in range(phases):
             for t in slabs:
@@ -606,9 +596,6 @@ def _polish_plan(slabs, reach, phases, passes, apart, live_apart):
                 before = tuple(index[p - 1, u] for u in around if (p - 1, u) in index)
                 near.append(before)
                 before += tuple(index[p, u] for u in around if (p, u) in index)
-                if p == 0:
-                    before += tuple(index[-1, u] for u in range(t - reach - 1, t + reach + 2)
-                                    if (-1, u) in index)
                 index[p, t] = len(task)
                 preds.append(before)
                 task.append((p, t))
@@ -628,16 +615,15 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
     then phase 1, ..., each slab's seeds in pool order. The slabs of one phase are at least
     (phases - 1) * slab >= 2 * window - 1 planes apart, so none reads a voxel another writes
     (see _descent_nb.polish), and a slab's windows touch only the slabs within ``reach``
-    (below) of it. So the work is tasks, one per slab and pass (and one per slab for
-    polish_live, first), each waiting only for the earlier tasks it touches (_polish_plan,
-    _run_tasks): they run on ``threads`` threads (the kernels release the GIL), the phases
-    and passes overlapping where the slabs are far enough apart, and the result is that of
-    one thread, in that order, whatever the threads. A slab's task in a pass after one where
-    the slabs within ``reach`` gained nothing has no seed (only windows with gain leave
-    voxels to revisit): it is skipped, and a pass without gain ends the polish as it would
-    one pass after another. The layout depends on the shape only; an image thinner than a
-    slab has one. With a thinner spacing (tests of the order) the tasks run in order on one
-    thread."""
+    (below) of it. So the work is tasks, one per slab and pass, each waiting only for the
+    earlier tasks it touches (_polish_plan, _run_tasks): they run on ``threads`` threads (the
+    kernels release the GIL), the phases and passes overlapping where the slabs are far
+    enough apart, and the result is that of one thread, in that order, whatever the threads.
+    A slab's task in a pass after one where the slabs within ``reach`` gained nothing has no
+    seed (only windows with gain leave voxels to revisit): it is skipped, and a pass without
+    gain ends the polish as it would one pass after another. The layout depends on the shape
+    only; an image thinner than a slab has one. With a thinner spacing (tests of the order)
+    the tasks run in order on one thread."""
     slab = _descent_nb.POLISH_SLAB if slab is None else int(slab)
     phases = _descent_nb.POLISH_PHASES if phases is None else int(phases)
     n0, n1, n2 = ranks.shape
@@ -650,23 +636,15 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
     slabs = [t for t in range(len(cuts) - 1) if cuts[t + 1] > cuts[t]]
     if apart:  # a phase's slabs: the most seeds first (their order does not matter)
         slabs.sort(key=lambda t: cuts[t] - cuts[t + 1])
-    # polish_live's words of a slab's voxels lie in its planes and the one before (minus a
-    # row and a voxel): slabs two apart write disjoint words when those span 64 voxels
-    live_apart = (slab - 1) * n1 * n2 - n2 - 1 >= 64
-    task, preds, after, near = _polish_plan(tuple(slabs), reach, phases, passes, apart,
-                                            live_apart)
-    live, mark = _descent_nb.polish_live_arrays(ranks.size)
+    task, preds, after, near = _polish_plan(tuple(slabs), reach, phases, passes, apart)
     part = np.zeros((len(task), len(stats)), np.int64)
     gains = [0] * len(task)
 
     def run(i):
         p, t = task[i]
-        lo, hi = cuts[t], cuts[t + 1]
-        if p < 0:
-            _descent_nb.polish_live(ranks, pool, lo, hi, live, mark)
-        elif p == 0 or any(gains[k] for k in near[i]):  # else no seed: nothing near gained
-            gains[i] = _descent_nb.polish(ranks, pool, lo, hi, window, part[i], live, slab,
-                                          phases)
+        if p == 0 or any(gains[k] for k in near[i]):  # else no seed: nothing near gained
+            gains[i] = _descent_nb.polish(ranks, pool, cuts[t], cuts[t + 1], window, part[i],
+                                          slab, phases)
 
     _descent_nb.polish_flags(ranks, pool, 0, len(pool), 0)
     try:
