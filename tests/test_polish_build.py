@@ -1,5 +1,6 @@
-"""The window build of _descent_nb.polish: what it precomputes per polish (polish_live) and how
-it reads a window voxel's 3x3x3 block (_block27 / _masks27 / _compact27), against direct,
+"""The window build of _descent_nb.polish: which elements through a window voxel it looks at
+(_live20_block, from the voxel's block; polish_live, the per-polish words it used before) and
+how it reads a window voxel's 3x3x3 block (_block27 / _masks27 / _compact27), against direct,
 obviously correct computations. (The windows, constraints and results as a whole are pinned
 by tests/test_descent_reference.py against reference_descent.ref_polish.)"""
 
@@ -13,6 +14,30 @@ from wellcomposed import _descent_nb as D
 @njit(cache=True)
 def _masks27(out, p):  # (an intrinsic: callable from compiled code only)
     return D._masks27(out, p)
+
+
+@njit(cache=True)
+def _masks27_live(out, p):
+    return D._masks27_live(out, p)
+
+
+@njit(cache=True)
+def _live_of_block(flat, v, n2, plane, out):
+    """_live20_block of voxel v as polish's window build computes it."""
+    D._block27(flat, v, n2, plane, out)
+    _, _, _, may1, may0 = D._masks27_live(out, 0)
+    return D._live20_block(D._cube_codes(D._compact27(may0)), D._cube_codes(D._compact27(may1)))
+
+
+def _live_want(flat0, in_pool, offs, v, e):
+    """Whether some assignment of the pool corners of element e through v (the others as in
+    flat0) makes it critical."""
+    bits = [b for b in range(27) if (int(D.ELEMENTS20[e]) >> b) & 1]
+    free = [b for b in bits if v + offs[b] in in_pool]
+    fixed0 = sum(1 << b for b in bits if v + offs[b] not in in_pool and flat0[v + offs[b]] == 0)
+    crit = set(int(p) for p in D.CRITICAL20[e] if p >= 0)
+    return any((fixed0 | sum(1 << b for r, b in enumerate(free) if (a >> r) & 1)) in crit
+               for a in range(1 << len(free)))
 
 
 def _offsets(shape):
@@ -68,6 +93,44 @@ def test_polish_live_is_exactly_the_elements_some_assignment_makes_critical(shap
     assert np.array_equal(ranks.reshape(-1), flat0)
 
 
+
+@pytest.mark.parametrize("shape, density, seed", [((6, 7, 8), 0.3, 0), ((7, 6, 9), 0.7, 1),
+                                                  ((5, 4, 70), 0.4, 2), ((3, 3, 3), 1.0, 4),
+                                                  ((4, 5, 6), 0.9, 5), ((5, 5, 5), 0.05, 6)])
+def test_live20_block_is_exactly_the_elements_some_assignment_makes_critical(shape, density,
+                                                                             seed):
+    # the window build's live elements of a pool voxel from its own block (_live20_block):
+    # an element is live iff some assignment of its pool corners makes it critical, whatever
+    # polish's flag bits on the pool (to revisit, in the window with an index); the same bits
+    # as polish_live's words
+    rng = np.random.default_rng(seed)
+    ranks, pool = _random_pool(rng, shape, density)
+    if pool.size == 0:
+        pool = np.array([np.ravel_multi_index((1, 1, 1), shape)], np.int64)
+    flat0 = ranks.reshape(-1).copy()
+    D.polish_flags(ranks, pool, 0, len(pool), 0)
+    live, mark = D.polish_live_arrays(ranks.size)
+    D.polish_live(ranks, pool, 0, len(pool), live, mark)
+    flat = ranks.reshape(-1)
+    for i, v in enumerate(rng.permutation(pool)[:15]):  # some in a window, as polish marks
+        flat[v] = (flat[v] & 15) | ((i + 1) << 4)
+    offs = _offsets(shape)
+    in_pool = set(int(v) for v in pool)
+    plane = shape[1] * shape[2]
+    out = np.zeros(64, np.uint8)
+    seen = set()
+    for v in pool:
+        got = int(_live_of_block(flat, int(v), shape[2], plane, out))
+        assert got == int(D._live20(live, int(v), plane, shape[2])), (shape, int(v))
+        for e in range(20):
+            want = _live_want(flat0, in_pool, offs, int(v), e)
+            assert bool((got >> e) & 1) == want, (shape, int(v), e)
+            seen.add(want)
+    assert seen == {True, False} or shape == (3, 3, 3)
+    D.polish_flags(ranks, pool, 0, len(pool), 2)
+    assert np.array_equal(ranks.reshape(-1), flat0 & 1)
+
+
 @pytest.mark.parametrize("shape", [(3, 3, 3), (5, 6, 7), (4, 4, 70)])
 def test_block27_reads_the_flags_of_the_3x3x3_block(shape):
     # _block27 copies a voxel's 3x3x3 block (the last block of the array byte by byte: its
@@ -92,6 +155,10 @@ def test_block27_reads_the_flags_of_the_3x3x3_block(shape):
                 lambda x: x >= 16, lambda x: 1 <= x >> 4 <= p, lambda x: (x & 0xF1) == 0,
                 lambda x: (x & 0xF2) == 2)]
             assert masks == want, (vox, p)
+            live_masks = [int(D._compact27(m)) for m in _masks27_live(out, p)]
+            assert live_masks[:3] == want[:3], (vox, p)
+            assert live_masks[3:] == [sum(1 << b for b in range(27) if g[b] != x)
+                                      for x in (0, 1)], (vox, p)
 
 
 def test_cube_codes_are_q9_of_both_slabs():
