@@ -1128,11 +1128,30 @@ _SQ_CUBES = np.array([[4 + s for s in range(4)], [(s >> 1) * 4 + 2 + (s & 1) for
                       [(s >> 1) * 4 + (s & 1) * 2 + 1 for s in range(4)]], np.int64)
 
 
+_OPP0, _OPP1, _OPP2, _OPP3 = (np.uint64(x) for x in _CUBE_OPP)
+_SQA0, _SQA1, _SQA2 = (np.uint64(x) for x in _SQ_DIAG1)
+_SQB0, _SQB1, _SQB2 = (np.uint64(x) for x in _SQ_DIAG2)
+_U7 = np.uint64(7)
+_U56 = np.uint64(56)
+
+
 @njit(cache=True, nogil=True, inline="always")
-def _byte_flags(y):
-    """Bit i set if byte i of the uint64 y is 0."""
-    f = ~(((y & _B7) + _B7) | y) & _B8
-    return np.int64(((f >> np.uint64(7)) * _BYTE_BITS) >> np.uint64(56))
+def _zero_bytes(y):
+    """Bit 7 of each byte of the uint64 y that is 0 (exact: no carry between bytes)."""
+    return ~(((y & _B7) + _B7) | y) & _B8
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _both_ways(n0, n1, a, b):
+    """_zero_bytes of the patterns "a may be rank 0 and b rank 1" or the other way round
+    (``n0`` / ``n1``: the corners that may not be rank 0 / rank 1)."""
+    return _zero_bytes((n0 & a) | (n1 & b)) | _zero_bytes((n1 & a) | (n0 & b))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _gather8(f):
+    """Bit i set if bit 8 i + 7 of f is (the other bits of f 0)."""
+    return np.int64(((f >> _U7) * _BYTE_BITS) >> _U56)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -1142,16 +1161,15 @@ def _live20_block(may0, may1):
     may be rank 0 (pool, or of rank 0) / rank 1 (pool, or of rank 1)."""
     n0 = ~np.uint64(may0)  # (the corners that may not be rank 0)
     n1 = ~np.uint64(may1)
-    m = 0
-    for t in range(4):
-        o = _CUBE_OPP[t]
-        m |= _byte_flags((n0 & o) | (n1 & ~o)) | _byte_flags((n1 & o) | (n0 & ~o))
-    for d in range(3):
-        a = _SQ_DIAG1[d]
-        b = _SQ_DIAG2[d]
-        f = _byte_flags((n0 & a) | (n1 & b)) | _byte_flags((n1 & a) | (n0 & b))
-        for s in range(4):
-            m |= ((f >> _SQ_CUBES[d, s]) & 1) << (8 + 4 * d + s)
+    m = _gather8(_both_ways(n0, n1, _OPP0, ~_OPP0) | _both_ways(n0, n1, _OPP1, ~_OPP1)
+                 | _both_ways(n0, n1, _OPP2, ~_OPP2) | _both_ways(n0, n1, _OPP3, ~_OPP3))
+    # the squares of normal d: faces of the cubes _SQ_CUBES[d] (4-7; 2, 3, 6, 7; 1, 3, 5, 7)
+    f = _gather8(_both_ways(n0, n1, _SQA0, _SQB0))
+    m |= ((f >> 4) & 15) << 8
+    f = _gather8(_both_ways(n0, n1, _SQA1, _SQB1))
+    m |= (((f >> 2) & 3) | ((f >> 4) & 12)) << 12
+    f = _gather8(_both_ways(n0, n1, _SQA2, _SQB2))
+    m |= (((f >> 1) & 1) | ((f >> 2) & 2) | ((f >> 3) & 4) | ((f >> 4) & 8)) << 16
     return m
 
 
