@@ -1206,11 +1206,11 @@ def _critical20(e, pat):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, inany, rmask,
+def _solve_window(n, best, no0, no1, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, inany, rmask,
                   rval, rset, rstart, fill, forced, cover, ms):
     """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
     assignment, in that order, of the fewest ones, if fewer than ``best``, allowed by every
-    constraint. ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one
+    constraint. Bit d of ``no0`` / ``no1`` set if x[d] may not be 0 / 1 (the elements with one
     window voxel). Constraint e < ``ne`` (an element with several window voxels ``e_loc[e,
     :e_n[e]]``, increasing) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a of
     ``e_forbid[e]`` set. The caller lists with them (polish's window build): ``zc[e]`` =
@@ -1239,13 +1239,8 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, i
     * a voxel in no constraint is 0: every assignment of the fewest ones has it 0.
     The window voxels come in increasing linear index, as the enumeration's order."""
     # fix1 / fix0: the voxels that may only be 1 / 0
-    fix1 = 0
-    fix0 = 0
-    for d in range(n):
-        if allowed[d] == 2:
-            fix1 |= 1 << d
-        elif allowed[d] == 1:
-            fix0 |= 1 << d
+    fix1 = no0 & ~no1
+    fix0 = no1 & ~no0
     # a voxel in no constraint is 0 in every assignment of the fewest ones (if it may be 0)
     fix0 |= ((1 << n) - 1) & ~inany & ~fix1
     # forced[d]: the voxels of x[d..n-1] that may only be 1, plus a packing of disjoint
@@ -1393,7 +1388,6 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
     cover = np.zeros(window + 1, np.int64)
     ms = np.zeros(window + 1, np.int64)
     fill = np.zeros(window + 2, np.int64)
-    allowed = np.empty(window, np.int64)
     forced = np.zeros(window + 1, np.int64)
     locb = np.zeros(64, np.uint8)  # the bytes of a window voxel's 3x3x3 block (_block27)
     gain = 0
@@ -1448,7 +1442,8 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
             ne = 0
             nz = 0
             inany = 0
-            allowed[:n] = 3
+            no0 = 0  # the window voxels that may not be 0 / 1 (elements of one window voxel)
+            no1 = 0
             wide = False
             for p in range(n):
                 v = W[p]
@@ -1488,7 +1483,8 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
                     if forbid == 0:
                         continue
                     if k == 1:
-                        allowed[p] &= ~forbid
+                        no0 |= (forbid & 1) << p
+                        no1 |= (forbid >> 1) << p
                         continue
                     r = 0
                     t = inw
@@ -1527,7 +1523,7 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
                 for p in range(n):
                     flat[W[p]] &= 15
                 continue
-            best, nodes, best_x = _solve_window(n, c0, allowed, ne, e_forbid, e_n, e_loc, zc,
+            best, nodes, best_x = _solve_window(n, c0, no0, no1, ne, e_forbid, e_n, e_loc, zc,
                                                 nz, zm, zlo, inany, rmask, rval, rset, rstart,
                                                 fill, forced, cover, ms)
             stats[0] += 1
