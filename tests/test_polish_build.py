@@ -25,8 +25,10 @@ def _masks27_live(out, p):
 def _live_of_block(flat, v, n2, plane, out):
     """_live20_block of voxel v as polish's window build computes it."""
     D._block27(flat, v, n2, plane, out)
-    _, _, _, may1, may0 = D._masks27_live(out, 0)
-    return D._live20_block(D._cube_codes(D._compact27(may0)), D._cube_codes(D._compact27(may1)))
+    _, _, one, inpool = D._masks27_live(out, 0)
+    c1 = D._cube_codes(D._compact27(one))
+    cp = D._cube_codes(D._compact27(inpool))
+    return D._live20_block(cp | ~c1, cp | c1)
 
 
 def _live_want(flat0, in_pool, offs, v, e):
@@ -156,9 +158,9 @@ def test_block27_reads_the_flags_of_the_3x3x3_block(shape):
                 lambda x: (x & 0xF2) == 2)]
             assert masks == want, (vox, p)
             live_masks = [int(D._compact27(m)) for m in _masks27_live(out, p)]
-            assert live_masks[:3] == want[:3], (vox, p)
-            assert live_masks[3:] == [sum(1 << b for b in range(27) if g[b] != x)
-                                      for x in (0, 1)], (vox, p)
+            assert live_masks[:2] == want[:2], (vox, p)
+            assert live_masks[2:] == [sum(1 << b for b in range(27) if g[b] & x)
+                                      for x in (1, 2)], (vox, p)
 
 
 def test_cube_codes_are_q9_of_both_slabs():

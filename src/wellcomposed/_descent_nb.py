@@ -973,10 +973,9 @@ def _masks27(typingctx, out, p):
 
 @intrinsic
 def _masks27_live(typingctx, out, p):
-    """_masks27(out, p)'s first three masks, then those of g != 0 (pool, or of rank 1: may be
-    rank 1) and g != 1 (pool, or of rank 0: may be rank 0); off the pool g is 0 / 1, a pool
-    voxel's flags make it >= 2."""
-    sig = types.UniTuple(types.int64, 5)(out, types.intp)
+    """_masks27(out, p)'s first two masks (in the window, before p in it), then those of
+    rank 1 (g & 1) and in the pool (g & 2: off the pool g is 0 / 1)."""
+    sig = types.UniTuple(types.int64, 4)(out, types.intp)
 
     def codegen(context, builder, signature, args):
         data = context.make_array(signature.args[0])(context, builder, args[0]).data
@@ -992,11 +991,10 @@ def _masks27_live(typingctx, out, p):
                                     ir.Constant(ir.VectorType(ir.IntType(32), 64), None))
         win = builder.icmp_unsigned(">=", v, splat(16))
         early = builder.icmp_unsigned("<", builder.sub(builder.lshr(v, splat(4)), splat(1)), pv)
-        zero = builder.icmp_unsigned("==", builder.and_(v, splat(0xF1)), splat(0))
-        can1 = builder.icmp_unsigned("!=", v, splat(0))
-        can0 = builder.icmp_unsigned("!=", v, splat(1))
+        one = builder.icmp_unsigned("!=", builder.and_(v, splat(1)), splat(0))
+        pool = builder.icmp_unsigned("!=", builder.and_(v, splat(2)), splat(0))
         i64 = ir.IntType(64)
-        vals = [builder.bitcast(m, i64) for m in (win, early, zero, can1, can0)]
+        vals = [builder.bitcast(m, i64) for m in (win, early, one, pool)]
         return context.make_tuple(builder, signature.return_type, vals)
 
     return sig, codegen
@@ -1044,7 +1042,7 @@ if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from nu
         g = out.astype(np.int64)
         w = 1 << np.arange(64, dtype=object)
         return tuple(int(w[m].sum()) for m in (g >= 16, ((g >> 4) >= 1) & ((g >> 4) <= p),
-                                               (g & 0xF1) == 0, g != 0, g != 1))
+                                               (g & 1) != 0, (g & 2) != 0))
 
     def _masks27(out, p):  # noqa: F811
         g = out.astype(np.int64)
@@ -1450,7 +1448,7 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
                 # its 3x3x3 block: in the window (window index - 1 of bit b: locb[NIBBLE27[b]]
                 # >> 4, minus 1), before p in it, or of rank 0 outside it
                 _block27(flat, v, n2, plane, locb)
-                wm, earlier, z0, may1, may0 = _masks27_live(locb, p)
+                wm, earlier, one, inpool = _masks27_live(locb, p)
                 earlier = _compact27(earlier)
                 lv = 0xFFFFF & ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
                                  | _HITS[2, earlier >> 18])  # with an earlier window voxel: done
@@ -1458,13 +1456,17 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
                     continue
                 # the elements that may constrain (some assignment of their pool corners makes
                 # them critical)
-                lv &= _live20_block(_cube_codes(_compact27(may0)), _cube_codes(_compact27(may1)))
+                # (cube codes pick bits of the mask: those of a & ~b are codes(a) & ~codes(b))
+                c1 = _cube_codes(_compact27(one))
+                cp = _cube_codes(_compact27(inpool))
+                lv &= _live20_block(cp | ~c1, cp | c1)
                 if lv == 0:
                     continue
-                # the local codes of the cubes (those of the squares: from a cube's, EXT), then
-                # the forbidden assignments of each element by one table look-up
+                # the local codes of the cubes (those of the squares: from a cube's, EXT) in the
+                # window and of rank 0 outside it, then the forbidden assignments of each element
+                # by one table look-up
                 cw = _cube_codes(_compact27(wm))
-                cz = _cube_codes(_compact27(z0))
+                cz = ~c1 & ~cw
                 while lv:
                     e = _lowbit(lv)
                     lv &= lv - 1
@@ -1476,7 +1478,7 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
                         inw = np.int64(EXT[e - 8, (cw >> (8 * c)) & 255])
                         forbid = FORBID_SQUARE[(inw << 4)
                                                | np.int64(EXT[e - 8, (cz >> (8 * c)) & 255])]
-                    k = np.int64(POPCOUNT8[inw])
+                    k = _popcount64(inw)
                     if k > 6:  # 2^k assignments do not fit the mask: leave the window
                         wide = True
                         break
