@@ -761,6 +761,9 @@ del _w, _z
 FORBID_SQUARE = _forbid_table(4, CODES20[8])  # every square has the same local codes
 
 WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
+# rules per depth of _solve_window at most: those of the constraints whose last voxel but one
+# is that voxel, elements through it (8 cubes, 8 forbidden assignments at most; 12 squares, 2)
+_RULES = 8 * 8 + 12 * 2
 POLISH_PASSES = 3
 # the polish's seeds by slabs of POLISH_SLAB planes (axis 0), slab t in phase t % POLISH_PHASES:
 # the slabs of one phase are (POLISH_PHASES - 1) * POLISH_SLAB >= 2 * WINDOW - 1 planes apart,
@@ -1204,37 +1207,36 @@ def _critical20(e, pat):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _solve_window(n, best, no0, no1, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, inany, rmask,
-                  rval, rset, rstart, fill, forced, cover, ms):
+def _solve_window(n, best, no0, no1, nz, zm, zlo, inany, rmask, rval, rset, rn, forced, cover,
+                  ms):
     """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
     assignment, in that order, of the fewest ones, if fewer than ``best``, allowed by every
     constraint. Bit d of ``no0`` / ``no1`` set if x[d] may not be 0 / 1 (the elements with one
-    window voxel). Constraint e < ``ne`` (an element with several window voxels ``e_loc[e,
-    :e_n[e]]``, increasing) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a of
-    ``e_forbid[e]`` set. The caller lists with them (polish's window build): ``zc[e]`` =
-    its last voxel but one | its last voxel << 4 | its voxel mask << 16; ``inany``: the union
-    of those masks; the ``nz`` constraints that forbid all their voxels 0 (bit 0 of
-    ``e_forbid``) as voxel masks ``zm[:nz]`` ordered by ``zlo[:nz]`` = first voxel << 3 |
-    7 - voxels (increasing; equal keys in listing order). Returns the cost found, or ``best``
-    if none, the nodes visited (values tried) and the assignment found (bit d: x[d]; 0 if
-    none); the other arguments are scratch.
+    window voxel). The constraints (elements with several window voxels, each forbidding some
+    assignments of them) come from polish's window build as rules, by the depth they are
+    looked at: each forbidden assignment a of a constraint with last window voxel u is looked
+    at once the voxels before u are set, at the depth d of the constraint's last voxel but one
+    (``rmask/rval/rset[d * _RULES + i]``, i < ``rn[d]``): if the ones of x[0..d] & ``rmask`` ==
+    ``rval`` (a's ones among the constraint's other voxels), u may not take a's value: ``rset``
+    joins the voxels that may only be 1 (bits 0-15) / 0 (bits 16-31) (``ms``, one word per
+    depth); a voxel that may be neither, or one set against them, prunes. ``inany``: the
+    voxels in some constraint; the ``nz`` constraints that forbid all their voxels 0, as voxel
+    masks ``zm[:nz]`` ordered by ``zlo[:nz]`` = first voxel << 3 | 7 - voxels (increasing;
+    equal keys in listing order). Returns the cost found, or ``best`` if none, the nodes
+    visited (values tried) and the assignment found (bit d: x[d]; 0 if none); the other
+    arguments are scratch.
 
     The search visits the assignments in the order of plain enumeration and leaves out only
     subtrees that hold no assignment allowed by every constraint with fewer ones than the best
     found so far, so what it finds does not depend on the bounds (the first of the fewest
     ones, as tests/reference_descent.py's ref_polish enumerates):
-    * each forbidden assignment a of a constraint, with last window voxel u, is a rule looked
-      at once the voxels before u are set, at the depth of the constraint's last voxel but one
-      (``rstart[d]:rstart[d + 1]``): if the ones set so far & ``rmask`` == ``rval``,
-      u may not take a's value: ``rset`` joins the voxels that may only be 1 (bits 0-15) / 0
-      (bits 16-31) (``ms``, one word per depth); a voxel that may be neither, or one set
-      against them, prunes;
     * ``forced[d]``: a lower bound on the ones among x[d..n-1] of any assignment allowed by
       the constraints within x[d..n-1]: the voxels that may only be 1 and a packing of
       disjoint constraints that forbid all their voxels 0 (``cover[d]``: their voxels, with
       every voxel before d); the voxels that may only be 1 outside ``cover[d + 1]`` add one
       each; a window whose forced[0] reaches ``best`` is not searched;
-    * a voxel in no constraint is 0: every assignment of the fewest ones has it 0.
+    * a voxel in no constraint is 0: every assignment of the fewest ones has it 0;
+    * a voxel the rules leave one value is tried with that one only.
     The window voxels come in increasing linear index, as the enumeration's order."""
     # fix1 / fix0: the voxels that may only be 1 / 0
     fix1 = no0 & ~no1
@@ -1263,35 +1265,6 @@ def _solve_window(n, best, no0, no1, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, 
         cover[d] = used | ((1 << d) - 1)
     if forced[0] >= best:  # no assignment has fewer ones
         return best, 0, 0
-    # the rules, by the depth they are looked at: forbidden assignment a of constraint e, with
-    # last voxel u = hi, gives: if the ones of x & rmask == rval, u may not be a's bit of u:
-    # rset |= 1 << u (u may only be 1) or 1 << (u + 16) (only 0)
-    # (the rules per depth counted)
-    rstart[:n + 2] = 0
-    for e in range(ne):
-        rstart[(zc[e] & 15) + 1] += _popcount64(e_forbid[e])
-    for d in range(n):
-        rstart[d + 1] += rstart[d]
-    fill[:n + 1] = rstart[:n + 1]
-    for e in range(ne):
-        sec = zc[e] & 15
-        hi = (zc[e] >> 4) & 15
-        m = (zc[e] >> 16) & ~(1 << hi)
-        k = e_n[e]  # (its last voxel: r = k - 1)
-        f = e_forbid[e]
-        for b8 in range(0, 1 << k, 8):  # (bytes: no overflow in pure Python)
-            t = (f >> b8) & 255
-            while t:
-                a = b8 + _popcount64((t & -t) - 1)
-                t &= t - 1
-                v = 0
-                for r in range(k - 1):
-                    v |= ((a >> r) & 1) << e_loc[e, r]
-                q = fill[sec]
-                fill[sec] += 1
-                rmask[q] = m
-                rval[q] = v
-                rset[q] = (1 << (hi + 16)) if (a >> (k - 1)) & 1 else (1 << hi)
     # the assignment as a bit mask X (bit d: x[d]; those past the depth d tried are 0);
     # ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits 16-31) after depth d - 1;
     # a depth whose voxel may take one value only tries that one (``one``: the depths up to d
@@ -1310,7 +1283,7 @@ def _solve_window(n, best, no0, no1, ne, e_forbid, e_n, e_loc, zc, nz, zm, zlo, 
         c = _popcount64(xm)
         if c + forced[d + 1] < found:
             ms_ = ms[d]
-            for q in range(rstart[d], rstart[d + 1]):
+            for q in range(d * _RULES, d * _RULES + rn[d]):
                 if (xm & rmask[q]) == rval[q]:
                     ms_ |= rset[q]
             t = ms_ & ~cover[d + 1]  # (bits 0-14: the voxels that may only be 1)
@@ -1373,19 +1346,15 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
         offs[b] = OFFSETS27[b, 0] * plane + OFFSETS27[b, 1] * n2 + OFFSETS27[b, 2]
     W = np.empty(window, np.int64)
     me = 20 * window
-    e_forbid = np.empty(me, np.int64)
-    e_n = np.empty(me, np.int64)
-    e_loc = np.empty((me, 8), np.int64)
-    zc = np.empty(me, np.int64)
     zm = np.empty(me, np.int64)
     zlo = np.empty(me, np.int64)
-    rmask = np.empty(8 * me, np.int64)  # _solve_window's rules (8 per element at most)
-    rval = np.empty(8 * me, np.int64)
-    rset = np.empty(8 * me, np.int64)
-    rstart = np.zeros(window + 2, np.int64)
+    loc = np.empty(8, np.int64)  # a constraint's window voxels
+    rmask = np.empty(_RULES * window, np.int64)  # _solve_window's rules, _RULES per depth
+    rval = np.empty(_RULES * window, np.int64)
+    rset = np.empty(_RULES * window, np.int64)
+    rn = np.zeros(window, np.int64)
     cover = np.zeros(window + 1, np.int64)
     ms = np.zeros(window + 1, np.int64)
-    fill = np.zeros(window + 2, np.int64)
     forced = np.zeros(window + 1, np.int64)
     locb = np.zeros(64, np.uint8)  # the bytes of a window voxel's 3x3x3 block (_block27)
     gain = 0
@@ -1437,7 +1406,7 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
                 flat[W[p]] = (flat[W[p]] & 15) | ((p + 1) << _LOC)
             # the elements through window voxels, each listed by its first window voxel, as
             # the assignments of its window voxels that make it critical
-            ne = 0
+            rn[:n] = 0
             nz = 0
             inany = 0
             no0 = 0  # the window voxels that may not be 0 / 1 (elements of one window voxel)
@@ -1488,6 +1457,7 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
                         no0 |= (forbid & 1) << p
                         no1 |= (forbid >> 1) << p
                         continue
+                    # its window voxels (window indices, increasing)
                     r = 0
                     t = inw
                     vm = 0
@@ -1498,18 +1468,31 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
                         t &= t - 1
                         sec = u
                         u = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
-                        e_loc[ne, r] = u
+                        loc[r] = u
                         vm |= 1 << u
                         r += 1
-                    e_forbid[ne] = forbid
-                    e_n[ne] = k
-                    # for _solve_window: last voxel but one, last voxel, voxels; those that
-                    # forbid all their voxels 0 by first voxel, then size descending
-                    # (insertion: they come in order of first voxel)
-                    zc[ne] = sec | (u << 4) | (vm << 16)
                     inany |= vm
+                    # its rules (see _solve_window): forbidden assignment a (bit r: x of
+                    # loc[r]), looked at depth sec, on the last voxel u
+                    m = vm & ~(1 << u)
+                    top = 1 << (k - 1)
+                    for h in range(0, 1 << k, 8):  # (bytes: no overflow in pure Python)
+                        t = (forbid >> h) & 255
+                        while t:
+                            a = h + _popcount64((t & -t) - 1)
+                            t &= t - 1
+                            v = 0
+                            for r in range(k - 1):
+                                v |= ((a >> r) & 1) << loc[r]
+                            q = sec * _RULES + rn[sec]
+                            rn[sec] += 1
+                            rmask[q] = m
+                            rval[q] = v
+                            rset[q] = (1 << (u + 16)) if a & top else (1 << u)
+                    # those that forbid all their voxels 0, by first voxel, then size
+                    # descending (insertion: they come in order of first voxel)
                     if forbid & 1:
-                        key = (e_loc[ne, 0] << 3) | (7 - k)
+                        key = (loc[0] << 3) | (7 - k)
                         q = nz
                         while q > 0 and zlo[q - 1] > key:
                             zm[q] = zm[q - 1]
@@ -1518,16 +1501,14 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
                         zm[q] = vm
                         zlo[q] = key
                         nz += 1
-                    ne += 1
                 if wide:
                     break
             if wide:
                 for p in range(n):
                     flat[W[p]] &= 15
                 continue
-            best, nodes, best_x = _solve_window(n, c0, no0, no1, ne, e_forbid, e_n, e_loc, zc,
-                                                nz, zm, zlo, inany, rmask, rval, rset, rstart,
-                                                fill, forced, cover, ms)
+            best, nodes, best_x = _solve_window(n, c0, no0, no1, nz, zm, zlo, inany, rmask,
+                                                rval, rset, rn, forced, cover, ms)
             stats[0] += 1
             if stats.shape[0] > 3:
                 stats[3] += nodes
