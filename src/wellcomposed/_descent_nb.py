@@ -762,6 +762,9 @@ del _w, _z
 FORBID_SQUARE = _forbid_table(4, CODES20[8])  # every square has the same local codes
 
 WINDOW = 15  # pool voxels per window (at most 15: the window index lives in 4 bits)
+# rules per depth of _solve_window at most: those of the constraints whose last voxel but one
+# is that voxel, elements through it (8 cubes, 8 forbidden assignments at most; 12 squares, 2)
+_RULES = 8 * 8 + 12 * 2
 POLISH_PASSES = 3
 # the polish's seeds by slabs of POLISH_SLAB planes (axis 0), slab t in phase t % POLISH_PHASES:
 # the slabs of one phase are (POLISH_PHASES - 1) * POLISH_SLAB >= 2 * WINDOW - 1 planes apart,
@@ -982,6 +985,35 @@ def _masks27(typingctx, out, p):
 
 
 @intrinsic
+def _masks27_live(typingctx, out, p):
+    """_masks27(out, p)'s first two masks (in the window, before p in it), then those of
+    rank 1 (g & 1) and in the pool (g & 2: off the pool g is 0 / 1)."""
+    sig = types.UniTuple(types.int64, 4)(out, types.intp)
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        v = builder.load(builder.bitcast(data, _V64.as_pointer()), align=1)
+
+        def splat(x):
+            return ir.Constant(_V64, [x] * 64)
+
+        pv = builder.insert_element(ir.Constant(_V64, ir.Undefined),
+                                    builder.trunc(args[1], ir.IntType(8)),
+                                    ir.Constant(ir.IntType(32), 0))
+        pv = builder.shuffle_vector(pv, ir.Constant(_V64, ir.Undefined),
+                                    ir.Constant(ir.VectorType(ir.IntType(32), 64), None))
+        win = builder.icmp_unsigned(">=", v, splat(16))
+        early = builder.icmp_unsigned("<", builder.sub(builder.lshr(v, splat(4)), splat(1)), pv)
+        one = builder.icmp_unsigned("!=", builder.and_(v, splat(1)), splat(0))
+        pool = builder.icmp_unsigned("!=", builder.and_(v, splat(2)), splat(0))
+        i64 = ir.IntType(64)
+        vals = [builder.bitcast(m, i64) for m in (win, early, one, pool)]
+        return context.make_tuple(builder, signature.return_type, vals)
+
+    return sig, codegen
+
+
+@intrinsic
 def _popcount64(typingctx, x):
     """The set bits of an int64 (all 64, the sign bit too)."""
     sig = types.int64(types.int64)
@@ -992,7 +1024,22 @@ def _popcount64(typingctx, x):
     return sig, codegen
 
 
+@intrinsic
+def _highbit64(typingctx, x):
+    """Index of the highest set bit of a nonzero int64."""
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        lz = builder.ctlz(args[0], ir.Constant(ir.IntType(1), 1))
+        return builder.sub(ir.Constant(ir.IntType(64), 63), lz)
+
+    return sig, codegen
+
+
 if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from numpy
+
+    def _highbit64(x):  # noqa: F811
+        return int(x).bit_length() - 1
 
     def _popcount64(x):  # noqa: F811
         return bin(int(x) & 0xFFFFFFFFFFFFFFFF).count("1")
@@ -1003,6 +1050,12 @@ if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from nu
             for b in range(3):
                 o = start + a * plane + b * n2
                 out[4 * (3 * a + b):4 * (3 * a + b) + 4] = f[o:o + 4]
+
+    def _masks27_live(out, p):  # noqa: F811
+        g = out.astype(np.int64)
+        w = 1 << np.arange(64, dtype=object)
+        return tuple(int(w[m].sum()) for m in (g >= 16, ((g >> 4) >= 1) & ((g >> 4) <= p),
+                                               (g & 1) != 0, (g & 2) != 0))
 
     def _masks27(out, p):  # noqa: F811
         g = out.astype(np.int64)
@@ -1048,6 +1101,106 @@ def _cube_codes(m):
     return a | (b << 32) | ((b | (Q9B[m >> 18] << 32)) << 4)
 
 
+# --- which elements through a window voxel can ever be critical, from its block -------------
+#
+# An element whose pool corners can take no assignment that makes it critical (its other
+# corners as they are) never constrains a window (only pool voxels change). _live20_block finds
+# the others among the 20 elements through a voxel from the local codes (_cube_codes) of its
+# corners that may be rank 0 / rank 1, 8 cubes at a time (one byte each): cube c is live if
+# some pattern of it (two opposite corners of one rank, the other six of the other) is
+# allowed; the square of normal d through the centre that is a face of cube c, at the cube's
+# corners _SQ_DIAG1 / _SQ_DIAG2 (its diagonals), if one diagonal may be rank 0 and the other
+# rank 1. The squares of normal d are the faces of the cubes _SQ_CUBES[d] (in square order).
+
+_B7 = np.uint64(0x7F7F7F7F7F7F7F7F)
+_B8 = np.uint64(0x8080808080808080)
+_BYTE_BITS = np.uint64(0x0102040810204080)  # bit 7 of byte i -> bit 56 + i (see _byte_flags)
+_CUBE_OPP = np.array([sum(((1 << t) | (1 << (7 - t))) << (8 * c) for c in range(8))
+                      for t in range(4)], np.uint64)
+
+
+def _square_diagonals():
+    d1 = np.zeros(3, np.uint64)
+    d2 = np.zeros(3, np.uint64)
+    for d in range(3):
+        ea, eb = [4 >> a for a in range(3) if a != d]
+        m1 = m2 = 0
+        for c in range(8):
+            centre = 7 - c  # the centre voxel's corner in cube c
+            m1 |= ((1 << centre) | (1 << (centre ^ ea ^ eb))) << (8 * c)
+            m2 |= ((1 << (centre ^ ea)) | (1 << (centre ^ eb))) << (8 * c)
+        d1[d], d2[d] = m1, m2
+    return d1, d2
+
+
+_SQ_DIAG1, _SQ_DIAG2 = _square_diagonals()
+# _SQ_CUBES[d, s]: the cube (its offset + 1 along d is 1) whose face is square 8 + 4 d + s
+_SQ_CUBES = np.array([[4 + s for s in range(4)], [(s >> 1) * 4 + 2 + (s & 1) for s in range(4)],
+                      [(s >> 1) * 4 + (s & 1) * 2 + 1 for s in range(4)]], np.int64)
+
+
+_OPP0, _OPP1, _OPP2, _OPP3 = (np.uint64(x) for x in _CUBE_OPP)
+_SQA0, _SQA1, _SQA2 = (np.uint64(x) for x in _SQ_DIAG1)
+_SQB0, _SQB1, _SQB2 = (np.uint64(x) for x in _SQ_DIAG2)
+_U7 = np.uint64(7)
+_U56 = np.uint64(56)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _zero_bytes(y):
+    """Bit 7 of each byte of the uint64 y that is 0 (exact: no carry between bytes)."""
+    return ~(((y & _B7) + _B7) | y) & _B8
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _both_ways(n0, n1, a, b):
+    """_zero_bytes of the patterns "a may be rank 0 and b rank 1" or the other way round
+    (``n0`` / ``n1``: the corners that may not be rank 0 / rank 1)."""
+    return _zero_bytes((n0 & a) | (n1 & b)) | _zero_bytes((n1 & a) | (n0 & b))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _gather8(f):
+    """Bit i set if bit 8 i + 7 of f is (the other bits of f 0)."""
+    return np.int64(((f >> _U7) * _BYTE_BITS) >> _U56)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _live20_block(may0, may1):
+    """Bit e set if element e of ELEMENTS20 can be made critical by some assignment of its
+    pool corners: ``may0`` / ``may1`` the cube codes (_cube_codes) of the block's voxels that
+    may be rank 0 (pool, or of rank 0) / rank 1 (pool, or of rank 1)."""
+    n0 = ~np.uint64(may0)  # (the corners that may not be rank 0)
+    n1 = ~np.uint64(may1)
+    m = _gather8(_both_ways(n0, n1, _OPP0, ~_OPP0) | _both_ways(n0, n1, _OPP1, ~_OPP1)
+                 | _both_ways(n0, n1, _OPP2, ~_OPP2) | _both_ways(n0, n1, _OPP3, ~_OPP3))
+    # the squares of normal d: faces of the cubes _SQ_CUBES[d] (4-7; 2, 3, 6, 7; 1, 3, 5, 7)
+    f = _gather8(_both_ways(n0, n1, _SQA0, _SQB0))
+    m |= ((f >> 4) & 15) << 8
+    f = _gather8(_both_ways(n0, n1, _SQA1, _SQB1))
+    m |= (((f >> 2) & 3) | ((f >> 4) & 12)) << 12
+    f = _gather8(_both_ways(n0, n1, _SQA2, _SQB2))
+    m |= (((f >> 1) & 1) | ((f >> 2) & 2) | ((f >> 3) & 4) | ((f >> 4) & 8)) << 16
+    return m
+
+
+if config.DISABLE_JIT:  # pure Python (coverage runs): from the definition
+
+    def _live20_block(may0, may1):  # noqa: F811
+        m = 0
+        for e in range(20):
+            c = e if e < 8 else int(SQC[e - 8])
+            c0, c1 = (int(may0) >> (8 * c)) & 255, (int(may1) >> (8 * c)) & 255
+            if e >= 8:
+                c0, c1 = int(EXT[e - 8, c0]), int(EXT[e - 8, c1])
+            k = 8 if e < 8 else 4
+            for code in CODES20[e]:
+                code = int(code)
+                if code >= 0 and (code & ~c0) == 0 and (~code & ((1 << k) - 1) & ~c1) == 0:
+                    m |= 1 << e
+        return m
+
+
 # byte of _gather27's scratch of each bit b of OFFSETS27
 NIBBLE27 = np.array([4 * (b // 3) + b % 3 for b in range(27)], np.int64)
 # CORNERS20 as those bytes (-1 padded)
@@ -1063,71 +1216,41 @@ def _critical20(e, pat):
     return False
 
 
-@njit(cache=True, nogil=True)
-def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask, rval, rset,
-                  rstart, fill, forced, cover, xs, ms, x, best_x):
+@njit(cache=True, nogil=True, inline="always")
+def _solve_window(n, best, no0, no1, nz, zm, zlo, inany, rmask, rval, rset, rn, forced, cover,
+                  ms):
     """Depth-first branch and bound over x[0..n-1] (1 = rank 0), 0 tried first: the first
     assignment, in that order, of the fewest ones, if fewer than ``best``, allowed by every
-    constraint. ``allowed[d]``: bit 0 / bit 1 set if x[d] may be 0 / 1 (the elements with one
-    window voxel). Constraint e < ``ne`` (an element with several window voxels ``e_loc[e,
-    :e_n[e]]``, increasing) forbids the assignments a = sum x[e_loc[e, r]] << r with bit a of
-    ``e_forbid[e]`` set. Returns the cost found (the assignment in ``best_x``), or ``best`` if
-    none, and the nodes visited; the other arguments are scratch.
+    constraint. Bit d of ``no0`` / ``no1`` set if x[d] may not be 0 / 1 (the elements with one
+    window voxel). The constraints (elements with several window voxels, each forbidding some
+    assignments of them) come from polish's window build as rules, by the depth they are
+    looked at: each forbidden assignment a of a constraint with last window voxel u is looked
+    at once the voxels before u are set, at the depth d of the constraint's last voxel but one
+    (``rmask/rval/rset[d * _RULES + i]``, i < ``rn[d]``): if the ones of x[0..d] & ``rmask`` ==
+    ``rval`` (a's ones among the constraint's other voxels), u may not take a's value: ``rset``
+    joins the voxels that may only be 1 (bits 0-15) / 0 (bits 16-31) (``ms``, one word per
+    depth); a voxel that may be neither, or one set against them, prunes. ``inany``: the
+    voxels in some constraint; the ``nz`` constraints that forbid all their voxels 0, as voxel
+    masks ``zm[:nz]`` ordered by ``zlo[:nz]`` = first voxel << 3 | 7 - voxels (increasing;
+    equal keys in listing order). Returns the cost found, or ``best`` if none, the nodes
+    visited (values tried) and the assignment found (bit d: x[d]; 0 if none); the other
+    arguments are scratch.
 
     The search visits the assignments in the order of plain enumeration and leaves out only
     subtrees that hold no assignment allowed by every constraint with fewer ones than the best
     found so far, so what it finds does not depend on the bounds (the first of the fewest
     ones, as tests/reference_descent.py's ref_polish enumerates):
-    * each forbidden assignment a of a constraint, with last window voxel u, is a rule looked
-      at once the voxels before u are set, at the depth of the constraint's last voxel but one
-      (``rstart[d]:rstart[d + 1]``): if the ones set so far (``xs``) & ``rmask`` == ``rval``,
-      u may not take a's value: ``rset`` joins the voxels that may only be 1 (bits 0-15) / 0
-      (bits 16-31) (``ms``, one word per depth); a voxel that may be neither, or one set
-      against them, prunes;
     * ``forced[d]``: a lower bound on the ones among x[d..n-1] of any assignment allowed by
       the constraints within x[d..n-1]: the voxels that may only be 1 and a packing of
       disjoint constraints that forbid all their voxels 0 (``cover[d]``: their voxels, with
       every voxel before d); the voxels that may only be 1 outside ``cover[d + 1]`` add one
       each; a window whose forced[0] reaches ``best`` is not searched;
-    * a voxel in no constraint is 0: every assignment of the fewest ones has it 0.
+    * a voxel in no constraint is 0: every assignment of the fewest ones has it 0;
+    * a voxel the rules leave one value is tried with that one only.
     The window voxels come in increasing linear index, as the enumeration's order."""
     # fix1 / fix0: the voxels that may only be 1 / 0
-    fix1 = 0
-    fix0 = 0
-    for d in range(n):
-        if allowed[d] == 2:
-            fix1 |= 1 << d
-        elif allowed[d] == 1:
-            fix0 |= 1 << d
-    # per constraint (zc): its last voxel but one, its last voxel, its voxels; the
-    # rules per depth counted (rstart); those that forbid all their voxels 0 by first voxel
-    # and size (zm: voxel masks, zlo: sort keys)
-    rstart[:n + 2] = 0
-    inany = 0
-    nz = 0
-    for e in range(ne):
-        k = e_n[e]
-        lo = e_loc[e, 0]
-        sec = e_loc[e, k - 2]
-        hi = e_loc[e, k - 1]
-        vm = 0
-        for r in range(k):
-            vm |= 1 << e_loc[e, r]
-        zc[e] = sec | (hi << 4) | (vm << 16)
-        rstart[sec + 1] += _popcount64(e_forbid[e])
-        inany |= vm
-        if e_forbid[e] & 1:
-            # by first voxel, then size descending (insertion; zlo[q] = first voxel << 3 |
-            # 7 - size: the constraints come about in order of first voxel)
-            key = (lo << 3) | (7 - e_n[e])
-            q = nz
-            while q > 0 and zlo[q - 1] > key:
-                zm[q] = zm[q - 1]
-                zlo[q] = zlo[q - 1]
-                q -= 1
-            zm[q] = vm
-            zlo[q] = key
-            nz += 1
+    fix1 = no0 & ~no1
+    fix0 = no1 & ~no0
     # a voxel in no constraint is 0 in every assignment of the fewest ones (if it may be 0)
     fix0 |= ((1 << n) - 1) & ~inany & ~fix1
     # forced[d]: the voxels of x[d..n-1] that may only be 1, plus a packing of disjoint
@@ -1151,83 +1274,53 @@ def _solve_window(n, best, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo, rmask
         forced[d] = lb
         cover[d] = used | ((1 << d) - 1)
     if forced[0] >= best:  # no assignment has fewer ones
-        return best, 0
-    # the rules, by the depth they are looked at: forbidden assignment a of constraint e, with
-    # last voxel u = hi, gives: if the ones of x & rmask == rval, u may not be a's bit of u:
-    # rset |= 1 << u (u may only be 1) or 1 << (u + 16) (only 0)
-    for d in range(n):
-        rstart[d + 1] += rstart[d]
-    fill[:n + 1] = rstart[:n + 1]
-    for e in range(ne):
-        sec = zc[e] & 15
-        hi = (zc[e] >> 4) & 15
-        m = (zc[e] >> 16) & ~(1 << hi)
-        k = e_n[e]  # (its last voxel: r = k - 1)
-        f = e_forbid[e]
-        for b8 in range(0, 1 << k, 8):  # (bytes: no overflow in pure Python)
-            t = (f >> b8) & 255
-            while t:
-                a = b8 + _popcount64((t & -t) - 1)
-                t &= t - 1
-                v = 0
-                for r in range(k - 1):
-                    v |= ((a >> r) & 1) << e_loc[e, r]
-                q = fill[sec]
-                fill[sec] += 1
-                rmask[q] = m
-                rval[q] = v
-                rset[q] = (1 << (hi + 16)) if (a >> (k - 1)) & 1 else (1 << hi)
-    # xs[d]: the ones of x[0..d-1]; ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits
-    # 16-31) after depth d - 1
-    xs[0] = 0
-    ms[0] = fix1 | (fix0 << 16)
+        return best, 0, 0
+    # the assignment as a bit mask X (bit d: x[d]; those past the depth d tried are 0);
+    # ms[d]: the voxels that may only be 1 (bits 0-15) / 0 (bits 16-31) after depth d - 1;
+    # a depth whose voxel may take one value only tries that one (``one``: the depths up to d
+    # with no other value left)
+    m = fix1 | (fix0 << 16)
+    ms[0] = m
     d = 0
-    x[:n] = 0
-    x[0] = -1
-    cost = 0
+    X = m & 1
+    one = (m | (m >> 16)) & 1
     found = best
+    found_x = 0
     nodes = 0
-    while d >= 0:
+    while True:
         nodes += 1
-        if x[d] == 1:
-            cost -= 1
-        x[d] += 1
-        if x[d] > 1:
-            d -= 1
-            continue
-        ms_ = ms[d]
-        if x[d] == 1:
-            cost += 1
-            if (ms_ >> (d + 16)) & 1:
-                continue
-            xm = xs[d] | (1 << d)
-        else:
-            if (ms_ >> d) & 1:
-                continue
-            xm = xs[d]
-        if cost + forced[d + 1] >= found:
-            continue
-        for q in range(rstart[d], rstart[d + 1]):
-            if (xm & rmask[q]) == rval[q]:
-                ms_ |= rset[q]
-        if ms_ & (ms_ >> 16) & 0xFFFF:
-            continue
-        t = ms_ & ~cover[d + 1]  # (bits 0-14: the voxels that may only be 1)
-        if cost + forced[d + 1] + _popcount64(t & 0x7FFF) >= found:
-            continue
-        if d == n - 1:
-            found = cost
-            best_x[:n] = x[:n]
-            continue
-        ms[d + 1] = ms_
-        xs[d + 1] = xm
-        d += 1
-        x[d] = -1
-    return found, nodes
+        xm = X & ((2 << d) - 1)  # the ones of x[0..d] (x[d]: a value it may take)
+        c = _popcount64(xm)
+        if c + forced[d + 1] < found:
+            ms_ = ms[d]
+            for q in range(d * _RULES, d * _RULES + rn[d]):
+                if (xm & rmask[q]) == rval[q]:
+                    ms_ |= rset[q]
+            t = ms_ & ~cover[d + 1]  # (bits 0-14: the voxels that may only be 1)
+            if ((ms_ & (ms_ >> 16) & 0xFFFF) == 0
+                    and c + forced[d + 1] + _popcount64(t & 0x7FFF) < found):
+                if d == n - 1:
+                    found = c
+                    found_x = xm
+                else:
+                    ms[d + 1] = ms_
+                    d += 1
+                    m1 = (ms_ >> d) & 1
+                    X |= m1 << d
+                    one |= (m1 | ((ms_ >> (d + 16)) & 1)) << d
+                    continue
+        # the next value: 1 at the last depth up to d still at 0 with 1 left, the depths past
+        # it cleared
+        z = ~(X | one) & ((2 << d) - 1)
+        if z == 0:
+            return found, nodes, found_x
+        d = _highbit64(z)
+        X = (X & ((1 << d) - 1)) | (1 << d)
+        one &= (1 << d) - 1
 
 
 @njit(cache=True, nogil=True)
-def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
+def polish(ranks, pool, lo, hi, window, stats, slab, phases):
     """One pass of the exact re-solve of windows of the well-composed two-rank image ``ranks``
     (uint8 0/1, its flag bits set by :func:`polish_flags`) over the seeds ``pool[lo:hi]``.
 
@@ -1250,9 +1343,10 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
     order; ``pool[lo:hi]``: whole slabs. A seed in a window solved without gain since it last
     changed is skipped (its turn is then taken: the window clears its "to revisit" flag if
     its turn in that order is still to come this pass; one whose turn is past seeds in the
-    next pass), so nothing is left to clear between passes. ``live``: :func:`polish_live` of ``ranks`` over the whole ``pool`` (computed once
-    per polish: only pool voxels change); the window build looks only at those elements and
-    reads each window voxel's 3x3x3 block in one go (_block27). Returns the voxels saved.
+    next pass), so nothing is left to clear between passes. The window build reads each
+    window voxel's 3x3x3 block in one go (_block27) and looks only at the elements through it
+    that some assignment of their pool corners makes critical (_live20_block, from that
+    block: only pool voxels change). Returns the voxels saved.
     """
     n0, n1, n2 = ranks.shape
     flat = ranks.reshape(-1)
@@ -1262,24 +1356,16 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
         offs[b] = OFFSETS27[b, 0] * plane + OFFSETS27[b, 1] * n2 + OFFSETS27[b, 2]
     W = np.empty(window, np.int64)
     me = 20 * window
-    e_forbid = np.empty(me, np.int64)
-    e_n = np.empty(me, np.int64)
-    e_loc = np.empty((me, 8), np.int64)
-    zc = np.empty(me, np.int64)
     zm = np.empty(me, np.int64)
     zlo = np.empty(me, np.int64)
-    rmask = np.empty(8 * me, np.int64)  # _solve_window's rules (8 per element at most)
-    rval = np.empty(8 * me, np.int64)
-    rset = np.empty(8 * me, np.int64)
-    rstart = np.zeros(window + 2, np.int64)
+    loc = np.empty(8, np.int64)  # a constraint's window voxels
+    rmask = np.empty(_RULES * window, np.int64)  # _solve_window's rules, _RULES per depth
+    rval = np.empty(_RULES * window, np.int64)
+    rset = np.empty(_RULES * window, np.int64)
+    rn = np.zeros(window, np.int64)
     cover = np.zeros(window + 1, np.int64)
-    xs = np.zeros(window + 1, np.int64)
     ms = np.zeros(window + 1, np.int64)
-    fill = np.zeros(window + 2, np.int64)
-    allowed = np.empty(window, np.int64)
     forced = np.zeros(window + 1, np.int64)
-    x = np.zeros(window, np.int64)
-    best_x = np.zeros(window, np.int64)
     locb = np.zeros(64, np.uint8)  # the bytes of a window voxel's 3x3x3 block (_block27)
     gain = 0
     span = slab * plane  # voxels per slab of the seeds' order
@@ -1330,27 +1416,36 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                 flat[W[p]] = (flat[W[p]] & 15) | ((p + 1) << _LOC)
             # the elements through window voxels, each listed by its first window voxel, as
             # the assignments of its window voxels that make it critical
-            ne = 0
-            allowed[:n] = 3
+            rn[:n] = 0
+            nz = 0
+            inany = 0
+            no0 = 0  # the window voxels that may not be 0 / 1 (elements of one window voxel)
+            no1 = 0
             wide = False
             for p in range(n):
                 v = W[p]
                 # its 3x3x3 block: in the window (window index - 1 of bit b: locb[NIBBLE27[b]]
                 # >> 4, minus 1), before p in it, or of rank 0 outside it
                 _block27(flat, v, n2, plane, locb)
-                wm, earlier, z0, _ = _masks27(locb, p)
+                wm, earlier, one, inpool = _masks27_live(locb, p)
                 earlier = _compact27(earlier)
                 lv = 0xFFFFF & ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
                                  | _HITS[2, earlier >> 18])  # with an earlier window voxel: done
                 if lv == 0:
                     continue
-                lv &= _live20(live, v, plane, n2)  # the elements that may constrain
+                # the elements that may constrain (some assignment of their pool corners makes
+                # them critical)
+                # (cube codes pick bits of the mask: those of a & ~b are codes(a) & ~codes(b))
+                c1 = _cube_codes(_compact27(one))
+                cp = _cube_codes(_compact27(inpool))
+                lv &= _live20_block(cp | ~c1, cp | c1)
                 if lv == 0:
                     continue
-                # the local codes of the cubes (those of the squares: from a cube's, EXT), then
-                # the forbidden assignments of each element by one table look-up
+                # the local codes of the cubes (those of the squares: from a cube's, EXT) in the
+                # window and of rank 0 outside it, then the forbidden assignments of each element
+                # by one table look-up
                 cw = _cube_codes(_compact27(wm))
-                cz = _cube_codes(_compact27(z0))
+                cz = ~c1 & ~cw
                 while lv:
                     e = _lowbit(lv)
                     lv &= lv - 1
@@ -1362,34 +1457,68 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
                         inw = np.int64(EXT[e - 8, (cw >> (8 * c)) & 255])
                         forbid = FORBID_SQUARE[(inw << 4)
                                                | np.int64(EXT[e - 8, (cz >> (8 * c)) & 255])]
-                    k = np.int64(POPCOUNT8[inw])
+                    k = _popcount64(inw)
                     if k > 6:  # 2^k assignments do not fit the mask: leave the window
                         wide = True
                         break
                     if forbid == 0:
                         continue
                     if k == 1:
-                        allowed[p] &= ~forbid
+                        no0 |= (forbid & 1) << p
+                        no1 |= (forbid >> 1) << p
                         continue
+                    # its window voxels (window indices, increasing)
                     r = 0
                     t = inw
+                    vm = 0
+                    sec = 0
+                    u = 0
                     while t:
                         i = _lowbit(t)
                         t &= t - 1
-                        e_loc[ne, r] = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
+                        sec = u
+                        u = (np.int64(locb[CORNERS20_NIB[e, i]]) >> _LOC) - 1
+                        loc[r] = u
+                        vm |= 1 << u
                         r += 1
-                    e_forbid[ne] = forbid
-                    e_n[ne] = k
-                    ne += 1
+                    inany |= vm
+                    # its rules (see _solve_window): forbidden assignment a (bit r: x of
+                    # loc[r]), looked at depth sec, on the last voxel u
+                    m = vm & ~(1 << u)
+                    top = 1 << (k - 1)
+                    for h in range(0, 1 << k, 8):  # (bytes: no overflow in pure Python)
+                        t = (forbid >> h) & 255
+                        while t:
+                            a = h + _popcount64((t & -t) - 1)
+                            t &= t - 1
+                            v = 0
+                            for r in range(k - 1):
+                                v |= ((a >> r) & 1) << loc[r]
+                            q = sec * _RULES + rn[sec]
+                            rn[sec] += 1
+                            rmask[q] = m
+                            rval[q] = v
+                            rset[q] = (1 << (u + 16)) if a & top else (1 << u)
+                    # those that forbid all their voxels 0, by first voxel, then size
+                    # descending (insertion: they come in order of first voxel)
+                    if forbid & 1:
+                        key = (loc[0] << 3) | (7 - k)
+                        q = nz
+                        while q > 0 and zlo[q - 1] > key:
+                            zm[q] = zm[q - 1]
+                            zlo[q] = zlo[q - 1]
+                            q -= 1
+                        zm[q] = vm
+                        zlo[q] = key
+                        nz += 1
                 if wide:
                     break
             if wide:
                 for p in range(n):
                     flat[W[p]] &= 15
                 continue
-            best, nodes = _solve_window(n, c0, allowed, ne, e_forbid, e_n, e_loc, zc, zm, zlo,
-                                        rmask, rval, rset, rstart, fill, forced, cover, xs, ms,
-                                        x, best_x)
+            best, nodes, best_x = _solve_window(n, c0, no0, no1, nz, zm, zlo, inany, rmask,
+                                                rval, rset, rn, forced, cover, ms)
             stats[0] += 1
             if stats.shape[0] > 3:
                 stats[3] += nodes
@@ -1398,8 +1527,9 @@ def polish(ranks, pool, lo, hi, window, stats, live, slab, phases):
             if best < c0:
                 for p in range(n):
                     g = np.int64(flat[W[p]])
-                    if (g & 1) == best_x[p]:  # changed: seeds again
-                        flat[W[p]] = (g & _POOL) | (1 - best_x[p]) | _DIRTY
+                    b = (best_x >> p) & 1
+                    if (g & 1) == b:  # changed: seeds again
+                        flat[W[p]] = (g & _POOL) | (1 - b) | _DIRTY
                 gain += c0 - best
             else:  # solved without gain: its voxels whose turn is still to come are done
                 for p in range(n):
