@@ -26,7 +26,6 @@ from llvmlite import ir
 from numba import config, njit, types
 from numba.extending import intrinsic
 
-from . import _scratch
 from ._detect_nb import _cttz, _nonzero64, _other64
 from ._tables import (ADJ6_IN18, ADJ26, FACES6_MASK, NEIGHBOURS18_MASK, NEIGHBOURS26_MASK, SUB9,
                       THROUGH_CENTRE)
@@ -847,18 +846,9 @@ def _live_word(flat, live, w, corner, size, can0, can1):
 
 def polish_live_arrays(size):
     """The arrays of :func:`polish_live` for a grid of ``size`` voxels: ``live`` (undefined
-    where not computed) and ``mark`` (the words computed: none yet); kept ones from
-    _scratch when :func:`polish_live_free` gave them back."""
+    where not computed) and ``mark`` (the words computed: none yet)."""
     nw = size // 64 + 2
-    mark = _scratch.take(nw, np.uint8, False)
-    mark.fill(0)
-    return _scratch.take(_LIVE_FAMILIES * nw, np.uint64, False), mark
-
-
-def polish_live_free(live, mark):
-    """Keep the arrays of :func:`polish_live_arrays` for the next call (no longer used)."""
-    _scratch.give(live, False)
-    _scratch.give(mark, False)
+    return np.empty(_LIVE_FAMILIES * nw, np.uint64), np.zeros(nw, np.uint8)
 
 
 @njit(cache=True, nogil=True)

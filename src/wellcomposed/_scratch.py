@@ -1,12 +1,11 @@
 """Volume-sized scratch arrays kept for the next call (binary "greedy"'s bit sets and marks).
 
-Binary "greedy" needs a few arrays of one bit to half a byte per voxel that it uses sparsely
-and hands back in a known state (all zero, or contents undefined): the critical voxels' bits,
-the prunes' marks, the polish's live elements. Fresh ones cost page faults when the caller
-holds the previous result (as a benchmark or a pipeline does; session 8, G2 GM, 8.7 M voxels:
-988 faults per greedy call after a paper call without the store, 420 with it, the faults of
-the output buffers left, which paper pays alike) and a memset for the zeroed ones; kept ones
-cost neither.
+Binary "greedy" needs two arrays of one bit and two bits per voxel that it uses sparsely and
+hands back all zero: the critical voxels' bits and the prunes' marks. Fresh ones cost page
+faults when the caller holds the previous result (as a benchmark or a pipeline does) and a
+memset; kept ones cost neither (session 8, G2 GM, 8.7 M voxels, a fresh process, paper and
+greedy in pairs: 762 page faults per greedy call right after a paper call without the store,
+492 with it; what is left is the output buffers', which paper pays alike: 421-496 after greedy).
 
 :func:`take` hands out an array of ``n`` items of ``dtype`` (a kept one if there is one of
 that size and kind, else a new one); :func:`give` keeps it for the next :func:`take`. An array
@@ -14,11 +13,10 @@ is only ever in the store or with one caller: ``take`` removes it from the store
 so two repairs running at the same time (threads) never get the same array, and only
 scratch arrays are given (never an array a result refers to, nor a view). Bounded: arrays of
 at most MAX_ARRAY_BYTES (8 MB) are kept, MAX_BYTES (24 MB) in all; a ``give`` over the bound
-drops the oldest arrays kept first. Binary "greedy" keeps about 0.9 byte per voxel (the bits
-1/8, the prunes' marks 1/4, the polish's live elements 1/2 and their marks 1/64): all of it
-for volumes up to 2^24 voxels (256^3; 15 MB), so at most one such set and a smaller one. An
-exception on the way leaves the arrays it had taken to the garbage collector.
-:func:`clear` empties the store.
+drops the oldest arrays kept first. Binary "greedy" keeps 3/8 byte per voxel (the bits 1/8,
+the prunes' marks 1/4): all of it for volumes up to 2^25 voxels (8 MB of marks, 12 MB in all),
+so at most two such sets. An exception on the way leaves the arrays it had taken to the
+garbage collector. :func:`clear` empties the store.
 """
 
 import os

@@ -657,7 +657,6 @@ def _polish_windows(ranks, pool, window, passes, stats, *, slab=None, phases=Non
         _run_tasks(run, preds, threads, after)
     finally:
         _descent_nb.polish_flags(ranks, pool, 0, len(pool), 2)
-    _descent_nb.polish_live_free(live, mark)
     saved = 0
     for p in range(passes):
         gain = sum(g for g, (q, _) in zip(gains, task) if q == p)
