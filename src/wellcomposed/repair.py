@@ -313,12 +313,20 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
     # between its runs, in the order they come), the origins it hands to others out[t][:n_out]
     # and its log log[t][:n_log] (both kept from run to run), in ht[t] = (head, tail, n_out,
     # n_log); its counters st[t] (summed into ``stats`` after every batch) and stream rng[t]
+    # (views of one buffer each: run_slab never writes past an array's end, it moves to a
+    # bigger one of its own when one is full)
     parts = _slab_queues(queue, n_slabs, plane * slab)
-    q = [np.concatenate([part, np.empty(max(64, len(part)), np.int64)]) for part in parts]
     ht = np.zeros((n_slabs, 4), np.int64)
     ht[:, 1] = [len(part) for part in parts]
-    out = [np.empty(256, np.int64) for _ in range(n_slabs)]
-    log = [np.empty(256, np.int64) for _ in range(n_slabs)]
+    caps = 2 * ht[:, 1] + 64
+    ends = np.cumsum(caps).tolist()
+    buf = np.empty(ends[-1], np.int64)
+    q = [buf[e - c:e] for e, c in zip(ends, caps.tolist())]
+    for qt, part in zip(q, parts):
+        qt[:len(part)] = part
+    scratch = np.empty((2 * n_slabs, 256), np.int64)
+    out = list(scratch[:n_slabs])
+    log = list(scratch[n_slabs:])
     st = np.zeros((n_slabs, _repair_nb.N_STATS), np.int64)
     st[:, _repair_nb.STUCK_ORIGIN] = -1
     rng = np.zeros(n_slabs, np.uint64)
