@@ -778,9 +778,11 @@ _POOL, _DIRTY, _LOC = 2, 4, 4  # flag bits of ranks (bit 3 unused); window index
 # Only pool voxels change during the polish, so an element (cube or square) whose pool corners
 # can take no assignment that makes it critical, given its other corners, never constrains a
 # window: its forbidden assignments are always none. polish_live finds the others ("live") once
-# per polish, 64 origins at a time, and the window build looks only at those. An element is
-# named by its family (0: cube, 1 + d: square with normal axis d) and its origin, the corner of
-# least linear index (see _live20 for those of the elements of ELEMENTS20).
+# per polish, 64 origins at a time; the window build looked only at those until session 8 (it
+# now finds the same bits from each window voxel's block, _live20_block, and no longer calls
+# polish_live / _live20; tests/test_polish_build.py compares the two). An element is named by
+# its family (0: cube, 1 + d: square with normal axis d) and its origin, the corner of least
+# linear index (see _live20 for those of the elements of ELEMENTS20).
 
 # _HITS[a, m]: the elements of ELEMENTS20 with a voxel among the bits 9 a + (bits of m)
 _HITS = np.array([[sum(1 << e for e in range(20) if (int(ELEMENTS20[e]) >> (9 * a)) & m)
