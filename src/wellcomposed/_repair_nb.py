@@ -2554,17 +2554,6 @@ def _count_cubes(m, s, cubes):
     return n
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _creates_any(m, s, cubes):
-    """_count_cubes(m, s, cubes) > 0, the search ended at the first configuration found."""
-    c = np.uint64(cubes)
-    while c != _U0:
-        if _touching_at(m, s, _cttz(c)):
-            return True
-        c &= c - _U1
-    return False
-
-
 def _grows_table():
     """GROWS18[ox]: bit x (word x // 64, bit x % 64) set when the 18-bit mask x of the planes
     ox and ox + 1 of a 3x3x3 block (bits 9 ox .. 9 ox + 17 of a 27-bit mask, bit x * 9 + y * 3
@@ -2620,10 +2609,9 @@ def _grow_creates(m, s):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _choose_notch_cubes(m, choice_masks, choice_cubes, n, rng, cands):
-    """_choose_notch(m, choice_masks, n, rng, cands) given the cubes of each choice
-    (``choice_cubes``, see _count_cubes): the same choice and the same draws, fewer cubes
-    looked at."""
+def _choose_notch_fast(m, choice_masks, n, rng, cands):
+    """_choose_notch(m, choice_masks, n, rng, cands), a choice's configurations looked up
+    (_grow_creates) instead of counted: the same choice and the same draws."""
     n_c = 0
     best = 99
     for c in range(n):
@@ -2752,7 +2740,7 @@ def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
             break
         stats[_CASE[code]] += 1
         if notch:
-            c = _choose_notch_cubes(m, choice_masks, choice_cubes, n_allowed, rng, cands)
+            c = _choose_notch_fast(m, choice_masks, n_allowed, rng, cands)
         else:
             c = _choose(m, choice_masks, n_allowed, False, rng, cands)
         s = choice_masks[c]
