@@ -1,5 +1,5 @@
 """The window build of _descent_nb.polish: which elements through a window voxel it looks at
-(_live20_block, from the voxel's block; polish_live, the per-polish words it used before) and
+(_live20_block, from the voxel's block) and
 how it reads a window voxel's 3x3x3 block (_block27 / _masks27 / _compact27), against direct,
 obviously correct computations. (The windows, constraints and results as a whole are pinned
 by tests/test_descent_reference.py against reference_descent.ref_polish.)"""
@@ -57,62 +57,19 @@ def _random_pool(rng, shape, density):
 
 
 @pytest.mark.parametrize("shape, density, seed", [((6, 7, 8), 0.3, 0), ((7, 6, 9), 0.7, 1),
-                                                  ((5, 4, 70), 0.4, 2), ((4, 3, 130), 0.2, 3),
-                                                  ((3, 3, 3), 1.0, 4)])
-def test_polish_live_is_exactly_the_elements_some_assignment_makes_critical(shape, density,
-                                                                            seed):
-    # an element (cube / square of ELEMENTS20 through a pool voxel) is live iff some
-    # assignment of its pool corners, its other corners as they are, makes it critical; the
-    # window build skips the others. Rows longer than 64 voxels cross polish_live's words.
-    rng = np.random.default_rng(seed)
-    ranks, pool = _random_pool(rng, shape, density)
-    if pool.size == 0:
-        pool = np.array([np.ravel_multi_index((1, 1, 1), shape)], np.int64)
-    flat0 = ranks.reshape(-1).copy()
-    D.polish_flags(ranks, pool, 0, len(pool), 0)
-    live, mark = D.polish_live_arrays(ranks.size)
-    half = len(pool) // 2  # in two calls, as on two slabs
-    D.polish_live(ranks, pool, half, len(pool), live, mark)
-    D.polish_live(ranks, pool, 0, half, live, mark)
-    offs = _offsets(shape)
-    in_pool = set(int(v) for v in pool)
-    plane = shape[1] * shape[2]
-    seen = set()
-    for v in pool:
-        got = int(D._live20(live, int(v), plane, shape[2]))
-        for e in range(20):
-            bits = [b for b in range(27) if (int(D.ELEMENTS20[e]) >> b) & 1]
-            free = [b for b in bits if int(v) + offs[b] in in_pool]
-            fixed0 = sum(1 << b for b in bits
-                         if int(v) + offs[b] not in in_pool and flat0[int(v) + offs[b]] == 0)
-            crit = set(int(p) for p in D.CRITICAL20[e] if p >= 0)
-            want = any((fixed0 | sum(1 << b for r, b in enumerate(free) if (a >> r) & 1))
-                       in crit for a in range(1 << len(free)))
-            assert bool((got >> e) & 1) == want, (shape, int(v), e)
-            seen.add(want)
-    assert seen == {True, False} or shape == (3, 3, 3)  # both kinds occur in these cases
-    D.polish_flags(ranks, pool, 0, len(pool), 2)
-    assert np.array_equal(ranks.reshape(-1), flat0)
-
-
-
-@pytest.mark.parametrize("shape, density, seed", [((6, 7, 8), 0.3, 0), ((7, 6, 9), 0.7, 1),
                                                   ((5, 4, 70), 0.4, 2), ((3, 3, 3), 1.0, 4),
                                                   ((4, 5, 6), 0.9, 5), ((5, 5, 5), 0.05, 6)])
 def test_live20_block_is_exactly_the_elements_some_assignment_makes_critical(shape, density,
                                                                              seed):
     # the window build's live elements of a pool voxel from its own block (_live20_block):
     # an element is live iff some assignment of its pool corners makes it critical, whatever
-    # polish's flag bits on the pool (to revisit, in the window with an index); the same bits
-    # as polish_live's words
+    # polish's flag bits on the pool (to revisit, in the window with an index)
     rng = np.random.default_rng(seed)
     ranks, pool = _random_pool(rng, shape, density)
     if pool.size == 0:
         pool = np.array([np.ravel_multi_index((1, 1, 1), shape)], np.int64)
     flat0 = ranks.reshape(-1).copy()
     D.polish_flags(ranks, pool, 0, len(pool), 0)
-    live, mark = D.polish_live_arrays(ranks.size)
-    D.polish_live(ranks, pool, 0, len(pool), live, mark)
     flat = ranks.reshape(-1)
     for i, v in enumerate(rng.permutation(pool)[:15]):  # some in a window, as polish marks
         flat[v] = (flat[v] & 15) | ((i + 1) << 4)
@@ -123,7 +80,6 @@ def test_live20_block_is_exactly_the_elements_some_assignment_makes_critical(sha
     seen = set()
     for v in pool:
         got = int(_live_of_block(flat, int(v), shape[2], plane, out))
-        assert got == int(D._live20(live, int(v), plane, shape[2])), (shape, int(v))
         for e in range(20):
             want = _live_want(flat0, in_pool, offs, int(v), e)
             assert bool((got >> e) & 1) == want, (shape, int(v), e)

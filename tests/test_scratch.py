@@ -106,3 +106,21 @@ def test_greedy_results_hold_no_kept_array_and_concurrent_repairs_agree():
         w = want[u % 3]
         assert np.array_equal(r.image, w.image) and np.array_equal(r.changed, w.changed)
         assert r.stats.pruned == w.stats.pruned and r.stats.polished == w.stats.polished
+
+
+def test_greedy_gives_back_only_zero_arrays():
+    # a "zero" array in the store must be all zero, or the next greedy run starts from stale
+    # bits / marks: after greedy on clean, noisy and thin masks every kept zero array is zero
+    _scratch.clear()
+    rng = np.random.default_rng(7)
+    masks = [rng.random((23, 17, 30)) < p for p in (0.1, 0.45, 0.8)]
+    ball = np.add.outer(np.add.outer(np.arange(-12, 13) ** 2, np.arange(-10, 11) ** 2),
+                        np.arange(-14, 15) ** 2) < 100
+    masks.append(ball ^ (rng.random(ball.shape) < 0.05))
+    for m in masks:
+        for seed in (0, 1):
+            wc.repair(m, seed=seed, method="greedy")
+            zero = [a for (_, _, z), a in _scratch._STORE if z]
+            assert zero  # greedy handed its bits and marks back
+            assert not any(a.any() for a in zero)
+    _scratch.clear()

@@ -26,7 +26,7 @@ from llvmlite import ir
 from numba import config, njit, types
 from numba.extending import intrinsic
 
-from ._detect_nb import _cttz, _nonzero64, _other64
+from ._detect_nb import _cttz
 from ._tables import (ADJ6_IN18, ADJ26, FACES6_MASK, NEIGHBOURS18_MASK, NEIGHBOURS26_MASK, SUB9,
                       THROUGH_CENTRE)
 
@@ -773,143 +773,23 @@ POLISH_PHASES = 3
 _POOL, _DIRTY, _LOC = 2, 4, 4  # flag bits of ranks (bit 3 unused); window index << _LOC
 
 
-# --- which elements can ever constrain a window (polish_live) ---------------------------------
+# --- which elements can ever constrain a window ---------------------------------------------
 #
 # Only pool voxels change during the polish, so an element (cube or square) whose pool corners
 # can take no assignment that makes it critical, given its other corners, never constrains a
-# window: its forbidden assignments are always none. polish_live finds the others ("live") once
-# per polish, 64 origins at a time; the window build looked only at those until session 8 (it
-# now finds the same bits from each window voxel's block, _live20_block, and no longer calls
-# polish_live / _live20; tests/test_polish_build.py compares the two). An element is named by
-# its family (0: cube, 1 + d: square with normal axis d) and its origin, the corner of least
-# linear index (see _live20 for those of the elements of ELEMENTS20).
+# window: its forbidden assignments are always none. The window build finds the others
+# ("live") from each window voxel's own block (_live20_block); until session 8 a per-polish
+# pass (polish_live) wrote them into a volume-wide array of words first.
 
 # _HITS[a, m]: the elements of ELEMENTS20 with a voxel among the bits 9 a + (bits of m)
 _HITS = np.array([[sum(1 << e for e in range(20) if (int(ELEMENTS20[e]) >> (9 * a)) & m)
                    for m in range(512)] for a in range(3)], np.int64)
-_LIVE_FAMILIES = 4
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _lowbit(t):
     """Index of the lowest set bit of a nonzero int64 below 2^63."""
     return _cttz(np.uint64(t))
-
-
-@njit(cache=True, nogil=True)
-def _corner_words(flat, start, size):
-    """(rank 1 or pool, pool) bits of flat[start + b], b < 64: flat != 0 and flat >= 2 (pool
-    voxels carry polish's flags; the others are 0 / 1); past the end: rank 1, not pool."""
-    if start + 64 <= size:
-        return _nonzero64(flat, start), _other64(flat, start, np.uint8(1))
-    nz = np.uint64(0)
-    pl = np.uint64(0)
-    for b in range(64):
-        if start + b >= size:
-            nz |= _U1 << np.uint64(b)
-        else:
-            g = flat[start + b]
-            if g != 0:
-                nz |= _U1 << np.uint64(b)
-            if g >= 2:
-                pl |= _U1 << np.uint64(b)
-    return nz, pl
-
-
-@njit(cache=True, nogil=True)
-def _live_word(flat, live, w, corner, size, can0, can1):
-    """live[4 w .. 4 w + 3]: bit b set if the cube / the squares of normal axis 0, 1, 2 with
-    the origin 64 w + b can be made critical by some assignment of their pool corners.
-    ``can0`` / ``can1`` (8 uint64, scratch): corner c may be rank 0 (pool, or not pool and
-    of rank 0) / rank 1 (pool, or of rank 1)."""
-    for c in range(8):
-        nz, pl = _corner_words(flat, 64 * w + corner[c], size)
-        can1[c] = nz
-        can0[c] = pl | ~nz
-    cube = np.uint64(0)
-    for t in range(4):
-        o = 7 - t
-        a0 = can0[t] & can0[o]
-        a1 = can1[t] & can1[o]
-        for u in range(8):
-            if u != t and u != o:
-                a0 &= can1[u]
-                a1 &= can0[u]
-        cube |= a0 | a1
-    live[4 * w] = cube
-    # a square: one diagonal of rank 0, the other of rank 1 (corners in cube-corner bits)
-    live[4 * w + 1] = ((can0[0] & can0[3] & can1[1] & can1[2])
-                       | (can1[0] & can1[3] & can0[1] & can0[2]))
-    live[4 * w + 2] = ((can0[0] & can0[5] & can1[1] & can1[4])
-                       | (can1[0] & can1[5] & can0[1] & can0[4]))
-    live[4 * w + 3] = ((can0[0] & can0[6] & can1[2] & can1[4])
-                       | (can1[0] & can1[6] & can0[2] & can0[4]))
-
-
-def polish_live_arrays(size):
-    """The arrays of :func:`polish_live` for a grid of ``size`` voxels: ``live`` (undefined
-    where not computed) and ``mark`` (the words computed: none yet)."""
-    nw = size // 64 + 2
-    return np.empty(_LIVE_FAMILIES * nw, np.uint64), np.zeros(nw, np.uint8)
-
-
-@njit(cache=True, nogil=True)
-def polish_live(ranks, pool, lo, hi, live, mark):
-    """The live elements of :func:`polish` (see above) through the voxels ``pool[lo:hi]`` of
-    ``ranks`` (its flag bits set up by :func:`polish_flags` on the whole pool), into the arrays
-    of :func:`polish_live_arrays`: bit o % 64 of ``live[4 * (o // 64) + f]`` for the element of
-    family f with origin o. Only the words holding the origins of the elements through those
-    voxels are computed (``mark``: 1 once computed; words computed already are not again).
-    The words of a voxel lie in its plane and the one before: calls over voxels two planes
-    apart or more write disjoint words and may run at the same time (nogil)."""
-    n0, n1, n2 = ranks.shape
-    flat = ranks.reshape(-1)
-    size = flat.size
-    plane = n1 * n2
-    corner = np.empty(8, np.int64)
-    can0 = np.empty(8, np.uint64)
-    can1 = np.empty(8, np.uint64)
-    for c in range(8):
-        corner[c] = (c >> 2) * plane + ((c >> 1) & 1) * n2 + (c & 1)
-    for v in pool[lo:hi]:
-        for oa in range(2):
-            for ob in range(2):
-                q = v - oa * plane - ob * n2 - 1  # the origins q and q + 1
-                w = q >> 6
-                if mark[w] == 0:
-                    mark[w] = 1
-                    _live_word(flat, live, w, corner, size, can0, can1)
-                w = (q + 1) >> 6
-                if mark[w] == 0:
-                    mark[w] = 1
-                    _live_word(flat, live, w, corner, size, can0, can1)
-    return live
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _live2(live, f, q):
-    """Bits q and q + 1 of family f of polish_live's ``live`` (the second from the next word
-    when q % 64 == 63; without a branch)."""
-    w = q >> 6
-    s = np.uint64(q & 63)
-    x = (live[4 * w + f] >> s) | ((live[4 * w + 4 + f] << _U1) << (np.uint64(63) - s))
-    return np.int64(x & np.uint64(3))
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _live20(live, v, plane, n2):
-    """Bit e set if element e of ELEMENTS20 through voxel v is live (polish_live)."""
-    m = 0
-    for oa in range(2):  # cubes (oa - 1, ob - 1, oc - 1): bits oa * 4 + ob * 2 + oc
-        for ob in range(2):
-            m |= _live2(live, 0, v - (1 - oa) * plane - (1 - ob) * n2 - 1) << (oa * 4 + ob * 2)
-    for p in range(2):  # squares 8 + d * 4 + p * 2 + q, origins p - 1, q - 1 along the axes
-        m |= _live2(live, 1, v - (1 - p) * n2 - 1) << (8 + p * 2)
-        m |= _live2(live, 2, v - (1 - p) * plane - 1) << (12 + p * 2)
-        for q in range(2):
-            o = v - (1 - p) * plane - (1 - q) * n2
-            m |= np.int64((live[4 * (o >> 6) + 3] >> np.uint64(o & 63)) & _U1) << (16 + p * 2 + q)
-    return m
 
 
 # --- the 3x3x3 block of a window voxel in one go (polish's window build) ---------------------
