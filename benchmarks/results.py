@@ -926,7 +926,10 @@ the idle machine after merging all of session 7 (the lead's five runs, 01:29–0
 0.7–1.1; the last two with the methods' order rotated, which removed a bias against the call
 right after `paper`, docs/benchmarks.md "Session 7, the lead's idle runs"): paper+keep ÷ paper
 1.34–1.83× (tissue 1.70–1.78, parcellation(84) 1.34–1.45, Voronoi 1.61–1.83, parcellation(200)
-1.69–1.74; session 6's two idle runs: 1.52–2.08). The table above is the last of those runs.
+1.69–1.74; session 6's two idle runs: 1.52–2.08). After session 8 (keep_topology's code
+unchanged; the lead's two idle runs, 04:29–04:31 UTC): 1.50–1.77× (tissue 1.62 / 1.71,
+parcellation(84) 1.50 / 1.53, Voronoi 1.66 / 1.70, parcellation(200) 1.77 / 1.77); the table above
+is the first of them.
 """
 
 #: the fix-up's path bridges: what they cost, measured by hand (2026-12-16, shared machine)
