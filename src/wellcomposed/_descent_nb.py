@@ -826,12 +826,11 @@ def _gather27(typingctx, arr, start, n2, plane, out):
     return sig, codegen
 
 
-@intrinsic
-def _masks27(typingctx, out, p):
-    """Bit masks (bit i for the byte g = out[i], i < 64) of a window build: g >= 16 (in the
-    window), its window index g >> 4 in 1..p (before window voxel p), (g & 0xF1) == 0 (of
-    rank 0, not in the window), (g & 0xF2) == 2 (in the pool, not in the window)."""
-    sig = types.UniTuple(types.int64, 4)(out, types.intp)
+def _masks_codegen(last_two):
+    """The codegen of a 64-byte block-mask intrinsic (_masks27, _masks27_live): the bit masks
+    (bit i for the byte g = out[i], i < 64) g >= 16 (in the window), window index g >> 4 in
+    1..p (before window voxel p), then the two of ``last_two(cmp, v)`` (``cmp(op, mask,
+    value)``: the vector compare op of v & mask with value, every lane)."""
 
     def codegen(context, builder, signature, args):
         data = context.make_array(signature.args[0])(context, builder, args[0]).data
@@ -840,6 +839,9 @@ def _masks27(typingctx, out, p):
         def splat(x):
             return ir.Constant(_V64, [x] * 64)
 
+        def cmp(op, mask, value):
+            return builder.icmp_unsigned(op, builder.and_(v, splat(mask)), splat(value))
+
         pv = builder.insert_element(ir.Constant(_V64, ir.Undefined),
                                     builder.trunc(args[1], ir.IntType(8)),
                                     ir.Constant(ir.IntType(32), 0))
@@ -847,13 +849,20 @@ def _masks27(typingctx, out, p):
                                     ir.Constant(ir.VectorType(ir.IntType(32), 64), None))
         win = builder.icmp_unsigned(">=", v, splat(16))
         early = builder.icmp_unsigned("<", builder.sub(builder.lshr(v, splat(4)), splat(1)), pv)
-        zero = builder.icmp_unsigned("==", builder.and_(v, splat(0xF1)), splat(0))
-        cand = builder.icmp_unsigned("==", builder.and_(v, splat(0xF2)), splat(2))
         i64 = ir.IntType(64)
-        vals = [builder.bitcast(m, i64) for m in (win, early, zero, cand)]
+        vals = [builder.bitcast(m, i64) for m in (win, early) + tuple(last_two(cmp))]
         return context.make_tuple(builder, signature.return_type, vals)
 
-    return sig, codegen
+    return codegen
+
+
+@intrinsic
+def _masks27(typingctx, out, p):
+    """Bit masks (bit i for the byte g = out[i], i < 64) of a window build: g >= 16 (in the
+    window), its window index g >> 4 in 1..p (before window voxel p), (g & 0xF1) == 0 (of
+    rank 0, not in the window), (g & 0xF2) == 2 (in the pool, not in the window)."""
+    sig = types.UniTuple(types.int64, 4)(out, types.intp)
+    return sig, _masks_codegen(lambda cmp: (cmp("==", 0xF1, 0), cmp("==", 0xF2, 2)))
 
 
 @intrinsic
@@ -861,28 +870,7 @@ def _masks27_live(typingctx, out, p):
     """_masks27(out, p)'s first two masks (in the window, before p in it), then those of
     rank 1 (g & 1) and in the pool (g & 2: off the pool g is 0 / 1)."""
     sig = types.UniTuple(types.int64, 4)(out, types.intp)
-
-    def codegen(context, builder, signature, args):
-        data = context.make_array(signature.args[0])(context, builder, args[0]).data
-        v = builder.load(builder.bitcast(data, _V64.as_pointer()), align=1)
-
-        def splat(x):
-            return ir.Constant(_V64, [x] * 64)
-
-        pv = builder.insert_element(ir.Constant(_V64, ir.Undefined),
-                                    builder.trunc(args[1], ir.IntType(8)),
-                                    ir.Constant(ir.IntType(32), 0))
-        pv = builder.shuffle_vector(pv, ir.Constant(_V64, ir.Undefined),
-                                    ir.Constant(ir.VectorType(ir.IntType(32), 64), None))
-        win = builder.icmp_unsigned(">=", v, splat(16))
-        early = builder.icmp_unsigned("<", builder.sub(builder.lshr(v, splat(4)), splat(1)), pv)
-        one = builder.icmp_unsigned("!=", builder.and_(v, splat(1)), splat(0))
-        pool = builder.icmp_unsigned("!=", builder.and_(v, splat(2)), splat(0))
-        i64 = ir.IntType(64)
-        vals = [builder.bitcast(m, i64) for m in (win, early, one, pool)]
-        return context.make_tuple(builder, signature.return_type, vals)
-
-    return sig, codegen
+    return sig, _masks_codegen(lambda cmp: (cmp("!=", 1, 0), cmp("!=", 2, 0)))
 
 
 @intrinsic
