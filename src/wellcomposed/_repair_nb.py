@@ -2457,49 +2457,6 @@ def _popcount64(x):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _choose_notch(m, choice_masks, n, rng, cands):
-    """_choose for growth with the rule's ties broken first by the most face neighbours in the
-    set (summed over the choice's voxels: a notch filled before a bump grows), then at
-    random (``cands``: scratch for 6)."""
-    n_c = 0
-    best = 99
-    for c in range(n):
-        s = choice_masks[c]
-        if _count_touching(m | s, s) == 0:
-            size = _popcount64(s)
-            if size < best:
-                best = size
-                n_c = 0
-            if size == best:
-                cands[n_c] = c
-                n_c += 1
-    if n_c == 0:
-        for c in range(n):
-            cands[c] = c
-        n_c = n
-    if n_c == 1:
-        return cands[0]
-    top = -1
-    n_t = 0
-    for u in range(n_c):
-        s = choice_masks[cands[u]]
-        score = 0
-        for w in range(8):
-            b = _CENTRE_SORTED[w]
-            if (s >> np.uint64(b)) & _U1:
-                score += _popcount64(m & _NB6[b])
-        if score > top:
-            top = score
-            n_t = 0
-        if score == top:
-            cands[n_t] = cands[u]
-            n_t += 1
-    if n_t == 1:
-        return cands[0]
-    return cands[below(rng, n_t)]
-
-
-@njit(cache=True, nogil=True, inline="always")
 def _row4_rank0(flat, r):
     """The 4 bits (bit z: flat[r + z] == 0) of a row of 4 voxels of rank 0 or 1: the bytes'
     low bits inverted and gathered by one multiply (bits 0, 8, 16, 24 to 21..24)."""
@@ -2609,9 +2566,12 @@ def _grow_creates(m, s):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _choose_notch_fast(m, choice_masks, n, rng, cands):
-    """_choose_notch(m, choice_masks, n, rng, cands), a choice's configurations looked up
-    (_grow_creates) instead of counted: the same choice and the same draws."""
+def _choose_notch(m, choice_masks, n, rng, cands):
+    """_choose for growth with the rule's ties broken first by the most face neighbours in the
+    set (summed over the choice's voxels: a notch filled before a bump grows), then at
+    random (``cands``: scratch for 6). Whether a choice creates a configuration is looked up
+    (_grow_creates; session 7 counted the cubes through it, _count_touching: the same choice
+    and the same draws)."""
     n_c = 0
     best = 99
     for c in range(n):
@@ -2740,7 +2700,7 @@ def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
             break
         stats[_CASE[code]] += 1
         if notch:
-            c = _choose_notch_fast(m, choice_masks, n_allowed, rng, cands)
+            c = _choose_notch(m, choice_masks, n_allowed, rng, cands)
         else:
             c = _choose(m, choice_masks, n_allowed, False, rng, cands)
         s = choice_masks[c]
