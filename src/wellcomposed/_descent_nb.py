@@ -1739,27 +1739,31 @@ def prune_marks_near(mark, near, shape):
                         _set_mark(mark, u, 3)
 
 
-def _keeps_table():
-    """KEEPS18[ox]: bit x (word x // 64, bit x % 64) set when the 18-bit mask x of the block
-    planes ox and ox + 1 (bits 9 ox .. 9 ox + 17 of a 27-bit block mask, the centre bit
-    ignored) holds a critical configuration of its four cubes around the centre with the
-    centre out of the set: _through_centre(m, False) == 0 exactly when bit m & 0x3FFFF of
-    KEEPS18[0] and bit m >> 9 of KEEPS18[1] are both clear (the same SUB9 / THROUGH_CENTRE
-    lookups, made once for every mask; 64 KB)."""
+def centre_table(centre_in):
+    """The 64 KB table T of the block planes ox, ox + 1 (bits 9 ox .. 9 ox + 17 of a 27-bit
+    block mask): bit x of T[ox] (word x // 64, bit x % 64) set when the 18-bit mask x, with the
+    centre bit 13 taken as set if ``centre_in`` (else as clear), holds a critical
+    configuration of its four cubes around the centre that holds the centre (the same SUB9 /
+    THROUGH_CENTRE lookups as _through_centre, made once for every mask): bit m & 0x3FFFF of
+    T[0] or bit m >> 9 of T[1] is set exactly when _through_centre(m, centre_in) != 0.
+    KEEPS18 (the prune's test) and _repair_nb.GROWS18 (the paper phase's choices)."""
     nz = (THROUGH_CENTRE != 0).astype(np.uint8)
     sub = SUB9.astype(np.uint8)
     every = np.arange(512)
+    centre = every | 16 if centre_in else every & ~16
     out = np.zeros((2, 512, 512), np.uint8)  # [ox, plane ox + 1 (hi), plane ox (lo)]
     for ox in range(2):
-        lo = every & ~16 if ox == 1 else every  # the centre (bit 13) out of the set
-        hi = every & ~16 if ox == 0 else every
+        lo = centre if ox == 1 else every
+        hi = centre if ox == 0 else every
         for sq in range(4):
             code = sub[lo, sq][None, :] | (sub[hi, sq][:, None] << 2)
             out[ox] |= np.take(nz[:, ox * 4 + sq], code)
     return np.packbits(out.reshape(2, -1), axis=-1, bitorder="little").view(np.uint64)
 
 
-KEEPS18 = _keeps_table()
+# KEEPS18: the centre out of the set; _through_centre(m, False) == 0 exactly when bit
+# m & 0x3FFFF of KEEPS18[0] and bit m >> 9 of KEEPS18[1] are both clear
+KEEPS18 = centre_table(False)
 
 
 @njit(cache=True, nogil=True, inline="always")

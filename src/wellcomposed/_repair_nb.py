@@ -19,7 +19,7 @@ Nothing here validates its input.
 import numpy as np
 from numba import njit
 
-from ._descent_nb import _N26
+from ._descent_nb import _N26, centre_table
 from ._detect_nb import _cttz
 from ._tables import (
     C1_FACES,
@@ -35,8 +35,6 @@ from ._tables import (
     FACE_MASKS,
     N_CHOICES,
     PACKED_COUNTS,
-    SUB9,
-    THROUGH_CENTRE,
 )
 
 # stats layout
@@ -2511,26 +2509,11 @@ def _count_cubes(m, s, cubes):
     return n
 
 
-def _grows_table():
-    """GROWS18[ox]: bit x (word x // 64, bit x % 64) set when the 18-bit mask x of the planes
-    ox and ox + 1 of a 3x3x3 block (bits 9 ox .. 9 ox + 17 of a 27-bit mask, bit x * 9 + y * 3
-    + z, the centre bit 13 taken as set) holds a critical configuration of its four cubes
-    around the centre that holds the centre (_descent_nb._through_centre(m, True) != 0 exactly
-    when bit m & 0x3FFFF of GROWS18[0] or bit m >> 9 of GROWS18[1] is set; 64 KB)."""
-    nz = (THROUGH_CENTRE != 0).astype(np.uint8)
-    sub = SUB9.astype(np.uint8)
-    every = np.arange(512)
-    out = np.zeros((2, 512, 512), np.uint8)  # [ox, plane ox + 1 (hi), plane ox (lo)]
-    for ox in range(2):
-        lo = every | 16 if ox == 1 else every  # the centre (bit 13) in the set
-        hi = every | 16 if ox == 0 else every
-        for sq in range(4):
-            code = sub[lo, sq][None, :] | (sub[hi, sq][:, None] << 2)
-            out[ox] |= np.take(nz[:, ox * 4 + sq], code)
-    return np.packbits(out.reshape(2, -1), axis=-1, bitorder="little").view(np.uint64)
-
-
-GROWS18 = _grows_table()
+# GROWS18 (64 KB): _descent_nb.centre_table with the centre bit 13 taken as set: bit m & 0x3FFFF
+# of GROWS18[0] or bit m >> 9 of GROWS18[1] is set exactly when a critical configuration of the
+# four cubes around the centre holds the centre once it joins the set
+# (_descent_nb._through_centre(m, True) != 0)
+GROWS18 = centre_table(True)
 
 
 @njit(cache=True, nogil=True, inline="always")
