@@ -6,11 +6,19 @@ too weak to decide. This script gives evidence instead: crops of the noisy image
 for ``method="exact"`` (grow-only) to be proven optimal, with greedy's and paper's voxels.
 
 Run: ``NUMBA_CACHE_DIR=.numba_cache .venv/bin/python benchmarks/greedy_noisy_crops.py
-[--size 16] [--per-image 2] [--seeds 3] [--time-limit 30]``. Prints a Markdown table, one row
-per crop, and the median and range of greedy / optimum per noise level. The crops are cut as
-in results.md's crops section (outside the crop is background; all methods see the same crop),
-at centres drawn with ``numpy.random.default_rng(5)`` at least 40 voxels inside the volume,
-from ``data.add_noise_g3(mask, sigma, seed=0)`` (results.py's NOISE_SEED).
+[--size 16] [--per-image 2] [--seeds 3] [--time-limit 30] [--pad 0]``. Prints a Markdown
+table, one row per crop, and the median and range of greedy / optimum per noise level. The
+crops are cut at centres drawn with ``numpy.random.default_rng(5)`` at least 40 voxels inside
+the volume, from ``data.add_noise_g3(mask, sigma, seed=0)`` (results.py's NOISE_SEED); all
+methods see the same crop, and (as everywhere in the library) only the squares and cubes inside
+the grid count.
+
+``--pad P`` puts each crop inside P layers of background first (the image is then the crop
+plus its frame). With ``--pad 0`` (results.md's crops) about a third of a 16³ crop's voxels lie
+on the grid's border, where greedy's exact windows cannot change a voxel (a window voxel's
+3x3x3 block must lie in the grid); the full noisy images have only about 3% of their voxels
+there. ``--pad 2`` leaves no crop voxel on the border, so it measures greedy where its windows
+reach, as in the inside of the full images.
 """
 
 from __future__ import annotations
@@ -33,6 +41,8 @@ def main(argv=None) -> int:
     ap.add_argument("--per-image", type=int, default=2, help="crops per noisy image")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of greedy and paper (mean)")
     ap.add_argument("--time-limit", type=float, default=30.0, help="seconds per exact solve")
+    ap.add_argument("--pad", type=int, default=0,
+                    help="layers of background around each crop (0: the crop alone)")
     args = ap.parse_args(argv)
     labels = data.load_tissue()
     rng = np.random.default_rng(5)
@@ -46,7 +56,7 @@ def main(argv=None) -> int:
             mask = data.add_noise_g3(labels == t, sigma, seed=0)
             for _ in range(args.per_image):
                 c = [int(rng.integers(40, d - 40)) for d in mask.shape]
-                crop = mask[c[0]:c[0] + n, c[1]:c[1] + n, c[2]:c[2] + n].copy()
+                crop = np.pad(mask[c[0]:c[0] + n, c[1]:c[1] + n, c[2]:c[2] + n], args.pad)
                 g = np.mean([np.count_nonzero(wc.repair(crop, seed=s, method="greedy").changed)
                              for s in range(args.seeds)])
                 p = np.mean([np.count_nonzero(wc.repair(crop, seed=s, method="paper").changed)
