@@ -1464,11 +1464,15 @@ CORNERS = _corner_table()
 
 
 @njit(cache=True, nogil=True)
-def _critical_corners(flat, p, i, j, k, shape):
+def _critical_corners(flat, p, shape):
     """The corners (bit a*4+b*2+c: voxel p + (a, b, c)) of rank 1 in the critical squares and
-    cubes of J(p), p = (i, j, k) (linear index p), of a two-rank image (CORNERS)."""
+    cubes of J(p), p a linear index, of a two-rank image (CORNERS)."""
     n0, n1, n2 = shape
     plane = n1 * n2
+    i = p // plane
+    r = p - i * plane
+    j = r // n2
+    k = r - j * n2
     if i + 1 < n0 and j + 1 < n1 and k + 1 < n2:
         q = p + plane
         code = (np.int64(flat[p] == 0) | (np.int64(flat[p + 1] == 0) << 1)
@@ -1494,11 +1498,7 @@ def critical_voxels_raw(ranks, origins):
     n = 0
     flat = ranks.reshape(-1)
     for p in origins:
-        i = p // plane
-        r = p - i * plane
-        j = r // n2
-        k = r - j * n2
-        hit = _critical_corners(flat, p, i, j, k, ranks.shape)
+        hit = _critical_corners(flat, p, ranks.shape)
         for t in range(8):
             if (hit >> t) & 1:
                 out[n] = p + ((t >> 2) & 1) * plane + ((t >> 1) & 1) * n2 + (t & 1)
@@ -1519,11 +1519,7 @@ def critical_voxels_bits(ranks, origins, bits):
     n = 0
     flat = ranks.reshape(-1)
     for p in origins:
-        i = p // plane
-        r = p - i * plane
-        j = r // n2
-        k = r - j * n2
-        hit = np.uint64(_critical_corners(flat, p, i, j, k, ranks.shape))
+        hit = np.uint64(_critical_corners(flat, p, ranks.shape))
         while hit != 0:
             v = p + offsets[_cttz(hit)]
             hit &= hit - _U1
@@ -1581,6 +1577,19 @@ def bits_with(bits, a, n):
     return bits_take(bits, 0, bits.shape[0] - 1, n + a.shape[0])
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _row_of(v, shape):
+    """(row_lo, row_end, ok) of the grid row holding voxel v (linear index): its first voxel,
+    the one after its last, and whether the row is off the grid's border (its voxels off the
+    border are then those with 0 < v - row_lo < n2 - 1)."""
+    n0, n1, n2 = shape
+    r = v // n2
+    row_lo = r * n2
+    i = r // n1
+    j = r - i * n1
+    return row_lo, row_lo + n2, 0 < i < n0 - 1 and 0 < j < n1 - 1
+
+
 @njit(cache=True, nogil=True)
 def bits_sets(bits, a, n, ranks):
     """(every, pool, moved): ``every`` = :func:`bits_with` (bits, a, n), and from the same pass
@@ -1611,12 +1620,7 @@ def bits_sets(bits, a, n, ranks):
             moved[n_moved] = v
             n_moved += flat[v] == 0
             if v >= row_end:  # a new grid row (v increases): one division per row
-                r = v // n2
-                row_lo = r * n2
-                row_end = row_lo + n2
-                i = r // n1
-                j = r - i * n1
-                ok = 0 < i < n0 - 1 and 0 < j < n1 - 1
+                row_lo, row_end, ok = _row_of(v, ranks.shape)
             pool[n_pool] = v
             n_pool += ok and 0 < v - row_lo < n2 - 1
     return every[:n_every], pool[:n_pool], moved[:n_moved]
@@ -1658,12 +1662,7 @@ def interior(indices, shape):
     ok = False
     for v in indices:
         if v >= row_end or v < row_lo:
-            r = v // n2
-            row_lo = r * n2
-            row_end = row_lo + n2
-            i = r // n1
-            j = r - i * n1
-            ok = 0 < i < n0 - 1 and 0 < j < n1 - 1
+            row_lo, row_end, ok = _row_of(v, shape)
         k = v - row_lo
         out[n] = v
         n += ok and 0 < k < n2 - 1

@@ -146,6 +146,21 @@ def _push_room(buf, starts, tails, r, value):
 # --- initial scan -----------------------------------------------------------------------------
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _pattern(ranks, i, j, k, r):
+    """The 8-bit pattern of rank r in J(i, j, k) (bit t: voxel (i, j, k) + _OFF[t] has rank r;
+    the voxels outside the grid never do)."""
+    n0, n1, n2 = ranks.shape
+    code = 0
+    for t in range(8):
+        ii = i + _OFF[t, 0]
+        jj = j + _OFF[t, 1]
+        kk = k + _OFF[t, 2]
+        if ii < n0 and jj < n1 and kk < n2 and ranks[ii, jj, kk] == r:
+            code |= 1 << t
+    return code
+
+
 @njit(cache=True, nogil=True)
 def rescan_origins(ranks, keep, origins, out):
     """The initial scan (``origin * keep + rank`` for every rank < keep whose configurations
@@ -160,13 +175,7 @@ def rescan_origins(ranks, keep, origins, out):
         j = (p // n2) % n1
         k = p % n2
         for r in range(keep):
-            code = 0
-            for t in range(8):
-                ii = i + _OFF[t, 0]
-                jj = j + _OFF[t, 1]
-                kk = k + _OFF[t, 2]
-                if ii < n0 and jj < n1 and kk < n2 and ranks[ii, jj, kk] == r:
-                    code |= 1 << t
+            code = _pattern(ranks, i, j, k, r)
             if _CRITICAL[code]:
                 out[n] = p * keep + r
                 n += 1
@@ -177,12 +186,32 @@ def rescan_origins(ranks, keep, origins, out):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _cube_code(m, o):
-    """8-bit code (see _tables) of cube o of the block set ``m``: its voxels are the block bits
-    base + {0, 4, 16, 20} (low nibble) and base + {1, 5, 17, 21} (high nibble)."""
-    w = np.int64((m >> np.uint64((o // 9) * 16 + ((o // 3) % 3) * 4 + o % 3)) & np.uint64(0x3FFFFF))
+def _code22(w):
+    """8-bit code (see _tables) of the cube whose first voxel is bit 0 of ``w`` (int64, the 22
+    block bits from there): its voxels are bits {0, 4, 16, 20} (low nibble) and
+    {1, 5, 17, 21} (high nibble)."""
     return ((w & 33) | ((w >> 3) & 2) | ((w << 3) & 16) | ((w >> 14) & 132) | ((w >> 17) & 8)
             | ((w >> 11) & 64))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cube_code(m, o):
+    """8-bit code (see _tables) of cube o of the block set ``m`` (_code22 of its bits)."""
+    return _code22(np.int64((m >> np.uint64((o // 9) * 16 + ((o // 3) % 3) * 4 + o % 3))
+                            & np.uint64(0x3FFFFF)))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _touching_code(code, s, o):
+    """Critical configurations of cube o with pattern ``code`` (its C2, its low faces' C1)
+    that contain a voxel of ``s``, for a cube that holds one."""
+    n = np.int64(_C2[code])
+    f = _C1_FACES[code]
+    if f:
+        for d in range(3):
+            if (f >> d) & 1 and (_FACE_BLOCK[o, d] & s) != _U0:
+                n += 1
+    return n
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -191,14 +220,7 @@ def _touching_in(m, s, o):
     that contain a voxel of ``s``."""
     if (_CUBE_MASKS[o] & s) == _U0:
         return 0
-    code = _cube_code(m, o)
-    n = _C2[code]
-    f = _C1_FACES[code]
-    if f:
-        for d in range(3):
-            if (f >> d) & 1 and (_FACE_BLOCK[o, d] & s) != _U0:
-                n += 1
-    return n
+    return _touching_code(_cube_code(m, o), s, o)
 
 
 @njit(cache=True, nogil=True)
@@ -214,7 +236,7 @@ def _count_touching(m, s):
 def _block64(ranks, i, j, k, vals):
     """vals[x * 16 + y * 4 + z] = the rank at (i - 1 + x, j - 1 + y, k - 1 + z), x, y, z in
     0..3: the 4x4x4 block around the cube of origin (i, j, k), -1 outside the grid (the pops
-    of ``run`` and ``run_slab``)."""
+    of ``run`` and ``run_slab``, the fix-up's _fix_move)."""
     n0, n1, n2 = ranks.shape
     if 0 < i and i + 2 < n0 and 0 < j and j + 2 < n1 and 0 < k and k + 2 < n2:
         for x in range(4):
@@ -279,20 +301,31 @@ def _update(vals_before, vals_after, t, s_all, i, j, k, dims, buf, starts, caps,
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _choose(m, choice_masks, n, removing, rng, cands):
-    """Rule of choice over the block masks choice_masks[:n]; return the chosen index
-    (``cands``: scratch for 6)."""
+def _popcount64(x):
+    n = 0
+    while x:
+        x &= x - _U1
+        n += 1
+    return n
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _rule_ties(m, choice_masks, n, removing, lookup, cands):
+    """The rule of choice's candidates among the block masks choice_masks[:n]: the smallest of
+    those that create no critical configuration, or all of them if every one does; their
+    indices go to cands[:n_c] (increasing), returns n_c. ``lookup`` (growth only): whether a
+    choice creates one is looked up (_grow_creates), else counted (_count_touching): the
+    same answer."""
     n_c = 0
     best = 99
     for c in range(n):
         s = choice_masks[c]
-        after = (m & ~s) if removing else (m | s)
-        if _count_touching(after, s) == 0:
-            size = 0
-            x = s
-            while x:
-                x &= x - _U1
-                size += 1
+        if lookup:
+            safe = not _grow_creates(m, s)
+        else:
+            safe = _count_touching((m & ~s) if removing else (m | s), s) == 0
+        if safe:
+            size = _popcount64(s)
             if size < best:
                 best = size
                 n_c = 0
@@ -303,6 +336,14 @@ def _choose(m, choice_masks, n, removing, rng, cands):
         for c in range(n):
             cands[c] = c
         n_c = n
+    return n_c
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _choose(m, choice_masks, n, removing, rng, cands):
+    """Rule of choice over the block masks choice_masks[:n]; return the chosen index
+    (``cands``: scratch for 6)."""
+    n_c = _rule_ties(m, choice_masks, n, removing, False, cands)
     if n_c == 1:
         return cands[0]
     return cands[below(rng, n_c)]
@@ -1304,22 +1345,6 @@ def _sort_small(a, n):
 
 
 @njit(cache=True, nogil=True)
-def _fix_block(ranks, v0, v1, v2, vals):
-    """The 4x4x4 block of the run around the cube with origin v (v at block voxel 21)."""
-    n0, n1, n2 = ranks.shape
-    for x in range(4):
-        ii = v0 - 1 + x
-        for y in range(4):
-            jj = v1 - 1 + y
-            for z in range(4):
-                kk = v2 - 1 + z
-                if 0 <= ii < n0 and 0 <= jj < n1 and 0 <= kk < n2:
-                    vals[x * 16 + y * 4 + z] = ranks[ii, jj, kk]
-                else:
-                    vals[x * 16 + y * 4 + z] = -1
-
-
-@njit(cache=True, nogil=True)
 def _fix_move(ranks, lin, t, frozen, topo, n_ranks, dissolve, vals, mark, stack, wc=True,
               monotone=False):
     """Whether giving voxel ``lin`` rank t is allowed (see above): no new critical
@@ -1334,7 +1359,7 @@ def _fix_move(ranks, lin, t, frozen, topo, n_ranks, dissolve, vals, mark, stack,
     if t == old or t < 0 or frozen[t] or frozen[old] or old == 0 or t == n_ranks - 1 or (
             monotone and t > old):
         return False
-    _fix_block(ranks, v0, v1, v2, vals)
+    _block64(ranks, v0, v1, v2, vals)  # the run's block around v (v at block voxel 21)
     bad = _step_breaks(vals, 21, t, topo, ranks, v0, v1, v2, mark, stack, True)
     if bad & 2:
         return False
@@ -2269,13 +2294,7 @@ def run(ranks, n_ranks, keep, frozen, buf, starts, caps, heads, tails, current, 
         rem = q - i * plane
         j = rem // n2
         k = rem - j * n2
-        code = 0
-        for t in range(8):
-            ii = i + _OFF[t, 0]
-            jj = j + _OFF[t, 1]
-            kk = k + _OFF[t, 2]
-            if ii < n0 and jj < n1 and kk < n2 and ranks[ii, jj, kk] == r:
-                code |= 1 << t
+        code = _pattern(ranks, i, j, k, r)
         if not _CRITICAL[code]:
             continue
         _block64(ranks, i, j, k, vals)
@@ -2446,15 +2465,6 @@ _NB6 = _face_masks()  # block bits of the 6 face neighbours of block voxel b
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _popcount64(x):
-    n = 0
-    while x:
-        x &= x - _U1
-        n += 1
-    return n
-
-
-@njit(cache=True, nogil=True, inline="always")
 def _row4_rank0(flat, r):
     """The 4 bits (bit z: flat[r + z] == 0) of a row of 4 voxels of rank 0 or 1: the bytes'
     low bits inverted and gathered by one multiply (bits 0, 8, 16, 24 to 21..24)."""
@@ -2484,17 +2494,9 @@ _CUBE_SHIFT = np.array([(o // 9) * 16 + ((o // 3) % 3) * 4 + o % 3 for o in rang
 
 @njit(cache=True, nogil=True, inline="always")
 def _touching_at(m, s, o):
-    """_touching_in(m, s, o) for a cube o known to hold a voxel of ``s``."""
-    w = np.int64((m >> _CUBE_SHIFT[o]) & np.uint64(0x3FFFFF))  # _cube_code(m, o)
-    code = ((w & 33) | ((w >> 3) & 2) | ((w << 3) & 16) | ((w >> 14) & 132) | ((w >> 17) & 8)
-            | ((w >> 11) & 64))
-    n = np.int64(_C2[code])
-    f = _C1_FACES[code]
-    if f:
-        for d in range(3):
-            if (f >> d) & 1 and (_FACE_BLOCK[o, d] & s) != _U0:
-                n += 1
-    return n
+    """_touching_in(m, s, o) for a cube o known to hold a voxel of ``s`` (its first voxel's
+    block bit from the table _CUBE_SHIFT)."""
+    return _touching_code(_code22(np.int64((m >> _CUBE_SHIFT[o]) & np.uint64(0x3FFFFF))), s, o)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -2555,22 +2557,7 @@ def _choose_notch(m, choice_masks, n, rng, cands):
     random (``cands``: scratch for 6). Whether a choice creates a configuration is looked up
     (_grow_creates; session 7 counted the cubes through it, _count_touching: the same choice
     and the same draws)."""
-    n_c = 0
-    best = 99
-    for c in range(n):
-        s = choice_masks[c]
-        if not _grow_creates(m, s):
-            size = _popcount64(s)
-            if size < best:
-                best = size
-                n_c = 0
-            if size == best:
-                cands[n_c] = c
-                n_c += 1
-    if n_c == 0:
-        for c in range(n):
-            cands[c] = c
-        n_c = n
+    n_c = _rule_ties(m, choice_masks, n, False, True, cands)
     if n_c == 1:
         return cands[0]
     top = -1
@@ -2654,13 +2641,7 @@ def run_slab(ranks, lo, hi, q, state, out, log, rng, stats, max_pops, notch):
                 if not (m >> np.uint64(_CENTRE_BITS[t])) & _U1:
                     free8 |= 1 << t
         else:
-            code = 0
-            for t in range(8):
-                ii = i + _OFF[t, 0]
-                jj = j + _OFF[t, 1]
-                kk = k + _OFF[t, 2]
-                if ii < n0 and jj < n1 and kk < n2 and ranks[ii, jj, kk] == 0:
-                    code |= 1 << t
+            code = _pattern(ranks, i, j, k, 0)
             if not _CRITICAL[code]:
                 continue
             _block64(ranks, i, j, k, vals)
