@@ -310,21 +310,15 @@ def _popcount64(x):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _rule_ties(m, choice_masks, n, removing, lookup, cands):
-    """The rule of choice's candidates among the block masks choice_masks[:n]: the smallest of
-    those that create no critical configuration, or all of them if every one does; their
-    indices go to cands[:n_c] (increasing), returns n_c. ``lookup`` (growth only): whether a
-    choice creates one is looked up (_grow_creates), else counted (_count_touching): the
-    same answer."""
+def _choose(m, choice_masks, n, removing, rng, cands):
+    """Rule of choice over the block masks choice_masks[:n]; return the chosen index
+    (``cands``: scratch for 6)."""
     n_c = 0
     best = 99
     for c in range(n):
         s = choice_masks[c]
-        if lookup:
-            safe = not _grow_creates(m, s)
-        else:
-            safe = _count_touching((m & ~s) if removing else (m | s), s) == 0
-        if safe:
+        after = (m & ~s) if removing else (m | s)
+        if _count_touching(after, s) == 0:
             size = _popcount64(s)
             if size < best:
                 best = size
@@ -336,14 +330,6 @@ def _rule_ties(m, choice_masks, n, removing, lookup, cands):
         for c in range(n):
             cands[c] = c
         n_c = n
-    return n_c
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _choose(m, choice_masks, n, removing, rng, cands):
-    """Rule of choice over the block masks choice_masks[:n]; return the chosen index
-    (``cands``: scratch for 6)."""
-    n_c = _rule_ties(m, choice_masks, n, removing, False, cands)
     if n_c == 1:
         return cands[0]
     return cands[below(rng, n_c)]
@@ -2556,8 +2542,25 @@ def _choose_notch(m, choice_masks, n, rng, cands):
     set (summed over the choice's voxels: a notch filled before a bump grows), then at
     random (``cands``: scratch for 6). Whether a choice creates a configuration is looked up
     (_grow_creates; session 7 counted the cubes through it, _count_touching: the same choice
-    and the same draws)."""
-    n_c = _rule_ties(m, choice_masks, n, False, True, cands)
+    and the same draws). Its first loop is _choose's with the lookup for the count: one
+    helper for both (the test as an argument) made run_slab 1.2-3% slower (same-process A/B,
+    session 9), so the loop is written twice."""
+    n_c = 0
+    best = 99
+    for c in range(n):
+        s = choice_masks[c]
+        if not _grow_creates(m, s):
+            size = _popcount64(s)
+            if size < best:
+                best = size
+                n_c = 0
+            if size == best:
+                cands[n_c] = c
+                n_c += 1
+    if n_c == 0:
+        for c in range(n):
+            cands[c] = c
+        n_c = n
     if n_c == 1:
         return cands[0]
     top = -1
