@@ -1464,15 +1464,11 @@ CORNERS = _corner_table()
 
 
 @njit(cache=True, nogil=True)
-def _critical_corners(flat, p, shape):
+def _critical_corners(flat, p, i, j, k, shape):
     """The corners (bit a*4+b*2+c: voxel p + (a, b, c)) of rank 1 in the critical squares and
-    cubes of J(p), p a linear index, of a two-rank image (CORNERS)."""
+    cubes of J(p), p = (i, j, k) (linear index p), of a two-rank image (CORNERS)."""
     n0, n1, n2 = shape
     plane = n1 * n2
-    i = p // plane
-    r = p - i * plane
-    j = r // n2
-    k = r - j * n2
     if i + 1 < n0 and j + 1 < n1 and k + 1 < n2:
         q = p + plane
         code = (np.int64(flat[p] == 0) | (np.int64(flat[p + 1] == 0) << 1)
@@ -1489,6 +1485,16 @@ def _critical_corners(flat, p, shape):
     return np.int64(CORNERS[t, code])
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _ijk(p, plane, n2):
+    """(i, j, k) of linear index p in a grid of ``plane`` = n1 * n2 voxels a plane (scalars
+    only: an array passed to an inline helper costs reference counting on every call)."""
+    i = p // plane
+    r = p - i * plane
+    j = r // n2
+    return i, j, r - j * n2
+
+
 @njit(cache=True, nogil=True)
 def critical_voxels_raw(ranks, origins):
     """:func:`critical_voxels` unsorted, repeats allowed."""
@@ -1498,7 +1504,8 @@ def critical_voxels_raw(ranks, origins):
     n = 0
     flat = ranks.reshape(-1)
     for p in origins:
-        hit = _critical_corners(flat, p, ranks.shape)
+        i, j, k = _ijk(p, plane, n2)
+        hit = _critical_corners(flat, p, i, j, k, ranks.shape)
         for t in range(8):
             if (hit >> t) & 1:
                 out[n] = p + ((t >> 2) & 1) * plane + ((t >> 1) & 1) * n2 + (t & 1)
@@ -1519,7 +1526,8 @@ def critical_voxels_bits(ranks, origins, bits):
     n = 0
     flat = ranks.reshape(-1)
     for p in origins:
-        hit = np.uint64(_critical_corners(flat, p, ranks.shape))
+        i, j, k = _ijk(p, plane, n2)
+        hit = np.uint64(_critical_corners(flat, p, i, j, k, ranks.shape))
         while hit != 0:
             v = p + offsets[_cttz(hit)]
             hit &= hit - _U1
@@ -1585,9 +1593,11 @@ def _row_of(v, shape):
     n0, n1, n2 = shape
     r = v // n2
     row_lo = r * n2
+    row_end = row_lo + n2
     i = r // n1
     j = r - i * n1
-    return row_lo, row_lo + n2, 0 < i < n0 - 1 and 0 < j < n1 - 1
+    ok = 0 < i < n0 - 1 and 0 < j < n1 - 1
+    return row_lo, row_end, ok
 
 
 @njit(cache=True, nogil=True)
