@@ -371,25 +371,35 @@ def _paper_slabs(ranks, queue, seed, stats, progress, *, slab=None, phases=None,
             # hand the configurations created outside each slab to their owners, in slab order
             for t in members:
                 n_out = int(ht[t, 2])
-                if not n_out:
-                    continue
-                ht[t, 2] = 0
-                part = out[t][:n_out]
-                below = part < t * slab * plane
-                for u, items in ((t - 1, part[below]), (t + 1, part[~below])):
-                    if len(items):
-                        u = min(max(u, 0), n_slabs - 1)
-                        head, tail = int(ht[u, 0]), int(ht[u, 1])
-                        if tail + len(items) > len(q[u]):
-                            q[u] = np.concatenate([q[u][head:tail], items,
-                                                   np.empty(tail - head + len(items),
-                                                            np.int64)])
-                            ht[u, 0], ht[u, 1] = 0, tail - head + len(items)
-                        else:
-                            q[u][tail:tail + len(items)] = items
-                            ht[u, 1] = tail + len(items)
+                if n_out:
+                    ht[t, 2] = 0
+                    _hand_off(q, ht, t, out[t][:n_out], t * slab * plane)
         rnd += 1
     return np.concatenate([lg[:n] for lg, n in zip(log, ht[:, 3].tolist())])
+
+
+def _hand_off(q, ht, t, part, first):
+    """Append the origins ``part`` that slab t created outside its planes (``first``: the
+    first origin of slab t) to the FIFOs of the slabs that own them, in push order: those
+    below to slab t - 1, the others to slab t + 1 (clamped to the slabs there are; see
+    _paper_slabs for q and ht)."""
+    below = part < first
+    for u, items in ((t - 1, part[below]), (t + 1, part[~below])):
+        if len(items):
+            _fifo_append(q, ht, min(max(u, 0), len(q) - 1), items)
+
+
+def _fifo_append(q, ht, u, items):
+    """Append ``items`` at the tail of slab u's FIFO q[u][ht[u, 0]:ht[u, 1]]; when q[u] has no
+    room, a new array of 2 * (live + len(items)) holds them from its start."""
+    head, tail = int(ht[u, 0]), int(ht[u, 1])
+    if tail + len(items) > len(q[u]):
+        q[u] = np.concatenate([q[u][head:tail], items,
+                               np.empty(tail - head + len(items), np.int64)])
+        ht[u, 0], ht[u, 1] = 0, tail - head + len(items)
+    else:
+        q[u][tail:tail + len(items)] = items
+        ht[u, 1] = tail + len(items)
 
 
 def _slab_queues(queue, n_slabs, size):
