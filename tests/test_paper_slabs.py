@@ -231,3 +231,40 @@ def test_run_slab_choice_helpers_agree_with_the_cube_counts():
             assert _repair_nb._grow_creates(m, s) == (want > 0)
             assert _repair_nb._count_cubes(m | s, s, cubes) == want
             assert _repair_nb._count_cubes(m, s, cubes) == _repair_nb._count_touching(m, s)
+
+
+def test_cube_helpers_agree_with_the_block_bits():
+    # _touching_in / _touching_at (run / run_slab, one helper _touching_code) and _cube_code
+    # (_code22's shifts) against the cube's pattern read bit by bit from CUBE_BLOCK_BITS, and
+    # _pattern (run, run_slab, rescan_origins) against the grid read voxel by voxel
+    from wellcomposed import _tables
+
+    rng = np.random.default_rng(9)
+    blocks = rng.integers(0, 2**63, 400, dtype=np.uint64) ^ rng.integers(0, 2, 400,
+                                                                         dtype=np.uint64)
+    for m in blocks.tolist() + [0, 2**64 - 1]:
+        sets = [int(x) for x in rng.integers(0, 2**63, 3, dtype=np.uint64)]
+        sets += [1 << int(b) for b in rng.integers(0, 64, 3)]
+        for o in range(27):
+            bits = _tables.CUBE_BLOCK_BITS[o]
+            code = sum(((m >> int(bits[t])) & 1) << t for t in range(8))
+            assert _repair_nb._cube_code(np.uint64(m), o) == code
+            for s in sets:
+                want = 0
+                if int(_tables.CUBE_BLOCK_MASKS[o]) & s:
+                    want = int(_tables.C2[code]) + sum(
+                        1 for d in range(3) if (int(_tables.C1_FACES[code]) >> d) & 1
+                        and int(_tables.FACE_BLOCK_MASKS[o, d]) & s)
+                    assert _repair_nb._touching_at(np.uint64(m), np.uint64(s), o) == want
+                assert _repair_nb._touching_in(np.uint64(m), np.uint64(s), o) == want
+    ranks = rng.integers(0, 3, (4, 5, 3)).astype(np.int64)
+    for i in range(4):
+        for j in range(5):
+            for k in range(3):
+                for r in range(3):
+                    want = 0
+                    for t in range(8):
+                        a, b, c = (int(x) + y for x, y in zip(_tables.CUBE_OFFSETS[t], (i, j, k)))
+                        if a < 4 and b < 5 and c < 3 and ranks[a, b, c] == r:
+                            want |= 1 << t
+                    assert _repair_nb._pattern(ranks, i, j, k, r) == want
