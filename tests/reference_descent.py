@@ -38,7 +38,7 @@ the *kept* ranks are all of them, or only rank 0 when k == 2, as in §6):
    no critical configuration (of the kept ranks among the two involved).
 6. **Polish** ("greedy" on two ranks, no locks, no ``preserve``): ``ref_polish`` over the pool
    (the input-rank-1 voxels of the input's critical configurations and every voxel the paper
-   phase left changed, off the grid's border), then the prune again; ``polished`` counts the
+   phase left changed, on the grid's border too), then the prune again; ``polished`` counts the
    voxels it saved. On this path both prunes and the polish take their voxels by slabs of
    ``POLISH_SLAB`` planes along axis 0 (``ref_prune(slab=...)``, ``ref_polish``: the order of
    the slab-parallel kernels, docs/algorithm.md "Slabs and threads").
@@ -637,8 +637,7 @@ def ref_repair_method_ranks(ranks, seed, method, k=None, frozen=(), trace=None,
     if polish:
         crit = {u for c in all_configs(shape) if critical(c, lambda u: orig[u] == 0)
                 for u in config_voxels(c) if orig[u] == 1}
-        pool = {v for v in crit | set(moved)
-                if all(0 < v[d] < shape[d] - 1 for d in range(3))}
+        pool = crit | set(moved)
         polished = ref_polish(rank, pool, shape)
         pruned += ref_prune(rank, orig, kept, frozen, shape, slab=POLISH_SLAB)
 
@@ -712,7 +711,8 @@ def ref_polish(rank, pool, shape, window=POLISH_WINDOW, passes=POLISH_PASSES,
     a changed seed over 26-neighbours), each replaced by the first assignment, in
     lexicographic order (window voxels by increasing linear index; per voxel bit 0 = rank 1
     before bit 1 = rank 0), of the fewest rank-0 voxels that leaves no square or cube through
-    the window critical, when that is fewer than now. ``pool``: voxels off the grid's border.
+    the window critical, when that is fewer than now (the squares and cubes in the grid: a
+    ``pool`` voxel may lie on the grid's border).
     Seeds in each pass: by slab (``slab`` planes along axis 0; slab t in phase t % ``phases``)
     phase by phase, slab by slab, then by increasing linear index. Returns the voxels saved."""
     lin = lambda u: linear_index(u, shape)  # noqa: E731

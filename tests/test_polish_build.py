@@ -25,7 +25,7 @@ def _masks27_live(out, p):
 def _live_of_block(flat, v, n2, plane, out):
     """_live20_block of voxel v as polish's window build computes it."""
     D._block27(flat, v, n2, plane, out)
-    _, _, one, inpool = D._masks27_live(out, 0)
+    _, _, one, inpool, _ = D._masks27_live(out, 0)
     c1 = D._cube_codes(D._compact27(one))
     cp = D._cube_codes(D._compact27(inpool))
     return D._live20_block(cp | ~c1, cp | c1)
@@ -115,8 +115,9 @@ def test_block27_reads_the_flags_of_the_3x3x3_block(shape):
             assert masks == want, (vox, p)
             live_masks = [int(D._compact27(m)) for m in _masks27_live(out, p)]
             assert live_masks[:2] == want[:2], (vox, p)
-            assert live_masks[2:] == [sum(1 << b for b in range(27) if g[b] & x)
-                                      for x in (1, 2)], (vox, p)
+            assert live_masks[2:] == [sum(1 << b for b in range(27) if cond(g[b]))
+                                      for cond in (lambda x: x & 1, lambda x: x & 2,
+                                                   lambda x: (x & 10) == D.EDGE)], (vox, p)
 
 
 def test_cube_codes_are_q9_of_both_slabs():
@@ -130,3 +131,32 @@ def test_cube_codes_are_q9_of_both_slabs():
             lo, sq = 9 * (c >> 2), c & 3
             want = int(D.Q9[(m >> lo) & 511, sq]) | (int(D.Q9[(m >> (lo + 9)) & 511, sq]) << 4)
             assert (codes >> (8 * c)) & 255 == want
+
+
+@pytest.mark.parametrize("shape", [(3, 3, 3), (4, 5, 6), (1, 4, 5), (2, 2, 9)])
+def test_edge_block27_marks_the_voxels_past_the_border_outside(shape):
+    # a pool voxel on the grid's border (flag EDGE): _block27 reads its block voxel by voxel,
+    # OUTSIDE (rank 1, not in the pool, flag EDGE) past the border, the voxels' bytes inside
+    rng = np.random.default_rng(shape[2])
+    flat = (rng.integers(0, 256, size=int(np.prod(shape)), dtype=np.uint8) & ~np.uint8(8))
+    n0, n1, n2 = shape
+    out = np.zeros(64, np.uint8)
+    seen = 0
+    for vox in np.ndindex(shape):
+        if all(0 < vox[d] < shape[d] - 1 for d in range(3)):
+            continue
+        v = int(np.ravel_multi_index(vox, shape))
+        f = flat.copy()
+        f[v] |= D.EDGE | 2  # (an EDGE voxel is in the pool)
+        D._block27(f, v, n2, n1 * n2, out)
+        for b, (a, c, e) in enumerate(D.OFFSETS27):
+            u = (vox[0] + a, vox[1] + c, vox[2] + e)
+            inside = all(0 <= u[d] < shape[d] for d in range(3))
+            want = int(f[np.ravel_multi_index(u, shape)]) if inside else D.OUTSIDE
+            assert int(out[D.NIBBLE27[b]]) == want, (vox, b)
+        masks = [int(D._compact27(m)) for m in _masks27_live(out, 0)]
+        past = sum(1 << b for b, (a, c, e) in enumerate(D.OFFSETS27)
+                   if not all(0 <= (vox[d] + (a, c, e)[d]) < shape[d] for d in range(3)))
+        assert masks[4] == past and masks[3] & past == 0, vox
+        seen += 1
+    assert seen > 0

@@ -770,7 +770,12 @@ POLISH_PASSES = 3
 # so they may run at the same time (see polish); the result does not depend on the threads
 POLISH_SLAB = 15
 POLISH_PHASES = 3
-_POOL, _DIRTY, _LOC = 2, 4, 4  # flag bits of ranks (bit 3 unused); window index << _LOC
+_POOL, _DIRTY, _LOC = 2, 4, 4  # flag bits of ranks; window index << _LOC
+# bit 3 (EDGE): a pool voxel on the grid's border (mark_edge); its block (_edge_block27) holds
+# OUTSIDE for the voxels past the border: not in the pool, and no square or cube through one
+# exists, so none constrains a window
+EDGE = 8
+OUTSIDE = EDGE | 1
 
 
 # --- which elements can ever constrain a window ---------------------------------------------
@@ -829,7 +834,7 @@ def _gather27(typingctx, arr, start, n2, plane, out):
 def _masks_codegen(last_two):
     """The codegen of a 64-byte block-mask intrinsic (_masks27, _masks27_live): the bit masks
     (bit i for the byte g = out[i], i < 64) g >= 16 (in the window), window index g >> 4 in
-    1..p (before window voxel p), then the two of ``last_two(cmp, v)`` (``cmp(op, mask,
+    1..p (before window voxel p), then those of ``last_two(cmp, v)`` (``cmp(op, mask,
     value)``: the vector compare op of v & mask with value, every lane)."""
 
     def codegen(context, builder, signature, args):
@@ -868,9 +873,11 @@ def _masks27(typingctx, out, p):
 @intrinsic
 def _masks27_live(typingctx, out, p):
     """_masks27(out, p)'s first two masks (in the window, before p in it), then those of
-    rank 1 (g & 1) and in the pool (g & 2: off the pool g is 0 / 1)."""
-    sig = types.UniTuple(types.int64, 4)(out, types.intp)
-    return sig, _masks_codegen(lambda cmp: (cmp("!=", 1, 0), cmp("!=", 2, 0)))
+    rank 1 (g & 1), in the pool (g & 2: off the pool g is 0 / 1 / OUTSIDE) and past the
+    grid's border ((g & (EDGE | 2)) == EDGE: OUTSIDE; an EDGE voxel is in the pool)."""
+    sig = types.UniTuple(types.int64, 5)(out, types.intp)
+    return sig, _masks_codegen(lambda cmp: (cmp("!=", 1, 0), cmp("!=", 2, 0),
+                                            cmp("==", EDGE | 2, EDGE)))
 
 
 @intrinsic
@@ -915,7 +922,8 @@ if config.DISABLE_JIT:  # pure Python (coverage runs): the same results, from nu
         g = out.astype(np.int64)
         w = 1 << np.arange(64, dtype=object)
         return tuple(int(w[m].sum()) for m in (g >= 16, ((g >> 4) >= 1) & ((g >> 4) <= p),
-                                               (g & 1) != 0, (g & 2) != 0))
+                                               (g & 1) != 0, (g & 2) != 0,
+                                               (g & (EDGE | 2)) == EDGE))
 
     def _masks27(out, p):  # noqa: F811
         g = out.astype(np.int64)
@@ -935,9 +943,31 @@ def _compact27(x):
 
 
 @njit(cache=True, nogil=True)
+def _edge_block27(flat, v, n2, plane, out):
+    """_block27 of a voxel on the grid's border: OUTSIDE for the voxels past it."""
+    i = v // plane
+    j = (v - i * plane) // n2
+    k = v - i * plane - j * n2
+    n0 = flat.size // plane
+    n1 = plane // n2
+    for a in range(3):
+        for b in range(3):
+            for c in range(3):
+                x, y, z = i + a - 1, j + b - 1, k + c - 1
+                inside = 0 <= x < n0 and 0 <= y < n1 and 0 <= z < n2
+                out[4 * (3 * a + b) + c] = (flat[x * plane + y * n2 + z] if inside
+                                            else OUTSIDE)
+            out[4 * (3 * a + b) + 3] = 0
+
+
+@njit(cache=True, nogil=True)
 def _block27(flat, v, n2, plane, out):
     """_gather27 of the 3x3x3 block around v (out[36:] stays as it was); the last block of the
-    array, whose fourth bytes would be past its end, byte by byte."""
+    array, whose fourth bytes would be past its end, byte by byte; a voxel flagged EDGE (on
+    the grid's border) by _edge_block27."""
+    if flat[v] & EDGE:
+        _edge_block27(flat, v, n2, plane, out)
+        return
     start = v - plane - n2 - 1
     if v + plane + n2 + 2 < flat.size:
         _gather27(flat, start, n2, plane, out)
@@ -1185,8 +1215,9 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
     (uint8 0/1, its flag bits set by :func:`polish_flags`) over the seeds ``pool[lo:hi]``.
 
     ``pool``: increasing linear indices of the voxels that may take either rank, all of input
-    rank 1 and none on the grid's border (so every square and cube through one is in the
-    grid); the changed voxels among them. In pool order, every seed that changed and is not in
+    rank 1, those on the grid's border flagged EDGE (:func:`mark_edge`; their blocks are read
+    by _edge_block27, the voxels past the border as OUTSIDE: no square or cube through one
+    exists, so none constrains a window); the changed voxels among them. In pool order, every seed that changed and is not in
     a window solved without gain since it last changed seeds a window: itself, then pool voxels
     by breadth-first search over 26-neighbours (in increasing offset order), up to ``window``
     voxels (which may lie outside ``pool[lo:hi]``). Windows holding one changed voxel are
@@ -1287,10 +1318,14 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
                 # its 3x3x3 block: in the window (window index - 1 of bit b: locb[NIBBLE27[b]]
                 # >> 4, minus 1), before p in it, or of rank 0 outside it
                 _block27(flat, v, n2, plane, locb)
-                wm, earlier, one, inpool = _masks27_live(locb, p)
+                wm, earlier, one, inpool, out = _masks27_live(locb, p)
                 earlier = _compact27(earlier)
                 lv = 0xFFFFF & ~(_HITS[0, earlier & 511] | _HITS[1, (earlier >> 9) & 511]
                                  | _HITS[2, earlier >> 18])  # with an earlier window voxel: done
+                if out:  # on the grid's border: no element through a voxel past it
+                    out = _compact27(out)
+                    lv &= ~(_HITS[0, out & 511] | _HITS[1, (out >> 9) & 511]
+                            | _HITS[2, out >> 18])
                 if lv == 0:
                     continue
                 # the elements that may constrain (some assignment of their pool corners makes
@@ -1389,7 +1424,7 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
                     g = np.int64(flat[W[p]])
                     b = (best_x >> p) & 1
                     if (g & 1) == b:  # changed: seeds again
-                        flat[W[p]] = (g & _POOL) | (1 - b) | _DIRTY
+                        flat[W[p]] = (g & (_POOL | EDGE)) | (1 - b) | _DIRTY
                 gain += c0 - best
             else:  # solved without gain: its voxels whose turn is still to come are done
                 for p in range(n):
@@ -1414,9 +1449,23 @@ def polish_flags(ranks, pool, lo, hi, mode):
     flat = ranks.reshape(-1)
     for s in pool[lo:hi]:
         if mode == 0:
-            flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0)
+            flat[s] |= _POOL | (_DIRTY if (flat[s] & 1) == 0 else 0)  # (EDGE may be set)
         else:
             flat[s] &= 1
+
+
+@njit(cache=True, nogil=True)
+def mark_edge(ranks, every, inner):
+    """Flag EDGE the voxels of ``every`` not in ``inner`` (both increasing linear indices,
+    ``inner`` a subset: those off the grid's border), before :func:`polish_flags`; cleared
+    with the others by its mode 2."""
+    flat = ranks.reshape(-1)
+    q = 0
+    for v in every:
+        if q < inner.shape[0] and inner[q] == v:
+            q += 1
+        else:
+            flat[v] |= EDGE
 
 
 # the corners (bit a*4+b*2+c) of the square of N(p) with normal axis d, in increasing bit: the

@@ -684,16 +684,16 @@ def _polish(ranks, crit, log, stats, lazy):
     phase: the prune (_prune_grown: every voxel the phase logged was of rank 1 and
     is of rank 0 now, so no copy of the input is needed), the exact windows (_polish_windows)
     over the pool (the input-rank-1 voxels of the input's critical configurations and the
-    voxels the phase changed, off the grid's border), then the prune again, testing first
+    voxels the phase changed; those on the grid's border flagged _descent_nb.EDGE), then the
+    prune again, testing first
     only the candidates next to a voxel the windows changed (the others failed the first
     prune's test with the block they have). ``crit``: (the first set, one bit per voxel, see
     _descent_nb.bits_union; how many). Returns what _run returns; the stats gain POLISHED
     (see _make_stats). The sorted index sets come from the bits. The bits and the prunes'
     marks are zero again at the end: they go back to _scratch for the next call."""
     bits, n_crit = crit
-    # every voxel that may differ from the input at the end (a crit voxel on the border that
-    # the phase did not change keeps rank 1: the windows change pool voxels only)
-    # and, from the same pass over the bits, the pool (those off the border) and the voxels
+    # every voxel that may differ from the input at the end (the pool)
+    # and, from the same pass over the bits, those off the border and the voxels
     # the phase changed, each once, in order: those of ``every`` of rank 0 now (every voxel
     # there was of rank 1 in the input, and the phase only grows rank 0)
     every, pool, moved = _descent_nb.bits_sets(bits, log, n_crit, ranks)
@@ -701,7 +701,12 @@ def _polish(ranks, crit, log, stats, lazy):
     mark = _scratch.take((ranks.size + 3) // 4, np.uint8, True)  # the prunes' (2 bits a voxel)
     stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
-    before = ranks.reshape(-1)[pool]
+    if pool.shape[0] < every.shape[0]:  # some on the grid's border: flagged for the windows
+        before = ranks.reshape(-1)[every]
+        _descent_nb.mark_edge(ranks, every, pool)
+        pool = every
+    else:
+        before = ranks.reshape(-1)[pool]
     pstats = np.zeros(3, np.int64)
     stats[-1] = _polish_windows(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
                                 pstats)
