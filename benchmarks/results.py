@@ -711,8 +711,9 @@ def summary_crops(exact_rows, etot):
 
 def sec_crops_head(time_limit, skipped, budget):
     """The text of the crops section above its table."""
-    text = (f"Crops of the G2 masks centred on randomly drawn detected configurations (outside "
-            f"the crop is background; all methods see the same crop). `exact` is the HiGHS "
+    text = (f"Crops of the G2 masks centred on randomly drawn detected configurations (each "
+            f"crop is the whole image: only the squares and cubes inside it count, and all "
+            f"methods see the same crop). `exact` is the HiGHS "
             f"integer program with a time limit of {time_limit:.0f} s per solve: *opt* = proven "
             f"optimal, otherwise the best solution found, its gap and lower bound; a ratio in "
             f"parentheses is the heuristic against that bound (the true ratio lies between the "
