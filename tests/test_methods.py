@@ -727,16 +727,18 @@ def test_critical_voxels_raw_holds_the_critical_voxels():
     assert np.array_equal(np.unique(raw), _descent_nb.critical_voxels(ranks, origins))
 
 
-def test_greedy_polish_without_jit_is_the_same():
+@pytest.mark.parametrize("at", [2, 0])
+def test_greedy_polish_without_jit_is_the_same(at):
     # make coverage runs the kernels as plain Python (NUMBA_DISABLE_JIT=1): there the flags
     # are numpy uint8, so the polish must neither overflow nor wrap; same result as compiled
+    # (at 0 the noise touches the grid's border: windows with EDGE voxels)
     import os
     import subprocess
     import sys
 
     rng = np.random.default_rng(11)
     mask = np.zeros((7, 7, 8), bool)
-    mask[2:5, 2:5, 2:6] = rng.random((3, 3, 4)) < 0.5
+    mask[at:at + 3, at:at + 3, at:at + 4] = rng.random((3, 3, 4)) < 0.5
     want = wc.repair(mask, seed=0, method="greedy")
     code = ("import sys, numpy as np, wellcomposed as wc; "
             "m = np.frombuffer(bytes.fromhex(sys.argv[1]), bool).reshape(7, 7, 8); "
@@ -759,7 +761,8 @@ def _noisy_brainlike(shape, seed):
 
 
 @pytest.mark.parametrize("seed", [0, pytest.param(3, marks=pytest.mark.slow)])
-def test_greedy_polish_is_the_same_with_any_threads(monkeypatch, seed):
+@pytest.mark.parametrize("to_border", [False, True])
+def test_greedy_polish_is_the_same_with_any_threads(monkeypatch, seed, to_border):
     # the polish runs slabs of 15 planes in 3 phases on the scan threads: the result is that
     # of one thread (every phase's slabs are apart enough), for every thread count and seed
     import importlib
@@ -768,6 +771,8 @@ def test_greedy_polish_is_the_same_with_any_threads(monkeypatch, seed):
 
     repair_mod = importlib.import_module("wellcomposed.repair")
     mask = _noisy_brainlike((75, 24, 22), seed)  # 5 slabs
+    if to_border:  # cut through the blob: critical configurations on the grid's border
+        mask = np.ascontiguousarray(mask[4:-4, 3:, :-3])
     runs = []
     for threads in ("1", "2", "4", "2"):
         monkeypatch.setenv("WELLCOMPOSED_THREADS", threads)
