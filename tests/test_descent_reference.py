@@ -396,3 +396,17 @@ def test_prune_grown_by_slabs_is_the_reference(case, slab):
         got = repair_mod._prune_grown(ranks, cand, mark, slab=slab, threads=threads)
         assert (got, {v: int(ranks[v]) for v in rank}) == (want, rank), (case, slab)
         assert not mark.any()
+
+
+@pytest.mark.parametrize("shape", [(1, 9, 11), (2, 7, 9), (9, 13), (3, 2, 8), (4, 5, 1)])
+def test_repair_greedy_thin_images_is_the_reference(shape):
+    # every voxel (or most) on the grid's border: the polish's windows are all of EDGE voxels,
+    # their cubes (and squares) past the border do not exist; the whole greedy path against
+    # the reference, and the windows do save voxels on some of these images
+    rng = np.random.default_rng(sum(shape))
+    polished = 0
+    for seed in range(12):
+        vol = rng.random(shape) < rng.uniform(0.3, 0.6)
+        check_repair(vol, "greedy", seed)
+        polished += wc.repair(vol, seed=seed, method="greedy").stats.polished
+    assert polished > 0 or shape == (4, 5, 1)  # (nothing to save there with these seeds)
