@@ -771,7 +771,7 @@ POLISH_PASSES = 3
 POLISH_SLAB = 15
 POLISH_PHASES = 3
 _POOL, _DIRTY, _LOC = 2, 4, 4  # flag bits of ranks; window index << _LOC
-# bit 3 (EDGE): a pool voxel on the grid's border (mark_edge); its block (_edge_block27) holds
+# bit 3 (EDGE): a pool voxel on the grid's border (polish_flags); its block (_edge_block27) holds
 # OUTSIDE for the voxels past the border: not in the pool, and no square or cube through one
 # exists, so none constrains a window
 EDGE = 8
@@ -1215,7 +1215,7 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
     (uint8 0/1, its flag bits set by :func:`polish_flags`) over the seeds ``pool[lo:hi]``.
 
     ``pool``: increasing linear indices of the voxels that may take either rank, all of input
-    rank 1, those on the grid's border flagged EDGE (:func:`mark_edge`; their blocks are read
+    rank 1, those on the grid's border flagged EDGE (:func:`polish_flags`; their blocks are read
     by _edge_block27, the voxels past the border as OUTSIDE: no square or cube through one
     exists, so none constrains a window); the changed voxels among them. In pool order, every seed that changed and is not in
     a window solved without gain since it last changed seeds a window: itself, then pool voxels
@@ -1444,28 +1444,27 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
 
 @njit(cache=True, nogil=True)
 def polish_flags(ranks, pool, lo, hi, mode):
-    """The flag bits of :func:`polish` on the voxels ``pool[lo:hi]``: ``mode`` 0 sets them up
-    (in the pool; to revisit if of rank 0), 2 clears every flag (the end)."""
+    """The flag bits of :func:`polish` on the voxels ``pool[lo:hi]`` (increasing linear
+    indices): ``mode`` 0 sets them up (in the pool; to revisit if of rank 0; EDGE if on the
+    grid's border, one division per grid row met), 2 clears every flag (the end)."""
+    n0, n1, n2 = ranks.shape
     flat = ranks.reshape(-1)
+    row_lo = 0
+    row_end = -1
+    inner = False
     for s in pool[lo:hi]:
         if mode == 0:
-            flat[s] |= _POOL | (_DIRTY if (flat[s] & 1) == 0 else 0)  # (EDGE may be set)
+            if s >= row_end:  # a new grid row (s increases)
+                r = s // n2
+                row_lo = r * n2
+                row_end = row_lo + n2
+                i = r // n1
+                j = r - i * n1
+                inner = 0 < i < n0 - 1 and 0 < j < n1 - 1
+            edge = not (inner and 0 < s - row_lo < n2 - 1)
+            flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0) | (EDGE if edge else 0)
         else:
             flat[s] &= 1
-
-
-@njit(cache=True, nogil=True)
-def mark_edge(ranks, every, inner):
-    """Flag EDGE the voxels of ``every`` not in ``inner`` (both increasing linear indices,
-    ``inner`` a subset: those off the grid's border), before :func:`polish_flags`; cleared
-    with the others by its mode 2."""
-    flat = ranks.reshape(-1)
-    q = 0
-    for v in every:
-        if q < inner.shape[0] and inner[q] == v:
-            q += 1
-        else:
-            flat[v] |= EDGE
 
 
 # the corners (bit a*4+b*2+c) of the square of N(p) with normal axis d, in increasing bit: the

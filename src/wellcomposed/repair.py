@@ -684,7 +684,7 @@ def _polish(ranks, crit, log, stats, lazy):
     phase: the prune (_prune_grown: every voxel the phase logged was of rank 1 and
     is of rank 0 now, so no copy of the input is needed), the exact windows (_polish_windows)
     over the pool (the input-rank-1 voxels of the input's critical configurations and the
-    voxels the phase changed; those on the grid's border flagged _descent_nb.EDGE), then the
+    voxels the phase changed; those on the grid's border flagged EDGE by polish_flags), then the
     prune again, testing first
     only the candidates next to a voxel the windows changed (the others failed the first
     prune's test with the block they have). ``crit``: (the first set, one bit per voxel, see
@@ -701,12 +701,8 @@ def _polish(ranks, crit, log, stats, lazy):
     mark = _scratch.take((ranks.size + 3) // 4, np.uint8, True)  # the prunes' (2 bits a voxel)
     stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
-    if pool.shape[0] < every.shape[0]:  # some on the grid's border: flagged for the windows
-        before = ranks.reshape(-1)[every]
-        _descent_nb.mark_edge(ranks, every, pool)
-        pool = every
-    else:
-        before = ranks.reshape(-1)[pool]
+    pool = every  # (those on the grid's border too: polish_flags flags them EDGE)
+    before = ranks.reshape(-1)[pool]
     pstats = np.zeros(3, np.int64)
     stats[-1] = _polish_windows(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
                                 pstats)
