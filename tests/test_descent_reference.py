@@ -324,10 +324,11 @@ def test_preserve_topology_changes_the_outcome():
 
 # --- the polish's seed order by slabs (repair._polish_windows against ref_polish) -----------
 
-def _polish_case(seed):
+def _polish_case(seed, border=False):
     """A random mask after the paper's repair, as the polish takes it: (ranks uint8, pool
     linear indices, the same as a rank dict and a voxel set); the pool: the changed voxels
-    off the grid's border. The seeds are ones where the slab layouts below disagree."""
+    off the grid's border (with ``border``, on it too). The seeds are ones where the slab
+    layouts below disagree."""
     from reference import grid_voxels, linear_index
 
     rng = np.random.default_rng(seed)
@@ -335,8 +336,8 @@ def _polish_case(seed):
     mask = rng.random(shape) < rng.choice([0.2, 0.3, 0.4, 0.5])
     out = wc.repair(mask, seed=0, method="paper").image
     rank = {v: 0 if out[v] else 1 for v in grid_voxels(shape)}
-    pool = {v for v in rank if out[v] != mask[v] and all(0 < v[d] < shape[d] - 1
-                                                         for d in range(3))}
+    pool = {v for v in rank if out[v] != mask[v] and (border or all(0 < v[d] < shape[d] - 1
+                                                                    for d in range(3)))}
     lin = np.array(sorted(linear_index(v, shape) for v in pool), np.int64)
     return np.where(out, 0, 1).astype(np.uint8), lin, rank, pool
 
@@ -344,7 +345,8 @@ def _polish_case(seed):
 @pytest.mark.parametrize("slab, phases", [(1, 2), pytest.param(2, 2, marks=pytest.mark.slow),
                                           pytest.param(2, 3, marks=pytest.mark.slow), (15, 3)])
 @pytest.mark.parametrize("case", [97, 130, 228, 327])
-def test_polish_slab_order_is_the_reference(case, slab, phases):
+@pytest.mark.parametrize("border", [False, True])
+def test_polish_slab_order_is_the_reference(case, slab, phases, border):
     # the seeds by slab (slab t of ``slab`` planes in phase t % phases), phase by phase: the
     # same windows in the same order as ref_polish with the same layout, bit for bit (these
     # images give different results with different layouts)
@@ -353,7 +355,7 @@ def test_polish_slab_order_is_the_reference(case, slab, phases):
     from reference_descent import ref_polish
 
     repair_mod = importlib.import_module("wellcomposed.repair")
-    ranks, lin, rank, pool = _polish_case(case)
+    ranks, lin, rank, pool = _polish_case(case, border)  # (border: polish_flags flags EDGE)
     stats = np.zeros(3, np.int64)
     saved = repair_mod._polish_windows(ranks, lin, 15, 3, stats, slab=slab, phases=phases)
     want = ref_polish(rank, pool, ranks.shape, slab=slab, phases=phases)
