@@ -649,7 +649,7 @@ def test_polish_tables_are_the_elements_critical_patterns():
 
 
 @pytest.mark.parametrize("n", [0, 5, 400, 3000])
-def test_bits_union_and_interior_are_the_sorted_union(n):
+def test_bits_union_and_polish_flags(n):
     # the polish's index sets from one scratch bit per voxel (_descent_nb.bits_union, the
     # border left out by _descent_nb.interior; bits_with): np.union1d, the scratch zero again
     from wellcomposed import _descent_nb
@@ -663,19 +663,26 @@ def test_bits_union_and_interior_are_the_sorted_union(n):
     got = _descent_nb.bits_union(a, b, bits)
     assert np.array_equal(got, np.union1d(a, b)) and got.dtype == np.int64
     assert not bits.any()
+    # polish_flags: the pool's voxels on the grid's border (only those) flagged EDGE
     i, j, k = np.unravel_index(got, shape)
     off = (i > 0) & (i < 5) & (j > 0) & (j < 6) & (k > 0) & (k < 69)
-    assert np.array_equal(_descent_nb.interior(got, shape), got[off])
+    flags = (rng.random(shape) < 0.5).astype(np.uint8)
+    want = flags.reshape(-1)[got] == 0
+    _descent_nb.polish_flags(flags, got, 0, len(got), 0)
+    f = flags.reshape(-1)[got]
+    assert np.array_equal((f & _descent_nb.EDGE) != 0, ~off)
+    assert (f & 2).all() and np.array_equal((f & 4) != 0, want)
+    _descent_nb.polish_flags(flags, got, 0, len(got), 2)
+    assert flags.max() <= 1
     np.bitwise_or.at(bits, b >> 6, np.left_shift(np.uint64(1), (b & 63).astype(np.uint64)))
     got = _descent_nb.bits_with(bits, a, len(b))
     assert np.array_equal(got, np.union1d(a, b)) and got.dtype == np.int64
     assert not bits.any()
-    # bits_sets: bits_with, and from the same pass interior and rank0_at
+    # bits_sets: bits_with, and from the same pass rank0_at
     ranks = (rng.random(shape) < 0.5).astype(np.uint8)
     np.bitwise_or.at(bits, b >> 6, np.left_shift(np.uint64(1), (b & 63).astype(np.uint64)))
-    every, pool, moved = _descent_nb.bits_sets(bits, a, len(b), ranks)
+    every, moved = _descent_nb.bits_sets(bits, a, len(b), ranks)
     assert np.array_equal(every, got) and not bits.any()
-    assert np.array_equal(pool, _descent_nb.interior(got, shape))
     assert np.array_equal(moved, got[ranks.reshape(-1)[got] == 0])
 
 

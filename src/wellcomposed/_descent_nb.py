@@ -1447,7 +1447,7 @@ def polish_flags(ranks, pool, lo, hi, mode):
     """The flag bits of :func:`polish` on the voxels ``pool[lo:hi]`` (increasing linear
     indices): ``mode`` 0 sets them up (in the pool; to revisit if of rank 0; EDGE if on the
     grid's border, one division per grid row met), 2 clears every flag (the end)."""
-    n0, n1, n2 = ranks.shape
+    n2 = ranks.shape[2]
     flat = ranks.reshape(-1)
     row_lo = 0
     row_end = -1
@@ -1455,12 +1455,7 @@ def polish_flags(ranks, pool, lo, hi, mode):
     for s in pool[lo:hi]:
         if mode == 0:
             if s >= row_end:  # a new grid row (s increases)
-                r = s // n2
-                row_lo = r * n2
-                row_end = row_lo + n2
-                i = r // n1
-                j = r - i * n1
-                inner = 0 < i < n0 - 1 and 0 < j < n1 - 1
+                row_lo, row_end, inner = _row_of(s, ranks.shape)
             edge = not (inner and 0 < s - row_lo < n2 - 1)
             flat[s] |= _POOL | (_DIRTY if flat[s] == 0 else 0) | (EDGE if edge else 0)
         else:
@@ -1637,7 +1632,7 @@ def bits_with(bits, a, n):
 def _row_of(v, shape):
     """(row_lo, row_end, ok) of the grid row holding voxel v (linear index): its first voxel,
     the one after its last, and whether the row is off the grid's border (its voxels off the
-    border are then those with 0 < v - row_lo < n2 - 1)."""
+    border are then those with 0 < v - row_lo < n2 - 1; polish_flags)."""
     n0, n1, n2 = shape
     r = v // n2
     row_lo = r * n2
@@ -1650,21 +1645,15 @@ def _row_of(v, shape):
 
 @njit(cache=True, nogil=True)
 def bits_sets(bits, a, n, ranks):
-    """(every, pool, moved): ``every`` = :func:`bits_with` (bits, a, n), and from the same pass
-    over the bits ``pool`` = :func:`interior` (every, ranks.shape) and ``moved`` =
-    :func:`rank0_at` (every, ranks); ``bits`` is zero again on return."""
+    """(every, moved): ``every`` = :func:`bits_with` (bits, a, n), and from the same pass over
+    the bits ``moved`` = :func:`rank0_at` (every, ranks); ``bits`` is zero again on return."""
     for v in a:
         bits[v >> 6] |= _U1 << np.uint64(v & 63)
-    n0, n1, n2 = ranks.shape
     flat = ranks.reshape(-1)
     m = n + a.shape[0]
     every = np.empty(m, np.int64)
-    pool = np.empty(m, np.int64)
     moved = np.empty(m, np.int64)
-    n_every = n_pool = n_moved = 0
-    row_lo = 0
-    row_end = -1
-    ok = False
+    n_every = n_moved = 0
     for w in range(bits.shape[0]):
         x = bits[w]
         if x == 0:
@@ -1677,11 +1666,7 @@ def bits_sets(bits, a, n, ranks):
             n_every += 1
             moved[n_moved] = v
             n_moved += flat[v] == 0
-            if v >= row_end:  # a new grid row (v increases): one division per row
-                row_lo, row_end, ok = _row_of(v, ranks.shape)
-            pool[n_pool] = v
-            n_pool += ok and 0 < v - row_lo < n2 - 1
-    return every[:n_every], pool[:n_pool], moved[:n_moved]
+    return every[:n_every], moved[:n_moved]
 
 
 @njit(cache=True, nogil=True)
@@ -1705,25 +1690,6 @@ def changed_at(indices, before, ranks):
     for t in range(indices.shape[0]):
         out[n] = indices[t]
         n += flat[indices[t]] != before[t]
-    return out[:n]
-
-
-@njit(cache=True, nogil=True)
-def interior(indices, shape):
-    """The linear ``indices`` (increasing) of the voxels off the grid's border, in order (one
-    division per grid row met, not per index)."""
-    n0, n1, n2 = shape
-    out = np.empty(indices.shape[0], np.int64)
-    n = 0
-    row_lo = 0
-    row_end = -1
-    ok = False
-    for v in indices:
-        if v >= row_end or v < row_lo:
-            row_lo, row_end, ok = _row_of(v, shape)
-        k = v - row_lo
-        out[n] = v
-        n += ok and 0 < k < n2 - 1
     return out[:n]
 
 

@@ -702,16 +702,16 @@ def _polish(ranks, crit, log, stats, lazy):
     (see _make_stats). The sorted index sets come from the bits. The bits and the prunes'
     marks are zero again at the end: they go back to _scratch for the next call."""
     bits, n_crit = crit
-    # every voxel that may differ from the input at the end (the pool)
-    # and, from the same pass over the bits, those off the border and the voxels
-    # the phase changed, each once, in order: those of ``every`` of rank 0 now (every voxel
-    # there was of rank 1 in the input, and the phase only grows rank 0)
-    every, pool, moved = _descent_nb.bits_sets(bits, log, n_crit, ranks)
+    # every voxel that may differ from the input at the end (the pool; polish_flags flags those
+    # on the grid's border EDGE) and, from the same pass over the bits, the voxels the phase
+    # changed, each once, in order: those of ``every`` of rank 0 now (every voxel there was of
+    # rank 1 in the input, and the phase only grows rank 0)
+    every, moved = _descent_nb.bits_sets(bits, log, n_crit, ranks)
     _scratch.give(bits, True)  # (zero again)
     mark = _scratch.take((ranks.size + 3) // 4, np.uint8, True)  # the prunes' (2 bits a voxel)
     stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
-    pool = every  # (those on the grid's border too: polish_flags flags them EDGE)
+    pool = every
     before = ranks.reshape(-1)[pool]
     pstats = np.zeros(3, np.int64)
     stats[-1] = _polish_windows(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
