@@ -831,11 +831,11 @@ def _gather27(typingctx, arr, start, n2, plane, out):
     return sig, codegen
 
 
-def _masks_codegen(last_two):
+def _masks_codegen(extra):
     """The codegen of a 64-byte block-mask intrinsic (_masks27, _masks27_live): the bit masks
     (bit i for the byte g = out[i], i < 64) g >= 16 (in the window), window index g >> 4 in
-    1..p (before window voxel p), then those of ``last_two(cmp, v)`` (``cmp(op, mask,
-    value)``: the vector compare op of v & mask with value, every lane)."""
+    1..p (before window voxel p), then those of ``extra(cmp)`` (``cmp(op, mask, value)``: the
+    vector compare op of g & mask with value, every lane)."""
 
     def codegen(context, builder, signature, args):
         data = context.make_array(signature.args[0])(context, builder, args[0]).data
@@ -855,7 +855,7 @@ def _masks_codegen(last_two):
         win = builder.icmp_unsigned(">=", v, splat(16))
         early = builder.icmp_unsigned("<", builder.sub(builder.lshr(v, splat(4)), splat(1)), pv)
         i64 = ir.IntType(64)
-        vals = [builder.bitcast(m, i64) for m in (win, early) + tuple(last_two(cmp))]
+        vals = [builder.bitcast(m, i64) for m in (win, early) + tuple(extra(cmp))]
         return context.make_tuple(builder, signature.return_type, vals)
 
     return codegen
@@ -945,9 +945,7 @@ def _compact27(x):
 @njit(cache=True, nogil=True)
 def _edge_block27(flat, v, n2, plane, out):
     """_block27 of a voxel on the grid's border: OUTSIDE for the voxels past it."""
-    i = v // plane
-    j = (v - i * plane) // n2
-    k = v - i * plane - j * n2
+    i, j, k = _ijk(v, plane, n2)
     n0 = flat.size // plane
     n1 = plane // n2
     for a in range(3):
@@ -1215,10 +1213,11 @@ def polish(ranks, pool, lo, hi, window, stats, slab, phases):
     (uint8 0/1, its flag bits set by :func:`polish_flags`) over the seeds ``pool[lo:hi]``.
 
     ``pool``: increasing linear indices of the voxels that may take either rank, all of input
-    rank 1, those on the grid's border flagged EDGE (:func:`polish_flags`; their blocks are read
-    by _edge_block27, the voxels past the border as OUTSIDE: no square or cube through one
-    exists, so none constrains a window); the changed voxels among them. In pool order, every seed that changed and is not in
-    a window solved without gain since it last changed seeds a window: itself, then pool voxels
+    rank 1, those on the grid's border flagged EDGE (:func:`polish_flags`; their blocks are
+    read by _edge_block27, the voxels past the border as OUTSIDE: no square or cube through
+    one exists, so none constrains a window); the changed voxels among them. In pool order,
+    every seed that changed and is not in a window solved without gain since it last changed
+    seeds a window: itself, then pool voxels
     by breadth-first search over 26-neighbours (in increasing offset order), up to ``window``
     voxels (which may lie outside ``pool[lo:hi]``). Windows holding one changed voxel are
     skipped (``prune`` covers them), and so are windows with an element holding more than 6
@@ -1632,7 +1631,7 @@ def bits_with(bits, a, n):
 def _row_of(v, shape):
     """(row_lo, row_end, ok) of the grid row holding voxel v (linear index): its first voxel,
     the one after its last, and whether the row is off the grid's border (its voxels off the
-    border are then those with 0 < v - row_lo < n2 - 1; polish_flags)."""
+    border are then those with 0 < v - row_lo < n2 - 1)."""
     n0, n1, n2 = shape
     r = v // n2
     row_lo = r * n2

@@ -302,6 +302,7 @@ def _update(vals_before, vals_after, t, s_all, i, j, k, dims, buf, starts, caps,
 
 @njit(cache=True, nogil=True, inline="always")
 def _popcount64(x):
+    """The set bits of x (a uint64 block mask)."""
     n = 0
     while x:
         x &= x - _U1
@@ -996,15 +997,6 @@ def _log_breaks(vals, tmp, s, targets, topo, n_ranks, i, j, k, dims, buf, starts
     return n
 
 
-@njit(cache=True, nogil=True)
-def _popcount(x):
-    n = 0
-    while x:
-        x &= x - _U1
-        n += 1
-    return n
-
-
 @njit(cache=True, nogil=True, inline="always")
 def _config_ranks(code, t, before, out):
     """The distinct ranks of the voxels of the critical configurations of J(q) (pattern
@@ -1145,7 +1137,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             if not ok:
                 continue
             new = _any_touching(m | s, s)
-            cheap = ((1 if new else 0) << 12) | _popcount(s)
+            cheap = ((1 if new else 0) << 12) | _popcount64(s)
             w = n_allowed
             while w > 0 and scratch[1, w - 1] > cheap:  # insertion sort of (cheap, s)
                 scratch[1, w] = scratch[1, w - 1]
@@ -1211,7 +1203,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
                 if not ok or not up:
                     continue
                 new = _any_touching(m | s, s)
-                low = ((1 if new else 0) << 12) | (2 << 9) | _popcount(s)
+                low = ((1 if new else 0) << 12) | (2 << 9) | _popcount64(s)
                 if low > best_key:
                     continue
                 for w in range(8):
@@ -1233,7 +1225,7 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             cm = _CHOICES[comp, c]
             s = _CENTRE_TO_BLOCK[cm]
             new = _any_touching(m & ~s, s)
-            low = ((1 if new else 0) << 12) | (1 << 9) | _popcount(s)
+            low = ((1 if new else 0) << 12) | (1 << 9) | _popcount64(s)
             if low > best_key:
                 continue
             if not _removal_targets(code, cm, before, vals, r, n_ranks, frozen, topo, demoted, i, j,
@@ -1243,11 +1235,11 @@ def _repair_topo(ranks, n_ranks, keep, frozen, topo, demoted, r, code, i, j, k, 
             if n_grow > 0 and not good:
                 continue  # §6 removes only when no growth is allowed, or when it keeps topology
             key = (((0 if good else 1) << 13) | ((1 if new else 0) << 12) | (1 << 11)
-                   | ((2 if targets[65] else 1) << 9) | _popcount(s))
+                   | ((2 if targets[65] else 1) << 9) | _popcount64(s))
             # strict (a simple point for both labels, bit 11 clear) only matters if it can win
             # (one voxel: _removal_targets' own steps were _change_simple's)
             if good and key - (1 << 11) <= best_key and (
-                    targets[66] == 1 if _popcount(s) == 1 else
+                    targets[66] == 1 if _popcount64(s) == 1 else
                     _change_simple(vals, tmp, s, targets, topo)):
                 key -= 1 << 11
             cand_s[n] = s

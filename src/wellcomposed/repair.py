@@ -694,11 +694,10 @@ def _polish(ranks, crit, log, stats, lazy):
     phase: the prune (_prune_grown: every voxel the phase logged was of rank 1 and
     is of rank 0 now, so no copy of the input is needed), the exact windows (_polish_windows)
     over the pool (the input-rank-1 voxels of the input's critical configurations and the
-    voxels the phase changed; those on the grid's border flagged EDGE by polish_flags), then the
-    prune again, testing first
-    only the candidates next to a voxel the windows changed (the others failed the first
-    prune's test with the block they have). ``crit``: (the first set, one bit per voxel, see
-    _descent_nb.bits_union; how many). Returns what _run returns; the stats gain POLISHED
+    voxels the phase changed; those on the grid's border flagged EDGE by polish_flags), then
+    the prune again, testing first only the candidates next to a voxel the windows changed
+    (the others failed the first prune's test with the block they have). ``crit``: (the first
+    set, one bit per voxel, see _descent_nb.bits_union; how many). Returns what _run returns; the stats gain POLISHED
     (see _make_stats). The sorted index sets come from the bits. The bits and the prunes'
     marks are zero again at the end: they go back to _scratch for the next call."""
     bits, n_crit = crit
@@ -711,14 +710,13 @@ def _polish(ranks, crit, log, stats, lazy):
     mark = _scratch.take((ranks.size + 3) // 4, np.uint8, True)  # the prunes' (2 bits a voxel)
     stats[_repair_nb.PRUNED] = _prune_grown(ranks, moved, mark)
     stats = np.append(stats, 0)
-    pool = every
-    before = ranks.reshape(-1)[pool]
+    before = ranks.reshape(-1)[every]
     pstats = np.zeros(3, np.int64)
-    stats[-1] = _polish_windows(ranks, pool, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
+    stats[-1] = _polish_windows(ranks, every, _descent_nb.WINDOW, _descent_nb.POLISH_PASSES,
                                 pstats)
     still = _descent_nb.rank0_at(every, ranks)
     stats[_repair_nb.PRUNED] += _prune_grown(ranks, still, mark,
-                                             near=_descent_nb.changed_at(pool, before, ranks))
+                                             near=_descent_nb.changed_at(every, before, ranks))
     _scratch.give(mark, True)  # (zero again)
     still = _descent_nb.rank0_at(still, ranks)
     if lazy:
